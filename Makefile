@@ -1,0 +1,28 @@
+# One-command setup and test. `make test` is what the README and CI run.
+PYTHON ?= python3
+VENV   ?= .venv
+PY     := $(VENV)/bin/python
+PIP    := $(PY) -m pip
+STAMP  := $(VENV)/.installed
+
+.PHONY: setup test bench clean-venv
+
+setup: $(STAMP)
+
+# torch first, pinned, so pip takes the CPU wheel and never resolves a CUDA build for it.
+$(STAMP): pyproject.toml Makefile scripts/check_system.sh
+	bash scripts/check_system.sh
+	test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[test]'
+	touch $(STAMP)
+
+test: setup
+	$(PY) -m pytest
+
+bench: setup
+	$(PY) bench/points_in_boxes.py
+
+clean-venv:
+	rm -rf $(VENV)

@@ -1,0 +1,1 @@
+"""kitti_io package."""

@@ -1,0 +1,86 @@
+"""``kitti-io``: inspect KITTI drives and cut vehicles out of them.
+
+  kitti-io info    --seq S [--kitti-root DIR] [--classes Car,Van]
+  kitti-io extract --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1] --out DIR
+
+Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows
+the traceback instead.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+
+from .crops import parse_classes
+from .errors import DataError
+
+
+def _common(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seq", required=True, help="city_NN, tracking_NNNN or a raw drive name (2011_09_26_drive_0005)")
+    p.add_argument("--kitti-root", default=None, help="KITTI root (default: $KITTI_ROOT)")
+    p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="kitti-io", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("info", help="frames, tracks by class, points per crop")
+    _common(p)
+    p.add_argument("--json", action="store_true", help="print JSON instead of a table")
+    p = sub.add_parser("extract", help="write crops.csv, crops/*.pcd and pairs.csv")
+    _common(p)
+    p.add_argument("--frames", default=None, help="inclusive range A-B (default: every frame with a scan)")
+    p.add_argument("--interval", type=int, default=1, help="frame gap of a pair (default 1)")
+    p.add_argument("--out", required=True, help="output folder")
+    return parser
+
+
+def _print_info(res: dict) -> None:
+    print(f"sequence {res['seq']}  ({res['source']})")
+    print(f"frames with scans: {res['frames_with_scans']} ({res['first_frame']}..{res['last_frame']}); "
+          f"frames with labels: {res['frames_with_labels']}")
+    print("tracks by class: " + ", ".join(f"{k} {v}" for k, v in res["tracks_by_class"].items()))
+    if res["points_per_crop"]:
+        print(f"{'class':<12}{'crops':>7}" + "".join(f"{q:>8}" for q in ("min", "q10", "q25", "median", "q75", "q90", "max")))
+        for c, q in res["points_per_crop"].items():
+            vals = [q[k] for k in ("q00", "q10", "q25", "q50", "q75", "q90", "q100")]
+            print(f"{c:<12}{q['crops']:>7}" + "".join(f"{v:>8.0f}" for v in vals))
+
+
+def run(args: argparse.Namespace) -> int:
+    from .extract import extract, info, parse_frames
+    from .sequences import open_sequence
+
+    drive = open_sequence(args.seq, args.kitti_root)
+    if args.command == "info":
+        classes = parse_classes(args.classes) if args.classes else None
+        res = info(drive, classes, progress=sys.stderr.isatty())
+        print(json.dumps(res, indent=1)) if args.json else _print_info(res)
+        return 0
+    if args.interval < 1:
+        raise DataError(None, f"--interval must be >= 1, got {args.interval}")
+    frames = parse_frames(args.frames, drive)
+    res = extract(drive, args.out, frames, parse_classes(args.classes), args.interval)
+    n_empty = int((res.crops["num_points"] == 0).sum())
+    print(f"{len(res.crops)} crops ({n_empty} empty) in {len(frames)} frames, {len(res.pairs)} pairs -> {res.out}")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    try:
+        return run(args)
+    except DataError as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; finished frames are kept, re-run the same command to continue", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

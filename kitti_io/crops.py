@@ -1,0 +1,111 @@
+"""Vehicle crops along their tracks, and adjacent-frame pairs of the same track.
+
+A crop is the set of scan points inside one labelled box in one frame (velodyne frame), with the box,
+track id, frame, timestamp, occlusion and truncation. A pair is the same track in frames
+``(i, i + interval)``; both frames must hold the track (crops with no points still pair: whether they
+can be registered is the harness's call, not ours).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Iterable, Iterator
+
+import numpy as np
+import pandas as pd
+
+from .boxes import Box, points_in_boxes
+from .drive import Drive, ObjectLabel
+
+DEFAULT_CLASSES = ("Car",)
+
+CROP_COLUMNS = [
+    "seq", "frame", "track_id", "type", "num_points", "cx", "cy", "cz", "l", "w", "h", "yaw",
+    "occlusion", "truncation", "timestamp", "range",
+]
+
+
+@dataclass(frozen=True)
+class Crop:
+    """One vehicle in one frame.
+
+    Attributes:
+        points: (N, 4) float32 x, y, z, reflectance inside the box, velodyne frame (N may be 0).
+    """
+
+    seq: str
+    frame: int
+    track_id: int
+    type: str
+    box: Box
+    points: np.ndarray
+    timestamp: float
+    occlusion: int
+    truncation: float
+
+    @property
+    def key(self) -> str:
+        """File stem of the crop: ``<frame>_<track_id>``."""
+        return f"{self.frame:06d}_{self.track_id}"
+
+    def row(self) -> dict:
+        """The crop's row of ``crops.csv`` (cx, cy, cz: the box's geometric centre, velodyne frame)."""
+        c = self.box.center
+        return {
+            "seq": self.seq, "frame": self.frame, "track_id": self.track_id, "type": self.type,
+            "num_points": int(len(self.points)), "cx": c[0], "cy": c[1], "cz": c[2],
+            "l": self.box.l, "w": self.box.w, "h": self.box.h, "yaw": self.box.yaw,
+            "occlusion": self.occlusion, "truncation": self.truncation, "timestamp": self.timestamp,
+            "range": float(np.hypot(c[0], c[1])),
+        }
+
+
+def parse_classes(text: str | None) -> tuple[str, ...]:
+    """'Car,Van' -> ('Car', 'Van'); None or '' -> the default ('Car',)."""
+    if not text:
+        return DEFAULT_CLASSES
+    return tuple(s.strip() for s in text.split(",") if s.strip())
+
+
+def frame_crops(drive: Drive, frame: int, classes: tuple[str, ...] = DEFAULT_CLASSES,
+                points: np.ndarray | None = None) -> list[Crop]:
+    """All crops of one frame, cut in one vectorised pass over the frame's boxes.
+
+    Args:
+        points: the frame's (N, 4) scan, when the caller has read it already.
+    """
+    labels: list[ObjectLabel] = drive.labels(frame, classes)
+    if not labels:
+        return []
+    pts = drive.points(frame) if points is None else points
+    mask = points_in_boxes(pts, [o.box for o in labels])
+    t = drive.timestamp(frame)
+    return [
+        Crop(drive.name, frame, o.track_id, o.type, o.box, pts[m], t, o.occlusion, o.truncation)
+        for o, m in zip(labels, mask)
+    ]
+
+
+def iter_crops(drive: Drive, frames: Iterable[int] | None = None,
+               classes: tuple[str, ...] = DEFAULT_CLASSES) -> Iterator[list[Crop]]:
+    """Yield the crops of each frame in turn (default: every frame with a scan)."""
+    for frame in drive.frames if frames is None else frames:
+        yield frame_crops(drive, frame, classes)
+
+
+def make_pairs(crops: pd.DataFrame, interval: int = 1) -> pd.DataFrame:
+    """Adjacent-frame pairs of the same track.
+
+    Args:
+        crops: a table with at least ``track_id`` and ``frame`` (as ``crops.csv``).
+        interval: frame gap between the two crops of a pair (>= 1).
+
+    Returns:
+        DataFrame with ``track_id, frame_a, frame_b`` (``frame_b = frame_a + interval``), sorted.
+    """
+    if interval < 1:
+        raise ValueError(f"interval must be >= 1, got {interval}")
+    keys = crops[["track_id", "frame"]].drop_duplicates()
+    later = keys.assign(frame=keys["frame"] - interval)
+    both = keys.merge(later, on=["track_id", "frame"])
+    out = pd.DataFrame({"track_id": both["track_id"], "frame_a": both["frame"], "frame_b": both["frame"] + interval})
+    return out.sort_values(["track_id", "frame_a"]).reset_index(drop=True)

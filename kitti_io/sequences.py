@@ -1,0 +1,89 @@
+"""Sequence names and the KITTI root.
+
+Names:
+  * ``city_00`` .. ``city_27``: the KITTI raw 'City' drives in the official listing order
+    (the table is ``kitti_io/data/city_drives.csv``);
+  * ``tracking_0000`` .. ``tracking_0020``: KITTI tracking training sequences;
+  * a full raw drive name such as ``2011_09_26_drive_0005`` (``_sync`` suffix allowed).
+
+The KITTI root comes from ``--kitti-root`` or the ``KITTI_ROOT`` environment variable and is laid out as
+``<root>/raw/<date>/<date>_drive_<nnnn>_sync/...`` and ``<root>/tracking/training/...``.
+"""
+from __future__ import annotations
+
+import csv
+import os
+import re
+from dataclasses import dataclass
+from functools import lru_cache
+from importlib import resources
+from pathlib import Path
+
+from .drive import Drive
+from .errors import DataError
+
+TRACKING_TRAINING_SEQUENCES = 21
+_DRIVE_RE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})(_sync)?$")
+_TRACKING_RE = re.compile(r"^tracking_(\d{4})$")
+
+ROOT_LAYOUT = "<root>/raw/<date>/<date>_drive_<nnnn>_sync/ and <root>/tracking/training/{velodyne,label_02,calib}/"
+
+
+@dataclass(frozen=True)
+class SequenceRef:
+    """A resolved sequence name: ``kind`` is 'raw' (date, drive set) or 'tracking' (tracking_seq set)."""
+
+    name: str
+    kind: str
+    date: str | None = None
+    drive: int | None = None
+    tracking_seq: int | None = None
+
+
+@lru_cache(maxsize=1)
+def city_drives() -> dict[str, tuple[str, int]]:
+    """``city_NN`` -> (date, drive number), from the packaged table, in listing order."""
+    text = resources.files("kitti_io").joinpath("data/city_drives.csv").read_text()
+    return {r["name"]: (r["date"], int(r["drive"])) for r in csv.DictReader(text.splitlines())}
+
+
+def valid_names_hint() -> str:
+    return "city_00..city_27, tracking_0000..tracking_0020, or a raw drive name such as 2011_09_26_drive_0005"
+
+
+def parse_sequence(name: str) -> SequenceRef:
+    """Resolve a sequence name; DataError listing the valid forms when it is unknown."""
+    if name in city_drives():
+        date, drive = city_drives()[name]
+        return SequenceRef(name, "raw", date=date, drive=drive)
+    m = _TRACKING_RE.match(name)
+    if m and int(m.group(1)) < TRACKING_TRAINING_SEQUENCES:
+        return SequenceRef(name, "tracking", tracking_seq=int(m.group(1)))
+    m = _DRIVE_RE.match(name)
+    if m:
+        return SequenceRef(f"{m.group(1)}_drive_{m.group(2)}", "raw", date=m.group(1), drive=int(m.group(2)))
+    raise DataError(None, f"unknown sequence '{name}'; valid: {valid_names_hint()}")
+
+
+def kitti_root(explicit: str | Path | None = None) -> Path:
+    """The KITTI root from the argument or ``KITTI_ROOT``; DataError when neither is set or it is absent."""
+    value = explicit if explicit is not None else os.environ.get("KITTI_ROOT")
+    if not value:
+        raise DataError(None, f"KITTI root not set: pass --kitti-root DIR or set KITTI_ROOT (layout: {ROOT_LAYOUT})")
+    root = Path(value).expanduser()
+    if not root.is_dir():
+        raise DataError(root, f"KITTI root is not a folder (layout: {ROOT_LAYOUT})")
+    return root
+
+
+def open_sequence(name: str, root: str | Path | None = None) -> Drive:
+    """Open a sequence by name under the KITTI root (``root`` or ``KITTI_ROOT``)."""
+    from .raw import RawDrive
+    from .tracking import TrackingSequence
+
+    ref = parse_sequence(name)
+    base = kitti_root(root)
+    if ref.kind == "tracking":
+        return TrackingSequence(base / "tracking", ref.tracking_seq)
+    return RawDrive(base / "raw", ref.date, ref.drive, name=ref.name)
+

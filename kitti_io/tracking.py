@@ -1,0 +1,99 @@
+"""KITTI tracking sequences (``training/`` or ``testing/``): velodyne scans, ``label_02`` and ``calib``.
+
+Written here rather than through pykitti, whose tracking module fails under numpy 2 and pandas 2.
+Labels are converted to the velodyne frame as DESIGN.md says: the bottom centre
+``p_velo = inv(Tr_velo_to_cam) @ inv(R_rect_00) @ p_rect`` and ``rz = -rotation_y - pi/2``.
+The tracking benchmark ships no timestamps: frame f is given time ``f / 10`` s (the 10 Hz scan rate).
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from .boxes import Box
+from .calib import CameraCalib, read_tracking_calib
+from .drive import Drive, ObjectLabel, scan_files
+from .errors import DataError
+
+LABEL_COLUMNS = (
+    "frame track_id type truncated occluded alpha bbox_left bbox_top bbox_right bbox_bottom "
+    "h w l x y z rotation_y"
+).split()
+
+SCAN_RATE_HZ = 10.0
+
+
+def read_tracking_labels(path: str | Path, calib: CameraCalib) -> dict[int, list[ObjectLabel]]:
+    """Parse ``label_02/SSSS.txt`` into velodyne-frame labels per frame, DontCare skipped.
+
+    Each line has 17 columns (an 18th, a detection score, is tolerated).
+
+    Raises:
+        DataError: missing file, or a line with the wrong number of columns or a bad number.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except OSError:
+        raise DataError(path, "label file not found") from None
+    rows, rects = [], []
+    for lineno, line in enumerate(lines, 1):
+        parts = line.split()
+        if not parts:
+            continue
+        if len(parts) not in (17, 18):
+            raise DataError(path, f"line {lineno}: {len(parts)} columns, expected 17")
+        if parts[2] == "DontCare":
+            continue
+        try:
+            frame, track_id = int(parts[0]), int(parts[1])
+            trunc, occ = float(parts[3]), int(float(parts[4]))
+            h, w, l, x, y, z, ry = (float(v) for v in parts[10:17])
+        except ValueError:
+            raise DataError(path, f"line {lineno}: bad number") from None
+        rows.append((frame, track_id, parts[2], trunc, occ, h, w, l, ry))
+        rects.append((x, y, z))
+    out: dict[int, list[ObjectLabel]] = {}
+    if not rows:
+        return out
+    velo = calib.rect_to_velo(np.array(rects))
+    for (frame, track_id, typ, trunc, occ, h, w, l, ry), p in zip(rows, velo):
+        box = Box(float(p[0]), float(p[1]), float(p[2]), l, w, h, float(-ry - np.pi / 2))
+        out.setdefault(frame, []).append(ObjectLabel(frame, track_id, typ, box, occ, trunc))
+    return out
+
+
+class TrackingSequence(Drive):
+    """One KITTI tracking sequence under ``<tracking_root>/<split>/``.
+
+    Args:
+        tracking_root: the folder holding ``training/`` (``$KITTI_ROOT/tracking``).
+        seq: sequence number (0 .. 20 for training).
+        split: 'training' (labels present) or 'testing' (no labels).
+    """
+
+    def __init__(self, tracking_root: str | Path, seq: int, split: str = "training"):
+        self.seq = int(seq)
+        self.split = split
+        self.root = Path(tracking_root) / split
+        self.name = f"tracking_{self.seq:04d}"
+        self._velo_dir = self.root / "velodyne" / f"{self.seq:04d}"
+        if not self._velo_dir.is_dir():
+            raise DataError(
+                self._velo_dir,
+                "tracking sequence not found (expected <KITTI_ROOT>/tracking/training/velodyne/SSSS/FFFFFF.bin)",
+            )
+        self._scan_paths = scan_files(self._velo_dir)
+        self.calib = read_tracking_calib(self.root / "calib" / f"{self.seq:04d}.txt")
+        label_path = self.root / "label_02" / f"{self.seq:04d}.txt"
+        if split == "training":
+            self._labels = read_tracking_labels(label_path, self.calib)
+        else:
+            self._labels = read_tracking_labels(label_path, self.calib) if label_path.exists() else {}
+
+    def _expected_scan_path(self, frame: int) -> Path:
+        return self._velo_dir / f"{frame:06d}.bin"
+
+    def timestamp(self, frame: int) -> float:
+        return frame / SCAN_RATE_HZ
