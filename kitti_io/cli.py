@@ -56,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
     drive = open_sequence(args.seq, args.kitti_root)
     if args.command == "info":
         classes = parse_classes(args.classes) if args.classes else None
-        res = info(drive, classes, progress=sys.stderr.isatty())
+        res = info(drive, classes)
         print(json.dumps(res, indent=1)) if args.json else _print_info(res)
         return 0
     if args.interval < 1:

@@ -107,15 +107,19 @@ class ExtractResult:
 
 
 def extract(drive: Drive, out: str | Path, frames: list[int] | None = None,
-            classes: tuple[str, ...] = DEFAULT_CLASSES, interval: int = 1, progress: bool = True) -> ExtractResult:
-    """Cut every vehicle of ``classes`` out of ``frames`` and write crops, point files and pairs."""
+            classes: tuple[str, ...] = DEFAULT_CLASSES, interval: int = 1,
+            progress: bool | None = None) -> ExtractResult:
+    """Cut every vehicle of ``classes`` out of ``frames`` and write crops, point files and pairs.
+
+    ``progress``: show a bar (None: only when stderr is a terminal).
+    """
     out = Path(out)
     frames = drive.frames if frames is None else list(frames)
     settings = {"seq": drive.name, "source": str(drive.root), "frames": [frames[0], frames[-1]] if frames else [],
                 "classes": list(classes), "interval": interval}
     rows, done = _prepare_out(out, settings)
     with open(out / PROGRESS, "a") as log:
-        for frame in tqdm(frames, desc=f"extract {drive.name}", unit="frame", disable=not progress):
+        for frame in tqdm(frames, desc=f"extract {drive.name}", unit="frame", disable=None if progress is None else not progress):
             if frame in done:
                 continue
             frame_rows = []
@@ -134,7 +138,7 @@ def extract(drive: Drive, out: str | Path, frames: list[int] | None = None,
     return ExtractResult(crops, pairs, out)
 
 
-def info(drive: Drive, classes: tuple[str, ...] | None = None, progress: bool = True) -> dict:
+def info(drive: Drive, classes: tuple[str, ...] | None = None, progress: bool | None = None) -> dict:
     """Frames, tracks by class and quantiles of points per crop (per class) of a drive."""
     types = drive.object_types()
     result = {
@@ -145,7 +149,7 @@ def info(drive: Drive, classes: tuple[str, ...] | None = None, progress: bool = 
     }
     classes = tuple(types) if classes is None else classes
     counts: dict[str, list[int]] = {c: [] for c in classes}
-    for frame in tqdm(drive.frames, desc=f"info {drive.name}", unit="frame", disable=not progress):
+    for frame in tqdm(drive.frames, desc=f"info {drive.name}", unit="frame", disable=None if progress is None else not progress):
         for crop in frame_crops(drive, frame, classes):
             counts[crop.type].append(len(crop.points))
     for c, n in counts.items():
