@@ -1,0 +1,1 @@
+"""Simulation: procedural vehicles, scanners, simulated drives."""
