@@ -87,9 +87,11 @@ def write_calibration(date_dir: str | Path) -> None:
 
 def kitti_timestamp(t: float) -> str:
     """POSIX seconds -> KITTI's ``YYYY-MM-DD HH:MM:SS.fffffffff`` (UTC, nanoseconds)."""
-    ns = int(round(t * 1e9))
-    base = datetime(1970, 1, 1, tzinfo=timezone.utc) + timedelta(seconds=ns // 1_000_000_000)
-    return base.strftime("%Y-%m-%d %H:%M:%S") + f".{ns % 1_000_000_000:09d}"
+    sec = int(np.floor(t))
+    ns = int(round((t - sec) * 1e9))  # split first: t * 1e9 would exceed float64's exact integers
+    sec, ns = sec + ns // 1_000_000_000, ns % 1_000_000_000
+    base = datetime(1970, 1, 1, tzinfo=timezone.utc) + timedelta(seconds=sec)
+    return base.strftime("%Y-%m-%d %H:%M:%S") + f".{ns:09d}"
 
 
 def write_timestamps(path: str | Path, times: np.ndarray) -> None:
