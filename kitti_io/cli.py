@@ -2,6 +2,7 @@
 
   kitti-io info    --seq S [--kitti-root DIR] [--classes Car,Van]
   kitti-io extract --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1] --out DIR
+  kitti-io simulate --seq sim_NN --out DIR [--frames 100] [--seed S]
 
 Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows
 the traceback instead.
@@ -34,7 +35,20 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", default=None, help="inclusive range A-B (default: every frame with a scan)")
     p.add_argument("--interval", type=int, default=1, help="frame gap of a pair (default 1)")
     p.add_argument("--out", required=True, help="output folder")
+    p = sub.add_parser("simulate", help="simulate a drive into a KITTI root (raw layout, with gt/ shapes)")
+    p.add_argument("--seq", required=True, help="sim_00 .. sim_99")
+    p.add_argument("--out", required=True, help="KITTI root to write into")
+    p.add_argument("--frames", default="100", help="number of 10 Hz scans (default 100)")
+    p.add_argument("--seed", default=None, help="integer seed (default: NN of sim_NN)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
+
+
+def _int_arg(name: str, text: str) -> int:
+    try:
+        return int(text)
+    except ValueError:
+        raise DataError(None, f"{name} must be an integer, got '{text}'") from None
 
 
 def _print_info(res: dict) -> None:
@@ -51,8 +65,19 @@ def _print_info(res: dict) -> None:
 
 def run(args: argparse.Namespace) -> int:
     from .extract import extract, info, parse_frames
-    from .sequences import open_sequence
+    from .sequences import open_sequence, parse_sequence
 
+    if args.command == "simulate":
+        from .sim.drive import simulate_drive
+
+        ref = parse_sequence(args.seq)
+        if ref.kind != "sim":
+            raise DataError(None, f"simulate takes a sim_NN name, got '{args.seq}'")
+        frames = _int_arg("--frames", args.frames)
+        seed = ref.drive if args.seed is None else _int_arg("--seed", args.seed)
+        out = simulate_drive(args.out, ref.drive, frames=frames, seed=seed)
+        print(f"{args.seq}: {frames} frames, seed {seed} -> {out}")
+        return 0
     drive = open_sequence(args.seq, args.kitti_root)
     if args.command == "info":
         classes = parse_classes(args.classes) if args.classes else None

@@ -4,7 +4,11 @@ Names:
   * ``city_00`` .. ``city_27``: the KITTI raw 'City' drives in the official listing order
     (the table is ``kitti_io/data/city_drives.csv``);
   * ``tracking_0000`` .. ``tracking_0020``: KITTI tracking training sequences;
-  * a full raw drive name such as ``2011_09_26_drive_0005`` (``_sync`` suffix allowed).
+  * a full raw drive name such as ``2011_09_26_drive_0005`` (``_sync`` suffix allowed);
+  * ``sim_00`` .. ``sim_99``: simulated drives (:mod:`kitti_io.sim.drive`), stored as raw drive
+    ``2099_01_01_drive_00NN`` and made with seed NN. With a root given they are read from it (write them
+    there with ``kitti-io simulate --seq sim_NN --out ROOT``); without one, from the simulation cache
+    (:func:`sim_cache_root`), where they are made on first use.
 
 The KITTI root comes from ``--kitti-root`` or the ``KITTI_ROOT`` environment variable and is laid out as
 ``<root>/raw/<date>/<date>_drive_<nnnn>_sync/...`` and ``<root>/tracking/training/...``.
@@ -25,13 +29,15 @@ from .errors import DataError
 TRACKING_TRAINING_SEQUENCES = 21
 _DRIVE_RE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})(_sync)?$")
 _TRACKING_RE = re.compile(r"^tracking_(\d{4})$")
+_SIM_RE = re.compile(r"^sim_(\d{2})$")
+SIM_DEFAULT_FRAMES = 100
 
 ROOT_LAYOUT = "<root>/raw/<date>/<date>_drive_<nnnn>_sync/ and <root>/tracking/training/{velodyne,label_02,calib}/"
 
 
 @dataclass(frozen=True)
 class SequenceRef:
-    """A resolved sequence name: ``kind`` is 'raw' (date, drive set) or 'tracking' (tracking_seq set)."""
+    """A resolved sequence name: ``kind`` is 'raw' or 'sim' (date, drive set) or 'tracking' (tracking_seq set)."""
 
     name: str
     kind: str
@@ -48,7 +54,17 @@ def city_drives() -> dict[str, tuple[str, int]]:
 
 
 def valid_names_hint() -> str:
-    return "city_00..city_27, tracking_0000..tracking_0020, or a raw drive name such as 2011_09_26_drive_0005"
+    return ("city_00..city_27, tracking_0000..tracking_0020, sim_00..sim_99, "
+            "or a raw drive name such as 2011_09_26_drive_0005")
+
+
+def sim_cache_root() -> Path:
+    """Where ``sim_NN`` drives are made when no KITTI root is given: ``$VPC_SIM_CACHE``, else
+    ``$XDG_CACHE_HOME/vpc-harness/sim`` (default ``~/.cache/vpc-harness/sim``). It is a KITTI root."""
+    if os.environ.get("VPC_SIM_CACHE"):
+        return Path(os.environ["VPC_SIM_CACHE"]).expanduser()
+    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
+    return base / "vpc-harness" / "sim"
 
 
 def parse_sequence(name: str) -> SequenceRef:
@@ -59,6 +75,11 @@ def parse_sequence(name: str) -> SequenceRef:
     m = _TRACKING_RE.match(name)
     if m and int(m.group(1)) < TRACKING_TRAINING_SEQUENCES:
         return SequenceRef(name, "tracking", tracking_seq=int(m.group(1)))
+    m = _SIM_RE.match(name)
+    if m:
+        from .sim.drive import SIM_DATE
+
+        return SequenceRef(name, "sim", date=SIM_DATE, drive=int(m.group(1)))
     m = _DRIVE_RE.match(name)
     if m:
         return SequenceRef(f"{m.group(1)}_drive_{m.group(2)}", "raw", date=m.group(1), drive=int(m.group(2)))
@@ -82,8 +103,23 @@ def open_sequence(name: str, root: str | Path | None = None) -> Drive:
     from .tracking import TrackingSequence
 
     ref = parse_sequence(name)
+    if ref.kind == "sim":
+        return _open_sim(ref, root)
     base = kitti_root(root)
     if ref.kind == "tracking":
         return TrackingSequence(base / "tracking", ref.tracking_seq)
     return RawDrive(base / "raw", ref.date, ref.drive, name=ref.name)
 
+
+
+def _open_sim(ref: SequenceRef, root: str | Path | None) -> Drive:
+    from .raw import RawDrive
+    from .sim.drive import simulate_drive
+
+    if root is not None:
+        base = kitti_root(root)
+    else:
+        base = sim_cache_root()
+        # Returns at once when the cached drive is complete; continues it when it was interrupted.
+        simulate_drive(base, ref.drive, frames=SIM_DEFAULT_FRAMES, seed=ref.drive)
+    return RawDrive(base / "raw", ref.date, ref.drive, name=ref.name)

@@ -1,0 +1,131 @@
+"""Simulated drives: written in the KITTI raw layout, read back by pykitti and kitti_io, deterministic."""
+import filecmp
+import json
+
+import numpy as np
+import pykitti
+import pytest
+
+from kitti_io.canonical import to_canonical
+from kitti_io.cli import main
+from kitti_io.crops import frame_crops
+from kitti_io.sequences import open_sequence
+from kitti_io.sim.drive import SIM_DATE, drive_dir, simulate_drive
+from kitti_io.tracklets import read_tracklets
+
+FRAMES = 3
+
+
+@pytest.fixture(scope="module")
+def sim_root(tmp_path_factory):
+    root = tmp_path_factory.mktemp("simroot")
+    assert main(["simulate", "--seq", "sim_03", "--out", str(root), "--frames", str(FRAMES), "--seed", "5"]) == 0
+    return root
+
+
+def test_layout_and_pykitti(sim_root):
+    d = drive_dir(sim_root, 3)
+    assert d == sim_root / "raw" / SIM_DATE / f"{SIM_DATE}_drive_0003_sync"
+    data = pykitti.raw(str(sim_root / "raw"), SIM_DATE, "0003")
+    assert len(data) == FRAMES and len(data.velo_files) == FRAMES
+    scan = data.get_velo(1)
+    assert scan.shape[1] == 4 and len(scan) > 50_000
+    # The ego moves along +x at its speed: pykitti's oxts poses, in the velodyne frame, say so.
+    speed = json.loads((d / "sim.json").read_text())["street"]["ego_speed"]
+    T = [o.T_w_imu @ np.linalg.inv(data.calib.T_velo_imu) for o in data.oxts]
+    step = (np.linalg.inv(T[0]) @ T[2])[:3, 3]
+    np.testing.assert_allclose(step, [2 * speed / 10, 0, 0], atol=5e-3)
+
+
+def test_ground_truth_matches_labels(sim_root):
+    drive = open_sequence("sim_03", sim_root)
+    tracklets = read_tracklets(drive.root / "tracklet_labels.xml")
+    import pandas as pd
+    vehicles = pd.read_csv(drive.root / "gt" / "vehicles.csv")
+    assert list(vehicles["track_id"]) == list(range(len(tracklets)))
+    for tid, t in enumerate(tracklets[:5]):
+        gt = np.load(drive.root / "gt" / f"{tid}.npy")
+        assert gt.shape == (16384, 3)
+        # Canonical frame: length 1 along x, height h/l along y (up), width w/l along z; the box leaves
+        # the side mirrors out (as KITTI's do), so the cloud may be up to ~2 x 0.2 m wider.
+        ext = gt.max(0) - gt.min(0)
+        np.testing.assert_allclose(ext[:2], [1.0, t.h / t.l], rtol=0.03)
+        assert t.w / t.l * 0.99 <= ext[2] <= (t.w + 0.45) / t.l
+        assert t.l == pytest.approx(vehicles.loc[tid, "l"])
+
+
+def test_points_lie_on_the_ground_truth_surface(sim_root):
+    """Scan points inside a box, canonicalised, sit on that vehicle's complete cloud (range noise aside)."""
+    from scipy.spatial import cKDTree
+    drive = open_sequence("sim_03", sim_root)
+    crops = sorted(frame_crops(drive, 1, ("Car", "Van", "Truck")), key=lambda c: -len(c.points))
+    checked = 0
+    for crop in crops[:4]:
+        q = to_canonical(crop.points, crop.box)
+        q = q[(q[:, 1] * crop.box.l) > -crop.box.h / 2 + 0.1]  # drop road points near the box bottom
+        gt = np.load(drive.root / "gt" / f"{crop.track_id}.npy")
+        d = cKDTree(gt).query(q)[0] * crop.box.l  # metres
+        assert np.median(d) < 0.04, (crop.track_id, np.median(d))
+        checked += 1
+    assert checked == 4
+
+
+def test_same_seed_same_bytes_and_resume(sim_root, tmp_path):
+    root2 = tmp_path / "again"
+    simulate_drive(root2, 3, frames=FRAMES, seed=5)
+    a, b = drive_dir(sim_root, 3), drive_dir(root2, 3)
+    files = ["tracklet_labels.xml", "velodyne_points/data/0000000002.bin", "oxts/data/0000000001.txt", "gt/0.npy"]
+    for f in files:
+        assert filecmp.cmp(a / f, b / f, shallow=False), f
+    # An interrupted run: frame 2 lost with the end products; the re-run gives the same bytes.
+    root3 = tmp_path / "resumed"
+    simulate_drive(root3, 3, frames=FRAMES, seed=5)
+    c = drive_dir(root3, 3)
+    manifest = json.loads((c / "sim.json").read_text())
+    (c / "sim.json").write_text(json.dumps({**manifest, "complete": False}))
+    (c / "velodyne_points/data/0000000002.bin").unlink()
+    (c / "tracklet_labels.xml").unlink()
+    simulate_drive(root3, 3, frames=FRAMES, seed=5)
+    for f in files:
+        assert filecmp.cmp(a / f, c / f, shallow=False), f
+
+
+def test_other_seed_differs(sim_root, tmp_path):
+    simulate_drive(tmp_path, 3, frames=1, seed=6)
+    assert not filecmp.cmp(drive_dir(sim_root, 3) / "velodyne_points/data/0000000000.bin",
+                           drive_dir(tmp_path, 3) / "velodyne_points/data/0000000000.bin", shallow=False)
+
+
+def test_extract_reads_sim(sim_root, tmp_path):
+    out = tmp_path / "x"
+    assert main(["extract", "--seq", "sim_03", "--kitti-root", str(sim_root), "--out", str(out)]) == 0
+    import pandas as pd
+    crops = pd.read_csv(out / "crops.csv")
+    assert set(crops["frame"]) == set(range(FRAMES)) and (crops["num_points"] > 0).sum() > 5
+
+
+def _err(capsys):
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith("error:"), err
+    return err[0]
+
+
+def test_simulate_bad_input(tmp_path, capsys):
+    assert main(["simulate", "--seq", "sim_00", "--out", str(tmp_path), "--frames", "0"]) == 2
+    assert "frame count" in _err(capsys)
+    assert main(["simulate", "--seq", "sim_00", "--out", str(tmp_path), "--seed", "1.5"]) == 2
+    assert "--seed must be an integer" in _err(capsys)
+    ro = tmp_path / "ro"
+    ro.mkdir()
+    ro.chmod(0o500)
+    try:
+        import os
+        if os.access(ro, os.W_OK):  # root ignores permission bits: use a path under a file instead
+            ro = tmp_path / "file"
+            ro.write_text("x")
+        assert main(["simulate", "--seq", "sim_00", "--out", str(ro / "sub")]) == 2
+        assert "not writable" in _err(capsys)
+    finally:
+        (tmp_path / "ro").chmod(0o700)
+    assert main(["simulate", "--seq", "tracking_0000", "--out", str(tmp_path)]) == 2
+    assert "sim_NN" in _err(capsys)
