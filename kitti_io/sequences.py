@@ -121,5 +121,5 @@ def _open_sim(ref: SequenceRef, root: str | Path | None) -> Drive:
     else:
         base = sim_cache_root()
         # Returns at once when the cached drive is complete; continues it when it was interrupted.
-        simulate_drive(base, ref.drive, frames=SIM_DEFAULT_FRAMES, seed=ref.drive)
+        simulate_drive(base, ref.drive, frames=SIM_DEFAULT_FRAMES, seed=ref.drive, replace_stale=True)
     return RawDrive(base / "raw", ref.date, ref.drive, name=ref.name)

@@ -26,6 +26,7 @@ from __future__ import annotations
 import csv
 import json
 import os
+import shutil
 from functools import lru_cache
 from pathlib import Path
 
@@ -37,6 +38,7 @@ from ..canonical import to_canonical
 from ..errors import DataError
 from ..tracklets import Tracklet, TrackletPose, write_tracklets
 from . import kitti_layout
+from .lidar_model import kitti_hdl64e, paint_reflectivity, vehicle_keep_prob
 from .street import VEHICLE_ID_BASE, Street, VehiclePlan, make_street
 
 SIM_DATE = "2099_01_01"
@@ -47,7 +49,7 @@ SCENE_RANGE = 125.0  # vehicles farther than this are left out of a frame's scen
 CAMERA_HALF_FOV = np.arctan(1242.0 / 2 / kitti_layout.FOCAL)
 GT_POINTS = 16384
 PROGRESS = ".sim_progress.jsonl"
-SIM_VERSION = 1
+SIM_VERSION = 2  # bump when the scene or sensor model changes: cached drives are then remade
 
 
 def _class_of(body_type: str) -> str:
@@ -74,27 +76,13 @@ class _Fleet:
             from .sampling import sample_surface
 
             mesh = _vehicle_mesh(plan.seed, plan.body_type)
-            keep = _keep_probabilities(mesh)
+            keep = vehicle_keep_prob(mesh)
             rng = np.random.default_rng(plan.seed)
             probes = sample_surface(mesh.vertices, mesh.triangles, 192, seed=plan.seed)
             probes = probes[probes[:, 2] > 0.08]  # the underside is hidden by the road itself
-            reflectivity = float(rng.uniform(0.25, 0.8))
+            reflectivity = paint_reflectivity(rng)
             self._cache[plan.track_id] = (mesh, keep, probes, reflectivity)
         return self._cache[plan.track_id]
-
-
-def _keep_probabilities(mesh) -> np.ndarray:
-    """(F,) chance that a LiDAR return from each triangle survives: glass returns few points, tyres fewer."""
-    from . import vehicles as V
-
-    keep = np.ones(len(mesh.triangles))
-    window = getattr(V, "PART_WINDOW", None)
-    wheel = getattr(V, "PART_WHEEL", None)
-    if window is not None:
-        keep[mesh.parts == window] = 0.25
-    if wheel is not None:
-        keep[mesh.parts == wheel] = 0.7
-    return keep
 
 
 def _world_vertices(mesh, plan: VehiclePlan, t: float) -> np.ndarray:
@@ -161,7 +149,7 @@ def _check_args(root: Path, frames: int, seed) -> None:
 
 
 def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 0, progress: bool | None = None,
-                   date: str = SIM_DATE) -> Path:
+                   date: str = SIM_DATE, replace_stale: bool = False) -> Path:
     """Simulate one drive into the KITTI root ``root``; returns the drive folder.
 
     Args:
@@ -170,8 +158,10 @@ def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 
         frames: number of scans (10 Hz).
         seed: fixes the street, the vehicles, the ego speed and every scan's noise.
         progress: show a progress bar (None: when stderr is a terminal).
+        replace_stale: remove a drive made by another simulator version instead of refusing (for the
+            cache, whose drives are the project's own; never for a folder the user named).
     """
-    from .scanners import HDL64E, Scene
+    from .scanners import Scene
 
     root = Path(root)
     _check_args(root, frames, seed)
@@ -179,6 +169,8 @@ def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 
     out = drive_dir(root, drive, date)
     settings = {"version": SIM_VERSION, "seed": seed, "frames": frames, "date": date, "drive": drive}
     manifest = out / "sim.json"
+    if manifest.is_file() and replace_stale and json.loads(manifest.read_text()).get("version") != SIM_VERSION:
+        shutil.rmtree(out)
     if manifest.is_file():
         old = json.loads(manifest.read_text())
         if {k: old.get(k) for k in settings} != settings:
@@ -197,7 +189,7 @@ def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 
     manifest.write_text(json.dumps({**settings, "complete": False, "street": street.params}, indent=1))
 
     fleet = _Fleet(street)
-    lidar = HDL64E()
+    lidar = kitti_hdl64e()
     times = SIM_EPOCH + np.arange(frames) / RATE_HZ
     poses = np.stack([street.ego_pose(i / RATE_HZ) for i in range(frames)])
     labels = _read_progress(out / PROGRESS)

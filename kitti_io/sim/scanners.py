@@ -481,7 +481,9 @@ class HDL64E:
     Return model, per ray: the first hit of the ray with the scene (so occlusion is exact), kept when its
     true range lies in ``[min_range, max_range]``, the incidence cosine ``|n . d|`` is at least
     ``min_incidence_cos`` (returns at grazing incidence vanish) and a uniform draw passes
-    ``(1 - dropout) * keep_prob[triangle]``. The reported range is the true range plus zero-mean Gaussian
+    ``(1 - dropout) * keep_prob[triangle]``; with ``detection_range`` R0 > 0, a return is also kept only
+    with probability ``1 - exp(-I * (R0 / r)^2)``, I = reflectivity * |n . d| (received power falls with
+    the square of the range r and with dark or slanted surfaces; weak echoes are missed). The reported range is the true range plus zero-mean Gaussian
     noise of ``range_noise_std`` metres along the beam; intensity is ``reflectivity[triangle] * |n . d|``.
 
     Not modelled: the rolling shutter (one revolution takes 0.1 s at 10 Hz, so on a moving car the
@@ -498,6 +500,7 @@ class HDL64E:
         range_noise_std: standard deviation of the Gaussian range noise, metres (~2 cm).
         dropout: probability that a valid return is lost at random.
         min_incidence_cos: returns with ``|cos(incidence)|`` below this are dropped (0: off).
+        detection_range: R0 of the weak-echo model above, metres (0: off, every echo is detected).
         azimuth_start: azimuth where column 0's sector begins, radians.
     """
 
@@ -509,6 +512,7 @@ class HDL64E:
     dropout: float = 0.03
     min_incidence_cos: float = 0.0
     azimuth_start: float = math.pi
+    detection_range: float = 0.0
 
     def __post_init__(self):
         elev = np.asarray(self.elevations_deg, dtype=np.float64)
@@ -629,6 +633,9 @@ class HDL64E:
             grazing_ok = cosi >= self.min_incidence_cos
             idx, cosi = idx[grazing_ok], cosi[grazing_ok]
         p_keep = (1.0 - self.dropout) * hits.keep_prob[idx]
+        if self.detection_range > 0:
+            power = hits.reflectivity[idx] * cosi * (self.detection_range / hits.t[idx].astype(np.float64)) ** 2
+            p_keep = p_keep * -np.expm1(-power)
         if np.any(p_keep < 1.0):
             kept = gen.random(len(idx)) < p_keep
             idx, cosi = idx[kept], cosi[kept]

@@ -1,0 +1,257 @@
+"""Training data: complete vehicle clouds and partial scans of them, in the canonical frame.
+
+Shapes are the procedural vehicles of :mod:`kitti_io.sim.vehicles` (default) or ShapeNet car models
+(:mod:`kitti_io.sim.shapenet`, when a ShapeNetCore folder is given), each identified by an integer seed
+(procedural) or its index in the sorted model list (ShapeNet). Splits are fixed and disjoint by seed:
+train seeds start at 0, validation at 10,000,000 and test at 20,000,000, so no test shape is ever seen
+in training, whatever the split sizes.
+
+For every shape:
+  * the complete cloud: ``gt_points`` uniform area-weighted surface samples, canonical frame;
+  * ``depth_views`` partials from a pinhole depth camera at random viewpoints over the upper hemisphere,
+    aimed at the centre and back-projected (the PCN / VPC-Net protocol: 8 views per shape);
+  * ``lidar_views`` partials from the HDL-64E model: the car on a road at a random range in
+    ``lidar_range`` metres, random azimuth and yaw, sometimes behind an occluding box, scanned, cropped by
+    its box with :func:`kitti_io.boxes.points_in_boxes` exactly as real KITTI crops are, canonicalised.
+Real KITTI crops are LiDAR scans, so the default mixes both kinds. Partials with fewer than
+``min_points`` points are dropped; larger ones are subsampled to ``max_points``.
+
+Splits are cached on disk as ``.npz`` chunks under :func:`cache_root` in a folder named by a hash of
+the :class:`DataConfig`, written atomically chunk by chunk so that an interrupted build continues.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+from tqdm import tqdm
+
+SPLIT_BASE = {"train": 0, "val": 10_000_000, "test": 20_000_000}
+CHUNK = 50  # shapes per cache file
+DATA_VERSION = 1
+
+
+@dataclass(frozen=True)
+class DataConfig:
+    """What a dataset is made of. Sizes are numbers of shapes; lengths are in metres."""
+
+    n_train: int = 2000
+    n_val: int = 64
+    n_test: int = 200
+    gt_points: int = 16384
+    depth_views: int = 8
+    lidar_views: int = 8
+    lidar_range: tuple[float, float] = (5.0, 45.0)
+    occluder_prob: float = 0.3
+    min_points: int = 16
+    max_points: int = 2048
+    shapenet_root: str | None = None
+
+    def key(self) -> str:
+        blob = json.dumps({**asdict(self), "version": DATA_VERSION}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+    def size(self, split: str) -> int:
+        return {"train": self.n_train, "val": self.n_val, "test": self.n_test}[split]
+
+
+def cache_root() -> Path:
+    """``$VPC_DATA_CACHE``, else ``$XDG_CACHE_HOME/vpc-harness/data`` (default ``~/.cache/...``)."""
+    if os.environ.get("VPC_DATA_CACHE"):
+        return Path(os.environ["VPC_DATA_CACHE"]).expanduser()
+    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "vpc-harness" / "data"
+
+
+@dataclass
+class ShapeSamples:
+    """One shape's data. ``partials``: list of (N_i, 3) float32 canonical; ``kinds``: 0 depth, 1 lidar."""
+
+    seed: int
+    body_type: str
+    gt: np.ndarray
+    partials: list[np.ndarray] = field(default_factory=list)
+    kinds: list[int] = field(default_factory=list)
+    ranges: list[float] = field(default_factory=list)
+
+
+def _shape_mesh(cfg: DataConfig, seed: int):
+    if cfg.shapenet_root:
+        from kitti_io.sim.shapenet import list_models, load_shapenet_car
+
+        models = list_models(cfg.shapenet_root)
+        return load_shapenet_car(models[seed % len(models)])
+    from kitti_io.sim.vehicles import make_vehicle
+
+    return make_vehicle(seed)
+
+
+def _subsample(points: np.ndarray, n: int, rng: np.random.Generator) -> np.ndarray:
+    if len(points) <= n:
+        return points
+    return points[np.sort(rng.choice(len(points), n, replace=False))]
+
+
+def depth_partials(mesh, n_views: int, rng: np.random.Generator) -> list[np.ndarray]:
+    """Back-projected depth images of the canonical-frame mesh from ``n_views`` random viewpoints.
+
+    Returns: list of (N_i, 3) float64, canonical frame (car length 1, y up).
+    """
+    from kitti_io.canonical import to_canonical
+    from kitti_io.sim.scanners import DepthCamera, Scene, random_views
+
+    scene = Scene(nthreads=1)
+    scene.add_mesh(to_canonical(mesh.vertices, mesh.box()), mesh.triangles, object_id=1)
+    cam = DepthCamera(width=160, height=120, focal=100.0, max_depth=10.0)
+    views = random_views(n_views, radius=(1.0, 2.0), rng=rng, up=(0.0, 1.0, 0.0), min_elevation_deg=3.0)
+    return [cam.capture(scene, *v).points() for v in views]
+
+
+def lidar_partial(mesh, rng: np.random.Generator, range_m: tuple[float, float], occluder_prob: float):
+    """One HDL-64E scan of the vehicle on a road, cropped by its box and canonicalised.
+
+    Returns: ((N, 3) float64 canonical frame, range in metres).
+    """
+    from kitti_io.boxes import Box, points_in_boxes
+    from kitti_io.canonical import to_canonical
+    from kitti_io.sim.lidar_model import kitti_hdl64e, paint_reflectivity, vehicle_keep_prob
+    from kitti_io.sim.scanners import KITTI_VELODYNE_HEIGHT, Scene, azimuth_window, ground_plane_mesh
+
+    r = float(rng.uniform(*range_m))
+    az = float(rng.uniform(-np.pi, np.pi))
+    yaw = float(rng.uniform(-np.pi, np.pi))
+    x, y, z = r * np.cos(az), r * np.sin(az), -KITTI_VELODYNE_HEIGHT
+    box = mesh.box(x, y, z, yaw)
+    c, s = np.cos(yaw), np.sin(yaw)
+    verts = mesh.vertices @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T + [x, y, z]
+    scene = Scene(nthreads=1)
+    scene.add_mesh(*ground_plane_mesh(z=z, half_size=80.0), object_id=0, reflectivity=0.25)
+    scene.add_mesh(verts, mesh.triangles, object_id=1, keep_prob=vehicle_keep_prob(mesh),
+                   reflectivity=paint_reflectivity(rng))
+    if rng.random() < occluder_prob:
+        # Something between the sensor and the car, off the line of sight by up to a car width.
+        f = float(rng.uniform(0.3, 0.8))
+        side = float(rng.normal(0, 1.5))
+        ox, oy = f * x - side * np.sin(az), f * y + side * np.cos(az)
+        if rng.random() < 0.5:
+            occ = Box(ox, oy, z, *rng.uniform([3.8, 1.6, 1.3], [4.8, 1.9, 1.7]), float(rng.uniform(-np.pi, np.pi)))
+        else:
+            occ = Box(ox, oy, z, 0.3, 0.3, float(rng.uniform(2.0, 5.0)), 0.0)  # a pole or a post
+        scene.add_box(occ, object_id=2)
+    window = azimuth_window(box, margin_deg=1.0)
+    scan = kitti_hdl64e().scan(scene, None, rng=rng, azimuth_range=window)
+    pts = scan.xyz[points_in_boxes(scan.xyz, [box])[0]]
+    return to_canonical(pts, box), r
+
+
+def make_shape(cfg: DataConfig, seed: int) -> ShapeSamples:
+    """The complete cloud and all partials of one shape (deterministic in ``seed``)."""
+    from kitti_io.sim.sampling import sample_vehicle_canonical
+
+    mesh = _shape_mesh(cfg, seed)
+    rng = np.random.default_rng(np.random.SeedSequence([seed, 0xDA7A]))
+    gt = sample_vehicle_canonical(mesh, cfg.gt_points, seed=seed).astype(np.float32)
+    out = ShapeSamples(seed, getattr(mesh, "body_type", "shapenet"), gt)
+    for p in depth_partials(mesh, cfg.depth_views, rng):
+        if len(p) >= cfg.min_points:
+            out.partials.append(_subsample(p, cfg.max_points, rng).astype(np.float32))
+            out.kinds.append(0)
+            out.ranges.append(float("nan"))
+    for _ in range(cfg.lidar_views):
+        p, r = lidar_partial(mesh, rng, cfg.lidar_range, cfg.occluder_prob)
+        if len(p) >= cfg.min_points:
+            out.partials.append(_subsample(p, cfg.max_points, rng).astype(np.float32))
+            out.kinds.append(1)
+            out.ranges.append(r)
+    return out
+
+
+@dataclass
+class SplitData:
+    """A whole split in memory.
+
+    Attributes:
+        gt: (S, G, 3) float32 complete clouds, canonical frame.
+        seeds: (S,) int64 shape seeds; body_types: (S,) str.
+        points: (P_total, 3) float32 all partial points, concatenated; offsets: (P + 1,) int64 into it.
+        shape_index: (P,) int64 which shape each partial belongs to; kinds: (P,) int8 (0 depth, 1 lidar);
+        ranges: (P,) float32 sensor range of LiDAR partials (NaN for depth views).
+    """
+
+    gt: np.ndarray
+    seeds: np.ndarray
+    body_types: np.ndarray
+    points: np.ndarray
+    offsets: np.ndarray
+    shape_index: np.ndarray
+    kinds: np.ndarray
+    ranges: np.ndarray
+
+    def __len__(self) -> int:
+        return len(self.shape_index)
+
+    def partial(self, i: int) -> np.ndarray:
+        """(N_i, 3) float32, the i-th partial."""
+        return self.points[self.offsets[i]:self.offsets[i + 1]]
+
+    def sizes(self) -> np.ndarray:
+        return np.diff(self.offsets)
+
+
+def _pack(shapes: list[ShapeSamples], first_shape: int) -> dict[str, np.ndarray]:
+    parts = [p for s in shapes for p in s.partials]
+    sizes = np.array([len(p) for p in parts], dtype=np.int64)
+    return {
+        "gt": np.stack([s.gt for s in shapes]),
+        "seeds": np.array([s.seed for s in shapes], dtype=np.int64),
+        "body_types": np.array([s.body_type for s in shapes]),
+        "points": np.concatenate(parts).astype(np.float32) if parts else np.zeros((0, 3), np.float32),
+        "offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
+        "shape_index": np.concatenate([np.full(len(s.partials), first_shape + k) for k, s in enumerate(shapes)]).astype(np.int64),
+        "kinds": np.array([k for s in shapes for k in s.kinds], dtype=np.int8),
+        "ranges": np.array([r for s in shapes for r in s.ranges], dtype=np.float32),
+    }
+
+
+def _merge(chunks: list[dict]) -> SplitData:
+    offsets, base = [np.zeros(1, np.int64)], 0
+    for c in chunks:
+        offsets.append(c["offsets"][1:] + base)
+        base += int(c["offsets"][-1])
+    return SplitData(
+        gt=np.concatenate([c["gt"] for c in chunks]), seeds=np.concatenate([c["seeds"] for c in chunks]),
+        body_types=np.concatenate([c["body_types"] for c in chunks]),
+        points=np.concatenate([c["points"] for c in chunks]), offsets=np.concatenate(offsets),
+        shape_index=np.concatenate([c["shape_index"] for c in chunks]),
+        kinds=np.concatenate([c["kinds"] for c in chunks]), ranges=np.concatenate([c["ranges"] for c in chunks]))
+
+
+def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, progress: bool | None = None) -> SplitData:
+    """The split from the cache, building (or finishing) it first when needed."""
+    folder = Path(root or cache_root()) / cfg.key()
+    folder.mkdir(parents=True, exist_ok=True)
+    (folder / "config.json").write_text(json.dumps({**asdict(cfg), "version": DATA_VERSION}, indent=1))
+    n = cfg.size(split)
+    chunks = []
+    todo = [(k, min(k + CHUNK, n)) for k in range(0, n, CHUNK)]
+    bar = tqdm(total=n, desc=f"data {split}", unit="shape", disable=None if progress is None else not progress)
+    for lo, hi in todo:
+        path = folder / f"{split}_{lo:07d}_{hi:07d}.npz"
+        if not path.is_file():
+            shapes = []
+            for i in range(lo, hi):
+                shapes.append(make_shape(cfg, SPLIT_BASE[split] + i))
+                bar.update(1)
+            tmp = path.with_suffix(".tmp.npz")
+            np.savez(tmp, **_pack(shapes, lo))
+            os.replace(tmp, path)
+        else:
+            bar.update(hi - lo)
+        with np.load(path, allow_pickle=False) as z:
+            chunks.append({k: z[k] for k in z.files})
+    bar.close()
+    return _merge(chunks)
+
