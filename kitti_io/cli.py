@@ -2,7 +2,7 @@
 
   kitti-io info    --seq S [--kitti-root DIR] [--classes Car,Van]
   kitti-io extract --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1] --out DIR
-  kitti-io simulate --seq sim_NN --out DIR [--frames 100] [--seed S]
+  kitti-io simulate --seq sim_NN [--out DIR] [--frames 100] [--seed S]
 
 Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows
 the traceback instead.
@@ -37,7 +37,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--out", required=True, help="output folder")
     p = sub.add_parser("simulate", help="simulate a drive into a KITTI root (raw layout, with gt/ shapes)")
     p.add_argument("--seq", required=True, help="sim_00 .. sim_99")
-    p.add_argument("--out", required=True, help="KITTI root to write into")
+    p.add_argument("--out", default=None, help="KITTI root to write into (default: the simulation cache, "
+                   "where --seq sim_NN finds it without --kitti-root)")
     p.add_argument("--frames", default="100", help="number of 10 Hz scans (default 100)")
     p.add_argument("--seed", default=None, help="integer seed (default: NN of sim_NN)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -75,7 +76,9 @@ def run(args: argparse.Namespace) -> int:
             raise DataError(None, f"simulate takes a sim_NN name, got '{args.seq}'")
         frames = _int_arg("--frames", args.frames)
         seed = ref.drive if args.seed is None else _int_arg("--seed", args.seed)
-        out = simulate_drive(args.out, ref.drive, frames=frames, seed=seed)
+        from .sequences import sim_cache_root
+
+        out = simulate_drive(args.out or sim_cache_root(), ref.drive, frames=frames, seed=seed)
         print(f"{args.seq}: {frames} frames, seed {seed} -> {out}")
         return 0
     drive = open_sequence(args.seq, args.kitti_root)
