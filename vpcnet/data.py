@@ -39,7 +39,7 @@ DATA_VERSION = 1
 class DataConfig:
     """What a dataset is made of. Sizes are numbers of shapes; lengths are in metres."""
 
-    n_train: int = 2000
+    n_train: int = 1600
     n_val: int = 64
     n_test: int = 200
     gt_points: int = 16384
@@ -229,29 +229,45 @@ def _merge(chunks: list[dict]) -> SplitData:
         kinds=np.concatenate([c["kinds"] for c in chunks]), ranges=np.concatenate([c["ranges"] for c in chunks]))
 
 
-def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, progress: bool | None = None) -> SplitData:
-    """The split from the cache, building (or finishing) it first when needed."""
+def _build_chunk(cfg: DataConfig, split: str, lo: int, hi: int, path: str) -> str:
+    shapes = [make_shape(cfg, SPLIT_BASE[split] + i) for i in range(lo, hi)]
+    tmp = Path(path).with_suffix(".tmp.npz")
+    np.savez(tmp, **_pack(shapes, lo))
+    os.replace(tmp, path)
+    return path
+
+
+def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, progress: bool | None = None,
+               workers: int = 1) -> SplitData:
+    """The split from the cache, building (or finishing) it first when needed.
+
+    Args:
+        workers: processes that build missing chunks in parallel (each chunk is CHUNK shapes).
+    """
     folder = Path(root or cache_root()) / cfg.key()
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "config.json").write_text(json.dumps({**asdict(cfg), "version": DATA_VERSION}, indent=1))
     n = cfg.size(split)
-    chunks = []
-    todo = [(k, min(k + CHUNK, n)) for k in range(0, n, CHUNK)]
-    bar = tqdm(total=n, desc=f"data {split}", unit="shape", disable=None if progress is None else not progress)
-    for lo, hi in todo:
-        path = folder / f"{split}_{lo:07d}_{hi:07d}.npz"
-        if not path.is_file():
-            shapes = []
-            for i in range(lo, hi):
-                shapes.append(make_shape(cfg, SPLIT_BASE[split] + i))
-                bar.update(1)
-            tmp = path.with_suffix(".tmp.npz")
-            np.savez(tmp, **_pack(shapes, lo))
-            os.replace(tmp, path)
-        else:
-            bar.update(hi - lo)
-        with np.load(path, allow_pickle=False) as z:
-            chunks.append({k: z[k] for k in z.files})
-    bar.close()
-    return _merge(chunks)
+    spans = [(k, min(k + CHUNK, n), folder / f"{split}_{k:07d}_{min(k + CHUNK, n):07d}.npz") for k in range(0, n, CHUNK)]
+    missing = [sp for sp in spans if not sp[2].is_file()]
+    bar = tqdm(total=n, initial=n - sum(hi - lo for lo, hi, _ in missing), desc=f"data {split}", unit="shape",
+               disable=None if progress is None else not progress)
+    if workers > 1 and len(missing) > 1:
+        import multiprocessing as mp
 
+        # spawn, not fork: Open3D's and torch's thread pools do not survive a fork.
+        with mp.get_context("spawn").Pool(workers) as pool:
+            jobs = [pool.apply_async(_build_chunk, (cfg, split, lo, hi, str(p))) for lo, hi, p in missing]
+            for (lo, hi, _), job in zip(missing, jobs):
+                job.get()
+                bar.update(hi - lo)
+    else:
+        for lo, hi, p in missing:
+            _build_chunk(cfg, split, lo, hi, str(p))
+            bar.update(hi - lo)
+    bar.close()
+    chunks = []
+    for _, _, p in spans:
+        with np.load(p, allow_pickle=False) as z:
+            chunks.append({k: z[k] for k in z.files})
+    return _merge(chunks)

@@ -1,0 +1,188 @@
+"""Which box a crop's completion is made in: the labelled one, a noisy one, or one fitted to the points.
+
+A completion is made in the canonical frame of a box and mapped back with the same box
+(DESIGN.md), so the box pose travels with the completion into the registration. The ground-truth
+motion of a pair comes from the labelled boxes, so completing in the labelled boxes lets the
+completed-to-completed registration partly inherit the ground truth. The other sources measure how
+much of the gain that is:
+
+- ``gt``: the labelled box, unchanged.
+- ``noisy``: the labelled box with pose noise: ``x`` and ``y`` each plus ``N(0, sigma_xy^2)`` metres,
+  ``yaw`` plus ``N(0, sigma_yaw^2)`` (default sigma_xy = 0.2 m, sigma_yaw = 5 deg); z and the sizes
+  unchanged. The noise is drawn from ``numpy.random.default_rng([seed, frame, track_id])``, so each crop
+  gets the same box on every run and the two crops of a pair get independent noise.
+- ``estimated``: a box fitted to the crop's points alone (:func:`estimate_box`). Only the box's sizes
+  (l, w, h) are taken from the label (a track's size does not change between frames and carries no
+  pose); its centre and yaw come from the points. The crop itself was cut out of the scan with the
+  labelled box, which no source can undo.
+"""
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from kitti_io.boxes import Box
+
+__all__ = ["BOX_SOURCES", "BoxSource", "noisy_box", "min_area_rectangle", "estimate_box"]
+
+BOX_SOURCES = ("gt", "noisy", "estimated")
+
+
+@dataclass(frozen=True)
+class BoxSource:
+    """Settings of the box a completion is made in.
+
+    Attributes:
+        name: 'gt', 'noisy' or 'estimated'.
+        sigma_xy: noisy: standard deviation of the x and y offsets, metres.
+        sigma_yaw_deg: noisy: standard deviation of the yaw offset, degrees.
+        seed: noisy: base seed; crop (frame, track_id) draws from ``default_rng([seed, frame, track_id])``.
+        heading_prior: estimated: resolve the 180-degree heading ambiguity of the fitted box towards the
+            labelled heading (off by default: the ambiguity is kept, see :func:`estimate_box`).
+    """
+
+    name: str = "gt"
+    sigma_xy: float = 0.2
+    sigma_yaw_deg: float = 5.0
+    seed: int = 0
+    heading_prior: bool = False
+
+    def __post_init__(self) -> None:
+        if self.name not in BOX_SOURCES:
+            raise ValueError(f"unknown box source {self.name!r}; choose one of {', '.join(BOX_SOURCES)}")
+        if self.sigma_xy < 0 or self.sigma_yaw_deg < 0:
+            raise ValueError("noise sigmas must be >= 0")
+
+    def settings(self) -> dict:
+        """Only the settings that apply to this source (for manifests and summaries)."""
+        d = asdict(self)
+        if self.name != "noisy":
+            for k in ("sigma_xy", "sigma_yaw_deg", "seed"):
+                d.pop(k)
+        if self.name != "estimated":
+            d.pop("heading_prior")
+        return d
+
+    def describe(self) -> str:
+        """One sentence for the summary."""
+        if self.name == "gt":
+            return "the labelled (ground-truth) boxes"
+        if self.name == "noisy":
+            return (f"labelled boxes with pose noise, sigma {self.sigma_xy:g} m in x and y and "
+                    f"{self.sigma_yaw_deg:g} deg in yaw (seed {self.seed}, drawn per crop)")
+        return ("boxes fitted to the partial points alone (minimum-area rectangle of the xy footprint, "
+                "labelled sizes as prior; heading "
+                + ("resolved towards the labelled heading" if self.heading_prior else
+                   "ambiguity of 180 deg kept, not resolved") + ")")
+
+    def box_for(self, points: np.ndarray, box: Box, frame: int, track_id: int) -> Box:
+        """The box to complete crop ``(frame, track_id)`` in; ``points`` (N, >=3) velodyne frame."""
+        if self.name == "gt":
+            return box
+        if self.name == "noisy":
+            rng = np.random.default_rng([int(self.seed), int(frame), int(track_id)])
+            return noisy_box(box, self.sigma_xy, self.sigma_yaw_deg, rng)
+        return estimate_box(points, box, heading_prior=self.heading_prior)
+
+
+def noisy_box(box: Box, sigma_xy: float, sigma_yaw_deg: float, rng: np.random.Generator) -> Box:
+    """``box`` with x, y + N(0, sigma_xy^2) m and yaw + N(0, sigma_yaw^2) (degrees given); rest unchanged.
+
+    Draws exactly three normals from ``rng`` (dx, dy, dyaw), in that order.
+    """
+    dx, dy, dyaw = rng.standard_normal(3)
+    return Box(box.x + sigma_xy * dx, box.y + sigma_xy * dy, box.z, box.l, box.w, box.h,
+               box.yaw + np.radians(sigma_yaw_deg) * dyaw)
+
+
+def min_area_rectangle(xy: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
+    """Minimum-area enclosing rectangle of 2-D points (rotating calipers over the convex hull).
+
+    Args:
+        xy: (N, 2) points, N >= 1.
+
+    Returns:
+        ``(angle, lo, hi)``: the rectangle's first axis is at ``angle`` radians in [0, pi/2) from +x;
+        ``lo``, ``hi`` (2,) the extents of the points along (first axis, second axis). Degenerate inputs
+        (fewer than three points not on one line) fall back to the principal axis of the points.
+    """
+    from scipy.spatial import ConvexHull, QhullError
+
+    xy = np.asarray(xy, dtype=np.float64)[:, :2]
+    candidates: np.ndarray
+    try:
+        hull = xy[ConvexHull(xy).vertices]
+        edges = np.roll(hull, -1, axis=0) - hull
+        candidates = np.mod(np.arctan2(edges[:, 1], edges[:, 0]), np.pi / 2)
+    except (QhullError, ValueError):
+        d = xy - xy.mean(axis=0)
+        if len(xy) >= 2 and np.abs(d).max() > 0:
+            _, _, vt = np.linalg.svd(d, full_matrices=False)
+            candidates = np.array([np.mod(np.arctan2(vt[0, 1], vt[0, 0]), np.pi / 2)])
+        else:
+            candidates = np.array([0.0])
+    best = None
+    for a in candidates:
+        u = np.array([np.cos(a), np.sin(a)])
+        v = np.array([-u[1], u[0]])
+        p = np.stack([xy @ u, xy @ v], axis=1)
+        lo, hi = p.min(axis=0), p.max(axis=0)
+        area = float(np.prod(hi - lo))
+        if best is None or area < best[0] - 1e-12:
+            best = (area, float(a), lo, hi)
+    return best[1], best[2], best[3]
+
+
+def estimate_box(points: np.ndarray, prior: Box, heading_prior: bool = False) -> Box:
+    """A box fitted to a crop's points alone, with the labelled sizes as prior.
+
+    What it does, exactly:
+
+    1. Orientation: the minimum-area rectangle of the xy footprint of the points
+       (:func:`min_area_rectangle`). Its longer side (by the extent of the points) is taken as the
+       vehicle's length axis.
+    2. Heading: the length axis gives the yaw up to 180 degrees. Without ``heading_prior`` the ambiguity
+       is kept: the yaw is taken in [-pi/2, pi/2), i.e. the box's +x axis points into the sensor's forward
+       half-plane (x >= 0), whatever the car's real heading (so a completion can come out back to front, and two
+       frames of a pair can disagree when the axis crosses +-90 deg). With ``heading_prior`` the yaw is
+       flipped by 180 deg when that brings it closer to the labelled yaw (a use of the label, stated in
+       the summary).
+    3. Sizes: ``l, w, h`` of ``prior`` (the labelled box): a track's size does not change from frame to
+       frame and carries no pose.
+    4. Centre: along each rectangle axis, the points show the side of the car that faces the sensor. When
+       the points span less than the prior size on that axis and the sensor lies beyond their extreme
+       on one side, the box is placed flush with that extreme and extends away from the sensor;
+       otherwise (they span at least the prior size, or the sensor is level with them on that axis) it
+       is centred on their extent. The bottom is the lowest point (z = min z).
+
+    Args:
+        points: (N, >=3) the crop's points, velodyne frame, N >= 1.
+        prior: the labelled box (only its sizes, and with ``heading_prior`` its yaw, are used).
+        heading_prior: resolve the 180-degree ambiguity towards ``prior.yaw``.
+
+    Returns:
+        The fitted :class:`~kitti_io.boxes.Box`, velodyne frame.
+    """
+    p = np.asarray(points, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] < 3 or len(p) == 0:
+        raise ValueError(f"points must be (N >= 1, >=3), got shape {p.shape}")
+    angle, lo, hi = min_area_rectangle(p[:, :2])
+    if hi[1] - lo[1] > hi[0] - lo[0]:  # the second axis is the longer one: it is the length axis
+        angle += np.pi / 2
+    yaw = float((angle + np.pi / 2) % np.pi - np.pi / 2)  # [-pi/2, pi/2)
+    if heading_prior and abs(np.mod(yaw - prior.yaw + np.pi, 2 * np.pi) - np.pi) > np.pi / 2:
+        yaw += np.pi
+    u = np.array([np.cos(yaw), np.sin(yaw)])
+    v = np.array([-u[1], u[0]])
+    uv = np.stack([p[:, :2] @ u, p[:, :2] @ v], axis=1)
+    lo, hi = uv.min(axis=0), uv.max(axis=0)
+    # The sensor is at the origin, at 0 along u and v.
+    size = np.array([prior.l, prior.w])
+    centre_uv = (lo + hi) / 2
+    for k in range(2):
+        if hi[k] - lo[k] >= size[k] or lo[k] <= 0.0 <= hi[k]:
+            continue  # spans the whole size, or the sensor is level with the points: centred
+        centre_uv[k] = lo[k] + size[k] / 2 if lo[k] > 0.0 else hi[k] - size[k] / 2
+    cxy = centre_uv[0] * u + centre_uv[1] * v
+    return Box(float(cxy[0]), float(cxy[1]), float(p[:, 2].min()), prior.l, prior.w, prior.h, float(yaw))

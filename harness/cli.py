@@ -1,0 +1,175 @@
+"""``harness``: register vehicles between frames, partial against completed; measure completeness.
+
+  harness registration --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1]
+                       [--model vpcnet|pcn|template] [--weights W] [--preset cpu]
+                       [--box-source gt|noisy|estimated] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
+                       [--heading-prior] [--icp-max-dist 0.05] [--icp-max-iter 100] [--workers N]
+                       [--compare] [--cache DIR] --out DIR
+  harness completeness --seq S [same data, model and box options] [--radius M | --radius-factor 2] --out DIR
+
+Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows the
+traceback instead. An interrupted run keeps its finished pairs; the same command continues it.
+"""
+from __future__ import annotations
+
+import argparse
+import sys
+
+from kitti_io.errors import DataError
+
+
+def _data_options(p: argparse.ArgumentParser) -> None:
+    p.add_argument("--seq", required=True, help="tracking_NNNN, city_NN, sim_NN or a raw drive name")
+    p.add_argument("--kitti-root", default=None, help="KITTI root (default: $KITTI_ROOT)")
+    p.add_argument("--frames", default=None, help="inclusive frame range A-B (default: every frame with a scan)")
+    p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
+    p.add_argument("--model", default="vpcnet", help="vpcnet, pcn or template (a fixed car in the box, no network)")
+    p.add_argument("--weights", default=None, help="weights file (default: vpcnet/weights/<model>_<preset>.pt)")
+    p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default cpu)")
+    p.add_argument("--box-source", default="gt", help="boxes the completions are made in: gt, noisy or estimated")
+    p.add_argument("--noise-xy", type=float, default=0.2, help="noisy boxes: sigma of x and y, metres (default 0.2)")
+    p.add_argument("--noise-yaw", type=float, default=5.0, help="noisy boxes: sigma of yaw, degrees (default 5)")
+    p.add_argument("--noise-seed", type=int, default=0, help="noisy boxes: base seed, drawn per crop (default 0)")
+    p.add_argument("--heading-prior", action="store_true",
+                   help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading")
+    p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default 32)")
+    p.add_argument("--out", required=True, help="output folder")
+    p.add_argument("--cache", default=None,
+                   help="completion cache folder, shareable between runs (default: DIR/completions)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(prog="harness", description=__doc__.split("\n")[0])
+    sub = parser.add_subparsers(dest="command", required=True)
+    p = sub.add_parser("registration", help="ICP between adjacent frames on partial and completed crops")
+    _data_options(p)
+    p.add_argument("--interval", type=int, default=1, help="frame gap of a pair (default 1)")
+    p.add_argument("--icp-max-dist", type=float, default=0.05, help="max correspondence distance, m (default 0.05)")
+    p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
+    p.add_argument("--workers", type=int, default=1, help="processes for ICP (default 1)")
+    p.add_argument("--examples", type=int, default=10, help="rows of the Table-5 style example table (default 10)")
+    p.add_argument("--compare", action="store_true",
+                   help="run gt, noisy and estimated boxes and the template, side by side in DIR/summary.md")
+    p = sub.add_parser("completeness", help="overlap ratio R_o = S_p / S_c of every crop")
+    _data_options(p)
+    p.add_argument("--radius", type=float, default=None, help="coverage radius in metres (default: relative, see --radius-factor)")
+    p.add_argument("--radius-factor", type=float, default=2.0,
+                   help="coverage radius as a multiple of the completion's median point spacing (default 2)")
+    return parser
+
+
+def _box_source(args):
+    from .box_sources import BOX_SOURCES, BoxSource
+
+    if args.box_source not in BOX_SOURCES:
+        raise DataError(None, f"unknown --box-source '{args.box_source}'; choose one of {', '.join(BOX_SOURCES)}")
+    if args.noise_xy < 0 or args.noise_yaw < 0:
+        raise DataError(None, "--noise-xy and --noise-yaw must be >= 0")
+    return BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior)
+
+
+def _check_model(args) -> None:
+    from .completions import COMPLETION_MODELS
+
+    if args.model not in COMPLETION_MODELS:
+        raise DataError(None, f"unknown --model '{args.model}'; choose one of {', '.join(COMPLETION_MODELS)}")
+    if args.batch < 1:
+        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
+    if args.model == "template" and args.weights is not None:
+        raise DataError(args.weights, "--weights does not apply to --model template (no network)")
+
+
+def cmd_registration(args, argv) -> int:
+    from kitti_io.crops import parse_classes
+    from kitti_io.sequences import open_sequence
+
+    from .inputs import parse_frames
+    from .registration import RegistrationConfig, run_registration
+
+    _check_model(args)
+    if args.interval < 1:
+        raise DataError(None, f"--interval must be >= 1, got {args.interval}")
+    if not args.icp_max_dist > 0 or args.icp_max_iter < 1:
+        raise DataError(None, "--icp-max-dist must be > 0 and --icp-max-iter >= 1")
+    if args.workers < 1:
+        raise DataError(None, f"--workers must be >= 1, got {args.workers}")
+    cfg = RegistrationConfig(model=args.model, preset=args.preset, box_source=_box_source(args),
+                             classes=parse_classes(args.classes), interval=args.interval,
+                             icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
+                             n_examples=max(args.examples, 0), batch=args.batch)
+    drive = open_sequence(args.seq, args.kitti_root)
+    frames = parse_frames(args.frames, drive)
+    common = dict(frames=frames, workers=args.workers, progress=False if args.quiet else None,
+                  figures=not args.no_figures, argv=argv, kitti_root=args.kitti_root, cache_dir=args.cache)
+    if args.compare:
+        from .compare import run_compare
+
+        results = run_compare(drive, args.out, cfg, model=args.weights, **common)
+        for label, r in results.items():
+            _print_summary(label, r.summary)
+        print(f"-> {args.out}/summary.md")
+        return 0
+    res = run_registration(drive, args.out, cfg, model=args.weights, **common)
+    _print_summary(args.box_source if args.model != "template" else "template", res.summary)
+    print(f"-> {res.out}/pairs.csv, summary.md")
+    return 0
+
+
+def _print_summary(label: str, s: dict) -> None:
+    e = s["errors"]
+
+    def f(v, unit):
+        return "n/a" if v is None else f"{v:.3f} {unit}"
+
+    print(f"[{label}] {s['pairs']} pairs ({s['registered']} registered, {s['not_registered']} not): "
+          f"rotation partial {f(e['partial']['rot_err']['mean'], 'deg')} / complete {f(e['complete']['rot_err']['mean'], 'deg')}, "
+          f"translation partial {f(e['partial']['trans_err']['mean'], 'm')} / complete {f(e['complete']['trans_err']['mean'], 'm')} (means)")
+
+
+def cmd_completeness(args, argv) -> int:
+    from kitti_io.crops import parse_classes
+    from kitti_io.sequences import open_sequence
+
+    from .completeness import CompletenessConfig, run_completeness
+    from .inputs import parse_frames
+
+    _check_model(args)
+    if args.radius is not None and not args.radius > 0:
+        raise DataError(None, f"--radius must be > 0, got {args.radius}")
+    if not args.radius_factor > 0:
+        raise DataError(None, f"--radius-factor must be > 0, got {args.radius_factor}")
+    cfg = CompletenessConfig(model=args.model, preset=args.preset, box_source=_box_source(args),
+                             classes=parse_classes(args.classes), radius=args.radius,
+                             radius_factor=args.radius_factor, batch=args.batch)
+    drive = open_sequence(args.seq, args.kitti_root)
+    frames = parse_frames(args.frames, drive)
+    res = run_completeness(drive, args.out, cfg, model=args.weights, frames=frames,
+                           progress=False if args.quiet else None, figures=not args.no_figures, argv=argv,
+                           kitti_root=args.kitti_root, cache_dir=args.cache)
+    q = res.summary["overlap_ratio"]
+    stats = "n/a" if q.get("q50") is None else f"median {q['q50']:.3f}, mean {q['mean']:.3f}"
+    print(f"{res.summary['measured']} crops measured ({res.summary['empty']} empty): overlap ratio {stats} "
+          f"-> {res.out}/completeness.csv")
+    return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = build_parser().parse_args(argv)
+    full_argv = None if argv is None else ["harness", *argv]
+    try:
+        return {"registration": cmd_registration, "completeness": cmd_completeness}[args.command](args, full_argv)
+    except DataError as e:
+        if args.debug:
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print("interrupted; finished pairs are kept, re-run the same command to continue", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,216 @@
+"""Completing crops once, batched, with an on-disk cache.
+
+A :class:`Completer` turns crops ``(points (N, >=3) velodyne frame, box)`` into completions
+``(M, 3)`` in the same velodyne frame: :class:`NetworkCompleter` runs a VPC-Net / PCN model
+(:func:`vpcnet.complete.complete_crops`: canonicalise by the box, complete, map back with the box),
+:class:`TemplateCompleter` places the fixed template car in the box (:mod:`harness.template`).
+
+:func:`complete_cached` keeps each completion as ``<cache_dir>/<key>.npy`` (float64, velodyne frame),
+where the key hashes the crop's xyz (float32 bytes), the box it is completed in (7 numbers), the box
+source's tag and the completer's fingerprint (the weights' sha256, or the template's), so a re-run, or
+another run that shares the folder, completes only what it has not seen.
+"""
+from __future__ import annotations
+
+import hashlib
+import os
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+from tqdm import tqdm
+
+from kitti_io.boxes import Box
+from kitti_io.errors import DataError
+
+__all__ = ["Completer", "NetworkCompleter", "TemplateCompleter", "model_fingerprint", "completion_key",
+           "complete_cached", "make_completer", "check_config", "COMPLETION_MODELS"]
+
+COMPLETION_MODELS = ("vpcnet", "pcn", "template")
+
+
+class Completer:
+    """Interface: ``fingerprint`` (hex str), ``name`` and ``complete(crops) -> list[(M, 3)]``."""
+
+    name: str
+    fingerprint: str
+    info: dict
+
+    def complete(self, crops: Sequence[tuple[np.ndarray, Box]]) -> list[np.ndarray]:  # pragma: no cover
+        raise NotImplementedError
+
+
+def model_fingerprint(model) -> str:
+    """sha256 of a model's configuration and parameters (for models that did not come from a file)."""
+    import json
+
+    h = hashlib.sha256(json.dumps(model.config.to_dict(), sort_keys=True).encode())
+    for k, v in sorted(model.state_dict().items()):
+        h.update(k.encode())
+        h.update(v.detach().cpu().contiguous().numpy().tobytes())
+    return h.hexdigest()
+
+
+class NetworkCompleter(Completer):
+    """A completion network (eval mode), run in batches of ``batch`` crops."""
+
+    def __init__(self, model, info: dict | None = None, batch: int = 32):
+        self.model = model.eval()
+        self.batch = int(batch)
+        info = dict(info or {})
+        info.setdefault("sha256", model_fingerprint(model))
+        info.setdefault("name", "in-memory model")
+        info.setdefault("path", None)
+        info.setdefault("model_config", model.config.to_dict())
+        self.info = info
+        self.name = str(info["name"])
+        self.fingerprint = str(info["sha256"])
+
+    def complete(self, crops):
+        from vpcnet.complete import complete_crops
+
+        return complete_crops(self.model, list(crops), batch=self.batch)
+
+
+class TemplateCompleter(Completer):
+    """The fixed template car (:mod:`harness.template`) stretched into each box."""
+
+    def __init__(self, n_points: int = 1024, cache_dir: str | Path | None = None):
+        from .template import TEMPLATE_VEHICLES, template_fingerprint
+
+        self.n_points = int(n_points)
+        self.cache_dir = cache_dir
+        self._template: np.ndarray | None = None
+        self.fingerprint = template_fingerprint(n_points)
+        self.name = "template"
+        self.info = {"name": "template", "sha256": self.fingerprint, "path": None, "n_points": int(n_points),
+                     "vehicles": [list(v) for v in TEMPLATE_VEHICLES]}
+
+    @property
+    def template(self) -> np.ndarray:
+        """(n_points, 3) the template (made, or read from ``cache_dir``, on first use)."""
+        if self._template is None:
+            from .template import template_canonical
+
+            self._template = template_canonical(self.n_points, self.cache_dir)
+        return self._template
+
+    def complete(self, crops):
+        from .template import place_template
+
+        return [place_template(box, self.template) for _, box in crops]
+
+
+def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: int = 32,
+                   template_points: int = 1024, cache_dir: str | Path | None = None) -> Completer:
+    """The completer for ``--model``.
+
+    Args:
+        model_name: 'vpcnet', 'pcn' or 'template'.
+        weights: a :class:`Completer` (returned as it is); for a network, a model object (used as
+            given), a weights path, or None (the shipped weights ``vpcnet/weights/<model>_<preset>.pt``).
+            Ignored for the template.
+        preset: the preset the weights must have ('cpu' or 'paper'); weights of another model or preset
+            are refused (:func:`check_config`).
+
+    Raises:
+        DataError: unknown model, missing or unreadable weights, weights of another model or preset.
+    """
+    if model_name not in COMPLETION_MODELS:
+        raise DataError(None, f"unknown model '{model_name}'; choose one of {', '.join(COMPLETION_MODELS)}")
+    if isinstance(weights, Completer):
+        return weights
+    if model_name == "template":
+        return TemplateCompleter(template_points, cache_dir)
+    if weights is not None and not isinstance(weights, (str, os.PathLike)):
+        return NetworkCompleter(weights, batch=batch)
+    from vpcnet.model import PRESETS
+    from vpcnet.weights import load_model, shipped_path
+
+    if preset not in PRESETS:
+        raise DataError(None, f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
+    path = Path(weights) if weights is not None else shipped_path(model_name, preset)
+    model, info = load_model(path)
+    check_config(model.config, model_name, preset, path)
+    return NetworkCompleter(model, info, batch=batch)
+
+
+def check_config(cfg, model_name: str, preset: str, path=None) -> None:
+    """Refuse weights of another model (STN / PFE / refiner flags) or another preset (layer sizes).
+
+    ``refine_with_input`` may differ (the paper's KITTI setting turns it off); everything else must equal
+    :func:`vpcnet.model.config_for` ``(model_name, preset)``.
+    """
+    import dataclasses
+
+    from vpcnet.model import MODEL_FLAGS, PRESETS, config_for
+
+    want = config_for(model_name, preset)
+    flags = tuple(MODEL_FLAGS[model_name])
+    if any(getattr(cfg, f) != getattr(want, f) for f in flags):
+        have = next((m for m, fl in MODEL_FLAGS.items() if all(getattr(cfg, k) == v for k, v in fl.items())), "unknown")
+        raise DataError(path, f"weights of another model ({have}), not {model_name}")
+    skip = set(flags) | {"refine_with_input", "num_output"}
+    diff = [f.name for f in dataclasses.fields(cfg) if f.name not in skip and getattr(cfg, f.name) != getattr(want, f.name)]
+    if diff:
+        other = next((p for p in PRESETS if p != preset and all(
+            getattr(cfg, f.name) == getattr(config_for(model_name, p), f.name) for f in dataclasses.fields(cfg)
+            if f.name not in skip)), None)
+        what = f"preset '{other}'" if other else "another preset"
+        raise DataError(path, f"weights of {what}, not '{preset}' (they differ in {', '.join(diff)})")
+
+
+def completion_key(points: np.ndarray, box: Box, fingerprint: str, box_tag: str) -> str:
+    """Cache key (hex, 40 characters) of one completion."""
+    h = hashlib.sha256()
+    h.update(np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float32).tobytes())
+    h.update(np.ascontiguousarray(box.as_array(), dtype=np.float64).tobytes())
+    h.update(fingerprint.encode())
+    h.update(box_tag.encode())
+    return h.hexdigest()[:40]
+
+
+def _save(path: Path, arr: np.ndarray) -> None:
+    tmp = path.with_name(path.stem + ".tmp.npy")
+    np.save(tmp, np.asarray(arr, dtype=np.float64))
+    os.replace(tmp, path)
+
+
+def complete_cached(completer: Completer, crops: Sequence[tuple[np.ndarray, Box]], cache_dir: str | Path,
+                    box_tag: str = "gt", chunk: int = 64, progress: bool | None = None) -> list[np.ndarray]:
+    """Completions of ``crops`` (each (N_i >= 1, >=3) velodyne frame with its box), from the cache when there.
+
+    Missing ones are completed in chunks of ``chunk`` crops (the network batches inside a chunk) and
+    written as they finish, so an interrupted run keeps what it completed.
+
+    Returns:
+        One (M, 3) float64 array per crop, velodyne frame, in the input order.
+    """
+    cache = Path(cache_dir)
+    try:
+        cache.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise DataError(cache, f"cannot create the completion cache ({e.strerror})") from None
+    keys = [completion_key(p, b, completer.fingerprint, box_tag) for p, b in crops]
+    out: list[np.ndarray | None] = [None] * len(crops)
+    todo = []
+    for i, k in enumerate(keys):
+        path = cache / f"{k}.npy"
+        if path.is_file():
+            try:
+                out[i] = np.load(path)
+                continue
+            except (OSError, ValueError):
+                pass  # a damaged file is redone
+        todo.append(i)
+    bar = tqdm(total=len(todo), desc=f"complete ({completer.name})", unit="crop",
+               disable=(None if progress is None else not progress) if todo else True)
+    for lo in range(0, len(todo), chunk):
+        idx = todo[lo:lo + chunk]
+        done = completer.complete([crops[i] for i in idx])
+        for i, c in zip(idx, done):
+            _save(cache / f"{keys[i]}.npy", c)
+            out[i] = np.asarray(c, dtype=np.float64)
+        bar.update(len(idx))
+    bar.close()
+    return out  # type: ignore[return-value]

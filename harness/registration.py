@@ -1,0 +1,458 @@
+"""Registration of each vehicle between adjacent frames, partial against completed (``harness registration``).
+
+For every pair ``(track, frame_a, frame_b)`` of a drive (:func:`kitti_io.crops.make_pairs`), the crop
+at frame_a (source) is registered onto the crop at frame_b (target) twice with the ICP protocol of
+:mod:`harness.icp`: once on the partial crops (their xyz as scanned) and once on their completions
+(:mod:`harness.completions`, each made in the box chosen by :mod:`harness.box_sources`). Both
+estimates are compared with the motion of the labelled boxes (:func:`harness.rotations.gt_motion`).
+
+Outputs under ``out`` (see :func:`run_registration`):
+
+- ``pairs.csv``: one row per pair (:data:`PAIR_COLUMNS`); a pair with fewer than ``min_points`` (3)
+  points in a crop keeps its row with empty errors and a ``note`` saying why;
+- ``summary.json``, ``summary.md``: means and medians per input, improvement in %, counts, the
+  per-example table in the form of the paper's Table 5, configuration and provenance;
+- ``examples.csv`` (the Table 5 rows), ``registration_examples.png``, ``error_distributions.png``;
+- ``registration.json`` (the settings; a re-run with other settings is refused), ``.progress.jsonl``
+  (finished pairs, one JSON line each, so an interrupted run continues), ``completions/<key>.npy``.
+"""
+from __future__ import annotations
+
+import json
+import os
+from concurrent.futures import ProcessPoolExecutor, as_completed
+from dataclasses import asdict, dataclass, field
+from multiprocessing import get_context
+from pathlib import Path
+from typing import Callable
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from kitti_io.crops import DEFAULT_CLASSES
+from kitti_io.drive import Drive
+from kitti_io.errors import DataError
+
+from .box_sources import BoxSource
+from .completions import complete_cached, make_completer
+from .icp import MIN_POINTS, register_icp
+from .inputs import load_crops
+from .rotations import gt_motion, rotation_error_deg, rotation_error_paper_form_deg, translation_error
+
+__all__ = ["RegistrationConfig", "RegistrationResult", "PAIR_COLUMNS", "register_pair", "run_registration",
+           "summarize", "pick_examples", "make_executor", "transform_from_list", "MANIFEST", "PROGRESS"]
+
+MANIFEST = "registration.json"
+PROGRESS = ".progress.jsonl"
+
+PAIR_COLUMNS = [
+    "track_id", "frame_a", "frame_b", "n_points_a", "n_points_b",
+    "rot_err_partial", "trans_err_partial", "rot_err_complete", "trans_err_complete",
+    "fitness_partial", "inlier_rmse_partial", "fitness_complete", "inlier_rmse_complete",
+    "rot_err_paper_form_partial", "rot_err_paper_form_complete", "note",
+]
+INPUTS = ("partial", "complete")
+
+
+@dataclass(frozen=True)
+class RegistrationConfig:
+    """Settings of one registration run (those that change results; ``workers`` does not).
+
+    Attributes:
+        model: 'vpcnet', 'pcn' or 'template'.
+        preset: preset the network weights must have ('cpu' or 'paper').
+        box_source: the boxes completions are made in (:class:`harness.box_sources.BoxSource`).
+        classes: object classes to crop.
+        interval: frame gap of a pair.
+        icp_max_dist: ICP maximum correspondence distance, metres.
+        icp_max_iter: ICP maximum iterations.
+        min_points: a crop with fewer points cannot be registered (at least 3).
+        n_examples: rows of the Table-5 style example table.
+        n_figure_examples: example pairs drawn in ``registration_examples.png``.
+        template_points: points of the template car (``model='template'``).
+        batch: crops per network forward pass.
+    """
+
+    model: str = "vpcnet"
+    preset: str = "cpu"
+    box_source: BoxSource = field(default_factory=BoxSource)
+    classes: tuple[str, ...] = DEFAULT_CLASSES
+    interval: int = 1
+    icp_max_dist: float = 0.05
+    icp_max_iter: int = 100
+    min_points: int = MIN_POINTS
+    n_examples: int = 10
+    n_figure_examples: int = 4
+    template_points: int = 1024
+    batch: int = 32
+
+    def __post_init__(self) -> None:
+        if self.interval < 1:
+            raise ValueError(f"interval must be >= 1, got {self.interval}")
+        if self.min_points < MIN_POINTS:
+            raise ValueError(f"min_points must be >= {MIN_POINTS}, got {self.min_points}")
+        if not self.icp_max_dist > 0 or self.icp_max_iter < 1:
+            raise ValueError("icp_max_dist must be > 0 and icp_max_iter >= 1")
+
+    def to_dict(self) -> dict:
+        d = asdict(self)
+        d["box_source"] = self.box_source.settings()
+        d["classes"] = list(self.classes)
+        return d
+
+
+@dataclass
+class RegistrationResult:
+    """What :func:`run_registration` made.
+
+    Attributes:
+        pairs: the table of ``pairs.csv`` (:data:`PAIR_COLUMNS`), sorted by track_id, frame_a.
+        summary: the content of ``summary.json``.
+        examples: the Table-5 style rows (``examples.csv``).
+        out: the output folder.
+    """
+
+    pairs: pd.DataFrame
+    summary: dict
+    examples: pd.DataFrame
+    out: Path
+
+
+# ------------------------------------------------------------------------------------------ one pair
+
+
+def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
+    return [float(v) for v in np.concatenate([np.asarray(R).ravel(), np.asarray(t).ravel()])]
+
+
+def transform_from_list(v) -> tuple[np.ndarray, np.ndarray]:
+    """Inverse of the 12-number (R row-major, t) form stored in the progress file."""
+    a = np.asarray(v, dtype=np.float64)
+    return a[:9].reshape(3, 3), a[9:12]
+
+
+def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.ndarray, complete_b: np.ndarray,
+                  R_gt: np.ndarray, t_gt: np.ndarray, max_dist: float = 0.05, max_iter: int = 100) -> dict:
+    """Register one pair on both inputs and measure both against the ground truth.
+
+    Args:
+        partial_a, partial_b: (N_a, >=3), (N_b, >=3) crops at frame_a (source) and frame_b (target),
+            each in its own frame's velodyne coordinates; at least 3 points each.
+        complete_a, complete_b: (M, 3) their completions, same frames.
+        R_gt, t_gt: (3, 3), (3,) ground-truth motion frame_a -> frame_b (:func:`gt_motion`).
+
+    Returns:
+        dict with, for ``x`` in partial / complete: ``rot_err_x`` (deg), ``trans_err_x`` (m),
+        ``rot_err_paper_form_x`` (deg), ``fitness_x``, ``inlier_rmse_x``, ``est_x`` (the estimate as 12
+        numbers: R row-major then t), and ``note`` ('' or warnings).
+    """
+    row: dict = {}
+    notes = []
+    for name, (src, tgt) in (("partial", (partial_a, partial_b)), ("complete", (complete_a, complete_b))):
+        est = register_icp(src, tgt, max_dist, max_iter)
+        row[f"rot_err_{name}"] = rotation_error_deg(est.R, R_gt)
+        row[f"trans_err_{name}"] = translation_error(est.t, t_gt)
+        row[f"rot_err_paper_form_{name}"] = rotation_error_paper_form_deg(est.R, R_gt)
+        row[f"fitness_{name}"] = est.fitness
+        row[f"inlier_rmse_{name}"] = est.inlier_rmse
+        row[f"est_{name}"] = _transform_list(est.R, est.t)
+        if est.fitness == 0.0:
+            notes.append(f"{name}: no ICP correspondence within {max_dist:g} m (estimate = centroid alignment)")
+    row["note"] = "; ".join(notes)
+    return row
+
+
+def _pair_task(key: tuple[int, int, int], pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter) -> tuple[tuple, dict]:
+    """Worker entry point (top level, so that it pickles)."""
+    return key, register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter)
+
+
+# ------------------------------------------------------------------------------------ output folder
+
+
+def _prepare_out(out: Path, settings: dict) -> dict[tuple[int, int, int], dict]:
+    """Create or reuse ``out``; return the rows an earlier run with the same settings finished."""
+    if out.exists() and not out.is_dir():
+        raise DataError(out, "output path exists and is not a folder")
+    manifest = out / MANIFEST
+    if out.is_dir() and any(out.iterdir()):
+        if not manifest.is_file():
+            raise DataError(out, "output folder is not empty and holds no earlier registration run; choose another --out")
+        try:
+            old = json.loads(manifest.read_text())
+        except json.JSONDecodeError:
+            raise DataError(manifest, "not a readable registration manifest; choose another --out") from None
+        if old != settings:
+            diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+            raise DataError(manifest, f"holds a run with other settings ({', '.join(diff)}); choose another --out")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+        manifest.write_text(json.dumps(settings, indent=1))
+    except OSError as e:
+        raise DataError(out, f"cannot write the output folder ({e.strerror})") from None
+    done = _read_progress(out / PROGRESS)
+    # Rewrite the log with only its complete records, so that new records never follow a cut-off line.
+    with open(out / PROGRESS, "w") as log:
+        for row in done.values():
+            log.write(json.dumps(row) + "\n")
+    return done
+
+
+def _read_progress(path: Path) -> dict[tuple[int, int, int], dict]:
+    """Rows logged by an earlier run; a line cut short by an interruption ends the log."""
+    done: dict[tuple[int, int, int], dict] = {}
+    if path.is_file():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+                key = (int(row["track_id"]), int(row["frame_a"]), int(row["frame_b"]))
+                _ = [row[c] for c in PAIR_COLUMNS] + [row["est_partial"], row["est_complete"]]
+            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
+                break
+            done[key] = row
+    return done
+
+
+def _atomic_csv(df: pd.DataFrame, path: Path) -> None:
+    tmp = path.with_suffix(path.suffix + ".tmp")
+    df.to_csv(tmp, index=False)
+    os.replace(tmp, path)
+
+
+# -------------------------------------------------------------------------------------- the run
+
+
+def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig | None = None, model=None,
+                     frames: list[int] | None = None, workers: int = 1, progress: bool | None = None,
+                     cache_dir: str | Path | None = None, figures: bool = True,
+                     on_pair_done: Callable[[int], None] | None = None, argv: list[str] | None = None,
+                     kitti_root: str | Path | None = None, executor=None, crops=None) -> RegistrationResult:
+    """Register every adjacent-frame pair of ``drive`` on partial and on completed crops.
+
+    Args:
+        drive: the sequence (:func:`kitti_io.sequences.open_sequence`).
+        out: output folder (created; an earlier run there with the same settings is continued).
+        config: settings (default :class:`RegistrationConfig`).
+        model: for a network: a model object (used as given, its parameters hashed for the cache), a
+            weights path, or None (the shipped weights of ``config.model`` / ``config.preset``).
+        frames: frames to read (default: every frame with a scan).
+        workers: processes for ICP (1: in this process); completion stays batched in this process.
+        progress: show progress bars (None: when stderr is a terminal).
+        cache_dir: completion cache (default ``out/completions``).
+        figures: write the figures.
+        on_pair_done: called with the number of pairs this call has finished, after each one is logged
+            (a test hook: raising from it simulates an interruption).
+        argv: the command line for the provenance (default ``sys.argv``).
+        kitti_root: recorded in the configuration only.
+        executor: a ``concurrent.futures`` executor to run ICP in instead of a new pool (it is left
+            open; :func:`make_executor` makes one), e.g. shared by the runs of ``--compare``.
+        crops: a :class:`harness.inputs.CropSet` already read with the same frames, classes and interval
+            (instead of reading the drive again); ``frames`` is then ignored.
+
+    Returns:
+        :class:`RegistrationResult`.
+
+    Raises:
+        DataError: bad output folder, weights, or input data.
+    """
+    config = config or RegistrationConfig()
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise DataError(out, "output path exists and is not a folder")
+    if workers < 1:
+        raise DataError(None, f"--workers must be >= 1, got {workers}")
+    cache = Path(cache_dir) if cache_dir is not None else out / "completions"
+    completer = make_completer(config.model, model, config.preset, config.batch, config.template_points,
+                               cache_dir=cache)
+    cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, progress)
+    settings = {"seq": drive.name, "source": str(drive.root), "frames": [cs.frames[0], cs.frames[-1]] if cs.frames else [],
+                "completer": completer.name, "completer_sha256": completer.fingerprint, **config.to_dict()}
+    for k in ("n_examples", "n_figure_examples", "batch"):
+        settings.pop(k)  # presentation and speed only
+    if config.model != "template":
+        settings.pop("template_points")
+    done = _prepare_out(out, settings)
+
+    # Which pairs can be registered, and the crops they need completed.
+    pair_keys = [(int(r.track_id), int(r.frame_a), int(r.frame_b)) for r in cs.pairs.itertuples()]
+    skipped: dict[tuple, dict] = {}
+    todo: list[tuple] = []
+    for key in pair_keys:
+        tid, fa, fb = key
+        na, nb = len(cs.crops[(fa, tid)].points), len(cs.crops[(fb, tid)].points)
+        if min(na, nb) < config.min_points:
+            which = " and ".join(f"frame {f} has {n}" for f, n in ((fa, na), (fb, nb)) if n < config.min_points)
+            skipped[key] = {"track_id": tid, "frame_a": fa, "frame_b": fb, "n_points_a": na, "n_points_b": nb,
+                            "note": f"not registered: fewer than {config.min_points} points in a crop ({which})"}
+        else:
+            todo.append(key)
+    need = sorted({(fa, tid) for tid, fa, _ in todo} | {(fb, tid) for tid, _, fb in todo})
+    completions = _complete(cs, need, config, completer, cache, progress)
+
+    pending = [k for k in todo if k not in done]
+    _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done, executor)
+
+    rows = [{**skipped[k]} if k in skipped else done[k] for k in pair_keys]
+    pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS)
+    pairs["note"] = pairs["note"].fillna("")
+    pairs = pairs.sort_values(["track_id", "frame_a"]).reset_index(drop=True)
+    _atomic_csv(pairs, out / "pairs.csv")
+
+    from kitti_io.provenance import provenance
+
+    from .report import write_registration_report
+
+    run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "workers": workers,
+                  "cache_dir": str(cache), "completer_info": {k: v for k, v in completer.info.items() if k != "model_config"},
+                  "n_examples": config.n_examples}
+    prov = provenance(run_config, argv)
+    summary = summarize(pairs)
+    summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
+                    "box_source_description": config.box_source.describe(), "model": config.model,
+                    "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
+                                "sha256": completer.fingerprint},
+                    "provenance": prov})
+    examples = pick_examples(pairs, config.n_examples)
+    fig_paths = {}
+    if figures:
+        from .figures import plot_error_distributions, plot_registration_examples
+
+        fig_paths["error_distributions"] = plot_error_distributions(pairs, out / "error_distributions.png")
+        fig_ex = _figure_examples(examples, config.n_figure_examples, cs, completions, done)
+        if fig_ex:
+            fig_paths["registration_examples"] = plot_registration_examples(fig_ex, out / "registration_examples.png")
+    summary["figures"] = {k: Path(v).name for k, v in fig_paths.items()}
+    _atomic_csv(examples, out / "examples.csv")
+    write_registration_report(out, summary, examples)
+    return RegistrationResult(pairs, summary, examples, out)
+
+
+def _complete(cs, need, config: RegistrationConfig, completer, cache: Path, progress) -> dict[tuple[int, int], np.ndarray]:
+    bs = config.box_source
+    items = []
+    for key in need:
+        c = cs.crops[key]
+        items.append((c.points[:, :3], bs.box_for(c.points, c.box, c.frame, c.track_id)))
+    tag = json.dumps(bs.settings(), sort_keys=True)
+    done = complete_cached(completer, items, cache, tag, chunk=max(config.batch, 1) * 2, progress=progress)
+    return dict(zip(need, done))
+
+
+def make_executor(workers: int) -> ProcessPoolExecutor:
+    """The process pool for ICP ('spawn' start: no fork of a process that has run torch / OpenMP)."""
+    return ProcessPoolExecutor(max_workers=int(workers), mp_context=get_context("spawn"))
+
+
+def _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done, executor=None) -> None:
+    def args_for(key):
+        tid, fa, fb = key
+        a, b = cs.crops[(fa, tid)], cs.crops[(fb, tid)]
+        R_gt, t_gt = gt_motion(a.box, b.box)
+        return (key, a.points[:, :3], b.points[:, :3], completions[(fa, tid)], completions[(fb, tid)], R_gt, t_gt,
+                config.icp_max_dist, config.icp_max_iter)
+
+    def record(log, key, res, n):
+        tid, fa, fb = key
+        row = {"track_id": tid, "frame_a": fa, "frame_b": fb, "n_points_a": len(cs.crops[(fa, tid)].points),
+               "n_points_b": len(cs.crops[(fb, tid)].points), **res}
+        log.write(json.dumps(row) + "\n")
+        log.flush()
+        done[key] = row
+        if on_pair_done is not None:
+            on_pair_done(n)
+
+    bar = tqdm(total=len(pending), desc="register pairs", unit="pair", disable=None if progress is None else not progress)
+    with open(out / PROGRESS, "a") as log:
+        if executor is None and (workers == 1 or len(pending) <= 1):
+            for n, key in enumerate(pending, 1):
+                k, res = _pair_task(*args_for(key))
+                record(log, k, res, n)
+                bar.update()
+        else:
+            ex = executor or make_executor(workers)
+            futures = []
+            try:
+                futures = [ex.submit(_pair_task, *args_for(key)) for key in pending]
+                for n, fut in enumerate(as_completed(futures), 1):
+                    k, res = fut.result()
+                    record(log, k, res, n)
+                    bar.update()
+            finally:
+                for fut in futures:
+                    fut.cancel()
+                if executor is None:
+                    ex.shutdown(wait=True, cancel_futures=True)
+    bar.close()
+
+
+# ------------------------------------------------------------------------------------ statistics
+
+
+def summarize(pairs: pd.DataFrame) -> dict:
+    """Means, medians and improvements of a ``pairs.csv`` table, and the pair counts.
+
+    Returns:
+        dict with ``pairs`` (total), ``registered``, ``not_registered``, ``not_registered_reasons``
+        (note -> count), ``errors`` ({partial, complete} x {rot_err, trans_err, rot_err_paper_form} x
+        {mean, median}), ``improvement_pct`` ((partial - complete) / partial * 100 for the mean and
+        median of rotation and translation) and ``complete_better_share`` (share of registered pairs
+        where the completed input's error is lower).
+    """
+    reg = pairs[pairs["rot_err_partial"].notna()]
+    unreg = pairs[pairs["rot_err_partial"].isna()]
+    errors: dict = {}
+    for inp in INPUTS:
+        errors[inp] = {}
+        for m in ("rot_err", "trans_err", "rot_err_paper_form"):
+            col = reg[f"{m}_{inp}"].astype(float)
+            errors[inp][m] = {"mean": float(col.mean()) if len(col) else None,
+                              "median": float(col.median()) if len(col) else None}
+    imp: dict = {}
+    for m in ("rot_err", "trans_err"):
+        for stat in ("mean", "median"):
+            p, c = errors["partial"][m][stat], errors["complete"][m][stat]
+            imp[f"{m}_{stat}"] = None if p is None or not p > 0 else float(100.0 * (p - c) / p)
+    better = {m: (float((reg[f"{m}_complete"] < reg[f"{m}_partial"]).mean()) if len(reg) else None)
+              for m in ("rot_err", "trans_err")}
+    return {"pairs": int(len(pairs)), "registered": int(len(reg)), "not_registered": int(len(unreg)),
+            "not_registered_reasons": {str(k): int(v) for k, v in unreg["note"].value_counts().items()},
+            "errors": errors, "improvement_pct": imp, "complete_better_share": better}
+
+
+def pick_examples(pairs: pd.DataFrame, k: int = 10) -> pd.DataFrame:
+    """``k`` registered pairs for the Table-5 style table, spread over the partial rotation error.
+
+    The registered pairs are ranked by ``rot_err_partial`` (ties by track, frame) and the pairs at
+    ``k`` evenly spaced ranks (first to last) are taken, so the table runs from the easiest to the
+    hardest pair of the run. Returns the columns Example (1..k), track_id, frame_a, frame_b,
+    n_points_a, n_points_b and the four errors.
+    """
+    cols = ["track_id", "frame_a", "frame_b", "n_points_a", "n_points_b", "rot_err_partial", "trans_err_partial",
+            "rot_err_complete", "trans_err_complete"]
+    reg = pairs[pairs["rot_err_partial"].notna()].sort_values(["rot_err_partial", "track_id", "frame_a"])
+    if len(reg) == 0 or k < 1:
+        return pd.DataFrame(columns=["Example", *cols])
+    idx = np.unique(np.round(np.linspace(0, len(reg) - 1, min(k, len(reg)))).astype(int))
+    ex = reg.iloc[idx][cols].reset_index(drop=True)
+    ex.insert(0, "Example", np.arange(1, len(ex) + 1))
+    return ex
+
+
+def _figure_examples(examples: pd.DataFrame, k: int, cs, completions, done) -> list[dict]:
+    if len(examples) == 0 or k < 1:
+        return []
+    idx = np.unique(np.round(np.linspace(0, len(examples) - 1, min(k, len(examples)))).astype(int))
+    out = []
+    for r in examples.iloc[idx].itertuples():
+        tid, fa, fb = int(r.track_id), int(r.frame_a), int(r.frame_b)
+        row = done[(tid, fa, fb)]
+        out.append({
+            "title": f"Example {r.Example}: track {tid}, frames {fa}->{fb}",
+            "box_b": cs.crops[(fb, tid)].box,
+            "partial": (cs.crops[(fa, tid)].points[:, :3], cs.crops[(fb, tid)].points[:, :3],
+                        transform_from_list(row["est_partial"]), row["rot_err_partial"], row["trans_err_partial"]),
+            "complete": (completions[(fa, tid)], completions[(fb, tid)], transform_from_list(row["est_complete"]),
+                         row["rot_err_complete"], row["trans_err_complete"]),
+        })
+    return out

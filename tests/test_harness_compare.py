@@ -1,0 +1,39 @@
+"""``--compare`` on the tiny synthetic sequence of test_harness_registration: six variants side by side."""
+import json
+
+from harness.cli import main
+from harness.compare import compare_variants, run_compare
+from harness.registration import RegistrationConfig
+
+from .test_harness_registration import SEQ, _one_thread, drive, drive_root, model  # noqa: F401 (fixtures)
+
+
+def test_compare_variants():
+    labels = [l for l, _ in compare_variants(RegistrationConfig())]
+    assert labels == ["gt", "noisy", "estimated", "template-gt", "template-noisy", "template-estimated"]
+    assert [l for l, _ in compare_variants(RegistrationConfig(model="template"))] == labels[3:]
+
+
+def test_compare_runs_every_variant_side_by_side(drive, model, tmp_path):
+    res = run_compare(drive, tmp_path / "cmp", RegistrationConfig(), model=model, progress=False, figures=False)
+    assert list(res) == ["gt", "noisy", "estimated", "template-gt", "template-noisy", "template-estimated"]
+    partial = [r.pairs["rot_err_partial"].fillna(-1.0).tolist() for r in res.values()]
+    assert all(p == partial[0] for p in partial[1:])  # the same partial ICP in every row
+    # the template in the labelled boxes recovers the ground truth: what the box alone gives
+    assert res["template-gt"].summary["errors"]["complete"]["rot_err"]["mean"] < 0.01
+    md = (tmp_path / "cmp" / "summary.md").read_text()
+    for label in res:
+        assert f"| {label} |" in md and (tmp_path / "cmp" / label / "pairs.csv").is_file()
+    s = json.loads((tmp_path / "cmp" / "summary.json").read_text())
+    assert [r["variant"] for r in s["table"]] == list(res)
+    # one shared completion cache: the network's completions for 3 crops x 3 box sources, the template's too
+    assert len(list((tmp_path / "cmp" / "completions").glob("*.npy"))) == 3 * 3 * 2 + 1  # + the template itself
+
+
+def test_compare_cli_refuses_a_foreign_folder(drive_root, tmp_path, capsys):
+    out = tmp_path / "busy"
+    out.mkdir()
+    (out / "something.txt").write_text("x")
+    assert main(["registration", "--seq", SEQ, "--kitti-root", str(drive_root), "--model", "template", "--compare",
+                 "--out", str(out), "--quiet"]) == 2
+    assert "holds no earlier --compare run" in capsys.readouterr().err

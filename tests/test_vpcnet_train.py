@@ -1,0 +1,91 @@
+"""Training: the schedules, resuming equals an uninterrupted run, export and loading of weights."""
+import json
+from dataclasses import replace
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from vpcnet.data import DataConfig, load_split
+from vpcnet.train import TrainConfig, alpha_at, load_checkpoint, lr_at, train
+
+TINY = DataConfig(n_train=4, n_val=2, n_test=2, gt_points=2048, depth_views=2, lidar_views=2)
+
+
+@pytest.fixture(autouse=True)
+def data_cache(tmp_path_factory, monkeypatch):
+    monkeypatch.setenv("VPC_DATA_CACHE", str(tmp_path_factory.getbasetemp() / "data_cache"))
+
+
+def test_schedules_follow_the_paper_scaled():
+    cfg = TrainConfig(steps=100_000)
+    # PCN / VPC-Net: alpha 0.01 until 10k, 0.1 until 20k, 0.5 until 50k, then 1; lr x0.7 every 50k.
+    assert [alpha_at(s, 100_000) for s in (0, 9_999, 10_000, 19_999, 20_000, 49_999, 50_000, 99_999)] == \
+        [0.01, 0.01, 0.1, 0.1, 0.5, 0.5, 1.0, 1.0]
+    assert lr_at(0, cfg) == 1e-4 and lr_at(49_999, cfg) == 1e-4 and lr_at(50_000, cfg) == pytest.approx(7e-5)
+    assert alpha_at(600, 6000) == 0.1 and lr_at(3000, replace(cfg, steps=6000)) == pytest.approx(7e-5)
+    assert lr_at(10**9, replace(cfg, steps=10)) == 1e-6  # the floor
+
+
+def test_data_split_is_deterministic_and_disjoint():
+    a = load_split(TINY, "train")
+    b = load_split(TINY, "val")
+    assert set(a.seeds).isdisjoint(b.seeds) and set(b.seeds) == {10_000_000, 10_000_001}
+    assert a.gt.shape == (4, 2048, 3) and len(a) >= 8
+    # Canonical frame: every complete cloud spans x in [-0.5, 0.5].
+    np.testing.assert_allclose(a.gt[:, :, 0].min(1), -0.5, atol=0.01)
+    np.testing.assert_allclose(a.gt[:, :, 0].max(1), 0.5, atol=0.01)
+    assert set(np.unique(a.kinds)) <= {0, 1} and (a.sizes() >= TINY.min_points).all()
+    from vpcnet.data import make_shape
+    s = make_shape(TINY, 2)
+    np.testing.assert_array_equal(s.gt, a.gt[2])
+    np.testing.assert_array_equal(s.partials[0], a.partial(int(np.flatnonzero(a.shape_index == 2)[0])))
+
+
+def test_resumed_run_equals_uninterrupted(tmp_path):
+    cfg = TrainConfig(model="vpcnet", preset="cpu", steps=4, val_every=2, ckpt_every=2, val_samples=2, data=TINY,
+                      threads=1)
+    train(cfg, tmp_path / "straight", progress=False)
+    # Interrupted at step 2 (checkpointed), then the same call again.
+    half = tmp_path / "resumed"
+    train(cfg, half, progress=False, stop_at=2)
+    assert load_checkpoint(half / "checkpoint.pt")["step"] == 2
+    train(cfg, half, progress=False)
+    a, b = load_checkpoint(tmp_path / "straight/checkpoint.pt"), load_checkpoint(half / "checkpoint.pt")
+    assert a["step"] == b["step"] == 4
+    for k in a["model"]:
+        torch.testing.assert_close(a["model"][k], b["model"][k], rtol=0, atol=0)
+    log = pd.read_csv(half / "train_log.csv")
+    assert list(log["step"]) == [1, 2, 3, 4]
+    assert (half / "learning_curve.png").is_file()
+
+
+def test_other_config_refuses_to_resume(tmp_path):
+    cfg = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY, threads=1)
+    train(cfg, tmp_path, progress=False)
+    with pytest.raises(ValueError, match="another configuration"):
+        train(replace(cfg, model="vpcnet"), tmp_path, progress=False)
+
+
+def test_export_and_load(tmp_path, capsys):
+    from vpcnet.cli import main
+    from vpcnet.model import config_for
+    from vpcnet.weights import load_model
+    cfg = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY, threads=1)
+    train(cfg, tmp_path / "run", progress=False)
+    assert main(["export", str(tmp_path / "run/checkpoint.pt"), str(tmp_path / "w.pt")]) == 0
+    meta = json.loads((tmp_path / "w.json").read_text())
+    assert meta["steps"] == 1 and meta["model"] == "pcn" and len(meta["weights_sha256"]) == 64
+    model, info = load_model(tmp_path / "w.pt")
+    ref, _ = load_model(tmp_path / "run/checkpoint.pt")
+    x = torch.rand(1, 50, 3) - 0.5
+    # fp16 storage: outputs agree to half precision.
+    torch.testing.assert_close(model(x).output, ref(x).output, atol=5e-3, rtol=0)
+    assert model.config == config_for("pcn", "cpu") and info["name"] == "pcn_cpu"
+    from kitti_io.errors import DataError
+    with pytest.raises(DataError, match="another model configuration"):
+        load_model(tmp_path / "w.pt", expect=config_for("vpcnet", "cpu"))
+    (tmp_path / "junk.pt").write_bytes(b"not a torch file")
+    with pytest.raises(DataError, match="not a vpcnet weights file"):
+        load_model(tmp_path / "junk.pt")
