@@ -231,7 +231,7 @@ def _merge(chunks: list[dict]) -> SplitData:
 
 def _build_chunk(cfg: DataConfig, split: str, lo: int, hi: int, path: str) -> str:
     shapes = [make_shape(cfg, SPLIT_BASE[split] + i) for i in range(lo, hi)]
-    tmp = Path(path).with_suffix(".tmp.npz")
+    tmp = Path(path).with_suffix(f".{os.getpid()}.tmp.npz")  # unique: DDP ranks may build the same chunk
     np.savez(tmp, **_pack(shapes, lo))
     os.replace(tmp, path)
     return path
