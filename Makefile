@@ -23,6 +23,8 @@ test: setup
 
 bench: setup
 	$(PY) bench/points_in_boxes.py
+	$(PY) bench/inference.py
+	$(PY) bench/sim_realism.py
 
 clean-venv:
 	rm -rf $(VENV)
