@@ -15,7 +15,7 @@ from __future__ import annotations
 import argparse
 import sys
 
-from kitti_io.errors import DataError
+from kitti_io.errors import DataError, run_command
 
 
 def _data_options(p: argparse.ArgumentParser) -> None:
@@ -159,16 +159,9 @@ def cmd_completeness(args, argv) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     full_argv = None if argv is None else ["harness", *argv]
-    try:
-        return {"registration": cmd_registration, "completeness": cmd_completeness}[args.command](args, full_argv)
-    except DataError as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted; finished pairs are kept, re-run the same command to continue", file=sys.stderr)
-        return 130
+    command = {"registration": cmd_registration, "completeness": cmd_completeness}[args.command]
+    return run_command(lambda: command(args, full_argv), args,
+                       "interrupted; finished pairs are kept, re-run the same command to continue")
 
 
 if __name__ == "__main__":

@@ -14,7 +14,7 @@ import json
 import sys
 
 from .crops import parse_classes
-from .errors import DataError
+from .errors import DataError, run_command
 
 
 def _common(p: argparse.ArgumentParser) -> None:
@@ -98,16 +98,8 @@ def run(args: argparse.Namespace) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return run(args)
-    except DataError as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted; finished frames are kept, re-run the same command to continue", file=sys.stderr)
-        return 130
+    return run_command(lambda: run(args), args,
+                       "interrupted; finished frames are kept, re-run the same command to continue")
 
 
 if __name__ == "__main__":

@@ -20,3 +20,23 @@ class DataError(Exception):
         self.path = None if path is None else str(path)
         self.reason = reason
         super().__init__(f"{self.path}: {reason}" if self.path else reason)
+
+
+def run_command(command, args, interrupted: str) -> int:
+    """Run a CLI command function with the project's error convention.
+
+    ``DataError`` -> one line ``error: <path>: <reason>`` on stderr and exit code 2 (the traceback
+    instead when ``args.debug``); Ctrl-C -> ``interrupted`` on stderr and exit code 130.
+    """
+    import sys
+
+    try:
+        return command()
+    except DataError as e:
+        if getattr(args, "debug", False):
+            raise
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(interrupted, file=sys.stderr)
+        return 130

@@ -35,17 +35,10 @@ def read_points(path: str | Path) -> np.ndarray:
         return arr[:, :3].astype(np.float64)
     import open3d as o3d
 
+    # Open3D returns an empty cloud (with a warning) for a file it cannot parse; callers that need
+    # points check for emptiness and say so with the file's name.
     pcd = o3d.io.read_point_cloud(str(path), format="auto")
-    pts = np.asarray(pcd.points, dtype=np.float64)
-    if pts.size == 0 and path.stat().st_size > 0 and not _declares_no_points(path):
-        raise DataError(path, "Open3D could not read any point from this file")
-    return pts.reshape(-1, 3)
-
-
-def _declares_no_points(path: Path) -> bool:
-    head = path.read_bytes()[:2048].decode("ascii", "replace")
-    return any(line.split()[:2] in (["POINTS", "0"], ["element", "vertex"]) and line.split()[-1] == "0"
-               for line in head.splitlines() if line.split())
+    return np.asarray(pcd.points, dtype=np.float64).reshape(-1, 3)
 
 
 def write_points(path: str | Path, points: np.ndarray) -> None:

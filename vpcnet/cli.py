@@ -17,7 +17,7 @@ import json
 import sys
 from pathlib import Path
 
-from kitti_io.errors import DataError
+from kitti_io.errors import DataError, run_command
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -187,16 +187,9 @@ def cmd_complete(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    try:
-        return {"train": cmd_train, "export": cmd_export, "eval": cmd_eval, "complete": cmd_complete}[args.command](args)
-    except DataError as e:
-        if args.debug:
-            raise
-        print(f"error: {e}", file=sys.stderr)
-        return 2
-    except KeyboardInterrupt:
-        print("interrupted; the last checkpoint is kept, re-run the same command to continue", file=sys.stderr)
-        return 130
+    command = {"train": cmd_train, "export": cmd_export, "eval": cmd_eval, "complete": cmd_complete}[args.command]
+    return run_command(lambda: command(args), args,
+                       "interrupted; the last checkpoint is kept, re-run the same command to continue")
 
 
 if __name__ == "__main__":

@@ -1,0 +1,390 @@
+"""Robustness to missing content (``harness robustness``): the analogue of the paper's Table 3.
+
+The paper completes test cars whose inputs show a share v = 0.25, 0.40, 0.60, 0.80 of the ground-truth
+surface (DESIGN.md, *visible ratio*) and reports the Chamfer distance of PCN and VPC-Net at each v. Here
+the test shapes are the held-out test split of :mod:`vpcnet.data` (procedural vehicles, seeds from
+20,000,000), and the partial inputs are cut out of their complete clouds so that v is exact:
+
+1. **Viewing direction.** For each shape a direction ``d`` (unit vector, canonical frame, y up) is
+   drawn from its seed: azimuth uniform in [0, 360) deg about the y axis, elevation uniform in
+   ``elevation_deg`` (default 0 to 30 deg above the horizon, i.e. from the side and slightly above, as
+   a street-level sensor sees a car; never from below). The same ``d`` is used at every v, so the
+   partial at a smaller v is a part of the partial at a larger one.
+2. **Planar cut.** The ground-truth cloud (G = 16,384 uniform, area-weighted surface samples) is
+   ranked by its projection ``p . d`` and the ``k = round(v * G)`` points with the largest projection
+   are kept: everything on the viewer's side of a plane normal to ``d``. Because the samples are
+   uniform over the surface, the share of points k / G is the share of surface area (up to sampling
+   noise, about 0.01 on these shapes; tests measure it on an independent resampling).
+3. **Input size.** The kept points are subsampled without replacement to ``n_points`` (default 1,024,
+   the order of a real vehicle crop and of the training partials); when k <= n_points all are kept.
+
+Everything is deterministic per shape seed (``numpy.random.SeedSequence([seed, tag])``). A planar
+cut hides a connected far side; it is not a self-occlusion render (the test split's depth and LiDAR
+partials are what ``vpcnet eval`` measures), but it is the one construction in which v is exactly
+what the table says.
+
+Metrics: CD-L1 and CD-L2 (x10^3, :func:`vpcnet.metrics.chamfer`) of each completion against the
+complete cloud, canonical frame (car length 1). Outputs under ``out`` (:func:`write_robustness`):
+``per_shape.csv`` (one row per model, shape and v), ``table.csv`` / ``table.md`` (rows: models, columns:
+visible ratios, one block per metric), ``robustness.png`` (CD against v per model), ``provenance.json``.
+Finished models are kept in ``out/.models/`` (keyed by the weights' sha256 and the settings), so an
+interrupted run continues with the next model.
+"""
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import pandas as pd
+from tqdm import tqdm
+
+from kitti_io.errors import DataError
+
+__all__ = ["VISIBLE_RATIOS", "RobustnessConfig", "RobustnessResult", "view_direction", "visible_partial",
+           "evaluate_robustness", "robustness_table", "write_robustness", "run_robustness", "plot_robustness",
+           "resolve_models", "ratio_label", "METRICS", "PER_SHAPE_COLUMNS"]
+
+VISIBLE_RATIOS = (0.25, 0.40, 0.60, 0.80)
+METRICS = {"cd_l1": "CD-L1 x10^3", "cd_l2": "CD-L2 x10^3"}
+PER_SHAPE_COLUMNS = ["model", "shape", "seed", "body_type", "visible_ratio", "visible_points", "n_points",
+                     "dir_x", "dir_y", "dir_z", "cd_l1", "cd_l2"]
+_DIR_TAG = 0x5EE0  # seed tags: direction, and subsampling (with the ratio in per mille)
+_SUB_TAG = 0x5AB0
+
+
+@dataclass(frozen=True)
+class RobustnessConfig:
+    """Settings of a robustness run.
+
+    Attributes:
+        ratios: visible ratios v, each in (0, 1].
+        shapes: test shapes used (the first ones of the split).
+        n_points: input size after subsampling (None: keep every visible point).
+        elevation_deg: range of the viewing direction's elevation above the horizon, degrees.
+        batch: partials per network forward pass.
+    """
+
+    ratios: tuple[float, ...] = VISIBLE_RATIOS
+    shapes: int = 50
+    n_points: int | None = 1024
+    elevation_deg: tuple[float, float] = (0.0, 30.0)
+    batch: int = 32
+
+    def __post_init__(self) -> None:
+        if not self.ratios or any(not 0 < r <= 1 for r in self.ratios):
+            raise ValueError(f"visible ratios must lie in (0, 1], got {self.ratios}")
+        if self.shapes < 1:
+            raise ValueError(f"shapes must be >= 1, got {self.shapes}")
+        if self.n_points is not None and self.n_points < 1:
+            raise ValueError(f"n_points must be >= 1, got {self.n_points}")
+        lo, hi = self.elevation_deg
+        if not -90 <= lo <= hi <= 90:
+            raise ValueError(f"elevation range must satisfy -90 <= lo <= hi <= 90, got {self.elevation_deg}")
+
+    def settings(self) -> dict:
+        """What changes the numbers (not ``batch``)."""
+        d = asdict(self)
+        d.pop("batch")
+        d["ratios"] = [float(r) for r in self.ratios]
+        d["elevation_deg"] = [float(e) for e in self.elevation_deg]
+        return d
+
+
+@dataclass
+class RobustnessResult:
+    """``per_shape``: per_shape.csv; ``table``: table.csv; ``out``: the folder; ``models``: infos."""
+
+    per_shape: pd.DataFrame
+    table: pd.DataFrame
+    out: Path | None
+    models: list[dict]
+
+
+def ratio_label(v: float) -> str:
+    """Column name of a visible ratio in the tables: '0.25', '0.40', ..."""
+    return f"{float(v):.2f}"
+
+
+# ----------------------------------------------------------------------------------- the partials
+
+
+def view_direction(seed: int, elevation_deg: tuple[float, float] = (0.0, 30.0)) -> np.ndarray:
+    """The viewing direction of a shape (unit (3,), canonical frame, y up), deterministic in ``seed``."""
+    rng = np.random.default_rng(np.random.SeedSequence([int(seed), _DIR_TAG]))
+    az = rng.uniform(0.0, 2 * np.pi)
+    el = np.radians(rng.uniform(*elevation_deg))
+    return np.array([np.cos(el) * np.cos(az), np.sin(el), np.cos(el) * np.sin(az)])
+
+
+def visible_partial(gt: np.ndarray, ratio: float, seed: int, n_points: int | None = 1024,
+                    elevation_deg: tuple[float, float] = (0.0, 30.0), direction: np.ndarray | None = None
+                    ) -> np.ndarray:
+    """The partial input that shows the share ``ratio`` of a complete cloud (planar cut, module docstring).
+
+    Args:
+        gt: (G, 3) complete cloud, uniform surface samples (canonical frame).
+        ratio: visible ratio v in (0, 1].
+        seed: the shape's seed (direction and subsampling are drawn from it).
+        n_points: subsample the kept points to this many (None: keep all).
+        direction: override the viewing direction (unit (3,)); default :func:`view_direction`.
+
+    Returns:
+        (min(n_points, round(v * G)), 3) float32, rows of ``gt`` (in their original order).
+    """
+    g = np.asarray(gt, dtype=np.float64)
+    if g.ndim != 2 or g.shape[1] != 3 or len(g) == 0:
+        raise ValueError(f"gt must have shape (G >= 1, 3), got {g.shape}")
+    if not 0 < ratio <= 1:
+        raise ValueError(f"visible ratio must lie in (0, 1], got {ratio}")
+    d = view_direction(seed, elevation_deg) if direction is None else np.asarray(direction, dtype=np.float64)
+    k = max(1, int(round(ratio * len(g))))
+    # Largest projection first; ties (equal projections) broken by index, so the cut is deterministic.
+    keep = np.sort(np.argsort(-(g @ d), kind="stable")[:k])
+    if n_points is not None and k > n_points:
+        rng = np.random.default_rng(np.random.SeedSequence([int(seed), _SUB_TAG, int(round(ratio * 1000))]))
+        keep = np.sort(rng.choice(keep, n_points, replace=False))
+    return np.asarray(gt, dtype=np.float32)[keep]
+
+
+# ----------------------------------------------------------------------------------- evaluation
+
+
+def resolve_models(models) -> list[tuple[object, dict]]:
+    """(model, info) pairs from weights paths, model objects, or (model, info) pairs.
+
+    ``info`` has at least 'name', 'sha256' and 'path'; for an in-memory model the sha256 is that of
+    its configuration and parameters (:func:`harness.completions.model_fingerprint`). Names that
+    repeat get a suffix (``-2``, ...), so every model has its own row.
+
+    Raises:
+        DataError: a weights file that is missing or not a vpcnet weights file.
+    """
+    from vpcnet.weights import load_model
+
+    from .completions import model_fingerprint
+
+    out = []
+    for m in models:
+        if isinstance(m, (str, os.PathLike)):
+            model, info = load_model(m)
+        elif isinstance(m, tuple):
+            model, info = m[0], dict(m[1] or {})
+        else:
+            model, info = m, {}
+        info = dict(info)
+        info.setdefault("sha256", model_fingerprint(model))
+        info.setdefault("name", "in-memory model")
+        info.setdefault("path", None)
+        out.append((model.eval(), info))
+    seen: dict[str, int] = {}
+    for _, info in out:
+        n = seen.get(info["name"], 0) + 1
+        seen[info["name"]] = n
+        if n > 1:
+            info["name"] = f"{info['name']}-{n}"
+    return out
+
+
+def evaluate_robustness(model, name: str, gt: np.ndarray, seeds: Sequence[int], config: RobustnessConfig,
+                        body_types: Sequence[str] | None = None, progress: bool | None = None) -> pd.DataFrame:
+    """CD of one model's completions of the visible-ratio partials of every shape.
+
+    Args:
+        model: a VPC-Net / PCN model (eval mode is set).
+        gt: (S, G, 3) complete clouds; seeds: (S,) their shape seeds.
+
+    Returns:
+        One row per (shape, v): :data:`PER_SHAPE_COLUMNS`, CD x10^3.
+    """
+    from vpcnet.complete import complete_canonical
+    from vpcnet.metrics import chamfer
+
+    items = []
+    for s in range(len(gt)):
+        d = view_direction(int(seeds[s]), config.elevation_deg)
+        for v in config.ratios:
+            items.append((s, float(v), d, visible_partial(gt[s], v, int(seeds[s]), config.n_points, direction=d)))
+    rows = []
+    disable = None if progress is None else not progress
+    step = max(config.batch, 1) * 4
+    with tqdm(total=len(items), desc=f"robustness {name}", unit="partial", disable=disable) as bar:
+        for lo in range(0, len(items), step):
+            chunk = items[lo:lo + step]
+            outs = complete_canonical(model, [p for *_, p in chunk], batch=config.batch)
+            for (s, v, d, p), out in zip(chunk, outs):
+                cd = chamfer(out, np.asarray(gt[s], dtype=np.float64))
+                rows.append({"model": name, "shape": s, "seed": int(seeds[s]),
+                             "body_type": "" if body_types is None else str(body_types[s]), "visible_ratio": v,
+                             "visible_points": int(max(1, round(v * len(gt[s])))), "n_points": len(p),
+                             "dir_x": float(d[0]), "dir_y": float(d[1]), "dir_z": float(d[2]),
+                             "cd_l1": cd.l1 * 1e3, "cd_l2": cd.l2 * 1e3})
+            bar.update(len(chunk))
+    return pd.DataFrame(rows, columns=PER_SHAPE_COLUMNS)
+
+
+def robustness_table(per_shape: pd.DataFrame) -> pd.DataFrame:
+    """Mean CD per model and visible ratio: the paper's Table 3.
+
+    Returns:
+        Columns ``metric`` ('cd_l1', 'cd_l2'), ``model``, ``shapes`` (distinct shapes of the model) and
+        one column per visible ratio (:func:`ratio_label`); rows metric-major, models in the order they
+        first appear.
+    """
+    for c in ("model", "visible_ratio", "seed", *METRICS):
+        if c not in per_shape.columns:
+            raise ValueError(f"per-shape table lacks the column '{c}'")
+    models = list(dict.fromkeys(per_shape["model"]))
+    ratios = sorted({round(float(v), 6) for v in per_shape["visible_ratio"]})
+    rv = per_shape["visible_ratio"].astype(float).round(6)
+    rows = []
+    for metric in METRICS:
+        for m in models:
+            sel = per_shape["model"] == m
+            row = {"metric": metric, "model": m, "shapes": int(per_shape.loc[sel, "seed"].nunique())}
+            for v in ratios:
+                vals = per_shape.loc[sel & (rv == v), metric].astype(float)
+                row[ratio_label(v)] = float(vals.mean()) if len(vals) else float("nan")
+            rows.append(row)
+    return pd.DataFrame(rows, columns=["metric", "model", "shapes", *[ratio_label(v) for v in ratios]])
+
+
+def table_markdown(table: pd.DataFrame, digits: int = 3) -> str:
+    """One Markdown block per metric: rows models, columns visible ratios."""
+    from .report import markdown_table
+
+    parts = []
+    for metric, label in METRICS.items():
+        t = table[table["metric"] == metric].drop(columns=["metric"])
+        if len(t) == 0:
+            continue
+        parts += [f"**{label}**, mean over shapes; columns: visible ratio v", "", markdown_table(t.reset_index(drop=True), digits), ""]
+    return "\n".join(parts)
+
+
+def plot_robustness(table: pd.DataFrame, path: str | Path) -> Path:
+    """CD-L1 and CD-L2 (x10^3) against the visible ratio, one line per model."""
+    from .figures import _pyplot
+
+    plt = _pyplot()
+    ratio_cols = [c for c in table.columns if c not in ("metric", "model", "shapes")]
+    xs = [float(c) for c in ratio_cols]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
+    for ax, (metric, label) in zip(axes, METRICS.items()):
+        for r in table[table["metric"] == metric].to_dict(orient="records"):
+            ax.plot(xs, [r[c] for c in ratio_cols], marker="o", label=str(r["model"]))
+        ax.set_xlabel("visible ratio v")
+        ax.set_ylabel(label)
+        ax.set_xticks(xs)
+        ax.grid(alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("Completion error against the visible share of the surface (planar cut)")
+    fig.tight_layout()
+    path = Path(path)
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
+    return path
+
+
+# ----------------------------------------------------------------------------------- the run
+
+
+def _run_key(info: dict, config: RobustnessConfig, seeds: Sequence[int], gt: np.ndarray) -> str:
+    h = hashlib.sha256(json.dumps({"sha256": info["sha256"], "name": info["name"], **config.settings()},
+                                  sort_keys=True).encode())
+    h.update(np.asarray(seeds, dtype=np.int64).tobytes())
+    h.update(np.ascontiguousarray(gt[:, :64], dtype=np.float32).tobytes())  # the data, cheaply
+    return h.hexdigest()[:16]
+
+
+def write_robustness(out: str | Path, per_shape: pd.DataFrame, infos: list[dict], config: RobustnessConfig,
+                     argv: list[str] | None = None, figures: bool = True, source: str = "") -> pd.DataFrame:
+    """Write per_shape.csv, table.csv, table.md, robustness.png and provenance.json; return the table."""
+    from kitti_io.provenance import provenance, provenance_markdown
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    table = robustness_table(per_shape)
+    per_shape.to_csv(out / "per_shape.csv", index=False)
+    table.to_csv(out / "table.csv", index=False)
+    prov = provenance({**config.settings(), "partials": "planar cut along a per-shape viewing direction",
+                       "test_shapes": source,
+                       "weights": {i["name"]: i["sha256"] for i in infos},
+                       "weights_paths": {i["name"]: i.get("path") for i in infos}}, argv)
+    (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str))
+    if figures and len(table):
+        plot_robustness(table, out / "robustness.png")
+    shapes = int(per_shape["seed"].nunique()) if len(per_shape) else 0
+    n_text = "all visible points" if config.n_points is None else f"{config.n_points} points"
+    md = ["# Robustness to missing content (the paper's Table 3)", "",
+          f"{shapes} test shapes{' (' + source + ')' if source else ''}, canonical frame (car length 1). Each "
+          "partial shows the share v of the ground-truth surface exactly: the v-fraction of the 16,384 uniform "
+          "ground-truth points with the largest projection onto a per-shape viewing direction (azimuth uniform, "
+          f"elevation {config.elevation_deg[0]:g} to {config.elevation_deg[1]:g} deg; a planar cut), subsampled to "
+          f"{n_text}. CD-L1 and CD-L2 x10^3 of the completion against the complete cloud.", "",
+          table_markdown(table), ""]
+    if figures and len(table):
+        md += ["![CD against visible ratio](robustness.png)", ""]
+    md += ["Weights:", *[f"- {i['name']}: `{i.get('path')}` sha256 {i['sha256']}" for i in infos]]
+    (out / "table.md").write_text("\n".join(md) + "\n" + provenance_markdown(prov))
+    return table
+
+
+def run_robustness(models, out: str | Path | None = None, config: RobustnessConfig | None = None,
+                   gt: np.ndarray | None = None, seeds: Sequence[int] | None = None,
+                   body_types: Sequence[str] | None = None, progress: bool | None = None,
+                   figures: bool = True, argv: list[str] | None = None) -> RobustnessResult:
+    """Table 3 for ``models`` on the test shapes; written to ``out`` when given.
+
+    Args:
+        models: weights paths, model objects or (model, info) pairs (:func:`resolve_models`).
+        gt, seeds, body_types: the test shapes (S, G, 3) and their seeds; default: the first
+            ``config.shapes`` shapes of ``vpcnet.data.load_split(DataConfig(), 'test')``.
+
+    Raises:
+        DataError: missing or bad weights, no shapes.
+    """
+    config = config or RobustnessConfig()
+    resolved = resolve_models(models)
+    if not resolved:
+        raise DataError(None, "no models to evaluate")
+    source = ""
+    if gt is None:
+        from vpcnet.data import SPLIT_BASE, DataConfig, load_split
+
+        split = load_split(DataConfig(), "test", progress=progress)
+        n = min(config.shapes, len(split.gt))
+        gt, seeds, body_types = split.gt[:n], split.seeds[:n], split.body_types[:n]
+        source = f"vpcnet test split, seeds {SPLIT_BASE['test']} + 0..{n - 1}"
+    else:
+        gt = np.asarray(gt)[:config.shapes]
+        seeds = np.arange(len(gt)) if seeds is None else np.asarray(seeds)[:config.shapes]
+        body_types = None if body_types is None else list(body_types)[:config.shapes]
+    if len(gt) == 0:
+        raise DataError(None, "no test shapes")
+    frames = []
+    done_dir = Path(out) / ".models" if out is not None else None
+    for model, info in resolved:
+        cached = done_dir / f"{_run_key(info, config, seeds, gt)}.csv" if done_dir is not None else None
+        if cached is not None and cached.is_file():
+            frames.append(pd.read_csv(cached, keep_default_na=False, na_values=[""]))
+            continue
+        df = evaluate_robustness(model, info["name"], gt, seeds, config, body_types, progress)
+        if cached is not None:
+            done_dir.mkdir(parents=True, exist_ok=True)
+            tmp = cached.with_suffix(".tmp")
+            df.to_csv(tmp, index=False)
+            os.replace(tmp, cached)
+        frames.append(df)
+    per = pd.concat(frames, ignore_index=True)
+    per["body_type"] = per["body_type"].fillna("").astype(str)
+    infos = [i for _, i in resolved]
+    if out is not None:
+        table = write_robustness(out, per, infos, config, argv, figures, source)
+    else:
+        table = robustness_table(per)
+    return RobustnessResult(per, table, None if out is None else Path(out), infos)
