@@ -5,7 +5,7 @@ PY     := $(VENV)/bin/python
 PIP    := $(PY) -m pip
 STAMP  := $(VENV)/.installed
 
-.PHONY: setup test bench clean-venv
+.PHONY: setup test bench demo clean-venv
 
 setup: $(STAMP)
 
@@ -25,6 +25,13 @@ bench: setup
 	$(PY) bench/points_in_boxes.py
 	$(PY) bench/inference.py
 	$(PY) bench/sim_realism.py
+
+# Registration and completeness on the simulated drive sim_00 (made in the simulation cache on first use,
+# no dataset needed) with the shipped weights, then the registration summary.
+demo: setup
+	$(VENV)/bin/harness registration --seq sim_00 --out results/sim_00/registration
+	$(VENV)/bin/harness completeness --seq sim_00 --out results/sim_00/completeness
+	cat results/sim_00/registration/summary.md
 
 clean-venv:
 	rm -rf $(VENV)

@@ -6,6 +6,9 @@
                        [--heading-prior] [--icp-max-dist 0.05] [--icp-max-iter 100] [--workers N]
                        [--compare] [--cache DIR] --out DIR
   harness completeness --seq S [same data, model and box options] [--radius M | --radius-factor 2] --out DIR
+  harness robustness   [--weights A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]
+                       [--elevation 0,30] [--threads N] [--out results/robustness]
+  harness tables       [--results results] [--out RESULTS/tables]
 
 Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows the
 traceback instead. An interrupted run keeps its finished pairs; the same command continues it.
@@ -58,6 +61,25 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--radius", type=float, default=None, help="coverage radius in metres (default: relative, see --radius-factor)")
     p.add_argument("--radius-factor", type=float, default=2.0,
                    help="coverage radius as a multiple of the completion's median point spacing (default 2)")
+    p = sub.add_parser("robustness", help="CD by visible ratio on the test shapes (the paper's Table 3)")
+    p.add_argument("--weights", default=None,
+                   help="comma-separated weights (default: the shipped vpcnet and pcn, cpu preset)")
+    p.add_argument("--shapes", type=int, default=50, help="test shapes, the first of the test split (default 50)")
+    p.add_argument("--points", type=int, default=1024,
+                   help="input points after the cut, subsampled (default 1024; 0: keep every visible point)")
+    p.add_argument("--ratios", default="0.25,0.4,0.6,0.8", help="visible ratios (default 0.25,0.4,0.6,0.8)")
+    p.add_argument("--elevation", default="0,30",
+                   help="range of the viewing direction's elevation above the horizon, degrees (default 0,30)")
+    p.add_argument("--batch", type=int, default=32, help="partials per network forward pass (default 32)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--out", default="results/robustness", help="output folder (default results/robustness)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figure")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+    p = sub.add_parser("tables", help="regenerate every results table from the saved runs")
+    p.add_argument("--results", default="results", help="results folder (default results)")
+    p.add_argument("--out", default=None, help="output folder (default RESULTS/tables)")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
 
 
@@ -156,10 +178,61 @@ def cmd_completeness(args, argv) -> int:
     return 0
 
 
+def _floats(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
+    try:
+        v = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise DataError(None, f"{option} '{text}': expected comma-separated numbers") from None
+    if not v or (count is not None and len(v) != count):
+        raise DataError(None, f"{option} '{text}': expected {count or 'one or more'} comma-separated numbers")
+    return v
+
+
+def cmd_robustness(args, argv) -> int:
+    from .robustness import RobustnessConfig, run_robustness, table_markdown
+
+    ratios = _floats(args.ratios, "--ratios")
+    if any(not 0 < r <= 1 for r in ratios):
+        raise DataError(None, f"--ratios '{args.ratios}': each visible ratio must lie in (0, 1]")
+    elevation = _floats(args.elevation, "--elevation", 2)
+    if not -90 <= elevation[0] <= elevation[1] <= 90:
+        raise DataError(None, f"--elevation '{args.elevation}': need -90 <= lo <= hi <= 90")
+    if args.shapes < 1 or args.points < 0 or args.batch < 1 or args.threads < 0:
+        raise DataError(None, "--shapes and --batch must be >= 1, --points and --threads >= 0")
+    if args.threads:
+        import torch
+
+        torch.set_num_threads(args.threads)
+    if args.weights:
+        paths = [w for w in args.weights.split(",") if w]
+    else:
+        from vpcnet.weights import shipped_path
+
+        paths = [str(shipped_path("vpcnet")), str(shipped_path("pcn"))]
+    cfg = RobustnessConfig(ratios=ratios, shapes=args.shapes, n_points=args.points or None,
+                           elevation_deg=elevation, batch=args.batch)
+    res = run_robustness(paths, args.out, cfg, progress=False if args.quiet else None,
+                         figures=not args.no_figures, argv=argv)
+    print(table_markdown(res.table))
+    print(f"-> {res.out}/table.md, table.csv, per_shape.csv")
+    return 0
+
+
+def cmd_tables(args, argv) -> int:
+    from .tables import make_tables
+
+    res = make_tables(args.results, args.out, argv=argv)
+    print(f"{len(res.tables)} tables made, {len(res.skipped)} skipped -> {res.readme}")
+    for reason in res.errors.values():
+        print(f"error: {reason}", file=sys.stderr)
+    return 2 if res.errors else 0
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     full_argv = None if argv is None else ["harness", *argv]
-    command = {"registration": cmd_registration, "completeness": cmd_completeness}[args.command]
+    command = {"registration": cmd_registration, "completeness": cmd_completeness, "robustness": cmd_robustness,
+               "tables": cmd_tables}[args.command]
     return run_command(lambda: command(args, full_argv), args,
                        "interrupted; finished pairs are kept, re-run the same command to continue")
 

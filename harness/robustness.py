@@ -46,8 +46,8 @@ from tqdm import tqdm
 from kitti_io.errors import DataError
 
 __all__ = ["VISIBLE_RATIOS", "RobustnessConfig", "RobustnessResult", "view_direction", "visible_partial",
-           "evaluate_robustness", "robustness_table", "write_robustness", "run_robustness", "plot_robustness",
-           "resolve_models", "ratio_label", "METRICS", "PER_SHAPE_COLUMNS"]
+           "evaluate_robustness", "robustness_table", "table_markdown", "write_robustness", "run_robustness",
+           "plot_robustness", "resolve_models", "ratio_label", "METRICS", "PER_SHAPE_COLUMNS"]
 
 VISIBLE_RATIOS = (0.25, 0.40, 0.60, 0.80)
 METRICS = {"cd_l1": "CD-L1 x10^3", "cd_l2": "CD-L2 x10^3"}

@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 import pandas as pd
 
 from kitti_io.errors import DataError
@@ -150,7 +149,7 @@ def completion_tables(per_shape: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFra
         yes = (lambda f: "" if fl is None else ("x" if fl[f] else ""))
         rows.append({"STN": yes("stn"), "PFE": yes("pfe"), "Refiner": yes("refiner"), "model": r.model,
                      "partials": r.partials, "cd_l1": r.cd_l1, "cd_l2": r.cd_l2, "emd": r.emd,
-                     "_order": (9 if fl is None else sum(fl.values()) + (0.5 if fl["pfe"] and not fl["stn"] else 0))})
+                     "_order": 9 if fl is None else sum(fl.values())})
     t2 = pd.DataFrame(rows, columns=["STN", "PFE", "Refiner", "model", "partials", "cd_l1", "cd_l2", "emd", "_order"])
     t2 = t2.sort_values("_order", kind="stable").drop(columns="_order").reset_index(drop=True)
     return t1, t2
