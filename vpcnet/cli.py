@@ -160,8 +160,27 @@ def cmd_eval(args) -> int:
           table.round(3).to_markdown(index=False), "", "Weights:",
           *[f"- {i['name']}: `{i['path']}` sha256 {i['sha256'][:16]}" for _, i in models]]
     (out / "table.md").write_text("\n".join(md) + "\n" + provenance_markdown(prov))
+    _record_test_metrics(models, table, prov, out)
     print("\n".join(md))
     return 0
+
+
+def _record_test_metrics(models, table, prov: dict, out: Path) -> None:
+    """Write each model's test metrics into the JSON beside its weights file, when there is one."""
+    for _, info in models:
+        meta_path = Path(info["path"]).with_suffix(".json")
+        if not meta_path.is_file():
+            continue
+        meta = json.loads(meta_path.read_text())
+        if meta.get("weights_sha256") != info["sha256"]:
+            continue  # the JSON describes another file
+        rows = table[table["model"] == info["name"]]
+        meta["test_metrics"] = {r["kind"]: {k: float(r[k]) for k in ("cd_l1", "cd_l2", "emd", "fidelity")} | {
+            "partials": int(r["partials"])} for _, r in rows.iterrows()}
+        meta["test_metrics_units"] = "CD x10^3, EMD x10^2, Fidelity x10^3, canonical frame (car length 1)"
+        meta["test_metrics_command"] = prov["command"]
+        meta["test_metrics_table"] = str(out / "table.md")
+        meta_path.write_text(json.dumps(meta, indent=1))
 
 
 def cmd_complete(args) -> int:
