@@ -39,8 +39,14 @@ def tiny(name: str = "vpcnet", **kw) -> ModelConfig:
 
 
 def randomise_bn(model: torch.nn.Module, seed: int = 0) -> None:
-    """Non-trivial BN running statistics and affine parameters, so that eval-mode BN is not ~identity."""
+    """Non-trivial BN running statistics and affine parameters, so that eval-mode BN is not ~identity,
+    and a non-zero refiner head (it starts at zero, which would make the refined comparison trivial)."""
     g = torch.Generator().manual_seed(seed)
+    head = getattr(model, "refiner_out", None)
+    if head is not None:
+        with torch.no_grad():
+            head.weight.copy_(torch.randn(head.weight.shape, generator=g, dtype=head.weight.dtype) * 0.3)
+            head.bias.copy_(torch.randn(head.bias.shape, generator=g, dtype=head.bias.dtype) * 0.1)
     for mod in model.modules():
         if isinstance(mod, torch.nn.BatchNorm1d):
             c = mod.num_features
@@ -440,3 +446,11 @@ def test_a_few_training_steps_lower_the_loss():
         losses.append(float(loss.detach()))
     assert losses[-1] < 0.6 * losses[0]
     assert all(np.isfinite(losses))
+
+
+def test_refiner_starts_as_identity():
+    model = build_model(tiny()).eval()
+    pts = torch.from_numpy(cloud(80, 5)).float()[None]
+    with torch.no_grad():
+        out = model(pts)
+    assert torch.equal(out.refined, out.sampled)  # zero-initialised head: tanh(0) = 0

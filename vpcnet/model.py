@@ -351,6 +351,12 @@ class VPCNet(nn.Module):
             self.refiner_encoder = PointMLP(3, enc, bn=True, last_act=True)
             self.refiner_decoder = PointMLP(enc[0] + enc[-1], dec, bn=True, last_act=True) if dec else None
             self.refiner_out = nn.Linear(dec[-1] if dec else enc[0] + enc[-1], 3)
+            # Offsets start at exactly zero, so the refiner begins as the identity on the sampled points
+            # and learns corrections; with PyTorch's default init the tanh starts with offsets of about
+            # +-0.2 car lengths, and in a CPU-sized training run the refined cloud stayed worse than the
+            # dense one it refines. Gradients still flow (tanh'(0) = 1), and offsets can be negative.
+            nn.init.zeros_(self.refiner_out.weight)
+            nn.init.zeros_(self.refiner_out.bias)
         else:
             self.refiner_encoder = self.refiner_decoder = self.refiner_out = None
 
