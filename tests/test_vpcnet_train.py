@@ -89,3 +89,21 @@ def test_export_and_load(tmp_path, capsys):
     (tmp_path / "junk.pt").write_bytes(b"not a torch file")
     with pytest.raises(DataError, match="not a vpcnet weights file"):
         load_model(tmp_path / "junk.pt")
+
+
+def test_batchnorm_recalibration_averages_batch_statistics():
+    from vpcnet.model import build_model, config_for
+    from vpcnet.train import recalibrate_batchnorm
+    split = load_split(TINY, "train")
+    cfg = TrainConfig(model="vpcnet", preset="cpu", data=TINY)
+    torch.manual_seed(0)
+    model = build_model(config_for("vpcnet", "cpu"))
+    bn = model.refiner_encoder.norms[0]
+    seen = []
+    hook = bn.register_forward_hook(lambda mod, inp, out: seen.append(inp[0].detach().reshape(-1, inp[0].shape[-1])))
+    recalibrate_batchnorm(model, split, cfg, batches=3)
+    hook.remove()
+    assert not model.training and len(seen) == 3
+    # Cumulative average of the three batch means (each batch has the same number of rows).
+    torch.testing.assert_close(bn.running_mean, torch.stack([x.mean(0) for x in seen]).mean(0), rtol=1e-5, atol=1e-6)
+    assert bn.momentum == 0.1  # restored

@@ -39,6 +39,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("checkpoint")
     p.add_argument("out")
     p.add_argument("--name", default=None)
+    p.add_argument("--bn-batches", type=int, default=200,
+                   help="re-estimate batch-norm statistics over this many training batches (0: keep them)")
     p = sub.add_parser("eval", help="test-split metrics (Tables 1 and 2)")
     p.add_argument("--weights", default=None, help="comma-separated weights (default: the shipped vpcnet and pcn)")
     p.add_argument("--shapes", type=int, default=200)
@@ -103,21 +105,29 @@ def _init_distributed() -> None:
 
 def cmd_export(args) -> int:
     import pandas as pd
+    import torch
 
-    from kitti_io.provenance import file_sha256
+    from kitti_io.provenance import command_line, file_sha256
 
-    from .train import TrainConfig, load_checkpoint
+    from .data import load_split
+    from .train import TrainConfig, load_checkpoint, recalibrate_batchnorm
     from .weights import load_model, save_weights
 
     model, info = load_model(args.checkpoint)
     state = load_checkpoint(args.checkpoint)
     cfg = TrainConfig.from_dict(json.loads(state["train_config"]))
     name = args.name or f"{cfg.model}_{cfg.preset}"
+    has_bn = any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in model.modules())
+    if args.bn_batches > 0 and has_bn:
+        recalibrate_batchnorm(model, load_split(cfg.data, "train"), cfg, args.bn_batches)
     out = save_weights(model, args.out, name)
     run = Path(args.checkpoint).parent
     meta = {"name": name, "model": cfg.model, "preset": cfg.preset, "steps": int(state["step"]),
             "train_config": cfg.to_dict(), "model_config": info["model_config"],
-            "checkpoint_sha256": info["sha256"], "weights_sha256": file_sha256(out), "storage": "float16"}
+            "checkpoint_sha256": info["sha256"], "weights_sha256": file_sha256(out), "storage": "float16",
+            "bn_recalibration": ({"batches": args.bn_batches, "seed": 777, "split": "train"}
+                                 if args.bn_batches > 0 and has_bn else None),
+            "export_command": command_line()}
     if (run / "run.json").is_file():
         r = json.loads((run / "run.json").read_text())
         meta["training_command"] = r.get("command")

@@ -276,3 +276,32 @@ def plot_learning_curve(run: str | Path) -> Path | None:
     fig.savefig(path, dpi=90)
     plt.close(fig)
     return path
+
+
+@torch.no_grad()
+def recalibrate_batchnorm(model, split: SplitData, cfg: TrainConfig, batches: int = 200, seed: int = 777) -> None:
+    """Replace BN running statistics by their average over ``batches`` training batches ("precise BN").
+
+    The running statistics of a short CPU run lag behind its last weight updates (momentum 0.1), and in
+    the refiner, whose BN layers see a per-shape global feature tiled onto every point, that lag made the
+    eval-mode output much worse than the train-mode one. Re-estimating the statistics with the final
+    weights, in training mode and without gradients, removes the lag. The model is left in eval mode.
+    """
+    mcfg = model.config
+    norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
+    if not norms:
+        model.eval()
+        return
+    saved = [m.momentum for m in norms]
+    for m in norms:
+        m.reset_running_stats()
+        m.momentum = None  # cumulative moving average: every batch weighs the same
+    model.train()
+    rng = np.random.default_rng(seed)
+    for _ in range(batches):
+        idx = rng.integers(0, len(split), cfg.batch)
+        pts, mask, _, _ = sample_batch(split, idx, mcfg.num_output, mcfg.num_coarse, rng, cfg.max_input)
+        model(pts, mask)
+    for m, mom in zip(norms, saved):
+        m.momentum = mom
+    model.eval()
