@@ -186,3 +186,13 @@ def estimate_box(points: np.ndarray, prior: Box, heading_prior: bool = False) ->
         centre_uv[k] = lo[k] + size[k] / 2 if lo[k] > 0.0 else hi[k] - size[k] / 2
     cxy = centre_uv[0] * u + centre_uv[1] * v
     return Box(float(cxy[0]), float(cxy[1]), float(p[:, 2].min()), prior.l, prior.w, prior.h, float(yaw))
+
+
+def config_dict(config) -> dict:
+    """A run configuration dataclass holding a ``box_source`` and ``classes`` as plain JSON-ready data."""
+    from dataclasses import asdict
+
+    d = asdict(config)
+    d["box_source"] = config.box_source.settings()
+    d["classes"] = list(config.classes)
+    return d

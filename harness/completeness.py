@@ -17,7 +17,7 @@ from __future__ import annotations
 
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -28,7 +28,7 @@ from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
 from kitti_io.errors import DataError
 
-from .box_sources import BoxSource
+from .box_sources import BoxSource, config_dict
 
 __all__ = ["OverlapResult", "overlap_ratio", "point_spacing", "CompletenessConfig", "CompletenessResult",
            "run_completeness", "COMPLETENESS_COLUMNS", "quantile_table"]
@@ -112,10 +112,7 @@ class CompletenessConfig:
     template_points: int = 1024
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["box_source"] = self.box_source.settings()
-        d["classes"] = list(self.classes)
-        return d
+        return config_dict(self)
 
 
 @dataclass

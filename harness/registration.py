@@ -21,7 +21,7 @@ from __future__ import annotations
 import json
 import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
-from dataclasses import asdict, dataclass, field
+from dataclasses import dataclass, field
 from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
@@ -34,7 +34,7 @@ from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
 from kitti_io.errors import DataError
 
-from .box_sources import BoxSource
+from .box_sources import BoxSource, config_dict
 from .completions import complete_cached, make_completer
 from .icp import MIN_POINTS, register_icp
 from .inputs import load_crops
@@ -96,10 +96,7 @@ class RegistrationConfig:
             raise ValueError("icp_max_dist must be > 0 and icp_max_iter >= 1")
 
     def to_dict(self) -> dict:
-        d = asdict(self)
-        d["box_source"] = self.box_source.settings()
-        d["classes"] = list(self.classes)
-        return d
+        return config_dict(self)
 
 
 @dataclass
