@@ -18,7 +18,7 @@ from pathlib import Path
 import numpy as np
 import torch
 
-from kitti_io.provenance import provenance, provenance_markdown
+from kitti_io.provenance import write_report
 from vpcnet.losses import completion_loss
 from vpcnet.model import build_model, config_for, pad_batch
 
@@ -77,10 +77,7 @@ def main(argv=None) -> int:
     md = ["# Completion latency and training step", "",
           f"{args.threads} torch threads; load average at the end {os.getloadavg()[0]:.1f} (other work inflates the numbers).",
           "", *rows, "", *train_rows]
-    text = "\n".join(md) + "\n" + provenance_markdown(provenance(vars(args), [sys.argv[0], *(argv or sys.argv[1:])]))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(text)
-    print(text)
+    write_report(args.out, md, vars(args), [sys.argv[0], *(argv or sys.argv[1:])])
     return 0
 
 

@@ -16,7 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from kitti_io.boxes import Box, points_in_boxes
-from kitti_io.provenance import provenance, provenance_markdown
+from kitti_io.provenance import write_report
 
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(os.environ.get("VPC_SHARED_DATA", REPO.parent / "shared" / "data")) / "kitti"
@@ -53,10 +53,7 @@ def main(argv=None) -> int:
           "| repeats | median ms | p10 ms | p90 ms | min ms |", "|---:|---:|---:|---:|---:|",
           f"| {args.repeats} | {np.median(t):.2f} | {np.percentile(t, 10):.2f} | {np.percentile(t, 90):.2f} | {t.min():.2f} |",
           "", "Target (issue 2): well under 50 ms per frame."]
-    text = "\n".join(md) + "\n" + provenance_markdown(provenance({"repeats": args.repeats}, [sys.argv[0], *(argv or sys.argv[1:])]))
-    Path(args.out).parent.mkdir(parents=True, exist_ok=True)
-    Path(args.out).write_text(text)
-    print(text)
+    write_report(args.out, md, {"repeats": args.repeats}, [sys.argv[0], *(argv or sys.argv[1:])])
     return 0
 
 

@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 from kitti_io.crops import frame_crops
-from kitti_io.provenance import provenance, provenance_markdown
+from kitti_io.provenance import write_report
 from kitti_io.sequences import open_sequence
 from kitti_io.sim.scanners import HDL64E_ELEVATIONS_DEG
 
@@ -95,9 +95,7 @@ def main(argv=None) -> int:
           "## Cars at 10-20 m: laser rings", "", ring.round(2).to_markdown(), "",
           "Target (issue 3): simulated median within a factor of 1.5 of the real one in every range bin.",
           "![points against range](points_vs_range.png)"]
-    text = "\n".join(md) + "\n" + provenance_markdown(provenance({"sim": args.sim}, [sys.argv[0], *(argv or sys.argv[1:])]))
-    (out / "realism.md").write_text(text)
-    print(text)
+    write_report(out / "realism.md", md, {"sim": args.sim}, [sys.argv[0], *(argv or sys.argv[1:])])
     return 0
 
 

@@ -92,3 +92,12 @@ def provenance_markdown(prov: dict) -> str:
     if prov["config"]:
         lines.append("- config: " + ", ".join(f"{k}={v}" for k, v in prov["config"].items()))
     return "\n".join(lines) + "\n"
+
+
+def write_report(path: str | Path, lines: list[str], config: dict, argv: list[str] | None = None) -> str:
+    """Write a Markdown report (``lines`` plus the provenance block) to ``path``, print it, return it."""
+    text = "\n".join(lines) + "\n" + provenance_markdown(provenance(config, argv))
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    Path(path).write_text(text)
+    print(text)
+    return text

@@ -12,6 +12,17 @@ SHARED_DATA = Path(os.environ.get("VPC_SHARED_DATA", REPO.parent / "shared" / "d
 KITTI_SAMPLE = SHARED_DATA / "kitti"
 
 
+@pytest.fixture(scope="module")
+def one_torch_thread():
+    """One torch thread for a module: on the shared 2-core machine two threads stall each other under load."""
+    import torch
+
+    before = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(before)
+
+
 @pytest.fixture(scope="session")
 def kitti_sample() -> Path:
     """The real KITTI sample root (tracking 0000 frames 109-153, 2011_09_26 calibration, drive 0001 tracklets)."""

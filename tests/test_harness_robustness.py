@@ -22,12 +22,7 @@ RATIOS = (0.25, 0.40, 0.60, 0.80)
 SEEDS = (20_000_000, 20_000_001, 20_000_002)
 
 
-@pytest.fixture(autouse=True)
-def _one_thread():
-    n = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(n)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 @pytest.fixture(scope="module")

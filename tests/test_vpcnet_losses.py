@@ -12,13 +12,7 @@ from vpcnet import losses, metrics
 from vpcnet.model import CompletionOutput
 
 
-@pytest.fixture(autouse=True, scope="module")
-def _one_thread():
-    """One torch thread: on the shared 2-core machine two threads stall each other under load."""
-    before = torch.get_num_threads()
-    torch.set_num_threads(1)
-    yield
-    torch.set_num_threads(before)
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def brute_chamfer(x: np.ndarray, y: np.ndarray) -> tuple[float, float]:
