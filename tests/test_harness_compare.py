@@ -1,11 +1,15 @@
 """``--compare`` on the tiny synthetic sequence of test_harness_registration: six variants side by side."""
 import json
 
+import pytest
+
 from harness.cli import main
 from harness.compare import compare_variants, run_compare
 from harness.registration import RegistrationConfig
 
-from .test_harness_registration import SEQ, _one_thread, drive, drive_root, model  # noqa: F401 (fixtures)
+from .test_harness_registration import SEQ, drive, drive_root, model  # noqa: F401 (fixtures)
+
+pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 
 def test_compare_variants():
