@@ -26,7 +26,14 @@ from kitti_io.errors import DataError
 __all__ = ["Completer", "NetworkCompleter", "TemplateCompleter", "model_fingerprint", "completion_key",
            "complete_cached", "make_completer", "check_config", "COMPLETION_MODELS"]
 
-COMPLETION_MODELS = ("vpcnet", "pcn", "template")
+def _completion_models() -> tuple[str, ...]:
+    from vpcnet.zoo import model_names
+
+    return (*model_names, "template")
+
+
+# Every network of vpcnet.zoo (shipped cpu weights: vpcnet, pcn, topnet, 3depn), and a fixed template car.
+COMPLETION_MODELS = _completion_models()
 
 
 class Completer:
@@ -106,7 +113,7 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     """The completer for ``--model``.
 
     Args:
-        model_name: 'vpcnet', 'pcn' or 'template'.
+        model_name: a network of :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn', ...) or 'template'.
         weights: a :class:`Completer` (returned as it is); for a network, a model object (used as
             given), a weights path, or None (the shipped weights ``vpcnet/weights/<model>_<preset>.pt``).
             Ignored for the template.
@@ -124,11 +131,11 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
         return TemplateCompleter(template_points, cache_dir)
     if weights is not None and not isinstance(weights, (str, os.PathLike)):
         return NetworkCompleter(weights, batch=batch)
-    from vpcnet.model import PRESETS
     from vpcnet.weights import load_model, shipped_path
+    from vpcnet.zoo import preset_names
 
-    if preset not in PRESETS:
-        raise DataError(None, f"unknown preset '{preset}'; choose one of {', '.join(PRESETS)}")
+    if preset not in preset_names:
+        raise DataError(None, f"unknown preset '{preset}'; choose one of {', '.join(preset_names)}")
     path = Path(weights) if weights is not None else shipped_path(model_name, preset)
     model, info = load_model(path)
     check_config(model.config, model_name, preset, path)
@@ -136,26 +143,28 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
 
 
 def check_config(cfg, model_name: str, preset: str, path=None) -> None:
-    """Refuse weights of another model (STN / PFE / refiner flags) or another preset (layer sizes).
+    """Refuse weights of another network (architecture, or STN / PFE / refiner flags) or another preset
+    (layer sizes).
 
     ``refine_with_input`` may differ (the paper's KITTI setting turns it off); everything else must equal
-    :func:`vpcnet.model.config_for` ``(model_name, preset)``.
+    :func:`vpcnet.zoo.config_for` ``(model_name, preset)``.
     """
     import dataclasses
 
-    from vpcnet.model import MODEL_FLAGS, PRESETS, config_for
+    from vpcnet.zoo import config_for, name_of, preset_names
 
-    want = config_for(model_name, preset)
-    flags = tuple(MODEL_FLAGS[model_name])
-    if any(getattr(cfg, f) != getattr(want, f) for f in flags):
-        have = next((m for m, fl in MODEL_FLAGS.items() if all(getattr(cfg, k) == v for k, v in fl.items())), "unknown")
+    have = name_of(cfg)
+    if have != model_name:
         raise DataError(path, f"weights of another model ({have}), not {model_name}")
-    skip = set(flags) | {"refine_with_input", "num_output"}
-    diff = [f.name for f in dataclasses.fields(cfg) if f.name not in skip and getattr(cfg, f.name) != getattr(want, f.name)]
+    skip = {"refine_with_input", "num_output"}
+
+    def differs(p: str) -> list[str]:
+        want = config_for(model_name, p)
+        return [f.name for f in dataclasses.fields(cfg) if f.name not in skip and getattr(cfg, f.name) != getattr(want, f.name)]
+
+    diff = differs(preset)
     if diff:
-        other = next((p for p in PRESETS if p != preset and all(
-            getattr(cfg, f.name) == getattr(config_for(model_name, p), f.name) for f in dataclasses.fields(cfg)
-            if f.name not in skip)), None)
+        other = next((p for p in preset_names if p != preset and not differs(p)), None)
         what = f"preset '{other}'" if other else "another preset"
         raise DataError(path, f"weights of {what}, not '{preset}' (they differ in {', '.join(diff)})")
 

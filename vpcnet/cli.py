@@ -1,8 +1,8 @@
 """``vpcnet``: train, evaluate, export and run the completion network.
 
-  vpcnet train    --model vpcnet|pcn|stn|stn_pfe --preset cpu|paper --steps N --out RUN [--shapes N]
+  vpcnet train    --model vpcnet|pcn|stn|stn_pfe|topnet|3depn --preset cpu|paper --steps N --out RUN [--shapes N]
   vpcnet export   RUN/checkpoint.pt OUT.pt [--name NAME]      fp16 weights + JSON beside them
-  vpcnet eval     --weights A.pt,B.pt --out DIR [--shapes 200] [--per-shape 2]
+  vpcnet eval     [--weights A.pt,B.pt] --out DIR [--shapes 200] [--per-shape 2]
   vpcnet complete IN OUT [--box cx,cy,cz,l,w,h,yaw] [--weights W]
 
 ``complete`` reads and writes PCD, PLY or NPY. With ``--box`` (centre, sizes and yaw in IN's frame, as
@@ -25,7 +25,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser.add_argument("--debug", action="store_true", help="show tracebacks")
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("train", help="train or resume a run")
-    p.add_argument("--model", default="vpcnet", help="vpcnet, pcn, stn or stn_pfe")
+    p.add_argument("--model", default="vpcnet", help="vpcnet, pcn, stn, stn_pfe, topnet or 3depn")
     p.add_argument("--preset", default="cpu", help="cpu or paper")
     p.add_argument("--steps", type=int, default=6000)
     p.add_argument("--batch", type=int, default=8)
@@ -42,7 +42,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bn-batches", type=int, default=200,
                    help="re-estimate batch-norm statistics over this many training batches (0: keep them)")
     p = sub.add_parser("eval", help="test-split metrics (Tables 1 and 2)")
-    p.add_argument("--weights", default=None, help="comma-separated weights (default: the shipped vpcnet and pcn)")
+    p.add_argument("--weights", default=None,
+                   help="comma-separated weights (default: the shipped vpcnet, pcn, topnet and 3depn)")
     p.add_argument("--shapes", type=int, default=200)
     p.add_argument("--per-shape", type=int, default=2, help="partials per test shape (LiDAR and depth in turn)")
     p.add_argument("--out", default="results/vpcnet_eval")
@@ -74,13 +75,13 @@ def cmd_train(args) -> int:
     from kitti_io.provenance import command_line
 
     from .data import DataConfig
-    from .model import PRESETS, model_names
+    from .zoo import model_names, preset_names
     from .train import TrainConfig, train
 
     if args.model not in model_names:
         raise DataError(None, f"unknown --model '{args.model}'; choose one of {', '.join(model_names)}")
-    if args.preset not in PRESETS:
-        raise DataError(None, f"unknown --preset '{args.preset}'; choose one of {', '.join(PRESETS)}")
+    if args.preset not in preset_names:
+        raise DataError(None, f"unknown --preset '{args.preset}'; choose one of {', '.join(preset_names)}")
     data = DataConfig() if args.shapes is None else replace(DataConfig(), n_train=args.shapes)
     cfg = TrainConfig(model=args.model, preset=args.preset, steps=args.steps, batch=args.batch, seed=args.seed,
                       threads=args.threads, val_every=args.val_every, ckpt_every=args.ckpt_every, data=data)
@@ -148,7 +149,8 @@ def cmd_eval(args) -> int:
     from .evaluate import evaluate_model, pick_partials, summary_table
     from .weights import load_model, shipped_path
 
-    paths = args.weights.split(",") if args.weights else [str(shipped_path("vpcnet")), str(shipped_path("pcn"))]
+    shipped = [shipped_path(m) for m in ("vpcnet", "pcn", "topnet", "3depn")]
+    paths = args.weights.split(",") if args.weights else [str(p) for p in shipped if p.is_file()]
     models = [load_model(p) for p in paths]
     test = load_split(DataConfig(), "test")
     idx = pick_partials(test, args.shapes, args.per_shape)

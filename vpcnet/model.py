@@ -79,6 +79,7 @@ __all__ = [
     "VPCNet",
     "MaskedBatchNorm1d",
     "pad_batch",
+    "prepare_points",
 ]
 
 
@@ -213,19 +214,21 @@ class CompletionOutput:
     """What `VPCNet.forward` / `VPCNet.infer` return; all in the canonical frame.
 
     Attributes:
-        coarse: (B, Nc, 3) coarse cloud.
+        coarse: (B, Nc, 3) coarse cloud; None for networks without a coarse stage (TopNet, 3D-EPN).
         dense: (B, u*u*Nc, 3) folded dense cloud.
         refined: (B, u*u*Nc, 3) refiner output, None when the refiner is off.
         sampled: (B, u*u*Nc, 3) the refiner's input P'_dense (FPS of input + dense points), so that
             ``refined - sampled`` are the offsets; None when the refiner is off.
         transform: (B, 3, 3) T-Net matrix applied as ``x @ transform``, None without STN.
+        field: (B, R, R, R) predicted log(1 + distance field) of a volumetric network (3D-EPN), else None.
     """
 
-    coarse: torch.Tensor
+    coarse: torch.Tensor | None
     dense: torch.Tensor
     refined: torch.Tensor | None = None
     sampled: torch.Tensor | None = None
     transform: torch.Tensor | None = None
+    field: torch.Tensor | None = None
 
     @property
     def output(self) -> torch.Tensor:
@@ -326,6 +329,50 @@ class TNet(nn.Module):
         return (self.out(g) + self.identity.to(g.dtype)).reshape(-1, 3, 3)
 
 
+def prepare_points(points: torch.Tensor, mask: torch.Tensor | None, lengths: torch.Tensor | Sequence[int] | None,
+               like: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+    """Validate (B, N, 3) points and build the (B, N) mask; padded rows are zeroed.
+
+    The points are moved to the device and dtype of ``like`` (a tensor of the model). Every network
+    of the project checks its input here, so all of them refuse the same bad batches.
+    """
+    if not isinstance(points, torch.Tensor):
+        raise TypeError(f"points must be a torch.Tensor (B, N, 3), got {type(points).__name__}; "
+                        "see pad_batch for lists of arrays")
+    if points.dim() != 3 or points.shape[-1] != 3:
+        raise ValueError(f"points must have shape (B, N, 3), got {tuple(points.shape)}")
+    b, n, _ = points.shape
+    if b == 0:
+        raise ValueError("empty batch: points has B = 0 clouds")
+    if mask is not None and lengths is not None:
+        raise ValueError("give mask or lengths, not both")
+    if lengths is not None:
+        lengths = torch.as_tensor(lengths, device=points.device)
+        if lengths.shape != (b,):
+            raise ValueError(f"lengths must have shape ({b},), got {tuple(lengths.shape)}")
+        if bool((lengths > n).any()) or bool((lengths < 0).any()):
+            raise ValueError(f"lengths must lie in 0..{n}, got {lengths.tolist()}")
+        mask = torch.arange(n, device=points.device)[None, :] < lengths[:, None]
+    elif mask is None:
+        mask = torch.ones(b, n, dtype=torch.bool, device=points.device)
+    else:
+        if mask.shape != (b, n):
+            raise ValueError(f"mask must have shape ({b}, {n}), got {tuple(mask.shape)}")
+        mask = mask.to(device=points.device, dtype=torch.bool)
+    counts = mask.sum(1)
+    if bool((counts == 0).any()):
+        empty = torch.nonzero(counts == 0).flatten().tolist()
+        raise ValueError(f"cloud(s) {empty} of the batch have no valid points; a completion needs at least one")
+    points = points.to(device=like.device, dtype=like.dtype)
+    mask = mask.to(like.device)
+    bad = mask & ~torch.isfinite(points).all(-1)
+    if bool(bad.any()):
+        which = torch.nonzero(bad.any(1)).flatten().tolist()
+        raise ValueError(f"cloud(s) {which} of the batch hold NaN or inf coordinates")
+    points = points.masked_fill(~mask.unsqueeze(-1), 0.0)
+    return points, mask
+
+
 # ---------------------------------------------------------------------------------------------- model
 
 
@@ -364,42 +411,7 @@ class VPCNet(nn.Module):
 
     def _prepare(self, points: torch.Tensor, mask: torch.Tensor | None,
                  lengths: torch.Tensor | Sequence[int] | None) -> tuple[torch.Tensor, torch.Tensor]:
-        """Validate (B, N, 3) points and build the (B, N) mask; padded rows are zeroed."""
-        if not isinstance(points, torch.Tensor):
-            raise TypeError(f"points must be a torch.Tensor (B, N, 3), got {type(points).__name__}; "
-                            "see pad_batch for lists of arrays")
-        if points.dim() != 3 or points.shape[-1] != 3:
-            raise ValueError(f"points must have shape (B, N, 3), got {tuple(points.shape)}")
-        b, n, _ = points.shape
-        if b == 0:
-            raise ValueError("empty batch: points has B = 0 clouds")
-        if mask is not None and lengths is not None:
-            raise ValueError("give mask or lengths, not both")
-        if lengths is not None:
-            lengths = torch.as_tensor(lengths, device=points.device)
-            if lengths.shape != (b,):
-                raise ValueError(f"lengths must have shape ({b},), got {tuple(lengths.shape)}")
-            if bool((lengths > n).any()) or bool((lengths < 0).any()):
-                raise ValueError(f"lengths must lie in 0..{n}, got {lengths.tolist()}")
-            mask = torch.arange(n, device=points.device)[None, :] < lengths[:, None]
-        elif mask is None:
-            mask = torch.ones(b, n, dtype=torch.bool, device=points.device)
-        else:
-            if mask.shape != (b, n):
-                raise ValueError(f"mask must have shape ({b}, {n}), got {tuple(mask.shape)}")
-            mask = mask.to(device=points.device, dtype=torch.bool)
-        counts = mask.sum(1)
-        if bool((counts == 0).any()):
-            empty = torch.nonzero(counts == 0).flatten().tolist()
-            raise ValueError(f"cloud(s) {empty} of the batch have no valid points; a completion needs at least one")
-        points = points.to(device=self.grid.device, dtype=self.grid.dtype)
-        mask = mask.to(self.grid.device)
-        bad = mask & ~torch.isfinite(points).all(-1)
-        if bool(bad.any()):
-            which = torch.nonzero(bad.any(1)).flatten().tolist()
-            raise ValueError(f"cloud(s) {which} of the batch hold NaN or inf coordinates")
-        points = points.masked_fill(~mask.unsqueeze(-1), 0.0)
-        return points, mask
+        return prepare_points(points, mask, lengths, self.grid)
 
     # ----------------------------------------------------------------------------------- forward
 
@@ -476,6 +488,13 @@ class VPCNet(nn.Module):
             h = self.refiner_decoder(h)
         return torch.tanh(self.refiner_out(h))
 
+    def loss(self, output: CompletionOutput, gt: torch.Tensor, gt_coarse: torch.Tensor,
+             weight: float | torch.Tensor = 1.0, emd: str = "assignment") -> dict[str, torch.Tensor]:
+        """The training loss of the paper, :func:`vpcnet.losses.completion_loss`."""
+        from .losses import completion_loss
+
+        return completion_loss(output, gt, gt_coarse, weight=weight, emd=emd)
+
     # -------------------------------------------------------------------------------- fast path
 
     @torch.no_grad()
@@ -485,8 +504,20 @@ class VPCNet(nn.Module):
 
         Each Linear that reads [per-point x, tiled global g] is evaluated as ``x @ W_x.T + (g @ W_g.T +
         b)``, the bracket once per shape (B rows instead of B*M). In the first folding layer the grid
-        term is computed once per grid cell and the coarse-point term once per coarse point, and the
-        (B, Nc, u*u, H) sum is formed by broadcasting. Arguments and result as `forward`; no autograd.
+        term is computed once per grid cell and the coarse-point term once per coarse point. Arguments and
+        result as `forward`; no autograd. Beyond that, for speed on CPU (measured in bench/inference.py):
+
+        - eval-mode BN is folded into the Linear before it (``W' = s W``, ``b' = s (b - mean) + beta``,
+          ``s = gamma / sqrt(var + eps)``); the folded weights are cached until a parameter or buffer
+          changes (identity and version of each tensor);
+        - the encoder runs on the valid points only (padded rows are packed out, not computed and
+          masked), so a batch of mixed sizes costs what its points cost;
+        - every point-wise MLP runs in chunks of about a thousand rows through preallocated buffers
+          (``addmm`` / ``mm`` with ``out=``, in-place ReLU / tanh), so no (B, M, 1024) activation is ever
+          materialised, and a max-pool after a layer is taken on the chunk while it is in cache: with
+          the layer's bias (and ReLU) applied after the max, which is exact since both are monotone.
+
+        Results equal `forward` to float32 rounding (summation order only).
 
         Raises:
             RuntimeError: in training mode (BN would use batch statistics; call ``model.eval()``).
@@ -495,40 +526,215 @@ class VPCNet(nn.Module):
             raise RuntimeError("VPCNet.infer is the eval-mode fast path; call model.eval() first")
         c = self.config
         points, mask = self._prepare(points, mask, lengths)
-        x, transform = self._align(points, mask)
-        f1_points = self.pointnet1(x)
-        f1 = _masked_max(f1_points, mask)
-        pn2 = self.pointnet2
-        w_p, w_g = _split_first(pn2.linears[0], [f1_points.shape[-1], f1.shape[-1]])
-        h = f1_points @ w_p.T + (f1 @ w_g.T + pn2.linears[0].bias).unsqueeze(1)
-        f2 = _masked_max(pn2(pn2.post(0, h), start=1), mask)
-        feature = torch.cat([f1, f2], dim=-1) if c.pfe else f2
-        coarse = self.coarse_mlp(feature).reshape(-1, c.num_coarse, 3)
+        b, n, _ = points.shape
 
-        fold = self.folding
-        b, nc, uu = coarse.shape[0], c.num_coarse, self.grid.shape[0]
-        w_grid, w_pt, w_feat = _split_first(fold.linears[0], [2, 3, feature.shape[-1]])
-        h = ((self.grid @ w_grid.T)[None, None, :, :]
-             + (coarse @ w_pt.T)[:, :, None, :]
-             + (feature @ w_feat.T + fold.linears[0].bias)[:, None, None, :]).reshape(b, nc * uu, -1)
-        centres = coarse.unsqueeze(2).expand(b, nc, uu, 3).reshape(b, nc * uu, 3)
-        dense = fold(fold.post(0, h), start=1) + centres
+        # ---- folded weights: (W'^T, b', relu?) per layer, cached on (tensor, storage, version) of every
+        # parameter and buffer; the cache keeps the source tensors alive, so an address cannot be reused.
+        sources = [*self.parameters(), *self.buffers()]
+        key = [(t.data_ptr(), t._version) for t in sources]
+        cache = self.__dict__.get("_infer_cache")
+        if cache is None or cache["key"] != key or any(x is not y for x, y in zip(cache["sources"], sources)):
+
+            def fold(mlp: PointMLP, i: int) -> tuple[torch.Tensor, torch.Tensor]:
+                lin, norm = mlp.linears[i], mlp.norms[i]
+                w, bias = lin.weight, lin.bias
+                if isinstance(norm, nn.BatchNorm1d):
+                    s = torch.rsqrt(norm.running_var + norm.eps)
+                    if norm.weight is not None:
+                        s = s * norm.weight
+                    bias = (bias - norm.running_mean) * s
+                    if norm.bias is not None:
+                        bias = bias + norm.bias
+                    w = w * s[:, None]
+                return w, bias
+
+            def layers(mlp: PointMLP | None, start: int = 0) -> list:
+                if mlp is None:
+                    return []
+                return [(w.t(), bias, mlp.has_act[i])
+                        for i in range(start, len(mlp.linears)) for w, bias in [fold(mlp, i)]]
+
+            def split(mlp: PointMLP, sizes: Sequence[int]) -> tuple:
+                w, bias = fold(mlp, 0)
+                return (*[p.t() for p in torch.split(w, list(sizes), dim=1)], bias, mlp.has_act[0])
+
+            f1w, featw = c.pointnet1[-1], c.feature_dim
+            fw = {"pn1": layers(self.pointnet1), "pn2_0": split(self.pointnet2, [f1w, f1w]),
+                  "pn2": layers(self.pointnet2, 1), "coarse": layers(self.coarse_mlp),
+                  "fold_0": split(self.folding, [2, 3, featw]), "fold": layers(self.folding, 1)}
+            fw["grid_term"] = self.grid @ fw["fold_0"][0]  # (u*u, H): the grid's part of the first layer
+            if self.tnet is not None:
+                fw["tnet"] = layers(self.tnet.mlp)
+                fw["tnet_fc"] = layers(self.tnet.fc)
+                fw["tnet_out"] = (self.tnet.out.weight.t(), self.tnet.out.bias + self.tnet.identity.to(points.dtype))
+            if c.refiner:
+                enc = self.refiner_encoder
+                fw["ref_enc"] = layers(enc)
+                head = [(self.refiner_out.weight.t(), self.refiner_out.bias, False)]
+                e0, e1 = c.refiner_encoder[0], c.refiner_encoder[-1]
+                if self.refiner_decoder is not None:
+                    fw["ref_0"] = split(self.refiner_decoder, [e0, e1])
+                    fw["ref"] = layers(self.refiner_decoder, 1) + head
+                else:
+                    w_l, w_g = torch.split(self.refiner_out.weight, [e0, e1], dim=1)
+                    fw["ref_0"] = (w_l.t(), w_g.t(), self.refiner_out.bias, False)
+                    fw["ref"] = []
+            cache = {"key": key, "sources": sources, "w": fw}
+            self.__dict__["_infer_cache"] = cache
+        fw = cache["w"]
+
+        # ---- chunked point-wise MLPs over rows grouped in segments (one segment = one cloud)
+        widest = max([*c.tnet_mlp, *c.pointnet1, *c.pointnet2, *c.folding, *c.refiner_encoder,
+                      *c.refiner_decoder])
+        uu = self.grid.shape[0]
+        rows = max(256, (1 << 20) // widest)
+        rows = -(-rows // uu) * uu  # a multiple of u*u, so that folding chunks hold whole coarse points
+
+        def chunks(seg_lengths: Sequence[int]) -> list:
+            """(r0, r1, parts, equal): rows r0:r1 hold parts (segment, a, e) of consecutive segments;
+            ``equal`` when all parts have the same length (then they are handled as one view)."""
+            out, parts, r0, pos = [], [], 0, 0
+
+            def close(r1):
+                out.append((r0, r1, parts, len({e - a for _, a, e in parts}) == 1))
+
+            for s, length in enumerate(seg_lengths):
+                a, e = pos, pos + length
+                while a < e:
+                    take = min(e - a, r0 + rows - a)
+                    parts.append((s, a, a + take))
+                    a += take
+                    if a - r0 == rows:
+                        close(a)
+                        parts, r0 = [], a
+                pos = e
+            if parts:
+                close(pos)
+            return out
+
+        def add_seg(h, r0, parts, equal, term):
+            """h (rows, C) += term[segment of the row] (term (S, C))."""
+            if equal:
+                s0, s1 = parts[0][0], parts[-1][0] + 1
+                h.view(s1 - s0, -1, h.shape[1]).add_(term[s0:s1, None])
+            else:
+                for s, a, e in parts:
+                    h[a - r0:e - r0].add_(term[s])
+            return h
+
+        def max_seg(acc, h, r0, parts, equal):
+            """acc[segment] = max(acc[segment], max over the segment's rows of h)."""
+            if equal:
+                s0, s1 = parts[0][0], parts[-1][0] + 1
+                torch.maximum(acc[s0:s1], h.view(s1 - s0, -1, h.shape[1]).amax(1), out=acc[s0:s1])
+            else:
+                for s, a, e in parts:
+                    torch.maximum(acc[s], h[a - r0:e - r0].amax(0), out=acc[s])
+
+        def run(ch, n_seg, first, width0, act0, rest, *, reduce=False, out=None, post=None):
+            """Layer 0 (``first(r0, r1, parts, equal, buf)`` writes its pre-activation into buf and returns
+            it), its ReLU when ``act0``, then the layers ``rest`` [(W'^T, b', relu?)], chunk by chunk.
+            reduce: return the per-segment max of the last layer (its bias and ReLU applied after the
+            max); else the last layer's rows go to ``out`` (R, C), then ``post(r0, r1, y)``."""
+            n_max = max(r1 - r0 for r0, r1, _, _ in ch)
+            widths = [width0, *[w.shape[1] for w, _, _ in rest]]
+            bufs = [points.new_empty(n_max, w) for w in (widths if reduce else widths[:-1])]
+            acc = points.new_full((n_seg, widths[-1]), float("-inf")) if reduce else None
+            for r0, r1, parts, equal in ch:
+                m = r1 - r0
+                h = first(r0, r1, parts, equal, bufs[0][:m] if (reduce or rest) else out[r0:r1])
+                if act0:
+                    h.relu_()
+                for j, (w, bias, act) in enumerate(rest):
+                    if j == len(rest) - 1 and reduce:
+                        h = torch.mm(h, w, out=bufs[j + 1][:m])
+                    else:
+                        h = torch.addmm(bias, h, w, out=out[r0:r1] if j == len(rest) - 1 else bufs[j + 1][:m])
+                        if act:
+                            h.relu_()
+                if reduce:
+                    max_seg(acc, h, r0, parts, equal)
+                elif post is not None:
+                    post(r0, r1, h)
+            if reduce and rest:
+                _, bias, act = rest[-1]
+                acc += bias
+                if act:
+                    acc.relu_()
+            return acc if reduce else out
+
+        def dense_mlp(x, layer_list):
+            for w, bias, act in layer_list:
+                x = torch.addmm(bias, x, w)
+                if act:
+                    x.relu_()
+            return x
+
+        # ---- encoder on the valid points only
+        counts = mask.sum(1).tolist()
+        xs = points.reshape(b * n, 3) if all(k == n for k in counts) else points[mask]
+        ch = chunks(counts)
+        starts = np.concatenate([[0], np.cumsum(counts)]).tolist()
+        transform = None
+        if self.tnet is not None:
+            (w0, b0, a0), *rest = fw["tnet"]
+            g = run(ch, b, lambda r0, r1, p, e, buf: torch.addmm(b0, xs[r0:r1], w0, out=buf), w0.shape[1], a0,
+                    rest, reduce=True)
+            transform = torch.addmm(fw["tnet_out"][1], dense_mlp(g, fw["tnet_fc"]), fw["tnet_out"][0]).reshape(-1, 3, 3)
+            if len(set(counts)) == 1:
+                xs = torch.bmm(xs.view(b, -1, 3), transform).reshape(-1, 3)
+            else:
+                xt = torch.empty_like(xs)
+                for i in range(b):
+                    torch.mm(xs[starts[i]:starts[i + 1]], transform[i], out=xt[starts[i]:starts[i + 1]])
+                xs = xt
+        (w0, b0, a0), *rest = fw["pn1"]
+        f1_points = run(ch, b, lambda r0, r1, p, e, buf: torch.addmm(b0, xs[r0:r1], w0, out=buf), w0.shape[1],
+                        a0, rest, out=xs.new_empty(xs.shape[0], c.pointnet1[-1]))
+        f1 = points.new_full((b, f1_points.shape[1]), float("-inf"))
+        for r0, r1, parts, equal in ch:
+            max_seg(f1, f1_points[r0:r1], r0, parts, equal)
+        w_p, w_g, b2, a2 = fw["pn2_0"]
+        g_term = torch.addmm(b2, f1, w_g)
+        f2 = run(ch, b, lambda r0, r1, p, e, buf: add_seg(torch.mm(f1_points[r0:r1], w_p, out=buf), r0, p, e, g_term),
+                 w_p.shape[1], a2, fw["pn2"], reduce=True)
+        feature = torch.cat([f1, f2], dim=-1) if c.pfe else f2
+        nc = c.num_coarse
+        coarse = dense_mlp(feature, fw["coarse"]).reshape(b, nc, 3)
+
+        # ---- folding, chunked over the B * Nc * u*u dense rows
+        w_grid, w_pt, w_feat, bf, af = fw["fold_0"]
+        m_dense = nc * uu
+        pt_term = torch.addmm(torch.addmm(bf, feature, w_feat).repeat_interleave(nc, 0), coarse.reshape(b * nc, 3), w_pt)
+        grid_term = fw["grid_term"]
+        coarse_rows = coarse.reshape(b * nc, 1, 3)
+
+        def fold_first(r0, r1, p, e, buf):
+            q0, q1 = r0 // uu, r1 // uu
+            torch.add(pt_term[q0:q1, None, :], grid_term[None], out=buf.view(q1 - q0, uu, -1))
+            return buf
+
+        ch_dense = chunks([m_dense] * b)
+        dense = run(ch_dense, b, fold_first, grid_term.shape[1], af, fw["fold"], out=points.new_empty(b * m_dense, 3),
+                    post=lambda r0, r1, y: y.view(-1, uu, 3).add_(coarse_rows[r0 // uu:r1 // uu])).view(b, m_dense, 3)
 
         refined = sampled = None
         if c.refiner:
             sampled = self._refiner_input(dense, points, mask)
-            enc = self.refiner_encoder
-            local = enc.post(0, enc.linears[0](sampled))
-            g = enc(local, start=1).max(dim=1).values
-            if self.refiner_decoder is not None:
-                first, rest, start = self.refiner_decoder.linears[0], self.refiner_decoder, 1
-            else:
-                first, rest, start = self.refiner_out, None, None
-            w_l, w_g = _split_first(first, [local.shape[-1], g.shape[-1]])
-            h = local @ w_l.T + (g @ w_g.T + first.bias).unsqueeze(1)
-            if rest is not None:
-                h = self.refiner_out(rest(rest.post(0, h), start=start))
-            refined = sampled + torch.tanh(h)
+            s_rows = sampled.reshape(b * m_dense, 3)
+            (w0, b0, a0), *rest = fw["ref_enc"]
+            local = points.new_empty(b * m_dense, w0.shape[1])
+
+            def ref_first(r0, r1, p, e, buf):  # layer 0 goes to `local`, kept for the second pass
+                return torch.addmm(b0, s_rows[r0:r1], w0, out=local[r0:r1])
+
+            g = run(ch_dense, b, ref_first, w0.shape[1], a0, rest, reduce=True)
+            w_l, w_g, b3, a3 = fw["ref_0"]
+            g_term = torch.addmm(b3, g, w_g)
+            refined = run(ch_dense, b,
+                          lambda r0, r1, p, e, buf: add_seg(torch.mm(local[r0:r1], w_l, out=buf), r0, p, e, g_term),
+                          w_l.shape[1], a3, fw["ref"], out=points.new_empty(b * m_dense, 3),
+                          post=lambda r0, r1, y: y.tanh_().add_(s_rows[r0:r1])).view(b, m_dense, 3)
         return CompletionOutput(coarse=coarse, dense=dense, refined=refined, sampled=sampled, transform=transform)
 
 

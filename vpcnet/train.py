@@ -1,7 +1,10 @@
-"""Training VPC-Net and its ablations (``vpcnet train``).
+"""Training the completion networks of :mod:`vpcnet.zoo` (``vpcnet train``): VPC-Net, its ablations, and
+the baselines TopNet and 3D-EPN, on the same data, batches and optimiser; each network brings its own
+loss (``model.loss``): VPC-Net's family the paper's loss below, TopNet the Chamfer distance of its leaves,
+3D-EPN an L1 loss on its log distance field.
 
 The paper's recipe, with its step boundaries scaled to the run's length S (the paper ran 100k steps):
-Adam at 1e-4, multiplied by 0.7 every S/2 steps (50k of 100k), floor 1e-6; batch 8; loss
+Adam at 1e-4, multiplied by 0.7 every S/2 steps (50k of 100k), floor 1e-6; batch 8; VPC-Net's loss
 EMD(coarse, gt_coarse) + alpha CD(dense, gt) + alpha CD(refined, gt) with alpha 0.01, 0.1, 0.5, 1.0
 from steps 0, S/10, S/5, S/2 (PCN's schedule at 10k, 20k and 50k of 100k steps, which the paper's
 "from 0.01 to 1 in the first 50k steps" follows).
@@ -34,8 +37,9 @@ import torch
 from tqdm import tqdm
 
 from .data import DataConfig, SplitData, load_split
-from .losses import chamfer_l1, completion_loss, emd_assignment
-from .model import ModelConfig, build_model, config_for, pad_batch
+from .losses import chamfer_l1, emd_assignment
+from .model import pad_batch
+from .zoo import build_model, config_for
 
 ALPHA_STEPS = ((0.0, 0.01), (0.1, 0.1), (0.2, 0.5), (0.5, 1.0))  # (fraction of the run, alpha)
 
@@ -60,7 +64,7 @@ class TrainConfig:
     emd: str = "assignment"
     data: DataConfig = field(default_factory=DataConfig)
 
-    def model_config(self) -> ModelConfig:
+    def model_config(self):
         return config_for(self.model, self.preset)
 
     def to_dict(self) -> dict:
@@ -127,8 +131,9 @@ def load_checkpoint(path: str | Path) -> dict:
 
 
 @torch.no_grad()
-def validate(model, val: SplitData, cfg: ModelConfig, n: int, max_input: int | None = None) -> dict[str, float]:
-    """Mean EMD (x10^2) of the coarse output and CD-L1 (x10^3) of the dense output on a fixed val subset."""
+def validate(model, val: SplitData, cfg, n: int, max_input: int | None = None) -> dict[str, float]:
+    """Mean EMD (x10^2) of the coarse output (NaN for networks without one) and CD-L1 (x10^3) of the
+    dense output on a fixed val subset."""
     model.eval()
     idx = np.linspace(0, len(val) - 1, min(n, len(val))).astype(int)
     rng = np.random.default_rng(12345)
@@ -137,7 +142,7 @@ def validate(model, val: SplitData, cfg: ModelConfig, n: int, max_input: int | N
         part = idx[lo:lo + 16]
         pts, mask, gt, gtc = sample_batch(val, part, cfg.num_output, cfg.num_coarse, rng, max_input)
         out = model(pts, mask)
-        emds.append(emd_assignment(out.coarse, gtc).numpy())
+        emds.append(emd_assignment(out.coarse, gtc).numpy() if out.coarse is not None else np.full(len(part), np.nan))
         cds.append(chamfer_l1(out.dense, gt).numpy())
     model.train()
     return {"val_emd_coarse": float(np.concatenate(emds).mean() * 1e2),
@@ -182,9 +187,11 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
         out.mkdir(parents=True, exist_ok=True)
         (out / "run.json").write_text(json.dumps({**provenance(cfg.to_dict()), **({"command": command} if command else {}),
                                                   "model_config": mcfg.to_dict(), "world_size": world}, indent=1))
-    log_fields = ["step", "lr", "alpha", "total", "emd_coarse", "cd_dense", "cd_refined", "seconds"]
+    log_fields = ["step", "lr", "alpha", "total", "emd_coarse", "cd_dense", "cd_refined", "field_l1", "seconds"]
     _truncate_log(out / "train_log.csv", start) if rank == 0 else None
     _truncate_log(out / "val_log.csv", start) if rank == 0 else None
+    # 3D-EPN's target is a distance field, computed from more ground-truth points than it outputs.
+    n_target = getattr(mcfg, "num_target", mcfg.num_output)
     model.train()
     t0 = time.perf_counter()
     bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, desc=f"train {cfg.model}/{cfg.preset}",
@@ -192,11 +199,11 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
     for step in bar:
         rng = np.random.default_rng([cfg.seed, step, rank])
         idx = rng.integers(0, len(train_split), cfg.batch)
-        pts, mask, gt, gtc = sample_batch(train_split, idx, mcfg.num_output, mcfg.num_coarse, rng, cfg.max_input)
+        pts, mask, gt, gtc = sample_batch(train_split, idx, n_target, mcfg.num_coarse, rng, cfg.max_input)
         lr, alpha = lr_at(step, cfg), alpha_at(step, cfg.steps)
         for g in opt.param_groups:
             g["lr"] = lr
-        losses = completion_loss(net(pts, mask), gt, gtc, weight=alpha, emd=cfg.emd)
+        losses = model.loss(net(pts, mask), gt, gtc, weight=alpha, emd=cfg.emd)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()
@@ -210,7 +217,7 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
             row = {"step": done, "lr": lr, "alpha": alpha, "seconds": round(elapsed + time.perf_counter() - t0, 3),
                    **{k: float(v.detach()) for k, v in losses.items()}}
             _append_csv(out / "train_log.csv", log_fields, row)
-            bar.set_postfix(loss=f"{row['total']:.4f}", emd=f"{row['emd_coarse']:.4f}", cd=f"{row['cd_dense']:.4f}")
+            bar.set_postfix({k: f"{row[k]:.4f}" for k in ("total", "emd_coarse", "cd_dense", "field_l1") if k in row})
             if done % cfg.val_every == 0 or done == cfg.steps:
                 _append_csv(out / "val_log.csv", ["step", "val_emd_coarse", "val_cd_dense"],
                             {"step": done, **validate(model, val_split, mcfg, cfg.val_samples, cfg.max_input)})
@@ -264,10 +271,16 @@ def plot_learning_curve(run: str | Path) -> Path | None:
     va = pd.read_csv(run / "val_log.csv") if (run / "val_log.csv").is_file() else None
     w = max(1, len(tr) // 100)
     fig, ax = plt.subplots(2, 2, figsize=(10, 7))
-    ax[0, 0].plot(tr["step"], (tr["emd_coarse"] * 1e2).rolling(w).mean()); ax[0, 0].set_title("train EMD coarse (x10^2)")
-    ax[0, 1].plot(tr["step"], (tr["cd_dense"] * 1e3).rolling(w).mean()); ax[0, 1].set_title("train CD-L1 dense (x10^3)")
+    ax[0, 0].plot(tr["step"], tr["total"].rolling(w).mean()); ax[0, 0].set_title("train loss (total)")
+    for col, label, scale in [("emd_coarse", "EMD coarse x10^2", 1e2), ("cd_dense", "CD dense x10^3", 1e3),
+                              ("cd_refined", "CD refined x10^3", 1e3), ("field_l1", "field L1 x10^2", 1e2)]:
+        if col in tr and tr[col].notna().any():
+            ax[0, 1].plot(tr["step"], (tr[col] * scale).rolling(w).mean(), label=label)
+    ax[0, 1].set_title("train loss terms (the model's own Chamfer: L1 or L2)"); ax[0, 1].legend(fontsize=8)
     if va is not None and len(va):
-        ax[1, 0].plot(va["step"], va["val_emd_coarse"], "o-"); ax[1, 0].set_title("val EMD coarse (x10^2)")
+        if va["val_emd_coarse"].notna().any():
+            ax[1, 0].plot(va["step"], va["val_emd_coarse"], "o-")
+        ax[1, 0].set_title("val EMD coarse (x10^2)")
         ax[1, 1].plot(va["step"], va["val_cd_dense"], "o-"); ax[1, 1].set_title("val CD-L1 dense (x10^3)")
     for a in ax.ravel():
         a.set_xlabel("step"); a.grid(alpha=0.3)

@@ -14,7 +14,7 @@ import torch
 from kitti_io.errors import DataError
 from kitti_io.provenance import file_sha256
 
-from .model import ModelConfig, VPCNet, build_model
+from .zoo import build_model, config_from_dict
 
 WEIGHTS_DIR = Path(__file__).resolve().parent / "weights"
 DEFAULT_MODEL = "vpcnet"
@@ -24,7 +24,7 @@ def shipped_path(model: str = DEFAULT_MODEL, preset: str = "cpu") -> Path:
     return WEIGHTS_DIR / f"{model}_{preset}.pt"
 
 
-def save_weights(model: VPCNet, path: str | Path, name: str, half: bool = True) -> Path:
+def save_weights(model, path: str | Path, name: str, half: bool = True) -> Path:
     """Write the model's weights (floats as fp16 when ``half``; BN counters stay integers)."""
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
     path = Path(path)
@@ -33,8 +33,10 @@ def save_weights(model: VPCNet, path: str | Path, name: str, half: bool = True) 
     return path
 
 
-def load_model(path: str | Path | None = None, expect: ModelConfig | None = None) -> tuple[VPCNet, dict]:
-    """A model in eval mode from a weights file or a training checkpoint (default: the shipped VPC-Net).
+def load_model(path: str | Path | None = None, expect=None) -> tuple[object, dict]:
+    """A network in eval mode from a weights file or a training checkpoint (default: the shipped VPC-Net).
+
+    Any network of :mod:`vpcnet.zoo` (the configuration in the file says which).
 
     Returns:
         (model, info) where info has 'path', 'sha256', 'name' and 'model_config'.
@@ -47,7 +49,7 @@ def load_model(path: str | Path | None = None, expect: ModelConfig | None = None
         raise DataError(path, "weights file not found")
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
-        cfg = ModelConfig.from_dict(json.loads(state["model_config"]))
+        cfg = config_from_dict(json.loads(state["model_config"]))
     except Exception as e:  # torch raises several types for foreign or corrupt files
         raise DataError(path, f"not a vpcnet weights file or checkpoint ({e.__class__.__name__})") from None
     if expect is not None and cfg != expect:
