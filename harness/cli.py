@@ -10,6 +10,12 @@
                        [--elevation 0,30] [--threads N] [--out results/robustness]
   harness tables       [--results results] [--out RESULTS/tables]
 
+``--seq`` takes one name or several: a comma list (``city_00,sim_00``) and ranges ``FIRST..LAST`` over
+city_NN, tracking_NNNN and sim_NN (``sim_00..sim_03``, ``city_00..05``, ``tracking_0000..0003``); with more
+than one, each runs into ``DIR/<seq>/`` and ``DIR/summary.md`` / ``summary.json`` pool them
+(:mod:`harness.multi`). ``--frames`` applies to every sequence. Registration writes ``DIR/timings.json``
+(wall time and peak memory per stage, :mod:`harness.timing`).
+
 Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows the
 traceback instead. An interrupted run keeps its finished pairs; the same command continues it.
 """
@@ -22,9 +28,12 @@ from kitti_io.errors import DataError, run_command
 
 
 def _data_options(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--seq", required=True, help="tracking_NNNN, city_NN, sim_NN or a raw drive name")
+    p.add_argument("--seq", required=True,
+                   help="tracking_NNNN, city_NN, sim_NN or a raw drive name; several as a comma list and/or "
+                        "ranges FIRST..LAST (sim_00..sim_03, city_00..05, tracking_0000..0003), each into DIR/<seq>/")
     p.add_argument("--kitti-root", default=None, help="KITTI root (default: $KITTI_ROOT)")
-    p.add_argument("--frames", default=None, help="inclusive frame range A-B (default: every frame with a scan)")
+    p.add_argument("--frames", default=None,
+                   help="inclusive frame range A-B, the same for every sequence (default: every frame with a scan)")
     p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
     p.add_argument("--model", default="vpcnet", help="vpcnet, pcn or template (a fixed car in the box, no network)")
     p.add_argument("--weights", default=None, help="weights file (default: vpcnet/weights/<model>_<preset>.pt)")
@@ -52,7 +61,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--interval", type=int, default=1, help="frame gap of a pair (default 1)")
     p.add_argument("--icp-max-dist", type=float, default=0.05, help="max correspondence distance, m (default 0.05)")
     p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
-    p.add_argument("--workers", type=int, default=1, help="processes for ICP (default 1)")
+    p.add_argument("--workers", type=int, default=1,
+                   help="processes for ICP, one pool for every sequence; results do not depend on it (default 1)")
     p.add_argument("--examples", type=int, default=10, help="rows of the Table-5 style example table (default 10)")
     p.add_argument("--compare", action="store_true",
                    help="run gt, noisy and estimated boxes and the template, side by side in DIR/summary.md")
@@ -109,9 +119,15 @@ def cmd_registration(args, argv) -> int:
     from kitti_io.sequences import open_sequence
 
     from .inputs import parse_frames
+    from .multi import parse_sequences, run_registration_sequences
     from .registration import RegistrationConfig, run_registration
+    from .timing import StageTimer
 
-    _check_model(args)
+    timer = StageTimer()
+    with timer.stage("complete"):  # imports the completion code (and torch)
+        _check_model(args)
+    with timer.stage("load"):  # a sim_NN name imports the simulator
+        names = parse_sequences(args.seq)
     if args.interval < 1:
         raise DataError(None, f"--interval must be >= 1, got {args.interval}")
     if not args.icp_max_dist > 0 or args.icp_max_iter < 1:
@@ -122,10 +138,27 @@ def cmd_registration(args, argv) -> int:
                              classes=parse_classes(args.classes), interval=args.interval,
                              icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
                              n_examples=max(args.examples, 0), batch=args.batch)
-    drive = open_sequence(args.seq, args.kitti_root)
-    frames = parse_frames(args.frames, drive)
+    if len(names) > 1:
+        if args.compare:
+            raise DataError(None, f"--compare takes one sequence, --seq '{args.seq}' names {len(names)}; "
+                                  "run --compare per sequence")
+        res = run_registration_sequences(names, args.out, cfg, model=args.weights, frames=args.frames,
+                                         workers=args.workers, progress=False if args.quiet else None,
+                                         cache_dir=args.cache, figures=not args.no_figures, argv=argv,
+                                         kitti_root=args.kitti_root, timer=timer)
+        label = args.box_source if args.model != "template" else "template"
+        for name in names:
+            _print_summary(f"{label} {name}" + (" (finished earlier)" if name in res.skipped else ""),
+                           res.summary["per_sequence"][name])
+        _print_summary(f"{label} all {len(names)} sequences, pooled", res.summary["overall"])
+        print(f"-> {res.out}/<seq>/pairs.csv, {res.out}/summary.md, timings.json")
+        return 0
+    with timer.stage("load"):
+        drive = open_sequence(names[0], args.kitti_root)
+        frames = parse_frames(args.frames, drive)
     common = dict(frames=frames, workers=args.workers, progress=False if args.quiet else None,
-                  figures=not args.no_figures, argv=argv, kitti_root=args.kitti_root, cache_dir=args.cache)
+                  figures=not args.no_figures, argv=argv, kitti_root=args.kitti_root, cache_dir=args.cache,
+                  timer=timer)
     if args.compare:
         from .compare import run_compare
 
@@ -136,7 +169,7 @@ def cmd_registration(args, argv) -> int:
         return 0
     res = run_registration(drive, args.out, cfg, model=args.weights, **common)
     _print_summary(args.box_source if args.model != "template" else "template", res.summary)
-    print(f"-> {res.out}/pairs.csv, summary.md")
+    print(f"-> {res.out}/pairs.csv, summary.md, timings.json")
     return 0
 
 
@@ -157,8 +190,10 @@ def cmd_completeness(args, argv) -> int:
 
     from .completeness import CompletenessConfig, run_completeness
     from .inputs import parse_frames
+    from .multi import parse_sequences, run_completeness_sequences
 
     _check_model(args)
+    names = parse_sequences(args.seq)
     if args.radius is not None and not args.radius > 0:
         raise DataError(None, f"--radius must be > 0, got {args.radius}")
     if not args.radius_factor > 0:
@@ -166,7 +201,16 @@ def cmd_completeness(args, argv) -> int:
     cfg = CompletenessConfig(model=args.model, preset=args.preset, box_source=_box_source(args),
                              classes=parse_classes(args.classes), radius=args.radius,
                              radius_factor=args.radius_factor, batch=args.batch)
-    drive = open_sequence(args.seq, args.kitti_root)
+    if len(names) > 1:
+        multi = run_completeness_sequences(names, args.out, cfg, model=args.weights, frames=args.frames,
+                                           progress=False if args.quiet else None, cache_dir=args.cache,
+                                           figures=not args.no_figures, argv=argv, kitti_root=args.kitti_root)
+        for row in multi.summary["table"]:
+            stats = "n/a" if row["median R_o"] is None else f"median {row['median R_o']:.3f}, mean {row['mean R_o']:.3f}"
+            print(f"{row['sequence']}: {row['measured']} crops measured ({row['empty']} empty): overlap ratio {stats}")
+        print(f"-> {multi.out}/<seq>/completeness.csv, {multi.out}/summary.md")
+        return 0
+    drive = open_sequence(names[0], args.kitti_root)
     frames = parse_frames(args.frames, drive)
     res = run_completeness(drive, args.out, cfg, model=args.weights, frames=frames,
                            progress=False if args.quiet else None, figures=not args.no_figures, argv=argv,

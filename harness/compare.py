@@ -10,7 +10,8 @@ and one ICP process pool):
   the same three kinds of boxes: what the box alone gives.
 
 (With ``model='template'`` only the three template variants run.) ``out/summary.md`` and
-``out/summary.json`` put them side by side.
+``out/summary.json`` put them side by side; ``out/timings.json`` sums the stages of the variants
+(:mod:`harness.timing`; each variant's own are in its folder).
 """
 from __future__ import annotations
 
@@ -44,11 +45,13 @@ def compare_variants(config: RegistrationConfig) -> list[tuple[str, Registration
 def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None = None, model=None,
                 frames: list[int] | None = None, workers: int = 1, progress: bool | None = None,
                 figures: bool = True, argv: list[str] | None = None,
-                kitti_root: str | Path | None = None, cache_dir: str | Path | None = None
+                kitti_root: str | Path | None = None, cache_dir: str | Path | None = None, timer=None
                 ) -> dict[str, RegistrationResult]:
     """Run every variant of :func:`compare_variants` and write the side-by-side summary.
 
     ``cache_dir``: the completion cache shared by the variants (default ``out/completions``).
+    ``timer``: a :class:`harness.timing.StageTimer` to book the stages in (default a new one); its
+    result, the variants' stages included, is written to ``out/timings.json``.
 
     Returns:
         label -> :class:`~harness.registration.RegistrationResult`.
@@ -58,7 +61,9 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
     from .completions import make_completer
     from .inputs import load_crops
     from .report import write_compare_report
+    from .timing import StageTimer, write_timings
 
+    timer = timer if timer is not None else StageTimer()
     config = config or RegistrationConfig()
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -69,8 +74,10 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     network = None
     if config.model != "template":
-        network = make_completer(config.model, model, config.preset, config.batch)
-    crops = load_crops(drive, frames, config.classes, config.interval, progress)
+        with timer.stage("complete"):
+            network = make_completer(config.model, model, config.preset, config.batch)
+    with timer.stage("load"):
+        crops = load_crops(drive, frames, config.classes, config.interval, progress)
     out.mkdir(parents=True, exist_ok=True)
     (out / MANIFEST).write_text(json.dumps({"variants": [v for v, _ in variants], "config": config.to_dict()}, indent=1))
     results: dict[str, RegistrationResult] = {}
@@ -83,10 +90,15 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
                 drive, out / label, cfg, model=network if cfg.model != "template" else None, frames=frames,
                 workers=workers, progress=progress, cache_dir=cache, figures=figures, argv=argv,
                 kitti_root=kitti_root, executor=executor, crops=crops)
+            timer.merge(results[label].timings)
     finally:
         if executor is not None:
-            executor.shutdown(wait=True, cancel_futures=True)
+            with timer.stage("icp"):  # the workers' exit belongs to ICP
+                executor.shutdown(wait=True, cancel_futures=True)
     prov = provenance({"variants": {l: c.to_dict() for l, c in variants}, "workers": workers,
                        "kitti_root": None if kitti_root is None else str(kitti_root)}, argv)
-    write_compare_report(out, [(l, r.summary) for l, r in results.items()], prov)
+    with timer.stage("write"):
+        write_compare_report(out, [(l, r.summary) for l, r in results.items()], prov)
+    write_timings(out, timer.result(), {"seq": drive.name, "variants": {l: r.timings for l, r in results.items()},
+                                        "workers": workers})
     return results

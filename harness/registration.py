@@ -14,7 +14,12 @@ Outputs under ``out`` (see :func:`run_registration`):
   per-example table in the form of the paper's Table 5, configuration and provenance;
 - ``examples.csv`` (the Table 5 rows), ``registration_examples.png``, ``error_distributions.png``;
 - ``registration.json`` (the settings; a re-run with other settings is refused), ``.progress.jsonl``
-  (finished pairs, one JSON line each, so an interrupted run continues), ``completions/<key>.npy``.
+  (finished pairs, one JSON line each, so an interrupted run continues), ``completions/<key>.npy``;
+- ``timings.json``: wall seconds and peak resident memory of the stages load / complete / icp / write
+  (:mod:`harness.timing`), also as a small table at the end of ``summary.md``.
+
+Several sequences in one run (one folder each, a pooled summary, one process pool) are
+:mod:`harness.sequences`.
 """
 from __future__ import annotations
 
@@ -36,12 +41,15 @@ from kitti_io.errors import DataError
 
 from .box_sources import BoxSource, config_dict
 from .completions import complete_cached, make_completer
-from .icp import MIN_POINTS, register_icp
+from .icp import MIN_POINTS
+from .pair_task import _pair_task, register_pair
 from .inputs import load_crops
-from .rotations import gt_motion, rotation_error_deg, rotation_error_paper_form_deg, translation_error
+from .rotations import gt_motion
+from .timing import StageTimer, write_timings
 
 __all__ = ["RegistrationConfig", "RegistrationResult", "PAIR_COLUMNS", "register_pair", "run_registration",
-           "summarize", "pick_examples", "make_executor", "transform_from_list", "MANIFEST", "PROGRESS"]
+           "summarize", "pick_examples", "make_executor", "transform_from_list", "MANIFEST", "PROGRESS",
+           "run_settings", "registration_finished", "read_pairs"]
 
 MANIFEST = "registration.json"
 PROGRESS = ".progress.jsonl"
@@ -108,61 +116,23 @@ class RegistrationResult:
         summary: the content of ``summary.json``.
         examples: the Table-5 style rows (``examples.csv``).
         out: the output folder.
+        timings: the stage timings of this call (``timings.json``, :meth:`harness.timing.StageTimer.result`).
     """
 
     pairs: pd.DataFrame
     summary: dict
     examples: pd.DataFrame
     out: Path
+    timings: dict = field(default_factory=dict)
 
 
 # ------------------------------------------------------------------------------------------ one pair
-
-
-def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
-    return [float(v) for v in np.concatenate([np.asarray(R).ravel(), np.asarray(t).ravel()])]
 
 
 def transform_from_list(v) -> tuple[np.ndarray, np.ndarray]:
     """Inverse of the 12-number (R row-major, t) form stored in the progress file."""
     a = np.asarray(v, dtype=np.float64)
     return a[:9].reshape(3, 3), a[9:12]
-
-
-def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.ndarray, complete_b: np.ndarray,
-                  R_gt: np.ndarray, t_gt: np.ndarray, max_dist: float = 0.05, max_iter: int = 100) -> dict:
-    """Register one pair on both inputs and measure both against the ground truth.
-
-    Args:
-        partial_a, partial_b: (N_a, >=3), (N_b, >=3) crops at frame_a (source) and frame_b (target),
-            each in its own frame's velodyne coordinates; at least 3 points each.
-        complete_a, complete_b: (M, 3) their completions, same frames.
-        R_gt, t_gt: (3, 3), (3,) ground-truth motion frame_a -> frame_b (:func:`gt_motion`).
-
-    Returns:
-        dict with, for ``x`` in partial / complete: ``rot_err_x`` (deg), ``trans_err_x`` (m),
-        ``rot_err_paper_form_x`` (deg), ``fitness_x``, ``inlier_rmse_x``, ``est_x`` (the estimate as 12
-        numbers: R row-major then t), and ``note`` ('' or warnings).
-    """
-    row: dict = {}
-    notes = []
-    for name, (src, tgt) in (("partial", (partial_a, partial_b)), ("complete", (complete_a, complete_b))):
-        est = register_icp(src, tgt, max_dist, max_iter)
-        row[f"rot_err_{name}"] = rotation_error_deg(est.R, R_gt)
-        row[f"trans_err_{name}"] = translation_error(est.t, t_gt)
-        row[f"rot_err_paper_form_{name}"] = rotation_error_paper_form_deg(est.R, R_gt)
-        row[f"fitness_{name}"] = est.fitness
-        row[f"inlier_rmse_{name}"] = est.inlier_rmse
-        row[f"est_{name}"] = _transform_list(est.R, est.t)
-        if est.fitness == 0.0:
-            notes.append(f"{name}: no ICP correspondence within {max_dist:g} m (estimate = centroid alignment)")
-    row["note"] = "; ".join(notes)
-    return row
-
-
-def _pair_task(key: tuple[int, int, int], pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter) -> tuple[tuple, dict]:
-    """Worker entry point (top level, so that it pickles)."""
-    return key, register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter)
 
 
 # ------------------------------------------------------------------------------------ output folder
@@ -224,7 +194,8 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
                      frames: list[int] | None = None, workers: int = 1, progress: bool | None = None,
                      cache_dir: str | Path | None = None, figures: bool = True,
                      on_pair_done: Callable[[int], None] | None = None, argv: list[str] | None = None,
-                     kitti_root: str | Path | None = None, executor=None, crops=None) -> RegistrationResult:
+                     kitti_root: str | Path | None = None, executor=None, crops=None,
+                     timer: StageTimer | None = None) -> RegistrationResult:
     """Register every adjacent-frame pair of ``drive`` on partial and on completed crops.
 
     Args:
@@ -246,6 +217,9 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
             open; :func:`make_executor` makes one), e.g. shared by the runs of ``--compare``.
         crops: a :class:`harness.inputs.CropSet` already read with the same frames, classes and interval
             (instead of reading the drive again); ``frames`` is then ignored.
+        timer: a :class:`harness.timing.StageTimer` to book the stages in (e.g. one that already holds
+            the time spent opening the sequence); default a new one. Its result is written to
+            ``out/timings.json`` and returned as ``RegistrationResult.timings``.
 
     Returns:
         :class:`RegistrationResult`.
@@ -253,6 +227,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
     Raises:
         DataError: bad output folder, weights, or input data.
     """
+    timer = timer if timer is not None else StageTimer()
     config = config or RegistrationConfig()
     out = Path(out)
     if out.exists() and not out.is_dir():
@@ -260,15 +235,12 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
     if workers < 1:
         raise DataError(None, f"--workers must be >= 1, got {workers}")
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
-    completer = make_completer(config.model, model, config.preset, config.batch, config.template_points,
-                               cache_dir=cache)
-    cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, progress)
-    settings = {"seq": drive.name, "source": str(drive.root), "frames": [cs.frames[0], cs.frames[-1]] if cs.frames else [],
-                "completer": completer.name, "completer_sha256": completer.fingerprint, **config.to_dict()}
-    for k in ("n_examples", "n_figure_examples", "batch"):
-        settings.pop(k)  # presentation and speed only
-    if config.model != "template":
-        settings.pop("template_points")
+    with timer.stage("complete"):  # reading the weights first: bad weights fail before any frame is read
+        completer = make_completer(config.model, model, config.preset, config.batch, config.template_points,
+                                   cache_dir=cache)
+    with timer.stage("load"):
+        cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, progress)
+    settings = run_settings(drive, cs.frames, config, completer)
     done = _prepare_out(out, settings)
 
     # Which pairs can be registered, and the crops they need completed.
@@ -285,44 +257,96 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         else:
             todo.append(key)
     need = sorted({(fa, tid) for tid, fa, _ in todo} | {(fb, tid) for tid, _, fb in todo})
-    completions = _complete(cs, need, config, completer, cache, progress)
+    with timer.stage("complete"):
+        completions = _complete(cs, need, config, completer, cache, progress)
 
     pending = [k for k in todo if k not in done]
-    _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done, executor)
+    with timer.stage("icp"):
+        workers_peak = _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done,
+                                  executor)
+    timer.note_workers_peak(workers_peak)
 
-    rows = [{**skipped[k]} if k in skipped else done[k] for k in pair_keys]
-    pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS)
-    pairs["note"] = pairs["note"].fillna("")
-    pairs = pairs.sort_values(["track_id", "frame_a"]).reset_index(drop=True)
-    _atomic_csv(pairs, out / "pairs.csv")
+    with timer.stage("write"):
+        rows = [{**skipped[k]} if k in skipped else done[k] for k in pair_keys]
+        pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS)
+        pairs["note"] = pairs["note"].fillna("")
+        pairs = pairs.sort_values(["track_id", "frame_a"]).reset_index(drop=True)
+        _atomic_csv(pairs, out / "pairs.csv")
 
-    from kitti_io.provenance import provenance
+        from kitti_io.provenance import provenance
 
-    from .report import write_registration_report
+        from .report import write_registration_report
 
-    run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "workers": workers,
-                  "cache_dir": str(cache), "completer_info": {k: v for k, v in completer.info.items() if k != "model_config"},
-                  "n_examples": config.n_examples}
-    prov = provenance(run_config, argv)
-    summary = summarize(pairs)
-    summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
-                    "box_source_description": config.box_source.describe(), "model": config.model,
-                    "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
-                                "sha256": completer.fingerprint},
-                    "provenance": prov})
-    examples = pick_examples(pairs, config.n_examples)
-    fig_paths = {}
-    if figures:
-        from .figures import plot_error_distributions, plot_registration_examples
+        run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "workers": workers,
+                      "cache_dir": str(cache),
+                      "completer_info": {k: v for k, v in completer.info.items() if k != "model_config"},
+                      "n_examples": config.n_examples}
+        prov = provenance(run_config, argv)
+        summary = summarize(pairs)
+        summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
+                        "box_source_description": config.box_source.describe(), "model": config.model,
+                        "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
+                                    "sha256": completer.fingerprint},
+                        "provenance": prov})
+        examples = pick_examples(pairs, config.n_examples)
+        fig_paths = {}
+        if figures:
+            from .figures import plot_error_distributions, plot_registration_examples
 
-        fig_paths["error_distributions"] = plot_error_distributions(pairs, out / "error_distributions.png")
-        fig_ex = _figure_examples(examples, config.n_figure_examples, cs, completions, done)
-        if fig_ex:
-            fig_paths["registration_examples"] = plot_registration_examples(fig_ex, out / "registration_examples.png")
-    summary["figures"] = {k: Path(v).name for k, v in fig_paths.items()}
-    _atomic_csv(examples, out / "examples.csv")
-    write_registration_report(out, summary, examples)
-    return RegistrationResult(pairs, summary, examples, out)
+            fig_paths["error_distributions"] = plot_error_distributions(pairs, out / "error_distributions.png")
+            fig_ex = _figure_examples(examples, config.n_figure_examples, cs, completions, done)
+            if fig_ex:
+                fig_paths["registration_examples"] = plot_registration_examples(fig_ex, out / "registration_examples.png")
+        summary["figures"] = {k: Path(v).name for k, v in fig_paths.items()}
+        _atomic_csv(examples, out / "examples.csv")
+        # summary.md shows the stages so far (its own writing excluded); timings.json has the final numbers.
+        write_registration_report(out, summary, examples, timings=timer.result())
+    timings = {**timer.result(), "seq": drive.name, "pairs": int(len(pairs)), "pairs_registered_now": len(pending),
+               "frames": len(cs.frames), "workers": workers}
+    write_timings(out, timings)
+    return RegistrationResult(pairs, summary, examples, out, timings)
+
+
+def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, completer) -> dict:
+    """The settings a registration run stores in ``registration.json``: those that change its results.
+
+    Args:
+        drive: the sequence.
+        frames: the frames read (only the first and last are stored).
+        config: the run's settings (presentation and speed settings are left out).
+        completer: the :class:`harness.completions.Completer` (its name and fingerprint are stored).
+    """
+    settings = {"seq": drive.name, "source": str(drive.root), "frames": [frames[0], frames[-1]] if frames else [],
+                "completer": completer.name, "completer_sha256": completer.fingerprint, **config.to_dict()}
+    for k in ("n_examples", "n_figure_examples", "batch"):
+        settings.pop(k)  # presentation and speed only
+    if config.model != "template":
+        settings.pop("template_points")
+    return settings
+
+
+def registration_finished(out: str | Path, settings: dict) -> bool:
+    """True when ``out`` holds a registration run with exactly ``settings`` (:func:`run_settings`) that got
+    to its end (``pairs.csv`` and ``summary.json`` are written last)."""
+    out = Path(out)
+    try:
+        old = json.loads((out / MANIFEST).read_text())
+    except (OSError, json.JSONDecodeError):
+        return False
+    return old == settings and (out / "pairs.csv").is_file() and (out / "summary.json").is_file()
+
+
+def read_pairs(path: str | Path) -> pd.DataFrame:
+    """A ``pairs.csv`` read back (:data:`PAIR_COLUMNS`; empty notes as '', empty errors as NaN)."""
+    try:
+        pairs = pd.read_csv(path)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        raise DataError(path, f"cannot read the pairs table ({e})") from None
+    missing = [c for c in PAIR_COLUMNS if c not in pairs.columns]
+    if missing:
+        raise DataError(path, f"not a pairs table: missing columns {', '.join(missing)}")
+    pairs["note"] = pairs["note"].astype(object).fillna("").astype(str)
+    return pairs[PAIR_COLUMNS]
 
 
 def _complete(cs, need, config: RegistrationConfig, completer, cache: Path, progress) -> dict[tuple[int, int], np.ndarray]:
@@ -341,7 +365,10 @@ def make_executor(workers: int) -> ProcessPoolExecutor:
     return ProcessPoolExecutor(max_workers=int(workers), mp_context=get_context("spawn"))
 
 
-def _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done, executor=None) -> None:
+def _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done,
+               executor=None) -> float | None:
+    """Register ``pending`` pairs (in this process, or in ``executor`` / a new pool), logging each as it
+    finishes; returns the largest peak RSS (MiB) a process reported after a pair (None: no pair ran)."""
     def args_for(key):
         tid, fa, fb = key
         a, b = cs.crops[(fa, tid)], cs.crops[(fb, tid)]
@@ -359,12 +386,16 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
         if on_pair_done is not None:
             on_pair_done(n)
 
+    peak: float | None = None
     bar = tqdm(total=len(pending), desc="register pairs", unit="pair", disable=None if progress is None else not progress)
     with open(out / PROGRESS, "a") as log:
-        if executor is None and (workers == 1 or len(pending) <= 1):
+        if not pending:
+            pass
+        elif executor is None and (workers == 1 or len(pending) <= 1):
             for n, key in enumerate(pending, 1):
-                k, res = _pair_task(*args_for(key))
+                k, res, mb = _pair_task(*args_for(key))
                 record(log, k, res, n)
+                peak = mb if peak is None else max(peak, mb)
                 bar.update()
         else:
             ex = executor or make_executor(workers)
@@ -372,8 +403,9 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
             try:
                 futures = [ex.submit(_pair_task, *args_for(key)) for key in pending]
                 for n, fut in enumerate(as_completed(futures), 1):
-                    k, res = fut.result()
+                    k, res, mb = fut.result()
                     record(log, k, res, n)
+                    peak = mb if peak is None else max(peak, mb)
                     bar.update()
             finally:
                 for fut in futures:
@@ -381,6 +413,7 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
                 if executor is None:
                     ex.shutdown(wait=True, cancel_futures=True)
     bar.close()
+    return peak
 
 
 # ------------------------------------------------------------------------------------ statistics

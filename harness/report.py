@@ -94,8 +94,12 @@ def _table5(examples: pd.DataFrame) -> pd.DataFrame:
     })
 
 
-def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame) -> None:
-    """Write ``summary.json`` and ``summary.md`` of one registration run into ``out``."""
+def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, timings: dict | None = None) -> None:
+    """Write ``summary.json`` and ``summary.md`` of one registration run into ``out``.
+
+    ``timings``: the stage timings so far (:meth:`harness.timing.StageTimer.result`), shown as a small
+    table in ``summary.md`` (``timings.json`` holds the final numbers).
+    """
     out = Path(out)
     _atomic_write(out / "summary.json", json.dumps(summary, indent=1, default=str))
     prov = summary["provenance"]
@@ -140,12 +144,23 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame) 
                    "(x along the car, y across, z up): bird's-eye and side views, partial and completed.", ""]
         if "error_distributions" in figs:
             md += [f"![error distributions]({figs['error_distributions']})", ""]
+    if timings:
+        md += _timings_section(timings)
     md += ["## Configuration", ""]
     for k, v in cfg.items():
         md.append(f"- {k}: `{json.dumps(v, default=str)}`")
     prov_short = {**prov, "config": {}}
     md.append(provenance_markdown(prov_short))
     _atomic_write(out / "summary.md", "\n".join(md) + "\n")
+
+
+def _timings_section(timings: dict) -> list[str]:
+    from .timing import timings_markdown
+
+    return ["## Stage timings", "",
+            "Wall seconds and the process's resident-memory high-water mark at the end of each stage "
+            "(`timings.json` has the final numbers; the write stage here excludes writing this file).", "",
+            *timings_markdown(timings), ""]
 
 
 def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict) -> pd.DataFrame:
