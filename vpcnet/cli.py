@@ -32,6 +32,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--seed", type=int, default=0)
     p.add_argument("--shapes", type=int, default=None, help="training shapes (default: DataConfig's)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
+    p.add_argument("--device", default="auto",
+                   help="cpu, cuda or cuda:N (default auto: the GPU of torchrun's LOCAL_RANK when CUDA is there)")
     p.add_argument("--val-every", type=int, default=250)
     p.add_argument("--ckpt-every", type=int, default=250)
     p.add_argument("--out", required=True, help="run folder (a re-run continues from its checkpoint)")
@@ -85,9 +87,17 @@ def cmd_train(args) -> int:
     data = DataConfig() if args.shapes is None else replace(DataConfig(), n_train=args.shapes)
     cfg = TrainConfig(model=args.model, preset=args.preset, steps=args.steps, batch=args.batch, seed=args.seed,
                       threads=args.threads, val_every=args.val_every, ckpt_every=args.ckpt_every, data=data)
+    from .train import resolve_device
+
+    try:
+        device = resolve_device(args.device)
+        if device.type == "cuda" and not __import__("torch").cuda.is_available():
+            raise RuntimeError
+    except RuntimeError:
+        raise DataError(None, f"--device '{args.device}': not a usable device here (cpu, cuda, cuda:N or auto)") from None
     _init_distributed()
     try:
-        ckpt = train(cfg, args.out, command=command_line())
+        ckpt = train(cfg, args.out, command=command_line(), device=device)
     except ValueError as e:
         raise DataError(args.out, str(e)) from None
     print(f"checkpoint: {ckpt}")
@@ -100,6 +110,8 @@ def _init_distributed() -> None:
     if int(os.environ.get("WORLD_SIZE", "1")) > 1:
         import torch
 
+        if torch.cuda.is_available():  # one GPU per process, picked by torchrun's LOCAL_RANK
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")) % torch.cuda.device_count())
         backend = "nccl" if torch.cuda.is_available() else "gloo"
         torch.distributed.init_process_group(backend=backend)
 

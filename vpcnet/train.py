@@ -142,20 +142,34 @@ def validate(model, val: SplitData, cfg, n: int, max_input: int | None = None) -
         part = idx[lo:lo + 16]
         pts, mask, gt, gtc = sample_batch(val, part, cfg.num_output, cfg.num_coarse, rng, max_input)
         out = model(pts, mask)
-        emds.append(emd_assignment(out.coarse, gtc).numpy() if out.coarse is not None else np.full(len(part), np.nan))
-        cds.append(chamfer_l1(out.dense, gt).numpy())
+        emds.append(emd_assignment(out.coarse, gtc.to(out.coarse)).cpu().numpy() if out.coarse is not None
+                    else np.full(len(part), np.nan))
+        cds.append(chamfer_l1(out.dense, gt.to(out.dense)).cpu().numpy())
     model.train()
     return {"val_emd_coarse": float(np.concatenate(emds).mean() * 1e2),
             "val_cd_dense": float(np.concatenate(cds).mean() * 1e3)}
 
 
+def resolve_device(device: str | torch.device | None = None) -> torch.device:
+    """The device to train on: ``device`` as given ('cpu', 'cuda', 'cuda:1'), or for None / 'auto' the GPU
+    of this process's ``LOCAL_RANK`` (set by torchrun) when CUDA is available, else the CPU."""
+    if device not in (None, "auto"):
+        return torch.device(device)
+    if torch.cuda.is_available():
+        return torch.device("cuda", int(os.environ.get("LOCAL_RANK", "0")) % torch.cuda.device_count())
+    return torch.device("cpu")
+
+
 def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, command: str | None = None,
-          stop_at: int | None = None, max_seconds: float | None = None) -> Path:
+          stop_at: int | None = None, max_seconds: float | None = None,
+          device: str | torch.device | None = None) -> Path:
     """Train (or resume) a run in ``out``; returns the checkpoint path.
 
     Args:
         stop_at: stop after this step (checkpointed), as an interruption would; a later call continues.
         max_seconds: stop (checkpointed) once this invocation has run this long.
+        device: see `resolve_device`; not part of the run's configuration, so a run can be resumed on
+            another device.
     """
     from kitti_io.provenance import provenance
 
@@ -166,7 +180,8 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
     ckpt_path = out / "checkpoint.pt"
     mcfg = cfg.model_config()
     torch.manual_seed(cfg.seed)
-    model = build_model(mcfg)
+    device = resolve_device(device)
+    model = build_model(mcfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
     start, elapsed = 0, 0.0
     if ckpt_path.is_file():
@@ -180,7 +195,7 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
         elapsed = float(state.get("seconds", 0.0))
     net = model
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model)
+        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     train_split = load_split(cfg.data, "train", progress=progress if rank == 0 else False)
     val_split = load_split(cfg.data, "val", progress=progress if rank == 0 else False)
     if rank == 0:
@@ -199,7 +214,8 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
     for step in bar:
         rng = np.random.default_rng([cfg.seed, step, rank])
         idx = rng.integers(0, len(train_split), cfg.batch)
-        pts, mask, gt, gtc = sample_batch(train_split, idx, n_target, mcfg.num_coarse, rng, cfg.max_input)
+        pts, mask, gt, gtc = (t.to(device) for t in
+                              sample_batch(train_split, idx, n_target, mcfg.num_coarse, rng, cfg.max_input))
         lr, alpha = lr_at(step, cfg), alpha_at(step, cfg.steps)
         for g in opt.param_groups:
             g["lr"] = lr
