@@ -1,7 +1,7 @@
 """``harness``: register vehicles between frames, partial against completed; measure completeness.
 
   harness registration --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1]
-                       [--model vpcnet|pcn|template] [--weights W] [--preset cpu]
+                       [--model vpcnet|pcn|topnet|3depn|template] [--weights W] [--preset cpu]
                        [--box-source gt|noisy|estimated] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
                        [--heading-prior] [--icp-max-dist 0.05] [--icp-max-iter 100] [--workers N]
                        [--compare] [--cache DIR] --out DIR
@@ -35,7 +35,9 @@ def _data_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", default=None,
                    help="inclusive frame range A-B, the same for every sequence (default: every frame with a scan)")
     p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
-    p.add_argument("--model", default="vpcnet", help="vpcnet, pcn or template (a fixed car in the box, no network)")
+    p.add_argument("--model", default="vpcnet",
+                   help="vpcnet, pcn, topnet, 3depn (shipped cpu weights), stn, stn_pfe (with --weights), or "
+                        "template (a fixed car in the box, no network)")
     p.add_argument("--weights", default=None, help="weights file (default: vpcnet/weights/<model>_<preset>.pt)")
     p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default cpu)")
     p.add_argument("--box-source", default="gt", help="boxes the completions are made in: gt, noisy or estimated")
