@@ -242,17 +242,10 @@ def combine_registration(tables: dict[str, pd.DataFrame]) -> dict:
 
 
 def _reg_row(label: str, s: dict) -> dict:
-    e, imp = s["errors"], s["improvement_pct"]
+    from .report import error_columns
+
     return {"sequence": label, "pairs": s["pairs"], "registered": s["registered"], "not registered": s["not_registered"],
-            "partial mean rot (deg)": e["partial"]["rot_err"]["mean"],
-            "partial median rot (deg)": e["partial"]["rot_err"]["median"],
-            "complete mean rot (deg)": e["complete"]["rot_err"]["mean"],
-            "complete median rot (deg)": e["complete"]["rot_err"]["median"],
-            "partial mean trans (m)": e["partial"]["trans_err"]["mean"],
-            "partial median trans (m)": e["partial"]["trans_err"]["median"],
-            "complete mean trans (m)": e["complete"]["trans_err"]["mean"],
-            "complete median trans (m)": e["complete"]["trans_err"]["median"],
-            "rot improvement (%)": imp["rot_err_mean"], "trans improvement (%)": imp["trans_err_mean"]}
+            **error_columns(s)}
 
 
 def run_registration_sequences(names: list[str], out: str | Path, config=None, model=None, frames=None,

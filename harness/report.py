@@ -36,6 +36,18 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
+def error_columns(summary: dict) -> dict:
+    """The registration errors of a run's summary as table columns: mean and median rotation (degrees)
+    and translation (metres) error, partial and complete, and the improvements of the means (%)."""
+    e, imp = summary["errors"], summary["improvement_pct"]
+    cols = {}
+    for q, unit in (("rot_err", "rot (deg)"), ("trans_err", "trans (m)")):
+        for stat in ("mean", "median"):
+            for side in ("partial", "complete"):
+                cols[f"{side} {stat} {unit}"] = e[side][q][stat]
+    return {**cols, "rot improvement (%)": imp["rot_err_mean"], "trans improvement (%)": imp["trans_err_mean"]}
+
+
 def box_caveat(box_source: dict, model: str) -> str:
     """The paragraph that says how much of the completed result may come from the box."""
     name = box_source["name"]
@@ -167,16 +179,8 @@ def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict
     """``summary.md`` / ``summary.json`` of ``--compare``: one row per (label, summary) of a sub-run."""
     rows = []
     for label, s in variants:
-        e, imp = s["errors"], s["improvement_pct"]
         rows.append({"variant": label, "model": s["model"], "box source": s["box_source"]["name"],
-                     "registered": s["registered"], "not registered": s["not_registered"],
-                     "partial mean rot (deg)": e["partial"]["rot_err"]["mean"],
-                     "complete mean rot (deg)": e["complete"]["rot_err"]["mean"],
-                     "complete median rot (deg)": e["complete"]["rot_err"]["median"],
-                     "partial mean trans (m)": e["partial"]["trans_err"]["mean"],
-                     "complete mean trans (m)": e["complete"]["trans_err"]["mean"],
-                     "complete median trans (m)": e["complete"]["trans_err"]["median"],
-                     "rot improvement (%)": imp["rot_err_mean"], "trans improvement (%)": imp["trans_err_mean"]})
+                     "registered": s["registered"], "not registered": s["not_registered"], **error_columns(s)})
     table = pd.DataFrame(rows)
     out = Path(out)
     seq = variants[0][1]["seq"] if variants else ""

@@ -246,25 +246,16 @@ def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tu
     (:func:`harness.registration.pick_examples`).
     """
     from .registration import pick_examples, summarize
+    from .report import error_columns
 
     rows, ex = [], []
     for label, pairs, summary in runs:
         s = summarize(pairs)
-        e, imp = s["errors"], s["improvement_pct"]
         summary = summary or {}
         cfg = (summary.get("provenance") or {}).get("config", {})
         rows.append({"run": label, "seq": summary.get("seq", label.split("/")[0]), "model": summary.get("model", ""),
                      "box source": (summary.get("box_source") or {}).get("name", ""),
-                     "pairs": s["pairs"], "registered": s["registered"],
-                     "partial mean rot (deg)": e["partial"]["rot_err"]["mean"],
-                     "complete mean rot (deg)": e["complete"]["rot_err"]["mean"],
-                     "partial median rot (deg)": e["partial"]["rot_err"]["median"],
-                     "complete median rot (deg)": e["complete"]["rot_err"]["median"],
-                     "partial mean trans (m)": e["partial"]["trans_err"]["mean"],
-                     "complete mean trans (m)": e["complete"]["trans_err"]["mean"],
-                     "partial median trans (m)": e["partial"]["trans_err"]["median"],
-                     "complete median trans (m)": e["complete"]["trans_err"]["median"],
-                     "rot improvement (%)": imp["rot_err_mean"], "trans improvement (%)": imp["trans_err_mean"]})
+                     "pairs": s["pairs"], "registered": s["registered"], **error_columns(s)})
         k = int(cfg.get("n_examples", 10))
         exm = pick_examples(pairs, k)
         if len(exm):
