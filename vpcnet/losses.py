@@ -29,8 +29,9 @@ tables "per point", and as PCN's ``earth_mover``). Two differentiable versions:
   here against exact assignment (mean of 8 pairs; box-surface clouds of unit length against a resized,
   noisy box): blur 0.005 / scaling 0.9: -10% at 256 points (EMD ~0.086), -17% at 1024 points (EMD
   ~0.058); blur 0.002: -7% and -11%, i.e. a fairly constant 0.006-0.010 absolute; uniform-cube pairs of
-  200 points (EMD ~0.17): -3 to -4% at blur 0.005. A loss, not a metric: report EMD with
-  `vpcnet.metrics.emd`.
+  200 points (EMD ~0.17): -3 to -4% at blur 0.005. On procedural car surfaces (bench/kernels.py,
+  results/bench/kernels.md) the default underestimates more: about -12% at 256 points and -20% at 1024.
+  A loss, not a metric: report EMD with `vpcnet.metrics.emd`.
 """
 from __future__ import annotations
 

@@ -143,10 +143,11 @@ def emd_approx(x, y, leaf_size: int = 512, passes: int = 2, seed: int = 0) -> fl
     =====  =====  ======  ==========  ==========  ==========
 
     The error grows with the number of blocks and shrinks with the block size at a given count, and is
-    smallest when the shapes differ (the case of a completion against its ground truth). The defaults
-    (leaf 512, 4 passes) split 16,384 points into 32 blocks of 512 and take ~3 s per pair here; from the
-    table expect an overestimate of about 1-4% (under 1.5% for clearly different shapes, up to ~4% for
-    near-identical clouds). Without passes
+    smallest when the shapes differ (the case of a completion against its ground truth). The table was
+    measured with 4 passes; the default is 2 passes (leaf 512), which split 16,384 points into 32 blocks
+    of 512; from the table expect an overestimate of about 1-4% (under 1.5% for clearly different shapes,
+    up to ~4% for near-identical clouds), and bench/kernels.py measures the default against exact
+    assignment on car shapes (results/bench/kernels.md: +0.3 to +1% at 1024 points). Without passes
     (passes=0) the errors are several times larger (N 1024, leaf 128: 7-15% instead of 1-2.3%).
 
     Args:
