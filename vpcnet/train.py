@@ -296,6 +296,8 @@ def plot_learning_curve(run: str | Path) -> Path | None:
     if va is not None and len(va):
         if va["val_emd_coarse"].notna().any():
             ax[1, 0].plot(va["step"], va["val_emd_coarse"], "o-")
+        else:
+            ax[1, 0].text(0.5, 0.5, "no coarse output", ha="center", va="center", transform=ax[1, 0].transAxes)
         ax[1, 0].set_title("val EMD coarse (x10^2)")
         ax[1, 1].plot(va["step"], va["val_cd_dense"], "o-"); ax[1, 1].set_title("val CD-L1 dense (x10^3)")
     for a in ax.ravel():
