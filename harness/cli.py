@@ -75,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="coverage radius as a multiple of the completion's median point spacing (default 2)")
     p = sub.add_parser("robustness", help="CD by visible ratio on the test shapes (the paper's Table 3)")
     p.add_argument("--weights", default=None,
-                   help="comma-separated weights (default: the shipped vpcnet and pcn, cpu preset)")
+                   help="comma-separated weights (default: the shipped vpcnet, pcn, topnet and 3depn, cpu preset)")
     p.add_argument("--shapes", type=int, default=50, help="test shapes, the first of the test split (default 50)")
     p.add_argument("--points", type=int, default=1024,
                    help="input points after the cut, subsampled (default 1024; 0: keep every visible point)")
@@ -252,9 +252,9 @@ def cmd_robustness(args, argv) -> int:
     if args.weights:
         paths = [w for w in args.weights.split(",") if w]
     else:
-        from vpcnet.weights import shipped_path
+        from vpcnet.weights import shipped_weights
 
-        paths = [str(shipped_path("vpcnet")), str(shipped_path("pcn"))]
+        paths = [str(p) for p in shipped_weights()]
     cfg = RobustnessConfig(ratios=ratios, shapes=args.shapes, n_points=args.points or None,
                            elevation_deg=elevation, batch=args.batch)
     res = run_robustness(paths, args.out, cfg, progress=False if args.quiet else None,

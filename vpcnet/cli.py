@@ -159,10 +159,9 @@ def cmd_eval(args) -> int:
 
     from .data import DataConfig, load_split
     from .evaluate import evaluate_model, pick_partials, summary_table
-    from .weights import load_model, shipped_path
+    from .weights import load_model, shipped_weights
 
-    shipped = [shipped_path(m) for m in ("vpcnet", "pcn", "topnet", "3depn")]
-    paths = args.weights.split(",") if args.weights else [str(p) for p in shipped if p.is_file()]
+    paths = args.weights.split(",") if args.weights else [str(p) for p in shipped_weights()]
     models = [load_model(p) for p in paths]
     test = load_split(DataConfig(), "test")
     idx = pick_partials(test, args.shapes, args.per_shape)

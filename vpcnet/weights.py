@@ -24,6 +24,14 @@ def shipped_path(model: str = DEFAULT_MODEL, preset: str = "cpu") -> Path:
     return WEIGHTS_DIR / f"{model}_{preset}.pt"
 
 
+SHIPPED_MODELS = ("vpcnet", "pcn", "topnet", "3depn")
+
+
+def shipped_weights(preset: str = "cpu") -> list[Path]:
+    """The shipped weights files of `SHIPPED_MODELS` at ``preset`` that are present, in that order."""
+    return [p for p in (shipped_path(m, preset) for m in SHIPPED_MODELS) if p.is_file()]
+
+
 def save_weights(model, path: str | Path, name: str, half: bool = True) -> Path:
     """Write the model's weights (floats as fp16 when ``half``; BN counters stay integers)."""
     state = {k: (v.half() if half and v.is_floating_point() else v) for k, v in model.state_dict().items()}
