@@ -21,9 +21,21 @@ $(STAMP): pyproject.toml Makefile scripts/check_system.sh
 test: setup
 	$(PY) -m pytest
 
-bench: setup
+# Every bench script writes results/bench/<name>.md (machine, versions, command). Run on a quiet machine:
+# other work inflates every number. The bench extra adds small_gicp (bench/icp.py only).
+BENCH_STAMP := $(VENV)/.installed-bench
+$(BENCH_STAMP): $(STAMP)
+	$(PIP) install -q -e '.[test,bench]'
+	touch $(BENCH_STAMP)
+
+bench: $(BENCH_STAMP)
 	$(PY) bench/points_in_boxes.py
 	$(PY) bench/inference.py
+	$(PY) bench/training_step.py
+	$(PY) bench/inference_scaling.py
+	$(PY) bench/icp.py
+	$(PY) bench/kernels.py
+	$(PY) bench/harness_stages.py
 	$(PY) bench/sim_realism.py
 
 # Registration and completeness on the simulated drive sim_00 (made in the simulation cache on first use,

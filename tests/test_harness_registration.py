@@ -39,7 +39,7 @@ pytestmark = pytest.mark.usefixtures("one_torch_thread")
 @pytest.fixture(scope="module")
 def model():
     """An untrained cpu-preset VPC-Net (eval mode), fixed seed."""
-    from vpcnet.model import build_model, config_for
+    from vpcnet.zoo import build_model, config_for
 
     torch.manual_seed(0)
     return build_model(config_for("vpcnet", "cpu")).eval()
@@ -235,7 +235,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(case, drive_root, model, tmp_path,
     elif case == "other_preset":
         args += ["--weights", str(save_weights(model, tmp_path / "cpu.pt", "cpu")), "--preset", "paper"]
     elif case == "other_model":
-        from vpcnet.model import build_model, config_for
+        from vpcnet.zoo import build_model, config_for
 
         pcn = build_model(config_for("pcn", "cpu"))
         args += ["--weights", str(save_weights(pcn, tmp_path / "pcn.pt", "pcn"))]

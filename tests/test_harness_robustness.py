@@ -15,7 +15,7 @@ from harness.robustness import (RobustnessConfig, robustness_table, run_robustne
                                 visible_partial)
 from kitti_io.sim.sampling import sample_vehicle_canonical
 from kitti_io.sim.vehicles import make_vehicle
-from vpcnet.model import build_model, config_for
+from vpcnet.zoo import build_model, config_for
 from vpcnet.weights import save_weights
 
 RATIOS = (0.25, 0.40, 0.60, 0.80)

@@ -9,16 +9,8 @@ import torch
 
 from vpcnet.fps import coverage_radius, farthest_point_sampling, fps_reference
 from vpcnet.losses import completion_loss
-from vpcnet.model import (
-    MODEL_FLAGS,
-    PRESETS,
-    CompletionOutput,
-    ModelConfig,
-    build_model,
-    config_for,
-    model_names,
-    pad_batch,
-)
+from vpcnet.model import MODEL_FLAGS, PRESETS, CompletionOutput, ModelConfig, pad_batch
+from vpcnet.zoo import build_model, config_for
 
 
 
@@ -65,8 +57,8 @@ def cloud(n: int, seed: int) -> np.ndarray:
 
 
 def test_model_names_give_the_ablations_of_table_2():
-    assert model_names == ("vpcnet", "pcn", "stn", "stn_pfe")
-    flags = {n: (c.stn, c.pfe, c.refiner) for n in model_names for c in [config_for(n, "paper")]}
+    assert tuple(MODEL_FLAGS) == ("vpcnet", "pcn", "stn", "stn_pfe")
+    flags = {n: (c.stn, c.pfe, c.refiner) for n in MODEL_FLAGS for c in [config_for(n, "paper")]}
     assert flags == {"vpcnet": (True, True, True), "pcn": (False, False, False),
                      "stn": (True, False, False), "stn_pfe": (True, True, False)}
     paper = config_for("vpcnet", "paper")
@@ -75,7 +67,7 @@ def test_model_names_give_the_ablations_of_table_2():
     assert cpu.num_output == cpu.grid_size ** 2 * cpu.num_coarse
     assert 1024 <= cpu.num_output <= 2048
     with pytest.raises(ValueError, match="unknown model"):
-        config_for("topnet", "paper")
+        config_for("pointr", "paper")
     with pytest.raises(ValueError, match="unknown preset"):
         config_for("pcn", "gpu")
 
@@ -127,7 +119,7 @@ def expected_parameters(c: ModelConfig) -> int:
 
 
 @pytest.mark.parametrize("preset", ["paper", "cpu"])
-@pytest.mark.parametrize("name", model_names)
+@pytest.mark.parametrize("name", list(MODEL_FLAGS))
 def test_parameter_counts_follow_the_layer_widths(preset, name):
     cfg = config_for(name, preset)
     model = build_model(cfg)
@@ -297,6 +289,41 @@ def test_infer_equals_forward_with_fps_in_float64(n_points):
     fast = model.infer(pts, mask)
     for key in ("coarse", "dense", "sampled", "refined"):
         assert torch.allclose(getattr(ref, key), getattr(fast, key), atol=1e-10, rtol=0), key
+
+
+def test_infer_weight_cache_follows_every_change_of_the_model():
+    """infer caches BN-folded weights; in-place edits, swapped tensors and loaded state must all reach it."""
+    torch.manual_seed(7)
+    model = build_model(tiny()).double().eval()
+    randomise_bn(model, seed=1)
+    pts, mask = pad_batch([cloud(50, 21), cloud(80, 22)], dtype=torch.float64)
+
+    def check():
+        with torch.no_grad():
+            ref = model(pts, mask)
+        fast = model.infer(pts, mask)
+        for key in ("coarse", "dense", "refined"):
+            assert torch.allclose(getattr(ref, key), getattr(fast, key), atol=1e-10, rtol=0), key
+        return fast.refined.clone()
+
+    first = check()
+    # (a refiner BN: the T-Net's output layer starts at zero, so its BN layers change nothing yet)
+    norm = next(m for m in model.refiner_encoder.modules() if isinstance(m, torch.nn.BatchNorm1d))
+    with torch.no_grad():
+        norm.running_mean.add_(0.3)  # in place: same tensor, new version
+    second = check()
+    assert not torch.allclose(first, second)
+    norm.running_var = norm.running_var * 2.0  # a new tensor in the module's buffers
+    check()
+    with torch.no_grad():
+        model.refiner_out.weight.add_(0.05)
+    check()
+    other = build_model(tiny()).double().eval()
+    randomise_bn(other, seed=2)
+    model.load_state_dict(other.state_dict())  # copies into the existing tensors
+    third = check()
+    with torch.no_grad():
+        assert torch.allclose(third, other.infer(pts, mask).refined, atol=1e-10, rtol=0)
 
 
 def test_infer_needs_eval_mode():

@@ -70,7 +70,7 @@ def test_other_config_refuses_to_resume(tmp_path):
 
 def test_export_and_load(tmp_path, capsys):
     from vpcnet.cli import main
-    from vpcnet.model import config_for
+    from vpcnet.zoo import config_for
     from vpcnet.weights import load_model
     cfg = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY, threads=1)
     train(cfg, tmp_path / "run", progress=False)
@@ -92,7 +92,7 @@ def test_export_and_load(tmp_path, capsys):
 
 
 def test_batchnorm_recalibration_averages_batch_statistics():
-    from vpcnet.model import build_model, config_for
+    from vpcnet.zoo import build_model, config_for
     from vpcnet.train import recalibrate_batchnorm
     split = load_split(TINY, "train")
     cfg = TrainConfig(model="vpcnet", preset="cpu", data=TINY)

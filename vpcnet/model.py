@@ -40,7 +40,7 @@ Structure (paper widths; `ModelConfig` holds every width, `PRESETS` the paper an
     ``nn.BatchNorm1d``); in the T-Net only valid (unpadded) points enter the statistics.
 
 With all flags off the network is PCN (encoder 256 -> 1024 global feature, same decoder). Ablations of the
-paper's Table 2: `config_for(name, preset)` for name in `model_names`.
+paper's Table 2: :func:`vpcnet.zoo.config_for` ``(name, preset)`` for name in `MODEL_FLAGS`.
 
 Inputs of any size are batched by padding: ``points`` (B, N, 3) with a (B, N) bool ``mask`` of valid
 points (or ``lengths``); padded rows never reach a max-pool (they are set to -inf first), a BN statistic,
@@ -72,9 +72,6 @@ __all__ = [
     "ModelConfig",
     "PRESETS",
     "MODEL_FLAGS",
-    "model_names",
-    "config_for",
-    "build_model",
     "CompletionOutput",
     "VPCNet",
     "MaskedBatchNorm1d",
@@ -188,27 +185,6 @@ MODEL_FLAGS: dict[str, dict[str, bool]] = {
     "stn": {"stn": True, "pfe": False, "refiner": False},
     "stn_pfe": {"stn": True, "pfe": True, "refiner": False},
 }
-model_names: tuple[str, ...] = tuple(MODEL_FLAGS)
-
-
-def config_for(model_name: str, preset: str = "paper", **overrides) -> ModelConfig:
-    """The configuration of one ablation of the paper's Table 2 at one preset size.
-
-    ``model_name`` is one of `model_names` ('vpcnet': STN+PFE+refiner, 'pcn': none, 'stn': STN only,
-    'stn_pfe': STN+PFE); ``preset`` a key of `PRESETS`; ``overrides`` replace further fields.
-    """
-    if model_name not in MODEL_FLAGS:
-        raise ValueError(f"unknown model {model_name!r}; choose one of {', '.join(model_names)}")
-    if preset not in PRESETS:
-        raise ValueError(f"unknown preset {preset!r}; choose one of {', '.join(PRESETS)}")
-    return dataclasses.replace(PRESETS[preset], **MODEL_FLAGS[model_name], **overrides)
-
-
-def build_model(config: ModelConfig) -> "VPCNet":
-    """A freshly initialised network for ``config`` (training mode, float32, CPU)."""
-    return VPCNet(config)
-
-
 @dataclass
 class CompletionOutput:
     """What `VPCNet.forward` / `VPCNet.infer` return; all in the canonical frame.
@@ -512,12 +488,14 @@ class VPCNet(nn.Module):
           changes (identity and version of each tensor);
         - the encoder runs on the valid points only (padded rows are packed out, not computed and
           masked), so a batch of mixed sizes costs what its points cost;
-        - every point-wise MLP runs in chunks of about a thousand rows through preallocated buffers
-          (``addmm`` / ``mm`` with ``out=``, in-place ReLU / tanh), so no (B, M, 1024) activation is ever
-          materialised, and a max-pool after a layer is taken on the chunk while it is in cache: with
-          the layer's bias (and ReLU) applied after the max, which is exact since both are monotone.
+        - every point-wise MLP runs in chunks of ~4 MB of activations (1-2 thousand rows) through buffers
+          reused across chunks (``addmm`` / ``mm`` with ``out=``, in-place ReLU / tanh), so no (B, M, 1024)
+          activation is ever materialised, and a max-pool after a layer is taken on the chunk while it
+          is in cache, with the layer's bias (and ReLU) applied after the max: exact, as both are
+          monotone (and a BN scale of either sign is already folded into the weights).
 
-        Results equal `forward` to float32 rounding (summation order only).
+        Results equal `forward` to float32 rounding (summation order only; FPS near-ties aside, see the
+        module docstring).
 
         Raises:
             RuntimeError: in training mode (BN would use batch statistics; call ``model.eval()``).
@@ -528,12 +506,20 @@ class VPCNet(nn.Module):
         points, mask = self._prepare(points, mask, lengths)
         b, n, _ = points.shape
 
-        # ---- folded weights: (W'^T, b', relu?) per layer, cached on (tensor, storage, version) of every
-        # parameter and buffer; the cache keeps the source tensors alive, so an address cannot be reused.
-        sources = [*self.parameters(), *self.buffers()]
-        key = [(t.data_ptr(), t._version) for t in sources]
+        # ---- folded weights: (W'^T, b', relu?) per layer, cached on the identity, storage and version of
+        # every parameter and buffer (read from the modules' own dicts: walking self.parameters() costs
+        # more than a small call's arithmetic); the cache keeps the source tensors alive, so a storage
+        # address cannot be reused while it is held.
         cache = self.__dict__.get("_infer_cache")
-        if cache is None or cache["key"] != key or any(x is not y for x, y in zip(cache["sources"], sources)):
+        if cache is not None:
+            for d, name, t, ptr, ver in cache["sources"]:
+                x = d.get(name)
+                if x is not t or x._version != ver or x.data_ptr() != ptr:
+                    cache = None
+                    break
+        if cache is None:
+            sources = [(d, name, t, t.data_ptr(), t._version) for mod in self.modules()
+                       for d in (mod._parameters, mod._buffers) for name, t in d.items() if t is not None]
 
             def fold(mlp: PointMLP, i: int) -> tuple[torch.Tensor, torch.Tensor]:
                 lin, norm = mlp.linears[i], mlp.norms[i]
@@ -551,12 +537,12 @@ class VPCNet(nn.Module):
             def layers(mlp: PointMLP | None, start: int = 0) -> list:
                 if mlp is None:
                     return []
-                return [(w.t(), bias, mlp.has_act[i])
+                return [(w.t().contiguous(), bias, mlp.has_act[i])
                         for i in range(start, len(mlp.linears)) for w, bias in [fold(mlp, i)]]
 
             def split(mlp: PointMLP, sizes: Sequence[int]) -> tuple:
                 w, bias = fold(mlp, 0)
-                return (*[p.t() for p in torch.split(w, list(sizes), dim=1)], bias, mlp.has_act[0])
+                return (*[p.t().contiguous() for p in torch.split(w, list(sizes), dim=1)], bias, mlp.has_act[0])
 
             f1w, featw = c.pointnet1[-1], c.feature_dim
             fw = {"pn1": layers(self.pointnet1), "pn2_0": split(self.pointnet2, [f1w, f1w]),
@@ -566,20 +552,20 @@ class VPCNet(nn.Module):
             if self.tnet is not None:
                 fw["tnet"] = layers(self.tnet.mlp)
                 fw["tnet_fc"] = layers(self.tnet.fc)
-                fw["tnet_out"] = (self.tnet.out.weight.t(), self.tnet.out.bias + self.tnet.identity.to(points.dtype))
+                fw["tnet_out"] = (self.tnet.out.weight.t().contiguous(), self.tnet.out.bias + self.tnet.identity.to(points.dtype))
             if c.refiner:
                 enc = self.refiner_encoder
                 fw["ref_enc"] = layers(enc)
-                head = [(self.refiner_out.weight.t(), self.refiner_out.bias, False)]
+                head = [(self.refiner_out.weight.t().contiguous(), self.refiner_out.bias, False)]
                 e0, e1 = c.refiner_encoder[0], c.refiner_encoder[-1]
                 if self.refiner_decoder is not None:
                     fw["ref_0"] = split(self.refiner_decoder, [e0, e1])
                     fw["ref"] = layers(self.refiner_decoder, 1) + head
                 else:
                     w_l, w_g = torch.split(self.refiner_out.weight, [e0, e1], dim=1)
-                    fw["ref_0"] = (w_l.t(), w_g.t(), self.refiner_out.bias, False)
+                    fw["ref_0"] = (w_l.t().contiguous(), w_g.t().contiguous(), self.refiner_out.bias, False)
                     fw["ref"] = []
-            cache = {"key": key, "sources": sources, "w": fw}
+            cache = {"sources": sources, "w": fw}
             self.__dict__["_infer_cache"] = cache
         fw = cache["w"]
 
@@ -587,7 +573,10 @@ class VPCNet(nn.Module):
         widest = max([*c.tnet_mlp, *c.pointnet1, *c.pointnet2, *c.folding, *c.refiner_encoder,
                       *c.refiner_decoder])
         uu = self.grid.shape[0]
-        rows = max(256, (1 << 20) // widest)
+        # About 1M floats (4 MB) per activation buffer: measured here, chunks of 512-4096 rows run the
+        # matmuls within 10% of each other and 2-4x faster than whole (B, 16384, C) tensors, whose fresh
+        # allocations and DRAM passes dominated; larger chunks mean fewer ops, smaller ones more cache hits.
+        rows = max(512, (1 << 20) // widest)
         rows = -(-rows // uu) * uu  # a multiple of u*u, so that folding chunks hold whole coarse points
 
         def chunks(seg_lengths: Sequence[int]) -> list:
@@ -705,7 +694,8 @@ class VPCNet(nn.Module):
         # ---- folding, chunked over the B * Nc * u*u dense rows
         w_grid, w_pt, w_feat, bf, af = fw["fold_0"]
         m_dense = nc * uu
-        pt_term = torch.addmm(torch.addmm(bf, feature, w_feat).repeat_interleave(nc, 0), coarse.reshape(b * nc, 3), w_pt)
+        pt_term = torch.mm(coarse.reshape(b * nc, 3), w_pt)
+        pt_term.view(b, nc, -1).add_(torch.addmm(bf, feature, w_feat)[:, None])
         grid_term = fw["grid_term"]
         coarse_rows = coarse.reshape(b * nc, 1, 3)
 
@@ -722,19 +712,24 @@ class VPCNet(nn.Module):
         if c.refiner:
             sampled = self._refiner_input(dense, points, mask)
             s_rows = sampled.reshape(b * m_dense, 3)
+            refined = points.new_empty(b * m_dense, 3)
             (w0, b0, a0), *rest = fw["ref_enc"]
-            local = points.new_empty(b * m_dense, w0.shape[1])
-
-            def ref_first(r0, r1, p, e, buf):  # layer 0 goes to `local`, kept for the second pass
-                return torch.addmm(b0, s_rows[r0:r1], w0, out=local[r0:r1])
-
-            g = run(ch_dense, b, ref_first, w0.shape[1], a0, rest, reduce=True)
             w_l, w_g, b3, a3 = fw["ref_0"]
-            g_term = torch.addmm(b3, g, w_g)
-            refined = run(ch_dense, b,
-                          lambda r0, r1, p, e, buf: add_seg(torch.mm(local[r0:r1], w_l, out=buf), r0, p, e, g_term),
-                          w_l.shape[1], a3, fw["ref"], out=points.new_empty(b * m_dense, 3),
-                          post=lambda r0, r1, y: y.tanh_().add_(s_rows[r0:r1])).view(b, m_dense, 3)
+            # Both passes (bottleneck max-pool, then the decoder) on a group of shapes at a time, so that
+            # the per-point 'local' features are reused while they are still in cache.
+            k = max(1, rows // m_dense)
+            local = points.new_empty(min(b, k) * m_dense, w0.shape[1])
+            for s0 in range(0, b, k):
+                s1 = min(b, s0 + k)
+                src, dst = s_rows[s0 * m_dense:s1 * m_dense], refined[s0 * m_dense:s1 * m_dense]
+                ch_g = chunks([m_dense] * (s1 - s0))
+                g = run(ch_g, s1 - s0, lambda r0, r1, p, e, buf: torch.addmm(b0, src[r0:r1], w0, out=local[r0:r1]),
+                        w0.shape[1], a0, rest, reduce=True)
+                g_term = torch.addmm(b3, g, w_g)
+                run(ch_g, s1 - s0,
+                    lambda r0, r1, p, e, buf: add_seg(torch.mm(local[r0:r1], w_l, out=buf), r0, p, e, g_term),
+                    w_l.shape[1], a3, fw["ref"], out=dst, post=lambda r0, r1, y: y.tanh_().add_(src[r0:r1]))
+            refined = refined.view(b, m_dense, 3)
         return CompletionOutput(coarse=coarse, dense=dense, refined=refined, sampled=sampled, transform=transform)
 
 
