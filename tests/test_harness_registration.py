@@ -326,3 +326,18 @@ def test_workers_give_the_same_pairs(drive, model, tmp_path):
     two = _run(drive, tmp_path / "two", model, workers=2)
     assert (tmp_path / "one" / "pairs.csv").read_text() == (tmp_path / "two" / "pairs.csv").read_text()
     assert one.summary["errors"] == two.summary["errors"]
+
+
+@pytest.mark.parametrize("name", ["topnet", "3depn"])
+def test_cli_runs_the_shipped_baselines(name, drive_root, tmp_path):
+    """`--model topnet|3depn` loads the shipped weights, and its completions go through the same ICP."""
+    from kitti_io.provenance import file_sha256
+    from vpcnet.weights import shipped_path
+
+    out = tmp_path / name
+    assert main(["registration", "--seq", SEQ, "--kitti-root", str(drive_root), "--model", name,
+                 "--out", str(out), "--quiet", "--no-figures"]) == 0
+    s = json.loads((out / "summary.json").read_text())
+    assert s["model"] == name and s["weights"]["sha256"] == file_sha256(shipped_path(name))
+    pairs = pd.read_csv(out / "pairs.csv")
+    assert pairs["rot_err_complete"].notna().sum() == s["registered"] == 2
