@@ -76,6 +76,16 @@ def model_flops(fn) -> dict[str, int]:
     return counts
 
 
+def load_note() -> str:
+    """A warning line when the machine is busier than its cores (multi-threaded rows then mislead)."""
+    load, cores = os.getloadavg()[0], os.cpu_count() or 1
+    if load > 0.75 * cores:
+        return (f"**Machine busy: load average {load:.1f} on {cores} cores. Multi-threaded rows can come out slower "
+                "than 1 thread when the cores are shared (OpenMP threads wait for each other); rerun on a quiet "
+                "machine before reading them.**")
+    return ""
+
+
 def load_average() -> str:
     try:
         return ", ".join(f"{v:.1f}" for v in os.getloadavg())

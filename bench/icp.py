@@ -47,6 +47,9 @@ from harness.icp import MIN_POINTS, register_icp
 from harness.rotations import gt_motion, rotation_error_deg, translation_error
 from kitti_io.provenance import write_report
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import load_note  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 SAMPLE = Path(os.environ.get("VPC_SHARED_DATA", REPO.parent / "shared" / "data")) / "kitti"
 MAX_DIST = 0.05  # harness defaults (RegistrationConfig.icp_max_dist / icp_max_iter)
@@ -367,16 +370,6 @@ def scaling(sizes: list[int], repeats: int, threads: int) -> tuple[list[str], di
           f"small_gicp ICP in the fixed-iteration column ran {', '.join(map(str, iters))} iterations (per N above); "
           f"Open3D with thresholds 0 always runs all {fixed_iter}."]
     return md, {"times": times, "slopes": slopes}
-
-
-def load_note() -> str:
-    """A warning line when the machine is busier than its cores (multi-threaded rows then mislead)."""
-    load, cores = os.getloadavg()[0], os.cpu_count() or 1
-    if load > 0.75 * cores:
-        return (f"**Machine busy: load average {load:.1f} on {cores} cores. Multi-threaded rows can come out slower "
-                "than 1 thread when the cores are shared (OpenMP threads wait for each other); rerun on a quiet "
-                "machine before reading them.**")
-    return ""
 
 
 def findings(res_p: dict, res_c: dict | None, ref: str) -> list[str]:

@@ -44,6 +44,9 @@ import torch
 
 from kitti_io.provenance import write_report
 
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from _common import load_note  # noqa: E402
+
 REPO = Path(__file__).resolve().parents[1]
 EXACT_EMD_MAX = 4096      # dense assignment: 16384 points would need a 2 GiB cost matrix and O(N^3) time
 SINKHORN_MAX = 4096       # tensorized geomloss holds several N x N float32 matrices (1 GiB each at 16384)
@@ -101,16 +104,6 @@ def set_threads(n: int) -> None:
     if torch.get_num_threads() != n:
         torch.set_num_threads(n)
     o3d.utility.set_max_threads(n)
-
-
-def load_note() -> str:
-    """A warning line when the machine is busier than its cores (multi-threaded rows then mislead)."""
-    load, cores = os.getloadavg()[0], os.cpu_count() or 1
-    if load > 0.75 * cores:
-        return (f"**Machine busy: load average {load:.1f} on {cores} cores. Multi-threaded rows can come out slower "
-                "than 1 thread when the cores are shared (OpenMP threads wait for each other); rerun on a quiet "
-                "machine before reading them.**")
-    return ""
 
 
 def _rel(v: float, ref: float) -> float:
