@@ -19,7 +19,7 @@ Outputs under ``out`` (see :func:`run_registration`):
   (:mod:`harness.timing`), also as a small table at the end of ``summary.md``.
 
 Several sequences in one run (one folder each, a pooled summary, one process pool) are
-:mod:`harness.sequences`.
+:mod:`harness.multi`.
 """
 from __future__ import annotations
 
