@@ -34,6 +34,7 @@ bench: $(BENCH_STAMP)
 	$(PY) bench/training_step.py
 	$(PY) bench/inference_scaling.py
 	$(PY) bench/icp.py
+	$(PY) bench/icp_outliers.py
 	$(PY) bench/kernels.py
 	$(PY) bench/harness_stages.py
 	$(PY) bench/sim_realism.py
