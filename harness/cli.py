@@ -75,7 +75,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="coverage radius as a multiple of the completion's median point spacing (default 2)")
     p = sub.add_parser("robustness", help="CD by visible ratio on the test shapes (the paper's Table 3)")
     p.add_argument("--weights", default=None,
-                   help="comma-separated weights (default: the shipped vpcnet, pcn, topnet and 3depn, cpu preset)")
+                   help="comma-separated weights (default: every shipped network, cpu preset)")
     p.add_argument("--shapes", type=int, default=50, help="test shapes, the first of the test split (default 50)")
     p.add_argument("--points", type=int, default=1024,
                    help="input points after the cut, subsampled (default 1024; 0: keep every visible point)")

@@ -134,7 +134,8 @@ EVAL_LABELS = {"cd_l1": "CD-L1 x10^3", "cd_l2": "CD-L2 x10^3", "emd": "EMD x10^2
 
 
 def completion_tables(per_shape: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Table 1 (per model: kind all, then lidar, then depth) and Table 2 (flags, all partials)."""
+    """Table 1 (per model: kind all, then lidar, then depth) and Table 2 (flags, all partials; the VPC-Net
+    family only: networks of another architecture have no STN / PFE / refiner flags)."""
     from vpcnet.evaluate import summary_table
 
     t = summary_table(per_shape)
@@ -146,10 +147,12 @@ def completion_tables(per_shape: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFra
     rows = []
     for r in allk.itertuples(index=False):
         fl = model_flags(str(r.model))
-        yes = (lambda f: "" if fl is None else ("x" if fl[f] else ""))
+        if fl is None:  # TopNet, 3D-EPN, ...: not an ablation of VPC-Net; they are in Table 1
+            continue
+        yes = (lambda f: "x" if fl[f] else "")
         rows.append({"STN": yes("stn"), "PFE": yes("pfe"), "Refiner": yes("refiner"), "model": r.model,
                      "partials": r.partials, "cd_l1": r.cd_l1, "cd_l2": r.cd_l2, "emd": r.emd,
-                     "_order": 9 if fl is None else sum(fl.values())})
+                     "_order": sum(fl.values())})
     t2 = pd.DataFrame(rows, columns=["STN", "PFE", "Refiner", "model", "partials", "cd_l1", "cd_l2", "emd", "_order"])
     t2 = t2.sort_values("_order", kind="stable").drop(columns="_order").reset_index(drop=True)
     return t1, t2

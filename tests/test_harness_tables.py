@@ -200,3 +200,12 @@ def test_model_flags_from_weight_names():
     assert model_flags("stn_cpu") == {"stn": True, "pfe": False, "refiner": False}
     assert model_flags("pcn") == {"stn": False, "pfe": False, "refiner": False}
     assert model_flags("topnet_cpu") is None
+
+
+def test_table2_holds_only_the_vpcnet_family():
+    from harness.tables import completion_tables
+
+    rows = pd.concat([_eval_rows(), _eval_rows().assign(model="topnet_cpu"), _eval_rows().assign(model="3depn_cpu")])
+    t1, t2 = completion_tables(rows.reset_index(drop=True))
+    assert {"topnet_cpu", "3depn_cpu"} <= set(t1["model"])
+    assert list(t2["model"]) == ["pcn_cpu", "stn_pfe_cpu", "vpcnet_cpu"]

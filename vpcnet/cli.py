@@ -45,7 +45,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="re-estimate batch-norm statistics over this many training batches (0: keep them)")
     p = sub.add_parser("eval", help="test-split metrics (Tables 1 and 2)")
     p.add_argument("--weights", default=None,
-                   help="comma-separated weights (default: the shipped vpcnet, pcn, topnet and 3depn)")
+                   help="comma-separated weights (default: every shipped network)")
     p.add_argument("--shapes", type=int, default=200)
     p.add_argument("--per-shape", type=int, default=2, help="partials per test shape (LiDAR and depth in turn)")
     p.add_argument("--out", default="results/vpcnet_eval")

@@ -24,7 +24,7 @@ def shipped_path(model: str = DEFAULT_MODEL, preset: str = "cpu") -> Path:
     return WEIGHTS_DIR / f"{model}_{preset}.pt"
 
 
-SHIPPED_MODELS = ("vpcnet", "pcn", "topnet", "3depn")
+SHIPPED_MODELS = ("vpcnet", "pcn", "stn", "stn_pfe", "topnet", "3depn")
 
 
 def shipped_weights(preset: str = "cpu") -> list[Path]:
