@@ -6,6 +6,9 @@
                        [--heading-prior] [--icp-max-dist 0.05] [--icp-max-iter 100] [--workers N]
                        [--compare] [--cache DIR] --out DIR
   harness completeness --seq S [same data, model and box options] [--radius M | --radius-factor 2] --out DIR
+  harness shape        --seq S [data and box options] [--model vpcnet,pcn,...,template] [--hidden-radius 0.05]
+                       [--voxel 0.02] [--taus 0.02,0.05] [--min-hidden 20] [--no-mmd | --mmd-refs 200 |
+                       --mmd-folder DIR] --out DIR
   harness robustness   [--weights A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]
                        [--elevation 0,30] [--threads N] [--out results/robustness]
   harness tables       [--results results] [--out RESULTS/tables]
@@ -73,6 +76,19 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--radius", type=float, default=None, help="coverage radius in metres (default: relative, see --radius-factor)")
     p.add_argument("--radius-factor", type=float, default=2.0,
                    help="coverage radius as a multiple of the completion's median point spacing (default 2)")
+    p = sub.add_parser("shape", help="shape scores of every model on real crops: hidden-surface recall, Fidelity, MMD, "
+                                     "Consistency (and against the truth on simulated drives)")
+    _data_options(p)
+    p.set_defaults(model=None)
+    p.add_argument("--hidden-radius", type=float, default=0.05,
+                   help="aggregated points within this many car lengths of the frame's input count as seen (default 0.05)")
+    p.add_argument("--voxel", type=float, default=0.02, help="grid that thins the hidden set, car lengths (default 0.02)")
+    p.add_argument("--taus", default="0.02,0.05", help="recall thresholds, car lengths (default 0.02,0.05)")
+    p.add_argument("--min-hidden", type=int, default=20, help="fewest hidden points for a hidden score (default 20)")
+    p.add_argument("--no-mmd", action="store_true", help="skip MMD")
+    p.add_argument("--mmd-refs", type=int, default=200,
+                   help="procedural test-split shapes in the MMD reference set (default 200)")
+    p.add_argument("--mmd-folder", default=None, help="a folder of reference cars for MMD (e.g. ShapeNet cars)")
     p = sub.add_parser("robustness", help="CD by visible ratio on the test shapes (the paper's Table 3)")
     p.add_argument("--weights", default=None,
                    help="comma-separated weights (default: every shipped network, cpu preset)")
@@ -234,6 +250,53 @@ def _floats(text: str, option: str, count: int | None = None) -> tuple[float, ..
     return v
 
 
+def cmd_shape(args, argv) -> int:
+    from kitti_io.crops import parse_classes
+    from kitti_io.sequences import open_sequence
+
+    from .completions import COMPLETION_MODELS
+    from .inputs import parse_frames
+    from .multi import parse_sequences
+    from .shape import DEFAULT_MODELS, ShapeConfig, run_shape, run_shape_sequences
+
+    models = DEFAULT_MODELS if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
+    for m in models:
+        if m not in COMPLETION_MODELS:
+            raise DataError(None, f"unknown --model '{m}'; choose from {', '.join(COMPLETION_MODELS)} (a comma list)")
+    if not models or len(set(models)) != len(models):
+        raise DataError(None, f"--model '{args.model}': give each model once")
+    if args.weights is not None:
+        raise DataError(args.weights, "--weights does not apply to harness shape (it scores the shipped weights of each --model)")
+    if args.batch < 1:
+        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
+    taus = _floats(args.taus, "--taus")
+    if any(t <= 0 for t in taus) or not args.hidden_radius > 0 or not args.voxel > 0:
+        raise DataError(None, "--taus, --hidden-radius and --voxel must be > 0")
+    if args.min_hidden < 1 or args.mmd_refs < 1:
+        raise DataError(None, "--min-hidden and --mmd-refs must be >= 1")
+    cfg = ShapeConfig(models=models, preset=args.preset, box_source=_box_source(args),
+                      classes=parse_classes(args.classes), hidden_radius=args.hidden_radius, voxel=args.voxel,
+                      taus=tuple(sorted(taus)), min_hidden=args.min_hidden, mmd=not args.no_mmd,
+                      mmd_refs=args.mmd_refs, mmd_folder=args.mmd_folder, batch=args.batch)
+    names = parse_sequences(args.seq)
+    common = dict(progress=False if args.quiet else None, cache_dir=args.cache, figures=not args.no_figures,
+                  argv=argv, kitti_root=args.kitti_root)
+    if len(names) > 1:
+        res = run_shape_sequences(names, args.out, cfg, frames=args.frames, **common)
+    else:
+        drive = open_sequence(names[0], args.kitti_root)
+        res = run_shape(drive, args.out, cfg, frames=parse_frames(args.frames, drive), **common)
+    t = f"hidden_recall_{cfg.taus[-1]:g}"
+    for m, e in res.summary["models"].items():
+        ci = e.get(t, {}).get("mean", {})
+        if ci.get("estimate") is None:
+            continue
+        iv = "" if ci.get("lo") is None else f" [{ci['lo']:.3f}, {ci['hi']:.3f}]"
+        print(f"{m}: hidden recall @{cfg.taus[-1]:g} {ci['estimate']:.3f}{iv} over {e['hidden_scored']} crops")
+    print(f"-> {res.out}/shape.csv, {res.out}/summary.md")
+    return 0
+
+
 def cmd_robustness(args, argv) -> int:
     from .robustness import RobustnessConfig, run_robustness, table_markdown
 
@@ -277,7 +340,8 @@ def cmd_tables(args, argv) -> int:
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     full_argv = None if argv is None else ["harness", *argv]
-    command = {"registration": cmd_registration, "completeness": cmd_completeness, "robustness": cmd_robustness,
+    command = {"registration": cmd_registration, "completeness": cmd_completeness, "shape": cmd_shape,
+               "robustness": cmd_robustness,
                "tables": cmd_tables}[args.command]
     return run_command(lambda: command(args, full_argv), args,
                        "interrupted; finished pairs are kept, re-run the same command to continue")

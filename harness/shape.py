@@ -1,0 +1,483 @@
+"""Shape quality of completions on real crops, without ground truth (``harness shape``).
+
+For every crop of a sequence and every model (each shipped network, the template, the raw input as the
+floor), the scores of :mod:`harness.shape_metrics` in the canonical frame of the crop's labelled box
+(car length 1):
+
+- ``hidden_*``: the track-aggregated reference. ``H_t`` is the union of the track's other crops, each in
+  its own labelled box's frame, minus everything within ``hidden_radius`` of this frame's input, thinned
+  on a ``voxel`` grid; the completion's mean distance from ``H_t`` and its recall at each tau. A crop
+  whose ``H_t`` has fewer than ``min_hidden`` points gets no hidden score and a note (counted in the
+  summary). Two floors go with it: ``other half`` (the reference itself: ``H_t`` made from one half of
+  the other frames, "completed" by this frame's input plus the other half, both halves thinned the same
+  way and thinned to the completions' size), which measures what labelled-box noise and scan skew
+  leave; and, on simulated drives, ``truth``
+  (the true shape, thinned to the completions' size, in the labelled box).
+- ``fidelity_*``: PCN's Fidelity (mean input-to-completion distance) and PoinTr's squared form.
+- ``mmd_*``: the Chamfer distance to the nearest shape of a reference car set (default: the procedural
+  test-split shapes), PCN's L1 form and PoinTr's squared form, completion in its own box's frame.
+- ``consistency_*``: Chamfer distance between the completions of this crop and the track's crop in the
+  next frame, each in its own box's frame (also of the raw inputs, as PCN reports both).
+- on simulated drives (``gt/`` present): ``truth_*``, the completion against the true shape: CD (both
+  forms), recall of the true hidden surface (the true shape's points farther than ``hidden_radius``
+  from the input), precision at tau and F-score.
+
+A template placed in the labelled box can only score here by its shape, never by the box's pose: every
+model is placed in the same box. The template's MMD and consistency are near-perfect by construction
+(it is built from procedural cars and does not change between frames), so the summary shows them
+beside the networks.
+
+Outputs under ``out``: ``shape.csv`` (one row per crop and model), ``summary.json`` / ``summary.md``
+(means with 95% intervals that resample whole tracks, paired tests against the template, the rank
+correlation of the aggregated reference with the truth on simulated drives), ``shape.json`` (the
+settings; a re-run with other settings is refused), ``.rows/<model>.csv`` (finished models: a re-run
+continues), ``completions/``, figures. Several sequences: :func:`run_shape_sequences`.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from kitti_io.atomic import atomic_to_csv, atomic_write_json
+from kitti_io.canonical import to_canonical
+from kitti_io.crops import DEFAULT_CLASSES
+from kitti_io.drive import Drive
+from kitti_io.errors import DataError
+
+from .box_sources import BoxSource, config_dict
+from .icp import MIN_POINTS
+from .shape_metrics import (aggregate_track, f_score, fidelity, hidden_but_seen, precision, surface_recall,
+                            voxel_thin)
+
+__all__ = ["ShapeConfig", "ShapeResult", "run_shape", "run_shape_sequences", "DEFAULT_MODELS", "FLOOR_MODELS",
+           "shape_columns", "MANIFEST"]
+
+MANIFEST = "shape.json"
+ROWS_DIR = ".rows"
+#: the networks (shipped cpu weights) and the template, scored by default.
+DEFAULT_MODELS = ("vpcnet", "pcn", "topnet", "3depn", "stn", "stn_pfe", "template")
+#: rows that are not models: the raw input, the reference's own floor, the true shape (simulated drives).
+FLOOR_MODELS = ("input", "other half", "truth")
+
+
+@dataclass(frozen=True)
+class ShapeConfig:
+    """Settings of ``harness shape`` (lengths in car lengths: the canonical frame).
+
+    Attributes:
+        models: networks of :mod:`vpcnet.zoo` and/or 'template'; the input and the floors are always scored.
+        preset: the preset of the shipped weights.
+        box_source: the boxes completions are made in (:class:`harness.box_sources.BoxSource`); every
+            reference and score uses the labelled box's frame.
+        classes: object classes.
+        hidden_radius: aggregated points within this distance of the frame's input are "seen" here.
+        voxel: side of the grid that thins ``H_t`` (and the other-half floor).
+        taus: recall / precision thresholds.
+        min_hidden: fewest points of ``H_t`` for a hidden score.
+        min_points: fewest input points for a crop to be completed and scored.
+        mmd: compute MMD against the reference set.
+        mmd_refs: procedural reference shapes (the first of the test split).
+        mmd_points: points per reference shape.
+        mmd_folder: a folder of reference cars (e.g. ShapeNet) instead of the procedural ones.
+        truth_points: the true shape is thinned (FPS) to this many points for the truth scores.
+        batch: crops per network forward pass.
+        template_points: points of the template car.
+    """
+
+    models: tuple[str, ...] = DEFAULT_MODELS
+    preset: str = "cpu"
+    box_source: BoxSource = field(default_factory=BoxSource)
+    classes: tuple[str, ...] = DEFAULT_CLASSES
+    hidden_radius: float = 0.05
+    voxel: float = 0.02
+    taus: tuple[float, ...] = (0.02, 0.05)
+    min_hidden: int = 20
+    min_points: int = MIN_POINTS
+    mmd: bool = True
+    mmd_refs: int = 200
+    mmd_points: int = 2048
+    mmd_folder: str | None = None
+    truth_points: int = 4096
+    batch: int = 32
+    template_points: int = 1024
+
+    def __post_init__(self) -> None:
+        if not self.models:
+            raise ValueError("models is empty")
+        if not (self.hidden_radius > 0 and self.voxel > 0 and all(t > 0 for t in self.taus)):
+            raise ValueError("hidden_radius, voxel and taus must be > 0")
+        if self.min_points < 1 or self.min_hidden < 1:
+            raise ValueError("min_points and min_hidden must be >= 1")
+
+    def to_dict(self) -> dict:
+        d = config_dict(self)
+        d["models"], d["taus"] = list(self.models), list(self.taus)
+        return d
+
+
+def shape_columns(taus) -> list[str]:
+    """The columns of ``shape.csv`` for thresholds ``taus``."""
+    t = [f"{x:g}" for x in taus]
+    return (["seq", "frame", "track_id", "model", "num_points", "range", "n_hidden", "hidden_mean_dist",
+             *[f"hidden_recall_{x}" for x in t], "fidelity_l1", "fidelity_l2", "mmd_l1", "mmd_l2",
+             "consistency_l1", "consistency_l2", "truth_cd_l1", "truth_cd_l2", "truth_hidden_mean_dist",
+             *[f"truth_hidden_recall_{x}" for x in t], *[f"truth_precision_{x}" for x in t],
+             *[f"truth_fscore_{x}" for x in t], "note"])
+
+
+@dataclass
+class ShapeResult:
+    """``rows``: shape.csv; ``summary``: summary.json; ``out``: the folder."""
+
+    rows: pd.DataFrame
+    summary: dict
+    out: Path
+
+
+# ------------------------------------------------------------------------------------ the inputs
+
+
+@dataclass
+class _CropGeometry:
+    """What every model's scores of one crop share (all canonical, labelled box's frame)."""
+
+    own: np.ndarray            # (N, 3) the crop's input
+    hidden: np.ndarray         # (H, 3) H_t
+    halves: list[tuple[np.ndarray, np.ndarray]]  # [(H_t of one half, other half's points)] x 2
+    truth: np.ndarray | None   # (T, 3) the true shape (simulated drives)
+    truth_hidden: np.ndarray | None
+
+
+def _truth_shapes(drive: Drive, track_ids, n_points: int) -> dict[int, np.ndarray]:
+    """The true canonical shapes of a simulated drive (``gt/<track_id>.npy``), FPS-thinned; {} elsewhere."""
+    from vpcnet.fps import farthest_point_sampling
+
+    gt = Path(drive.root) / "gt"
+    out = {}
+    for tid in sorted(set(track_ids)):
+        path = gt / f"{tid}.npy"
+        if not path.is_file():
+            continue
+        try:
+            pts = np.load(path, allow_pickle=False).astype(np.float64)[:, :3]
+        except (OSError, ValueError) as e:
+            raise DataError(path, f"cannot read the true shape ({e})") from None
+        if len(pts) > n_points:
+            pts = pts[farthest_point_sampling(pts, n_points)]
+        out[tid] = pts
+    return out
+
+
+def _geometry(cs, config: ShapeConfig, truths: dict[int, np.ndarray]) -> dict[tuple[int, int], _CropGeometry]:
+    from vpcnet.fps import farthest_point_sampling
+
+    r, v = config.hidden_radius, config.voxel
+    by_track: dict[int, dict[int, np.ndarray]] = {}
+    for (frame, tid), c in cs.crops.items():
+        if len(c.points):
+            by_track.setdefault(tid, {})[frame] = to_canonical(c.points, c.box)
+    geo = {}
+    for tid, canon in by_track.items():
+        agg = aggregate_track(canon)
+        frames = sorted(canon)
+        for f in frames:
+            if len(canon[f]) < config.min_points:
+                continue
+            own = canon[f]
+            others = [g for g in frames if g != f]
+            halves = []
+            for a, b in ((others[0::2], others[1::2]), (others[1::2], others[0::2])):
+                if a and b:
+                    ha = hidden_but_seen(agg.of(a), own, r, v)
+                    ref = voxel_thin(np.vstack([own, agg.of(b)]), v)
+                    if len(ref) > config.template_points:  # as dense as a completion, so density is not the floor
+                        ref = ref[farthest_point_sampling(ref, config.template_points)]
+                    halves.append((ha, ref))
+            truth = truths.get(tid)
+            th = hidden_but_seen(truth, own, r, v) if truth is not None else None
+            geo[(f, tid)] = _CropGeometry(own, hidden_but_seen(agg.without([f]), own, r, v), halves, truth, th)
+    return geo
+
+
+# ------------------------------------------------------------------------------------ scoring
+
+
+def _hidden_scores(row: dict, hidden: np.ndarray, comp: np.ndarray, config: ShapeConfig) -> None:
+    row["n_hidden"] = len(hidden)
+    if len(hidden) < config.min_hidden:
+        row["note"] = f"hidden set too small ({len(hidden)} < {config.min_hidden} points): no hidden score"
+        return
+    s = surface_recall(hidden, comp, config.taus)
+    row["hidden_mean_dist"] = s.mean_dist
+    for t, v in s.recall.items():
+        row[f"hidden_recall_{t:g}"] = v
+
+
+def _truth_scores(row: dict, g: _CropGeometry, comp: np.ndarray, config: ShapeConfig) -> None:
+    from vpcnet.metrics import chamfer
+
+    if g.truth is None:
+        return
+    cd = chamfer(comp, g.truth)
+    row["truth_cd_l1"], row["truth_cd_l2"] = cd.l1, cd.l2
+    prec = precision(comp, g.truth, config.taus)
+    if len(g.truth_hidden) >= config.min_hidden:
+        s = surface_recall(g.truth_hidden, comp, config.taus)
+        row["truth_hidden_mean_dist"] = s.mean_dist
+        for t in config.taus:
+            row[f"truth_hidden_recall_{t:g}"] = s.recall[float(t)]
+    full = surface_recall(g.truth, comp, config.taus).recall
+    for t in config.taus:
+        row[f"truth_precision_{t:g}"] = prec[float(t)]
+        row[f"truth_fscore_{t:g}"] = f_score(prec[float(t)], full[float(t)])
+
+
+def _base_row(cs, key, model: str, n_points: int) -> dict:
+    frame, tid = key
+    c = cs.crops[key]
+    return {"seq": c.seq, "frame": frame, "track_id": tid, "model": model, "num_points": n_points,
+            "range": float(np.hypot(c.box.x, c.box.y)), "note": ""}
+
+
+def _model_rows(cs, geo, model: str, comps_lab: dict, comps_box: dict, config: ShapeConfig, mmd) -> list[dict]:
+    """Rows of one model: ``comps_lab`` / ``comps_box`` {key: (M, 3)} in the labelled box's and in the
+    completion box's canonical frame."""
+    from vpcnet.metrics import chamfer
+
+    rows = {}
+    for key, g in geo.items():
+        comp = comps_lab[key]
+        row = _base_row(cs, key, model, len(g.own))
+        _hidden_scores(row, g.hidden, comp, config)
+        row["fidelity_l1"], row["fidelity_l2"] = fidelity(g.own, comp)
+        _truth_scores(row, g, comp, config)
+        rows[key] = row
+    for (frame, tid), row in rows.items():
+        nxt = (frame + 1, tid)
+        if nxt in comps_box:
+            cd = chamfer(comps_box[(frame, tid)], comps_box[nxt])
+            row["consistency_l1"], row["consistency_l2"] = cd.l1, cd.l2
+    if mmd is not None and rows:
+        keys = list(rows)
+        for form in ("l1", "l2"):
+            res = mmd([comps_box[k] for k in keys], form)
+            for k, v in zip(keys, res):
+                rows[k][f"mmd_{form}"] = float(v)
+    return list(rows.values())
+
+
+def _floor_rows(cs, geo, config: ShapeConfig) -> list[dict]:
+    """The 'other half' floor: H_t of one half of the other frames against this input plus the other half."""
+    rows = []
+    for key, g in geo.items():
+        row = _base_row(cs, key, "other half", len(g.own))
+        if not g.halves:
+            row["note"] = "track too short for two halves"
+        else:
+            scores = [surface_recall(h, ref, config.taus) for h, ref in g.halves if len(h) >= config.min_hidden]
+            row["n_hidden"] = int(sum(len(h) for h, _ in g.halves) / len(g.halves))
+            if scores:
+                row["hidden_mean_dist"] = float(np.mean([s.mean_dist for s in scores]))
+                for t in config.taus:
+                    row[f"hidden_recall_{t:g}"] = float(np.mean([s.recall[float(t)] for s in scores]))
+            else:
+                row["note"] = f"hidden set too small (< {config.min_hidden} points) in both halves"
+        rows.append(row)
+    return rows
+
+
+# ------------------------------------------------------------------------------------ output folder
+
+
+def _prepare_out(out: Path, settings: dict) -> dict[str, pd.DataFrame]:
+    """Create or reuse ``out``; return the rows of the models an earlier run with these settings finished."""
+    if out.exists() and not out.is_dir():
+        raise DataError(out, "output path exists and is not a folder")
+    manifest = out / MANIFEST
+    if out.is_dir() and any(out.iterdir()):
+        if not manifest.is_file():
+            raise DataError(out, "output folder is not empty and holds no earlier shape run; choose another --out")
+        try:
+            old = json.loads(manifest.read_text())
+        except json.JSONDecodeError:
+            raise DataError(manifest, "not a readable shape manifest; choose another --out") from None
+        if old != settings:
+            diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
+            raise DataError(manifest, f"holds a run with other settings ({', '.join(diff)}); choose another --out")
+    try:
+        (out / ROWS_DIR).mkdir(parents=True, exist_ok=True)
+        atomic_write_json(manifest, settings)
+    except OSError as e:
+        raise DataError(out, f"cannot write the output folder ({e.strerror})") from None
+    done = {}
+    for path in sorted((out / ROWS_DIR).glob("*.csv")):
+        try:
+            done[path.stem] = pd.read_csv(path, keep_default_na=True)
+        except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError):
+            continue  # a damaged file is redone
+    return done
+
+
+def _row_file(model: str) -> str:
+    return model.replace(" ", "_")
+
+
+# ------------------------------------------------------------------------------------ the run
+
+
+def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, frames: list[int] | None = None,
+              progress: bool | None = None, cache_dir: str | Path | None = None, figures: bool = True,
+              argv: list[str] | None = None, kitti_root: str | Path | None = None, references=None) -> ShapeResult:
+    """Score every crop of ``drive`` with every model of ``config``; write ``out`` (see the module doc).
+
+    Args:
+        references: an MMD reference index already built (:class:`harness.mmd.ReferenceIndex`), shared
+            by the sequences of a multi-sequence run; None: built from ``config`` when ``config.mmd``.
+
+    Raises:
+        DataError: bad output folder, weights or input data.
+    """
+    from kitti_io.provenance import provenance
+
+    from .completions import complete_cached, make_completer
+    from .inputs import load_crops
+    from .shape_report import summarize_shape, write_shape_report
+
+    config = config or ShapeConfig()
+    out = Path(out)
+    if out.exists() and not out.is_dir():
+        raise DataError(out, "output path exists and is not a folder")
+    cache = Path(cache_dir) if cache_dir is not None else out / "completions"
+    completers = {m: make_completer(m, None, config.preset, config.batch, config.template_points, cache)
+                  for m in config.models}
+    cs = load_crops(drive, frames, config.classes, 1, progress)
+    settings = {"seq": drive.name, "source": str(drive.root), "frames": [cs.frames[0], cs.frames[-1]] if cs.frames else [],
+                **config.to_dict(), "completers": {m: c.fingerprint for m, c in completers.items()}}
+    settings.pop("batch")
+    done = _prepare_out(out, settings)
+
+    truths = _truth_shapes(drive, [tid for _, tid in cs.crops], config.truth_points)
+    geo = _geometry(cs, config, truths)
+    keys = sorted(geo)
+    mmd = _mmd_function(config, references) if config.mmd and keys else None
+    bs = config.box_source
+    tag = json.dumps(bs.settings(), sort_keys=True)
+    boxes = {k: bs.box_for(cs.crops[k].points, cs.crops[k].box, k[0], k[1]) for k in keys}
+
+    def finish(name: str, rows: list[dict]) -> None:
+        df = pd.DataFrame(rows, columns=shape_columns(config.taus))
+        atomic_to_csv(df, out / ROWS_DIR / f"{_row_file(name)}.csv")
+        done[_row_file(name)] = df
+
+    todo = [m for m in ("input", *config.models) if _row_file(m) not in done]
+    for name in todo:
+        if name == "input":
+            lab = {k: geo[k].own for k in keys}
+            box = lab if bs.name == "gt" else {k: to_canonical(cs.crops[k].points, boxes[k]) for k in keys}
+        else:
+            items = [(cs.crops[k].points[:, :3], boxes[k]) for k in keys]
+            comps = complete_cached(completers[name], items, cache, tag, chunk=max(config.batch, 1) * 2,
+                                    progress=progress)
+            lab = {k: to_canonical(c, cs.crops[k].box) for k, c in zip(keys, comps)}
+            box = {k: to_canonical(c, boxes[k]) for k, c in zip(keys, comps)}
+        finish(name, _model_rows(cs, geo, name, lab, box, config, mmd))
+    if _row_file("other half") not in done:
+        finish("other half", _floor_rows(cs, geo, config))
+    if truths and _row_file("truth") not in done:
+        from vpcnet.fps import farthest_point_sampling
+
+        lab = {}
+        for k in keys:
+            t = truths[k[1]]
+            lab[k] = t[farthest_point_sampling(t, min(config.template_points, len(t)))]
+        finish("truth", _model_rows(cs, geo, "truth", lab, lab, config, mmd))
+
+    order = ["input", *config.models, "other half", *(["truth"] if truths else [])]
+    rows = pd.concat([done[_row_file(m)] for m in order], ignore_index=True)
+    rows["note"] = rows["note"].astype(object).fillna("").astype(str)
+    atomic_to_csv(rows, out / "shape.csv")
+
+    run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "cache_dir": str(cache)}
+    prov = provenance(run_config, argv)
+    summary = summarize_shape(rows, config, order)
+    summary.update({"seq": drive.name, "crops": int(len(cs.crops)), "scored_crops": len(keys),
+                    "skipped_small": int(sum(1 for c in cs.crops.values() if len(c.points) < config.min_points)),
+                    "box_source": bs.settings(), "box_source_description": bs.describe(),
+                    "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint} for m, c in completers.items()},
+                    "mmd_references": None if mmd is None else mmd.describe, "has_truth": bool(truths),
+                    "provenance": prov})
+    write_shape_report(out, rows, summary, config, figures)
+    return ShapeResult(rows, summary, out)
+
+
+class _MMD:
+    """``mmd(completions, form) -> (n,) values`` against one reference index, with its description."""
+
+    def __init__(self, index, describe: str):
+        self.index, self.describe = index, describe
+
+    def __call__(self, completions, form):
+        from .mmd import mmd
+
+        return mmd(completions, self.index, form=form).values
+
+
+def _mmd_function(config: ShapeConfig, references=None) -> _MMD:
+    return references if isinstance(references, _MMD) else build_references(config)
+
+
+def build_references(config: ShapeConfig) -> _MMD:
+    """The MMD reference set of ``config`` (procedural test-split shapes, or ``config.mmd_folder``)."""
+    from .mmd import ReferenceIndex
+    from .references import folder_references, procedural_references
+
+    if config.mmd_folder:
+        refs = folder_references(config.mmd_folder, points=config.mmd_points)
+        what = f"{len(refs)} cars of {config.mmd_folder}, {config.mmd_points} points each"
+    else:
+        refs = procedural_references(n=config.mmd_refs, points=config.mmd_points)
+        what = (f"the first {config.mmd_refs} procedural test-split shapes (seeds from 20,000,000), "
+                f"{config.mmd_points} points each (FPS)")
+    return _MMD(ReferenceIndex(refs), what)
+
+
+# ------------------------------------------------------------------------------------ several sequences
+
+
+def run_shape_sequences(names: list[str], out: str | Path, config: ShapeConfig | None = None, frames=None,
+                        progress: bool | None = None, cache_dir=None, figures: bool = True,
+                        argv: list[str] | None = None, kitti_root=None) -> ShapeResult:
+    """``run_shape`` for each sequence into ``out/<seq>/``, and a pooled ``out/summary.md`` / ``summary.json``
+    computed from every sequence's rows together (tracks of different sequences kept apart)."""
+    from kitti_io.provenance import provenance
+
+    from .multi import _prepare_multi_out, open_sequences
+    from .shape_report import summarize_shape, write_shape_report
+
+    config = config or ShapeConfig()
+    out = Path(out)
+    opened = open_sequences(names, kitti_root, frames)
+    _prepare_multi_out(out, "shape", names)
+    refs = build_references(config) if config.mmd else None
+    parts, per_seq = [], {}
+    for name, drive, fr, _, _ in opened:
+        res = run_shape(drive, out / name, config, fr, progress, cache_dir, figures, argv, kitti_root, refs)
+        parts.append(res.rows)
+        per_seq[name] = res.summary
+    rows = pd.concat(parts, ignore_index=True)
+    order = ["input", *config.models, "other half", *(["truth"] if any(s["has_truth"] for s in per_seq.values()) else [])]
+    summary = summarize_shape(rows, config, order)
+    summary.update({"sequences": names, "seq": ",".join(names), "box_source": config.box_source.settings(),
+                    "box_source_description": config.box_source.describe(),
+                    "mmd_references": None if refs is None else refs.describe,
+                    "has_truth": any(s["has_truth"] for s in per_seq.values()),
+                    "crops": int(sum(s["crops"] for s in per_seq.values())),
+                    "scored_crops": int(sum(s["scored_crops"] for s in per_seq.values())),
+                    "skipped_small": int(sum(s["skipped_small"] for s in per_seq.values())),
+                    "provenance": provenance({"sequences": names, **config.to_dict()}, argv)})
+    write_shape_report(out, rows, summary, config, figures)
+    return ShapeResult(rows, summary, out)
