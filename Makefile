@@ -36,6 +36,7 @@ bench: $(BENCH_STAMP)
 	$(PY) bench/icp.py
 	$(PY) bench/icp_outliers.py
 	$(PY) bench/kernels.py
+	$(PY) bench/mmd.py
 	$(PY) bench/harness_stages.py
 	$(PY) bench/sim_realism.py
 

@@ -17,7 +17,7 @@ import torch
 
 REPO = Path(__file__).resolve().parents[1]
 
-# Canonical frame (DESIGN.md): car length 1 along x, y up, z across; half extents of a typical car box
+# Canonical frame (docs/design.md): car length 1 along x, y up, z across; half extents of a typical car box
 # (l 4.2 m, h 1.5 m, w 1.8 m divided by l).
 HALF_EXTENT = np.array([0.5, 1.5 / 4.2 / 2, 1.8 / 4.2 / 2])
 

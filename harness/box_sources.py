@@ -1,7 +1,7 @@
 """Which box a crop's completion is made in: the labelled one, a noisy one, or one fitted to the points.
 
 A completion is made in the canonical frame of a box and mapped back with the same box
-(DESIGN.md), so the box pose travels with the completion into the registration. The ground-truth
+(docs/design.md), so the box pose travels with the completion into the registration. The ground-truth
 motion of a pair comes from the labelled boxes, so completing in the labelled boxes lets the
 completed-to-completed registration partly inherit the ground truth. The other sources measure how
 much of the gain that is:

@@ -10,7 +10,9 @@ and one ICP process pool):
   the same three kinds of boxes: what the box alone gives.
 
 (With ``model='template'`` only the three template variants run.) ``out/summary.md`` and
-``out/summary.json`` put them side by side; ``out/timings.json`` sums the stages of the variants
+``out/summary.json`` put them side by side, with track-resampled intervals, and compare each network
+variant's completed errors with those of the template in the same kind of boxes
+(:func:`compare_completed`); ``out/timings.json`` sums the stages of the variants
 (:mod:`harness.timing`; each variant's own are in its folder).
 """
 from __future__ import annotations
@@ -25,9 +27,10 @@ from kitti_io.errors import DataError
 from .box_sources import BOX_SOURCES
 from .registration import RegistrationConfig, RegistrationResult, run_registration
 
-__all__ = ["compare_variants", "run_compare"]
+__all__ = ["compare_variants", "run_compare", "template_partners", "compare_completed"]
 
 MANIFEST = "compare.json"
+PAIR_KEY = ["track_id", "frame_a", "frame_b"]
 
 
 def compare_variants(config: RegistrationConfig) -> list[tuple[str, RegistrationConfig]]:
@@ -39,6 +42,42 @@ def compare_variants(config: RegistrationConfig) -> list[tuple[str, Registration
         for name in BOX_SOURCES:
             label = name if model == config.model and model != "template" else f"template-{name}"
             out.append((label, dataclasses.replace(config, model=model, box_source=dataclasses.replace(bs, name=name))))
+    return out
+
+
+def template_partners(variants: list[tuple[str, RegistrationConfig]]) -> dict[str, str]:
+    """Network variant label -> the label of the template variant with the same box source (from
+    :func:`compare_variants`); template variants have no partner."""
+    templates = {cfg.box_source.name: label for label, cfg in variants if cfg.model == "template"}
+    return {label: templates[cfg.box_source.name] for label, cfg in variants
+            if cfg.model != "template" and cfg.box_source.name in templates}
+
+
+def compare_completed(pairs, ref_pairs) -> dict:
+    """The completed errors of ``pairs`` against those of ``ref_pairs`` on the pairs both hold.
+
+    Rows are matched by (track_id, frame_a, frame_b); a matched pair counts where both completed errors
+    are finite. Differences are ``pairs - ref_pairs``.
+
+    Returns:
+        ``{"difference": "variant - reference", "pairs": matched pairs with both rotation errors, "tracks":
+        their tracks, "rot_err" / "trans_err": {"mean", "median": track-resampled 95% intervals
+        (:func:`harness.stats.paired_difference_ci`, groups track_id) as dicts, "wilcoxon":
+        :func:`harness.stats.wilcoxon_paired`}}``.
+    """
+    from .registration import LEVEL, N_BOOT
+    from .stats import paired_difference_ci, wilcoxon_paired
+
+    cols = ["rot_err_complete", "trans_err_complete"]
+    m = pairs[PAIR_KEY + cols].merge(ref_pairs[PAIR_KEY + cols], on=PAIR_KEY, suffixes=("", "_ref"))
+    both = m["rot_err_complete"].notna() & m["rot_err_complete_ref"].notna()
+    out = {"difference": "variant - reference", "pairs": int(both.sum()),
+           "tracks": int(m.loc[both, "track_id"].nunique())}
+    g = m["track_id"].to_numpy()
+    for q in ("rot_err", "trans_err"):
+        a, b = m[f"{q}_complete"].to_numpy(dtype=float), m[f"{q}_complete_ref"].to_numpy(dtype=float)
+        out[q] = {**{stat: paired_difference_ci(a, b, g, stat, N_BOOT, LEVEL).to_dict() for stat in ("mean", "median")},
+                  "wilcoxon": wilcoxon_paired(a, b)}
     return out
 
 
@@ -98,7 +137,9 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
     prov = provenance({"variants": {l: c.to_dict() for l, c in variants}, "workers": workers,
                        "kitti_root": None if kitti_root is None else str(kitti_root)}, argv)
     with timer.stage("write"):
-        write_compare_report(out, [(l, r.summary) for l, r in results.items()], prov)
+        comparisons = {label: {"against": ref, **compare_completed(results[label].pairs, results[ref].pairs)}
+                       for label, ref in template_partners(variants).items()}
+        write_compare_report(out, [(l, r.summary) for l, r in results.items()], prov, comparisons)
     write_timings(out, timer.result(), {"seq": drive.name, "variants": {l: r.timings for l, r in results.items()},
                                         "workers": workers})
     return results

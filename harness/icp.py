@@ -1,4 +1,4 @@
-"""Point-to-point ICP under the published protocol (DESIGN.md, Registration protocol).
+"""Point-to-point ICP under the published protocol (docs/design.md, Registration protocol).
 
 Each cloud is first moved to its own centroid; Open3D's point-to-point ICP
 (``open3d.pipelines.registration.registration_icp`` with ``TransformationEstimationPointToPoint``)

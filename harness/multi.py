@@ -40,8 +40,8 @@ import pandas as pd
 from kitti_io.errors import DataError
 
 __all__ = ["parse_sequences", "RANGE_FAMILIES", "MULTI_MANIFEST", "MultiResult", "open_sequences",
-           "run_registration_sequences", "combine_registration", "run_completeness_sequences",
-           "combine_completeness"]
+           "run_registration_sequences", "combine_registration", "pooled_track_labels",
+           "run_completeness_sequences", "combine_completeness"]
 
 #: family -> digits of its number, for ``FIRST..LAST`` ranges.
 RANGE_FAMILIES = {"city": 2, "tracking": 4, "sim": 2}
@@ -229,16 +229,24 @@ def combine_registration(tables: dict[str, pd.DataFrame]) -> dict:
     Returns:
         ``{"per_sequence": {seq: summarize(pairs)}, "overall": summarize(all pairs pooled),
         "table": rows}``: the overall pair counts are sums, its means and medians are those of the
-        pooled per-pair errors (:func:`harness.registration.summarize` on the concatenated rows).
+        pooled per-pair errors (:func:`harness.registration.summarize` on the concatenated rows), and its
+        intervals resample the tracks of all sequences with the labels ``"seq/track_id"``, so that equal
+        track ids of different sequences stay different tracks.
     """
     from .registration import PAIR_COLUMNS, summarize
 
     per = {seq: summarize(p) for seq, p in tables.items()}
     pooled = pd.concat([p.assign(seq=seq) for seq, p in tables.items()], ignore_index=True) if tables else \
         pd.DataFrame(columns=[*PAIR_COLUMNS, "seq"])
-    overall = summarize(pooled)
+    overall = summarize(pooled, groups=pooled_track_labels(pooled))
+    overall["statistics"]["groups"] = "seq/track_id"
     rows = [_reg_row(seq, s) for seq, s in per.items()] + [_reg_row("all (pooled)", overall)]
     return {"per_sequence": per, "overall": overall, "table": rows}
+
+
+def pooled_track_labels(pooled: pd.DataFrame) -> list[str]:
+    """``"seq/track_id"`` of every row of pooled pairs tables (columns ``seq`` and ``track_id``)."""
+    return [f"{s}/{t}" for s, t in zip(pooled["seq"], pooled["track_id"])]
 
 
 def _reg_row(label: str, s: dict) -> dict:
@@ -344,7 +352,7 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
 def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings: dict) -> None:
     from kitti_io.provenance import provenance_markdown
 
-    from .report import box_caveat, markdown_table
+    from .report import box_caveat, markdown_table, statistics_section
     from .timing import STAGES, timings_markdown
 
     names = summary["sequences"]
@@ -363,6 +371,7 @@ def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings:
           markdown_table(pd.DataFrame(summary["table"])), ""]
     if summary["skipped"]:
         md += [f"Finished by an earlier run and read back, not run again: {', '.join(summary['skipped'])}.", ""]
+    md += statistics_section(summary["overall"], "## All sequences pooled, with 95% intervals")
     md += ["## Where the gain comes from", "", box_caveat(summary["box_source"], summary["model"]), "",
            "## Stage timings", "",
            "This run, the stages summed over the sequences it ran (`timings.json`; the write stage here excludes "

@@ -49,7 +49,8 @@ from .timing import StageTimer, write_timings
 
 __all__ = ["RegistrationConfig", "RegistrationResult", "PAIR_COLUMNS", "register_pair", "run_registration",
            "summarize", "pick_examples", "make_executor", "transform_from_list", "MANIFEST", "PROGRESS",
-           "run_settings", "registration_finished", "read_pairs"]
+           "run_settings", "registration_finished", "read_pairs", "registration_statistics", "MIN_FITNESS",
+           "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL"]
 
 MANIFEST = "registration.json"
 PROGRESS = ".progress.jsonl"
@@ -61,6 +62,17 @@ PAIR_COLUMNS = [
     "rot_err_paper_form_partial", "rot_err_paper_form_complete", "note",
 ]
 INPUTS = ("partial", "complete")
+METRICS = ("rot_err", "trans_err")
+
+# Pairs whose partial ICP fitness is below this are left out of the fitness-filtered numbers of
+# summary["statistics"]. results/bench/icp_outliers.md (tracking_0000, 232 registered pairs): 8 pairs with
+# fitness 0.01-0.14, flipped by Open3D, make 99% of the gap between the Open3D and small_gicp partial mean
+# rotation errors; on the 159 pairs with fitness >= 0.2 the two agree (1.595 vs 1.601 deg).
+MIN_FITNESS = 0.2
+ROT_THRESHOLDS_DEG = (1.0, 2.0, 5.0)  # success rates: E_R strictly below these
+TRANS_THRESHOLDS_M = (0.1, 0.2, 0.5)  # and E_T strictly below these
+N_BOOT = 2000
+LEVEL = 0.95
 
 
 @dataclass(frozen=True)
@@ -419,15 +431,23 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
 # ------------------------------------------------------------------------------------ statistics
 
 
-def summarize(pairs: pd.DataFrame) -> dict:
-    """Means, medians and improvements of a ``pairs.csv`` table, and the pair counts.
+def summarize(pairs: pd.DataFrame, groups=None, min_fitness: float = MIN_FITNESS) -> dict:
+    """Means, medians and improvements of a ``pairs.csv`` table, the pair counts, and their statistics.
+
+    Args:
+        pairs: the table (:data:`PAIR_COLUMNS`), one row per pair.
+        groups: (len(pairs),) labels of the tracks whose pairs are resampled together, aligned with the rows
+            (default the ``track_id`` column; pooled sequences pass ``"seq/track_id"`` labels so that tracks
+            of different sequences never merge).
+        min_fitness: the partial-fitness threshold of the fitness-filtered numbers (:data:`MIN_FITNESS`).
 
     Returns:
         dict with ``pairs`` (total), ``registered``, ``not_registered``, ``not_registered_reasons``
         (note -> count), ``errors`` ({partial, complete} x {rot_err, trans_err, rot_err_paper_form} x
         {mean, median}), ``improvement_pct`` ((partial - complete) / partial * 100 for the mean and
         median of rotation and translation) and ``complete_better_share`` (share of registered pairs
-        where the completed input's error is lower).
+        where the completed input's error is lower), and ``statistics``
+        (:func:`registration_statistics`: intervals, the paired test, success rates, fitness-filtered numbers).
     """
     reg = pairs[pairs["rot_err_partial"].notna()]
     unreg = pairs[pairs["rot_err_partial"].isna()]
@@ -447,7 +467,66 @@ def summarize(pairs: pd.DataFrame) -> dict:
               for m in ("rot_err", "trans_err")}
     return {"pairs": int(len(pairs)), "registered": int(len(reg)), "not_registered": int(len(unreg)),
             "not_registered_reasons": {str(k): int(v) for k, v in unreg["note"].value_counts().items()},
-            "errors": errors, "improvement_pct": imp, "complete_better_share": better}
+            "errors": errors, "improvement_pct": imp, "complete_better_share": better,
+            "statistics": registration_statistics(pairs, groups, min_fitness)}
+
+
+def _describe(table: pd.DataFrame, labels: np.ndarray) -> dict:
+    from .stats import describe
+
+    return {inp: {m: describe(table[f"{m}_{inp}"].to_numpy(dtype=float), labels, N_BOOT, LEVEL)
+                  for m in METRICS} for inp in INPUTS}
+
+
+def registration_statistics(pairs: pd.DataFrame, groups=None, min_fitness: float = MIN_FITNESS) -> dict:
+    """Track-resampled intervals and tests of the registered pairs of a ``pairs.csv`` table.
+
+    Every interval is a 95% percentile bootstrap (:data:`N_BOOT` draws, seed 0) that resamples whole
+    groups (:func:`harness.stats.bootstrap_ci`); the pairs of one track stay together.
+
+    Args:
+        pairs: the table (:data:`PAIR_COLUMNS`); rows with an empty ``rot_err_partial`` are not registered
+            and left out.
+        groups: (len(pairs),) group labels aligned with the rows (default ``pairs["track_id"]``).
+        min_fitness: threshold on ``fitness_partial`` of the fitness-filtered numbers.
+
+    Returns:
+        dict with ``method``, ``level``, ``n_boot``, ``groups`` (what the labels are), ``pairs`` and
+        ``tracks`` (registered pairs, distinct groups among them); ``errors``: {partial, complete} x
+        {rot_err, trans_err} x {mean, median} -> :meth:`Interval.to_dict`; ``paired``: per error, the
+        differences complete - partial: ``mean`` and ``median`` intervals and ``wilcoxon``
+        (:func:`harness.stats.wilcoxon_paired`); ``success``: {partial, complete} x {rot_err: "<1", "<2",
+        "<5" deg; trans_err: "<0.1", "<0.2", "<0.5" m} -> share intervals; ``fitness_filtered``: the
+        ``errors`` block over the pairs with ``fitness_partial >= min_fitness`` only, with ``min_fitness``,
+        ``pairs`` (kept), ``dropped`` (below the threshold or without a fitness) and ``tracks``.
+    """
+    from .stats import paired_difference_ci, success_rates, wilcoxon_paired
+
+    labels = pairs["track_id"].to_numpy(dtype=object) if groups is None else np.asarray(groups, dtype=object)
+    if len(labels) != len(pairs):
+        raise ValueError(f"groups has {len(labels)} labels for {len(pairs)} pairs")
+    reg_mask = pairs["rot_err_partial"].notna().to_numpy()
+    reg, g = pairs[reg_mask], labels[reg_mask]
+    paired = {}
+    for m in METRICS:
+        c, p = reg[f"{m}_complete"].to_numpy(dtype=float), reg[f"{m}_partial"].to_numpy(dtype=float)
+        paired[m] = {"difference": "complete - partial",
+                     **{stat: paired_difference_ci(c, p, g, stat, N_BOOT, LEVEL).to_dict() for stat in ("mean", "median")},
+                     "wilcoxon": wilcoxon_paired(c, p)}
+    thresholds = {"rot_err": ROT_THRESHOLDS_DEG, "trans_err": TRANS_THRESHOLDS_M}
+    success = {inp: {m: {k: v.to_dict() for k, v in success_rates(reg[f"{m}_{inp}"].to_numpy(dtype=float),
+                                                                   thresholds[m], g, N_BOOT, LEVEL).items()}
+                     for m in METRICS} for inp in INPUTS}
+    fit = pd.to_numeric(reg["fitness_partial"], errors="coerce") if "fitness_partial" in reg else \
+        pd.Series(np.nan, index=reg.index)
+    keep = (fit >= min_fitness).to_numpy()
+    return {"method": "percentile bootstrap resampling whole tracks (groups) with replacement",
+            "level": LEVEL, "n_boot": N_BOOT, "seed": 0, "groups": "track_id" if groups is None else "given labels",
+            "pairs": int(len(reg)), "tracks": int(len(set(g))),
+            "errors": _describe(reg, g), "paired": paired, "success": success,
+            "fitness_filtered": {"column": "fitness_partial", "min_fitness": float(min_fitness),
+                                 "pairs": int(keep.sum()), "dropped": int((~keep).sum()),
+                                 "tracks": int(len(set(g[keep]))), "errors": _describe(reg[keep], g[keep])}}
 
 
 def pick_examples(pairs: pd.DataFrame, k: int = 10) -> pd.DataFrame:

@@ -10,7 +10,8 @@ import pandas as pd
 
 from kitti_io.provenance import provenance_markdown
 
-__all__ = ["write_registration_report", "box_caveat", "write_compare_report", "markdown_table"]
+__all__ = ["write_registration_report", "box_caveat", "write_compare_report", "markdown_table", "error_columns",
+           "interval_text", "merge_interval_columns", "statistics_section"]
 
 
 def _fmt(v, digits: int = 4) -> str:
@@ -36,16 +37,115 @@ def _atomic_write(path: Path, text: str) -> None:
     os.replace(tmp, path)
 
 
-def error_columns(summary: dict) -> dict:
+def error_columns(summary: dict, intervals: bool = False) -> dict:
     """The registration errors of a run's summary as table columns: mean and median rotation (degrees)
-    and translation (metres) error, partial and complete, and the improvements of the means (%)."""
+    and translation (metres) error, partial and complete, and the improvements of the means (%).
+
+    ``intervals``: after each mean and median also its track-resampled interval, as the columns
+    ``"<name> CI lo"`` and ``"<name> CI hi"`` (from ``summary["statistics"]``; None when the summary has
+    none or there is a single track); :func:`merge_interval_columns` joins them for Markdown.
+    """
     e, imp = summary["errors"], summary["improvement_pct"]
+    st = (summary.get("statistics") or {}).get("errors", {})
     cols = {}
     for q, unit in (("rot_err", "rot (deg)"), ("trans_err", "trans (m)")):
         for stat in ("mean", "median"):
             for side in ("partial", "complete"):
-                cols[f"{side} {stat} {unit}"] = e[side][q][stat]
+                name = f"{side} {stat} {unit}"
+                cols[name] = e[side][q][stat]
+                if intervals:
+                    ci = st.get(side, {}).get(q, {}).get(stat, {})
+                    cols[f"{name} CI lo"], cols[f"{name} CI hi"] = ci.get("lo"), ci.get("hi")
     return {**cols, "rot improvement (%)": imp["rot_err_mean"], "trans improvement (%)": imp["trans_err_mean"]}
+
+
+def interval_text(ci: dict | None, digits: int = 3, percent: bool = False) -> str:
+    """``"4.659 [2.389, 7.270]"`` of an :meth:`harness.stats.Interval.to_dict`; just the estimate when the
+    interval has no ends (one track), ``""`` when there is no estimate. ``percent``: shares as %."""
+    if not ci or ci.get("estimate") is None:
+        return ""
+    k = 100.0 if percent else 1.0
+    unit = "%" if percent else ""
+    text = f"{k * ci['estimate']:.{digits}f}{unit}"
+    if ci.get("lo") is not None and ci.get("hi") is not None:
+        text += f" [{k * ci['lo']:.{digits}f}, {k * ci['hi']:.{digits}f}]"
+    return text
+
+
+def merge_interval_columns(df: pd.DataFrame, digits: int = 3) -> pd.DataFrame:
+    """``df`` with every column ``X`` that has ``"X CI lo"`` / ``"X CI hi"`` beside it replaced by the text
+    ``"v [lo, hi]"`` in a column ``"X [95% CI]"`` (for Markdown; the CSV keeps the numbers)."""
+    def num(x):
+        return None if x is None or pd.isna(x) else float(x)
+
+    out = {}
+    for c in df.columns:
+        if c.endswith(" CI lo") or c.endswith(" CI hi"):
+            continue
+        if f"{c} CI lo" in df.columns and f"{c} CI hi" in df.columns:
+            out[f"{c} [95% CI]"] = [interval_text({"estimate": num(v), "lo": num(lo), "hi": num(hi)}, digits)
+                                    for v, lo, hi in zip(df[c], df[f"{c} CI lo"], df[f"{c} CI hi"])]
+        else:
+            out[c] = df[c]
+    return pd.DataFrame(out, index=df.index)
+
+
+def _p_text(w: dict) -> str:
+    return "" if w.get("p_value") is None else f"{w['p_value']:.3g}"
+
+
+def statistics_section(summary: dict, title: str = "## Headline numbers with 95% intervals") -> list[str]:
+    """Markdown lines of ``summary["statistics"]`` (:func:`harness.registration.registration_statistics`):
+    means and medians with track-resampled intervals, the fitness-filtered ones, success rates and the paired
+    test; ``[]`` when the summary has no statistics or no registered pair."""
+    st = summary.get("statistics")
+    if not st or not st.get("pairs"):
+        return []
+    pct = int(round(100 * st["level"]))
+    ff = st["fitness_filtered"]
+    rows = []
+    for block, tag, n, tracks in ((st["errors"], "", st["pairs"], st["tracks"]),
+                                  (ff["errors"], f", fitness >= {ff['min_fitness']:g}", ff["pairs"], ff["tracks"])):
+        for inp, label in (("partial", "Partial"), ("complete", "Complete")):
+            e = block[inp]
+            rows.append([label + tag, n, tracks, interval_text(e["rot_err"]["mean"]),
+                         interval_text(e["rot_err"]["median"]), interval_text(e["trans_err"]["mean"]),
+                         interval_text(e["trans_err"]["median"])])
+    errors = pd.DataFrame(rows, columns=["Inputs", "pairs", "tracks", "E_R mean (deg)", "E_R median (deg)",
+                                         "E_T mean (m)", "E_T median (m)"])
+    sr = st["success"]
+    rates = pd.DataFrame([[label] + [interval_text(sr[inp][m][k], 1, percent=True)
+                                     for m in ("rot_err", "trans_err") for k in sr[inp][m]]
+                          for inp, label in (("partial", "Partial"), ("complete", "Complete"))],
+                         columns=["Inputs"] + [f"E_R {k} deg" for k in sr["partial"]["rot_err"]]
+                         + [f"E_T {k} m" for k in sr["partial"]["trans_err"]])
+    pr = st["paired"]
+    paired = pd.DataFrame([[name, interval_text(pr[m]["mean"]), interval_text(pr[m]["median"]),
+                            _p_text(pr[m]["wilcoxon"]), f"{pr[m]['wilcoxon']['n']} ({pr[m]['wilcoxon']['n_nonzero']})"]
+                           for m, name in (("rot_err", "rotation (deg)"), ("trans_err", "translation (m)"))],
+                          columns=["error", "mean difference complete - partial", "median difference",
+                                   "Wilcoxon p", "pairs (nonzero)"])
+    one = st["tracks"] < 2
+    return [title, "",
+            f"Estimate [{pct}% interval]. The intervals are percentile bootstraps ({st['n_boot']} draws) that resample "
+            f"whole tracks: the {st['pairs']} registered pairs come from **{st['tracks']} tracks**"
+            + ("" if st.get("groups", "track_id") == "track_id" else f" (labelled {st['groups']})")
+            + f", and a draw takes "
+            f"{st['tracks']} tracks with replacement with all their pairs, because the pairs of one car are not "
+            "independent." + (" With a single track no interval can be drawn; only the estimates are shown."
+                              if one else ""), "",
+            markdown_table(errors), "",
+            f"The fitness rows leave out the {ff['dropped']} pairs whose partial ICP fitness is below "
+            f"{ff['min_fitness']:g} (or unknown), from both inputs alike: on tracking_0000 a handful of pairs with "
+            "fitness under 0.15, which Open3D's ICP flips by up to 180 deg, make most of the partial mean rotation "
+            "error (results/bench/icp_outliers.md).", "",
+            "Success rates (share of pairs with the error strictly below the threshold):", "",
+            markdown_table(rates), "",
+            "Paired test, partial against complete on the same pairs:", "",
+            markdown_table(paired), "",
+            "The Wilcoxon signed-rank p-value (two-sided, zero differences dropped) treats every pair as independent, "
+            "which the pairs of one track are not, so it is optimistic; the track-resampled interval of the "
+            "difference is the number to trust.", ""]
 
 
 def box_caveat(box_source: dict, model: str) -> str:
@@ -132,6 +232,7 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
         md.append(f"- {v} x {k}")
     if reasons:
         md.append("")
+    md += statistics_section(summary)
     md += ["## Average errors (the paper's Table 4)", "", markdown_table(_errors_table(summary)), "",
            "Rotation error: the geodesic angle `E_R = 2 arccos(|<q_est, q_gt>|)` from unit quaternions; "
            "translation error `E_T = ||t_est - t_gt||` in metres. The paper prints `2 arccos(2<q1,q2>^2 - 1)`, "
@@ -175,24 +276,53 @@ def _timings_section(timings: dict) -> list[str]:
             *timings_markdown(timings), ""]
 
 
-def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict) -> pd.DataFrame:
-    """``summary.md`` / ``summary.json`` of ``--compare``: one row per (label, summary) of a sub-run."""
+def _comparisons_table(comparisons: dict) -> pd.DataFrame:
+    rows = []
+    for label, c in comparisons.items():
+        row = {"variant": label, "against": c["against"], "matched pairs": c["pairs"], "tracks": c["tracks"]}
+        for m, name in (("rot_err", "E_R (deg)"), ("trans_err", "E_T (m)")):
+            row[f"{name} mean difference"] = interval_text(c[m]["mean"])
+            row[f"{name} Wilcoxon p"] = _p_text(c[m]["wilcoxon"])
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict,
+                         comparisons: dict | None = None) -> pd.DataFrame:
+    """``summary.md`` / ``summary.json`` of ``--compare``: one row per (label, summary) of a sub-run.
+
+    ``comparisons``: variant label -> its completed errors against a template variant's on the matched pairs
+    (:func:`harness.compare.compare_completed`, with ``against`` added), shown in a table of its own.
+    Returns the table of the variants (numbers; intervals as ``CI lo`` / ``CI hi`` columns).
+    """
     rows = []
     for label, s in variants:
         rows.append({"variant": label, "model": s["model"], "box source": s["box_source"]["name"],
-                     "registered": s["registered"], "not registered": s["not_registered"], **error_columns(s)})
+                     "registered": s["registered"], "not registered": s["not_registered"],
+                     **error_columns(s, intervals=True)})
     table = pd.DataFrame(rows)
     out = Path(out)
     seq = variants[0][1]["seq"] if variants else ""
+    tracks = sorted({s.get("statistics", {}).get("tracks") for _, s in variants} - {None})
     md = [f"# Registration: where the gain comes from ({seq})", "",
           "The same pairs registered on partial crops and on completions made in different boxes. The partial "
           "columns are the same ICP on the same crops in every row; only the completions change. Improvement: "
-          "(partial - complete) / partial of the means.", "", markdown_table(table), ""]
+          "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
+          f"resample whole tracks ({', '.join(map(str, tracks)) or 'no'} tracks), not single pairs.", "",
+          markdown_table(merge_interval_columns(table)), ""]
+    if comparisons:
+        md += ["## Each network against the template in the same boxes", "",
+               "Completed errors of the variant minus those of the template variant with the same box source, on "
+               "the pairs both registered (matched by track, frame_a, frame_b): the mean difference with its "
+               "track-resampled 95% interval, and the Wilcoxon signed-rank p-value, which treats the pairs as "
+               "independent (the pairs of one track are not) and is therefore optimistic; trust the interval.", "",
+               markdown_table(_comparisons_table(comparisons)), ""]
     for label, s in variants:
         md += [f"- **{label}** (`{label}/summary.md`): {box_caveat(s['box_source'], s['model'])}", ""]
     md.append(provenance_markdown(prov))
     _atomic_write(out / "summary.md", "\n".join(md) + "\n")
     _atomic_write(out / "summary.json", json.dumps({"variants": {l: {k: v for k, v in s.items() if k != "provenance"}
                                                                  for l, s in variants},
-                                                    "table": rows, "provenance": prov}, indent=1, default=str))
+                                                    "table": rows, "comparisons": comparisons or {},
+                                                    "provenance": prov}, indent=1, default=str))
     return table

@@ -1,7 +1,7 @@
 """Robustness to missing content (``harness robustness``): the analogue of the paper's Table 3.
 
 The paper completes test cars whose inputs show a share v = 0.25, 0.40, 0.60, 0.80 of the ground-truth
-surface (DESIGN.md, *visible ratio*) and reports the Chamfer distance of PCN and VPC-Net at each v. Here
+surface (docs/design.md, *visible ratio*) and reports the Chamfer distance of PCN and VPC-Net at each v. Here
 the test shapes are the held-out test split of :mod:`vpcnet.data` (procedural vehicles, seeds from
 20,000,000), and the partial inputs are cut out of their complete clouds so that v is exact:
 

@@ -1,4 +1,4 @@
-"""Registration error metrics and the ground-truth motion between two boxes (DESIGN.md, Registration).
+"""Registration error metrics and the ground-truth motion between two boxes (docs/design.md, Registration).
 
 All rotations are (3, 3) proper rotation matrices, all translations (3,) vectors, in metres. A rigid
 motion ``(R, t)`` maps a point ``p`` of frame a's sensor (velodyne) coordinates onto ``R @ p + t`` in

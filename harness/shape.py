@@ -41,6 +41,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from scipy.spatial import cKDTree
 
 from kitti_io.atomic import atomic_to_csv, atomic_write_json
 from kitti_io.canonical import to_canonical
@@ -50,8 +51,7 @@ from kitti_io.errors import DataError
 
 from .box_sources import BoxSource, config_dict
 from .icp import MIN_POINTS
-from .shape_metrics import (aggregate_track, f_score, fidelity, hidden_but_seen, precision, surface_recall,
-                            voxel_thin)
+from .shape_metrics import aggregate_track, f_score, hidden_but_seen, recall_from_distances, surface_recall, voxel_thin
 
 __all__ = ["ShapeConfig", "ShapeResult", "run_shape", "run_shape_sequences", "DEFAULT_MODELS", "FLOOR_MODELS",
            "shape_columns", "MANIFEST"]
@@ -83,6 +83,8 @@ class ShapeConfig:
         mmd_refs: procedural reference shapes (the first of the test split).
         mmd_points: points per reference shape.
         mmd_folder: a folder of reference cars (e.g. ShapeNet) instead of the procedural ones.
+        mmd_forms: the Chamfer forms MMD is computed in ('l1' PCN's, 'l2' PoinTr's); each is its own
+            exact search (about 30 ms per completion against 200 references on 2 cores).
         truth_points: the true shape is thinned (FPS) to this many points for the truth scores.
         batch: crops per network forward pass.
         template_points: points of the template car.
@@ -101,6 +103,7 @@ class ShapeConfig:
     mmd_refs: int = 200
     mmd_points: int = 2048
     mmd_folder: str | None = None
+    mmd_forms: tuple[str, ...] = ("l1", "l2")
     truth_points: int = 4096
     batch: int = 32
     template_points: int = 1024
@@ -112,10 +115,12 @@ class ShapeConfig:
             raise ValueError("hidden_radius, voxel and taus must be > 0")
         if self.min_points < 1 or self.min_hidden < 1:
             raise ValueError("min_points and min_hidden must be >= 1")
+        if not set(self.mmd_forms) <= {"l1", "l2"}:
+            raise ValueError(f"mmd_forms must be 'l1' and/or 'l2', got {self.mmd_forms}")
 
     def to_dict(self) -> dict:
         d = config_dict(self)
-        d["models"], d["taus"] = list(self.models), list(self.taus)
+        d["models"], d["taus"], d["mmd_forms"] = list(self.models), list(self.taus), list(self.mmd_forms)
         return d
 
 
@@ -206,34 +211,37 @@ def _geometry(cs, config: ShapeConfig, truths: dict[int, np.ndarray]) -> dict[tu
 # ------------------------------------------------------------------------------------ scoring
 
 
-def _hidden_scores(row: dict, hidden: np.ndarray, comp: np.ndarray, config: ShapeConfig) -> None:
+def _hidden_scores(row: dict, hidden: np.ndarray, tree: cKDTree, config: ShapeConfig) -> None:
+    """``tree``: the completion's KD-tree (one per crop and model, shared by every score)."""
     row["n_hidden"] = len(hidden)
     if len(hidden) < config.min_hidden:
         row["note"] = f"hidden set too small ({len(hidden)} < {config.min_hidden} points): no hidden score"
         return
-    s = surface_recall(hidden, comp, config.taus)
+    s = recall_from_distances(tree.query(hidden, k=1)[0], config.taus)
     row["hidden_mean_dist"] = s.mean_dist
     for t, v in s.recall.items():
         row[f"hidden_recall_{t:g}"] = v
 
 
-def _truth_scores(row: dict, g: _CropGeometry, comp: np.ndarray, config: ShapeConfig) -> None:
-    from vpcnet.metrics import chamfer
-
+def _truth_scores(row: dict, g: _CropGeometry, comp: np.ndarray, tree: cKDTree, truth_tree: cKDTree | None,
+                  config: ShapeConfig) -> None:
+    """CD to the true shape (vpcnet.metrics' two forms, from the same two queries), true hidden recall,
+    precision and F-score at each tau."""
     if g.truth is None:
         return
-    cd = chamfer(comp, g.truth)
-    row["truth_cd_l1"], row["truth_cd_l2"] = cd.l1, cd.l2
-    prec = precision(comp, g.truth, config.taus)
+    d_ct = truth_tree.query(comp, k=1)[0]   # completion -> truth
+    d_tc = tree.query(g.truth, k=1)[0]      # truth -> completion
+    row["truth_cd_l1"] = float((d_ct.mean() + d_tc.mean()) / 2)
+    row["truth_cd_l2"] = float((d_ct ** 2).mean() + (d_tc ** 2).mean())
     if len(g.truth_hidden) >= config.min_hidden:
-        s = surface_recall(g.truth_hidden, comp, config.taus)
+        s = recall_from_distances(tree.query(g.truth_hidden, k=1)[0], config.taus)
         row["truth_hidden_mean_dist"] = s.mean_dist
         for t in config.taus:
             row[f"truth_hidden_recall_{t:g}"] = s.recall[float(t)]
-    full = surface_recall(g.truth, comp, config.taus).recall
     for t in config.taus:
-        row[f"truth_precision_{t:g}"] = prec[float(t)]
-        row[f"truth_fscore_{t:g}"] = f_score(prec[float(t)], full[float(t)])
+        p, r = float(np.mean(d_ct <= t)), float(np.mean(d_tc <= t))
+        row[f"truth_precision_{t:g}"] = p
+        row[f"truth_fscore_{t:g}"] = f_score(p, r)
 
 
 def _base_row(cs, key, model: str, n_points: int) -> dict:
@@ -249,21 +257,26 @@ def _model_rows(cs, geo, model: str, comps_lab: dict, comps_box: dict, config: S
     from vpcnet.metrics import chamfer
 
     rows = {}
+    truth_trees: dict[int, cKDTree] = {}
     for key, g in geo.items():
-        comp = comps_lab[key]
+        comp = np.asarray(comps_lab[key], dtype=np.float64)
+        tree = cKDTree(comp)
         row = _base_row(cs, key, model, len(g.own))
-        _hidden_scores(row, g.hidden, comp, config)
-        row["fidelity_l1"], row["fidelity_l2"] = fidelity(g.own, comp)
-        _truth_scores(row, g, comp, config)
+        _hidden_scores(row, g.hidden, tree, config)
+        d_in = tree.query(g.own, k=1)[0]
+        row["fidelity_l1"], row["fidelity_l2"] = float(d_in.mean()), float((d_in ** 2).mean())  # as shape_metrics.fidelity
+        if g.truth is not None and key[1] not in truth_trees:
+            truth_trees[key[1]] = cKDTree(g.truth)
+        _truth_scores(row, g, comp, tree, truth_trees.get(key[1]), config)
         rows[key] = row
     for (frame, tid), row in rows.items():
         nxt = (frame + 1, tid)
         if nxt in comps_box:
             cd = chamfer(comps_box[(frame, tid)], comps_box[nxt])
             row["consistency_l1"], row["consistency_l2"] = cd.l1, cd.l2
-    if mmd is not None and rows:
+    if mmd is not None and rows and model != "input":  # a partial is no car shape: PCN reports no MMD of inputs
         keys = list(rows)
-        for form in ("l1", "l2"):
+        for form in config.mmd_forms:
             res = mmd([comps_box[k] for k in keys], form)
             for k, v in zip(keys, res):
                 rows[k][f"mmd_{form}"] = float(v)
@@ -423,7 +436,7 @@ class _MMD:
     def __call__(self, completions, form):
         from .mmd import mmd
 
-        return mmd(completions, self.index, form=form).values
+        return mmd(completions, self.index, form=form, workers=2).values
 
 
 def _mmd_function(config: ShapeConfig, references=None) -> _MMD:

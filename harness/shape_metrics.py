@@ -30,7 +30,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = ["nearest_distances", "voxel_thin", "TrackAggregate", "aggregate_track", "hidden_but_seen",
-           "SurfaceScore", "surface_recall", "fidelity", "precision", "f_score"]
+           "SurfaceScore", "surface_recall", "recall_from_distances", "fidelity", "precision", "f_score"]
 
 
 def _cloud(a, name: str) -> np.ndarray:
@@ -66,7 +66,10 @@ def voxel_thin(points, voxel: float) -> np.ndarray:
     if len(p) == 0 or not voxel > 0:
         return p.copy()
     keys = np.floor(p / voxel).astype(np.int64)
-    _, inv, counts = np.unique(keys, axis=0, return_inverse=True, return_counts=True)
+    keys -= keys.min(axis=0)
+    span = keys.max(axis=0) + 1
+    flat = (keys[:, 0] * span[1] + keys[:, 1]) * span[2] + keys[:, 2]  # one int per cube: a 1-D unique is fast
+    _, inv, counts = np.unique(flat, return_inverse=True, return_counts=True)
     inv = inv.reshape(-1)
     sums = np.zeros((len(counts), 3))
     np.add.at(sums, inv, p)
@@ -138,7 +141,13 @@ def surface_recall(targets, completion, taus=(0.02, 0.05)) -> SurfaceScore:
 
     A target point counts as recalled at tau when its nearest completion point is at distance <= tau.
     """
-    d = nearest_distances(targets, completion)
+    return recall_from_distances(nearest_distances(targets, completion), taus)
+
+
+def recall_from_distances(d, taus=(0.02, 0.05)) -> SurfaceScore:
+    """:func:`surface_recall` from the (T,) target-to-completion distances (for callers that query one
+    KD-tree of the completion for several target sets)."""
+    d = np.asarray(d, dtype=np.float64)
     if len(d) == 0:
         return SurfaceScore(0, float("nan"), {float(t): float("nan") for t in taus})
     return SurfaceScore(len(d), float(d.mean()), {float(t): float(np.mean(d <= t)) for t in taus})

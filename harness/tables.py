@@ -244,7 +244,9 @@ REG_COLUMNS = ["track_id", "frame_a", "frame_b", "n_points_a", "n_points_b", "ro
 def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Table 4 (one row per run) and Table 5 (example rows of every run) from (label, pairs, summary).
 
-    Errors are recomputed from the pairs (:func:`harness.registration.summarize`); the number of example
+    Errors are recomputed from the pairs (:func:`harness.registration.summarize`); beside each mean and
+    median its track-resampled 95% interval (``CI lo`` / ``CI hi`` columns, empty for a run with a single
+    track) and the run's number of tracks (registered pairs' distinct track ids); the number of example
     rows is the run's ``n_examples`` (default 10), chosen as the run chose them
     (:func:`harness.registration.pick_examples`).
     """
@@ -258,7 +260,8 @@ def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tu
         cfg = (summary.get("provenance") or {}).get("config", {})
         rows.append({"run": label, "seq": summary.get("seq", label.split("/")[0]), "model": summary.get("model", ""),
                      "box source": (summary.get("box_source") or {}).get("name", ""),
-                     "pairs": s["pairs"], "registered": s["registered"], **error_columns(s)})
+                     "pairs": s["pairs"], "registered": s["registered"], "tracks": s["statistics"]["tracks"],
+                     **error_columns(s, intervals=True)})
         k = int(cfg.get("n_examples", 10))
         exm = pick_examples(pairs, k)
         if len(exm):
@@ -287,10 +290,13 @@ def _registration(results: Path, out: Path) -> list[TableResult]:
               "`--compare` runs.")
     intro4 = ["Rotation error: geodesic angle from unit quaternions (deg); translation error ||t_est - t_gt|| (m); "
               "over the registered pairs of each run, recomputed from its `pairs.csv`. Improvement: "
-              "(partial - complete) / partial of the means.", "", caveat]
+              "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
+              "resample whole tracks (column `tracks`), since the pairs of one car are not independent; the CSV "
+              "holds them as `CI lo` / `CI hi` columns.", "", caveat]
+    from .report import markdown_table, merge_interval_columns
+
     t4_files = _write(t4, out, "table4_registration", "Table 4: registration errors, partial against completed",
-                      intro4, digits=4)
-    from .report import markdown_table
+                      intro4, digits=4, body=markdown_table(merge_interval_columns(t4, 4), 4))
 
     body = []
     for label in dict.fromkeys(t5["run"]):
@@ -352,6 +358,75 @@ def _completeness(results: Path, out: Path) -> list[TableResult]:
     return [TableResult("completeness", "Completeness (overlap ratio quantiles)", t, files, sources)]
 
 
+# ------------------------------------------------------------------------------------ shape
+
+
+def find_shape_runs(results: Path) -> list[tuple[str, Path]]:
+    """(label, folder) of every ``<results>/<seq>/shape`` run with a shape.csv and its shape.json."""
+    return [(p.parent.parent.name, p.parent) for p in sorted(Path(results).glob("*/shape/shape.csv"))
+            if (p.parent / "shape.json").is_file()]
+
+
+def shape_table(runs: list[tuple[str, pd.DataFrame, dict]]) -> pd.DataFrame:
+    """Per run and model, the headline shape scores recomputed from shape.csv with their track intervals
+    (:func:`harness.shape_report.summarize_shape`); ``runs``: (label, shape.csv rows, shape.json settings)."""
+    from .shape import ShapeConfig
+    from .shape_report import summarize_shape
+
+    rows = []
+    for label, table, settings in runs:
+        cfg = ShapeConfig(models=tuple(settings["models"]), taus=tuple(settings["taus"]),
+                          hidden_radius=settings["hidden_radius"], voxel=settings["voxel"],
+                          min_hidden=settings["min_hidden"], min_points=settings["min_points"],
+                          mmd_forms=tuple(settings.get("mmd_forms", ("l1", "l2"))))
+        order = list(dict.fromkeys(table["model"]))
+        summary = summarize_shape(table, cfg, order)
+        for m, e in summary["models"].items():
+            row = {"run": label, "model": m, "crops": e["crops"], "tracks": e["tracks"], "hidden scored": e["hidden_scored"]}
+            for col, name, scale in ([(f"hidden_recall_{t:g}", f"hidden recall @{t:g}", 1.0) for t in cfg.taus]
+                                     + [("hidden_mean_dist", "hidden mean dist x10^3", 1e3),
+                                        ("fidelity_l1", "Fidelity L1 x10^3", 1e3), ("mmd_l1", "MMD L1 x10^3", 1e3),
+                                        ("mmd_l2", "MMD L2 x10^4", 1e4),
+                                        ("consistency_l1", "Consistency L1 x10^3", 1e3)]
+                                     + [(f"truth_hidden_recall_{t:g}", f"true hidden recall @{t:g}", 1.0) for t in cfg.taus]
+                                     + [("truth_cd_l1", "true CD-L1 x10^3", 1e3)]):
+                iv = e.get(col, {}).get("mean")
+                row[name] = None if not iv or iv.get("estimate") is None else iv["estimate"] * scale
+                row[f"{name} CI lo"] = None if not iv or iv.get("lo") is None else iv["lo"] * scale
+                row[f"{name} CI hi"] = None if not iv or iv.get("hi") is None else iv["hi"] * scale
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _shape(results: Path, out: Path) -> list[TableResult]:
+    found = find_shape_runs(results)
+    if not found:
+        raise FileNotFoundError(results / "<seq>" / "shape" / "shape.csv")
+    runs, sources = [], []
+    for label, folder in found:
+        table = _read_csv(folder / "shape.csv", ["model", "seq", "track_id", "hidden_recall_0.05"])
+        table["note"] = table["note"].astype(object).fillna("").astype(str) if "note" in table else ""
+        settings = _read_json(folder / "shape.json") or {}
+        summary = _read_json(folder / "summary.json")
+        runs.append((label, table, settings))
+        sources.append((folder / "shape.csv", _command(summary)))
+    t = shape_table(runs)
+    intro = ["Shape quality on real and simulated crops without the box doing the work (`harness shape`): "
+             "hidden-surface recall = share of the track-aggregated surface that this frame did not see but "
+             "other frames did (H_t) within tau car lengths of the completion, every model in the same labelled "
+             "box; Fidelity, MMD and Consistency as PCN (L1 forms; the L2 forms are in each run's summary); "
+             "`true` columns against the true shape (simulated drives only). Means over crops with 95% intervals "
+             "that resample whole tracks, recomputed from each run's shape.csv. `input` is the raw crop, `other "
+             "half` the reference against itself (its floor), `truth` the true shape thinned to 1,024 points."]
+    from .report import markdown_table, merge_interval_columns
+
+    md = markdown_table(merge_interval_columns(t.dropna(axis=1, how="all"), 3), 3)
+    files = _write(t, out, "shape", "Shape quality without ground truth (hidden-surface recall, PCN's KITTI metrics)",
+                   intro, body=md)
+    return [TableResult("shape", "Shape quality (hidden-surface recall, Fidelity, MMD, Consistency)", t, files,
+                        sources)]
+
+
 # ------------------------------------------------------------------------------------------ all
 
 
@@ -360,11 +435,13 @@ BUILDERS: list[tuple[str, Callable[[Path, Path], list[TableResult]], tuple[str, 
     ("Table 3 (robustness)", _robustness, ("table3",)),
     ("Tables 4 and 5 (registration)", _registration, ("table4", "table5")),
     ("Completeness (overlap ratio)", _completeness, ("completeness",)),
+    ("Shape quality", _shape, ("shape",)),
 ]
 SOURCE_COMMANDS = {"table1": "vpcnet eval", "table2": "vpcnet eval", "table3": "harness robustness",
                    "table4": "harness registration --seq SEQ --out results/SEQ/registration",
                    "table5": "harness registration --seq SEQ --out results/SEQ/registration",
-                   "completeness": "harness completeness --seq SEQ --out results/SEQ/completeness"}
+                   "completeness": "harness completeness --seq SEQ --out results/SEQ/completeness",
+                   "shape": "harness shape --seq SEQ --out results/SEQ/shape"}
 
 
 def make_tables(results: str | Path = "results", out: str | Path | None = None, argv: list[str] | None = None,

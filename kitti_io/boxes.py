@@ -1,6 +1,6 @@
 """Oriented 3D boxes in the velodyne frame, shared by KITTI raw tracklets, tracking labels and the simulator.
 
-Convention (KITTI raw tracklets, DESIGN.md): ``(x, y, z)`` is the *bottom* centre of the box in the
+Convention (KITTI raw tracklets, docs/design.md): ``(x, y, z)`` is the *bottom* centre of the box in the
 velodyne frame (x forward, y left, z up, metres), ``yaw`` the rotation about +z, sizes ``l`` (along the
 heading), ``w``, ``h``. A point is inside when, rotated by ``-yaw`` about the box, ``|x| <= l/2``,
 ``|y| <= w/2`` and ``0 <= z <= h``.

@@ -38,7 +38,7 @@ class CameraCalib:
 
     @property
     def T_rect_to_velo(self) -> np.ndarray:
-        """(4, 4) float64: ``inv(Tr_velo_to_cam) @ inv(R_rect_00)`` (DESIGN.md)."""
+        """(4, 4) float64: ``inv(Tr_velo_to_cam) @ inv(R_rect_00)`` (docs/design.md)."""
         return np.linalg.inv(self.T_velo_cam) @ np.linalg.inv(self.R_rect)
 
     def rect_to_velo(self, p_rect: np.ndarray) -> np.ndarray:

@@ -1,4 +1,4 @@
-"""The canonical vehicle frame (PCN / VPC-Net protocol, DESIGN.md).
+"""The canonical vehicle frame (PCN / VPC-Net protocol, docs/design.md).
 
 Forward: centre on the box centre ``c`` (bottom centre + h/2 up), rotate by ``-yaw`` so x runs along the
 length, divide by the box length ``l``, then swap y and z with ``S = [[1,0,0],[0,0,1],[0,1,0]]`` (y up).

@@ -1,7 +1,7 @@
 """KITTI tracking sequences (``training/`` or ``testing/``): velodyne scans, ``label_02`` and ``calib``.
 
 Written here rather than through pykitti, whose tracking module fails under numpy 2 and pandas 2.
-Labels are converted to the velodyne frame as DESIGN.md says: the bottom centre
+Labels are converted to the velodyne frame as docs/design.md says: the bottom centre
 ``p_velo = inv(Tr_velo_to_cam) @ inv(R_rect_00) @ p_rect`` and ``rz = -rotation_y - pi/2``.
 The tracking benchmark ships no timestamps: frame f is given time ``f / 10`` s (the 10 Hz scan rate).
 """

@@ -224,3 +224,50 @@ def test_cli_writes_every_output_and_refuses_bad_options(world, tmp_path, capsys
         assert rc == 2
         err = capsys.readouterr().err.strip().splitlines()
         assert len(err) == 1 and err[0].startswith("error:")
+
+
+def test_harness_tables_recomputes_the_shape_table_from_shape_csv(run, tmp_path):
+    import shutil
+
+    from harness.tables import make_tables
+
+    res, _, _ = run
+    results = tmp_path / "results"
+    shutil.copytree(res.out, results / SEQ / "shape")
+    made = make_tables(results, log=None)
+    assert "shape" in made.tables
+    t = pd.read_csv(results / "tables" / "shape.csv")
+    rows = res.rows
+    for m in ("input", "template", "truth"):
+        got = t[t["model"] == m].iloc[0]
+        assert got["hidden recall @0.05"] == pytest.approx(rows[rows["model"] == m]["hidden_recall_0.05"].mean())
+        assert got["true CD-L1 x10^3"] == pytest.approx(1e3 * rows[rows["model"] == m]["truth_cd_l1"].mean())
+
+
+def test_mmd_column_is_the_chamfer_distance_to_the_nearest_reference(world, tmp_path):
+    from harness.mmd import ReferenceIndex
+    from harness.shape import _MMD
+    from harness.template import place_template, template_canonical
+
+    rng = np.random.default_rng(3)
+    refs = [world["truth"][rng.choice(len(world["truth"]), 600, replace=False)],
+            template_canonical(512) * np.array([1.0, 0.3, 0.45]),
+            world["truth"][:400] * 1.1]
+    drive = open_sequence(SEQ, world["root"])
+    cfg = ShapeConfig(models=("template",))
+    res = run_shape(drive, tmp_path / "mmd", cfg, progress=False, figures=False,
+                    references=_MMD(ReferenceIndex(refs), "three test references"))
+    template = template_canonical(cfg.template_points)
+    for f in range(3):
+        comp = _canonical(place_template(world["boxes"][f], template), world["boxes"][f])
+        want_l1, want_l2 = [], []
+        for r in refs:
+            d = cdist(comp, r)
+            a, b = d.min(axis=1), d.min(axis=0)
+            want_l1.append((a.mean() + b.mean()) / 2)
+            want_l2.append((a ** 2).mean() + (b ** 2).mean())
+        row = _row(res.rows, "template", f)
+        assert row["mmd_l1"] == pytest.approx(min(want_l1), rel=1e-9)
+        assert row["mmd_l2"] == pytest.approx(min(want_l2), rel=1e-9)
+    assert res.rows[res.rows["model"] == "input"]["mmd_l2"].isna().all()  # no MMD of partial inputs
+    assert res.summary["mmd_references"] == "three test references"

@@ -1,7 +1,7 @@
 """Completing vehicle crops: canonicalise by the box, run the network, map back (``vpcnet complete``).
 
 Crops come in sensor (velodyne) coordinates with their boxes; the network works in each box's
-canonical frame (DESIGN.md), and completions are returned in the sensor frame again. Crops are run in
+canonical frame (docs/design.md), and completions are returned in the sensor frame again. Crops are run in
 batches through the eval-mode fast path :meth:`vpcnet.model.VPCNet.infer`.
 """
 from __future__ import annotations

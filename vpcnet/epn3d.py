@@ -1,7 +1,7 @@
 """3D-EPN (Dai, Qi, Niessner, "Shape Completion using 3D-Encoder-Predictor CNNs", CVPR 2017), the
 volumetric baseline, with points sampled on its predicted surface so that CD and EMD compare like with like.
 
-Everything is in the canonical vehicle frame of DESIGN.md (box centre at the origin, x along the length,
+Everything is in the canonical vehicle frame of docs/design.md (box centre at the origin, x along the length,
 y up, car length 1). The grid is a cube of R^3 = 32^3 voxels over [-h, h]^3 (h = ``half_extent``,
 0.55 car lengths: a car and the slack of its box); voxel (i, j, k) has its centre at
 ``-h + (i + 0.5, j + 0.5, k + 0.5) * v`` with v = 2h / R. Distances are in voxel units.

@@ -2,7 +2,7 @@
 paper's total loss. Pure functions; batched (B, N, 3) inputs in the canonical frame; each returns a (B,)
 tensor of per-shape values unless stated otherwise. Evaluation versions on numpy are in `vpcnet.metrics`.
 
-Chamfer definitions (DESIGN.md "Metrics"), with d(x, Y) = min_{y in Y} ||x - y||_2:
+Chamfer definitions (docs/design.md "Metrics"), with d(x, Y) = min_{y in Y} ||x - y||_2:
 
 - CD-L1, as in the PCN / VPC-Net code: ``(mean_{x in X} d(x, Y) + mean_{y in Y} d(y, X)) / 2``.
 - CD-L2, the paper's equation (its "d_chamfer") with squared distances, made per point as its tables

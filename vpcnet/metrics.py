@@ -1,6 +1,6 @@
 """Evaluation metrics on numpy arrays: Chamfer on a KD-tree, EMD exact and approximate.
 
-Inputs are single clouds (N, 3) in the canonical frame (car length 1, DESIGN.md); results are plain
+Inputs are single clouds (N, 3) in the canonical frame (car length 1, docs/design.md); results are plain
 floats, unscaled (tables multiply CD by 1e3 and EMD by 1e2). Definitions as `vpcnet.losses`:
 
 - CD-L1 = (mean_x d(x, Y) + mean_y d(y, X)) / 2  (PCN / VPC-Net code),

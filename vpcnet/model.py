@@ -1,6 +1,6 @@
 """VPC-Net (Xia et al., "VPC-Net: Completion of 3D Vehicles from MLS Point Clouds") and its PCN ablation.
 
-All point tensors are in the canonical vehicle frame of DESIGN.md (box centre at the origin, x along the
+All point tensors are in the canonical vehicle frame of docs/design.md (box centre at the origin, x along the
 length, y up, car length 1); the network neither knows nor changes the frame, it maps partial clouds in
 that frame to completions in the same frame.
 

@@ -1,6 +1,6 @@
 """TopNet (Tchapmi et al., "TopNet: Structural Point Cloud Decoder", CVPR 2019), the tree-decoder baseline.
 
-Points in and out are in the canonical vehicle frame of DESIGN.md, as for VPC-Net.
+Points in and out are in the canonical vehicle frame of docs/design.md, as for VPC-Net.
 
 - Encoder: PCN's two stacked PointNet layers, exactly the VPC-Net encoder without STN and PFE
   (shared MLP 128-256, max-pool F1, F1 tiled and joined, shared MLP 512-1024, max-pool to the code).

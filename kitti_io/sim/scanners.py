@@ -10,7 +10,7 @@ Frames
 - World frame: whatever frame the scene's vertices are given in (metres for LiDAR scenes; for the
   depth camera any unit, e.g. the canonical vehicle frame where a car has length 1).
 - Sensor (velodyne) frame: x forward, y left, z up, origin at the optical centre of the HDL-64E
-  (KITTI convention, DESIGN.md). On the KITTI car the sensor sits :data:`KITTI_VELODYNE_HEIGHT` = 1.73 m
+  (KITTI convention, docs/design.md). On the KITTI car the sensor sits :data:`KITTI_VELODYNE_HEIGHT` = 1.73 m
   above the road, so flat ground lies at z = -1.73 in the velodyne frame. A scan is taken at a pose
   ``world_from_sensor`` (4x4), which :func:`sensor_pose` builds from a position and a yaw; with the
   identity pose the scene is simply given in the velodyne frame.

@@ -13,7 +13,7 @@ Axis conventions
 - ShapeNetCore **v1** ``model.obj`` differs from v2 by a quarter turn about y: +y up, front **+x**, left
   **-z**; to the vehicle frame ``x_v = x, y_v = -z, z_v = y`` (:data:`SHAPENET_V1_TO_VEHICLE`). PCN's
   training data used these axes, which is why its (and VPC-Net's) canonical frame has x along the length
-  and y up; the canonical frame of DESIGN.md is v1's with z mirrored (z left instead of right), which
+  and y up; the canonical frame of docs/design.md is v1's with z mirrored (z left instead of right), which
   left-right symmetric cars do not notice.
 
 These follow the alignment ShapeNet publishes (consistent up and front per category) as used by public

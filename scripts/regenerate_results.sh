@@ -1,0 +1,53 @@
+#!/usr/bin/env bash
+# Regenerate the committed harness results under results/ (registration, completeness, shape, tables) from
+# a clean checkout, so that every result names the commit it was made at. Users' own runs go elsewhere
+# (give --out); this script is the one explicit step that rewrites results/.
+#
+#   bash scripts/regenerate_results.sh            # everything (about 30-40 min on 2 cores)
+#   bash scripts/regenerate_results.sh shape      # only some parts: registration, completeness, shape, tables
+#
+# Needs the real KITTI sample at ../shared/data/kitti (VPC_SHARED_DATA overrides the data folder) and makes
+# sim_00 in the simulation cache on first use. The training, evaluation (vpcnet eval) and robustness
+# results are not remade here: they depend on the weights only (see the README).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN=.venv/bin
+KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
+PARTS=("${@:-registration completeness shape tables}")
+PARTS=(${PARTS[*]})
+
+if [ -n "$(git status --porcelain --untracked-files=no)" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
+  echo "error: the checkout has uncommitted changes; results must be made from a clean tree (ALLOW_DIRTY=1 overrides)" >&2
+  exit 2
+fi
+want() { [[ " ${PARTS[*]} " == *" $1 "* ]]; }
+fresh() { rm -rf "$1"; }
+
+if want registration; then
+  T=results/tracking_0000/registration
+  fresh "$T"
+  $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --compare --quiet --out "$T"
+  for m in pcn topnet 3depn; do
+    for b in gt noisy estimated; do
+      $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model $m --box-source $b \
+        --cache "$T/completions" --out "$T/$m-$b" --quiet
+    done
+  done
+  fresh results/sim_00/registration
+  $BIN/harness registration --seq sim_00 --quiet --out results/sim_00/registration
+fi
+if want completeness; then
+  fresh results/tracking_0000/completeness
+  $BIN/harness completeness --seq tracking_0000 --kitti-root "$KITTI" --quiet --out results/tracking_0000/completeness
+  fresh results/sim_00/completeness
+  $BIN/harness completeness --seq sim_00 --quiet --out results/sim_00/completeness
+fi
+if want shape; then
+  fresh results/tracking_0000/shape
+  $BIN/harness shape --seq tracking_0000 --kitti-root "$KITTI" --quiet --out results/tracking_0000/shape
+  fresh results/sim_00/shape
+  $BIN/harness shape --seq sim_00 --quiet --out results/sim_00/shape
+fi
+if want tables; then
+  $BIN/harness tables
+fi
