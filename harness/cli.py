@@ -5,10 +5,12 @@
                        [--box-source gt|noisy|estimated] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
                        [--heading-prior] [--icp-max-dist 0.05] [--icp-max-iter 100] [--workers N]
                        [--compare] [--cache DIR] --out DIR
-  harness completeness --seq S [same data, model and box options] [--radius M | --radius-factor 2] --out DIR
+  harness completeness --seq S [same data, model and box options] [--estimator visible|coverage]
+                       [--depth-factor F --normal-k K --closing-factor F --dilation-factor F --weight-k K]
+                       [--radius M | --radius-factor 2] --out DIR
   harness shape        --seq S [data and box options] [--model vpcnet,pcn,...,template] [--hidden-radius 0.05]
                        [--voxel 0.02] [--taus 0.02,0.05] [--min-hidden 20] [--no-mmd | --mmd-refs 200 |
-                       --mmd-folder DIR] --out DIR
+                       --mmd-folder DIR] [--mmd-forms l1,l2] --out DIR
   harness robustness   [--weights A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]
                        [--elevation 0,30] [--threads N] [--out results/robustness]
   harness tables       [--results results] [--out RESULTS/tables]
@@ -73,9 +75,28 @@ def build_parser() -> argparse.ArgumentParser:
                    help="run gt, noisy and estimated boxes and the template, side by side in DIR/summary.md")
     p = sub.add_parser("completeness", help="overlap ratio R_o = S_p / S_c of every crop")
     _data_options(p)
-    p.add_argument("--radius", type=float, default=None, help="coverage radius in metres (default: relative, see --radius-factor)")
+    p.add_argument("--estimator", default="visible",
+                   help="visible (default: area share of the completion visible from the sensor and inside the "
+                        "returns' angular footprint) or coverage (share of completion points near an input point; "
+                        "grows with the number of input points)")
+    p.add_argument("--radius", type=float, default=None,
+                   help="coverage: radius in metres (default: relative, see --radius-factor)")
     p.add_argument("--radius-factor", type=float, default=2.0,
-                   help="coverage radius as a multiple of the completion's median point spacing (default 2)")
+                   help="coverage: radius as a multiple of the completion's median point spacing (default 2)")
+    from .overlap import VisibleParams
+
+    vp = VisibleParams()
+    p.add_argument("--depth-factor", type=float, default=vp.depth_factor,
+                   help="visible: a ray deeper than this many completion spacings inside the completed solid hides "
+                        f"its point (default {vp.depth_factor:g})")
+    p.add_argument("--normal-k", type=int, default=vp.normal_k,
+                   help=f"visible: neighbours of the normal fit (default {vp.normal_k})")
+    p.add_argument("--closing-factor", type=float, default=vp.closing_factor,
+                   help=f"visible: footprint closing radius in return spacings (default {vp.closing_factor:g})")
+    p.add_argument("--dilation-factor", type=float, default=vp.dilation_factor,
+                   help=f"visible: footprint dilation radius in return spacings (default {vp.dilation_factor:g})")
+    p.add_argument("--weight-k", type=int, default=vp.weight_k,
+                   help=f"visible: neighbours of the area weights, 0 for equal weights (default {vp.weight_k})")
     p = sub.add_parser("shape", help="shape scores of every model on real crops: hidden-surface recall, Fidelity, MMD, "
                                      "Consistency (and against the truth on simulated drives)")
     _data_options(p)
@@ -89,6 +110,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mmd-refs", type=int, default=200,
                    help="procedural test-split shapes in the MMD reference set (default 200)")
     p.add_argument("--mmd-folder", default=None, help="a folder of reference cars for MMD (e.g. ShapeNet cars)")
+    p.add_argument("--mmd-forms", default="l1,l2",
+                   help="Chamfer forms of MMD: l1 (PCN), l2 (PoinTr), or both (default l1,l2)")
     p = sub.add_parser("robustness", help="CD by visible ratio on the test shapes (the paper's Table 3)")
     p.add_argument("--weights", default=None,
                    help="comma-separated weights (default: every shipped network, cpu preset)")
@@ -216,9 +239,19 @@ def cmd_completeness(args, argv) -> int:
         raise DataError(None, f"--radius must be > 0, got {args.radius}")
     if not args.radius_factor > 0:
         raise DataError(None, f"--radius-factor must be > 0, got {args.radius_factor}")
-    cfg = CompletenessConfig(model=args.model, preset=args.preset, box_source=_box_source(args),
-                             classes=parse_classes(args.classes), radius=args.radius,
-                             radius_factor=args.radius_factor, batch=args.batch)
+    from .completeness import ESTIMATORS
+
+    if args.estimator not in ESTIMATORS:
+        raise DataError(None, f"unknown --estimator '{args.estimator}'; choose one of {', '.join(ESTIMATORS)}")
+    try:
+        cfg = CompletenessConfig(model=args.model, preset=args.preset, box_source=_box_source(args),
+                                 classes=parse_classes(args.classes), radius=args.radius,
+                                 radius_factor=args.radius_factor, batch=args.batch, estimator=args.estimator,
+                                 depth_factor=args.depth_factor,
+                                 normal_k=args.normal_k, closing_factor=args.closing_factor,
+                                 dilation_factor=args.dilation_factor, weight_k=args.weight_k)
+    except ValueError as e:
+        raise DataError(None, f"bad estimator option: {e}") from None
     if len(names) > 1:
         multi = run_completeness_sequences(names, args.out, cfg, model=args.weights, frames=args.frames,
                                            progress=False if args.quiet else None, cache_dir=args.cache,
@@ -236,7 +269,7 @@ def cmd_completeness(args, argv) -> int:
     q = res.summary["overlap_ratio"]
     stats = "n/a" if q.get("q50") is None else f"median {q['q50']:.3f}, mean {q['mean']:.3f}"
     print(f"{res.summary['measured']} crops measured ({res.summary['empty']} empty): overlap ratio {stats} "
-          f"-> {res.out}/completeness.csv")
+          f"({cfg.estimator}) -> {res.out}/completeness.csv")
     return 0
 
 
@@ -274,10 +307,13 @@ def cmd_shape(args, argv) -> int:
         raise DataError(None, "--taus, --hidden-radius and --voxel must be > 0")
     if args.min_hidden < 1 or args.mmd_refs < 1:
         raise DataError(None, "--min-hidden and --mmd-refs must be >= 1")
+    forms = tuple(f.strip() for f in args.mmd_forms.split(",") if f.strip())
+    if not forms or not set(forms) <= {"l1", "l2"} or len(set(forms)) != len(forms):
+        raise DataError(None, f"--mmd-forms '{args.mmd_forms}': give l1, l2 or l1,l2")
     cfg = ShapeConfig(models=models, preset=args.preset, box_source=_box_source(args),
                       classes=parse_classes(args.classes), hidden_radius=args.hidden_radius, voxel=args.voxel,
                       taus=tuple(sorted(taus)), min_hidden=args.min_hidden, mmd=not args.no_mmd,
-                      mmd_refs=args.mmd_refs, mmd_folder=args.mmd_folder, batch=args.batch)
+                      mmd_refs=args.mmd_refs, mmd_folder=args.mmd_folder, mmd_forms=forms, batch=args.batch)
     names = parse_sequences(args.seq)
     common = dict(progress=False if args.quiet else None, cache_dir=args.cache, figures=not args.no_figures,
                   argv=argv, kitti_root=args.kitti_root)

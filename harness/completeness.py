@@ -1,23 +1,31 @@
 """Completeness of the input crops: the overlap ratio ``R_o = S_p / S_c`` (``harness completeness``).
 
-DESIGN.md: S_c is the area of the completed surface, S_p the area of the part of it the input observes.
-A completion's points are (close to) uniform on its surface, so each stands for an equal share of S_c,
-and ``R_o`` is the share of completion points within a coverage radius ``r`` of some input point
-(area-weighted coverage). The default radius is tied to the completion's own point spacing:
-``r = radius_factor * s`` with ``s`` the median distance from a completion point to its nearest other
-completion point and ``radius_factor = 2`` (for uniform points on a surface, 2 s is about the side of
-the patch each point stands for). A fixed radius in metres can be given instead.
+docs/design.md: S_c is the area of the completed surface, S_p the area of the part of it the input observes.
+Two estimators (``CompletenessConfig.estimator``):
 
-Known biases, both of the order of ``r`` over the size of the shape: points just beyond the boundary of
-the observed part count as observed (up to a band of width r), and an input sparser than r leaves gaps
-counted as unobserved. On a unit sphere seen from one side, sampled densely, the result is 0.5 within
-0.03 (tests).
+- ``visible`` (the default, :func:`harness.overlap.visible_overlap`): the area share of the completed
+  surface that is visible from the sensor (the velodyne origin) and lies inside the angular footprint of
+  the crop's returns. It measures area, not input points: on the simulated drive sim_00, against the
+  ray-cast truth of the known meshes, its median absolute error is at most 0.031 on the shipped VPC-Net's
+  completions (0.033 on the true shapes) in every range bin (5-45 m) and points-per-crop bin (10 and up)
+  (``bench/overlap_truth.py``, ``results/overlap/overlap_truth.md``).
+- ``coverage`` (:func:`overlap_ratio`, the estimator of earlier runs): the share of completion points
+  within a coverage radius ``r`` of some input point, ``r = radius_factor * s`` (``s`` the completion's
+  median nearest-neighbour spacing, ``radius_factor = 2``) or a fixed radius in metres. It counts input
+  points rather than area: an input sparser than ``r`` leaves gaps counted as unobserved, so it grows
+  with the number of returns. On a hemisphere of true ratio 0.5 with 1,024 completion points it gives
+  0.026 / 0.063 / 0.232 / 0.429 / 0.527 for 10 / 30 / 100 / 300 / 1,000 input points, and 0.04 to 0.09
+  too much with dense input (a band of width r beyond the observed part counts as observed). On sim_00's
+  VPC-Net completions its median error is +0.21 / +0.29 for crops of 300-1,000 / over 1,000 points and
+  -0.12 for 10-30 points (``results/overlap/overlap_truth.md``).
+
+Every run writes both: ``overlap_ratio`` is the chosen estimator, ``coverage_ratio`` the coverage one.
 """
 from __future__ import annotations
 
 import json
 import os
-from dataclasses import dataclass, field
+from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
@@ -29,12 +37,18 @@ from kitti_io.drive import Drive
 from kitti_io.errors import DataError
 
 from .box_sources import BoxSource, config_dict
+from .overlap import VisibleParams, visible_overlap
+
+_VP = VisibleParams()
 
 __all__ = ["OverlapResult", "overlap_ratio", "point_spacing", "CompletenessConfig", "CompletenessResult",
-           "run_completeness", "COMPLETENESS_COLUMNS", "quantile_table"]
+           "run_completeness", "COMPLETENESS_COLUMNS", "quantile_table", "ESTIMATORS", "estimator_text"]
 
 DEFAULT_RADIUS_FACTOR = 2.0
-COMPLETENESS_COLUMNS = ["frame", "track_id", "num_points", "range", "overlap_ratio", "coverage_radius", "note"]
+#: ``visible``: :func:`harness.overlap.visible_overlap` (default); ``coverage``: :func:`overlap_ratio`.
+ESTIMATORS = ("visible", "coverage")
+COMPLETENESS_COLUMNS = ["frame", "track_id", "num_points", "range", "overlap_ratio", "coverage_radius", "note",
+                        "coverage_ratio", "visible_share", "footprint_share"]
 
 
 @dataclass(frozen=True)
@@ -67,7 +81,13 @@ def point_spacing(points: np.ndarray) -> float:
 
 def overlap_ratio(partial: np.ndarray, completion: np.ndarray, radius: float | None = None,
                   radius_factor: float = DEFAULT_RADIUS_FACTOR) -> OverlapResult:
-    """R_o = S_p / S_c by area-weighted coverage.
+    """R_o by coverage (the ``coverage`` estimator): the share of completion points within ``radius`` of an
+    input point.
+
+    It depends on the number of input points (module docstring: 0.026 to 0.527 on a hemisphere of true
+    ratio 0.5 as the input grows from 10 to 1,000 points; on sim_00 from -0.12 at 10-30 points to +0.29
+    over 1,000 points) and reads 0.04 to 0.09 high with dense input on the hemisphere;
+    :func:`harness.overlap.visible_overlap` measures area instead.
 
     Args:
         partial: (N, >=3) input points (any frame, the same as ``completion``); N = 0 gives 0.
@@ -100,6 +120,9 @@ class CompletenessConfig:
         model, preset, box_source, classes, batch, template_points: as :class:`RegistrationConfig`.
         radius: fixed coverage radius in metres (None: ``radius_factor`` times the completion's spacing).
         radius_factor: see :func:`overlap_ratio`.
+        estimator: ``visible`` (default) or ``coverage`` (:data:`ESTIMATORS`), the one in ``overlap_ratio``.
+        depth_factor, normal_k, sd_k, step_factor, closing_factor, dilation_factor, weight_k: the
+            ``visible`` estimator's parameters (:class:`harness.overlap.VisibleParams`, chosen on sim_00).
     """
 
     model: str = "vpcnet"
@@ -110,6 +133,23 @@ class CompletenessConfig:
     radius_factor: float = DEFAULT_RADIUS_FACTOR
     batch: int = 32
     template_points: int = 1024
+    estimator: str = "visible"
+    depth_factor: float = _VP.depth_factor
+    normal_k: int = _VP.normal_k
+    sd_k: int = _VP.sd_k
+    step_factor: float = _VP.step_factor
+    closing_factor: float = _VP.closing_factor
+    dilation_factor: float = _VP.dilation_factor
+    weight_k: int = _VP.weight_k
+
+    def __post_init__(self):
+        if self.estimator not in ESTIMATORS:
+            raise ValueError(f"unknown estimator '{self.estimator}'; choose one of {', '.join(ESTIMATORS)}")
+        self.visible_params()  # checks the values
+
+    def visible_params(self) -> VisibleParams:
+        return VisibleParams(self.depth_factor, self.normal_k, self.sd_k, self.step_factor, self.closing_factor,
+                             self.dilation_factor, self.weight_k)
 
     def to_dict(self) -> dict:
         return config_dict(self)
@@ -184,14 +224,19 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
     done = complete_cached(completer, items, cache, json.dumps(bs.settings(), sort_keys=True), progress=progress)
     comp = dict(zip(keys, done))
     rows = []
+    vp = config.visible_params()
     for key in sorted(cs.crops):
         c = cs.crops[key]
         rng = float(np.hypot(c.box.center[0], c.box.center[1]))
         row = {"frame": c.frame, "track_id": c.track_id, "num_points": len(c.points), "range": rng,
-               "overlap_ratio": np.nan, "coverage_radius": np.nan, "note": ""}
+               "overlap_ratio": np.nan, "coverage_radius": np.nan, "note": "", "coverage_ratio": np.nan,
+               "visible_share": np.nan, "footprint_share": np.nan}
         if key in comp:
             res = overlap_ratio(c.points, comp[key], config.radius, config.radius_factor)
-            row.update(overlap_ratio=res.ratio, coverage_radius=res.radius)
+            row.update(coverage_ratio=res.ratio, coverage_radius=res.radius, overlap_ratio=res.ratio)
+            if config.estimator == "visible":
+                v = visible_overlap(c.points, comp[key], params=vp)
+                row.update(overlap_ratio=v.ratio, visible_share=v.visible, footprint_share=v.footprint)
         else:
             row["note"] = "empty crop: nothing to complete"
         rows.append(row)
@@ -206,10 +251,16 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
     prov = provenance(run_config, argv)
     radius_text = (f"a fixed {config.radius:g} m" if config.radius is not None else
                    f"{config.radius_factor:g} x the completion's median nearest-neighbour spacing")
+    est_text = estimator_text(config)
     by_points = _binned(table, "num_points", [1, 10, 30, 100, 300, 1000, np.inf])
     by_range = _binned(table, "range", [0, 10, 20, 30, 50, np.inf])
     summary = {"seq": drive.name, "crops": int(len(table)), "measured": int(table["overlap_ratio"].notna().sum()),
                "empty": int(table["overlap_ratio"].isna().sum()), "overlap_ratio": quantile_table(table["overlap_ratio"]),
+               "estimator": config.estimator, "estimator_description": est_text,
+               "estimator_params": (asdict(vp) if config.estimator == "visible" else
+                                    {"radius": config.radius, "radius_factor": config.radius_factor}),
+               "overlap_ratio_intervals": _intervals(table),
+               "coverage_ratio": quantile_table(table["coverage_ratio"]),
                "coverage_radius": radius_text,
                "coverage_radius_m": quantile_table(table["coverage_radius"]),
                "by_points": by_points.to_dict(orient="records"), "by_range": by_range.to_dict(orient="records"),
@@ -227,13 +278,18 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
     qt = pd.DataFrame([{k: q.get(k) for k in ("count", "mean", "q00", "q10", "q25", "q50", "q75", "q90", "q100",
                                                "share_below_0.5")}])
     qt.columns = ["crops", "mean", "min", "q10", "q25", "median", "q75", "q90", "max", "share < 0.5"]
+    cov = summary["coverage_ratio"]
     md = [f"# Completeness (overlap ratio) of the crops of {drive.name}", "",
-          "R_o = S_p / S_c: the share of the completed surface that the input observes, measured as the share of "
-          f"(uniform) completion points within a coverage radius of an input point; radius: {radius_text} "
-          f"(median radius {_num(summary['coverage_radius_m'].get('q50'))} m). Completions: {config.model} "
-          f"({completer.info.get('name')}, sha256 `{completer.fingerprint}`) in {bs.describe()}.", "",
+          f"R_o = S_p / S_c: the share of the completed surface that the input observes. Estimator: {est_text} "
+          f"Completions: {config.model} ({completer.info.get('name')}, sha256 `{completer.fingerprint}`) in "
+          f"{bs.describe()}.", "",
           f"{summary['crops']} crops, {summary['measured']} measured, {summary['empty']} empty (no points: no ratio).", "",
-          "## Quantiles", "", markdown_table(qt, 3), "", "## By points per crop", "", markdown_table(by_points, 3), "",
+          _interval_text(summary["overlap_ratio_intervals"]), "",
+          "## Quantiles", "", markdown_table(qt, 3), "",
+          f"The `coverage` estimator on the same crops (column `coverage_ratio`; radius: {radius_text}, median "
+          f"{_num(summary['coverage_radius_m'].get('q50'))} m): median {_num(cov.get('q50'))}, mean "
+          f"{_num(cov.get('mean'))}.", "",
+          "## By points per crop", "", markdown_table(by_points, 3), "",
           "## By range", "", markdown_table(by_range, 3), ""]
     if figs:
         md += ["## Figures", "", f"![overlap ratio histogram]({figs['histogram']})", "",
@@ -245,3 +301,46 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
 
 def _num(v) -> str:
     return "" if v is None else f"{v:.3f}"
+
+
+def estimator_text(config: CompletenessConfig) -> str:
+    """One sentence naming the estimator of ``config`` and its parameters (for summaries)."""
+    if config.estimator == "coverage":
+        radius = (f"a fixed {config.radius:g} m" if config.radius is not None else
+                  f"{config.radius_factor:g} x the completion's median nearest-neighbour spacing")
+        return (f"`coverage`, the share of completion points within {radius} of an input point (it grows with "
+                "the number of input points; see harness.completeness).")
+    v = config.visible_params()
+    return ("`visible` (harness.overlap.visible_overlap): the area share (point weights from the "
+            f"{v.weight_k} nearest neighbours) of the completion that is visible from the sensor (front-facing by "
+            f"outward PCA normals of {v.normal_k} neighbours, and the ray from the sensor never deeper than "
+            f"{v.depth_factor:g} s inside the completed solid; s the completion's point spacing) and inside the "
+            "angular footprint of the returns (the HDL-64E beam cells they hit, closed with a disc of radius "
+            f"{v.closing_factor:g} g and dilated by {v.dilation_factor:g} g, g the returns' spacing in cells).")
+
+
+def _intervals(table: pd.DataFrame) -> dict | None:
+    """Mean and median R_o with track-resampled bootstrap intervals (:func:`harness.stats.describe`)."""
+    try:
+        from .stats import describe
+    except ImportError:  # pragma: no cover - harness.stats is optional
+        return None
+    ok = table[table["overlap_ratio"].notna()]
+    if ok.empty:
+        return None
+    return describe(ok["overlap_ratio"].to_numpy(dtype=float), ok["track_id"].to_numpy())
+
+
+def _interval_text(iv: dict | None) -> str:
+    if not iv:
+        return ""
+
+    def one(d):
+        if d["estimate"] is None:
+            return "n/a"
+        ci = "" if d["lo"] is None else f" [{d['lo']:.3f}, {d['hi']:.3f}]"
+        return f"{d['estimate']:.3f}{ci}"
+
+    m, q = iv["mean"], iv["median"]
+    return (f"Mean R_o {one(m)}, median {one(q)} ({int(m['level'] * 100)}% intervals, bootstrap over the "
+            f"{m['groups']} tracks: whole tracks resampled, harness.stats).")

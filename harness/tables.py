@@ -327,14 +327,20 @@ def completeness_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> pd.
     """Overlap-ratio quantiles per run (:func:`harness.completeness.quantile_table`) from (label, table, json)."""
     from .completeness import quantile_table
 
+    from .stats import describe
+
     rows = []
     for label, table, summary in runs:
         q = quantile_table(table["overlap_ratio"])
         summary = summary or {}
-        row = {"run": label, "seq": summary.get("seq", label), "crops": int(len(table)),
-               "empty": int(table["overlap_ratio"].isna().sum())}
+        row = {"run": label, "seq": summary.get("seq", label), "estimator": summary.get("estimator", "coverage"),
+               "crops": int(len(table)), "empty": int(table["overlap_ratio"].isna().sum())}
         for k, name in COMPLETENESS_STATS:
             row[name] = q.get(k)
+        if "track_id" in table:  # mean and median with intervals that resample whole tracks
+            d = describe(table["overlap_ratio"].to_numpy(dtype=float), table["track_id"].to_numpy())
+            for stat, name in (("mean", "mean"), ("median", "median")):
+                row[f"{name} CI lo"], row[f"{name} CI hi"] = d[stat]["lo"], d[stat]["hi"]
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -350,11 +356,18 @@ def _completeness(results: Path, out: Path) -> list[TableResult]:
         runs.append((label, table, summary))
         sources.append((folder / "completeness.csv", _command(summary)))
     t = completeness_table(runs)
-    intro = ["Overlap ratio R_o = S_p / S_c of every crop with its completion (share of the completed surface within "
-             "the coverage radius of an input point); quantiles over the measured crops of each run (empty crops "
-             "have no ratio), recomputed from its `completeness.csv`. The paper shows these as a histogram "
-             "(its completeness figure); each run's completeness_hist.png is that figure."]
-    files = _write(t, out, "completeness", "Completeness: overlap-ratio quantiles per sequence", intro)
+    intro = ["Overlap ratio R_o = S_p / S_c of every crop with its completion, by the estimator each run names "
+             "(`visible`, the default: the area share of the completed surface that faces and is visible from the "
+             "sensor and lies inside the angular footprint of the input returns; `coverage`: the share of "
+             "completion points within a coverage radius of an input point, which counts points rather than "
+             "area, see results/overlap/overlap_truth.md); quantiles over the measured crops of each run (empty "
+             "crops have no ratio), mean and median with 95% intervals that resample whole tracks, recomputed "
+             "from its `completeness.csv`. The paper shows these as a histogram (its completeness figure); each "
+             "run's completeness_hist.png is that figure."]
+    from .report import markdown_table, merge_interval_columns
+
+    files = _write(t, out, "completeness", "Completeness: overlap-ratio quantiles per sequence", intro,
+                   body=markdown_table(merge_interval_columns(t, 3), 3))
     return [TableResult("completeness", "Completeness (overlap ratio quantiles)", t, files, sources)]
 
 

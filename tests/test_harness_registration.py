@@ -297,7 +297,7 @@ def test_completeness_table_and_an_independent_recomputation(drive, tmp_path):
     r = 2 * np.median(d.min(axis=1))
     expect = np.mean(cdist(comp, crop.points[:, :3]).min(axis=1) <= r)
     row = t[(t.frame == 0) & (t.track_id == 1)].iloc[0]
-    assert row["overlap_ratio"] == pytest.approx(expect) and row["coverage_radius"] == pytest.approx(r)
+    assert row["coverage_ratio"] == pytest.approx(expect) and row["coverage_radius"] == pytest.approx(r)
     assert 0.05 < expect < 0.8  # a partial scan of one side of the car
     assert row["range"] == pytest.approx(np.hypot(*crop.box.center[:2]))
     assert overlap_ratio(crop.points, comp).ratio == pytest.approx(expect)

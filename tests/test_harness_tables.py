@@ -95,7 +95,8 @@ def _csv(results, name):
 def test_every_table_holds_the_numbers_of_its_runs(results):
     res = make_tables(results, log=None)
     assert set(res.tables) == {"table1", "table2", "table3", "table4", "table5", "completeness"}
-    assert not res.skipped and not res.errors
+    # No shape run in this fixture: the shape table is skipped here and tested in test_harness_shape.py.
+    assert set(res.skipped) == {"shape"} and not res.errors
     rows = _eval_rows().to_dict(orient="records")
 
     t1 = _csv(results, "table1_completion")

@@ -132,6 +132,36 @@ def _occlusions(scene, plans: list[VehiclePlan], probes_world: list[np.ndarray],
     return out
 
 
+def frame_scene(street: Street, frame: int, fleet: "_Fleet | None" = None):
+    """The scene that frame ``frame`` of a drive of ``street`` scans (used by :func:`simulate_drive`).
+
+    Args:
+        street: the drive's street (``make_street(seed, frames, RATE_HZ)`` with the drive's sim.json).
+        frame: frame index; the scan is taken at t = frame / RATE_HZ from ``street.ego_pose(t)``.
+        fleet: the drive's vehicle-mesh cache (None: a new one).
+
+    Returns:
+        ``(scene, near)``: a :class:`~kitti_io.sim.scanners.Scene` in the world frame holding
+        ``street.static`` and every vehicle within SCENE_RANGE of the sensor at t (object id
+        ``VEHICLE_ID_BASE + plan.track_id``, the street's vehicle id, not the tracklet id), and the list of
+        those vehicles' :class:`VehiclePlan`.
+    """
+    from .scanners import Scene
+
+    fleet = _Fleet(street) if fleet is None else fleet
+    t = frame / RATE_HZ
+    origin = street.ego_pose(t)[:3, 3]
+    scene = Scene()
+    for part in street.static:
+        scene.add_mesh(part.vertices, part.triangles, part.object_id, reflectivity=part.reflectivity)
+    near = [p for p in street.vehicles if np.hypot(*(np.array(p.position(t)) - origin[:2])) < SCENE_RANGE]
+    for plan in near:
+        mesh, keep, _, refl = fleet.get(plan)
+        scene.add_mesh(_world_vertices(mesh, plan, t), mesh.triangles, VEHICLE_ID_BASE + plan.track_id,
+                       keep_prob=keep, reflectivity=refl)
+    return scene, near
+
+
 def drive_dir(root: str | Path, drive: int, date: str = SIM_DATE) -> Path:
     return Path(root) / "raw" / date / f"{date}_drive_{drive:04d}_sync"
 
@@ -161,8 +191,6 @@ def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 
         replace_stale: remove a drive made by another simulator version instead of refusing (for the
             cache, whose drives are the project's own; never for a folder the user named).
     """
-    from .scanners import Scene
-
     root = Path(root)
     _check_args(root, frames, seed)
     seed, frames = int(seed), int(frames)
@@ -204,14 +232,7 @@ def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 
             t = i / RATE_HZ
             T = poses[i]
             origin = T[:3, 3]
-            scene = Scene()
-            for part in street.static:
-                scene.add_mesh(part.vertices, part.triangles, part.object_id, reflectivity=part.reflectivity)
-            near = [p for p in street.vehicles if np.hypot(*(np.array(p.position(t)) - origin[:2])) < SCENE_RANGE]
-            for plan in near:
-                mesh, keep, _, refl = fleet.get(plan)
-                scene.add_mesh(_world_vertices(mesh, plan, t), mesh.triangles, VEHICLE_ID_BASE + plan.track_id,
-                               keep_prob=keep, reflectivity=refl)
+            scene, near = frame_scene(street, i, fleet)
             scan = lidar.scan(scene, T, rng=np.random.default_rng([seed, i]))
             tmp = bin_path.with_suffix(".tmp")
             scan.points.astype("<f4").tofile(tmp)
