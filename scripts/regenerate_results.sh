@@ -11,7 +11,7 @@
 # results are not remade here: they depend on the weights only (see the README).
 set -euo pipefail
 cd "$(dirname "$0")/.."
-BIN=.venv/bin
+BIN="${VPC_BIN:-.venv/bin}"  # another checkout may use this one's virtualenv, with PYTHONPATH set to it
 KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
 PARTS=("${@:-registration completeness shape tables}")
 PARTS=(${PARTS[*]})
