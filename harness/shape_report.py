@@ -101,7 +101,8 @@ def rank_agreement(rows: pd.DataFrame, models: list[str], taus, n_boot: int = 10
     from .stats import draw_group_counts
 
     pairs = [(f"hidden_recall_{t:g}", f"truth_hidden_recall_{t:g}") for t in taus]
-    pairs += [("hidden_mean_dist", "truth_hidden_mean_dist"), (f"hidden_recall_{taus[-1]:g}", "truth_cd_l1")]
+    pairs += [("hidden_mean_dist", "truth_hidden_mean_dist")]
+    pairs += [(f"hidden_recall_{t:g}", "truth_cd_l1") for t in taus]
     sub = rows[rows["model"].isin(models)]
     labels = _groups(sub)
     codes, uniq = pd.factorize(pd.Series(labels, dtype=object))
@@ -232,11 +233,12 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
           "- all networks output 1,024 points (cpu preset) and the template has 1,024: with ~0.04 car lengths "
           "between neighbouring output points, recall at the smallest tau is limited by density for every model "
           "alike" + (", as the `truth` row (the true shape thinned to 1,024 points) shows." if truth else "."), ""]
-    pt = _paired_table(summary, f"hidden_recall_{tmid}")
-    if len(pt):
-        md += [f"### Paired: hidden recall @{tmid} against the template and the input", "",
-               "Per crop, model minus baseline; the interval resamples tracks; the Wilcoxon signed-rank p-value "
-               "treats crops as independent and is optimistic.", "", markdown_table(pt), ""]
+    for t in taus:
+        pt = _paired_table(summary, f"hidden_recall_{t:g}")
+        if len(pt):
+            md += [f"### Paired: hidden recall @{t:g} against the template and the input", "",
+                   "Per crop, model minus baseline; the interval resamples tracks; the Wilcoxon signed-rank p-value "
+                   "treats crops as independent and is optimistic.", "", markdown_table(pt), ""]
     if truth and summary.get("rank_agreement"):
         ra = summary["rank_agreement"]
         t = pd.DataFrame([{"aggregated ~ true": k, "models": len(v["models"]), "Spearman rho (models)": f"{v['rho_models']:.2f}",
