@@ -26,12 +26,15 @@ def package_versions(names=PACKAGES) -> dict[str, str]:
 
 
 def git_commit(repo: Path | None = None) -> str | None:
-    """The checkout's commit (with '-dirty' when it has uncommitted changes), or None outside git."""
+    """The checkout's commit (with '-dirty' when it has uncommitted changes), or None outside git.
+
+    Changes under ``results/`` do not count: regenerating the committed results rewrites them, and what a
+    result must name is the code it was made with."""
     repo = repo or Path(__file__).resolve().parents[1]
     try:
         rev = subprocess.run(["git", "rev-parse", "HEAD"], cwd=repo, capture_output=True, text=True, check=True).stdout.strip()
-        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], cwd=repo,
-                               capture_output=True, text=True, check=True).stdout.strip()
+        dirty = subprocess.run(["git", "status", "--porcelain", "--untracked-files=no", "--", ".", ":(exclude)results"],
+                               cwd=repo, capture_output=True, text=True, check=True).stdout.strip()
     except (OSError, subprocess.CalledProcessError):
         return None
     return rev + ("-dirty" if dirty else "")

@@ -16,7 +16,7 @@ KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
 PARTS=("${@:-registration completeness shape tables}")
 PARTS=(${PARTS[*]})
 
-if [ -n "$(git status --porcelain --untracked-files=no)" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
+if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
   echo "error: the checkout has uncommitted changes; results must be made from a clean tree (ALLOW_DIRTY=1 overrides)" >&2
   exit 2
 fi
