@@ -152,24 +152,9 @@ def transform_from_list(v) -> tuple[np.ndarray, np.ndarray]:
 
 def _prepare_out(out: Path, settings: dict) -> dict[tuple[int, int, int], dict]:
     """Create or reuse ``out``; return the rows an earlier run with the same settings finished."""
-    if out.exists() and not out.is_dir():
-        raise DataError(out, "output path exists and is not a folder")
-    manifest = out / MANIFEST
-    if out.is_dir() and any(out.iterdir()):
-        if not manifest.is_file():
-            raise DataError(out, "output folder is not empty and holds no earlier registration run; choose another --out")
-        try:
-            old = json.loads(manifest.read_text())
-        except json.JSONDecodeError:
-            raise DataError(manifest, "not a readable registration manifest; choose another --out") from None
-        if old != settings:
-            diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-            raise DataError(manifest, f"holds a run with other settings ({', '.join(diff)}); choose another --out")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        manifest.write_text(json.dumps(settings, indent=1))
-    except OSError as e:
-        raise DataError(out, f"cannot write the output folder ({e.strerror})") from None
+    from .run_folder import claim_run_folder
+
+    claim_run_folder(out, MANIFEST, settings, "registration")
     done = _read_progress(out / PROGRESS)
     # Rewrite the log with only its complete records, so that new records never follow a cut-off line.
     with open(out / PROGRESS, "w") as log:

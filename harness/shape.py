@@ -43,7 +43,7 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from kitti_io.atomic import atomic_to_csv, atomic_write_json
+from kitti_io.atomic import atomic_to_csv
 from kitti_io.canonical import to_canonical
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
@@ -308,24 +308,9 @@ def _floor_rows(cs, geo, config: ShapeConfig) -> list[dict]:
 
 def _prepare_out(out: Path, settings: dict) -> dict[str, pd.DataFrame]:
     """Create or reuse ``out``; return the rows of the models an earlier run with these settings finished."""
-    if out.exists() and not out.is_dir():
-        raise DataError(out, "output path exists and is not a folder")
-    manifest = out / MANIFEST
-    if out.is_dir() and any(out.iterdir()):
-        if not manifest.is_file():
-            raise DataError(out, "output folder is not empty and holds no earlier shape run; choose another --out")
-        try:
-            old = json.loads(manifest.read_text())
-        except json.JSONDecodeError:
-            raise DataError(manifest, "not a readable shape manifest; choose another --out") from None
-        if old != settings:
-            diff = sorted(k for k in set(old) | set(settings) if old.get(k) != settings.get(k))
-            raise DataError(manifest, f"holds a run with other settings ({', '.join(diff)}); choose another --out")
-    try:
-        (out / ROWS_DIR).mkdir(parents=True, exist_ok=True)
-        atomic_write_json(manifest, settings)
-    except OSError as e:
-        raise DataError(out, f"cannot write the output folder ({e.strerror})") from None
+    from .run_folder import claim_run_folder
+
+    claim_run_folder(out, MANIFEST, settings, "shape", make=(ROWS_DIR,))
     done = {}
     for path in sorted((out / ROWS_DIR).glob("*.csv")):
         try:

@@ -207,7 +207,6 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
         figs = _figures(out, rows, summary, taus)
     summary["figures"] = figs
     atomic_write_json(out / "summary.json", summary)
-    tmid = f"{taus[-1]:g}"
     n_tracks = summary["models"].get("input", {}).get("tracks")
     md = [f"# Shape quality of completions: {summary['seq']}", "",
           f"{summary['crops']} crops, {summary['scored_crops']} scored (at least {config.min_points} points; "
