@@ -541,3 +541,21 @@ def test_sample_vehicle_canonical_frame():
     assert q[:, 1].min() >= -h - 1e-12 and q[:, 1].max() <= h + 1e-12
     assert np.abs(q[:, 2]).max() <= m.box(include_mirrors=True).w / m.length / 2 + 1e-12
     assert np.array_equal(q, sample_vehicle_canonical(m, 16384, seed=7))
+
+
+def test_training_data_reads_shapenet_cars_through_the_same_path(tmp_path):
+    """DataConfig(shapenet_root=...) takes its shapes from the ShapeNet folder, by seed modulo the model count."""
+    from vpcnet.data import DataConfig, _shape_mesh
+
+    ids = ["1a2b3c", "ffee00"]
+    for i in ids:
+        write_obj(tmp_path / SN.SHAPENET_CAR_SYNSET / i / "models" / "model_normalized.obj", v2_axes)
+    cfg = DataConfig(shapenet_root=str(tmp_path))
+    for seed in (0, 3):
+        m = _shape_mesh(cfg, seed)
+        assert m.source.endswith(f"{ids[seed % 2]}/models/model_normalized.obj")
+        np.testing.assert_allclose(sorted_rows(m.vertices), sorted_rows(expected_vertices()), atol=1e-6)
+    empty = tmp_path / "empty"
+    (empty / SN.SHAPENET_CAR_SYNSET).mkdir(parents=True)
+    with pytest.raises(DataError):
+        _shape_mesh(DataConfig(shapenet_root=str(empty)), 0)

@@ -80,10 +80,14 @@ class ShapeSamples:
 
 def _shape_mesh(cfg: DataConfig, seed: int):
     if cfg.shapenet_root:
-        from kitti_io.sim.shapenet import list_models, load_shapenet_car
+        from kitti_io.sim.shapenet import list_shapenet_models, load_shapenet_car
 
-        models = list_models(cfg.shapenet_root)
-        return load_shapenet_car(models[seed % len(models)])
+        models = list_shapenet_models(cfg.shapenet_root)
+        if not models:
+            from kitti_io.errors import DataError
+
+            raise DataError(cfg.shapenet_root, "no ShapeNet car model (OBJ file) under the root")
+        return load_shapenet_car(cfg.shapenet_root, models[seed % len(models)])
     from kitti_io.sim.vehicles import make_vehicle
 
     return make_vehicle(seed)
