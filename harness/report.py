@@ -10,7 +10,7 @@ import pandas as pd
 
 from kitti_io.provenance import provenance_markdown
 
-__all__ = ["write_registration_report", "box_caveat", "write_compare_report", "markdown_table", "error_columns",
+__all__ = ["write_registration_report", "reason_counts", "box_caveat", "write_compare_report", "markdown_table", "error_columns",
            "interval_text", "merge_interval_columns", "statistics_section"]
 
 
@@ -206,6 +206,16 @@ def _table5(examples: pd.DataFrame) -> pd.DataFrame:
     })
 
 
+def reason_counts(reasons: dict[str, int]) -> dict[str, int]:
+    """Notes of unregistered pairs (note -> count) grouped by reason: the text before its first " ("
+    (which holds the frames and point counts of one pair), most frequent first."""
+    out: dict[str, int] = {}
+    for note, n in reasons.items():
+        key = note.split(" (", 1)[0]
+        out[key] = out.get(key, 0) + int(n)
+    return dict(sorted(out.items(), key=lambda kv: (-kv[1], kv[0])))
+
+
 def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, timings: dict | None = None) -> None:
     """Write ``summary.json`` and ``summary.md`` of one registration run into ``out``.
 
@@ -227,12 +237,12 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
           f"Completions: **{summary['model']}** ({w['name']}, sha256 `{w['sha256']}`), made in "
           f"{summary['box_source_description']}.", "",
           f"Pairs: **{summary['pairs']}**, registered {summary['registered']}, not registered "
-          f"{summary['not_registered']}" + (":" if reasons else "."), ""]
-    for k, v in reasons.items():
-        md.append(f"- {v} x {k}")
-    if reasons:
-        md.append("")
+          f"{summary['not_registered']}" + (" (reasons below the headline)." if reasons else "."), ""]
     md += statistics_section(summary)
+    if reasons:
+        md += ["## Pairs not registered", "", "By reason (each pair's own reason, with its frames and point counts, "
+               "is in the `note` column of pairs.csv):", ""]
+        md += [f"- {v} x {k}" for k, v in reason_counts(reasons).items()] + [""]
     md += ["## Average errors (the paper's Table 4)", "", markdown_table(_errors_table(summary)), "",
            "Rotation error: the geodesic angle `E_R = 2 arccos(|<q_est, q_gt>|)` from unit quaternions; "
            "translation error `E_T = ||t_est - t_gt||` in metres. The paper prints `2 arccos(2<q1,q2>^2 - 1)`, "

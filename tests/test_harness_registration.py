@@ -215,6 +215,9 @@ def test_cli_template_run_writes_every_output(drive_root, tmp_path, capsys):
     md = (out / "summary.md").read_text()
     assert "template baseline" in md and "Table 5" in md and "--model template" in md
     assert "rot_err_paper_form" in md and "not registered 2" in md
+    # The headline comes first; reasons are grouped below it (two pairs, one reason, frames in pairs.csv).
+    assert md.index("## Headline numbers") < md.index("## Pairs not registered")
+    assert "- 2 x not registered: fewer than 3 points in a crop\n" in md
     s = json.loads((out / "summary.json").read_text())
     assert s["provenance"]["command"].startswith("harness registration --seq tracking_0004")
     assert s["provenance"]["config"]["icp_max_dist"] == 0.05 and "numpy" in s["provenance"]["versions"]
