@@ -1,5 +1,9 @@
 """Minimal Matching Distance (MMD), exact, with vectorised lower bounds that prune most Chamfer pairs.
 
+Why one module of ~730 lines: the bounds, the reference index and the search are one algorithm. They
+share private work buffers, the float32 array layout and the rounding margins that make the pruning
+exact (below); split apart, those internals would have to become public API of several modules.
+
 MMD is the shape metric of PCN and PoinTr on KITTI, where no ground truth exists: the Chamfer distance of
 a completion to the nearest of a set of reference car shapes (PoinTr's ``KITTI_metric.py``)::
 

@@ -1,5 +1,9 @@
 """VPC-Net (Xia et al., "VPC-Net: Completion of 3D Vehicles from MLS Point Clouds") and its PCN ablation.
 
+Why ~760 lines in one module (for now): the model, the layers TopNet and 3D-EPN share, and the
+inference fast path ``VPCNet.infer``; moving the fast path and the shared layers into modules of their
+own is planned in issue 15 ("One step of architecture") and not done yet.
+
 All point tensors are in the canonical vehicle frame of docs/design.md (box centre at the origin, x along the
 length, y up, car length 1); the network neither knows nor changes the frame, it maps partial clouds in
 that frame to completions in the same frame.

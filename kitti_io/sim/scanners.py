@@ -1,5 +1,9 @@
 """Simulated range sensors: a Velodyne HDL-64E as mounted on the KITTI car, and a pinhole depth camera.
 
+Why ~900 lines in one module (for now): the Scene, the HDL-64E and the depth camera share the ray-casting
+core and its conventions; splitting the scene from the two sensors is planned in issue 15 ("One step of
+architecture") and not done yet.
+
 Both sensors cast rays into a :class:`Scene` (a set of triangle meshes in one common *world* frame, each
 tagged with a non-negative integer object id) through Open3D's ``open3d.t.geometry.RaycastingScene``
 (Embree). Visibility, self-occlusion and occlusion by other objects therefore come from the ray casting

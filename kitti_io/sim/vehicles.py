@@ -1,5 +1,9 @@
 """Procedural road vehicles: closed, watertight, manifold triangle meshes drawn from an integer seed.
 
+Why ~1,300 lines in one module (for now): parameter tables, geometry primitives, layout and loft of the
+procedural vehicles; the split by what each part models is planned in issue 15 ("One step of
+architecture") and not done yet, so that the vehicles' byte-identical output is checked once, after it.
+
 What it makes
 -------------
 :func:`make_vehicle` turns a seed (and optionally a body type) into a :class:`VehicleMesh`: a sedan,
