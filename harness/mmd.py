@@ -158,11 +158,12 @@ def chamfer_pair(pred: np.ndarray, ref: np.ndarray, form: str = "l2", pred_tree:
     :func:`vpcnet.metrics.chamfer` computes it (same queries, same operations), optionally on trees
     already built from the same float64 arrays."""
     _check_form(form)
+    from vpcnet.metrics import chamfer_from_distances
+
     d_f = (ref_tree or cKDTree(ref)).query(pred, k=1)[0]
     d_r = (pred_tree or cKDTree(pred)).query(ref, k=1)[0]
-    if form == "l1":
-        return float((d_f.mean() + d_r.mean()) / 2)
-    return float((d_f ** 2).mean() + (d_r ** 2).mean())
+    cd = chamfer_from_distances(d_f, d_r)
+    return cd.l1 if form == "l1" else cd.l2
 
 
 def mmd_brute_force(completions, references, form: str = "l2", workers: int = 1,

@@ -51,7 +51,8 @@ from kitti_io.errors import DataError
 
 from .box_sources import BoxSource, config_dict
 from .icp import MIN_POINTS
-from .shape_metrics import aggregate_track, f_score, hidden_but_seen, recall_from_distances, surface_recall, voxel_thin
+from .shape_metrics import (aggregate_track, f_score, fidelity_from_distances, hidden_but_seen, recall_from_distances,
+                            shares_within, surface_recall, voxel_thin)
 
 __all__ = ["ShapeConfig", "ShapeResult", "run_shape", "run_shape_sequences", "DEFAULT_MODELS", "FLOOR_MODELS",
            "shape_columns", "MANIFEST"]
@@ -229,19 +230,21 @@ def _truth_scores(row: dict, g: _CropGeometry, comp: np.ndarray, tree: cKDTree, 
     precision and F-score at each tau."""
     if g.truth is None:
         return
+    from vpcnet.metrics import chamfer_from_distances
+
     d_ct = truth_tree.query(comp, k=1)[0]   # completion -> truth
     d_tc = tree.query(g.truth, k=1)[0]      # truth -> completion
-    row["truth_cd_l1"] = float((d_ct.mean() + d_tc.mean()) / 2)
-    row["truth_cd_l2"] = float((d_ct ** 2).mean() + (d_tc ** 2).mean())
+    cd = chamfer_from_distances(d_ct, d_tc)
+    row["truth_cd_l1"], row["truth_cd_l2"] = cd.l1, cd.l2
     if len(g.truth_hidden) >= config.min_hidden:
         s = recall_from_distances(tree.query(g.truth_hidden, k=1)[0], config.taus)
         row["truth_hidden_mean_dist"] = s.mean_dist
         for t in config.taus:
             row[f"truth_hidden_recall_{t:g}"] = s.recall[float(t)]
+    prec, rec = shares_within(d_ct, config.taus), shares_within(d_tc, config.taus)
     for t in config.taus:
-        p, r = float(np.mean(d_ct <= t)), float(np.mean(d_tc <= t))
-        row[f"truth_precision_{t:g}"] = p
-        row[f"truth_fscore_{t:g}"] = f_score(p, r)
+        row[f"truth_precision_{t:g}"] = prec[float(t)]
+        row[f"truth_fscore_{t:g}"] = f_score(prec[float(t)], rec[float(t)])
 
 
 def _base_row(cs, key, model: str, n_points: int) -> dict:
@@ -263,8 +266,7 @@ def _model_rows(cs, geo, model: str, comps_lab: dict, comps_box: dict, config: S
         tree = cKDTree(comp)
         row = _base_row(cs, key, model, len(g.own))
         _hidden_scores(row, g.hidden, tree, config)
-        d_in = tree.query(g.own, k=1)[0]
-        row["fidelity_l1"], row["fidelity_l2"] = float(d_in.mean()), float((d_in ** 2).mean())  # as shape_metrics.fidelity
+        row["fidelity_l1"], row["fidelity_l2"] = fidelity_from_distances(tree.query(g.own, k=1)[0])
         if g.truth is not None and key[1] not in truth_trees:
             truth_trees[key[1]] = cKDTree(g.truth)
         _truth_scores(row, g, comp, tree, truth_trees.get(key[1]), config)

@@ -30,7 +30,8 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 __all__ = ["nearest_distances", "voxel_thin", "TrackAggregate", "aggregate_track", "hidden_but_seen",
-           "SurfaceScore", "surface_recall", "recall_from_distances", "fidelity", "precision", "f_score"]
+           "SurfaceScore", "surface_recall", "recall_from_distances", "fidelity", "fidelity_from_distances",
+           "precision", "shares_within", "f_score"]
 
 
 def _cloud(a, name: str) -> np.ndarray:
@@ -150,22 +151,32 @@ def recall_from_distances(d, taus=(0.02, 0.05)) -> SurfaceScore:
     d = np.asarray(d, dtype=np.float64)
     if len(d) == 0:
         return SurfaceScore(0, float("nan"), {float(t): float("nan") for t in taus})
-    return SurfaceScore(len(d), float(d.mean()), {float(t): float(np.mean(d <= t)) for t in taus})
+    return SurfaceScore(len(d), float(d.mean()), shares_within(d, taus))
 
 
 def fidelity(inputs, completion) -> tuple[float, float]:
     """``(l1, l2)``: mean distance (PCN) and mean squared distance (PoinTr) from each input point
     (N >= 1, 3) to its nearest completion point (M >= 1, 3)."""
-    d = nearest_distances(inputs, completion)
+    return fidelity_from_distances(nearest_distances(inputs, completion))
+
+
+def fidelity_from_distances(d) -> tuple[float, float]:
+    """:func:`fidelity` from the (N >= 1,) input-to-completion distances."""
+    d = np.asarray(d, dtype=np.float64)
     if len(d) == 0:
         raise ValueError("inputs is empty")
     return float(d.mean()), float((d ** 2).mean())
 
 
+def shares_within(d, taus) -> dict[float, float]:
+    """{tau: share of the distances (n >= 1,) that are <= tau}: recall or precision at each tau."""
+    d = np.asarray(d, dtype=np.float64)
+    return {float(t): float(np.mean(d <= t)) for t in taus}
+
+
 def precision(completion, target, taus=(0.02, 0.05)) -> dict[float, float]:
     """{tau: share of completion points (M >= 1, 3) within tau of ``target`` (T >= 1, 3)}."""
-    d = nearest_distances(completion, target)
-    return {float(t): float(np.mean(d <= t)) for t in taus}
+    return shares_within(nearest_distances(completion, target), taus)
 
 
 def f_score(p: float, r: float) -> float:

@@ -20,7 +20,7 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-__all__ = ["ChamferResult", "chamfer", "chamfer_l1", "chamfer_l2", "emd", "emd_exact", "emd_approx",
+__all__ = ["ChamferResult", "chamfer", "chamfer_from_distances", "chamfer_l1", "chamfer_l2", "emd", "emd_exact", "emd_approx",
            "emd_exact_max"]
 
 # Above this many points `emd` switches to `emd_approx`: exact assignment of 2048 points takes ~1 s and
@@ -51,6 +51,13 @@ def chamfer(x, y, workers: int = 1) -> ChamferResult:
     x, y = _as_cloud(x, "x"), _as_cloud(y, "y")
     d_xy = cKDTree(y).query(x, k=1, workers=workers)[0]
     d_yx = cKDTree(x).query(y, k=1, workers=workers)[0]
+    return chamfer_from_distances(d_xy, d_yx)
+
+
+def chamfer_from_distances(d_xy, d_yx) -> ChamferResult:
+    """Both Chamfer forms from the nearest-neighbour distances x -> Y (N,) and y -> X (M,), for callers
+    that query KD-trees they already hold."""
+    d_xy, d_yx = np.asarray(d_xy, dtype=np.float64), np.asarray(d_yx, dtype=np.float64)
     return ChamferResult(l1=float((d_xy.mean() + d_yx.mean()) / 2),
                          l2=float((d_xy ** 2).mean() + (d_yx ** 2).mean()))
 
