@@ -41,11 +41,13 @@ bench: $(BENCH_STAMP)
 	$(PY) bench/sim_realism.py
 
 # Registration and completeness on the simulated drive sim_00 (made in the simulation cache on first use,
-# no dataset needed) with the shipped weights, then the registration summary.
+# no dataset needed) with the shipped weights, then the registration summary. Into runs/demo/, a folder
+# of the user's own: the committed results/sim_00 is remade only by scripts/regenerate_results.sh.
+DEMO ?= runs/demo
 demo: setup
-	$(VENV)/bin/harness registration --seq sim_00 --out results/sim_00/registration
-	$(VENV)/bin/harness completeness --seq sim_00 --out results/sim_00/completeness
-	cat results/sim_00/registration/summary.md
+	$(VENV)/bin/harness registration --seq sim_00 --out $(DEMO)/sim_00/registration
+	$(VENV)/bin/harness completeness --seq sim_00 --out $(DEMO)/sim_00/completeness
+	cat $(DEMO)/sim_00/registration/summary.md
 
 clean-venv:
 	rm -rf $(VENV)
