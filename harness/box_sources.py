@@ -15,18 +15,30 @@ much of the gain that is:
   (l, w, h) are taken from the label (a track's size does not change between frames and carries no
   pose); its centre and yaw come from the points. The crop itself was cut out of the scan with the
   labelled box, which no source can undo.
+- ``detected``: what a pipeline without labels could have (:mod:`harness.detection`): a detector
+  stand-in region (the labelled box shifted and turned by a stated, seeded offset) enlarged by a margin,
+  ground removed, DBSCAN, the cluster that best matches the region kept as the crop, and a box fitted to
+  it with KITTI class-mean sizes. The crop itself changes (it is the cluster), so these boxes come with
+  the crops (:meth:`harness.inputs.CropSet.completion_box`), not from :meth:`BoxSource.box_for`. The
+  headline numbers of the downstream tables use this source; ``gt``, ``noisy`` and ``estimated`` are
+  the labelled variants.
 """
 from __future__ import annotations
 
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 
 from kitti_io.boxes import Box
 
-__all__ = ["BOX_SOURCES", "BoxSource", "noisy_box", "min_area_rectangle", "estimate_box"]
+from .detection import DetectionParams
 
-BOX_SOURCES = ("gt", "noisy", "estimated")
+__all__ = ["BOX_SOURCES", "BoxSource", "noisy_box", "min_area_rectangle", "lshape_angle", "estimate_box"]
+
+# lshape orientation: an extent longer than the prior width by this much can only be the length.
+LENGTH_SLACK_M = 0.2
+
+BOX_SOURCES = ("gt", "noisy", "estimated", "detected")
 
 
 @dataclass(frozen=True)
@@ -34,12 +46,14 @@ class BoxSource:
     """Settings of the box a completion is made in.
 
     Attributes:
-        name: 'gt', 'noisy' or 'estimated'.
+        name: 'gt', 'noisy', 'estimated' or 'detected'.
         sigma_xy: noisy: standard deviation of the x and y offsets, metres.
         sigma_yaw_deg: noisy: standard deviation of the yaw offset, degrees.
         seed: noisy: base seed; crop (frame, track_id) draws from ``default_rng([seed, frame, track_id])``.
         heading_prior: estimated: resolve the 180-degree heading ambiguity of the fitted box towards the
-            labelled heading (off by default: the ambiguity is kept, see :func:`estimate_box`).
+            labelled heading; detected: towards the region's (the detector's) heading (off by default:
+            the ambiguity is kept, see :func:`estimate_box`).
+        detection: detected: the pipeline's settings (:class:`harness.detection.DetectionParams`).
     """
 
     name: str = "gt"
@@ -47,6 +61,7 @@ class BoxSource:
     sigma_yaw_deg: float = 5.0
     seed: int = 0
     heading_prior: bool = False
+    detection: DetectionParams = field(default_factory=DetectionParams)
 
     def __post_init__(self) -> None:
         if self.name not in BOX_SOURCES:
@@ -60,8 +75,12 @@ class BoxSource:
         if self.name != "noisy":
             for k in ("sigma_xy", "sigma_yaw_deg", "seed"):
                 d.pop(k)
-        if self.name != "estimated":
+        if self.name not in ("estimated", "detected"):
             d.pop("heading_prior")
+        if self.name == "detected":
+            d["detection"] = self.detection.to_dict()
+        else:
+            d.pop("detection")
         return d
 
     def describe(self) -> str:
@@ -71,13 +90,22 @@ class BoxSource:
         if self.name == "noisy":
             return (f"labelled boxes with pose noise, sigma {self.sigma_xy:g} m in x and y and "
                     f"{self.sigma_yaw_deg:g} deg in yaw (seed {self.seed}, drawn per crop)")
+        if self.name == "detected":
+            return ("crops and boxes from " + self.detection.describe() + "; heading "
+                    + ("resolved towards the region's heading" if self.heading_prior else
+                       "ambiguity of 180 deg kept, not resolved"))
         return ("boxes fitted to the partial points alone (minimum-area rectangle of the xy footprint, "
                 "labelled sizes as prior; heading "
                 + ("resolved towards the labelled heading" if self.heading_prior else
                    "ambiguity of 180 deg kept, not resolved") + ")")
 
     def box_for(self, points: np.ndarray, box: Box, frame: int, track_id: int) -> Box:
-        """The box to complete crop ``(frame, track_id)`` in; ``points`` (N, >=3) velodyne frame."""
+        """The box to complete crop ``(frame, track_id)`` in; ``points`` (N, >=3) velodyne frame.
+
+        Not for ``detected``, whose boxes come with its crops (:meth:`harness.inputs.CropSet.completion_box`).
+        """
+        if self.name == "detected":
+            raise ValueError("detected boxes come with the detected crops: use CropSet.completion_box")
         if self.name == "gt":
             return box
         if self.name == "noisy":
@@ -134,14 +162,42 @@ def min_area_rectangle(xy: np.ndarray) -> tuple[float, np.ndarray, np.ndarray]:
     return best[1], best[2], best[3]
 
 
-def estimate_box(points: np.ndarray, prior: Box, heading_prior: bool = False) -> Box:
+def lshape_angle(xy: np.ndarray, step_deg: float = 0.5, d0: float = 0.01) -> float:
+    """Axis of a vehicle's footprint by the closeness criterion of L-shape fitting.
+
+    Zhang, Xu, Wang, Dolan, Mertz, "Efficient L-Shape Fitting for Vehicle Detection Using Laser
+    Scanners" (IV 2017), closeness criterion: for each candidate angle ``theta`` in
+    ``[0, 90)`` degrees (step ``step_deg``) the points are projected on the axis ``theta`` and the
+    perpendicular one; each point's distance ``d`` to the nearer of the four rectangle edges (the
+    extremes of the projections) scores ``1 / max(d, d0)``, and the angle with the highest total wins
+    (first on ties). Unlike the minimum-area rectangle, which only the hull decides, every point
+    votes; points beyond the car's extremes (clutter left by the clustering) still move it.
+
+    Args:
+        xy: (N, 2) footprint points, metres, N >= 1.
+
+    Returns:
+        The angle, radians in [0, pi/2).
+    """
+    p = np.asarray(xy, dtype=np.float64)[:, :2]
+    theta = np.radians(np.arange(0.0, 90.0, step_deg))
+    c, s = np.cos(theta), np.sin(theta)
+    a = p[:, :1] * c + p[:, 1:2] * s  # (N, T) along each candidate axis
+    b = -p[:, :1] * s + p[:, 1:2] * c
+    da = np.minimum(a.max(axis=0) - a, a - a.min(axis=0))
+    db = np.minimum(b.max(axis=0) - b, b - b.min(axis=0))
+    score = (1.0 / np.maximum(np.minimum(da, db), d0)).sum(axis=0)
+    return float(theta[int(np.argmax(score))])
+
+
+def estimate_box(points: np.ndarray, prior: Box, heading_prior: bool = False, orientation: str = "min_area") -> Box:
     """A box fitted to a crop's points alone, with the labelled sizes as prior.
 
     What it does, exactly:
 
     1. Orientation: the minimum-area rectangle of the xy footprint of the points
-       (:func:`min_area_rectangle`). Its longer side (by the extent of the points) is taken as the
-       vehicle's length axis.
+       (:func:`min_area_rectangle`; ``orientation='lshape'``: the L-shape fit :func:`lshape_angle`).
+       Its longer side (by the extent of the points) is taken as the vehicle's length axis.
     2. Heading: the length axis gives the yaw up to 180 degrees. Without ``heading_prior`` the ambiguity
        is kept: the yaw is taken in [-pi/2, pi/2), i.e. the box's +x axis points into the sensor's forward
        half-plane (x >= 0), whatever the car's real heading (so a completion can come out back to front, and two
@@ -160,6 +216,7 @@ def estimate_box(points: np.ndarray, prior: Box, heading_prior: bool = False) ->
         points: (N, >=3) the crop's points, velodyne frame, N >= 1.
         prior: the labelled box (only its sizes, and with ``heading_prior`` its yaw, are used).
         heading_prior: resolve the 180-degree ambiguity towards ``prior.yaw``.
+        orientation: 'min_area' (the ``estimated`` source) or 'lshape' (the ``detected`` source).
 
     Returns:
         The fitted :class:`~kitti_io.boxes.Box`, velodyne frame.
@@ -167,8 +224,22 @@ def estimate_box(points: np.ndarray, prior: Box, heading_prior: bool = False) ->
     p = np.asarray(points, dtype=np.float64)
     if p.ndim != 2 or p.shape[1] < 3 or len(p) == 0:
         raise ValueError(f"points must be (N >= 1, >=3), got shape {p.shape}")
-    angle, lo, hi = min_area_rectangle(p[:, :2])
-    if hi[1] - lo[1] > hi[0] - lo[0]:  # the second axis is the longer one: it is the length axis
+    if orientation == "min_area":
+        angle, lo, hi = min_area_rectangle(p[:, :2])
+    elif orientation == "lshape":
+        angle = lshape_angle(p[:, :2])
+        u0 = np.array([np.cos(angle), np.sin(angle)])
+        uv0 = np.stack([p[:, :2] @ u0, p[:, :2] @ np.array([-u0[1], u0[0]])], axis=1)
+        lo, hi = uv0.min(axis=0), uv0.max(axis=0)
+    else:
+        raise ValueError(f"orientation must be 'min_area' or 'lshape', got {orientation!r}")
+    ext = hi - lo
+    if orientation == "lshape" and max(ext) <= prior.w + LENGTH_SLACK_M:
+        # No extent is longer than a car is wide: the points show one face, or a short corner. The face
+        # seen across is the rear or front, and the car runs away from it along the other axis.
+        if ext[0] > ext[1]:
+            angle += np.pi / 2
+    elif ext[1] > ext[0]:  # the second axis is the longer one: it is the length axis
         angle += np.pi / 2
     yaw = float((angle + np.pi / 2) % np.pi - np.pi / 2)  # [-pi/2, pi/2)
     if heading_prior and abs(np.mod(yaw - prior.yaw + np.pi, 2 * np.pi) - np.pi) > np.pi / 2:
