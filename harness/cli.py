@@ -3,7 +3,8 @@
   harness registration --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1]
                        [--model vpcnet|pcn|topnet|3depn|template] [--weights W] [--preset cpu]
                        [--box-source gt|noisy|estimated] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
-                       [--heading-prior] [--icp-max-dist 0.05] [--icp-max-iter 100] [--workers N]
+                       [--heading-prior] [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp]
+                       [--icp-method point-to-point|point-to-plane] [--pairs adjacent|first] [--workers N]
                        [--compare] [--cache DIR] --out DIR
   harness completeness --seq S [same data, model and box options] [--estimator visible|coverage]
                        [--depth-factor F --normal-k K --closing-factor F --dilation-factor F --weight-k K]
@@ -61,13 +62,23 @@ def _data_options(p: argparse.ArgumentParser) -> None:
 
 
 def build_parser() -> argparse.ArgumentParser:
+    from .icp import NORMAL_NEIGHBORS
+
     parser = argparse.ArgumentParser(prog="harness", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    p = sub.add_parser("registration", help="ICP between adjacent frames on partial and completed crops")
+    p = sub.add_parser("registration", help="ICP between frames of a track on partial and completed crops")
     _data_options(p)
     p.add_argument("--interval", type=int, default=1, help="frame gap of a pair (default 1)")
     p.add_argument("--icp-max-dist", type=float, default=0.05, help="max correspondence distance, m (default 0.05)")
     p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
+    p.add_argument("--icp", default="open3d",
+                   help="ICP back-end: open3d (default, the published protocol) or small_gicp")
+    p.add_argument("--icp-method", default="point-to-point",
+                   help="point-to-point (default, the published protocol) or point-to-plane (target normals from "
+                        f"{NORMAL_NEIGHBORS} nearest neighbours)")
+    p.add_argument("--pairs", default="adjacent",
+                   help="adjacent (default, the paper's protocol: frame f onto f + interval) or first (the published "
+                        "script's pairing: each track's first crop with every later one; no --interval)")
     p.add_argument("--workers", type=int, default=1,
                    help="processes for ICP, one pool for every sequence; results do not depend on it (default 1)")
     p.add_argument("--examples", type=int, default=10, help="rows of the Table-5 style example table (default 10)")
@@ -156,9 +167,10 @@ def _check_model(args) -> None:
 
 
 def cmd_registration(args, argv) -> int:
-    from kitti_io.crops import parse_classes
+    from kitti_io.crops import PAIR_MODES, parse_classes
     from kitti_io.sequences import open_sequence
 
+    from .icp import BACKENDS, METHODS
     from .inputs import parse_frames
     from .multi import parse_sequences, run_registration_sequences
     from .registration import RegistrationConfig, run_registration
@@ -173,12 +185,29 @@ def cmd_registration(args, argv) -> int:
         raise DataError(None, f"--interval must be >= 1, got {args.interval}")
     if not args.icp_max_dist > 0 or args.icp_max_iter < 1:
         raise DataError(None, "--icp-max-dist must be > 0 and --icp-max-iter >= 1")
+    if args.icp not in BACKENDS:
+        raise DataError(None, f"unknown --icp '{args.icp}'; choose one of {', '.join(BACKENDS)}")
+    method = args.icp_method.replace("-", "_")
+    if method not in METHODS:
+        raise DataError(None, f"unknown --icp-method '{args.icp_method}'; choose one of "
+                              f"{', '.join(m.replace('_', '-') for m in METHODS)}")
+    if args.icp == "small_gicp":
+        from importlib.util import find_spec
+
+        if find_spec("small_gicp") is None:
+            raise DataError(None, "--icp small_gicp needs the small_gicp package (pip install small_gicp==1.0.1)")
+    if args.pairs not in PAIR_MODES:
+        raise DataError(None, f"unknown --pairs '{args.pairs}'; choose one of {', '.join(PAIR_MODES)}")
+    if args.pairs == "first" and args.interval != 1:
+        raise DataError(None, f"--pairs first takes no --interval (got {args.interval}): every later crop pairs "
+                              "with the track's first one")
     if args.workers < 1:
         raise DataError(None, f"--workers must be >= 1, got {args.workers}")
     cfg = RegistrationConfig(model=args.model, preset=args.preset, box_source=_box_source(args),
                              classes=parse_classes(args.classes), interval=args.interval,
                              icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
-                             n_examples=max(args.examples, 0), batch=args.batch)
+                             n_examples=max(args.examples, 0), batch=args.batch, icp=args.icp, icp_method=method,
+                             pairs=args.pairs)
     if len(names) > 1:
         if args.compare:
             raise DataError(None, f"--compare takes one sequence, --seq '{args.seq}' names {len(names)}; "

@@ -6,8 +6,10 @@ and one ICP process pool):
 - ``gt``: the network's completions in the labelled boxes;
 - ``noisy``: in labelled boxes with pose noise;
 - ``estimated``: in boxes fitted to the partial points;
-- ``template-gt``, ``template-noisy``, ``template-estimated``: the fixed template car (no network) in
-  the same three kinds of boxes: what the box alone gives.
+- ``detected``: in boxes fitted to the clusters of the detection pipeline (:mod:`harness.detection`),
+  whose crops (the clusters) are also the partial inputs of that variant;
+- ``template-gt``, ``template-noisy``, ``template-estimated``, ``template-detected``: the fixed template
+  car (no network) in the same four kinds of boxes: what the box alone gives.
 
 (With ``model='template'`` only the three template variants run.) ``out/summary.md`` and
 ``out/summary.json`` put them side by side, with track-resampled intervals, and compare each network
@@ -116,7 +118,12 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
         with timer.stage("complete"):
             network = make_completer(config.model, model, config.preset, config.batch)
     with timer.stage("load"):
-        crops = load_crops(drive, frames, config.classes, config.interval, progress)
+        crops = load_crops(drive, frames, config.classes, config.interval, progress, pairs=config.pairs)
+        detected = None
+        if any(cfg.box_source.name == "detected" for _, cfg in variants):
+            bs = next(cfg.box_source for _, cfg in variants if cfg.box_source.name == "detected")
+            detected = load_crops(drive, frames, config.classes, config.interval, progress, box_source=bs,
+                                  pairs=config.pairs)
     out.mkdir(parents=True, exist_ok=True)
     (out / MANIFEST).write_text(json.dumps({"variants": [v for v, _ in variants], "config": config.to_dict()}, indent=1))
     results: dict[str, RegistrationResult] = {}
@@ -128,7 +135,8 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
             results[label] = run_registration(
                 drive, out / label, cfg, model=network if cfg.model != "template" else None, frames=frames,
                 workers=workers, progress=progress, cache_dir=cache, figures=figures, argv=argv,
-                kitti_root=kitti_root, executor=executor, crops=crops)
+                kitti_root=kitti_root, executor=executor,
+                crops=detected if cfg.box_source.name == "detected" else crops)
             timer.merge(results[label].timings)
     finally:
         if executor is not None:

@@ -213,14 +213,14 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
         raise DataError(out, "output path exists and is not a folder")
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     completer = make_completer(config.model, model, config.preset, config.batch, config.template_points, cache)
-    cs = load_crops(drive, frames, config.classes, 1, progress)
+    cs = load_crops(drive, frames, config.classes, 1, progress, box_source=config.box_source)
     try:
         out.mkdir(parents=True, exist_ok=True)
     except OSError as e:
         raise DataError(out, f"cannot write the output folder ({e.strerror})") from None
     bs = config.box_source
     keys = [k for k in sorted(cs.crops) if len(cs.crops[k].points) >= 1]
-    items = [(cs.crops[k].points[:, :3], bs.box_for(cs.crops[k].points, cs.crops[k].box, k[0], k[1])) for k in keys]
+    items = [(cs.crops[k].points[:, :3], cs.completion_box(k, bs)) for k in keys]
     done = complete_cached(completer, items, cache, json.dumps(bs.settings(), sort_keys=True), progress=progress)
     comp = dict(zip(keys, done))
     rows = []

@@ -1,26 +1,49 @@
-"""Point-to-point ICP under the published protocol (docs/design.md, Registration protocol).
+"""ICP under the published protocol (docs/design.md, Registration protocol), with two back-ends.
 
-Each cloud is first moved to its own centroid; Open3D's point-to-point ICP
-(``open3d.pipelines.registration.registration_icp`` with ``TransformationEstimationPointToPoint``)
-then runs from the identity with a maximum correspondence distance (default 0.05 m) and at most
-``max_iter`` iterations (default 100; Open3D's default relative fitness / RMSE stopping thresholds of
-1e-6 are kept). The estimate ``(R, t_icp)`` between the centred clouds is expressed back in sensor
-coordinates: ``t = t_icp + mean_target - R @ mean_source``.
+Each cloud is first moved to its own centroid; ICP then runs from the identity with a maximum
+correspondence distance (default 0.05 m) and at most ``max_iter`` iterations (default 100). The
+estimate ``(R, t_icp)`` between the centred clouds is expressed back in sensor coordinates:
+``t = t_icp + mean_target - R @ mean_source``.
 
-ICP runs on one Open3D thread (``open3d.utility.set_max_threads(1)`` for the call, restored after):
-Open3D's multi-threaded reductions change the last bits of fitness / RMSE / the estimate from run to
-run, and a resumed run must reproduce an uninterrupted one exactly. Parallelism comes from running
-pairs in several processes (``harness registration --workers``).
+Back-ends (``backend``) and methods (``method``):
+
+- ``open3d`` (the default, the published protocol): ``open3d.pipelines.registration.registration_icp``
+  with ``TransformationEstimationPointToPoint`` (no scaling) or ``TransformationEstimationPointToPlane``.
+  Open3D's default relative fitness / RMSE stopping thresholds of 1e-6 are kept.
+- ``small_gicp``: ``small_gicp.align`` with ``registration_type="ICP"`` (point-to-point) or
+  ``"PLANE_ICP"`` (point-to-plane) on ``small_gicp.PointCloud`` inputs, without downsampling, with
+  small_gicp's own stopping rule (rotation step < 0.1 deg and translation step < 1 mm).
+
+Point-to-plane needs target normals: each back-end estimates them on the centred target from its
+:data:`NORMAL_NEIGHBORS` nearest neighbours (Open3D ``estimate_normals`` with
+``KDTreeSearchParamKNN(NORMAL_NEIGHBORS)``; small_gicp ``estimate_normals(num_neighbors=NORMAL_NEIGHBORS)``,
+which sets a zero normal, i.e. no constraint, where fewer than 5 neighbours exist).
+
+``fitness`` and ``inlier_rmse`` mean the same for every back-end and method: Open3D's definition, point
+distances (not point-to-plane ones) after the final transform. Open3D reports them itself; for
+small_gicp they are computed the same way with a scipy ``cKDTree`` (:func:`fitness_rmse`).
+
+Everything runs on one thread (``open3d.utility.set_max_threads(1)`` for the Open3D call, restored after;
+``num_threads=1`` for small_gicp): Open3D's multi-threaded reductions change the last bits of fitness /
+RMSE / the estimate from run to run, and a resumed run must reproduce an uninterrupted one exactly.
+Parallelism comes from running pairs in several processes (``harness registration --workers``).
 """
 from __future__ import annotations
 
+import os
+import sys
+from contextlib import contextmanager, nullcontext
 from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["IcpResult", "register_icp", "MIN_POINTS"]
+__all__ = ["IcpResult", "register_icp", "fitness_rmse", "MIN_POINTS", "BACKENDS", "METHODS", "NORMAL_NEIGHBORS",
+           "describe_icp"]
 
 MIN_POINTS = 3  # fewer points than this and a rigid motion is not determined
+BACKENDS = ("open3d", "small_gicp")
+METHODS = ("point_to_point", "point_to_plane")
+NORMAL_NEIGHBORS = 20  # k of the k-nearest-neighbour normal estimate on the target (point-to-plane only)
 
 
 @dataclass(frozen=True)
@@ -32,7 +55,7 @@ class IcpResult:
         t: (3,) translation, metres: a source point p maps to ``R @ p + t``.
         fitness: Open3D's fitness, the share of source points with a target point within the max
             correspondence distance after the last iteration (0 when none).
-        inlier_rmse: RMSE of those correspondences, metres (0 when none).
+        inlier_rmse: RMSE of those correspondences' point distances, metres (0 when none).
     """
 
     R: np.ndarray
@@ -49,48 +72,141 @@ class IcpResult:
         return T
 
 
+def describe_icp(backend: str = "open3d", method: str = "point_to_point") -> str:
+    """One phrase naming the ICP of ``backend`` / ``method``, for reports."""
+    _check(backend, method)
+    lib = {"open3d": "Open3D", "small_gicp": "small_gicp"}[backend]
+    if method == "point_to_point":
+        return f"centred point-to-point ICP ({lib})"
+    return f"centred point-to-plane ICP ({lib}; target normals from {NORMAL_NEIGHBORS} nearest neighbours)"
+
+
+def _check(backend: str, method: str) -> None:
+    if backend not in BACKENDS:
+        raise ValueError(f"unknown ICP back-end '{backend}'; choose one of {', '.join(BACKENDS)}")
+    if method not in METHODS:
+        raise ValueError(f"unknown ICP method '{method}'; choose one of {', '.join(METHODS)}")
+
+
 def _cloud(points: np.ndarray):
     import open3d as o3d
 
     return o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.ascontiguousarray(points, dtype=np.float64)))
 
 
-def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05, max_iter: int = 100) -> IcpResult:
-    """Register ``source`` onto ``target`` with centred point-to-point ICP from the identity.
+def fitness_rmse(source: np.ndarray, target: np.ndarray, R: np.ndarray, t: np.ndarray,
+                 max_dist: float) -> tuple[float, float]:
+    """Open3D's fitness and inlier RMSE of the motion ``(R, t)``, computed with a scipy ``cKDTree``.
+
+    Args:
+        source: (N, 3) source points; target: (M, 3) target points, in the frames ``(R, t)`` connects.
+        R, t: (3, 3), (3,) motion source -> target.
+        max_dist: maximum correspondence distance, metres.
+
+    Returns:
+        ``(fitness, inlier_rmse)``: the share of the N moved source points whose nearest target point
+        lies within ``max_dist``, and the RMSE of those nearest distances (both 0 when there is none).
+    """
+    from scipy.spatial import cKDTree
+
+    src = np.asarray(source, dtype=np.float64)[:, :3]
+    tree = cKDTree(np.asarray(target, dtype=np.float64)[:, :3])
+    d, _ = tree.query(src @ np.asarray(R).T + np.asarray(t), k=1, distance_upper_bound=float(max_dist))
+    inl = d[np.isfinite(d)]
+    if len(src) == 0 or len(inl) == 0:
+        return 0.0, 0.0
+    return float(len(inl) / len(src)), float(np.sqrt(np.mean(inl ** 2)))
+
+
+def _open3d(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int, method: str):
+    """(4, 4) estimate between the centred clouds, fitness, inlier RMSE."""
+    from open3d import geometry, utility
+    from open3d.pipelines import registration as reg
+
+    threads = utility.get_max_threads()
+    utility.set_max_threads(1)
+    try:
+        target = _cloud(tgt)
+        if method == "point_to_point":
+            est = reg.TransformationEstimationPointToPoint(with_scaling=False)
+        else:
+            target.estimate_normals(geometry.KDTreeSearchParamKNN(knn=NORMAL_NEIGHBORS))
+            est = reg.TransformationEstimationPointToPlane()
+        res = reg.registration_icp(_cloud(src), target, float(max_dist), np.eye(4), est,
+                                   reg.ICPConvergenceCriteria(max_iteration=int(max_iter)))
+    finally:
+        utility.set_max_threads(threads)
+    return np.asarray(res.transformation, dtype=np.float64), float(res.fitness), float(res.inlier_rmse)
+
+
+SMALL_GICP_QUIET_BELOW = 11  # small_gicp writes a warning to stderr for every cloud of 10 points or fewer
+
+
+@contextmanager
+def _stderr_silenced():
+    """File descriptor 2 sent to /dev/null (small_gicp's C++ warnings bypass ``sys.stderr``)."""
+    sys.stderr.flush()
+    saved = os.dup(2)
+    try:
+        with open(os.devnull, "w") as null:
+            os.dup2(null.fileno(), 2)
+            yield
+    finally:
+        os.dup2(saved, 2)
+        os.close(saved)
+
+
+def _small_gicp(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int, method: str):
+    """(4, 4) estimate between the centred clouds, fitness, inlier RMSE (Open3D's definitions)."""
+    import small_gicp as sg
+
+    pc_s, pc_t = sg.PointCloud(src), sg.PointCloud(tgt)
+    tree_t = sg.KdTree(pc_t, num_threads=1)
+    if method == "point_to_plane":
+        sg.estimate_normals(pc_t, tree_t, num_neighbors=NORMAL_NEIGHBORS, num_threads=1)
+    kind = "ICP" if method == "point_to_point" else "PLANE_ICP"
+    # Crops of a handful of points are common on KITTI; their "too small" warnings would flood the log.
+    quiet = min(len(src), len(tgt)) < SMALL_GICP_QUIET_BELOW
+    with _stderr_silenced() if quiet else nullcontext():
+        res = sg.align(pc_t, pc_s, tree_t, registration_type=kind, max_correspondence_distance=float(max_dist),
+                       num_threads=1, max_iterations=int(max_iter))
+    T = np.asarray(res.T_target_source, dtype=np.float64)
+    if not np.isfinite(T).all():  # a degenerate system; fall back to the start, the centroid alignment
+        T = np.eye(4)
+    fit, rmse = fitness_rmse(src, tgt, T[:3, :3], T[:3, 3], max_dist)
+    return T, fit, rmse
+
+
+def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05, max_iter: int = 100,
+                 backend: str = "open3d", method: str = "point_to_point") -> IcpResult:
+    """Register ``source`` onto ``target`` with centred ICP from the identity.
 
     Args:
         source: (N, >=3) points in the source frame's sensor coordinates (extra columns ignored).
         target: (M, >=3) points in the target frame's sensor coordinates.
         max_dist: maximum correspondence distance, metres.
         max_iter: maximum number of ICP iterations.
+        backend: 'open3d' (the published protocol) or 'small_gicp' (:data:`BACKENDS`).
+        method: 'point_to_point' or 'point_to_plane' (:data:`METHODS`; normals on the target from
+            :data:`NORMAL_NEIGHBORS` neighbours).
 
     Returns:
         :class:`IcpResult` with the motion source -> target in sensor coordinates.
 
     Raises:
-        ValueError: a cloud with fewer than :data:`MIN_POINTS` points, or non-finite coordinates.
+        ValueError: an unknown back-end or method, a cloud with fewer than :data:`MIN_POINTS` points, or
+            non-finite coordinates.
     """
-    from open3d.pipelines import registration as reg
-
+    _check(backend, method)
     src = np.asarray(source, dtype=np.float64)[:, :3]
     tgt = np.asarray(target, dtype=np.float64)[:, :3]
     if len(src) < MIN_POINTS or len(tgt) < MIN_POINTS:
         raise ValueError(f"ICP needs at least {MIN_POINTS} points per cloud, got {len(src)} and {len(tgt)}")
     if not (np.isfinite(src).all() and np.isfinite(tgt).all()):
         raise ValueError("ICP input holds NaN or infinite coordinates")
-    from open3d import utility
-
     mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
-    threads = utility.get_max_threads()
-    utility.set_max_threads(1)
-    try:
-        res = reg.registration_icp(
-            _cloud(src - mu_s), _cloud(tgt - mu_t), float(max_dist), np.eye(4),
-            reg.TransformationEstimationPointToPoint(with_scaling=False),
-            reg.ICPConvergenceCriteria(max_iteration=int(max_iter)))
-    finally:
-        utility.set_max_threads(threads)
-    T = np.asarray(res.transformation, dtype=np.float64)
+    run = _open3d if backend == "open3d" else _small_gicp
+    T, fitness, rmse = run(src - mu_s, tgt - mu_t, max_dist, max_iter, method)
     R = T[:3, :3].copy()
     t = T[:3, 3] + mu_t - R @ mu_s
-    return IcpResult(R, t, float(res.fitness), float(res.inlier_rmse))
+    return IcpResult(R, t, fitness, rmse)

@@ -1,10 +1,12 @@
-"""Registration of each vehicle between adjacent frames, partial against completed (``harness registration``).
+"""Registration of each vehicle between frames, partial against completed (``harness registration``).
 
-For every pair ``(track, frame_a, frame_b)`` of a drive (:func:`kitti_io.crops.make_pairs`), the crop
-at frame_a (source) is registered onto the crop at frame_b (target) twice with the ICP protocol of
-:mod:`harness.icp`: once on the partial crops (their xyz as scanned) and once on their completions
-(:mod:`harness.completions`, each made in the box chosen by :mod:`harness.box_sources`). Both
-estimates are compared with the motion of the labelled boxes (:func:`harness.rotations.gt_motion`).
+For every pair ``(track, frame_a, frame_b)`` of a drive (:func:`kitti_io.crops.make_pairs`: adjacent
+frames by default, or ``pairs='first'``, the published script's pairing of each track's first crop with
+every later one), the crop at frame_a (source) is registered onto the crop at frame_b (target) twice
+with the ICP protocol of :mod:`harness.icp` (back-end and method from the configuration): once on the
+partial crops (their xyz as scanned) and once on their completions (:mod:`harness.completions`, each
+made in the box chosen by :mod:`harness.box_sources`). Both estimates are compared with the motion of
+the labelled boxes (:func:`harness.rotations.gt_motion`).
 
 Outputs under ``out`` (see :func:`run_registration`):
 
@@ -35,13 +37,13 @@ import numpy as np
 import pandas as pd
 from tqdm import tqdm
 
-from kitti_io.crops import DEFAULT_CLASSES
+from kitti_io.crops import DEFAULT_CLASSES, PAIR_MODES
 from kitti_io.drive import Drive
 from kitti_io.errors import DataError
 
 from .box_sources import BoxSource, config_dict
 from .completions import complete_cached, make_completer
-from .icp import MIN_POINTS
+from .icp import BACKENDS, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
 from .pair_task import _pair_task, register_pair
 from .inputs import load_crops
 from .rotations import gt_motion
@@ -50,7 +52,7 @@ from .timing import StageTimer, write_timings
 __all__ = ["RegistrationConfig", "RegistrationResult", "PAIR_COLUMNS", "register_pair", "run_registration",
            "summarize", "pick_examples", "make_executor", "transform_from_list", "MANIFEST", "PROGRESS",
            "run_settings", "registration_finished", "read_pairs", "registration_statistics", "MIN_FITNESS",
-           "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL"]
+           "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "PAIRING_LABELS", "registration_protocol"]
 
 MANIFEST = "registration.json"
 PROGRESS = ".progress.jsonl"
@@ -74,6 +76,16 @@ TRANS_THRESHOLDS_M = (0.1, 0.2, 0.5)  # and E_T strictly below these
 N_BOOT = 2000
 LEVEL = 0.95
 
+# How the summaries name each pairing mode (kitti_io.crops.make_pairs).
+PAIRING_LABELS = {
+    "adjacent": "adjacent frames (the paper's protocol): the crop at frame_a onto the crop at frame_a + interval",
+    "first": ("the published script's pairing: every crop paired with the track's first crop, not the paper's "
+              "adjacent-frame protocol (as in the script, the first crop, frame_a, is the source and each later "
+              "crop, frame_b, the target)"),
+}
+# Manifests written before these settings existed were made with these values.
+_LEGACY_SETTINGS = {"icp": "open3d", "icp_method": "point_to_point", "pairs": "adjacent"}
+
 
 @dataclass(frozen=True)
 class RegistrationConfig:
@@ -84,9 +96,13 @@ class RegistrationConfig:
         preset: preset the network weights must have ('cpu' or 'paper').
         box_source: the boxes completions are made in (:class:`harness.box_sources.BoxSource`).
         classes: object classes to crop.
-        interval: frame gap of a pair.
+        interval: frame gap of a pair (must be 1 with ``pairs='first'``).
         icp_max_dist: ICP maximum correspondence distance, metres.
         icp_max_iter: ICP maximum iterations.
+        icp: ICP back-end, 'open3d' (the published protocol) or 'small_gicp' (:data:`harness.icp.BACKENDS`).
+        icp_method: 'point_to_point' (the published protocol) or 'point_to_plane'.
+        pairs: 'adjacent' (the paper's protocol) or 'first' (the published script's pairing,
+            :func:`kitti_io.crops.make_pairs`).
         min_points: a crop with fewer points cannot be registered (at least 3).
         n_examples: rows of the Table-5 style example table.
         n_figure_examples: example pairs drawn in ``registration_examples.png``.
@@ -106,10 +122,21 @@ class RegistrationConfig:
     n_figure_examples: int = 4
     template_points: int = 1024
     batch: int = 32
+    icp: str = "open3d"
+    icp_method: str = "point_to_point"
+    pairs: str = "adjacent"
 
     def __post_init__(self) -> None:
         if self.interval < 1:
             raise ValueError(f"interval must be >= 1, got {self.interval}")
+        if self.icp not in BACKENDS:
+            raise ValueError(f"unknown icp '{self.icp}'; choose one of {', '.join(BACKENDS)}")
+        if self.icp_method not in METHODS:
+            raise ValueError(f"unknown icp_method '{self.icp_method}'; choose one of {', '.join(METHODS)}")
+        if self.pairs not in PAIR_MODES:
+            raise ValueError(f"unknown pairs '{self.pairs}'; choose one of {', '.join(PAIR_MODES)}")
+        if self.pairs == "first" and self.interval != 1:
+            raise ValueError(f"pairs='first' takes no interval (got {self.interval})")
         if self.min_points < MIN_POINTS:
             raise ValueError(f"min_points must be >= {MIN_POINTS}, got {self.min_points}")
         if not self.icp_max_dist > 0 or self.icp_max_iter < 1:
@@ -124,7 +151,7 @@ class RegistrationResult:
     """What :func:`run_registration` made.
 
     Attributes:
-        pairs: the table of ``pairs.csv`` (:data:`PAIR_COLUMNS`), sorted by track_id, frame_a.
+        pairs: the table of ``pairs.csv`` (:data:`PAIR_COLUMNS`), sorted by track_id, frame_a, frame_b.
         summary: the content of ``summary.json``.
         examples: the Table-5 style rows (``examples.csv``).
         out: the output folder.
@@ -150,10 +177,26 @@ def transform_from_list(v) -> tuple[np.ndarray, np.ndarray]:
 # ------------------------------------------------------------------------------------ output folder
 
 
+def _with_legacy_settings(old):
+    """A registration manifest read back, with the settings it predates filled in at the values it ran with."""
+    if isinstance(old, dict) and "icp_max_dist" in old:
+        return {**old, **{k: v for k, v in _LEGACY_SETTINGS.items() if k not in old}}
+    return old
+
+
 def _prepare_out(out: Path, settings: dict) -> dict[tuple[int, int, int], dict]:
     """Create or reuse ``out``; return the rows an earlier run with the same settings finished."""
+    from kitti_io.atomic import atomic_write_json
+
     from .run_folder import claim_run_folder
 
+    path = out / MANIFEST
+    try:
+        old = json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        old = None
+    if old is not None and old != settings and _with_legacy_settings(old) == settings:
+        atomic_write_json(path, settings)  # a run from before the icp / pairs settings, with their old values
     claim_run_folder(out, MANIFEST, settings, "registration")
     done = _read_progress(out / PROGRESS)
     # Rewrite the log with only its complete records, so that new records never follow a cut-off line.
@@ -193,7 +236,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
                      on_pair_done: Callable[[int], None] | None = None, argv: list[str] | None = None,
                      kitti_root: str | Path | None = None, executor=None, crops=None,
                      timer: StageTimer | None = None) -> RegistrationResult:
-    """Register every adjacent-frame pair of ``drive`` on partial and on completed crops.
+    """Register every pair of ``drive`` (``config.pairs``) on partial and on completed crops.
 
     Args:
         drive: the sequence (:func:`kitti_io.sequences.open_sequence`).
@@ -212,8 +255,8 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         kitti_root: recorded in the configuration only.
         executor: a ``concurrent.futures`` executor to run ICP in instead of a new pool (it is left
             open; :func:`make_executor` makes one), e.g. shared by the runs of ``--compare``.
-        crops: a :class:`harness.inputs.CropSet` already read with the same frames, classes and interval
-            (instead of reading the drive again); ``frames`` is then ignored.
+        crops: a :class:`harness.inputs.CropSet` already read with the same frames, classes, interval and
+            pairing (instead of reading the drive again); ``frames`` is then ignored.
         timer: a :class:`harness.timing.StageTimer` to book the stages in (e.g. one that already holds
             the time spent opening the sequence); default a new one. Its result is written to
             ``out/timings.json`` and returned as ``RegistrationResult.timings``.
@@ -236,7 +279,10 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         completer = make_completer(config.model, model, config.preset, config.batch, config.template_points,
                                    cache_dir=cache)
     with timer.stage("load"):
-        cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, progress)
+        cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, progress,
+                                                        box_source=config.box_source, pairs=config.pairs)
+    if (config.box_source.name == "detected") != (cs.box_source is not None):
+        raise ValueError("crops were cut for another box source: the detected source needs its own crops")
     settings = run_settings(drive, cs.frames, config, completer)
     done = _prepare_out(out, settings)
 
@@ -267,7 +313,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         rows = [{**skipped[k]} if k in skipped else done[k] for k in pair_keys]
         pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS)
         pairs["note"] = pairs["note"].fillna("")
-        pairs = pairs.sort_values(["track_id", "frame_a"]).reset_index(drop=True)
+        pairs = pairs.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)
         _atomic_csv(pairs, out / "pairs.csv")
 
         from kitti_io.provenance import provenance
@@ -282,6 +328,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         summary = summarize(pairs)
         summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
                         "box_source_description": config.box_source.describe(), "model": config.model,
+                        **registration_protocol(config),
                         "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
                                     "sha256": completer.fingerprint},
                         "provenance": prov})
@@ -302,6 +349,16 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
                "frames": len(cs.frames), "workers": workers}
     write_timings(out, timings)
     return RegistrationResult(pairs, summary, examples, out, timings)
+
+
+def registration_protocol(config: RegistrationConfig) -> dict:
+    """The ICP and pairing of a run as the summaries state them: ``icp`` (backend, method,
+    normal_neighbors (None for point-to-point), description) and ``pairing`` (mode, interval, description)."""
+    return {"icp": {"backend": config.icp, "method": config.icp_method,
+                    "normal_neighbors": NORMAL_NEIGHBORS if config.icp_method == "point_to_plane" else None,
+                    "description": describe_icp(config.icp, config.icp_method)},
+            "pairing": {"mode": config.pairs, "interval": config.interval,
+                        "description": PAIRING_LABELS[config.pairs]}}
 
 
 def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, completer) -> dict:
@@ -327,7 +384,7 @@ def registration_finished(out: str | Path, settings: dict) -> bool:
     to its end (``pairs.csv`` and ``summary.json`` are written last)."""
     out = Path(out)
     try:
-        old = json.loads((out / MANIFEST).read_text())
+        old = _with_legacy_settings(json.loads((out / MANIFEST).read_text()))
     except (OSError, json.JSONDecodeError):
         return False
     return old == settings and (out / "pairs.csv").is_file() and (out / "summary.json").is_file()
@@ -351,7 +408,7 @@ def _complete(cs, need, config: RegistrationConfig, completer, cache: Path, prog
     items = []
     for key in need:
         c = cs.crops[key]
-        items.append((c.points[:, :3], bs.box_for(c.points, c.box, c.frame, c.track_id)))
+        items.append((c.points[:, :3], cs.completion_box(key, bs)))
     tag = json.dumps(bs.settings(), sort_keys=True)
     done = complete_cached(completer, items, cache, tag, chunk=max(config.batch, 1) * 2, progress=progress)
     return dict(zip(need, done))
@@ -371,7 +428,7 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
         a, b = cs.crops[(fa, tid)], cs.crops[(fb, tid)]
         R_gt, t_gt = gt_motion(a.box, b.box)
         return (key, a.points[:, :3], b.points[:, :3], completions[(fa, tid)], completions[(fb, tid)], R_gt, t_gt,
-                config.icp_max_dist, config.icp_max_iter)
+                config.icp_max_dist, config.icp_max_iter, config.icp, config.icp_method)
 
     def record(log, key, res, n):
         tid, fa, fb = key
@@ -524,7 +581,7 @@ def pick_examples(pairs: pd.DataFrame, k: int = 10) -> pd.DataFrame:
     """
     cols = ["track_id", "frame_a", "frame_b", "n_points_a", "n_points_b", "rot_err_partial", "trans_err_partial",
             "rot_err_complete", "trans_err_complete"]
-    reg = pairs[pairs["rot_err_partial"].notna()].sort_values(["rot_err_partial", "track_id", "frame_a"])
+    reg = pairs[pairs["rot_err_partial"].notna()].sort_values(["rot_err_partial", "track_id", "frame_a", "frame_b"])
     if len(reg) == 0 or k < 1:
         return pd.DataFrame(columns=["Example", *cols])
     idx = np.unique(np.round(np.linspace(0, len(reg) - 1, min(k, len(reg)))).astype(int))

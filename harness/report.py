@@ -229,11 +229,17 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
     w = summary["weights"]
     reasons = summary["not_registered_reasons"]
     pf = {k: summary["errors"][k]["rot_err_paper_form"]["mean"] for k in ("partial", "complete")}
+    icp = summary.get("icp", {}).get("description", "centred point-to-point ICP (Open3D)")
+    pairing = summary.get("pairing", {"mode": "adjacent"})
+    if pairing["mode"] == "adjacent":
+        which = f"the crop at frame_b of the same track (interval {cfg['interval']})"
+    else:
+        which = "the crop at frame_b of the same track"
     md = [f"# Registration of partial and completed vehicles: {summary['seq']}", "",
-          f"Source crop at frame_a registered onto the crop at frame_b of the same track (interval {cfg['interval']}), "
-          f"centred point-to-point ICP (Open3D) from the identity, max correspondence distance "
+          f"Source crop at frame_a registered onto {which}, {icp} from the identity, max correspondence distance "
           f"{cfg['icp_max_dist']:g} m, at most {cfg['icp_max_iter']} iterations; ground truth from the labelled boxes.",
           "",
+          *([f"Pairing: **{pairing['description']}**.", ""] if pairing["mode"] != "adjacent" else []),
           f"Completions: **{summary['model']}** ({w['name']}, sha256 `{w['sha256']}`), made in "
           f"{summary['box_source_description']}.", "",
           f"Pairs: **{summary['pairs']}**, registered {summary['registered']}, not registered "

@@ -354,7 +354,7 @@ def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, 
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     completers = {m: make_completer(m, None, config.preset, config.batch, config.template_points, cache)
                   for m in config.models}
-    cs = load_crops(drive, frames, config.classes, 1, progress)
+    cs = load_crops(drive, frames, config.classes, 1, progress, box_source=config.box_source)
     settings = {"seq": drive.name, "source": str(drive.root), "frames": [cs.frames[0], cs.frames[-1]] if cs.frames else [],
                 **config.to_dict(), "completers": {m: c.fingerprint for m, c in completers.items()}}
     settings.pop("batch")
@@ -366,7 +366,7 @@ def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, 
     mmd = _mmd_function(config, references) if config.mmd and keys else None
     bs = config.box_source
     tag = json.dumps(bs.settings(), sort_keys=True)
-    boxes = {k: bs.box_for(cs.crops[k].points, cs.crops[k].box, k[0], k[1]) for k in keys}
+    boxes = {k: cs.completion_box(k, bs) for k in keys}
 
     def finish(name: str, rows: list[dict]) -> None:
         df = pd.DataFrame(rows, columns=shape_columns(config.taus))

@@ -1,9 +1,10 @@
-"""Vehicle crops along their tracks, and adjacent-frame pairs of the same track.
+"""Vehicle crops along their tracks, and pairs of crops of the same track.
 
 A crop is the set of scan points inside one labelled box in one frame (velodyne frame), with the box,
 track id, frame, timestamp, occlusion and truncation. A pair is the same track in frames
-``(i, i + interval)``; both frames must hold the track (crops with no points still pair: whether they
-can be registered is the harness's call, not ours).
+``(i, i + interval)`` (the default, adjacent pairs), or in the track's first frame and each later one
+(:func:`make_pairs` mode 'first'); both frames must hold the track (crops with no points still pair:
+whether they can be registered is the harness's call, not ours).
 """
 from __future__ import annotations
 
@@ -92,20 +93,46 @@ def iter_crops(drive: Drive, frames: Iterable[int] | None = None,
         yield frame_crops(drive, frame, classes)
 
 
-def make_pairs(crops: pd.DataFrame, interval: int = 1) -> pd.DataFrame:
-    """Adjacent-frame pairs of the same track.
+PAIR_MODES = ("adjacent", "first")
+
+
+def make_pairs(crops: pd.DataFrame, interval: int = 1, mode: str = "adjacent") -> pd.DataFrame:
+    """Pairs of crops of the same track; frame_a is the source of the registration, frame_b the target.
 
     Args:
         crops: a table with at least ``track_id`` and ``frame`` (as ``crops.csv``).
-        interval: frame gap between the two crops of a pair (>= 1).
+        interval: frame gap between the two crops of a pair (>= 1; must be 1 with ``mode='first'``).
+        mode: 'adjacent' (the paper's protocol): ``(track_id, f, f + interval)`` wherever both frames hold
+            the track. 'first' (the published PCN / VPC-Net registration script, whose reference crop is
+            never advanced): ``(track_id, f0, f)`` for the track's first frame ``f0`` among ``crops`` and
+            every later frame ``f`` of the track. As in that script the first crop is the source and each
+            later crop the target, so ``gt_motion(box at frame_a, box at frame_b)`` is the motion from the
+            first frame to the later one. An empty first crop still pairs (every pair of the track then
+            fails the harness's minimum point count).
 
     Returns:
-        DataFrame with ``track_id, frame_a, frame_b`` (``frame_b = frame_a + interval``), sorted.
+        DataFrame with ``track_id, frame_a, frame_b`` (int), sorted by track_id, frame_a, frame_b.
+
+    Raises:
+        ValueError: interval < 1, an unknown mode, or interval != 1 with 'first' (the script's own
+            ``--interval`` steps through the track's list of crops, which frame numbers cannot express).
     """
     if interval < 1:
         raise ValueError(f"interval must be >= 1, got {interval}")
+    if mode not in PAIR_MODES:
+        raise ValueError(f"unknown pairing mode '{mode}'; choose one of {', '.join(PAIR_MODES)}")
     keys = crops[["track_id", "frame"]].drop_duplicates()
-    later = keys.assign(frame=keys["frame"] - interval)
-    both = keys.merge(later, on=["track_id", "frame"])
-    out = pd.DataFrame({"track_id": both["track_id"], "frame_a": both["frame"], "frame_b": both["frame"] + interval})
-    return out.sort_values(["track_id", "frame_a"]).reset_index(drop=True)
+    if mode == "first":
+        if interval != 1:
+            raise ValueError(f"pairing mode 'first' takes no interval (got {interval}); every later crop "
+                             "pairs with the track's first one")
+        first = keys.groupby("track_id", as_index=False)["frame"].min().rename(columns={"frame": "frame_a"})
+        both = keys.merge(first, on="track_id")
+        both = both[both["frame"] > both["frame_a"]]
+        out = pd.DataFrame({"track_id": both["track_id"], "frame_a": both["frame_a"], "frame_b": both["frame"]})
+    else:
+        later = keys.assign(frame=keys["frame"] - interval)
+        both = keys.merge(later, on=["track_id", "frame"])
+        out = pd.DataFrame({"track_id": both["track_id"], "frame_a": both["frame"],
+                            "frame_b": both["frame"] + interval})
+    return out.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)

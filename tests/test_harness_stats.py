@@ -302,7 +302,8 @@ def test_compare_completed_matches_pairs_by_key():
     assert c["trans_err"]["mean"]["estimate"] == pytest.approx(-0.05)  # variant - template
     assert c["trans_err"]["wilcoxon"]["median_diff"] == pytest.approx(-0.05)
     assert template_partners(compare_variants(RegistrationConfig())) == {
-        "gt": "template-gt", "noisy": "template-noisy", "estimated": "template-estimated"}
+        "gt": "template-gt", "noisy": "template-noisy", "estimated": "template-estimated",
+        "detected": "template-detected"}
     assert template_partners(compare_variants(RegistrationConfig(model="template"))) == {}
 
 
