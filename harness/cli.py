@@ -2,8 +2,9 @@
 
   harness registration --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1]
                        [--model vpcnet|pcn|topnet|3depn|template] [--weights W] [--preset cpu]
-                       [--box-source gt|noisy|estimated] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
-                       [--heading-prior] [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp]
+                       [--box-source gt|noisy|estimated|detected] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
+                       [--heading-prior] [--detect-offset 0.3 --detect-yaw 10 --detect-margin 0.5 --detect-seed 0]
+                       [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp]
                        [--icp-method point-to-point|point-to-plane] [--pairs adjacent|first] [--workers N]
                        [--compare] [--cache DIR] --out DIR
   harness completeness --seq S [same data, model and box options] [--estimator visible|coverage]
@@ -12,6 +13,8 @@
   harness shape        --seq S [data and box options] [--model vpcnet,pcn,...,template] [--hidden-radius 0.05]
                        [--voxel 0.02] [--taus 0.02,0.05] [--min-hidden 20] [--no-mmd | --mmd-refs 200 |
                        --mmd-folder DIR] [--mmd-forms l1,l2] --out DIR
+  harness pose         --seq S [data and box options, default --box-source estimated] [--model vpcnet,pcn,...,template]
+                       --out DIR   (refine each box fitted to the partial points with the completion)
   harness robustness   [--weights A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]
                        [--elevation 0,30] [--threads N] [--out results/robustness]
   harness tables       [--results results] [--out RESULTS/tables]
@@ -46,12 +49,26 @@ def _data_options(p: argparse.ArgumentParser) -> None:
                         "template (a fixed car in the box, no network)")
     p.add_argument("--weights", default=None, help="weights file (default: vpcnet/weights/<model>_<preset>.pt)")
     p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default cpu)")
-    p.add_argument("--box-source", default="gt", help="boxes the completions are made in: gt, noisy or estimated")
+    p.add_argument("--box-source", default="gt",
+                   help="boxes the completions are made in: gt, noisy, estimated, or detected (crops and boxes from a "
+                        "detector stand-in region, ground removal and DBSCAN, with class-mean sizes: no labelled box "
+                        "reaches the crop or the completion)")
     p.add_argument("--noise-xy", type=float, default=0.2, help="noisy boxes: sigma of x and y, metres (default 0.2)")
     p.add_argument("--noise-yaw", type=float, default=5.0, help="noisy boxes: sigma of yaw, degrees (default 5)")
     p.add_argument("--noise-seed", type=int, default=0, help="noisy boxes: base seed, drawn per crop (default 0)")
     p.add_argument("--heading-prior", action="store_true",
-                   help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading")
+                   help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading; "
+                        "detected boxes: towards the region's (the detector's) heading")
+    from .detection import DetectionParams
+
+    dp = DetectionParams()
+    p.add_argument("--detect-offset", type=float, default=dp.offset_m,
+                   help=f"detected: shift of the detector stand-in region from the labelled box, m (default {dp.offset_m:g})")
+    p.add_argument("--detect-yaw", type=float, default=dp.yaw_offset_deg,
+                   help=f"detected: the region turns by up to this many degrees (default {dp.yaw_offset_deg:g})")
+    p.add_argument("--detect-margin", type=float, default=dp.margin_m,
+                   help=f"detected: the region is enlarged by this on every side, m (default {dp.margin_m:g})")
+    p.add_argument("--detect-seed", type=int, default=dp.seed, help="detected: seed of the region offsets (default 0)")
     p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default 32)")
     p.add_argument("--out", required=True, help="output folder")
     p.add_argument("--cache", default=None,
@@ -123,6 +140,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--mmd-folder", default=None, help="a folder of reference cars for MMD (e.g. ShapeNet cars)")
     p.add_argument("--mmd-forms", default="l1,l2",
                    help="Chamfer forms of MMD: l1 (PCN), l2 (PoinTr), or both (default l1,l2)")
+    from .pose_cli import add_pose_parser
+
+    add_pose_parser(sub, _data_options)
     p = sub.add_parser("robustness", help="CD by visible ratio on the test shapes (the paper's Table 3)")
     p.add_argument("--weights", default=None,
                    help="comma-separated weights (default: every shipped network, cpu preset)")
@@ -152,7 +172,14 @@ def _box_source(args):
         raise DataError(None, f"unknown --box-source '{args.box_source}'; choose one of {', '.join(BOX_SOURCES)}")
     if args.noise_xy < 0 or args.noise_yaw < 0:
         raise DataError(None, "--noise-xy and --noise-yaw must be >= 0")
-    return BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior)
+    from .detection import DetectionParams
+
+    try:
+        det = DetectionParams(margin_m=args.detect_margin, offset_m=args.detect_offset,
+                              yaw_offset_deg=args.detect_yaw, seed=args.detect_seed)
+    except ValueError as e:
+        raise DataError(None, f"detected boxes: {e}") from None
+    return BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior, det)
 
 
 def _check_model(args) -> None:
@@ -402,11 +429,17 @@ def cmd_tables(args, argv) -> int:
     return 2 if res.errors else 0
 
 
+def _cmd_pose(args, argv) -> int:
+    from .pose_cli import cmd_pose
+
+    return cmd_pose(args, argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     full_argv = None if argv is None else ["harness", *argv]
     command = {"registration": cmd_registration, "completeness": cmd_completeness, "shape": cmd_shape,
-               "robustness": cmd_robustness,
+               "robustness": cmd_robustness, "pose": _cmd_pose,
                "tables": cmd_tables}[args.command]
     return run_command(lambda: command(args, full_argv), args,
                        "interrupted; finished pairs are kept, re-run the same command to continue")

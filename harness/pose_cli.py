@@ -1,0 +1,119 @@
+"""``harness pose``: vehicle pose by box refinement from the completion (:mod:`harness.pose`).
+
+  harness pose --seq S [data options] [--box-source estimated|detected|...] [--model template,vpcnet,...]
+               [--iterations 2] [--yaw-offsets -10,-5,0,5,10] [--no-flip] [--icp-iterations 20]
+               [--max-corr 0.5] [--cap 0.5] [--z-dof] [--free-space-weight 1] [--free-space-cell 0.5]
+               [--free-space-margin 0.2] [--max-points 512] [--min-align-points 10] [--no-truth] --out DIR
+
+``harness/cli.py`` wires it in: ``add_pose_parser(sub, _data_options)`` in ``build_parser`` and
+``"pose": cmd_pose`` in ``main``. Bad input raises :class:`kitti_io.errors.DataError` (one line, exit 2).
+"""
+from __future__ import annotations
+
+import argparse
+
+from kitti_io.errors import DataError
+
+__all__ = ["add_pose_parser", "cmd_pose"]
+
+
+def add_pose_parser(subparsers, data_options) -> argparse.ArgumentParser:
+    """Add the ``pose`` subcommand to ``subparsers``; ``data_options(p)`` adds the shared data, model and box
+    options (``harness.cli._data_options``). Returns the subparser."""
+    from .pose import RefineParams
+
+    d = RefineParams()
+    p = subparsers.add_parser("pose", help="vehicle pose: refine a box fitted to the partial points with the completion; "
+                                           "heading, centre and IoU errors against the labelled boxes")
+    data_options(p)
+    p.set_defaults(model=None, box_source="estimated")
+    p.add_argument("--iterations", type=int, default=d.iterations,
+                   help=f"complete-align-update rounds (default {d.iterations})")
+    p.add_argument("--yaw-offsets", default=",".join(f"{v:g}" for v in d.yaw_offsets_deg),
+                   help="starting yaw offsets of the search, degrees (default "
+                        + ",".join(f"{v:g}" for v in d.yaw_offsets_deg) + ")")
+    p.add_argument("--no-flip", action="store_true", help="do not also start from each offset + 180 deg")
+    p.add_argument("--icp-iterations", type=int, default=d.icp_iterations,
+                   help=f"most ICP steps per start (default {d.icp_iterations})")
+    p.add_argument("--max-corr", type=float, default=d.max_corr,
+                   help=f"ICP matches longer than this are ignored, metres (default {d.max_corr:g})")
+    p.add_argument("--cap", type=float, default=d.cap,
+                   help=f"criterion: each partial point's distance capped at this, metres (default {d.cap:g})")
+    p.add_argument("--z-dof", action="store_true", help="let the alignment move the box vertically too")
+    p.add_argument("--free-space-weight", type=float, default=d.free_space_weight,
+                   help=f"criterion: metres per unit share of completion points in observed free space "
+                        f"(default {d.free_space_weight:g})")
+    p.add_argument("--free-space-cell", type=float, default=d.free_space_cell_deg,
+                   help=f"free-space test: angular cell, degrees (default {d.free_space_cell_deg:g})")
+    p.add_argument("--free-space-margin", type=float, default=d.free_space_margin,
+                   help=f"free-space test: margin, metres (default {d.free_space_margin:g})")
+    p.add_argument("--max-points", type=int, default=d.max_points,
+                   help=f"partial points used in the ICP fit (default {d.max_points})")
+    p.add_argument("--min-align-points", type=int, default=d.min_align_points,
+                   help=f"crops with fewer points keep the start box (default {d.min_align_points})")
+    p.add_argument("--no-truth", action="store_true", help="simulated drives: leave out the true-shape row")
+    return p
+
+
+def _floats(text: str, option: str) -> tuple[float, ...]:
+    try:
+        v = tuple(float(x) for x in str(text).split(",") if x.strip())
+    except ValueError:
+        raise DataError(None, f"{option} '{text}': expected comma-separated numbers") from None
+    if not v:
+        raise DataError(None, f"{option} '{text}': expected one or more comma-separated numbers")
+    return v
+
+
+def cmd_pose(args, argv) -> int:
+    """Run ``harness pose`` from parsed ``args``; print the headline; return the exit code (0)."""
+    from kitti_io.crops import parse_classes
+    from kitti_io.sequences import open_sequence
+
+    from .cli import _box_source
+    from .completions import COMPLETION_MODELS
+    from .inputs import parse_frames
+    from .multi import parse_sequences
+    from .pose import DEFAULT_MODELS, PoseConfig, RefineParams, run_pose, run_pose_sequences
+
+    models = DEFAULT_MODELS if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
+    for m in models:
+        if m not in COMPLETION_MODELS:
+            raise DataError(None, f"unknown --model '{m}'; choose from {', '.join(COMPLETION_MODELS)} (a comma list)")
+    if not models or len(set(models)) != len(models):
+        raise DataError(None, f"--model '{args.model}': give each model once")
+    if args.weights is not None:
+        raise DataError(args.weights, "--weights does not apply to harness pose (it refines with the shipped weights of each --model)")
+    if args.batch < 1:
+        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
+    offsets = _floats(args.yaw_offsets, "--yaw-offsets")
+    try:
+        params = RefineParams(iterations=args.iterations, yaw_offsets_deg=offsets, flip=not args.no_flip,
+                              icp_iterations=args.icp_iterations, max_corr=args.max_corr, cap=args.cap,
+                              z_dof=args.z_dof, free_space_weight=args.free_space_weight,
+                              free_space_cell_deg=args.free_space_cell, free_space_margin=args.free_space_margin,
+                              max_points=args.max_points, min_align_points=args.min_align_points)
+        cfg = PoseConfig(models=models, preset=args.preset, box_source=_box_source(args),
+                         classes=parse_classes(args.classes), refine=params, truth=not args.no_truth, batch=args.batch)
+    except ValueError as e:
+        raise DataError(None, f"bad pose option: {e}") from None
+    names = parse_sequences(args.seq)
+    common = dict(progress=False if args.quiet else None, cache_dir=args.cache, argv=argv, kitti_root=args.kitti_root)
+    if len(names) > 1:
+        res = run_pose_sequences(names, args.out, cfg, frames=args.frames, **common)
+    else:
+        drive = open_sequence(names[0], args.kitti_root)
+        res = run_pose(drive, args.out, cfg, frames=parse_frames(args.frames, drive), **common)
+    for m in res.summary["order"]:
+        e = res.summary["models"][m]
+
+        def est(col, stat):
+            v = e[col][stat]["estimate"]
+            return "n/a" if v is None else f"{v:.3f}"
+
+        print(f"{m}: {e['crops']} crops: heading mod 180 median {est('heading_err_180', 'median')} deg, "
+              f"mod 360 mean {est('heading_err_360', 'mean')} deg, centre xy median {est('centre_err_xy', 'median')} m, "
+              f"BEV IoU mean {est('bev_iou', 'mean')}")
+    print(res.summary["verdict"]["sentence"])
+    print(f"-> {res.out}/pose.csv, {res.out}/summary.md")
+    return 0

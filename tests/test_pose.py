@@ -1,0 +1,212 @@
+"""``harness pose`` (harness/pose.py): the alignment and the refinement where the truth is known, the
+free-space test by hand, and a tiny whole run on the first frames of the simulated sequence sim_00."""
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from harness.box_sources import estimate_box
+from harness.pose import (PoseConfig, RefineParams, align_completion, free_space_share, pose_columns, refine_box,
+                          run_pose)
+from harness.template import place_template, template_canonical
+from kitti_io.boxes import Box, yaw_matrix
+from kitti_io.errors import DataError
+
+TRUE_BOX = Box(10.0, 4.0, -1.7, 4.2, 1.8, 1.5, np.radians(30.0))
+
+
+def _visible(p: np.ndarray, cell_deg: float = 1.0) -> np.ndarray:
+    """The sensor-facing side of a dense cloud: the nearest point per angular cell (sensor at the origin)."""
+    r = np.linalg.norm(p, axis=1)
+    c = np.radians(cell_deg)
+    az = np.floor(np.arctan2(p[:, 1], p[:, 0]) / c).astype(np.int64)
+    el = np.floor(np.arctan2(p[:, 2], np.hypot(p[:, 0], p[:, 1])) / c).astype(np.int64)
+    key = az * 100_000 + el
+    order = np.lexsort((r, key))
+    first = np.r_[True, key[order][1:] != key[order][:-1]]
+    return p[order[first]]
+
+
+@pytest.fixture(scope="module")
+def car():
+    """The template car (1,024 points) as the "true shape", and its sensor-facing side, sampled from a
+    denser (4,096-point) template in the true box, as the partial."""
+    shape = template_canonical(1024)
+    partial = _visible(place_template(TRUE_BOX, template_canonical(4096)))
+    return shape, partial
+
+
+def _sphere(points, box):
+    rng = np.random.default_rng(0)
+    v = rng.normal(size=(1024, 3))
+    return box.center + v / np.linalg.norm(v, axis=1)[:, None]
+
+
+# ------------------------------------------------------------------------------------ pure parts
+
+
+def test_free_space_share_by_hand():
+    returns = np.array([[10.0, 0.0, 0.0], [10.0, 0.05, 0.0]])
+    comp = np.array([[5.0, 0.0, 0.0],        # in front of the returns, same ray: seen through
+                     [9.9, 0.0, 0.0],        # within the margin (0.2 m) of them: not counted
+                     [15.0, 0.0, 0.0],       # behind them: hidden, not counted
+                     [0.0, 10.0, 0.0]])      # in a cell with no return: not counted
+    assert free_space_share(returns, comp, cell_deg=0.5, margin=0.2) == pytest.approx(0.25)
+    assert free_space_share(returns, comp[:1], 0.5, 0.2) == 1.0
+    assert free_space_share(returns, np.zeros((0, 3)), 0.5, 0.2) == 0.0
+
+
+def test_align_recovers_a_known_motion_exactly():
+    """The completion is the partial itself moved by a known 4-DoF motion: the search undoes it."""
+    rng = np.random.default_rng(1)
+    partial = rng.uniform([8, 2, -1.7], [12, 4, -0.2], (400, 3))
+    pivot = np.array([10.0, 3.0, -1.0])
+    th, t = np.radians(4.0), np.array([0.12, -0.08, 0.0])
+    # completion = M^-1(partial), so that M(completion) = partial with M: x -> R (x - pivot) + pivot + t
+    comp = (partial - pivot - t) @ yaw_matrix(th) + pivot
+    res = align_completion(partial, comp, pivot, RefineParams(icp_iterations=50, tol=1e-10))
+    assert res["theta"] == pytest.approx(th, abs=1e-6)
+    np.testing.assert_allclose(res["t"], t, atol=1e-6)
+    assert res["fit"] == pytest.approx(0.0, abs=1e-6) and res["free_space"] == 0.0
+    assert len(res["criteria"]) == 10  # 5 offsets, each also flipped
+
+
+def test_refinement_recovers_a_flipped_shifted_box(car):
+    """Start 180 deg and 0.3 m off; a complete_fn that puts the true shape in the given box brings the
+    box back; a sphere does not (and does worse)."""
+    from harness.box_metrics import box_errors
+
+    shape, partial = car
+    start = Box(TRUE_BOX.x + 0.3, TRUE_BOX.y, TRUE_BOX.z, TRUE_BOX.l, TRUE_BOX.w, TRUE_BOX.h, TRUE_BOX.yaw + np.pi)
+    params = RefineParams()
+    box, diag = refine_box(partial, start, lambda p, b: place_template(b, shape), params)
+    e = box_errors(box, TRUE_BOX)
+    assert diag["iterations"] == 2 and len(diag["history"]) == 2
+    assert e["heading_err_360"] < 2.0 and e["centre_err_xy"] < 0.1 and e["bev_iou"] > 0.9
+    assert (box.l, box.w, box.h, box.z) == (start.l, start.w, start.h, start.z)  # sizes and z kept
+    sbox, sdiag = refine_box(partial, start, _sphere, params)
+    s = box_errors(sbox, TRUE_BOX)
+    assert not (s["heading_err_360"] < 2.0 and s["centre_err_xy"] < 0.1)
+    assert s["heading_err_360"] > e["heading_err_360"] and s["bev_iou"] < e["bev_iou"]
+    assert sdiag["criterion"] > diag["criterion"]  # the criterion prefers the true shape
+
+
+def test_refinement_keeps_the_start_box_of_a_sparse_crop():
+    start = Box(10, 0, -1.7, 4, 2, 1.5, 0.0)
+    box, diag = refine_box(np.zeros((5, 3)) + [9, 0, -1], start, None, RefineParams(min_align_points=10))
+    assert box == start and diag["iterations"] == 0 and "start box kept" in diag["note"]
+
+
+def test_params_are_checked():
+    with pytest.raises(ValueError):
+        RefineParams(iterations=0)
+    with pytest.raises(ValueError):
+        RefineParams(yaw_offsets_deg=())
+    with pytest.raises(ValueError):
+        PoseConfig(models=("partial",))
+    assert list(RefineParams(yaw_offsets_deg=(0.0,), flip=True).starts_deg()) == [0.0, 180.0]
+
+
+# ------------------------------------------------------------------------------------ a whole run
+
+
+@pytest.fixture(scope="module")
+def sim_root(tmp_path_factory):
+    """The first 2 frames of sim_00 (seed 0), simulated into a temporary KITTI root."""
+    from kitti_io.cli import main
+
+    root = tmp_path_factory.mktemp("sim")
+    assert main(["simulate", "--seq", "sim_00", "--out", str(root), "--frames", "2", "--seed", "0"]) == 0
+    return root
+
+
+def test_run_pose_on_sim_00(sim_root, tmp_path, one_torch_thread):
+    from shapely.geometry import Polygon
+
+    from kitti_io.crops import frame_crops
+    from kitti_io.sequences import open_sequence
+
+    drive = open_sequence("sim_00", sim_root)
+    cfg = PoseConfig(models=("template", "pcn"), refine=RefineParams(icp_iterations=10))
+    out = tmp_path / "pose"
+    res = run_pose(drive, out, cfg, frames=[0, 1], progress=False)
+    rows = pd.read_csv(out / "pose.csv")
+    assert list(rows.columns) == pose_columns()
+    assert list(dict.fromkeys(rows["model"])) == ["partial", "template", "pcn", "truth"]
+    for name in ("summary.json", "summary.md", "pose.json"):
+        assert (out / name).is_file()
+    text = (out / "summary.md").read_text()
+    assert text.index("## Headline") < text.index("## Paired differences") and "better box" in text
+    per_model = rows.groupby("model").size()
+    assert per_model.nunique() == 1 and per_model["partial"] > 5
+
+    # The partial rows are estimate_box's boxes, with errors computed here independently.
+    part = rows[rows["model"] == "partial"].set_index(["frame", "track_id"])
+    n = 0
+    for f in (0, 1):
+        for c in frame_crops(drive, f):
+            if len(c.points) < 3:
+                assert (f, c.track_id) not in part.index
+                continue
+            b, gt = estimate_box(c.points, c.box), c.box
+            r = part.loc[(f, c.track_id)]
+            np.testing.assert_allclose([r.box_x, r.box_y, r.box_z, r.box_yaw], [b.x, b.y, b.z, b.yaw], atol=1e-9)
+            d = np.degrees(b.yaw - gt.yaw)
+            assert r.heading_err_360 == pytest.approx(abs((d + 180) % 360 - 180), abs=1e-6)
+            assert r.heading_err_180 == pytest.approx(abs((d + 90) % 180 - 90), abs=1e-6)
+            assert r.centre_err_xy == pytest.approx(np.hypot(b.x - gt.x, b.y - gt.y), abs=1e-9)
+            assert r.centre_err_3d == pytest.approx(np.linalg.norm(b.center - gt.center), abs=1e-9)
+            pa, pb = Polygon(b.corners()[:4, :2]), Polygon(gt.corners()[:4, :2])
+            inter = pa.intersection(pb).area
+            assert r.bev_iou == pytest.approx(inter / (pa.area + pb.area - inter), abs=1e-9)
+            dz = max(0.0, min(b.z + b.h, gt.z + gt.h) - max(b.z, gt.z))
+            vol = b.l * b.w * b.h + gt.l * gt.w * gt.h
+            assert r.iou_3d == pytest.approx(inter * dz / (vol - inter * dz), abs=1e-9)
+            assert r.iterations == 0
+            n += 1
+    assert n == len(part)
+    # Refined rows keep the sizes; crops with enough points were refined twice.
+    tpl = rows[rows["model"] == "template"]
+    np.testing.assert_allclose(tpl[["box_l", "box_w", "box_h"]].to_numpy(), part[["box_l", "box_w", "box_h"]].to_numpy())
+    assert set(tpl.loc[tpl["num_points"] >= cfg.refine.min_align_points, "iterations"]) == {2}
+
+    summary = json.loads((out / "summary.json").read_text())
+    assert summary["order"] == ["partial", "template", "pcn", "truth"]
+    assert set(summary["paired"]["vs partial"]) == {"template", "pcn", "truth"}
+    assert set(summary["paired"]["vs template"]) == {"pcn", "truth"}
+    assert summary["models"]["partial"]["crops"] == len(part)
+
+    # A re-run with the same settings reads the finished rows back; other settings are refused.
+    again = run_pose(drive, out, cfg, frames=[0, 1], progress=False)
+    pd.testing.assert_frame_equal(again.rows, res.rows)
+    with pytest.raises(DataError, match="other settings"):
+        run_pose(drive, out, PoseConfig(models=("template",)), frames=[0, 1], progress=False)
+
+
+def _pose_args(argv):
+    import argparse
+
+    from harness.cli import _data_options
+    from harness.pose_cli import add_pose_parser
+
+    p = argparse.ArgumentParser(prog="harness")
+    add_pose_parser(p.add_subparsers(dest="command", required=True), _data_options)
+    return p.parse_args(argv)
+
+
+@pytest.mark.parametrize("extra, match", [
+    (["--model", "bogus"], "unknown --model 'bogus'"),
+    (["--model", "pcn,pcn"], "give each model once"),
+    (["--yaw-offsets", "a,b"], "expected comma-separated numbers"),
+    (["--iterations", "0"], "bad pose option"),
+    (["--weights", "w.pt"], "does not apply"),
+    (["--box-source", "nonsense"], "unknown --box-source")])
+def test_cmd_pose_refuses_bad_options(tmp_path, extra, match):
+    from harness.pose_cli import cmd_pose
+
+    args = _pose_args(["pose", "--seq", "sim_00", "--out", str(tmp_path / "o"), *extra])
+    assert args.box_source in ("estimated", "nonsense") and args.model in (None, "bogus", "pcn,pcn")
+    with pytest.raises(DataError, match=match):
+        cmd_pose(args, None)
+    assert not (tmp_path / "o").exists()
