@@ -113,3 +113,33 @@ def iou_3d_many(a: Sequence[Box], b: Sequence[Box]) -> np.ndarray:
     if len(a) != len(b):
         raise ValueError(f"a and b differ in length ({len(a)} and {len(b)})")
     return np.array([iou_3d(x, y) for x, y in zip(a, b)], dtype=np.float64)
+
+
+def summarize_box_errors(est: Sequence[Box], gt: Sequence[Box], groups, n_boot: int = 2000,
+                         level: float = 0.95) -> dict:
+    """How far a box source's boxes are from the labels: the numbers a summary states beside its results.
+
+    Args:
+        est, gt: equal-length boxes (velodyne frame): the boxes the completions were made in, the labels.
+        groups: (n,) track labels; intervals resample whole tracks (:func:`harness.stats.describe`).
+
+    Returns:
+        ``{"boxes": n, "tracks", "flipped_share": share with heading error (mod 360) > 90 deg,
+        <column>: describe() for every :data:`ERROR_COLUMNS` column and "size_err_l" / "_w" / "_h"
+        (|est - label|, metres)}``.
+    """
+    from .stats import describe
+
+    if len(est) != len(gt):
+        raise ValueError(f"est and gt differ in length ({len(est)} and {len(gt)})")
+    g = np.asarray(groups, dtype=object)
+    rows = [box_errors(a, b) for a, b in zip(est, gt)]
+    out: dict = {"boxes": len(rows), "tracks": int(len(set(g.tolist())))}
+    h360 = np.array([r["heading_err_360"] for r in rows], dtype=np.float64)
+    out["flipped_share"] = float((h360 > 90.0).mean()) if len(rows) else None
+    cols = {c: np.array([r[c] for r in rows], dtype=np.float64) for c in ERROR_COLUMNS}
+    for k in ("l", "w", "h"):
+        cols[f"size_err_{k}"] = np.array([abs(getattr(a, k) - getattr(b, k)) for a, b in zip(est, gt)], dtype=np.float64)
+    for c, v in cols.items():
+        out[c] = describe(v, g, n_boot, level) if len(v) else None
+    return out

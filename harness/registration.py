@@ -326,6 +326,11 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
                       "n_examples": config.n_examples}
         prov = provenance(run_config, argv)
         summary = summarize(pairs)
+        from .box_metrics import summarize_box_errors
+
+        used = sorted({(fa, tid) for tid, fa, _ in todo} | {(fb, tid) for tid, _, fb in todo})
+        summary["box_errors"] = summarize_box_errors([cs.completion_box(k, config.box_source) for k in used],
+                                                     [cs.crops[k].box for k in used], [k[1] for k in used])
         summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
                         "box_source_description": config.box_source.describe(), "model": config.model,
                         **registration_protocol(config),

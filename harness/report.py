@@ -159,6 +159,15 @@ def box_caveat(box_source: dict, model: str) -> str:
                  f"in x and y, {box_source['sigma_yaw_deg']:g} deg in yaw, drawn per crop from seed "
                  f"{box_source['seed']}; sizes and z unchanged). The completed clouds carry the noisy pose, while "
                  "the ground truth still comes from the labelled boxes.")
+    elif name == "detected":
+        where = ("Completions were made in **boxes from the detection pipeline** (harness/detection.py): a "
+                 "detector stand-in region (the labelled box shifted by a stated, seeded offset) enlarged by a "
+                 "margin, ground removed, DBSCAN, the clusters mostly inside the region kept as the crop, a box "
+                 "fitted to them (L-shape heading, KITTI class-mean sizes, bottom on the fitted ground; heading "
+                 + ("resolved towards the region's heading" if box_source.get("heading_prior")
+                    else "ambiguity of 180 deg kept") + "). The partial crops are those clusters too. No labelled "
+                 "box reaches a crop or a completion except through the region, so the completed and template "
+                 "errors here measure shapes, not the label.")
     else:
         where = ("Completions were made in **boxes fitted to the partial points alone** (minimum-area rectangle of "
                  "the xy footprint for the yaw, longer side as the length, labelled sizes as prior, box flush with "
@@ -182,6 +191,24 @@ def box_caveat(box_source: dict, model: str) -> str:
                         "pose away, and `--model template` (a fixed car in the box, no network) measures what the "
                         "box alone gives; `--compare` runs them side by side.")
     return where
+
+
+def box_error_lines(be: dict | None) -> list[str]:
+    """Markdown lines: how far the boxes the completions were made in lie from the labels."""
+    if not be or not be.get("boxes"):
+        return []
+
+    def iv(key: str, stat: str = "median", digits: int = 3) -> str:
+        d = (be.get(key) or {}).get(stat) or {}
+        if d.get("estimate") is None:
+            return "-"
+        ci = f" [{d['lo']:.{digits}f}, {d['hi']:.{digits}f}]" if d.get("lo") is not None else ""
+        return f"{d['estimate']:.{digits}f}{ci}"
+
+    return [f"The {be['boxes']} boxes the completions were made in, against the labels (median, 95% interval over "
+            f"{be['tracks']} tracks): centre {iv('centre_err_xy')} m in xy, heading {iv('heading_err_180', digits=2)} "
+            f"deg with the 180-deg ambiguity removed, {100 * be['flipped_share']:.1f}% flipped by more than 90 deg, "
+            f"BEV IoU {iv('bev_iou')} (mean {iv('bev_iou', 'mean')}), length error {iv('size_err_l')} m.", ""]
 
 
 def _errors_table(summary: dict) -> pd.DataFrame:
@@ -259,7 +286,9 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
     if share["rot_err"] is not None:
         md += [f"The completed input has the lower error in {100 * share['rot_err']:.1f}% of the registered pairs "
                f"(rotation) and {100 * share['trans_err']:.1f}% (translation).", ""]
-    md += ["## Where the gain comes from", "", box_caveat(summary["box_source"], summary["model"]), "",
+    md += ["## Where the gain comes from", "", box_caveat(summary["box_source"], summary["model"]), ""]
+    md += box_error_lines(summary.get("box_errors"))
+    md += [
            "## Examples (in the form of the paper's Table 5)", "",
            "Registered pairs at evenly spaced ranks of the partial rotation error (easiest to hardest); rotation "
            "error in degrees, translation error in metres. All pairs are in pairs.csv.", "",

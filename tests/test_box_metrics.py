@@ -83,3 +83,22 @@ def test_box_errors_columns():
     e = box_errors(_box(x=1, yaw_deg=180), _box())
     assert e["heading_err_360"] == pytest.approx(180) and e["heading_err_180"] == pytest.approx(0)
     assert e["centre_err_xy"] == pytest.approx(1) and e["bev_iou"] == pytest.approx(1 / 3)
+
+
+def test_summarize_box_errors_by_hand():
+    from harness.box_metrics import summarize_box_errors
+
+    gt = [Box(10.0, 0.0, -1.7, 4.0, 1.6, 1.5, 0.2), Box(20.0, 5.0, -1.7, 4.0, 1.6, 1.5, -0.4),
+          Box(5.0, -3.0, -1.7, 4.0, 1.6, 1.5, 1.0)]
+    est = [Box(10.3, 0.0, -1.7, 3.88, 1.63, 1.53, 0.2 + np.pi),  # 0.3 m off, flipped
+           Box(20.0, 5.4, -1.7, 3.88, 1.63, 1.53, -0.4 + np.radians(2.0)),  # 0.4 m off, 2 deg
+           gt[2]]  # exact
+    s = summarize_box_errors(est, gt, ["a", "b", "b"], n_boot=200)
+    assert s["boxes"] == 3 and s["tracks"] == 2
+    assert s["flipped_share"] == pytest.approx(1 / 3)
+    assert s["centre_err_xy"]["median"]["estimate"] == pytest.approx(0.3)
+    assert s["centre_err_xy"]["mean"]["estimate"] == pytest.approx(0.7 / 3)
+    assert s["heading_err_180"]["mean"]["estimate"] == pytest.approx(2.0 / 3)
+    assert s["heading_err_360"]["mean"]["estimate"] == pytest.approx(182.0 / 3)
+    assert s["size_err_l"]["median"]["estimate"] == pytest.approx(0.12)
+    assert s["bev_iou"]["median"]["estimate"] < 1.0 and s["bev_iou"]["mean"]["estimate"] > 0.5
