@@ -35,6 +35,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
+import numpy as np
 import pandas as pd
 
 from kitti_io.errors import DataError
@@ -440,6 +441,77 @@ def _shape(results: Path, out: Path) -> list[TableResult]:
                         sources)]
 
 
+# ---------------------------------------------------------------------------------- pose, agreement
+
+
+def _pose(results: Path, out: Path) -> list[TableResult]:
+    found = sorted(Path(results).glob("*/pose*/**/pose.csv")) + sorted(Path(results).glob("*/pose*/pose.csv"))
+    found = list(dict.fromkeys(found))
+    if not found:
+        raise FileNotFoundError(results / "<seq>" / "pose" / "pose.csv")
+    from .stats import describe
+
+    rows, sources = [], []
+    for csv in found:
+        table = _read_csv(csv, ["seq", "track_id", "model", "heading_err_180", "heading_err_360", "centre_err_xy",
+                                "bev_iou"])
+        summary = _read_json(csv.parent / "summary.json") or {}
+        bs = (summary.get("box_source") or {}).get("name", "")
+        for model in dict.fromkeys(table["model"]):
+            t = table[table["model"] == model]
+            g = t["track_id"].to_numpy()
+            row = {"run": _rel(csv.parent, results), "seq": t["seq"].iloc[0], "start boxes": bs, "row": model,
+                   "crops": int(len(t)), "tracks": int(len(set(g)))}
+            for col, stat, name in (("heading_err_180", "median", "heading mod 180 median (deg)"),
+                                    ("heading_err_360", "mean", "heading mod 360 mean (deg)"),
+                                    ("centre_err_xy", "median", "centre xy median (m)"),
+                                    ("bev_iou", "mean", "BEV IoU mean")):
+                d = describe(t[col].to_numpy(dtype=float), g, 2000, 0.95)[stat]
+                row[name], row[f"{name} CI lo"], row[f"{name} CI hi"] = d["estimate"], d["lo"], d["hi"]
+            row["flipped"] = float((t["heading_err_360"] > 90).mean())
+            rows.append(row)
+        sources.append((csv, _command(summary)))
+    df = pd.DataFrame(rows)
+    from .report import markdown_table, merge_interval_columns
+
+    intro = ["Vehicle pose by box refinement (`harness pose`): the box fitted to the partial points (`partial`) "
+             "refined with each model's completion. Errors against the labelled boxes; brackets: 95% intervals "
+             "that resample whole tracks; `flipped`: share of crops whose heading is off by more than 90 deg."]
+    files = _write(df, out, "pose", "Pose by box refinement", intro, body=markdown_table(merge_interval_columns(df, 3), 3))
+    return [TableResult("pose", "Pose by box refinement", df, files, sources)]
+
+
+def _agreement(results: Path, out: Path) -> list[TableResult]:
+    from .agreement import SHAPE_SCORES, agreement_table
+
+    t = agreement_table(results)
+    if not len(t):
+        raise FileNotFoundError(results / "<seq>" / "registration" / "<run>" / "pairs.csv")
+    show = t.copy()
+    for score in SHAPE_SCORES:
+        if f"rho {score}" not in show:
+            continue
+        show[f"rho {score}"] = [
+            "-" if r is None or not np.isfinite(r) else
+            (f"{r:.2f} [{lo:.2f}, {hi:.2f}] ({n})" if lo is not None and np.isfinite(lo) else f"{r:.2f} ({n})")
+            for r, lo, hi, n in zip(show[f"rho {score}"], show[f"rho {score} lo"], show[f"rho {score} hi"],
+                                    show[f"models {score}"])]
+        show = show.drop(columns=[f"rho {score} lo", f"rho {score} hi", f"models {score}"])
+    from .report import markdown_table
+
+    intro = ["Does the protocol rank the models as their shape quality does? Per sequence and protocol, each model's "
+             "downstream mean (rotation error of the completed registration, or the pose errors) and Spearman's rho "
+             "between shape quality and downstream quality over models (both oriented so that larger is better: "
+             "+1 = the same order). Shape scores: `cd_l1_test` (CD-L1 on the procedural test split, networks only), "
+             "`hidden_recall_0.02` (`harness shape` on the sequence), `truth_cd_l1` (against the true shapes, "
+             "simulated drives). Brackets: 95% intervals resampling whole tracks of the downstream runs (shape "
+             "scores held fixed); parentheses: the number of models. `partial` is the partial-partial baseline of the "
+             "same pairs (not ranked)."]
+    files = _write(t, out, "agreement", "Which protocol agrees with shape quality", intro,
+                   body=markdown_table(show, 3))
+    return [TableResult("agreement", "Protocol agreement with shape quality", t, files, [])]
+
+
 # ------------------------------------------------------------------------------------------ all
 
 
@@ -449,12 +521,16 @@ BUILDERS: list[tuple[str, Callable[[Path, Path], list[TableResult]], tuple[str, 
     ("Tables 4 and 5 (registration)", _registration, ("table4", "table5")),
     ("Completeness (overlap ratio)", _completeness, ("completeness",)),
     ("Shape quality", _shape, ("shape",)),
+    ("Pose by box refinement", _pose, ("pose",)),
+    ("Protocol agreement", _agreement, ("agreement",)),
 ]
 SOURCE_COMMANDS = {"table1": "vpcnet eval", "table2": "vpcnet eval", "table3": "harness robustness",
                    "table4": "harness registration --seq SEQ --out results/SEQ/registration",
                    "table5": "harness registration --seq SEQ --out results/SEQ/registration",
                    "completeness": "harness completeness --seq SEQ --out results/SEQ/completeness",
-                   "shape": "harness shape --seq SEQ --out results/SEQ/shape"}
+                   "shape": "harness shape --seq SEQ --out results/SEQ/shape",
+                   "pose": "harness pose --seq SEQ --out results/SEQ/pose/BOXES",
+                   "agreement": "harness registration / harness pose runs under results/SEQ"}
 
 
 def make_tables(results: str | Path = "results", out: str | Path | None = None, argv: list[str] | None = None,

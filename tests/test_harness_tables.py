@@ -95,8 +95,9 @@ def _csv(results, name):
 def test_every_table_holds_the_numbers_of_its_runs(results):
     res = make_tables(results, log=None)
     assert set(res.tables) == {"table1", "table2", "table3", "table4", "table5", "completeness"}
-    # No shape run in this fixture: the shape table is skipped here and tested in test_harness_shape.py.
-    assert set(res.skipped) == {"shape"} and not res.errors
+    # No shape or pose run in this fixture and a single registered model: those tables are skipped here (tested in
+    # test_harness_shape.py, test_pose.py and test_agreement.py).
+    assert set(res.skipped) == {"shape", "pose", "agreement"} and not res.errors
     rows = _eval_rows().to_dict(orient="records")
 
     t1 = _csv(results, "table1_completion")
