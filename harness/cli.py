@@ -5,7 +5,8 @@
                        [--box-source gt|noisy|estimated|detected] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
                        [--heading-prior] [--detect-offset 0.3 --detect-yaw 10 --detect-margin 0.5 --detect-seed 0]
                        [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp]
-                       [--icp-method point-to-point|point-to-plane] [--pairs adjacent|first] [--workers N]
+                       [--icp-method point-to-point|point-to-plane] [--pairs adjacent|first]
+                       [--protocol completed|scan-to-model] [--workers N]
                        [--compare] [--cache DIR] --out DIR
   harness completeness --seq S [same data, model and box options] [--estimator visible|coverage]
                        [--depth-factor F --normal-k K --closing-factor F --dilation-factor F --weight-k K]
@@ -96,6 +97,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--pairs", default="adjacent",
                    help="adjacent (default, the paper's protocol: frame f onto f + interval) or first (the published "
                         "script's pairing: each track's first crop with every later one; no --interval)")
+    p.add_argument("--protocol", default="completed",
+                   help="completed (default, the paper's: completion onto completion) or scan-to-model (each partial "
+                        "crop onto the other frame's completion; the partial side carries no box)")
     p.add_argument("--workers", type=int, default=1,
                    help="processes for ICP, one pool for every sequence; results do not depend on it (default 1)")
     p.add_argument("--examples", type=int, default=10, help="rows of the Table-5 style example table (default 10)")
@@ -223,6 +227,10 @@ def cmd_registration(args, argv) -> int:
 
         if find_spec("small_gicp") is None:
             raise DataError(None, "--icp small_gicp needs the small_gicp package (pip install small_gicp==1.0.1)")
+    from .registration import PROTOCOLS
+
+    if args.protocol not in PROTOCOLS:
+        raise DataError(None, f"unknown --protocol '{args.protocol}'; choose one of {', '.join(PROTOCOLS)}")
     if args.pairs not in PAIR_MODES:
         raise DataError(None, f"unknown --pairs '{args.pairs}'; choose one of {', '.join(PAIR_MODES)}")
     if args.pairs == "first" and args.interval != 1:
@@ -234,7 +242,7 @@ def cmd_registration(args, argv) -> int:
                              classes=parse_classes(args.classes), interval=args.interval,
                              icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
                              n_examples=max(args.examples, 0), batch=args.batch, icp=args.icp, icp_method=method,
-                             pairs=args.pairs)
+                             pairs=args.pairs, protocol=args.protocol)
     if len(names) > 1:
         if args.compare:
             raise DataError(None, f"--compare takes one sequence, --seq '{args.seq}' names {len(names)}; "

@@ -12,16 +12,21 @@ from .icp import register_icp
 from .rotations import rotation_error_deg, rotation_error_paper_form_deg, translation_error
 from .timing import peak_rss_mb
 
-__all__ = ["register_pair"]
+__all__ = ["register_pair", "S2M_COLUMNS"]
 
 
 def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
     return [float(v) for v in np.concatenate([np.asarray(R).ravel(), np.asarray(t).ravel()])]
 
 
+# Extra pairs.csv columns of the scan-to-model protocol (after harness.registration.PAIR_COLUMNS).
+S2M_COLUMNS = ["rot_err_partial_4dof", "trans_err_partial_4dof", "rot_err_s2m_ab", "trans_err_s2m_ab",
+               "rot_err_s2m_ba", "trans_err_s2m_ba", "direction_s2m_best"]
+
+
 def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.ndarray, complete_b: np.ndarray,
                   R_gt: np.ndarray, t_gt: np.ndarray, max_dist: float = 0.05, max_iter: int = 100,
-                  icp: str = "open3d", icp_method: str = "point_to_point") -> dict:
+                  icp: str = "open3d", icp_method: str = "point_to_point", protocol: str = "completed") -> dict:
     """Register one pair on both inputs and measure both against the ground truth.
 
     Args:
@@ -31,15 +36,26 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
         R_gt, t_gt: (3, 3), (3,) ground-truth motion frame_a -> frame_b (:func:`gt_motion`).
         max_dist, max_iter: ICP maximum correspondence distance (m) and iterations.
         icp, icp_method: the ICP back-end and method (:func:`harness.icp.register_icp`), the same for both inputs.
+        protocol: 'completed' (completion a onto completion b with the same ICP, the paper's protocol) or
+            'scan-to-model' (:func:`harness.scan_to_model.register_pair_scan_to_model` with its default
+            parameters: each partial onto the other frame's completion, the better-fitting direction kept).
 
     Returns:
         dict with, for ``x`` in partial / complete: ``rot_err_x`` (deg), ``trans_err_x`` (m),
         ``rot_err_paper_form_x`` (deg), ``fitness_x``, ``inlier_rmse_x``, ``est_x`` (the estimate as 12
-        numbers: R row-major then t), and ``note`` ('' or warnings).
+        numbers: R row-major then t), and ``note`` ('' or warnings). With 'scan-to-model' the ``complete``
+        keys hold its chosen direction, and the row adds :data:`S2M_COLUMNS`: both directions' errors, the
+        chosen direction, and ``*_partial_4dof``, the partial crops registered with the same yaw-only
+        solver and start (partial a onto partial b as the "model"), the like-for-like baseline.
     """
     row: dict = {}
     notes = []
-    for name, (src, tgt) in (("partial", (partial_a, partial_b)), ("complete", (complete_a, complete_b))):
+    inputs = [("partial", (partial_a, partial_b))]
+    if protocol == "completed":
+        inputs.append(("complete", (complete_a, complete_b)))
+    elif protocol != "scan-to-model":
+        raise ValueError(f"unknown protocol {protocol!r}")
+    for name, (src, tgt) in inputs:
         est = register_icp(src, tgt, max_dist, max_iter, backend=icp, method=icp_method)
         row[f"rot_err_{name}"] = rotation_error_deg(est.R, R_gt)
         row[f"trans_err_{name}"] = translation_error(est.t, t_gt)
@@ -49,12 +65,25 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
         row[f"est_{name}"] = _transform_list(est.R, est.t)
         if est.fitness == 0.0:
             notes.append(f"{name}: no ICP correspondence within {max_dist:g} m (estimate = centroid alignment)")
+    if protocol == "scan-to-model":
+        from .scan_to_model import ScanToModelParams, register_pair_scan_to_model, register_scan_to_model
+
+        s = register_pair_scan_to_model(partial_a[:, :3], partial_b[:, :3], complete_a, complete_b, R_gt, t_gt)
+        for k in ("rot_err", "trans_err", "rot_err_paper_form", "fitness", "inlier_rmse", "est"):
+            row[f"{k}_complete"] = s[f"{k}_s2m_best"]
+        for k in S2M_COLUMNS[2:]:
+            row[k] = s[k]
+        p4 = register_scan_to_model(partial_a[:, :3], partial_b[:, :3], ScanToModelParams())
+        row["rot_err_partial_4dof"] = rotation_error_deg(p4.R, R_gt)
+        row["trans_err_partial_4dof"] = translation_error(p4.t, t_gt)
+        if s["note"]:
+            notes.append(s["note"])
     row["note"] = "; ".join(notes)
     return row
 
 
 def _pair_task(key: tuple[int, int, int], pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp: str = "open3d",
-               icp_method: str = "point_to_point") -> tuple[tuple, dict, float]:
+               icp_method: str = "point_to_point", protocol: str = "completed") -> tuple[tuple, dict, float]:
     """Worker entry point (top level, so that it pickles): (key, row, the process's peak RSS in MiB)."""
-    row = register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp, icp_method)
+    row = register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol)
     return key, row, peak_rss_mb()

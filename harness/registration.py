@@ -84,7 +84,19 @@ PAIRING_LABELS = {
               "crop, frame_b, the target)"),
 }
 # Manifests written before these settings existed were made with these values.
-_LEGACY_SETTINGS = {"icp": "open3d", "icp_method": "point_to_point", "pairs": "adjacent"}
+_LEGACY_SETTINGS = {"icp": "open3d", "icp_method": "point_to_point", "pairs": "adjacent", "protocol": "completed"}
+
+PROTOCOLS = ("completed", "scan-to-model")
+PROTOCOL_LABELS = {
+    "completed": "completed-to-completed (the paper's protocol): the completion at frame_a onto the completion at "
+                 "frame_b, the same ICP as the partial crops",
+    "scan-to-model": "scan-to-model: each frame's raw partial crop onto the other frame's completion (a dense model of "
+                     "the car; the partial side carries no box), yaw-only ICP (x, y, z, yaw) started from the "
+                     "centroid of the model's sensor-facing part (hidden point removal), point-to-plane through gates "
+                     "0.5/0.2/0.1/0.05 m, translation only below 100 points, the direction with the higher fitness "
+                     "kept (harness/scan_to_model.py, parameters chosen on sim_00); the partial crops are "
+                     "registered with the same solver too (`*_partial_4dof`), the like-for-like baseline",
+}
 
 
 @dataclass(frozen=True)
@@ -103,6 +115,9 @@ class RegistrationConfig:
         icp_method: 'point_to_point' (the published protocol) or 'point_to_plane'.
         pairs: 'adjacent' (the paper's protocol) or 'first' (the published script's pairing,
             :func:`kitti_io.crops.make_pairs`).
+        protocol: 'completed' (completion onto completion, the paper's) or 'scan-to-model' (partial onto
+            the other frame's completion, :mod:`harness.scan_to_model`; ICP settings apply to the partial
+            crops only).
         min_points: a crop with fewer points cannot be registered (at least 3).
         n_examples: rows of the Table-5 style example table.
         n_figure_examples: example pairs drawn in ``registration_examples.png``.
@@ -125,8 +140,11 @@ class RegistrationConfig:
     icp: str = "open3d"
     icp_method: str = "point_to_point"
     pairs: str = "adjacent"
+    protocol: str = "completed"
 
     def __post_init__(self) -> None:
+        if self.protocol not in PROTOCOLS:
+            raise ValueError(f"unknown protocol '{self.protocol}'; choose one of {', '.join(PROTOCOLS)}")
         if self.interval < 1:
             raise ValueError(f"interval must be >= 1, got {self.interval}")
         if self.icp not in BACKENDS:
@@ -311,7 +329,9 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
 
     with timer.stage("write"):
         rows = [{**skipped[k]} if k in skipped else done[k] for k in pair_keys]
-        pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS)
+        from .pair_task import S2M_COLUMNS
+
+        pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS + (S2M_COLUMNS if config.protocol == "scan-to-model" else []))
         pairs["note"] = pairs["note"].fillna("")
         pairs = pairs.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)
         _atomic_csv(pairs, out / "pairs.csv")
@@ -331,6 +351,8 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         used = sorted({(fa, tid) for tid, fa, _ in todo} | {(fb, tid) for tid, _, fb in todo})
         summary["box_errors"] = summarize_box_errors([cs.completion_box(k, config.box_source) for k in used],
                                                      [cs.crops[k].box for k in used], [k[1] for k in used])
+        if config.protocol == "scan-to-model":
+            summary["scan_to_model"] = scan_to_model_statistics(pairs)
         summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
                         "box_source_description": config.box_source.describe(), "model": config.model,
                         **registration_protocol(config),
@@ -356,6 +378,29 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
     return RegistrationResult(pairs, summary, examples, out, timings)
 
 
+def scan_to_model_statistics(pairs: pd.DataFrame) -> dict:
+    """Track-resampled intervals of the scan-to-model columns of a ``pairs.csv`` (registered pairs only):
+    ``partial_4dof``, ``ab``, ``ba`` -> {rot_err, trans_err} -> describe(); ``paired_vs_partial_4dof``: the
+    differences complete - partial_4dof (mean, median intervals and Wilcoxon); ``best_is_ab``: share of pairs
+    whose kept direction is ab."""
+    from .stats import describe, paired_difference_ci, wilcoxon_paired
+
+    reg = pairs[pairs["rot_err_partial"].notna() & pairs["rot_err_complete"].notna()]
+    g = reg["track_id"].to_numpy()
+    out: dict = {}
+    for name, suffix in (("partial_4dof", "partial_4dof"), ("ab", "s2m_ab"), ("ba", "s2m_ba")):
+        out[name] = {m: describe(reg[f"{m}_{suffix}"].to_numpy(dtype=float), g, N_BOOT, LEVEL) for m in METRICS}
+    out["paired_vs_partial_4dof"] = {}
+    for m in METRICS:
+        c, p = reg[f"{m}_complete"].to_numpy(dtype=float), reg[f"{m}_partial_4dof"].to_numpy(dtype=float)
+        out["paired_vs_partial_4dof"][m] = {
+            "difference": "complete - partial_4dof",
+            **{stat: paired_difference_ci(c, p, g, stat, N_BOOT, LEVEL).to_dict() for stat in ("mean", "median")},
+            "wilcoxon": wilcoxon_paired(c, p)}
+    out["best_is_ab"] = float((reg["direction_s2m_best"] == "ab").mean()) if len(reg) else None
+    return out
+
+
 def registration_protocol(config: RegistrationConfig) -> dict:
     """The ICP and pairing of a run as the summaries state them: ``icp`` (backend, method,
     normal_neighbors (None for point-to-point), description) and ``pairing`` (mode, interval, description)."""
@@ -363,7 +408,8 @@ def registration_protocol(config: RegistrationConfig) -> dict:
                     "normal_neighbors": NORMAL_NEIGHBORS if config.icp_method == "point_to_plane" else None,
                     "description": describe_icp(config.icp, config.icp_method)},
             "pairing": {"mode": config.pairs, "interval": config.interval,
-                        "description": PAIRING_LABELS[config.pairs]}}
+                        "description": PAIRING_LABELS[config.pairs]},
+            "protocol": {"name": config.protocol, "description": PROTOCOL_LABELS[config.protocol]}}
 
 
 def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, completer) -> dict:
@@ -433,7 +479,7 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
         a, b = cs.crops[(fa, tid)], cs.crops[(fb, tid)]
         R_gt, t_gt = gt_motion(a.box, b.box)
         return (key, a.points[:, :3], b.points[:, :3], completions[(fa, tid)], completions[(fb, tid)], R_gt, t_gt,
-                config.icp_max_dist, config.icp_max_iter, config.icp, config.icp_method)
+                config.icp_max_dist, config.icp_max_iter, config.icp, config.icp_method, config.protocol)
 
     def record(log, key, res, n):
         tid, fa, fb = key

@@ -193,6 +193,33 @@ def box_caveat(box_source: dict, model: str) -> str:
     return where
 
 
+def scan_to_model_lines(st: dict | None) -> list[str]:
+    """Markdown lines of the scan-to-model extras: the like-for-like partial baseline and both directions."""
+    if not st:
+        return []
+
+    def iv(d: dict, digits: int = 3) -> str:
+        if not d or d.get("estimate") is None:
+            return "-"
+        ci = f" [{d['lo']:.{digits}f}, {d['hi']:.{digits}f}]" if d.get("lo") is not None else ""
+        return f"{d['estimate']:.{digits}f}{ci}"
+
+    rows = ["## Scan-to-model: the like-for-like baseline and both directions", "",
+            "The scan-to-model solver estimates x, y, z and yaw only, the partial and completed ICP all six degrees "
+            "of freedom; `partial, same solver` registers the partial crops with the scan-to-model solver itself, so "
+            "the difference to it is the completion's alone.", "",
+            "| input | rotation mean (deg) | rotation median (deg) | translation mean (m) |", "|---|---|---|---|"]
+    for label, key in (("partial, same solver", "partial_4dof"), ("partial a onto completion b", "ab"),
+                       ("partial b onto completion a", "ba")):
+        d = st[key]
+        rows.append(f"| {label} | {iv(d['rot_err']['mean'])} | {iv(d['rot_err']['median'])} | {iv(d['trans_err']['mean'])} |")
+    pv = st["paired_vs_partial_4dof"]
+    rows += ["", f"Kept direction (higher fitness, no label used) is a onto b in {100 * (st['best_is_ab'] or 0):.1f}% "
+             f"of the pairs. Completed minus partial with the same solver: rotation mean {iv(pv['rot_err']['mean'])} "
+             f"deg, translation mean {iv(pv['trans_err']['mean'])} m (95% intervals over tracks).", ""]
+    return rows
+
+
 def box_error_lines(be: dict | None) -> list[str]:
     """Markdown lines: how far the boxes the completions were made in lie from the labels."""
     if not be or not be.get("boxes"):
@@ -267,11 +294,15 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
           f"{cfg['icp_max_dist']:g} m, at most {cfg['icp_max_iter']} iterations; ground truth from the labelled boxes.",
           "",
           *([f"Pairing: **{pairing['description']}**.", ""] if pairing["mode"] != "adjacent" else []),
+          *([f"Protocol: **{summary['protocol']['description']}**. The `complete` rows below are this "
+             "protocol's estimates.", ""] if (summary.get("protocol") or {}).get("name", "completed") != "completed"
+            else []),
           f"Completions: **{summary['model']}** ({w['name']}, sha256 `{w['sha256']}`), made in "
           f"{summary['box_source_description']}.", "",
           f"Pairs: **{summary['pairs']}**, registered {summary['registered']}, not registered "
           f"{summary['not_registered']}" + (" (reasons below the headline)." if reasons else "."), ""]
     md += statistics_section(summary)
+    md += scan_to_model_lines(summary.get("scan_to_model"))
     if reasons:
         md += ["## Pairs not registered", "", "By reason (each pair's own reason, with its frames and point counts, "
                "is in the `note` column of pairs.csv):", ""]

@@ -344,3 +344,38 @@ def test_cli_runs_the_shipped_baselines(name, drive_root, tmp_path):
     assert s["model"] == name and s["weights"]["sha256"] == file_sha256(shipped_path(name))
     pairs = pd.read_csv(out / "pairs.csv")
     assert pairs["rot_err_complete"].notna().sum() == s["registered"] == 2
+
+
+def test_scan_to_model_protocol_columns_and_an_independent_recomputation(drive, tmp_path):
+    from harness.inputs import load_crops
+    from harness.pair_task import S2M_COLUMNS
+    from harness.rotations import gt_motion
+    from harness.scan_to_model import ScanToModelParams, register_pair_scan_to_model, register_scan_to_model
+    from harness.template import place_template, template_canonical
+
+    cfg = RegistrationConfig(model="template", protocol="scan-to-model")
+    res = _run(drive, tmp_path / "s2m", None, config=cfg)
+    pairs = pd.read_csv(tmp_path / "s2m" / "pairs.csv")
+    assert list(pairs.columns) == PAIR_COLUMNS + S2M_COLUMNS
+    cs = load_crops(drive)
+    for r in pairs[pairs["rot_err_partial"].notna()].itertuples():
+        a, b = cs.crops[(r.frame_a, r.track_id)], cs.crops[(r.frame_b, r.track_id)]
+        R_gt, t_gt = gt_motion(a.box, b.box)
+        tpl = template_canonical(1024)
+        want = register_pair_scan_to_model(a.points[:, :3], b.points[:, :3], place_template(a.box, tpl),
+                                           place_template(b.box, tpl), R_gt, t_gt)
+        assert r.rot_err_complete == pytest.approx(want["rot_err_s2m_best"], abs=1e-9)
+        assert r.trans_err_complete == pytest.approx(want["trans_err_s2m_best"], abs=1e-9)
+        assert r.direction_s2m_best == want["direction_s2m_best"]
+        # The like-for-like baseline: the exactly moved partial crops under the same yaw-only solver.
+        p4 = register_scan_to_model(a.points[:, :3], b.points[:, :3], ScanToModelParams())
+        assert r.rot_err_partial_4dof == pytest.approx(rotation_error_deg(p4.R, R_gt), abs=1e-9)
+        assert r.rot_err_partial_4dof < 0.05 and r.trans_err_partial_4dof < 0.01
+    s = res.summary
+    assert s["protocol"]["name"] == "scan-to-model"
+    assert s["scan_to_model"]["partial_4dof"]["rot_err"]["mean"]["estimate"] == pytest.approx(
+        pairs["rot_err_partial_4dof"].mean())
+    md = (tmp_path / "s2m" / "summary.md").read_text()
+    assert "Protocol: **scan-to-model" in md and "partial, same solver" in md
+    with pytest.raises(ValueError, match="unknown protocol"):
+        RegistrationConfig(protocol="magic")
