@@ -4,7 +4,8 @@
 # (give --out); this script is the one explicit step that rewrites results/.
 #
 #   bash scripts/regenerate_results.sh            # everything (about 30-40 min on 2 cores)
-#   bash scripts/regenerate_results.sh shape      # only some parts: registration, completeness, shape, tables
+#   bash scripts/regenerate_results.sh shape      # only some parts: registration, downstream, completeness,
+#                                                 # shape, pose, tables
 #
 # Needs the real KITTI sample at ../shared/data/kitti (VPC_SHARED_DATA overrides the data folder) and makes
 # sim_00 in the simulation cache on first use. The training, evaluation (vpcnet eval) and robustness
@@ -13,7 +14,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${VPC_BIN:-.venv/bin}"  # another checkout may use this one's virtualenv, with PYTHONPATH set to it
 KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
-PARTS=("${@:-registration completeness shape tables}")
+PARTS=("${@:-registration downstream completeness shape pose tables}")
 PARTS=(${PARTS[*]})
 
 if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
@@ -28,13 +29,49 @@ if want registration; then
   fresh "$T"
   $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --compare --quiet --out "$T"
   for m in pcn topnet 3depn; do
-    for b in gt noisy estimated; do
+    for b in gt noisy estimated detected; do
       $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model $m --box-source $b \
         --cache "$T/completions" --out "$T/$m-$b" --quiet
     done
   done
   fresh results/sim_00/registration
   $BIN/harness registration --seq sim_00 --quiet --out results/sim_00/registration
+fi
+# The downstream protocols of issue 12 (registration/<protocol>-<model>-<boxes>): scan-to-model for every
+# model in estimated and detected boxes; the published script's first-crop pairing and the small_gicp
+# back-end beside the defaults. sim_00 runs on frames 0-49 (half the drive, to keep the time down).
+if want downstream; then
+  T=results/tracking_0000/registration
+  for m in vpcnet pcn topnet 3depn template; do
+    for b in estimated detected; do
+      rm -rf "$T/s2m-$m-$b"
+      $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model $m --box-source $b \
+        --protocol scan-to-model --cache "$T/completions" --out "$T/s2m-$m-$b" --quiet --workers 2
+    done
+  done
+  for m in vpcnet template; do
+    rm -rf "$T/first-$m-gt" "$T/small_gicp-$m-detected"
+    $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model $m --box-source gt --pairs first \
+      --cache "$T/completions" --out "$T/first-$m-gt" --quiet
+    $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model $m --box-source detected \
+      --icp small_gicp --cache "$T/completions" --out "$T/small_gicp-$m-detected" --quiet
+  done
+  S=results/sim_00/registration
+  for m in vpcnet pcn topnet 3depn template; do
+    for p in completed scan-to-model; do
+      rm -rf "$S/$p-$m-detected"
+      $BIN/harness registration --seq sim_00 --frames 0-49 --model $m --box-source detected --protocol $p \
+        --cache "$S/completions" --out "$S/$p-$m-detected" --quiet --workers 2 --no-figures
+    done
+  done
+fi
+if want pose; then
+  for b in estimated detected; do
+    fresh results/tracking_0000/pose/$b
+    $BIN/harness pose --seq tracking_0000 --kitti-root "$KITTI" --box-source $b --quiet --out results/tracking_0000/pose/$b
+  done
+  fresh results/sim_00/pose/detected
+  $BIN/harness pose --seq sim_00 --frames 0-49 --box-source detected --quiet --out results/sim_00/pose/detected
 fi
 if want completeness; then
   fresh results/tracking_0000/completeness
