@@ -349,6 +349,12 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
     return MultiResult(names, tables, summary, skipped, out, timings)
 
 
+def _icp_words(cfg: dict) -> str:
+    from .icp import describe_icp
+
+    return describe_icp(cfg.get("icp", "open3d"), cfg.get("icp_method", "point_to_point"))
+
+
 def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings: dict) -> None:
     from kitti_io.provenance import provenance_markdown
 
@@ -360,7 +366,8 @@ def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings:
     w = summary["weights"]
     md = [f"# Registration over {len(names)} sequences: {', '.join(names)}", "",
           f"Each sequence ran into its own folder (`<seq>/summary.md`, `<seq>/pairs.csv`) with the same settings: "
-          f"interval {cfg['interval']}, centred point-to-point ICP from the identity, max correspondence distance "
+          f"interval {cfg['interval']}, {cfg.get('pairs', 'adjacent')} pairs, protocol "
+          f"{cfg.get('protocol', 'completed')}, {_icp_words(cfg)} from the identity, max correspondence distance "
           f"{cfg['icp_max_dist']:g} m, at most {cfg['icp_max_iter']} iterations; frames "
           f"`{cfg['frames'] or 'all'}` of every sequence. Completions: **{summary['model']}** ({w['name']}, sha256 "
           f"`{w['sha256']}`), made in {summary['box_source_description']}.", "",

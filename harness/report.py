@@ -373,8 +373,11 @@ def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict
     """
     rows = []
     for label, s in variants:
+        be = s.get("box_errors") or {}
+        centre = ((be.get("centre_err_xy") or {}).get("median") or {}).get("estimate")
         rows.append({"variant": label, "model": s["model"], "box source": s["box_source"]["name"],
                      "registered": s["registered"], "not registered": s["not_registered"],
+                     "box centre err median (m)": centre, "boxes flipped": be.get("flipped_share"),
                      **error_columns(s, intervals=True)})
     table = pd.DataFrame(rows)
     out = Path(out)
@@ -382,7 +385,10 @@ def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict
     tracks = sorted({s.get("statistics", {}).get("tracks") for _, s in variants} - {None})
     md = [f"# Registration: where the gain comes from ({seq})", "",
           "The same pairs registered on partial crops and on completions made in different boxes. The partial "
-          "columns are the same ICP on the same crops in every row; only the completions change. Improvement: "
+          "columns are the same ICP on the same crops in every row of labelled crops; only the completions change. "
+          "The `detected` rows cut their own crops (the pipeline's clusters), so their partial columns differ. "
+          "`box centre err` and `boxes flipped` say how far the completion boxes lie from the labels (median xy "
+          "distance; share with the heading off by more than 90 deg). Improvement: "
           "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
           f"resample whole tracks ({', '.join(map(str, tracks)) or 'no'} tracks), not single pairs.", "",
           markdown_table(merge_interval_columns(table)), ""]
