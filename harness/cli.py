@@ -4,7 +4,7 @@
                        [--model vpcnet|pcn|topnet|3depn|template] [--weights W] [--preset cpu]
                        [--box-source gt|noisy|estimated|detected] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
                        [--heading-prior] [--detect-offset 0.3 --detect-yaw 10 --detect-margin 0.5 --detect-seed 0]
-                       [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp]
+                       [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp|yaw]
                        [--icp-method point-to-point|point-to-plane] [--pairs adjacent|first]
                        [--protocol completed|scan-to-model] [--workers N]
                        [--compare] [--cache DIR] --out DIR
@@ -90,7 +90,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--icp-max-dist", type=float, default=0.05, help="max correspondence distance, m (default 0.05)")
     p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
     p.add_argument("--icp", default="open3d",
-                   help="ICP back-end: open3d (default, the published protocol) or small_gicp")
+                   help="ICP back-end: open3d (default, the published protocol), small_gicp, or yaw (the yaw-only solver of "
+                        "the scan-to-model protocol, for partial and completed inputs alike)")
     p.add_argument("--icp-method", default="point-to-point",
                    help="point-to-point (default, the published protocol) or point-to-plane (target normals from "
                         f"{NORMAL_NEIGHBORS} nearest neighbours)")

@@ -14,6 +14,12 @@ Back-ends (``backend``) and methods (``method``):
   ``"PLANE_ICP"`` (point-to-plane) on ``small_gicp.PointCloud`` inputs, without downsampling, with
   small_gicp's own stopping rule (rotation step < 0.1 deg and translation step < 1 mm).
 
+- ``yaw``: the yaw-only solver of :mod:`harness.scan_to_model` (x, y, z and a rotation about the
+  vertical axis; the labelled motion of a ground vehicle between adjacent frames is yaw-only) on the
+  centred clouds from the identity, through the correspondence gates 0.5 / 0.2 / 0.1 m down to
+  ``max_dist`` (those above it), at most ``max_iter`` iterations each, translation only below 100 source
+  points: the scan-to-model protocol's solver, offered to the partial and completed inputs alike.
+
 Point-to-plane needs target normals: each back-end estimates them on the centred target from its
 :data:`NORMAL_NEIGHBORS` nearest neighbours (Open3D ``estimate_normals`` with
 ``KDTreeSearchParamKNN(NORMAL_NEIGHBORS)``; small_gicp ``estimate_normals(num_neighbors=NORMAL_NEIGHBORS)``,
@@ -41,7 +47,7 @@ __all__ = ["IcpResult", "register_icp", "fitness_rmse", "MIN_POINTS", "BACKENDS"
            "describe_icp"]
 
 MIN_POINTS = 3  # fewer points than this and a rigid motion is not determined
-BACKENDS = ("open3d", "small_gicp")
+BACKENDS = ("open3d", "small_gicp", "yaw")
 METHODS = ("point_to_point", "point_to_plane")
 NORMAL_NEIGHBORS = 20  # k of the k-nearest-neighbour normal estimate on the target (point-to-plane only)
 
@@ -75,6 +81,9 @@ class IcpResult:
 def describe_icp(backend: str = "open3d", method: str = "point_to_point") -> str:
     """One phrase naming the ICP of ``backend`` / ``method``, for reports."""
     _check(backend, method)
+    if backend == "yaw":
+        return (f"centred yaw-only {method.replace('_', '-')} ICP (harness.scan_to_model's solver, gates 0.5/0.2/0.1 m "
+                "down to the max correspondence distance)")
     lib = {"open3d": "Open3D", "small_gicp": "small_gicp"}[backend]
     if method == "point_to_point":
         return f"centred point-to-point ICP ({lib})"
@@ -177,6 +186,17 @@ def _small_gicp(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int
     return T, fit, rmse
 
 
+def _yaw_solver(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int, method: str):
+    """The yaw-only solver of harness.scan_to_model on centred clouds: (T (4, 4), fitness, inlier RMSE)."""
+    from .scan_to_model import ScanToModelParams, register_scan_to_model
+
+    gates = tuple(g for g in (0.5, 0.2, 0.1) if g > max_dist) + (float(max_dist),)
+    params = ScanToModelParams(start="centroid", icp_target="full", method=method, gates=gates,
+                               max_iter=int(max_iter))
+    res = register_scan_to_model(src, tgt, params)
+    return res.matrix, res.fitness, res.inlier_rmse
+
+
 def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05, max_iter: int = 100,
                  backend: str = "open3d", method: str = "point_to_point") -> IcpResult:
     """Register ``source`` onto ``target`` with centred ICP from the identity.
@@ -186,7 +206,7 @@ def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05,
         target: (M, >=3) points in the target frame's sensor coordinates.
         max_dist: maximum correspondence distance, metres.
         max_iter: maximum number of ICP iterations.
-        backend: 'open3d' (the published protocol) or 'small_gicp' (:data:`BACKENDS`).
+        backend: 'open3d' (the published protocol), 'small_gicp' or 'yaw' (:data:`BACKENDS`).
         method: 'point_to_point' or 'point_to_plane' (:data:`METHODS`; normals on the target from
             :data:`NORMAL_NEIGHBORS` neighbours).
 
@@ -205,7 +225,7 @@ def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05,
     if not (np.isfinite(src).all() and np.isfinite(tgt).all()):
         raise ValueError("ICP input holds NaN or infinite coordinates")
     mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
-    run = _open3d if backend == "open3d" else _small_gicp
+    run = {"open3d": _open3d, "small_gicp": _small_gicp, "yaw": _yaw_solver}[backend]
     T, fitness, rmse = run(src - mu_s, tgt - mu_t, max_dist, max_iter, method)
     R = T[:3, :3].copy()
     t = T[:3, 3] + mu_t - R @ mu_s

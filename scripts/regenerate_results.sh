@@ -38,8 +38,9 @@ if want registration; then
   $BIN/harness registration --seq sim_00 --quiet --out results/sim_00/registration
 fi
 # The downstream protocols of issue 12 (registration/<protocol>-<model>-<boxes>): scan-to-model for every
-# model in estimated and detected boxes; the published script's first-crop pairing and the small_gicp
-# back-end beside the defaults. sim_00 runs on frames 0-49 (half the drive, to keep the time down).
+# model in estimated and detected boxes, the completed protocol with the yaw-only solver; the published
+# script's first-crop pairing and the small_gicp back-end beside the defaults. Run after `registration`,
+# which clears these folders. sim_00 runs on frames 0-49 (half the drive, to keep the time down).
 if want downstream; then
   T=results/tracking_0000/registration
   for m in vpcnet pcn topnet 3depn template; do
@@ -47,6 +48,14 @@ if want downstream; then
       rm -rf "$T/s2m-$m-$b"
       $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model $m --box-source $b \
         --protocol scan-to-model --cache "$T/completions" --out "$T/s2m-$m-$b" --quiet --workers 2
+    done
+  done
+  # The scan-to-model solver (yaw-only, gated, point-to-plane) for the partial and completed inputs alike.
+  for m in vpcnet pcn topnet 3depn template; do
+    for b in estimated detected; do
+      rm -rf "$T/yaw-$m-$b"
+      $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model $m --box-source $b \
+        --icp yaw --icp-method point-to-plane --cache "$T/completions" --out "$T/yaw-$m-$b" --quiet --workers 2
     done
   done
   for m in vpcnet template; do

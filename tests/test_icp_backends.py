@@ -296,3 +296,19 @@ def test_cli_rejects_bad_icp_and_pairs_with_exit_2(extra, message, drive_root, t
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 1 and err[0].startswith("error: ") and message in err[0]
     assert not out.exists()
+
+
+@pytest.mark.parametrize("method", ["point_to_point", "point_to_plane"])
+def test_yaw_backend_recovers_a_yaw_motion_and_cannot_tilt(method):
+    from kitti_io.boxes import yaw_matrix
+
+    src = blob(3000)
+    R = yaw_matrix(np.radians(2.0))
+    t = np.array([0.8, 0.1, 0.02])
+    est = register_icp(src, src @ R.T + t, 0.05, 100, backend="yaw", method=method)
+    assert rotation_error_deg(est.R, R) < 1e-4 and translation_error(est.t, t) < 1e-4
+    fit, rmse = brute_fitness(src, src @ R.T + t, est.R, est.t, 0.05)
+    assert est.fitness == pytest.approx(fit) and est.fitness == 1.0
+    # R_TRUE turns about a tilted axis: a yaw-only estimate keeps a rotation about the vertical axis only.
+    est = register_icp(src, src @ R_TRUE.T + T_TRUE, 0.05, 100, backend="yaw", method=method)
+    assert np.allclose(est.R[2], [0.0, 0.0, 1.0]) and np.allclose(est.R[:, 2], [0.0, 0.0, 1.0])
