@@ -89,14 +89,17 @@ def downstream_runs(results: Path, seq: str) -> list[dict]:
         protocol = s.get("protocol", {}).get("name", "completed") if isinstance(s.get("protocol"), dict) \
             else s.get("protocol", "completed")
         icp = (s.get("icp") or {})
-        label = (f"registration {protocol}, {bs} boxes, {(s.get('pairing') or {}).get('mode', 'adjacent')} pairs, "
-                 f"{icp.get('backend', 'open3d')} {icp.get('method', 'point_to_point').replace('_', '-')}")
+        label = f"registration {protocol}, {bs} boxes, {(s.get('pairing') or {}).get('mode', 'adjacent')} pairs"
+        if protocol == "completed":  # scan-to-model has a solver of its own; --icp applies to its partial row only
+            label += f", {icp.get('backend', 'open3d')} {icp.get('method', 'point_to_point').replace('_', '-')}"
         runs.append({"protocol": label, "model": s["model"], "metric": "rotation error mean (deg)",
                      "larger_is_better": False, "values": reg["rot_err_complete"].to_numpy(dtype=float),
                      "groups": reg["track_id"].to_numpy(), "folder": pairs_csv.parent})
-        if "rot_err_partial" in reg:
+        # The partial baseline of the same pairs; scan-to-model's like-for-like one uses its own solver.
+        base = "rot_err_partial_4dof" if "rot_err_partial_4dof" in reg else "rot_err_partial"
+        if base in reg:
             runs.append({"protocol": label, "model": "partial", "metric": "rotation error mean (deg)",
-                         "larger_is_better": False, "values": reg["rot_err_partial"].to_numpy(dtype=float),
+                         "larger_is_better": False, "values": reg[base].to_numpy(dtype=float),
                          "groups": reg["track_id"].to_numpy(), "folder": pairs_csv.parent})
     for pose_csv in sorted((results / seq).glob("pose*/**/pose.csv")) + sorted((results / seq).glob("pose*/pose.csv")):
         s = _json(pose_csv.parent / "summary.json") or {}
