@@ -31,7 +31,8 @@ __all__ = ["shape_scores", "downstream_runs", "agreement_table", "spearman_with_
 
 N_BOOT = 2000
 LEVEL = 0.95
-MODEL_ORDER = ("partial", "template", "vpcnet", "pcn", "topnet", "3depn", "stn", "stn_pfe", "truth")
+MODEL_ORDER = ("still", "partial", "template", "vpcnet", "pcn", "topnet", "3depn", "stn", "stn_pfe", "truth")
+BASELINES = ("still", "partial")  # shown beside the models, never ranked
 SHAPE_SCORES = {"cd_l1_test": -1.0, "hidden_recall_0.02": 1.0, "truth_cd_l1": -1.0}  # sign: larger is better
 
 
@@ -95,6 +96,11 @@ def downstream_runs(results: Path, seq: str) -> list[dict]:
         runs.append({"protocol": label, "model": s["model"], "metric": "rotation error mean (deg)",
                      "larger_is_better": False, "values": reg["rot_err_complete"].to_numpy(dtype=float),
                      "groups": reg["track_id"].to_numpy(), "folder": pairs_csv.parent})
+        if "rot_err_still" in reg:  # no registration at all: identity rotation, centroid shift
+            ok = reg["rot_err_still"].notna()
+            runs.append({"protocol": label, "model": "still", "metric": "rotation error mean (deg)",
+                         "larger_is_better": False, "values": reg.loc[ok, "rot_err_still"].to_numpy(dtype=float),
+                         "groups": reg.loc[ok, "track_id"].to_numpy(), "folder": pairs_csv.parent})
         # The partial baseline of the same pairs; scan-to-model's like-for-like one uses its own solver.
         base = "rot_err_partial_4dof" if "rot_err_partial_4dof" in reg else "rot_err_partial"
         if base in reg:
@@ -168,14 +174,14 @@ def agreement_table(results: str | Path, seqs: list[str] | None = None) -> pd.Da
         for protocol, metric in keys:
             group = [r for r in runs if (r["protocol"], r["metric"]) == (protocol, metric)]
             by_model = {r["model"]: r for r in group}  # one run per model (the last found)
-            if len([m for m in by_model if m != "partial"]) < 2:
+            if len([m for m in by_model if m not in BASELINES]) < 2:
                 continue
             row = {"seq": seq, "protocol": protocol, "metric": metric}
             for m, r in by_model.items():
                 row[m] = float(np.mean(r["values"])) if len(r["values"]) else None
             for score in SHAPE_SCORES:
                 quality = {m: SHAPE_SCORES[score] * v[score] for m, v in scores.items() if score in v}
-                res = spearman_with_interval(quality, [r for m, r in by_model.items() if m != "partial"])
+                res = spearman_with_interval(quality, [r for m, r in by_model.items() if m not in BASELINES])
                 row[f"rho {score}"] = res["rho"]
                 row[f"rho {score} lo"] = res["lo"]
                 row[f"rho {score} hi"] = res["hi"]

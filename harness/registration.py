@@ -333,6 +333,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
 
         pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS + (S2M_COLUMNS if config.protocol == "scan-to-model" else []))
         pairs["note"] = pairs["note"].fillna("")
+        pairs = add_still_baseline(pairs, cs)
         pairs = pairs.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)
         _atomic_csv(pairs, out / "pairs.csv")
 
@@ -351,6 +352,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         used = sorted({(fa, tid) for tid, fa, _ in todo} | {(fb, tid) for tid, _, fb in todo})
         summary["box_errors"] = summarize_box_errors([cs.completion_box(k, config.box_source) for k in used],
                                                      [cs.crops[k].box for k in used], [k[1] for k in used])
+        summary["still"] = still_statistics(pairs)
         if config.protocol == "scan-to-model":
             summary["scan_to_model"] = scan_to_model_statistics(pairs)
         summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
@@ -376,6 +378,56 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
                "frames": len(cs.frames), "workers": workers}
     write_timings(out, timings)
     return RegistrationResult(pairs, summary, examples, out, timings)
+
+
+STILL_COLUMNS = ["rot_err_still", "trans_err_still"]
+
+
+def add_still_baseline(pairs: pd.DataFrame, cs) -> pd.DataFrame:
+    """``pairs`` with :data:`STILL_COLUMNS`: the errors of the motion that assumes the car did not turn
+    (identity rotation) and moved by the shift of its partial crop's centroid, no registration at all.
+
+    Adjacent frames of a car turn by about a degree, so on them a rotation error is only worth something
+    below this baseline's. Registered pairs only (NaN elsewhere); it depends on the crops and pairs alone.
+    """
+    from .rotations import rotation_error_deg, translation_error
+
+    out = pairs.copy()
+    rot, trans = [], []
+    for r in out.itertuples():
+        if pd.isna(r.rot_err_partial):
+            rot.append(np.nan)
+            trans.append(np.nan)
+            continue
+        a, b = cs.crops[(int(r.frame_a), int(r.track_id))], cs.crops[(int(r.frame_b), int(r.track_id))]
+        R_gt, t_gt = gt_motion(a.box, b.box)
+        shift = b.points[:, :3].astype(np.float64).mean(axis=0) - a.points[:, :3].astype(np.float64).mean(axis=0)
+        rot.append(rotation_error_deg(np.eye(3), R_gt))
+        trans.append(translation_error(shift, t_gt))
+    out["rot_err_still"], out["trans_err_still"] = rot, trans
+    return out
+
+
+def still_statistics(pairs: pd.DataFrame) -> dict:
+    """Track intervals of the still baseline (:func:`add_still_baseline`) and the paired differences
+    complete - still and partial - still: {rot_err, trans_err} -> {"still": describe(), "complete_minus_still",
+    "partial_minus_still": mean / median intervals}."""
+    from .stats import describe, paired_difference_ci
+
+    if "rot_err_still" not in pairs:
+        return {}
+    reg = pairs[pairs["rot_err_partial"].notna() & pairs["rot_err_still"].notna()]
+    g = reg["track_id"].to_numpy()
+    out: dict = {}
+    for m in METRICS:
+        still = reg[f"{m}_still"].to_numpy(dtype=float)
+        out[m] = {"still": describe(still, g, N_BOOT, LEVEL)}
+        for inp in INPUTS:
+            v = reg[f"{m}_{inp}"].to_numpy(dtype=float)
+            ok = np.isfinite(v)
+            out[m][f"{inp}_minus_still"] = {stat: paired_difference_ci(v[ok], still[ok], g[ok], stat, N_BOOT,
+                                                                       LEVEL).to_dict() for stat in ("mean", "median")}
+    return out
 
 
 def scan_to_model_statistics(pairs: pd.DataFrame) -> dict:

@@ -193,6 +193,20 @@ def box_caveat(box_source: dict, model: str) -> str:
     return where
 
 
+def still_lines(st: dict | None) -> list[str]:
+    """Markdown lines of the still baseline: no rotation, the partial centroids' shift, no registration."""
+    if not st:
+        return []
+    r, t = st["rot_err"], st["trans_err"]
+    return ["**Still baseline** (no registration: identity rotation, translation = shift of the partial crops' "
+            f"centroids): E_R mean {interval_text(r['still']['mean'])} deg, median {interval_text(r['still']['median'])}; "
+            f"E_T mean {interval_text(t['still']['mean'])} m. Complete minus still: E_R mean "
+            f"{interval_text(r['complete_minus_still']['mean'])} deg, E_T mean "
+            f"{interval_text(t['complete_minus_still']['mean'])} m; partial minus still: E_R mean "
+            f"{interval_text(r['partial_minus_still']['mean'])} deg. Adjacent frames of a car turn by about a "
+            "degree, so a rotation error is only worth something below the still one.", ""]
+
+
 def scan_to_model_lines(st: dict | None) -> list[str]:
     """Markdown lines of the scan-to-model extras: the like-for-like partial baseline and both directions."""
     if not st:
@@ -302,6 +316,7 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
           f"Pairs: **{summary['pairs']}**, registered {summary['registered']}, not registered "
           f"{summary['not_registered']}" + (" (reasons below the headline)." if reasons else "."), ""]
     md += statistics_section(summary)
+    md += still_lines(summary.get("still"))
     md += scan_to_model_lines(summary.get("scan_to_model"))
     if reasons:
         md += ["## Pairs not registered", "", "By reason (each pair's own reason, with its frames and point counts, "

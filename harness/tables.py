@@ -506,7 +506,7 @@ def _agreement(results: Path, out: Path) -> list[TableResult]:
              "`hidden_recall_0.02` (`harness shape` on the sequence), `truth_cd_l1` (against the true shapes, "
              "simulated drives). Brackets: 95% intervals resampling whole tracks of the downstream runs (shape "
              "scores held fixed); parentheses: the number of models. `partial` is the partial-partial baseline of the "
-             "same pairs (not ranked)."]
+             "same pairs and `still` no registration at all (identity rotation, centroid shift), neither ranked."]
     files = _write(t, out, "agreement", "Which protocol agrees with shape quality", intro,
                    body=markdown_table(show, 3))
     return [TableResult("agreement", "Protocol agreement with shape quality", t, files, [])]

@@ -23,7 +23,7 @@ from kitti_io.sequences import open_sequence
 from harness.box_sources import BoxSource
 from harness.cli import main
 from harness.completeness import CompletenessConfig, overlap_ratio, run_completeness
-from harness.registration import PAIR_COLUMNS, PROGRESS, RegistrationConfig, run_registration
+from harness.registration import PAIR_COLUMNS, PROGRESS, STILL_COLUMNS, RegistrationConfig, run_registration
 from harness.rotations import rotation_error_deg, translation_error
 
 from .conftest import VELO_TO_CAM_ROT, write_tracking_calib
@@ -112,7 +112,7 @@ def _run(drive, out, model, **kw):
 def test_pairs_errors_and_notes(drive, model, tmp_path):
     res = _run(drive, tmp_path / "r", model)
     pairs = pd.read_csv(tmp_path / "r" / "pairs.csv", keep_default_na=True)
-    assert list(pairs.columns) == PAIR_COLUMNS
+    assert list(pairs.columns) == PAIR_COLUMNS + STILL_COLUMNS
     assert [tuple(r) for r in pairs[["track_id", "frame_a", "frame_b"]].to_numpy()] == [(1, 0, 1), (1, 1, 2), (1, 2, 3), (2, 0, 1)]
     n = pairs.set_index(["track_id", "frame_a"])
     assert n.loc[(1, 0), "n_points_a"] == n.loc[(1, 0), "n_points_b"] == 600
@@ -137,7 +137,23 @@ def test_pairs_errors_and_notes(drive, model, tmp_path):
         assert rec["rot_err_partial"] == pytest.approx(rotation_error_deg(R, STEP_R), abs=1e-9)
         assert rec["trans_err_partial"] == pytest.approx(translation_error(t, STEP_T), abs=1e-9)
         assert rec["rot_err_paper_form_partial"] == pytest.approx(2 * rec["rot_err_partial"], abs=1e-6)
+    # The still baseline: no rotation (the car turns 3 deg per frame) and the shift of the crop centroids.
+    for key in ((1, 0), (1, 1)):
+        row = n.loc[key]
+        assert row["rot_err_still"] == pytest.approx(3.0, abs=1e-9)
+    a0 = drive.points(0)
+    from harness.inputs import load_crops
+    from harness.rotations import gt_motion
+
+    cs = load_crops(drive)
+    ca, cb = cs.crops[(0, 1)], cs.crops[(1, 1)]
+    _, t_gt = gt_motion(ca.box, cb.box)
+    shift = cb.points[:, :3].astype(float).mean(axis=0) - ca.points[:, :3].astype(float).mean(axis=0)
+    assert n.loc[(1, 0), "trans_err_still"] == pytest.approx(np.linalg.norm(shift - t_gt), abs=1e-9)
+    assert n.loc[(1, 2), ["rot_err_still", "trans_err_still"]].isna().all()  # not registered
+    assert len(a0) > 0
     s = res.summary
+    assert s["still"]["rot_err"]["still"]["mean"]["estimate"] == pytest.approx(3.0)
     assert (s["pairs"], s["registered"], s["not_registered"]) == (4, 2, 2)
     assert sum(s["not_registered_reasons"].values()) == 2
     assert s["errors"]["partial"]["rot_err"]["mean"] == pytest.approx(n.loc[[(1, 0), (1, 1)], "rot_err_partial"].mean())
@@ -356,7 +372,7 @@ def test_scan_to_model_protocol_columns_and_an_independent_recomputation(drive, 
     cfg = RegistrationConfig(model="template", protocol="scan-to-model")
     res = _run(drive, tmp_path / "s2m", None, config=cfg)
     pairs = pd.read_csv(tmp_path / "s2m" / "pairs.csv")
-    assert list(pairs.columns) == PAIR_COLUMNS + S2M_COLUMNS
+    assert list(pairs.columns) == PAIR_COLUMNS + S2M_COLUMNS + STILL_COLUMNS
     cs = load_crops(drive)
     for r in pairs[pairs["rot_err_partial"].notna()].itertuples():
         a, b = cs.crops[(r.frame_a, r.track_id)], cs.crops[(r.frame_b, r.track_id)]

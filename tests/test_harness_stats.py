@@ -341,7 +341,8 @@ def test_reports_show_the_intervals(tmp_path):
                                  comparisons)
     text = (tmp_path / "summary.md").read_text()
     assert table.loc[0, "partial mean rot (deg) CI lo"] == ci["lo"]
-    assert f"| gt | vpcnet | gt | 30 | 2 | {interval_text(ci)} |" in text
+    row = next(line for line in text.splitlines() if line.startswith("| gt | vpcnet | gt | 30 | 2 |"))
+    assert f"| {interval_text(ci)} |" in row  # no box errors in this summary: those two cells stay empty
     assert "| gt | template-gt | 30 | 6 | 0.000 [0.000, 0.000] |  |" in text  # against itself: zero difference, no test
 
 
