@@ -22,7 +22,7 @@ test: setup
 	$(PY) -m pytest
 
 # Every bench script writes results/bench/<name>.md (machine, versions, command). Run on a quiet machine:
-# other work inflates every number. The bench extra adds small_gicp (bench/icp.py only).
+# other work inflates every number. small_gicp (bench/icp.py, --icp small_gicp) is a main dependency now.
 BENCH_STAMP := $(VENV)/.installed-bench
 $(BENCH_STAMP): $(STAMP)
 	$(PIP) install -q -e '.[test,bench]'
@@ -39,6 +39,7 @@ bench: $(BENCH_STAMP)
 	$(PY) bench/mmd.py
 	$(PY) bench/harness_stages.py
 	$(PY) bench/sim_realism.py
+	$(PY) bench/scan_to_model.py --pairs 200
 
 # Registration and completeness on the simulated drive sim_00 (made in the simulation cache on first use,
 # no dataset needed) with the shipped weights, then the registration summary. Into runs/demo/, a folder
