@@ -242,6 +242,15 @@ REG_COLUMNS = ["track_id", "frame_a", "frame_b", "n_points_a", "n_points_b", "ro
                "rot_err_complete", "trans_err_complete"]
 
 
+def _still_columns(pairs: pd.DataFrame) -> dict:
+    """Mean still-baseline errors (no registration) of the registered pairs, when the run has them."""
+    if "rot_err_still" not in pairs:
+        return {"still mean rot (deg)": None, "still mean trans (m)": None}
+    reg = pairs[pairs["rot_err_partial"].notna()]
+    return {"still mean rot (deg)": float(reg["rot_err_still"].mean()) if len(reg) else None,
+            "still mean trans (m)": float(reg["trans_err_still"].mean()) if len(reg) else None}
+
+
 def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tuple[pd.DataFrame, pd.DataFrame]:
     """Table 4 (one row per run) and Table 5 (example rows of every run) from (label, pairs, summary).
 
@@ -261,8 +270,11 @@ def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tu
         cfg = (summary.get("provenance") or {}).get("config", {})
         rows.append({"run": label, "seq": summary.get("seq", label.split("/")[0]), "model": summary.get("model", ""),
                      "box source": (summary.get("box_source") or {}).get("name", ""),
+                     "protocol": (summary.get("protocol") or {}).get("name", "completed"),
+                     "pairs (mode)": (summary.get("pairing") or {}).get("mode", "adjacent"),
+                     "icp": (summary.get("icp") or {}).get("backend", "open3d"),
                      "pairs": s["pairs"], "registered": s["registered"], "tracks": s["statistics"]["tracks"],
-                     **error_columns(s, intervals=True)})
+                     **error_columns(s, intervals=True), **_still_columns(pairs)})
         k = int(cfg.get("n_examples", 10))
         exm = pick_examples(pairs, k)
         if len(exm):
@@ -287,8 +299,10 @@ def _registration(results: Path, out: Path) -> list[TableResult]:
         sources.append((folder / "pairs.csv", _command(summary)))
     t4, t5 = registration_tables(runs)
     caveat = ("Completions made in the labelled boxes carry the ground-truth pose (see each run's summary.md, "
-              "*Where the gain comes from*); compare with the `noisy`, `estimated` and `template` rows of "
-              "`--compare` runs.")
+              "*Where the gain comes from*); compare with the `noisy`, `estimated`, `detected` and `template` rows "
+              "of `--compare` runs. `still`: no registration at all (identity rotation, shift of the partial "
+              "crops' centroids), the floor a registration has to beat; empty for runs made before it existed. "
+              "For scan-to-model runs the complete columns are that protocol's estimates.")
     intro4 = ["Rotation error: geodesic angle from unit quaternions (deg); translation error ||t_est - t_gt|| (m); "
               "over the registered pairs of each run, recomputed from its `pairs.csv`. Improvement: "
               "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
