@@ -68,7 +68,8 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
             track's first crop, the published script's pairing; :func:`kitti_io.crops.make_pairs`).
 
     Raises:
-        kitti_io.errors.DataError: from the readers (missing scans, bad labels).
+        kitti_io.errors.DataError: from the readers (missing scans, bad labels), or when the drive has
+            labelled objects but none of ``classes`` (the message lists the classes it has).
         ValueError: interval < 1.
     """
     from kitti_io.crops import CROP_COLUMNS
@@ -88,6 +89,13 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
         else:
             for c in frame_crops(drive, f, classes):
                 crops[(c.frame, c.track_id)] = c
+    if not crops:
+        present = drive.object_types()
+        if present and not set(classes) & set(present):
+            from kitti_io.errors import DataError
+
+            have = ", ".join(f"{k} ({v} tracks)" for k, v in present.items())
+            raise DataError(drive.root, f"no object of class {', '.join(classes)} in {drive.name}; its classes: {have}")
     table = pd.DataFrame([c.row() for c in crops.values()], columns=CROP_COLUMNS)
     table = table.sort_values(["frame", "track_id"]).reset_index(drop=True)
     pair_table = make_pairs(table, interval) if pairs == "adjacent" else make_pairs(table, interval, mode=pairs)

@@ -60,11 +60,20 @@ class Crop:
         }
 
 
+# The object classes of KITTI's raw tracklets and tracking labels, as they are spelled there.
+KITTI_CLASSES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist", "Tram", "Misc")
+
+
 def parse_classes(text: str | None) -> tuple[str, ...]:
-    """'Car,Van' -> ('Car', 'Van'); None or '' -> the default ('Car',)."""
+    """'Car,Van' -> ('Car', 'Van'); None or '' -> the default ('Car',).
+
+    KITTI class names match case-insensitively ('car' -> 'Car', 'person_sitting' -> 'Person_sitting');
+    other names are kept as given (a dataset of one's own may have other classes).
+    """
     if not text:
         return DEFAULT_CLASSES
-    return tuple(s.strip() for s in text.split(",") if s.strip())
+    canon = {c.lower(): c for c in KITTI_CLASSES}
+    return tuple(canon.get(s.strip().lower(), s.strip()) for s in text.split(",") if s.strip())
 
 
 def frame_crops(drive: Drive, frame: int, classes: tuple[str, ...] = DEFAULT_CLASSES,

@@ -152,3 +152,4 @@ def test_load_crops_with_the_detected_source(tiny_tracking):
     with pytest.raises(ValueError, match="not cut with the detected"):
         labelled.completion_box(next(iter(labelled.crops)), bs)
     assert labelled.completion_box((0, 7), BoxSource("gt")) == labelled.crops[(0, 7)].box
+
