@@ -37,16 +37,9 @@ SHAPE_SCORES = {"cd_l1_test": -1.0, "hidden_recall_0.02": 1.0, "truth_cd_l1": -1
 
 
 def _table(path: Path, need: list[str]) -> pd.DataFrame:
-    from kitti_io.errors import DataError
+    from .tables import _read_csv  # the one reader of results CSVs (DataError naming the file)
 
-    try:
-        df = pd.read_csv(path)
-    except (OSError, ValueError, pd.errors.ParserError) as e:
-        raise DataError(path, f"not a readable CSV ({e.__class__.__name__})") from None
-    missing = [c for c in need if c not in df.columns]
-    if missing:
-        raise DataError(path, f"lacks the column(s) {', '.join(missing)}")
-    return df
+    return _read_csv(path, need)
 
 
 def _json(path: Path) -> dict | None:
@@ -87,8 +80,7 @@ def downstream_runs(results: Path, seq: str) -> list[dict]:
         pairs = _table(pairs_csv, ["track_id", "rot_err_partial", "rot_err_complete"])
         reg = pairs[pairs["rot_err_partial"].notna() & pairs["rot_err_complete"].notna()]
         bs = (s.get("box_source") or {}).get("name", "?")
-        protocol = s.get("protocol", {}).get("name", "completed") if isinstance(s.get("protocol"), dict) \
-            else s.get("protocol", "completed")
+        protocol = (s.get("protocol") or {}).get("name", "completed")  # runs before the option: completed
         icp = (s.get("icp") or {})
         label = f"registration {protocol}, {bs} boxes, {(s.get('pairing') or {}).get('mode', 'adjacent')} pairs"
         if protocol == "completed":  # scan-to-model has a solver of its own; --icp applies to its partial row only
@@ -107,7 +99,7 @@ def downstream_runs(results: Path, seq: str) -> list[dict]:
             runs.append({"protocol": label, "model": "partial", "metric": "rotation error mean (deg)",
                          "larger_is_better": False, "values": reg[base].to_numpy(dtype=float),
                          "groups": reg["track_id"].to_numpy(), "folder": pairs_csv.parent})
-    for pose_csv in sorted((results / seq).glob("pose*/**/pose.csv")) + sorted((results / seq).glob("pose*/pose.csv")):
+    for pose_csv in sorted((results / seq).glob("pose*/**/pose.csv")):  # ** matches no folder too
         s = _json(pose_csv.parent / "summary.json") or {}
         rows = _table(pose_csv, ["track_id", "model", "heading_err_360", "bev_iou"])
         bs = (s.get("box_source") or {}).get("name", "?")
@@ -118,14 +110,7 @@ def downstream_runs(results: Path, seq: str) -> list[dict]:
                 runs.append({"protocol": f"pose refinement, {bs} start boxes", "model": str(model), "metric": metric,
                              "larger_is_better": up, "values": g.loc[ok, col].to_numpy(dtype=float),
                              "groups": g.loc[ok, "track_id"].to_numpy(), "folder": pose_csv.parent})
-    # A folder found by both patterns counts once.
-    seen, unique = set(), []
-    for r in runs:
-        k = (str(r["folder"]), r["model"], r["metric"])
-        if k not in seen:
-            seen.add(k)
-            unique.append(r)
-    return unique
+    return runs
 
 
 def spearman_with_interval(quality: dict[str, float], runs: list[dict], n_boot: int = N_BOOT, level: float = LEVEL,

@@ -348,25 +348,33 @@ def _floats(text: str, option: str, count: int | None = None) -> tuple[float, ..
     return v
 
 
-def cmd_shape(args, argv) -> int:
-    from kitti_io.crops import parse_classes
-    from kitti_io.sequences import open_sequence
-
+def _model_list(args, default: tuple[str, ...], refusal: str) -> tuple[str, ...]:
+    """The models of a multi-model command's ``--model a,b,...`` (default ``default``), checked, with its
+    ``--weights`` (refused: ``refusal`` says why) and ``--batch``."""
     from .completions import COMPLETION_MODELS
-    from .inputs import parse_frames
-    from .multi import parse_sequences
-    from .shape import DEFAULT_MODELS, ShapeConfig, run_shape, run_shape_sequences
 
-    models = DEFAULT_MODELS if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
+    models = default if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
     for m in models:
         if m not in COMPLETION_MODELS:
             raise DataError(None, f"unknown --model '{m}'; choose from {', '.join(COMPLETION_MODELS)} (a comma list)")
     if not models or len(set(models)) != len(models):
         raise DataError(None, f"--model '{args.model}': give each model once")
     if args.weights is not None:
-        raise DataError(args.weights, "--weights does not apply to harness shape (it scores the shipped weights of each --model)")
+        raise DataError(args.weights, f"--weights does not apply to {refusal}")
     if args.batch < 1:
         raise DataError(None, f"--batch must be >= 1, got {args.batch}")
+    return models
+
+
+def cmd_shape(args, argv) -> int:
+    from kitti_io.crops import parse_classes
+    from kitti_io.sequences import open_sequence
+
+    from .inputs import parse_frames
+    from .multi import parse_sequences
+    from .shape import DEFAULT_MODELS, ShapeConfig, run_shape, run_shape_sequences
+
+    models = _model_list(args, DEFAULT_MODELS, "harness shape (it scores the shipped weights of each --model)")
     taus = _floats(args.taus, "--taus")
     if any(t <= 0 for t in taus) or not args.hidden_radius > 0 or not args.voxel > 0:
         raise DataError(None, "--taus, --hidden-radius and --voxel must be > 0")

@@ -98,5 +98,5 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
             raise DataError(drive.root, f"no object of class {', '.join(classes)} in {drive.name}; its classes: {have}")
     table = pd.DataFrame([c.row() for c in crops.values()], columns=CROP_COLUMNS)
     table = table.sort_values(["frame", "track_id"]).reset_index(drop=True)
-    pair_table = make_pairs(table, interval) if pairs == "adjacent" else make_pairs(table, interval, mode=pairs)
+    pair_table = make_pairs(table, interval, mode=pairs)
     return CropSet(crops, table, pair_table, frames, detections, box_source if detected else None)

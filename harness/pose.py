@@ -457,7 +457,7 @@ def run_pose(drive: Drive, out: str | Path, config: PoseConfig | None = None, fr
     completers = {m: make_completer(m, None, config.preset, config.batch, config.template_points, cache)
                   for m in config.models}
     bs = config.box_source
-    cs = load_crops(drive, frames, config.classes, 1, progress, box_source=bs if bs.name == "detected" else None)
+    cs = load_crops(drive, frames, config.classes, 1, progress, box_source=bs)
     keys = sorted(k for k, c in cs.crops.items() if len(c.points) >= config.min_points)
     truths = _truth_shapes(drive, [k[1] for k in keys], config.truth_points) if config.truth else {}
     truths = truths if truths and all(k[1] in truths for k in keys) else {}

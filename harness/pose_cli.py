@@ -55,38 +55,18 @@ def add_pose_parser(subparsers, data_options) -> argparse.ArgumentParser:
     return p
 
 
-def _floats(text: str, option: str) -> tuple[float, ...]:
-    try:
-        v = tuple(float(x) for x in str(text).split(",") if x.strip())
-    except ValueError:
-        raise DataError(None, f"{option} '{text}': expected comma-separated numbers") from None
-    if not v:
-        raise DataError(None, f"{option} '{text}': expected one or more comma-separated numbers")
-    return v
-
-
 def cmd_pose(args, argv) -> int:
     """Run ``harness pose`` from parsed ``args``; print the headline; return the exit code (0)."""
     from kitti_io.crops import parse_classes
     from kitti_io.sequences import open_sequence
 
-    from .cli import _box_source
-    from .completions import COMPLETION_MODELS
+    from .cli import _box_source, _floats, _model_list
     from .inputs import parse_frames
     from .multi import parse_sequences
     from .pose import DEFAULT_MODELS, PoseConfig, RefineParams, run_pose, run_pose_sequences
 
-    models = DEFAULT_MODELS if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
-    for m in models:
-        if m not in COMPLETION_MODELS:
-            raise DataError(None, f"unknown --model '{m}'; choose from {', '.join(COMPLETION_MODELS)} (a comma list)")
-    if not models or len(set(models)) != len(models):
-        raise DataError(None, f"--model '{args.model}': give each model once")
-    if args.weights is not None:
-        raise DataError(args.weights, "--weights does not apply to harness pose (it refines with the shipped weights of each --model)")
-    if args.batch < 1:
-        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
-    offsets = _floats(args.yaw_offsets, "--yaw-offsets")
+    models = _model_list(args, DEFAULT_MODELS, "harness pose (it refines with the shipped weights of each --model)")
+    offsets = _floats(str(args.yaw_offsets), "--yaw-offsets")
     try:
         params = RefineParams(iterations=args.iterations, yaw_offsets_deg=offsets, flip=not args.no_flip,
                               icp_iterations=args.icp_iterations, max_corr=args.max_corr, cap=args.cap,

@@ -35,7 +35,6 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Callable
 
-import numpy as np
 import pandas as pd
 
 from kitti_io.errors import DataError
@@ -459,71 +458,15 @@ def _shape(results: Path, out: Path) -> list[TableResult]:
 
 
 def _pose(results: Path, out: Path) -> list[TableResult]:
-    found = sorted(Path(results).glob("*/pose*/**/pose.csv")) + sorted(Path(results).glob("*/pose*/pose.csv"))
-    found = list(dict.fromkeys(found))
-    if not found:
-        raise FileNotFoundError(results / "<seq>" / "pose" / "pose.csv")
-    from .stats import describe
+    from .tables_downstream import pose_tables
 
-    rows, sources = [], []
-    for csv in found:
-        table = _read_csv(csv, ["seq", "track_id", "model", "heading_err_180", "heading_err_360", "centre_err_xy",
-                                "bev_iou"])
-        summary = _read_json(csv.parent / "summary.json") or {}
-        bs = (summary.get("box_source") or {}).get("name", "")
-        for model in dict.fromkeys(table["model"]):
-            t = table[table["model"] == model]
-            g = t["track_id"].to_numpy()
-            row = {"run": _rel(csv.parent, results), "seq": t["seq"].iloc[0], "start boxes": bs, "row": model,
-                   "crops": int(len(t)), "tracks": int(len(set(g)))}
-            for col, stat, name in (("heading_err_180", "median", "heading mod 180 median (deg)"),
-                                    ("heading_err_360", "mean", "heading mod 360 mean (deg)"),
-                                    ("centre_err_xy", "median", "centre xy median (m)"),
-                                    ("bev_iou", "mean", "BEV IoU mean")):
-                d = describe(t[col].to_numpy(dtype=float), g, 2000, 0.95)[stat]
-                row[name], row[f"{name} CI lo"], row[f"{name} CI hi"] = d["estimate"], d["lo"], d["hi"]
-            row["flipped"] = float((t["heading_err_360"] > 90).mean())
-            rows.append(row)
-        sources.append((csv, _command(summary)))
-    df = pd.DataFrame(rows)
-    from .report import markdown_table, merge_interval_columns
-
-    intro = ["Vehicle pose by box refinement (`harness pose`): the box fitted to the partial points (`partial`) "
-             "refined with each model's completion. Errors against the labelled boxes; brackets: 95% intervals "
-             "that resample whole tracks; `flipped`: share of crops whose heading is off by more than 90 deg."]
-    files = _write(df, out, "pose", "Pose by box refinement", intro, body=markdown_table(merge_interval_columns(df, 3), 3))
-    return [TableResult("pose", "Pose by box refinement", df, files, sources)]
+    return pose_tables(results, out)
 
 
 def _agreement(results: Path, out: Path) -> list[TableResult]:
-    from .agreement import SHAPE_SCORES, agreement_table
+    from .tables_downstream import agreement_tables
 
-    t = agreement_table(results)
-    if not len(t):
-        raise FileNotFoundError(results / "<seq>" / "registration" / "<run>" / "pairs.csv")
-    show = t.copy()
-    for score in SHAPE_SCORES:
-        if f"rho {score}" not in show:
-            continue
-        show[f"rho {score}"] = [
-            "-" if r is None or not np.isfinite(r) else
-            (f"{r:.2f} [{lo:.2f}, {hi:.2f}] ({n})" if lo is not None and np.isfinite(lo) else f"{r:.2f} ({n})")
-            for r, lo, hi, n in zip(show[f"rho {score}"], show[f"rho {score} lo"], show[f"rho {score} hi"],
-                                    show[f"models {score}"])]
-        show = show.drop(columns=[f"rho {score} lo", f"rho {score} hi", f"models {score}"])
-    from .report import markdown_table
-
-    intro = ["Does the protocol rank the models as their shape quality does? Per sequence and protocol, each model's "
-             "downstream mean (rotation error of the completed registration, or the pose errors) and Spearman's rho "
-             "between shape quality and downstream quality over models (both oriented so that larger is better: "
-             "+1 = the same order). Shape scores: `cd_l1_test` (CD-L1 on the procedural test split, networks only), "
-             "`hidden_recall_0.02` (`harness shape` on the sequence), `truth_cd_l1` (against the true shapes, "
-             "simulated drives). Brackets: 95% intervals resampling whole tracks of the downstream runs (shape "
-             "scores held fixed); parentheses: the number of models. `partial` is the partial-partial baseline of the "
-             "same pairs and `still` no registration at all (identity rotation, centroid shift), neither ranked."]
-    files = _write(t, out, "agreement", "Which protocol agrees with shape quality", intro,
-                   body=markdown_table(show, 3))
-    return [TableResult("agreement", "Protocol agreement with shape quality", t, files, [])]
+    return agreement_tables(results, out)
 
 
 # ------------------------------------------------------------------------------------------ all

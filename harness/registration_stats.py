@@ -1,0 +1,200 @@
+"""The numbers of a registration run's ``pairs.csv``: means, medians, track-resampled intervals, paired
+tests, success rates, and the still and scan-to-model baselines (docs/design.md, Registration; Statistics).
+
+Pure functions of the pairs table (and, for the still baseline, of the crops), kept apart from the run in
+:mod:`harness.registration`, which re-exports them.
+"""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+
+from .rotations import gt_motion
+
+__all__ = ["summarize", "registration_statistics", "add_still_baseline", "still_statistics",
+           "scan_to_model_statistics", "STILL_COLUMNS", "MIN_FITNESS", "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M",
+           "N_BOOT", "LEVEL", "INPUTS", "METRICS"]
+
+INPUTS = ("partial", "complete")
+METRICS = ("rot_err", "trans_err")
+
+# Pairs whose partial ICP fitness is below this are left out of the fitness-filtered numbers of
+# summary["statistics"]. results/bench/icp_outliers.md (tracking_0000, 232 registered pairs): 8 pairs with
+# fitness 0.01-0.14, flipped by Open3D, make 99% of the gap between the Open3D and small_gicp partial mean
+# rotation errors; on the 159 pairs with fitness >= 0.2 the two agree (1.595 vs 1.601 deg).
+MIN_FITNESS = 0.2
+ROT_THRESHOLDS_DEG = (1.0, 2.0, 5.0)  # success rates: E_R strictly below these
+TRANS_THRESHOLDS_M = (0.1, 0.2, 0.5)  # and E_T strictly below these
+N_BOOT = 2000
+LEVEL = 0.95
+
+
+STILL_COLUMNS = ["rot_err_still", "trans_err_still"]
+
+
+def add_still_baseline(pairs: pd.DataFrame, cs) -> pd.DataFrame:
+    """``pairs`` with :data:`STILL_COLUMNS`: the errors of the motion that assumes the car did not turn
+    (identity rotation) and moved by the shift of its partial crop's centroid, no registration at all.
+
+    Adjacent frames of a car turn by about a degree, so on them a rotation error is only worth something
+    below this baseline's. Registered pairs only (NaN elsewhere); it depends on the crops and pairs alone.
+    """
+    from .rotations import rotation_error_deg, translation_error
+
+    out = pairs.copy()
+    rot, trans = [], []
+    for r in out.itertuples():
+        if pd.isna(r.rot_err_partial):
+            rot.append(np.nan)
+            trans.append(np.nan)
+            continue
+        a, b = cs.crops[(int(r.frame_a), int(r.track_id))], cs.crops[(int(r.frame_b), int(r.track_id))]
+        R_gt, t_gt = gt_motion(a.box, b.box)
+        shift = b.points[:, :3].astype(np.float64).mean(axis=0) - a.points[:, :3].astype(np.float64).mean(axis=0)
+        rot.append(rotation_error_deg(np.eye(3), R_gt))
+        trans.append(translation_error(shift, t_gt))
+    out["rot_err_still"], out["trans_err_still"] = rot, trans
+    return out
+
+
+def still_statistics(pairs: pd.DataFrame) -> dict:
+    """Track intervals of the still baseline (:func:`add_still_baseline`) and the paired differences
+    complete - still and partial - still: {rot_err, trans_err} -> {"still": describe(), "complete_minus_still",
+    "partial_minus_still": mean / median intervals}."""
+    from .stats import describe, paired_difference_ci
+
+    if "rot_err_still" not in pairs:
+        return {}
+    reg = pairs[pairs["rot_err_partial"].notna() & pairs["rot_err_still"].notna()]
+    g = reg["track_id"].to_numpy()
+    out: dict = {}
+    for m in METRICS:
+        still = reg[f"{m}_still"].to_numpy(dtype=float)
+        out[m] = {"still": describe(still, g, N_BOOT, LEVEL)}
+        for inp in INPUTS:
+            v = reg[f"{m}_{inp}"].to_numpy(dtype=float)
+            ok = np.isfinite(v)
+            out[m][f"{inp}_minus_still"] = {stat: paired_difference_ci(v[ok], still[ok], g[ok], stat, N_BOOT,
+                                                                       LEVEL).to_dict() for stat in ("mean", "median")}
+    return out
+
+
+def scan_to_model_statistics(pairs: pd.DataFrame) -> dict:
+    """Track-resampled intervals of the scan-to-model columns of a ``pairs.csv`` (registered pairs only):
+    ``partial_4dof``, ``ab``, ``ba`` -> {rot_err, trans_err} -> describe(); ``paired_vs_partial_4dof``: the
+    differences complete - partial_4dof (mean, median intervals and Wilcoxon); ``best_is_ab``: share of pairs
+    whose kept direction is ab."""
+    from .stats import describe, paired_difference_ci, wilcoxon_paired
+
+    reg = pairs[pairs["rot_err_partial"].notna() & pairs["rot_err_complete"].notna()]
+    g = reg["track_id"].to_numpy()
+    out: dict = {}
+    for name, suffix in (("partial_4dof", "partial_4dof"), ("ab", "s2m_ab"), ("ba", "s2m_ba")):
+        out[name] = {m: describe(reg[f"{m}_{suffix}"].to_numpy(dtype=float), g, N_BOOT, LEVEL) for m in METRICS}
+    out["paired_vs_partial_4dof"] = {}
+    for m in METRICS:
+        c, p = reg[f"{m}_complete"].to_numpy(dtype=float), reg[f"{m}_partial_4dof"].to_numpy(dtype=float)
+        out["paired_vs_partial_4dof"][m] = {
+            "difference": "complete - partial_4dof",
+            **{stat: paired_difference_ci(c, p, g, stat, N_BOOT, LEVEL).to_dict() for stat in ("mean", "median")},
+            "wilcoxon": wilcoxon_paired(c, p)}
+    out["best_is_ab"] = float((reg["direction_s2m_best"] == "ab").mean()) if len(reg) else None
+    return out
+
+
+def summarize(pairs: pd.DataFrame, groups=None, min_fitness: float = MIN_FITNESS) -> dict:
+    """Means, medians and improvements of a ``pairs.csv`` table, the pair counts, and their statistics.
+
+    Args:
+        pairs: the table (:data:`PAIR_COLUMNS`), one row per pair.
+        groups: (len(pairs),) labels of the tracks whose pairs are resampled together, aligned with the rows
+            (default the ``track_id`` column; pooled sequences pass ``"seq/track_id"`` labels so that tracks
+            of different sequences never merge).
+        min_fitness: the partial-fitness threshold of the fitness-filtered numbers (:data:`MIN_FITNESS`).
+
+    Returns:
+        dict with ``pairs`` (total), ``registered``, ``not_registered``, ``not_registered_reasons``
+        (note -> count), ``errors`` ({partial, complete} x {rot_err, trans_err, rot_err_paper_form} x
+        {mean, median}), ``improvement_pct`` ((partial - complete) / partial * 100 for the mean and
+        median of rotation and translation) and ``complete_better_share`` (share of registered pairs
+        where the completed input's error is lower), and ``statistics``
+        (:func:`registration_statistics`: intervals, the paired test, success rates, fitness-filtered numbers).
+    """
+    reg = pairs[pairs["rot_err_partial"].notna()]
+    unreg = pairs[pairs["rot_err_partial"].isna()]
+    errors: dict = {}
+    for inp in INPUTS:
+        errors[inp] = {}
+        for m in ("rot_err", "trans_err", "rot_err_paper_form"):
+            col = reg[f"{m}_{inp}"].astype(float)
+            errors[inp][m] = {"mean": float(col.mean()) if len(col) else None,
+                              "median": float(col.median()) if len(col) else None}
+    imp: dict = {}
+    for m in ("rot_err", "trans_err"):
+        for stat in ("mean", "median"):
+            p, c = errors["partial"][m][stat], errors["complete"][m][stat]
+            imp[f"{m}_{stat}"] = None if p is None or not p > 0 else float(100.0 * (p - c) / p)
+    better = {m: (float((reg[f"{m}_complete"] < reg[f"{m}_partial"]).mean()) if len(reg) else None)
+              for m in ("rot_err", "trans_err")}
+    return {"pairs": int(len(pairs)), "registered": int(len(reg)), "not_registered": int(len(unreg)),
+            "not_registered_reasons": {str(k): int(v) for k, v in unreg["note"].value_counts().items()},
+            "errors": errors, "improvement_pct": imp, "complete_better_share": better,
+            "statistics": registration_statistics(pairs, groups, min_fitness)}
+
+
+def _describe(table: pd.DataFrame, labels: np.ndarray) -> dict:
+    from .stats import describe
+
+    return {inp: {m: describe(table[f"{m}_{inp}"].to_numpy(dtype=float), labels, N_BOOT, LEVEL)
+                  for m in METRICS} for inp in INPUTS}
+
+
+def registration_statistics(pairs: pd.DataFrame, groups=None, min_fitness: float = MIN_FITNESS) -> dict:
+    """Track-resampled intervals and tests of the registered pairs of a ``pairs.csv`` table.
+
+    Every interval is a 95% percentile bootstrap (:data:`N_BOOT` draws, seed 0) that resamples whole
+    groups (:func:`harness.stats.bootstrap_ci`); the pairs of one track stay together.
+
+    Args:
+        pairs: the table (:data:`PAIR_COLUMNS`); rows with an empty ``rot_err_partial`` are not registered
+            and left out.
+        groups: (len(pairs),) group labels aligned with the rows (default ``pairs["track_id"]``).
+        min_fitness: threshold on ``fitness_partial`` of the fitness-filtered numbers.
+
+    Returns:
+        dict with ``method``, ``level``, ``n_boot``, ``groups`` (what the labels are), ``pairs`` and
+        ``tracks`` (registered pairs, distinct groups among them); ``errors``: {partial, complete} x
+        {rot_err, trans_err} x {mean, median} -> :meth:`Interval.to_dict`; ``paired``: per error, the
+        differences complete - partial: ``mean`` and ``median`` intervals and ``wilcoxon``
+        (:func:`harness.stats.wilcoxon_paired`); ``success``: {partial, complete} x {rot_err: "<1", "<2",
+        "<5" deg; trans_err: "<0.1", "<0.2", "<0.5" m} -> share intervals; ``fitness_filtered``: the
+        ``errors`` block over the pairs with ``fitness_partial >= min_fitness`` only, with ``min_fitness``,
+        ``pairs`` (kept), ``dropped`` (below the threshold or without a fitness) and ``tracks``.
+    """
+    from .stats import paired_difference_ci, success_rates, wilcoxon_paired
+
+    labels = pairs["track_id"].to_numpy(dtype=object) if groups is None else np.asarray(groups, dtype=object)
+    if len(labels) != len(pairs):
+        raise ValueError(f"groups has {len(labels)} labels for {len(pairs)} pairs")
+    reg_mask = pairs["rot_err_partial"].notna().to_numpy()
+    reg, g = pairs[reg_mask], labels[reg_mask]
+    paired = {}
+    for m in METRICS:
+        c, p = reg[f"{m}_complete"].to_numpy(dtype=float), reg[f"{m}_partial"].to_numpy(dtype=float)
+        paired[m] = {"difference": "complete - partial",
+                     **{stat: paired_difference_ci(c, p, g, stat, N_BOOT, LEVEL).to_dict() for stat in ("mean", "median")},
+                     "wilcoxon": wilcoxon_paired(c, p)}
+    thresholds = {"rot_err": ROT_THRESHOLDS_DEG, "trans_err": TRANS_THRESHOLDS_M}
+    success = {inp: {m: {k: v.to_dict() for k, v in success_rates(reg[f"{m}_{inp}"].to_numpy(dtype=float),
+                                                                   thresholds[m], g, N_BOOT, LEVEL).items()}
+                     for m in METRICS} for inp in INPUTS}
+    fit = pd.to_numeric(reg["fitness_partial"], errors="coerce") if "fitness_partial" in reg else \
+        pd.Series(np.nan, index=reg.index)
+    keep = (fit >= min_fitness).to_numpy()
+    return {"method": "percentile bootstrap resampling whole tracks (groups) with replacement",
+            "level": LEVEL, "n_boot": N_BOOT, "seed": 0, "groups": "track_id" if groups is None else "given labels",
+            "pairs": int(len(reg)), "tracks": int(len(set(g))),
+            "errors": _describe(reg, g), "paired": paired, "success": success,
+            "fitness_filtered": {"column": "fitness_partial", "min_fitness": float(min_fitness),
+                                 "pairs": int(keep.sum()), "dropped": int((~keep).sum()),
+                                 "tracks": int(len(set(g[keep]))), "errors": _describe(reg[keep], g[keep])}}
