@@ -18,7 +18,7 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from tqdm import tqdm
+from kitti_io.progress import progress as progress_bar
 
 from kitti_io.boxes import Box
 from kitti_io.errors import DataError
@@ -212,8 +212,8 @@ def complete_cached(completer: Completer, crops: Sequence[tuple[np.ndarray, Box]
             except (OSError, ValueError):
                 pass  # a damaged file is redone
         todo.append(i)
-    bar = tqdm(total=len(todo), desc=f"complete ({completer.name})", unit="crop",
-               disable=(None if progress is None else not progress) if todo else True)
+    bar = progress_bar(total=len(todo), desc=f"complete ({completer.name})", unit="crop",
+                       progress=progress if todo else False)
     for lo in range(0, len(todo), chunk):
         idx = todo[lo:lo + chunk]
         done = completer.complete([crops[i] for i in idx])

@@ -10,7 +10,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import pandas as pd
-from tqdm import tqdm
+from kitti_io.progress import progress as progress_bar
 
 from kitti_io.boxes import Box
 from kitti_io.crops import DEFAULT_CLASSES, Crop, frame_crops, make_pairs
@@ -78,7 +78,7 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
     frames = parse_frames(None, drive) if frames is None else list(frames)
     crops: dict[tuple[int, int], Crop] = {}
     detections: dict = {}
-    for f in tqdm(frames, desc=f"crops {drive.name}", unit="frame", disable=None if progress is None else not progress):
+    for f in progress_bar(frames, desc=f"crops {drive.name}", unit="frame", progress=progress):
         if detected:
             from .detection import detect_frame
 

@@ -35,7 +35,7 @@ from typing import Callable
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
+from kitti_io.progress import progress as progress_bar
 
 from kitti_io.crops import DEFAULT_CLASSES, PAIR_MODES
 from kitti_io.drive import Drive
@@ -461,7 +461,7 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
             on_pair_done(n)
 
     peak: float | None = None
-    bar = tqdm(total=len(pending), desc="register pairs", unit="pair", disable=None if progress is None else not progress)
+    bar = progress_bar(total=len(pending), desc="register pairs", unit="pair", progress=progress)
     with open(out / PROGRESS, "a") as log:
         if not pending:
             pass

@@ -41,7 +41,7 @@ from typing import Sequence
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
+from kitti_io.progress import progress as progress_bar
 
 from kitti_io.errors import DataError
 
@@ -210,9 +210,8 @@ def evaluate_robustness(model, name: str, gt: np.ndarray, seeds: Sequence[int], 
         for v in config.ratios:
             items.append((s, float(v), d, visible_partial(gt[s], v, int(seeds[s]), config.n_points, direction=d)))
     rows = []
-    disable = None if progress is None else not progress
     step = max(config.batch, 1) * 4
-    with tqdm(total=len(items), desc=f"robustness {name}", unit="partial", disable=disable) as bar:
+    with progress_bar(total=len(items), desc=f"robustness {name}", unit="partial", progress=progress) as bar:
         for lo in range(0, len(items), step):
             chunk = items[lo:lo + step]
             outs = complete_canonical(model, [p for *_, p in chunk], batch=config.batch)

@@ -18,7 +18,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from tqdm import tqdm
+from .progress import progress as progress_bar
 
 from .crops import CROP_COLUMNS, DEFAULT_CLASSES, frame_crops, make_pairs
 from .drive import Drive
@@ -119,7 +119,7 @@ def extract(drive: Drive, out: str | Path, frames: list[int] | None = None,
                 "classes": list(classes), "interval": interval}
     rows, done = _prepare_out(out, settings)
     with open(out / PROGRESS, "a") as log:
-        for frame in tqdm(frames, desc=f"extract {drive.name}", unit="frame", disable=None if progress is None else not progress):
+        for frame in progress_bar(frames, desc=f"extract {drive.name}", unit="frame", progress=progress):
             if frame in done:
                 continue
             frame_rows = []
@@ -149,7 +149,7 @@ def info(drive: Drive, classes: tuple[str, ...] | None = None, progress: bool | 
     }
     classes = tuple(types) if classes is None else classes
     counts: dict[str, list[int]] = {c: [] for c in classes}
-    for frame in tqdm(drive.frames, desc=f"info {drive.name}", unit="frame", disable=None if progress is None else not progress):
+    for frame in progress_bar(drive.frames, desc=f"info {drive.name}", unit="frame", progress=progress):
         for crop in frame_crops(drive, frame, classes):
             counts[crop.type].append(len(crop.points))
     for c, n in counts.items():

@@ -28,7 +28,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
+from kitti_io.progress import progress as progress_bar
 
 SPLIT_BASE = {"train": 0, "val": 10_000_000, "test": 20_000_000}
 CHUNK = 50  # shapes per cache file
@@ -254,8 +254,8 @@ def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, prog
     n = cfg.size(split)
     spans = [(k, min(k + CHUNK, n), folder / f"{split}_{k:07d}_{min(k + CHUNK, n):07d}.npz") for k in range(0, n, CHUNK)]
     missing = [sp for sp in spans if not sp[2].is_file()]
-    bar = tqdm(total=n, initial=n - sum(hi - lo for lo, hi, _ in missing), desc=f"data {split}", unit="shape",
-               disable=None if progress is None else not progress)
+    bar = progress_bar(total=n, initial=n - sum(hi - lo for lo, hi, _ in missing), desc=f"data {split}", unit="shape",
+                       progress=progress)
     if workers > 1 and len(missing) > 1:
         import multiprocessing as mp
 

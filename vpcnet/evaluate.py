@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
-from tqdm import tqdm
+from kitti_io.progress import progress as progress_bar
 
 from .complete import complete_canonical
 from .data import SplitData
@@ -36,10 +36,10 @@ def evaluate_model(model, name: str, split: SplitData, idx: np.ndarray, progress
     """Per-partial metrics of one model on the chosen partials of a split."""
     rng = np.random.default_rng(0)
     outs = []
-    for lo in tqdm(range(0, len(idx), 32), desc=f"complete {name}", disable=None if progress is None else not progress):
+    for lo in progress_bar(range(0, len(idx), 32), desc=f"complete {name}", unit="batch", progress=progress):
         outs += complete_canonical(model, [split.partial(i) for i in idx[lo:lo + 32]], batch=32)
     rows = []
-    for i, out in tqdm(list(zip(idx, outs)), desc=f"metrics {name}", disable=None if progress is None else not progress):
+    for i, out in progress_bar(list(zip(idx, outs)), desc=f"metrics {name}", unit="shape", progress=progress):
         gt = split.gt[split.shape_index[i]].astype(np.float64)
         cd = chamfer(out, gt)
         gt_sub = gt[rng.choice(len(gt), len(out), replace=len(out) > len(gt))]

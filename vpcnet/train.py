@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
+from kitti_io.progress import progress as progress_bar
 
 from .data import DataConfig, SplitData, load_split
 from .losses import chamfer_l1, emd_assignment
@@ -209,8 +209,8 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
     n_target = getattr(mcfg, "num_target", mcfg.num_output)
     model.train()
     t0 = time.perf_counter()
-    bar = tqdm(range(start, cfg.steps), initial=start, total=cfg.steps, desc=f"train {cfg.model}/{cfg.preset}",
-               unit="step", disable=(rank != 0) or (None if progress is None else not progress))
+    bar = progress_bar(range(start, cfg.steps), initial=start, total=cfg.steps, desc=f"train {cfg.model}/{cfg.preset}",
+                       unit="step", progress=False if rank != 0 else progress)
     for step in bar:
         rng = np.random.default_rng([cfg.seed, step, rank])
         idx = rng.integers(0, len(train_split), cfg.batch)

@@ -31,7 +31,7 @@ from functools import lru_cache
 from pathlib import Path
 
 import numpy as np
-from tqdm import tqdm
+from ..progress import progress as progress_bar
 
 from ..boxes import Box
 from ..canonical import to_canonical
@@ -224,8 +224,7 @@ def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 
     with open(out / PROGRESS, "w") as log:  # rewrite the complete records only, then append
         for f in sorted(labels):
             log.write(json.dumps({"frame": f, "labels": labels[f]}) + "\n")
-        for i in tqdm(range(frames), desc=f"simulate {out.name}", unit="frame",
-                      disable=None if progress is None else not progress):
+        for i in progress_bar(range(frames), desc=f"simulate {out.name}", unit="frame", progress=progress):
             bin_path = out / "velodyne_points" / "data" / f"{i:010d}.bin"
             if i in labels and bin_path.is_file():
                 continue

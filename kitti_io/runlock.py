@@ -1,0 +1,84 @@
+"""One run per output folder at a time: a lock file holding the holder's pid and host.
+
+Two identical runs started on the same ``--out`` used to both do all the work (and race on every
+file). :func:`run_lock` creates ``<folder>/.lock`` with ``O_CREAT | O_EXCL``; a second run finds it
+and is refused with one line naming the holder. A lock left by a process that no longer exists on
+this host (kill -9, a power cut) is stale: it is taken over, and the caller is told so (a note on
+stderr), because refusing forever would poison the folder. A lock from another host is never
+judged stale: that host may still be running.
+"""
+from __future__ import annotations
+
+import contextlib
+import json
+import os
+import socket
+import sys
+from pathlib import Path
+
+from .errors import DataError
+
+__all__ = ["run_lock", "LOCK_NAME"]
+
+LOCK_NAME = ".lock"
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:  # exists, owned by someone else
+        return True
+    return True
+
+
+def _holder(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
+@contextlib.contextmanager
+def run_lock(folder: str | Path, what: str = "run"):
+    """Hold ``folder/.lock`` for the block (the folder must exist); remove it at the end.
+
+    Raises:
+        DataError: another live process on this host, or any process on another host, holds it.
+    """
+    folder = Path(folder)
+    path = folder / LOCK_NAME
+    me = {"pid": os.getpid(), "host": socket.gethostname()}
+    for _ in range(2):
+        try:
+            fd = os.open(path, os.O_CREAT | os.O_EXCL | os.O_WRONLY, 0o644)
+        except FileExistsError:
+            held = _holder(path)
+            if held is None:
+                # Being written this very moment by the other run, or a cut-off file: judge by age.
+                import time
+                try:
+                    if time.time() - path.stat().st_mtime < 10:
+                        raise DataError(folder, f"another {what} is starting in this folder; wait for it or choose another --out")
+                except FileNotFoundError:
+                    continue
+            elif held.get("host") != me["host"] or _alive(int(held.get("pid", -1))):
+                raise DataError(folder, f"another {what} (pid {held.get('pid')} on {held.get('host')}) is writing "
+                                        f"this folder; wait for it to finish or choose another --out")
+            print(f"note: {folder}: taking over a stale lock of pid {None if held is None else held.get('pid')} "
+                  f"(no such process)", file=sys.stderr)
+            path.unlink(missing_ok=True)
+            continue
+        except OSError as e:
+            raise DataError(folder, f"cannot write the output folder ({e.strerror})") from None
+        with os.fdopen(fd, "w") as f:
+            json.dump(me, f)
+        break
+    else:
+        raise DataError(folder, f"cannot take the lock of this folder ({path})")
+    try:
+        yield path
+    finally:
+        if _holder(path) == me:
+            path.unlink(missing_ok=True)
