@@ -1,7 +1,7 @@
 """``harness``: register vehicles between frames, partial against completed; measure completeness.
 
   harness registration --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1]
-                       [--model vpcnet|pcn|topnet|3depn|template] [--weights W] [--preset cpu]
+                       [--model vpcnet|pcn|topnet|3depn|stn|stn_pfe|template] [--weights W] [--preset cpu]
                        [--box-source gt|noisy|estimated|detected] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
                        [--heading-prior] [--detect-offset 0.3 --detect-yaw 10 --detect-margin 0.5 --detect-seed 0]
                        [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp|yaw]
@@ -27,17 +27,24 @@ than one, each runs into ``DIR/<seq>/`` and ``DIR/summary.md`` / ``summary.json`
 (wall time and peak memory per stage, :mod:`harness.timing`).
 
 Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows the
-traceback instead. An interrupted run keeps its finished pairs; the same command continues it.
+traceback instead. An interrupted run keeps its finished pairs; the same command continues it. Every
+command checks its ``--out`` before any work (:mod:`harness.run_folder`): a file, a path under a file, a
+folder that cannot be written, one that holds another command's run, or one another process is
+writing (its ``.lock``) is refused with one line; a failed write (a full disk) names its file.
 """
 from __future__ import annotations
 
 import argparse
 import sys
+from pathlib import Path
 
 from kitti_io.errors import DataError, run_command
 
 
-def _data_options(p: argparse.ArgumentParser) -> None:
+def _data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = None, box_source: str = "gt") -> None:
+    """The data, model, box and output options of the commands that read a sequence. ``models``: the
+    default models of a command that takes a comma list of them (None: one ``--model``, default vpcnet);
+    ``box_source``: the default ``--box-source``."""
     p.add_argument("--seq", required=True,
                    help="tracking_NNNN, city_NN, sim_NN or a raw drive name; several as a comma list and/or "
                         "ranges FIRST..LAST (sim_00..sim_03, city_00..05, tracking_0000..0003), each into DIR/<seq>/")
@@ -45,33 +52,40 @@ def _data_options(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", default=None,
                    help="inclusive frame range A-B, the same for every sequence (default: every frame with a scan)")
     p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
-    p.add_argument("--model", default="vpcnet",
-                   help="vpcnet, pcn, topnet, 3depn (shipped cpu weights), stn, stn_pfe (with --weights), or "
-                        "template (a fixed car in the box, no network)")
-    p.add_argument("--weights", default=None, help="weights file (default: vpcnet/weights/<model>_<preset>.pt)")
-    p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default cpu)")
-    p.add_argument("--box-source", default="gt",
+    kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), or template (a fixed "
+             "car in the box, no network)")
+    if models is None:
+        p.add_argument("--model", default="vpcnet", help=f"completion model: {kinds} (default %(default)s)")
+    else:
+        p.add_argument("--model", default=None,
+                       help=f"completion models, a comma list of {kinds} "
+                            f"(default {','.join(models)})")
+    p.add_argument("--weights", default=None,
+                   help="weights file (default: vpcnet/weights/<model>_<preset>.pt)" if models is None else
+                   "not taken by this command (default none): each --model uses its shipped weights of --preset")
+    p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default %(default)s)")
+    p.add_argument("--box-source", default=box_source,
                    help="boxes the completions are made in: gt, noisy, estimated, or detected (crops and boxes from a "
                         "detector stand-in region, ground removal and DBSCAN, with class-mean sizes: no labelled box "
-                        "reaches the crop or the completion)")
-    p.add_argument("--noise-xy", type=float, default=0.2, help="noisy boxes: sigma of x and y, metres (default 0.2)")
-    p.add_argument("--noise-yaw", type=float, default=5.0, help="noisy boxes: sigma of yaw, degrees (default 5)")
-    p.add_argument("--noise-seed", type=int, default=0, help="noisy boxes: base seed, drawn per crop (default 0)")
+                        "reaches the crop or the completion) (default %(default)s)")
+    p.add_argument("--noise-xy", type=float, default=0.2, help="noisy boxes: sigma of x and y, metres (default %(default)g)")
+    p.add_argument("--noise-yaw", type=float, default=5.0, help="noisy boxes: sigma of yaw, degrees (default %(default)g)")
+    p.add_argument("--noise-seed", type=int, default=0, help="noisy boxes: base seed, drawn per crop (default %(default)s)")
     p.add_argument("--heading-prior", action="store_true",
                    help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading; "
-                        "detected boxes: towards the region's (the detector's) heading")
+                        "detected boxes: towards the region's (the detector's) heading (default: off)")
     from .detection import DetectionParams
 
     dp = DetectionParams()
     p.add_argument("--detect-offset", type=float, default=dp.offset_m,
-                   help=f"detected: shift of the detector stand-in region from the labelled box, m (default {dp.offset_m:g})")
+                   help="detected: shift of the detector stand-in region from the labelled box, metres (default %(default)g)")
     p.add_argument("--detect-yaw", type=float, default=dp.yaw_offset_deg,
-                   help=f"detected: the region turns by up to this many degrees (default {dp.yaw_offset_deg:g})")
+                   help="detected: the region turns by up to this many degrees (default %(default)g)")
     p.add_argument("--detect-margin", type=float, default=dp.margin_m,
-                   help=f"detected: the region is enlarged by this on every side, m (default {dp.margin_m:g})")
-    p.add_argument("--detect-seed", type=int, default=dp.seed, help="detected: seed of the region offsets (default 0)")
-    p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default 32)")
-    p.add_argument("--out", required=True, help="output folder")
+                   help="detected: the region is enlarged by this on every side, metres (default %(default)g)")
+    p.add_argument("--detect-seed", type=int, default=dp.seed, help="detected: seed of the region offsets (default %(default)s)")
+    p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
+    p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
     p.add_argument("--cache", default=None,
                    help="completion cache folder, shareable between runs (default: DIR/completions)")
     p.add_argument("--no-figures", action="store_true", help="skip the figures")
@@ -86,7 +100,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
     p = sub.add_parser("registration", help="ICP between frames of a track on partial and completed crops")
     _data_options(p)
-    p.add_argument("--interval", type=int, default=1, help="frame gap of a pair (default 1)")
+    p.add_argument("--interval", type=int, default=1, help="frame gap of a pair, frames (default 1)")
     p.add_argument("--icp-max-dist", type=float, default=0.05, help="max correspondence distance, m (default 0.05)")
     p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
     p.add_argument("--icp", default="open3d",
@@ -105,7 +119,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="processes for ICP, one pool for every sequence; results do not depend on it (default 1)")
     p.add_argument("--examples", type=int, default=10, help="rows of the Table-5 style example table (default 10)")
     p.add_argument("--compare", action="store_true",
-                   help="run gt, noisy and estimated boxes and the template, side by side in DIR/summary.md")
+                   help="run the model and the template in every box source (gt, noisy, estimated, detected), each "
+                        "into DIR/<variant>/, side by side in DIR/summary.md (default: off)")
     p = sub.add_parser("completeness", help="overlap ratio R_o = S_p / S_c of every crop")
     _data_options(p)
     p.add_argument("--estimator", default="visible",
@@ -132,17 +147,20 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"visible: neighbours of the area weights, 0 for equal weights (default {vp.weight_k})")
     p = sub.add_parser("shape", help="shape scores of every model on real crops: hidden-surface recall, Fidelity, MMD, "
                                      "Consistency (and against the truth on simulated drives)")
-    _data_options(p)
-    p.set_defaults(model=None)
+    from .shape import DEFAULT_MODELS
+
+    _data_options(p, models=DEFAULT_MODELS)
     p.add_argument("--hidden-radius", type=float, default=0.05,
                    help="aggregated points within this many car lengths of the frame's input count as seen (default 0.05)")
     p.add_argument("--voxel", type=float, default=0.02, help="grid that thins the hidden set, car lengths (default 0.02)")
     p.add_argument("--taus", default="0.02,0.05", help="recall thresholds, car lengths (default 0.02,0.05)")
     p.add_argument("--min-hidden", type=int, default=20, help="fewest hidden points for a hidden score (default 20)")
-    p.add_argument("--no-mmd", action="store_true", help="skip MMD")
+    p.add_argument("--no-mmd", action="store_true", help="skip MMD (default: MMD is computed)")
     p.add_argument("--mmd-refs", type=int, default=200,
                    help="procedural test-split shapes in the MMD reference set (default 200)")
-    p.add_argument("--mmd-folder", default=None, help="a folder of reference cars for MMD (e.g. ShapeNet cars)")
+    p.add_argument("--mmd-folder", default=None,
+                   help="a folder of reference cars for MMD, e.g. ShapeNet cars (default: none, the --mmd-refs "
+                        "procedural shapes)")
     p.add_argument("--mmd-forms", default="l1,l2",
                    help="Chamfer forms of MMD: l1 (PCN), l2 (PoinTr), or both (default l1,l2)")
     from .pose_cli import add_pose_parser
@@ -158,14 +176,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--elevation", default="0,30",
                    help="range of the viewing direction's elevation above the horizon, degrees (default 0,30)")
     p.add_argument("--batch", type=int, default=32, help="partials per network forward pass (default 32)")
-    p.add_argument("--threads", type=int, default=0, help="torch threads (0: torch's default)")
-    p.add_argument("--out", default="results/robustness", help="output folder (default results/robustness)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads (default 0: torch's default)")
+    p.add_argument("--out", default="results/robustness",
+                   help="output folder, locked while the run works (default results/robustness)")
     p.add_argument("--no-figures", action="store_true", help="skip the figure")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     p = sub.add_parser("tables", help="regenerate every results table from the saved runs")
     p.add_argument("--results", default="results", help="results folder (default results)")
-    p.add_argument("--out", default=None, help="output folder (default RESULTS/tables)")
+    p.add_argument("--out", default=None,
+                   help="output folder; its tables are regenerated, a folder of another run is refused "
+                        "(default RESULTS/tables)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
 
@@ -439,7 +460,7 @@ def cmd_robustness(args, argv) -> int:
 def cmd_tables(args, argv) -> int:
     from .tables import make_tables
 
-    res = make_tables(args.results, args.out, argv=argv)
+    res = make_tables(args.results, _out_folder(args)[0], argv=argv)
     print(f"{len(res.tables)} tables made, {len(res.skipped)} skipped -> {res.readme}")
     for reason in res.errors.values():
         print(f"error: {reason}", file=sys.stderr)
@@ -452,13 +473,36 @@ def _cmd_pose(args, argv) -> int:
     return cmd_pose(args, argv)
 
 
+def _out_folder(args) -> tuple[Path, str]:
+    """The ``--out`` of a command and the kind of run it holds (:func:`harness.run_folder.run_folder`)."""
+    if args.command == "tables":
+        if not Path(args.results).is_dir():  # before the guard makes RESULTS/tables
+            raise DataError(args.results, "results folder not found")
+        return (Path(args.out) if args.out is not None else Path(args.results) / "tables"), "tables"
+    if args.command == "robustness":
+        return Path(args.out), "robustness"
+    from .multi import parse_sequences
+    from .run_folder import SEVERAL
+
+    if len(parse_sequences(args.seq)) > 1:
+        return Path(args.out), args.command + SEVERAL
+    return Path(args.out), "registration --compare" if getattr(args, "compare", False) else args.command
+
+
+def _guarded(command, args, argv) -> int:
+    from .run_folder import run_folder
+
+    with run_folder(*_out_folder(args)):  # before any work; the lock is held until the command ends
+        return command(args, argv)
+
+
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     full_argv = None if argv is None else ["harness", *argv]
     command = {"registration": cmd_registration, "completeness": cmd_completeness, "shape": cmd_shape,
                "robustness": cmd_robustness, "pose": _cmd_pose,
                "tables": cmd_tables}[args.command]
-    return run_command(lambda: command(args, full_argv), args,
+    return run_command(lambda: _guarded(command, args, full_argv), args,
                        "interrupted; finished pairs are kept, re-run the same command to continue")
 
 

@@ -20,14 +20,13 @@ variant's completed errors with those of the template in the same kind of boxes
 from __future__ import annotations
 
 import dataclasses
-import json
 from pathlib import Path
 
 from kitti_io.drive import Drive
-from kitti_io.errors import DataError
 
 from .box_sources import BOX_SOURCES
 from .registration import RegistrationConfig, RegistrationResult, run_registration
+from .run_folder import guarded, write_json
 
 __all__ = ["compare_variants", "run_compare", "template_partners", "compare_completed"]
 
@@ -83,6 +82,7 @@ def compare_completed(pairs, ref_pairs) -> dict:
     return out
 
 
+@guarded("registration --compare")
 def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None = None, model=None,
                 frames: list[int] | None = None, workers: int = 1, progress: bool | None = None,
                 figures: bool = True, argv: list[str] | None = None,
@@ -106,12 +106,8 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
 
     timer = timer if timer is not None else StageTimer()
     config = config or RegistrationConfig()
-    out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise DataError(out, "output path exists and is not a folder")
+    out = Path(out)  # checked and locked by the guard (harness.run_folder)
     variants = compare_variants(config)
-    if out.is_dir() and any(out.iterdir()) and not (out / MANIFEST).is_file():
-        raise DataError(out, "output folder is not empty and holds no earlier --compare run; choose another --out")
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     network = None
     if config.model != "template":
@@ -124,8 +120,7 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
             bs = next(cfg.box_source for _, cfg in variants if cfg.box_source.name == "detected")
             detected = load_crops(drive, frames, config.classes, config.interval, progress, box_source=bs,
                                   pairs=config.pairs)
-    out.mkdir(parents=True, exist_ok=True)
-    (out / MANIFEST).write_text(json.dumps({"variants": [v for v, _ in variants], "config": config.to_dict()}, indent=1))
+    write_json(out / MANIFEST, {"variants": [v for v, _ in variants], "config": config.to_dict()})
     results: dict[str, RegistrationResult] = {}
     from .registration import make_executor
 

@@ -24,7 +24,6 @@ Every run writes both: ``overlap_ratio`` is the chosen estimator, ``coverage_rat
 from __future__ import annotations
 
 import json
-import os
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -34,15 +33,19 @@ from scipy.spatial import cKDTree
 
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
-from kitti_io.errors import DataError
 
 from .box_sources import BoxSource, config_dict
 from .overlap import VisibleParams, visible_overlap
+from .run_folder import claim_run_folder, guarded, write_csv, write_json, write_text
 
 _VP = VisibleParams()
 
 __all__ = ["OverlapResult", "overlap_ratio", "point_spacing", "CompletenessConfig", "CompletenessResult",
-           "run_completeness", "COMPLETENESS_COLUMNS", "quantile_table", "ESTIMATORS", "estimator_text"]
+           "run_completeness", "COMPLETENESS_COLUMNS", "quantile_table", "ESTIMATORS", "estimator_text",
+           "completeness_settings", "MANIFEST"]
+
+#: the settings of a run (:func:`completeness_settings`); a re-run with other settings is refused.
+MANIFEST = "completeness_run.json"
 
 DEFAULT_RADIUS_FACTOR = 2.0
 #: ``visible``: :func:`harness.overlap.visible_overlap` (default); ``coverage``: :func:`overlap_ratio`.
@@ -187,6 +190,15 @@ def _binned(table: pd.DataFrame, col: str, edges: list[float]) -> pd.DataFrame:
                          "mean R_o": g.mean().to_numpy()})
 
 
+def completeness_settings(drive: Drive, frames: list[int], config: CompletenessConfig, completer) -> dict:
+    """The settings that change a completeness run's results (as JSON reads them back): the sequence, its
+    source, the first and last frame, ``config`` and the completer's name and fingerprint."""
+    return json.loads(json.dumps({"seq": drive.name, "source": str(drive.root),
+                                  "frames": [frames[0], frames[-1]] if frames else [], **config.to_dict(),
+                                  "completer": completer.name, "completer_sha256": completer.fingerprint}))
+
+
+@guarded("completeness")
 def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig | None = None, model=None,
                      frames: list[int] | None = None, progress: bool | None = None,
                      cache_dir: str | Path | None = None, figures: bool = True, argv: list[str] | None = None,
@@ -195,8 +207,10 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
 
     Writes ``completeness.csv`` (one row per crop; an empty crop keeps its row with an empty ratio and a
     note), ``completeness.json``, ``completeness.md`` (quantiles, R_o by points and by range, settings,
-    provenance), ``completeness_hist.png`` and ``completeness_vs_points_range.png`` into ``out``.
-    Completions are cached in ``cache_dir`` (default ``out/completions``), as in registration.
+    provenance), ``completeness_hist.png`` and ``completeness_vs_points_range.png`` into ``out``, and
+    the settings as :data:`MANIFEST` first. Completions are cached in ``cache_dir`` (default
+    ``out/completions``), as in registration, so an interrupted run continues with the crops not yet
+    completed; a re-run with other settings is refused.
 
     Args:
         model: a model object, a weights path, or None (shipped weights), as in :func:`run_registration`.
@@ -209,15 +223,10 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
 
     config = config or CompletenessConfig()
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise DataError(out, "output path exists and is not a folder")
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     completer = make_completer(config.model, model, config.preset, config.batch, config.template_points, cache)
     cs = load_crops(drive, frames, config.classes, 1, progress, box_source=config.box_source)
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise DataError(out, f"cannot write the output folder ({e.strerror})") from None
+    claim_run_folder(out, MANIFEST, completeness_settings(drive, cs.frames, config, completer), "completeness")
     bs = config.box_source
     keys = [k for k in sorted(cs.crops) if len(cs.crops[k].points) >= 1]
     items = [(cs.crops[k].points[:, :3], cs.completion_box(k, bs)) for k in keys]
@@ -241,9 +250,7 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
             row["note"] = "empty crop: nothing to complete"
         rows.append(row)
     table = pd.DataFrame(rows, columns=COMPLETENESS_COLUMNS)
-    tmp = out / "completeness.csv.tmp"
-    table.to_csv(tmp, index=False)
-    os.replace(tmp, out / "completeness.csv")
+    write_csv(table, out / "completeness.csv")
 
     run_config = {"seq": drive.name, "source": str(drive.root), "kitti_root": None if kitti_root is None else str(kitti_root),
                   "frames": [cs.frames[0], cs.frames[-1]] if cs.frames else [], **config.to_dict(),
@@ -273,7 +280,7 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
         h, s = plot_completeness(table, out / "completeness_hist.png", out / "completeness_vs_points_range.png")
         figs = {"histogram": h.name, "vs_points_range": s.name}
     summary["figures"] = figs
-    (out / "completeness.json").write_text(json.dumps(summary, indent=1, default=str))
+    write_json(out / "completeness.json", summary)
     q = summary["overlap_ratio"]
     qt = pd.DataFrame([{k: q.get(k) for k in ("count", "mean", "q00", "q10", "q25", "q50", "q75", "q90", "q100",
                                                "share_below_0.5")}])
@@ -295,7 +302,7 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
         md += ["## Figures", "", f"![overlap ratio histogram]({figs['histogram']})", "",
                f"![overlap ratio against points and range]({figs['vs_points_range']})", ""]
     md.append(provenance_markdown(prov))
-    (out / "completeness.md").write_text("\n".join(md) + "\n")
+    write_text(out / "completeness.md", "\n".join(md) + "\n")
     return CompletenessResult(table, summary, out)
 
 

@@ -18,10 +18,10 @@ from pathlib import Path
 from typing import Sequence
 
 import numpy as np
-from kitti_io.progress import progress as progress_bar
 
 from kitti_io.boxes import Box
 from kitti_io.errors import DataError
+from kitti_io.progress import progress as progress_bar
 
 __all__ = ["Completer", "NetworkCompleter", "TemplateCompleter", "model_fingerprint", "completion_key",
            "complete_cached", "make_completer", "check_config", "COMPLETION_MODELS"]
@@ -179,12 +179,6 @@ def completion_key(points: np.ndarray, box: Box, fingerprint: str, box_tag: str)
     return h.hexdigest()[:40]
 
 
-def _save(path: Path, arr: np.ndarray) -> None:
-    tmp = path.with_name(path.stem + ".tmp.npy")
-    np.save(tmp, np.asarray(arr, dtype=np.float64))
-    os.replace(tmp, path)
-
-
 def complete_cached(completer: Completer, crops: Sequence[tuple[np.ndarray, Box]], cache_dir: str | Path,
                     box_tag: str = "gt", chunk: int = 64, progress: bool | None = None) -> list[np.ndarray]:
     """Completions of ``crops`` (each (N_i >= 1, >=3) velodyne frame with its box), from the cache when there.
@@ -195,6 +189,8 @@ def complete_cached(completer: Completer, crops: Sequence[tuple[np.ndarray, Box]
     Returns:
         One (M, 3) float64 array per crop, velodyne frame, in the input order.
     """
+    from .run_folder import save_npy
+
     cache = Path(cache_dir)
     try:
         cache.mkdir(parents=True, exist_ok=True)
@@ -218,7 +214,7 @@ def complete_cached(completer: Completer, crops: Sequence[tuple[np.ndarray, Box]
         idx = todo[lo:lo + chunk]
         done = completer.complete([crops[i] for i in idx])
         for i, c in zip(idx, done):
-            _save(cache / f"{keys[i]}.npy", c)
+            save_npy(cache / f"{keys[i]}.npy", np.asarray(c, dtype=np.float64))
             out[i] = np.asarray(c, dtype=np.float64)
         bar.update(len(idx))
     bar.close()

@@ -1,4 +1,6 @@
-"""Figures of the harness (matplotlib, Agg backend): registration examples, error distributions, completeness."""
+"""Figures of the harness (matplotlib, Agg backend): registration examples, error distributions, completeness,
+robustness. Each ``*_figure`` function returns the matplotlib Figure (for tests and callers that add to it);
+each ``plot_*`` function draws, writes the PNG atomically and closes the figure."""
 from __future__ import annotations
 
 from pathlib import Path
@@ -6,7 +8,12 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-__all__ = ["plot_registration_examples", "plot_error_distributions", "plot_completeness"]
+from kitti_io.atomic import atomic_open
+
+__all__ = ["plot_registration_examples", "plot_error_distributions", "plot_completeness", "save_figure",
+           "registration_examples_figure", "error_distributions_figure", "robustness_figure", "FLIP_DEG"]
+
+FLIP_DEG = 90.0  # a rotation error above this: ICP turned the car around
 
 _TARGET = "#1f77b4"
 _SOURCE = "#d62728"
@@ -21,23 +28,57 @@ def _pyplot():
     return plt
 
 
+def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
+    """Write ``fig`` as a PNG to ``path`` atomically (never a cut-off file) and close it; returns the path."""
+    plt = _pyplot()
+    path = Path(path)
+    try:
+        with atomic_open(path, "wb") as f:
+            fig.savefig(f, format="png", dpi=dpi)
+    finally:
+        plt.close(fig)
+    return path
+
+
 def _to_box_frame(points: np.ndarray, box) -> np.ndarray:
     """(N, 3) velodyne points -> the box's frame (x along the car, y across, z up, origin the box centre)."""
     return (np.asarray(points, dtype=np.float64)[:, :3] - box.center) @ box.rotation
 
 
 def plot_registration_examples(examples: list[dict], path: str | Path) -> Path:
-    """Example pairs after registration, as the paper's registration figure.
+    """Example pairs after registration, as the paper's registration figure (:func:`registration_examples_figure`),
+    written to the PNG ``path``."""
+    return save_figure(registration_examples_figure(examples), path)
+
+
+def _panel_title(name: str, view: str, er: float, et: float, fitness) -> tuple[str, str]:
+    """(title, colour) of one panel: the errors, and a warning when ICP flipped the car or found no point."""
+    words = []
+    if fitness is not None and fitness == 0:
+        words.append("no ICP correspondence (start pose)")
+    line = f"E_R {er:.2f} deg, E_T {et:.3f} m"
+    if er > FLIP_DEG:
+        words.append(f"flipped (E_R {er:.1f} deg)")
+        line = f"E_T {et:.3f} m (of the flip)"
+    if words:
+        return f"{name} {view}: {', '.join(words)}\n{line}", "#b00000"
+    return f"{name} {view}\n{line}", "black"
+
+
+def registration_examples_figure(examples: list[dict]):
+    """The registration-examples figure.
 
     Args:
         examples: dicts with ``title``, ``box_b`` (target box) and, for ``partial`` and ``complete``, a
             tuple ``(source (N, 3) frame_a velodyne, target (M, 3) frame_b velodyne, (R, t) estimate,
-            rotation error deg, translation error m)``.
-        path: PNG to write.
+            rotation error deg, translation error m)``; optionally ``fitness``: {partial, complete} -> the ICP
+            fitness (0 marks the panel "no ICP correspondence").
 
-    Each row is one pair; columns: partial bird's-eye (x-y), partial side (x-z), completed bird's-eye,
-    completed side, all in the target box's frame. Target points in blue, the source moved by the
-    estimate in red.
+    Returns:
+        matplotlib Figure: each row one pair; columns partial bird's-eye (x-y), partial side (x-z), completed
+        bird's-eye, completed side, all in the target box's frame (x along the car, y across, z up, metres from
+        the box centre). Target points in blue, the source moved by the estimate in red; a panel with a rotation
+        error above :data:`FLIP_DEG` says "flipped" in its title.
     """
     plt = _pyplot()
     n = len(examples)
@@ -49,25 +90,34 @@ def plot_registration_examples(examples: list[dict], path: str | Path) -> Path:
             moved = _to_box_frame(np.asarray(src)[:, :3] @ R.T + t, box)
             tg = _to_box_frame(tgt, box)
             size = 4 if name == "partial" else 1
-            for k, (a, b, lab) in enumerate(((0, 1, "bird's-eye (x, y)"), (0, 2, "side (x, z)"))):
+            for k, (a, b, view, ylab) in enumerate(((0, 1, "bird's-eye", "y, across (m)"),
+                                                     (0, 2, "side", "z, up (m)"))):
                 ax = axes[i, 2 * j + k]
                 ax.scatter(tg[:, a], tg[:, b], s=size, c=_TARGET, label="target (frame b)", linewidths=0)
                 ax.scatter(moved[:, a], moved[:, b], s=size, c=_SOURCE, label="source, registered", linewidths=0)
                 ax.set_aspect("equal", adjustable="datalim")
-                ax.set_title(f"{name} {lab}\nE_R {er:.2f} deg, E_T {et:.3f} m", fontsize=8)
+                title, colour = _panel_title(name, view, er, et, (ex.get("fitness") or {}).get(name))
+                ax.set_title(title, fontsize=8, color=colour)
+                ax.set_xlabel("x, along the car (m)", fontsize=7)
+                ax.set_ylabel(f"{ex['title']}\n{ylab}" if k == 0 and j == 0 else ylab, fontsize=7)
                 ax.tick_params(labelsize=6)
-                if k == 0 and j == 0:
-                    ax.set_ylabel(ex["title"], fontsize=8)
-    axes[0, 0].legend(fontsize=6, loc="upper right", markerscale=3)
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    if n:
+        fig.legend(*axes[0, 0].get_legend_handles_labels(), loc="upper right", fontsize=7, markerscale=3, ncol=2)
+    fig.suptitle("Source (frame a) moved by the estimate over the target (frame b), in the target box's frame "
+                 "(metres from the box centre)", fontsize=9, x=0.02, ha="left")
+    fig.tight_layout(rect=(0, 0, 1, 1 - 0.35 / max(3.2 * n, 1)))
+    return fig
 
 
 def plot_error_distributions(pairs: pd.DataFrame, path: str | Path) -> Path:
-    """Histograms (log-spaced bins) and box plots of rotation and translation errors, partial vs completed."""
+    """Histograms and box plots of the registration errors (:func:`error_distributions_figure`) as a PNG."""
+    return save_figure(error_distributions_figure(pairs), path)
+
+
+def error_distributions_figure(pairs: pd.DataFrame):
+    """Histograms (log-spaced bins) and box plots of rotation (deg) and translation (m) errors, partial vs
+    completed, over the registered pairs of a pairs table. A log axis has no zero: exact zeros are drawn at the
+    lowest bin, and each legend entry says how many there are."""
     plt = _pyplot()
     reg = pairs[pairs["rot_err_partial"].notna()]
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
@@ -79,8 +129,11 @@ def plot_error_distributions(pairs: pd.DataFrame, path: str | Path) -> Path:
         lo = max(float(np.min(both[both > 0])) if np.any(both > 0) else 1e-3, 1e-6)
         hi = max(float(np.max(both)), lo * 10)
         bins = np.geomspace(lo, hi, 30)
-        ax.hist(np.clip(p, lo, None), bins=bins, alpha=0.6, label=f"partial (mean {np.mean(p) if len(p) else 0:.3g})")
-        ax.hist(np.clip(c, lo, None), bins=bins, alpha=0.6, label=f"completed (mean {np.mean(c) if len(c) else 0:.3g})")
+        for v, name in ((p, "partial"), (c, "completed")):
+            zeros = int(np.sum(v == 0))
+            label = f"{name} (mean {np.mean(v) if len(v) else 0:.3g}" + (
+                f"; {zeros} exact zeros in the first bin)" if zeros else ")")
+            ax.hist(np.clip(v, lo, None), bins=bins, alpha=0.6, label=label)
         ax.set_xscale("log")
         ax.set_xlabel(f"{'rotation' if m == 'rot_err' else 'translation'} error ({unit})")
         ax.set_ylabel("pairs")
@@ -93,10 +146,34 @@ def plot_error_distributions(pairs: pd.DataFrame, path: str | Path) -> Path:
         ax.set_ylabel(f"error ({unit})")
     fig.suptitle(f"Registration errors over {len(reg)} registered pairs")
     fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return fig
+
+
+def robustness_figure(table: pd.DataFrame, metrics: dict[str, str]):
+    """CD against the visible ratio, one line per model and one panel per metric, the legend outside the axes
+    (so that it hides no point).
+
+    Args:
+        table: :func:`harness.robustness.robustness_table` (columns metric, model, shapes, then one per ratio).
+        metrics: metric -> axis label (e.g. ``{"cd_l1": "CD-L1 x10^3"}``).
+    """
+    plt = _pyplot()
+    ratio_cols = [c for c in table.columns if c not in ("metric", "model", "shapes")]
+    xs = [float(c) for c in ratio_cols]
+    fig, axes = plt.subplots(1, len(metrics), figsize=(5 * len(metrics) + 2, 3.8), squeeze=False)
+    for ax, (metric, label) in zip(axes[0], metrics.items()):
+        for r in table[table["metric"] == metric].to_dict(orient="records"):
+            ax.plot(xs, [r[c] for c in ratio_cols], marker="o", label=str(r["model"]))
+        ax.set_xlabel("visible ratio v")
+        ax.set_ylabel(label)
+        ax.set_xticks(xs)
+        ax.grid(alpha=0.3)
+    handles, labels = axes[0, 0].get_legend_handles_labels()
+    fig.suptitle("Completion error against the visible share of the surface (planar cut)")
+    fig.tight_layout(rect=(0, 0, 0.84, 1))
+    if handles:
+        fig.legend(handles, labels, loc="center left", bbox_to_anchor=(0.85, 0.5), fontsize=8, title="model")
+    return fig
 
 
 def plot_completeness(table: pd.DataFrame, hist_path: str | Path, scatter_path: str | Path) -> tuple[Path, Path]:
@@ -109,9 +186,7 @@ def plot_completeness(table: pd.DataFrame, hist_path: str | Path, scatter_path: 
     ax.set_ylabel("crops (%)")
     ax.set_title(f"Completeness of {len(r)} crops (median {np.median(r) if len(r) else float('nan'):.2f})")
     fig.tight_layout()
-    hist_path = Path(hist_path)
-    fig.savefig(hist_path, dpi=110)
-    plt.close(fig)
+    hist_path = save_figure(fig, hist_path)
     ok = table[table["overlap_ratio"].notna()]
     fig, axes = plt.subplots(1, 2, figsize=(11, 4))
     axes[0].scatter(ok["num_points"], ok["overlap_ratio"], s=8)
@@ -123,7 +198,5 @@ def plot_completeness(table: pd.DataFrame, hist_path: str | Path, scatter_path: 
         ax.set_ylabel("overlap ratio R_o")
         ax.set_ylim(0, 1)
     fig.tight_layout()
-    scatter_path = Path(scatter_path)
-    fig.savefig(scatter_path, dpi=110)
-    plt.close(fig)
+    scatter_path = save_figure(fig, scatter_path)
     return hist_path, scatter_path

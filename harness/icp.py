@@ -43,10 +43,11 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from kitti_io.crops import MIN_POINTS  # fewer points than this and a rigid motion is not determined
+
 __all__ = ["IcpResult", "register_icp", "fitness_rmse", "MIN_POINTS", "BACKENDS", "METHODS", "NORMAL_NEIGHBORS",
            "describe_icp"]
 
-MIN_POINTS = 3  # fewer points than this and a rigid motion is not determined
 BACKENDS = ("open3d", "small_gicp", "yaw")
 METHODS = ("point_to_point", "point_to_plane")
 NORMAL_NEIGHBORS = 20  # k of the k-nearest-neighbour normal estimate on the target (point-to-plane only)

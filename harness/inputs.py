@@ -10,12 +10,12 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 
 import pandas as pd
-from kitti_io.progress import progress as progress_bar
 
 from kitti_io.boxes import Box
 from kitti_io.crops import DEFAULT_CLASSES, Crop, frame_crops, make_pairs
 from kitti_io.drive import Drive
 from kitti_io.extract import parse_frames
+from kitti_io.progress import progress as progress_bar
 
 __all__ = ["CropSet", "load_crops", "parse_frames"]
 

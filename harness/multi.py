@@ -29,7 +29,6 @@ every sequence's ICP; per-pair results do not depend on N (ICP runs single-threa
 from __future__ import annotations
 
 import json
-import os
 import re
 import time
 from dataclasses import dataclass, field
@@ -39,13 +38,14 @@ import pandas as pd
 
 from kitti_io.errors import DataError
 
+from .run_folder import MULTI_MANIFEST, SEVERAL, check_run_folder, guarded, write_json, write_text
+
 __all__ = ["parse_sequences", "RANGE_FAMILIES", "MULTI_MANIFEST", "MultiResult", "open_sequences",
            "run_registration_sequences", "combine_registration", "pooled_track_labels",
            "run_completeness_sequences", "combine_completeness"]
 
 #: family -> digits of its number, for ``FIRST..LAST`` ranges.
 RANGE_FAMILIES = {"city": 2, "tracking": 4, "sim": 2}
-MULTI_MANIFEST = "sequences.json"
 _FAMILY_NAME = re.compile(r"^(city|tracking|sim)_([0-9]+)$")
 _NUMBER = re.compile(r"^[0-9]+$")
 _RANGE_HELP = "a range is FIRST..LAST, e.g. sim_00..sim_03, city_00..05 or tracking_0000..0003"
@@ -129,15 +129,14 @@ def parse_sequences(text: str) -> list[str]:
 
 
 def _frames_for(frames, drive) -> list[int]:
+    from kitti_io.extract import check_frames
+
     from .inputs import parse_frames
 
     if frames is None or isinstance(frames, str):
         return parse_frames(frames, drive)
-    have = set(drive.frames)
     out = [int(f) for f in frames]
-    for f in out:
-        if f not in have:
-            raise DataError(drive.scan_path(f), f"frame {f} requested but its scan is missing")
+    check_frames(drive, out)
     return out
 
 
@@ -168,31 +167,11 @@ def open_sequences(names: list[str], kitti_root=None, frames=None) -> list[tuple
 
 
 def _prepare_multi_out(out: Path, kind: str, names: list[str]) -> None:
-    if out.exists() and not out.is_dir():
-        raise DataError(out, "output path exists and is not a folder")
-    manifest = out / MULTI_MANIFEST
-    if out.is_dir() and any(out.iterdir()):
-        if not manifest.is_file():
-            what = "a single-sequence run" if (out / "registration.json").is_file() or (out / "completeness.json").is_file() \
-                else "no earlier multi-sequence run"
-            raise DataError(out, f"output folder is not empty and holds {what}; choose another --out")
-        try:
-            old = json.loads(manifest.read_text())
-        except json.JSONDecodeError:
-            raise DataError(manifest, "not a readable multi-sequence manifest; choose another --out") from None
-        if old.get("kind") != kind:
-            raise DataError(manifest, f"holds a multi-sequence {old.get('kind')} run, not {kind}; choose another --out")
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-        manifest.write_text(json.dumps({"kind": kind, "sequences": names}, indent=1))
-    except OSError as e:
-        raise DataError(out, f"cannot write the output folder ({e.strerror})") from None
-
-
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
+    """Claim ``out`` for a run of ``kind`` over several sequences (:func:`harness.run_folder.check_run_folder`,
+    kind ``'<kind> (several sequences)'``) and write its manifest ``sequences.json``."""
+    check_run_folder(out, kind + SEVERAL)
+    out.mkdir(parents=True, exist_ok=True)
+    write_json(out / MULTI_MANIFEST, {"kind": kind, "sequences": names})
 
 
 @dataclass
@@ -256,6 +235,7 @@ def _reg_row(label: str, s: dict) -> dict:
             **error_columns(s)}
 
 
+@guarded("registration" + SEVERAL)
 def run_registration_sequences(names: list[str], out: str | Path, config=None, model=None, frames=None,
                                workers: int = 1, progress: bool | None = None, cache_dir: str | Path | None = None,
                                figures: bool = True, argv: list[str] | None = None,
@@ -341,7 +321,7 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
                    "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
                                "sha256": completer.fingerprint},
                    "provenance": prov}
-        _atomic_write(out / "summary.json", json.dumps(summary, indent=1, default=str))
+        write_json(out / "summary.json", summary)
         _write_registration_md(out, summary, timer.result(), per_timings)
     timings = {**timer.result(), "sequences": per_timings, "workers": workers,
                "pairs": combined["overall"]["pairs"]}
@@ -358,7 +338,7 @@ def _icp_words(cfg: dict) -> str:
 def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings: dict) -> None:
     from kitti_io.provenance import provenance_markdown
 
-    from .report import box_caveat, markdown_table, statistics_section
+    from .report import box_caveat, correspondence_section, markdown_table, not_registered_section, statistics_section
     from .timing import STAGES, timings_markdown
 
     names = summary["sequences"]
@@ -379,6 +359,10 @@ def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings:
     if summary["skipped"]:
         md += [f"Finished by an earlier run and read back, not run again: {', '.join(summary['skipped'])}.", ""]
     md += statistics_section(summary["overall"], "## All sequences pooled, with 95% intervals")
+    items = [(q, summary["per_sequence"][q]) for q in names]
+    md += correspondence_section(items + [("all (pooled)", summary["overall"])],
+                                 "## Pairs without an ICP correspondence, per sequence", label="sequence")
+    md += not_registered_section(items, "## Pairs not registered, per sequence")
     md += ["## Where the gain comes from", "", box_caveat(summary["box_source"], summary["model"]), "",
            "## Stage timings", "",
            "This run, the stages summed over the sequences it ran (`timings.json`; the write stage here excludes "
@@ -393,7 +377,7 @@ def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings:
         else:
             md.append(f"| {name} | " + " | ".join("" for _ in STAGES) + " | (finished earlier) |")
     md += ["", provenance_markdown({**summary["provenance"], "config": {}})]
-    _atomic_write(out / "summary.md", "\n".join(md) + "\n")
+    write_text(out / "summary.md", "\n".join(md) + "\n")
 
 
 # ------------------------------------------------------------------------------------- completeness
@@ -427,12 +411,6 @@ def combine_completeness(tables: dict[str, pd.DataFrame]) -> dict:
             "table": [row(k, v) for k, v in per.items()] + [row("all (pooled)", overall)]}
 
 
-def _completeness_settings(drive, frames: list[int], config, completer) -> dict:
-    return json.loads(json.dumps({"seq": drive.name, "source": str(drive.root),
-                                  "frames": [frames[0], frames[-1]] if frames else [], **config.to_dict(),
-                                  "completer": completer.name, "completer_sha256": completer.fingerprint}))
-
-
 def _completeness_finished(seq_out: Path, settings: dict) -> bool:
     try:
         old = json.loads((seq_out / "completeness.json").read_text())["provenance"]["config"]
@@ -443,6 +421,7 @@ def _completeness_finished(seq_out: Path, settings: dict) -> bool:
     return {k: v for k, v in old.items() if k not in ("kitti_root", "cache_dir")} == settings
 
 
+@guarded("completeness" + SEVERAL)
 def run_completeness_sequences(names: list[str], out: str | Path, config=None, model=None, frames=None,
                                progress: bool | None = None, cache_dir: str | Path | None = None,
                                figures: bool = True, argv: list[str] | None = None,
@@ -455,7 +434,7 @@ def run_completeness_sequences(names: list[str], out: str | Path, config=None, m
     """
     from kitti_io.provenance import provenance, provenance_markdown
 
-    from .completeness import CompletenessConfig, run_completeness
+    from .completeness import CompletenessConfig, completeness_settings, run_completeness
     from .completions import make_completer
     from .report import markdown_table
 
@@ -470,7 +449,7 @@ def run_completeness_sequences(names: list[str], out: str | Path, config=None, m
     skipped = []
     for name, drive, fr, _, _ in opened:
         seq_out = out / name
-        if _completeness_finished(seq_out, _completeness_settings(drive, fr, config, completer)):
+        if _completeness_finished(seq_out, completeness_settings(drive, fr, config, completer)):
             skipped.append(name)
             continue
         run_completeness(drive, seq_out, config, model=network, frames=fr, progress=progress, cache_dir=cache_dir,
@@ -492,7 +471,7 @@ def run_completeness_sequences(names: list[str], out: str | Path, config=None, m
     summary = {"kind": "completeness", "sequences": names, "skipped": skipped, **combined,
                "model": config.model, "box_source": config.box_source.settings(),
                "weights": {"name": completer.info.get("name"), "sha256": completer.fingerprint}, "provenance": prov}
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    write_json(out / "summary.json", summary)
     md = [f"# Completeness (overlap ratio) over {len(names)} sequences: {', '.join(names)}", "",
           f"R_o = S_p / S_c of every crop, per sequence in `<seq>/completeness.md`; completions: {config.model} "
           f"({completer.info.get('name')}) in {config.box_source.describe()}; frames `{run_config['frames'] or 'all'}` "
@@ -502,5 +481,5 @@ def run_completeness_sequences(names: list[str], out: str | Path, config=None, m
     if skipped:
         md += [f"Finished by an earlier run and read back, not run again: {', '.join(skipped)}.", ""]
     md.append(provenance_markdown({**prov, "config": {}}))
-    _atomic_write(out / "summary.md", "\n".join(md) + "\n")
+    write_text(out / "summary.md", "\n".join(md) + "\n")
     return MultiResult(names, tables, summary, skipped, out)

@@ -46,15 +46,14 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from kitti_io.atomic import atomic_to_csv
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
-from kitti_io.errors import DataError
 
 from .box_metrics import box_errors
 from .box_sources import BoxSource
 from .icp import MIN_POINTS
+from .run_folder import SEVERAL, claim_run_folder, guarded, write_csv
 
 __all__ = ["RefineParams", "PoseConfig", "PoseResult", "align_completion", "free_space_share", "refine_step",
            "refine_box", "run_pose", "run_pose_sequences", "pose_columns", "DEFAULT_MODELS", "BASE_ROWS", "MANIFEST"]
@@ -433,6 +432,7 @@ def _row_file(model: str) -> str:
     return model.replace(" ", "_")
 
 
+@guarded("pose")
 def run_pose(drive: Drive, out: str | Path, config: PoseConfig | None = None, frames: list[int] | None = None,
              progress: bool | None = None, cache_dir: str | Path | None = None, argv: list[str] | None = None,
              kitti_root: str | Path | None = None) -> PoseResult:
@@ -447,12 +447,9 @@ def run_pose(drive: Drive, out: str | Path, config: PoseConfig | None = None, fr
     from .completions import complete_cached, make_completer
     from .inputs import load_crops
     from .pose_report import summarize_pose, write_pose_report
-    from .run_folder import claim_run_folder
 
     config = config or PoseConfig()
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise DataError(out, "output path exists and is not a folder")
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     completers = {m: make_completer(m, None, config.preset, config.batch, config.template_points, cache)
                   for m in config.models}
@@ -498,12 +495,12 @@ def run_pose(drive: Drive, out: str | Path, config: PoseConfig | None = None, fr
             res = _refine_all(cs, keys, starts, complete_many, config.refine)
         rows = [_row(cs, k, name, res[k][0], starts[k], res[k][1]) for k in keys]
         df = pd.DataFrame(rows, columns=pose_columns())
-        atomic_to_csv(df, out / ROWS_DIR / f"{_row_file(name)}.csv")
+        write_csv(df, out / ROWS_DIR / f"{_row_file(name)}.csv")
         done[_row_file(name)] = df
 
     rows = pd.concat([done[_row_file(m)] for m in order], ignore_index=True)
     rows["note"] = rows["note"].astype(object).fillna("").astype(str)
-    atomic_to_csv(rows, out / "pose.csv")
+    write_csv(rows, out / "pose.csv")
     run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "cache_dir": str(cache)}
     summary = summarize_pose(rows, order)
     summary.update({"seq": drive.name, "crops": int(len(cs.crops)), "scored_crops": len(keys),
@@ -518,6 +515,7 @@ def run_pose(drive: Drive, out: str | Path, config: PoseConfig | None = None, fr
     return PoseResult(rows, summary, out)
 
 
+@guarded("pose" + SEVERAL)
 def run_pose_sequences(names: list[str], out: str | Path, config: PoseConfig | None = None, frames=None,
                        progress: bool | None = None, cache_dir=None, argv: list[str] | None = None,
                        kitti_root=None) -> PoseResult:

@@ -18,15 +18,14 @@ __all__ = ["add_pose_parser", "cmd_pose"]
 
 
 def add_pose_parser(subparsers, data_options) -> argparse.ArgumentParser:
-    """Add the ``pose`` subcommand to ``subparsers``; ``data_options(p)`` adds the shared data, model and box
-    options (``harness.cli._data_options``). Returns the subparser."""
-    from .pose import RefineParams
+    """Add the ``pose`` subcommand to ``subparsers``; ``data_options(p, models=..., box_source=...)`` adds the
+    shared data, model and box options (``harness.cli._data_options``). Returns the subparser."""
+    from .pose import DEFAULT_MODELS, RefineParams
 
     d = RefineParams()
     p = subparsers.add_parser("pose", help="vehicle pose: refine a box fitted to the partial points with the completion; "
                                            "heading, centre and IoU errors against the labelled boxes")
-    data_options(p)
-    p.set_defaults(model=None, box_source="estimated")
+    data_options(p, models=DEFAULT_MODELS, box_source="estimated")
     p.add_argument("--iterations", type=int, default=d.iterations,
                    help=f"complete-align-update rounds (default {d.iterations})")
     p.add_argument("--yaw-offsets", default=",".join(f"{v:g}" for v in d.yaw_offsets_deg),

@@ -91,10 +91,11 @@ def procedural_references(n: int = 200, points: int = 2048, seed_base: int = 20_
             return arr
     arr = np.stack([procedural_reference(seed_base + i, points, g) for i in range(n)])
     if cache:
-        from kitti_io.atomic import atomic_save_npy
+        from .run_folder import save_npy, writing
 
-        folder.mkdir(parents=True, exist_ok=True)
-        atomic_save_npy(path, arr)
+        with writing(folder):
+            folder.mkdir(parents=True, exist_ok=True)
+        save_npy(path, arr)
     return arr
 
 

@@ -25,8 +25,8 @@ Several sequences in one run (one folder each, a pooled summary, one process poo
 """
 from __future__ import annotations
 
+import errno
 import json
-import os
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass, field
 from multiprocessing import get_context
@@ -35,11 +35,11 @@ from typing import Callable
 
 import numpy as np
 import pandas as pd
-from kitti_io.progress import progress as progress_bar
 
 from kitti_io.crops import DEFAULT_CLASSES, PAIR_MODES
 from kitti_io.drive import Drive
 from kitti_io.errors import DataError
+from kitti_io.progress import progress as progress_bar
 
 from .box_sources import BoxSource, config_dict
 from .completions import complete_cached, make_completer
@@ -50,6 +50,7 @@ from .rotations import gt_motion
 from .registration_stats import (INPUTS, LEVEL, METRICS, MIN_FITNESS, N_BOOT, ROT_THRESHOLDS_DEG,
                                  STILL_COLUMNS, TRANS_THRESHOLDS_M, add_still_baseline, registration_statistics,
                                  scan_to_model_statistics, still_statistics, summarize)
+from .run_folder import claim_run_folder, guarded, write_csv, write_json, write_text, writing
 from .timing import StageTimer, write_timings
 
 __all__ = ["RegistrationConfig", "RegistrationResult", "PAIR_COLUMNS", "register_pair", "run_registration",
@@ -95,14 +96,17 @@ class RegistrationConfig:
     """Settings of one registration run (those that change results; ``workers`` does not).
 
     Attributes:
-        model: 'vpcnet', 'pcn' or 'template'.
+        model: a completion model of :data:`harness.completions.COMPLETION_MODELS`: a network of
+            :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn' with shipped cpu weights; 'stn', 'stn_pfe'
+            with weights given) or 'template' (a fixed car placed in the box, no network).
         preset: preset the network weights must have ('cpu' or 'paper').
         box_source: the boxes completions are made in (:class:`harness.box_sources.BoxSource`).
         classes: object classes to crop.
         interval: frame gap of a pair (must be 1 with ``pairs='first'``).
         icp_max_dist: ICP maximum correspondence distance, metres.
         icp_max_iter: ICP maximum iterations.
-        icp: ICP back-end, 'open3d' (the published protocol) or 'small_gicp' (:data:`harness.icp.BACKENDS`).
+        icp: ICP back-end, 'open3d' (the published protocol), 'small_gicp' or 'yaw' (the yaw-only solver of
+            the scan-to-model protocol) (:data:`harness.icp.BACKENDS`).
         icp_method: 'point_to_point' (the published protocol) or 'point_to_plane'.
         pairs: 'adjacent' (the paper's protocol) or 'first' (the published script's pairing,
             :func:`kitti_io.crops.make_pairs`).
@@ -195,23 +199,18 @@ def _with_legacy_settings(old):
 
 def _prepare_out(out: Path, settings: dict) -> dict[tuple[int, int, int], dict]:
     """Create or reuse ``out``; return the rows an earlier run with the same settings finished."""
-    from kitti_io.atomic import atomic_write_json
-
-    from .run_folder import claim_run_folder
-
     path = out / MANIFEST
     try:
         old = json.loads(path.read_text())
     except (OSError, json.JSONDecodeError):
         old = None
     if old is not None and old != settings and _with_legacy_settings(old) == settings:
-        atomic_write_json(path, settings)  # a run from before the icp / pairs settings, with their old values
+        write_json(path, settings)  # a run from before the icp / pairs settings, with their old values
     claim_run_folder(out, MANIFEST, settings, "registration")
     done = _read_progress(out / PROGRESS)
-    # Rewrite the log with only its complete records, so that new records never follow a cut-off line.
-    with open(out / PROGRESS, "w") as log:
-        for row in done.values():
-            log.write(json.dumps(row) + "\n")
+    # Rewrite the log with only its complete records, so that new records never follow a cut-off line
+    # (atomically: a full disk while rewriting must not lose the records).
+    write_text(out / PROGRESS, "".join(json.dumps(row) + "\n" for row in done.values()))
     return done
 
 
@@ -230,15 +229,10 @@ def _read_progress(path: Path) -> dict[tuple[int, int, int], dict]:
     return done
 
 
-def _atomic_csv(df: pd.DataFrame, path: Path) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    df.to_csv(tmp, index=False)
-    os.replace(tmp, path)
-
-
 # -------------------------------------------------------------------------------------- the run
 
 
+@guarded("registration")
 def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig | None = None, model=None,
                      frames: list[int] | None = None, workers: int = 1, progress: bool | None = None,
                      cache_dir: str | Path | None = None, figures: bool = True,
@@ -279,8 +273,6 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
     timer = timer if timer is not None else StageTimer()
     config = config or RegistrationConfig()
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise DataError(out, "output path exists and is not a folder")
     if workers < 1:
         raise DataError(None, f"--workers must be >= 1, got {workers}")
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
@@ -326,7 +318,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         pairs["note"] = pairs["note"].fillna("")
         pairs = add_still_baseline(pairs, cs)
         pairs = pairs.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)
-        _atomic_csv(pairs, out / "pairs.csv")
+        write_csv(pairs, out / "pairs.csv")
 
         from kitti_io.provenance import provenance
 
@@ -361,7 +353,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
             if fig_ex:
                 fig_paths["registration_examples"] = plot_registration_examples(fig_ex, out / "registration_examples.png")
         summary["figures"] = {k: Path(v).name for k, v in fig_paths.items()}
-        _atomic_csv(examples, out / "examples.csv")
+        write_csv(examples, out / "examples.csv")
         # summary.md shows the stages so far (its own writing excluded); timings.json has the final numbers.
         write_registration_report(out, summary, examples, timings=timer.result())
     timings = {**timer.result(), "seq": drive.name, "pairs": int(len(pairs)), "pairs_registered_now": len(pending),
@@ -454,15 +446,19 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
         tid, fa, fb = key
         row = {"track_id": tid, "frame_a": fa, "frame_b": fb, "n_points_a": len(cs.crops[(fa, tid)].points),
                "n_points_b": len(cs.crops[(fb, tid)].points), **res}
-        log.write(json.dumps(row) + "\n")
-        log.flush()
+        line = (json.dumps(row) + "\n").encode()
+        with writing(out / PROGRESS):  # a line cut short by a full disk ends the log (_read_progress)
+            if log.write(line) != len(line):
+                raise OSError(errno.ENOSPC, "short write")
         done[key] = row
         if on_pair_done is not None:
             on_pair_done(n)
 
     peak: float | None = None
     bar = progress_bar(total=len(pending), desc="register pairs", unit="pair", progress=progress)
-    with open(out / PROGRESS, "a") as log:
+    with writing(out / PROGRESS):
+        log = open(out / PROGRESS, "ab", buffering=0)  # unbuffered: nothing left to flush after a failed write
+    with log:
         if not pending:
             pass
         elif executor is None and (workers == 1 or len(pending) <= 1):
@@ -524,5 +520,6 @@ def _figure_examples(examples: pd.DataFrame, k: int, cs, completions, done) -> l
                         transform_from_list(row["est_partial"]), row["rot_err_partial"], row["trans_err_partial"]),
             "complete": (completions[(fa, tid)], completions[(fb, tid)], transform_from_list(row["est_complete"]),
                          row["rot_err_complete"], row["trans_err_complete"]),
+            "fitness": {"partial": row.get("fitness_partial"), "complete": row.get("fitness_complete")},
         })
     return out

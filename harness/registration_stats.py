@@ -12,8 +12,8 @@ import pandas as pd
 from .rotations import gt_motion
 
 __all__ = ["summarize", "registration_statistics", "add_still_baseline", "still_statistics",
-           "scan_to_model_statistics", "STILL_COLUMNS", "MIN_FITNESS", "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M",
-           "N_BOOT", "LEVEL", "INPUTS", "METRICS"]
+           "scan_to_model_statistics", "correspondence_counts", "note_counts", "s2m_source_points", "STILL_COLUMNS",
+           "MIN_FITNESS", "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "INPUTS", "METRICS"]
 
 INPUTS = ("partial", "complete")
 METRICS = ("rot_err", "trans_err")
@@ -86,11 +86,28 @@ def scan_to_model_statistics(pairs: pd.DataFrame) -> dict:
     whose kept direction is ab."""
     from .stats import describe, paired_difference_ci, wilcoxon_paired
 
+    from .scan_to_model import ScanToModelParams
+
     reg = pairs[pairs["rot_err_partial"].notna() & pairs["rot_err_complete"].notna()]
     g = reg["track_id"].to_numpy()
     out: dict = {}
     for name, suffix in (("partial_4dof", "partial_4dof"), ("ab", "s2m_ab"), ("ba", "s2m_ba")):
         out[name] = {m: describe(reg[f"{m}_{suffix}"].to_numpy(dtype=float), g, N_BOOT, LEVEL) for m in METRICS}
+    # Below min_points_rotation source points the solver keeps the start's zero yaw (translation only): on a
+    # straight drive such a pair scores exactly 0 deg without any rotation having been estimated.
+    min_rot = ScanToModelParams().min_points_rotation
+    kept_src, p4_src = s2m_source_points(reg)
+    fixed_kept, fixed_p4 = kept_src < min_rot, p4_src < min_rot
+    both = ~fixed_kept & ~fixed_p4
+    out["rotation_not_estimated"] = {
+        "min_points_rotation": int(min_rot), "kept": int(fixed_kept.sum()), "partial_4dof": int(fixed_p4.sum()),
+        "zero_rotation": {"kept": int((reg["rot_err_complete"] == 0).sum()),
+                          "partial_4dof": int((reg["rot_err_partial_4dof"] == 0).sum())},
+        "estimated_in_both": {"pairs": int(both.sum()), "tracks": int(len(set(g[both]))),
+                              "kept": {m: describe(reg[f"{m}_complete"].to_numpy(dtype=float)[both], g[both], N_BOOT,
+                                                   LEVEL) for m in METRICS},
+                              "partial_4dof": {m: describe(reg[f"{m}_partial_4dof"].to_numpy(dtype=float)[both],
+                                                           g[both], N_BOOT, LEVEL) for m in METRICS}}}
     out["paired_vs_partial_4dof"] = {}
     for m in METRICS:
         c, p = reg[f"{m}_complete"].to_numpy(dtype=float), reg[f"{m}_partial_4dof"].to_numpy(dtype=float)
@@ -100,6 +117,56 @@ def scan_to_model_statistics(pairs: pd.DataFrame) -> dict:
             "wilcoxon": wilcoxon_paired(c, p)}
     out["best_is_ab"] = float((reg["direction_s2m_best"] == "ab").mean()) if len(reg) else None
     return out
+
+
+def s2m_source_points(reg: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """Source point counts of the scan-to-model registrations of each row: (n,) of the kept direction
+    (``n_points_a`` for 'ab', ``n_points_b`` for 'ba') and (n,) of ``*_partial_4dof`` (partial a)."""
+    a, b = reg["n_points_a"].to_numpy(dtype=float), reg["n_points_b"].to_numpy(dtype=float)
+    return np.where(reg["direction_s2m_best"].to_numpy() == "ba", b, a), a
+
+
+def correspondence_counts(reg: pd.DataFrame) -> dict:
+    """Registered pairs whose ICP found no correspondence, per input, from the ``fitness_*`` columns.
+
+    Fitness 0 means that no source point ended within the maximum correspondence distance: the estimate is
+    the start pose (the centroid alignment for centred ICP), whose rotation is the identity, so its rotation
+    error is the true relative rotation; an exact 0 deg error there only says that the car did not turn.
+
+    Args:
+        reg: registered rows of a pairs table (``rot_err_*``; ``fitness_*`` may be missing or empty).
+
+    Returns:
+        ``{"no_correspondence", "unknown_fitness", "zero_rotation", "zero_rotation_no_correspondence"}``, each
+        {partial, complete} -> count: fitness exactly 0; fitness missing; ``rot_err`` exactly 0; both.
+    """
+    out: dict = {k: {} for k in ("no_correspondence", "unknown_fitness", "zero_rotation",
+                                 "zero_rotation_no_correspondence")}
+    for inp in INPUTS:
+        fit = _fitness(reg, inp)
+        zero = (reg[f"rot_err_{inp}"].astype(float) == 0).to_numpy()
+        out["no_correspondence"][inp] = int((fit == 0).sum())
+        out["unknown_fitness"][inp] = int(np.isnan(fit).sum())
+        out["zero_rotation"][inp] = int(zero.sum())
+        out["zero_rotation_no_correspondence"][inp] = int((zero & (fit == 0)).sum())
+    return out
+
+
+def _fitness(table: pd.DataFrame, inp: str) -> np.ndarray:
+    col = f"fitness_{inp}"
+    if col not in table:
+        return np.full(len(table), np.nan)
+    return pd.to_numeric(table[col], errors="coerce").to_numpy(dtype=float)
+
+
+def note_counts(notes) -> dict[str, int]:
+    """Each warning of a ``note`` column ("; "-separated) with its count, most frequent first."""
+    out: dict[str, int] = {}
+    for note in notes:
+        for part in str(note).split("; ") if isinstance(note, str) else ():
+            if part:
+                out[part] = out.get(part, 0) + 1
+    return dict(sorted(out.items(), key=lambda kv: (-kv[1], kv[0])))
 
 
 def summarize(pairs: pd.DataFrame, groups=None, min_fitness: float = MIN_FITNESS) -> dict:
@@ -114,7 +181,8 @@ def summarize(pairs: pd.DataFrame, groups=None, min_fitness: float = MIN_FITNESS
 
     Returns:
         dict with ``pairs`` (total), ``registered``, ``not_registered``, ``not_registered_reasons``
-        (note -> count), ``errors`` ({partial, complete} x {rot_err, trans_err, rot_err_paper_form} x
+        (note -> count), ``registered_notes`` (each warning of a registered pair's note -> count, e.g. no
+        ICP correspondence), ``errors`` ({partial, complete} x {rot_err, trans_err, rot_err_paper_form} x
         {mean, median}), ``improvement_pct`` ((partial - complete) / partial * 100 for the mean and
         median of rotation and translation) and ``complete_better_share`` (share of registered pairs
         where the completed input's error is lower), and ``statistics``
@@ -138,6 +206,7 @@ def summarize(pairs: pd.DataFrame, groups=None, min_fitness: float = MIN_FITNESS
               for m in ("rot_err", "trans_err")}
     return {"pairs": int(len(pairs)), "registered": int(len(reg)), "not_registered": int(len(unreg)),
             "not_registered_reasons": {str(k): int(v) for k, v in unreg["note"].value_counts().items()},
+            "registered_notes": note_counts(reg["note"]),
             "errors": errors, "improvement_pct": imp, "complete_better_share": better,
             "statistics": registration_statistics(pairs, groups, min_fitness)}
 
@@ -169,32 +238,56 @@ def registration_statistics(pairs: pd.DataFrame, groups=None, min_fitness: float
         (:func:`harness.stats.wilcoxon_paired`); ``success``: {partial, complete} x {rot_err: "<1", "<2",
         "<5" deg; trans_err: "<0.1", "<0.2", "<0.5" m} -> share intervals; ``fitness_filtered``: the
         ``errors`` block over the pairs with ``fitness_partial >= min_fitness`` only, with ``min_fitness``,
-        ``pairs`` (kept), ``dropped`` (below the threshold or without a fitness) and ``tracks``.
+        ``pairs`` (kept), ``dropped`` (below the threshold or without a fitness) and ``tracks``;
+        ``with_correspondences``: the same over the pairs whose ICP found a correspondence on both inputs
+        (``fitness_partial > 0`` and ``fitness_complete > 0``): ``errors``, ``success``, ``paired`` as above,
+        ``zero_rotation_kept`` (exact 0 deg errors among the kept pairs, per input), and the counts of
+        :func:`correspondence_counts` of all registered pairs.
     """
-    from .stats import paired_difference_ci, success_rates, wilcoxon_paired
-
     labels = pairs["track_id"].to_numpy(dtype=object) if groups is None else np.asarray(groups, dtype=object)
     if len(labels) != len(pairs):
         raise ValueError(f"groups has {len(labels)} labels for {len(pairs)} pairs")
     reg_mask = pairs["rot_err_partial"].notna().to_numpy()
     reg, g = pairs[reg_mask], labels[reg_mask]
-    paired = {}
-    for m in METRICS:
-        c, p = reg[f"{m}_complete"].to_numpy(dtype=float), reg[f"{m}_partial"].to_numpy(dtype=float)
-        paired[m] = {"difference": "complete - partial",
-                     **{stat: paired_difference_ci(c, p, g, stat, N_BOOT, LEVEL).to_dict() for stat in ("mean", "median")},
-                     "wilcoxon": wilcoxon_paired(c, p)}
-    thresholds = {"rot_err": ROT_THRESHOLDS_DEG, "trans_err": TRANS_THRESHOLDS_M}
-    success = {inp: {m: {k: v.to_dict() for k, v in success_rates(reg[f"{m}_{inp}"].to_numpy(dtype=float),
-                                                                   thresholds[m], g, N_BOOT, LEVEL).items()}
-                     for m in METRICS} for inp in INPUTS}
+    paired, success = _paired(reg, g), _success(reg, g)
     fit = pd.to_numeric(reg["fitness_partial"], errors="coerce") if "fitness_partial" in reg else \
         pd.Series(np.nan, index=reg.index)
     keep = (fit >= min_fitness).to_numpy()
+    corr = (_fitness(reg, "partial") > 0) & (_fitness(reg, "complete") > 0)
     return {"method": "percentile bootstrap resampling whole tracks (groups) with replacement",
             "level": LEVEL, "n_boot": N_BOOT, "seed": 0, "groups": "track_id" if groups is None else "given labels",
             "pairs": int(len(reg)), "tracks": int(len(set(g))),
             "errors": _describe(reg, g), "paired": paired, "success": success,
             "fitness_filtered": {"column": "fitness_partial", "min_fitness": float(min_fitness),
                                  "pairs": int(keep.sum()), "dropped": int((~keep).sum()),
-                                 "tracks": int(len(set(g[keep]))), "errors": _describe(reg[keep], g[keep])}}
+                                 "tracks": int(len(set(g[keep]))), "errors": _describe(reg[keep], g[keep])},
+            "with_correspondences": {"rule": "fitness_partial > 0 and fitness_complete > 0",
+                                     "pairs": int(corr.sum()), "dropped": int((~corr).sum()),
+                                     "tracks": int(len(set(g[corr]))), "errors": _describe(reg[corr], g[corr]),
+                                     "success": _success(reg[corr], g[corr]), "paired": _paired(reg[corr], g[corr]),
+                                     "zero_rotation_kept": {inp: int((reg[corr][f"rot_err_{inp}"] == 0).sum())
+                                                            for inp in INPUTS},
+                                     **correspondence_counts(reg)}}
+
+
+def _paired(reg: pd.DataFrame, g: np.ndarray) -> dict:
+    """Per error, the differences complete - partial: mean and median track intervals and the Wilcoxon test."""
+    from .stats import paired_difference_ci, wilcoxon_paired
+
+    out = {}
+    for m in METRICS:
+        c, p = reg[f"{m}_complete"].to_numpy(dtype=float), reg[f"{m}_partial"].to_numpy(dtype=float)
+        out[m] = {"difference": "complete - partial",
+                  **{stat: paired_difference_ci(c, p, g, stat, N_BOOT, LEVEL).to_dict() for stat in ("mean", "median")},
+                  "wilcoxon": wilcoxon_paired(c, p)}
+    return out
+
+
+def _success(reg: pd.DataFrame, g: np.ndarray) -> dict:
+    """{partial, complete} x {rot_err, trans_err} x threshold -> share intervals (:func:`success_rates`)."""
+    from .stats import success_rates
+
+    thresholds = {"rot_err": ROT_THRESHOLDS_DEG, "trans_err": TRANS_THRESHOLDS_M}
+    return {inp: {m: {k: v.to_dict() for k, v in success_rates(reg[f"{m}_{inp}"].to_numpy(dtype=float),
+                                                                thresholds[m], g, N_BOOT, LEVEL).items()}
+                  for m in METRICS} for inp in INPUTS}

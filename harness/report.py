@@ -3,15 +3,16 @@ from __future__ import annotations
 
 import json
 import math
-import os
 from pathlib import Path
 
 import pandas as pd
 
+from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.provenance import provenance_markdown
 
 __all__ = ["write_registration_report", "reason_counts", "box_caveat", "write_compare_report", "markdown_table", "error_columns",
-           "interval_text", "merge_interval_columns", "statistics_section"]
+           "interval_text", "merge_interval_columns", "statistics_section", "correspondence_columns",
+           "correspondence_text", "correspondence_section", "not_registered_section", "warning_lines"]
 
 
 def _fmt(v, digits: int = 4) -> str:
@@ -31,12 +32,6 @@ def markdown_table(df: pd.DataFrame, digits: int = 4) -> str:
     return "\n".join(lines)
 
 
-def _atomic_write(path: Path, text: str) -> None:
-    tmp = path.with_suffix(path.suffix + ".tmp")
-    tmp.write_text(text)
-    os.replace(tmp, path)
-
-
 def error_columns(summary: dict, intervals: bool = False) -> dict:
     """The registration errors of a run's summary as table columns: mean and median rotation (degrees)
     and translation (metres) error, partial and complete, and the improvements of the means (%).
@@ -44,6 +39,8 @@ def error_columns(summary: dict, intervals: bool = False) -> dict:
     ``intervals``: after each mean and median also its track-resampled interval, as the columns
     ``"<name> CI lo"`` and ``"<name> CI hi"`` (from ``summary["statistics"]``; None when the summary has
     none or there is a single track); :func:`merge_interval_columns` joins them for Markdown.
+    After them the counts of registered pairs without an ICP correspondence and with an exact 0 deg
+    rotation error, per input (:func:`correspondence_columns`, no errors).
     """
     e, imp = summary["errors"], summary["improvement_pct"]
     st = (summary.get("statistics") or {}).get("errors", {})
@@ -56,7 +53,41 @@ def error_columns(summary: dict, intervals: bool = False) -> dict:
                 if intervals:
                     ci = st.get(side, {}).get(q, {}).get(stat, {})
                     cols[f"{name} CI lo"], cols[f"{name} CI hi"] = ci.get("lo"), ci.get("hi")
-    return {**cols, "rot improvement (%)": imp["rot_err_mean"], "trans improvement (%)": imp["trans_err_mean"]}
+    return {**cols, "rot improvement (%)": imp["rot_err_mean"], "trans improvement (%)": imp["trans_err_mean"],
+            **correspondence_columns(summary, errors=False)}
+
+
+def correspondence_columns(summary: dict, intervals: bool = False, counts: bool = True, errors: bool = True) -> dict:
+    """Table columns of the registered pairs without an ICP correspondence (``statistics.with_correspondences``
+    of :func:`harness.registration_stats.registration_statistics`); None where a summary lacks them.
+
+    ``counts``: per input the pairs with fitness 0 (``"<side> no correspondence"``) and with a rotation error of
+    exactly 0 deg (``"<side> E_R exactly 0"``). ``errors``: the pairs and tracks left when the pairs without a
+    correspondence on either input are dropped, and their mean and median errors per input
+    (``"with corr.: <side> <stat> <unit>"``, with ``CI lo`` / ``CI hi`` columns when ``intervals``).
+    """
+    wc = (summary.get("statistics") or {}).get("with_correspondences") or {}
+    cols: dict = {}
+    if counts:
+        n_reg = wc.get("pairs", 0) + wc.get("dropped", 0)
+        for side in ("partial", "complete"):
+            unknown = (wc.get("unknown_fitness") or {}).get(side)
+            known = not (n_reg and unknown == n_reg)  # a pairs.csv without fitness cannot tell
+            cols[f"{side} no correspondence"] = (wc.get("no_correspondence") or {}).get(side) if known else None
+        for side in ("partial", "complete"):
+            cols[f"{side} E_R exactly 0"] = (wc.get("zero_rotation") or {}).get(side)
+    if errors:
+        cols["with corr.: pairs"], cols["with corr.: tracks"] = wc.get("pairs"), wc.get("tracks")
+        e = wc.get("errors") or {}
+        for q, unit in (("rot_err", "rot (deg)"), ("trans_err", "trans (m)")):
+            for stat in ("mean", "median"):
+                for side in ("partial", "complete"):
+                    name = f"with corr.: {side} {stat} {unit}"
+                    ci = e.get(side, {}).get(q, {}).get(stat) or {}
+                    cols[name] = ci.get("estimate")
+                    if intervals:
+                        cols[f"{name} CI lo"], cols[f"{name} CI hi"] = ci.get("lo"), ci.get("hi")
+    return cols
 
 
 def interval_text(ci: dict | None, digits: int = 3, percent: bool = False) -> str:
@@ -103,25 +134,32 @@ def statistics_section(summary: dict, title: str = "## Headline numbers with 95%
         return []
     pct = int(round(100 * st["level"]))
     ff = st["fitness_filtered"]
+    wc = st.get("with_correspondences")
+    blocks = [(st["errors"], "", st["pairs"], st["tracks"])]
+    if _knows_fitness(wc):
+        blocks.append((wc["errors"], ", with correspondences", wc["pairs"], wc["tracks"]))
+    blocks.append((ff["errors"], f", fitness >= {ff['min_fitness']:g}", ff["pairs"], ff["tracks"]))
     rows = []
-    for block, tag, n, tracks in ((st["errors"], "", st["pairs"], st["tracks"]),
-                                  (ff["errors"], f", fitness >= {ff['min_fitness']:g}", ff["pairs"], ff["tracks"])):
+    for block, tag, n, tracks in blocks:
         for inp, label in (("partial", "Partial"), ("complete", "Complete")):
             e = block[inp]
             rows.append([label + tag, n, tracks, interval_text(e["rot_err"]["mean"]),
                          interval_text(e["rot_err"]["median"]), interval_text(e["trans_err"]["mean"]),
                          interval_text(e["trans_err"]["median"])])
-    errors = pd.DataFrame(rows, columns=["Inputs", "pairs", "tracks", "E_R mean (deg)", "E_R median (deg)",
-                                         "E_T mean (m)", "E_T median (m)"])
+    errors = pd.DataFrame(rows, dtype=object,
+                          columns=["Inputs", "pairs", "tracks", "E_R mean (deg)", "E_R median (deg)",
+                                   "E_T mean (m)", "E_T median (m)"])
     sr = st["success"]
-    rates = pd.DataFrame([[label] + [interval_text(sr[inp][m][k], 1, percent=True)
-                                     for m in ("rot_err", "trans_err") for k in sr[inp][m]]
+    extra = [(wc, ", with correspondences")] if _knows_fitness(wc) and "success" in wc else []
+    rates = pd.DataFrame([[label + tag] + [interval_text(b["success"][inp][m][k], 1, percent=True)
+                                           for m in ("rot_err", "trans_err") for k in b["success"][inp][m]]
+                          for b, tag in [(st, "")] + extra
                           for inp, label in (("partial", "Partial"), ("complete", "Complete"))],
                          columns=["Inputs"] + [f"E_R {k} deg" for k in sr["partial"]["rot_err"]]
                          + [f"E_T {k} m" for k in sr["partial"]["trans_err"]])
-    pr = st["paired"]
-    paired = pd.DataFrame([[name, interval_text(pr[m]["mean"]), interval_text(pr[m]["median"]),
+    paired = pd.DataFrame([[name + tag, interval_text(pr[m]["mean"]), interval_text(pr[m]["median"]),
                             _p_text(pr[m]["wilcoxon"]), f"{pr[m]['wilcoxon']['n']} ({pr[m]['wilcoxon']['n_nonzero']})"]
+                           for pr, tag in [(st["paired"], "")] + [(b["paired"], t) for b, t in extra]
                            for m, name in (("rot_err", "rotation (deg)"), ("trans_err", "translation (m)"))],
                           columns=["error", "mean difference complete - partial", "median difference",
                                    "Wilcoxon p", "pairs (nonzero)"])
@@ -135,6 +173,7 @@ def statistics_section(summary: dict, title: str = "## Headline numbers with 95%
             "independent." + (" With a single track no interval can be drawn; only the estimates are shown."
                               if one else ""), "",
             markdown_table(errors), "",
+            *([correspondence_text(wc, st["pairs"], _max_dist(summary), _protocol(summary)), ""] if wc else []),
             f"The fitness rows leave out the {ff['dropped']} pairs whose partial ICP fitness is below "
             f"{ff['min_fitness']:g} (or unknown), from both inputs alike: on tracking_0000 a handful of pairs with "
             "fitness under 0.15, which Open3D's ICP flips by up to 180 deg, make most of the partial mean rotation "
@@ -146,6 +185,103 @@ def statistics_section(summary: dict, title: str = "## Headline numbers with 95%
             "The Wilcoxon signed-rank p-value (two-sided, zero differences dropped) treats every pair as independent, "
             "which the pairs of one track are not, so it is optimistic; the track-resampled interval of the "
             "difference is the number to trust.", ""]
+
+
+def _knows_fitness(wc: dict | None) -> bool:
+    """Whether a ``with_correspondences`` block has any known fitness (old pairs tables have none)."""
+    if not wc:
+        return False
+    n = wc["pairs"] + wc["dropped"]
+    return not (n and wc["unknown_fitness"]["partial"] == n and wc["unknown_fitness"]["complete"] == n)
+
+
+def _max_dist(summary: dict) -> float | None:
+    return ((summary.get("provenance") or {}).get("config") or {}).get("icp_max_dist")
+
+
+def _protocol(summary: dict) -> str:
+    return (summary.get("protocol") or {}).get("name", "completed")
+
+
+def correspondence_text(wc: dict, registered: int, max_dist: float | None = None, protocol: str = "completed") -> str:
+    """The paragraph that counts the registered pairs without an ICP correspondence and says what their
+    zeros mean; ``wc``: ``statistics["with_correspondences"]``, ``registered``: the registered pairs."""
+    nc, zero, zero_nc = wc["no_correspondence"], wc["zero_rotation"], wc["zero_rotation_no_correspondence"]
+    unknown = wc["unknown_fitness"]
+    within = f"within {max_dist:g} m" if max_dist is not None else "within the maximum correspondence distance"
+    if unknown["partial"] == registered and unknown["complete"] == registered:
+        return (f"**Pairs without an ICP correspondence** cannot be told apart: this pairs table has no ICP fitness. "
+                f"{zero['partial']} partial and {zero['complete']} complete pairs have a rotation error of exactly 0 "
+                "deg, which only says that the true rotation is also zero (the car did not turn).")
+    text = (f"**Pairs without an ICP correspondence.** Of the {registered} registered pairs, {nc['partial']} (partial) "
+            f"and {nc['complete']} (complete) found no point {within} (ICP fitness 0; `no ICP correspondence` in the "
+            "`note` column of pairs.csv). Such an estimate is the start pose (the centroid alignment), not a "
+            "registration: its rotation is the identity, so its rotation error is the true relative rotation "
+            f"itself. {zero['partial']} partial and {zero['complete']} complete pairs have a rotation error of "
+            f"exactly 0 deg ({zero_nc['partial']} and {zero_nc['complete']} of them without a correspondence): an "
+            "exact 0 only says that the true rotation is also zero (the car did not turn), not that a rotation was "
+            f"found. The rows *with correspondences* leave out the {wc['dropped']} pairs without a correspondence on "
+            "either input" + (" or with an unknown fitness" if unknown["partial"] or unknown["complete"] else "")
+            + ", from both inputs alike.")
+    if protocol == "scan-to-model":
+        text += (" Here the complete rows are scan-to-model estimates: their fitness 0 means no partial point within "
+                 "the last gate of the model after its ICP, and their exact zeros come from crops too small for a "
+                 "rotation (see the scan-to-model section).")
+    return text
+
+
+def correspondence_section(items: list[tuple[str, dict]], title: str, label: str = "variant") -> list[str]:
+    """Markdown lines: per (label, summary), the registered pairs without an ICP correspondence and the
+    errors without them (:func:`correspondence_columns`); ``[]`` when no summary has the counts."""
+    rows = []
+    for name, s in items:
+        wc = (s.get("statistics") or {}).get("with_correspondences")
+        if not wc:
+            continue
+        cols = correspondence_columns(s, intervals=True)
+        rows.append({label: name, "registered": s["registered"],
+                     **{k: v for k, v in cols.items() if "exactly 0" in k or "no correspondence" in k
+                        or k in ("with corr.: pairs", "with corr.: tracks") or " rot (deg)" in k
+                        or "median trans" in k}})
+    if not rows:
+        return []
+    return [title, "",
+            "Registered pairs whose ICP found no point within the maximum correspondence distance (fitness 0), per "
+            "input, and those with a rotation error of exactly 0 deg. Without a correspondence the estimate is the "
+            "start pose (the centroid alignment), so its rotation error is the true rotation itself; an exact 0 "
+            "only says that the car did not turn. `with corr.`: the errors over the pairs with a correspondence on "
+            "both inputs, with 95% intervals that resample whole tracks.", "",
+            markdown_table(merge_interval_columns(pd.DataFrame(rows))), ""]
+
+
+def reason_lines(reasons: dict[str, int]) -> list[str]:
+    """``- N x reason`` lines of grouped notes (:func:`reason_counts`)."""
+    return [f"- {v} x {k}" for k, v in reason_counts(reasons).items()]
+
+
+def warning_lines(summary: dict) -> list[str]:
+    """Markdown lines: the warnings of registered pairs (no ICP correspondence, ...) by reason; ``[]`` if none."""
+    notes = summary.get("registered_notes") or {}
+    if not notes:
+        return []
+    return ["## Warnings on registered pairs", "",
+            "Registered pairs whose note holds a warning, by warning (a pair may have several; each pair's own note is "
+            "in the `note` column of pairs.csv):", "", *reason_lines(notes), ""]
+
+
+def not_registered_section(items: list[tuple[str, dict]], title: str = "## Pairs not registered",
+                           where: str = "`{label}/pairs.csv`") -> list[str]:
+    """Markdown lines: the reasons of the unregistered pairs grouped and counted, per (label, summary);
+    ``where`` names the CSV with every pair's own note (``{label}`` is replaced by the label)."""
+    items = [(name, s) for name, s in items if s.get("not_registered")]
+    if not items:
+        return []
+    md = [title, "", "By reason (each pair's own reason, with its frames and point counts, is in the `note` column of "
+          "its pairs.csv):", ""]
+    for name, s in items:
+        md += [f"**{name}** ({s['not_registered']} of {s['pairs']} pairs, all in "
+               f"{where.format(label=name)}):", "", *reason_lines(s.get("not_registered_reasons") or {}), ""]
+    return md
 
 
 def box_caveat(box_source: dict, model: str) -> str:
@@ -227,6 +363,21 @@ def scan_to_model_lines(st: dict | None) -> list[str]:
                        ("partial b onto completion a", "ba")):
         d = st[key]
         rows.append(f"| {label} | {iv(d['rot_err']['mean'])} | {iv(d['rot_err']['median'])} | {iv(d['trans_err']['mean'])} |")
+    ne = st.get("rotation_not_estimated")
+    if ne:
+        both = ne["estimated_in_both"]
+        for label, key in (("partial, same solver, rotation estimated", "partial_4dof"),
+                           ("kept direction, rotation estimated", "kept")):
+            d = both[key]
+            rows.append(f"| {label} | {iv(d['rot_err']['mean'])} | {iv(d['rot_err']['median'])} | "
+                        f"{iv(d['trans_err']['mean'])} |")
+        rows += ["", f"The scan-to-model solver estimates no rotation for a source under {ne['min_points_rotation']} "
+                 "points (translation only; the start's zero yaw is kept): "
+                 f"{ne['kept']} pairs in the kept direction and {ne['partial_4dof']} for `partial, same solver`. On a "
+                 "drive without turns each such pair scores exactly 0 deg, which says the car did not turn, not that a "
+                 f"rotation was found ({ne['zero_rotation']['kept']} and {ne['zero_rotation']['partial_4dof']} exact "
+                 f"zeros here). The rows *rotation estimated* keep the {both['pairs']} pairs ({both['tracks']} "
+                 f"tracks) whose sources have at least {ne['min_points_rotation']} points in both."]
     pv = st["paired_vs_partial_4dof"]
     rows += ["", f"Kept direction (higher fitness, no label used) is a onto b in {100 * (st['best_is_ab'] or 0):.1f}% "
              f"of the pairs. Completed minus partial with the same solver: rotation mean {iv(pv['rot_err']['mean'])} "
@@ -252,16 +403,34 @@ def box_error_lines(be: dict | None) -> list[str]:
             f"BEV IoU {iv('bev_iou')} (mean {iv('bev_iou', 'mean')}), length error {iv('size_err_l')} m.", ""]
 
 
+def _improvement(p, c):
+    return None if p is None or c is None or not p > 0 else 100.0 * (p - c) / p
+
+
 def _errors_table(summary: dict) -> pd.DataFrame:
+    """Table 4: the means and medians per input, the pairs they are over, the pairs without an ICP correspondence
+    and with an exact 0 deg rotation error; then the same over the pairs with a correspondence on both inputs."""
     e, imp = summary["errors"], summary["improvement_pct"]
+    wc = (summary.get("statistics") or {}).get("with_correspondences")
+    counts = correspondence_columns(summary, errors=False)
     rows = []
     for inp, label in (("partial", "Partial inputs"), ("complete", "Complete inputs")):
         rows.append([label, e[inp]["rot_err"]["mean"], e[inp]["rot_err"]["median"], e[inp]["trans_err"]["mean"],
-                     e[inp]["trans_err"]["median"]])
+                     e[inp]["trans_err"]["median"], summary["registered"], counts[f"{inp} no correspondence"],
+                     counts[f"{inp} E_R exactly 0"]])
     rows.append(["Improvement (%)", imp["rot_err_mean"], imp["rot_err_median"], imp["trans_err_mean"],
-                 imp["trans_err_median"]])
+                 imp["trans_err_median"], None, None, None])
+    if _knows_fitness(wc):
+        est = {inp: [wc["errors"][inp][m][stat]["estimate"] for m in ("rot_err", "trans_err")
+                     for stat in ("mean", "median")] for inp in ("partial", "complete")}
+        for inp, label in (("partial", "Partial inputs, with correspondences"),
+                           ("complete", "Complete inputs, with correspondences")):
+            rows.append([label, *est[inp], wc["pairs"], 0, (wc.get("zero_rotation_kept") or {}).get(inp)])
+        rows.append(["Improvement with correspondences (%)",
+                     *[_improvement(p, c) for p, c in zip(est["partial"], est["complete"])], None, None, None])
     return pd.DataFrame(rows, columns=["Inputs", "mean rotation (deg)", "median rotation (deg)",
-                                       "mean translation (m)", "median translation (m)"])
+                                       "mean translation (m)", "median translation (m)", "pairs",
+                                       "no ICP correspondence", "E_R exactly 0"], dtype=object)
 
 
 def _table5(examples: pd.DataFrame) -> pd.DataFrame:
@@ -291,7 +460,7 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
     table in ``summary.md`` (``timings.json`` holds the final numbers).
     """
     out = Path(out)
-    _atomic_write(out / "summary.json", json.dumps(summary, indent=1, default=str))
+    atomic_write_json(out / "summary.json", summary)
     prov = summary["provenance"]
     cfg = prov["config"]
     w = summary["weights"]
@@ -321,13 +490,18 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
     if reasons:
         md += ["## Pairs not registered", "", "By reason (each pair's own reason, with its frames and point counts, "
                "is in the `note` column of pairs.csv):", ""]
-        md += [f"- {v} x {k}" for k, v in reason_counts(reasons).items()] + [""]
+        md += reason_lines(reasons) + [""]
+    md += warning_lines(summary)
     md += ["## Average errors (the paper's Table 4)", "", markdown_table(_errors_table(summary)), "",
            "Rotation error: the geodesic angle `E_R = 2 arccos(|<q_est, q_gt>|)` from unit quaternions; "
            "translation error `E_T = ||t_est - t_gt||` in metres. The paper prints `2 arccos(2<q1,q2>^2 - 1)`, "
            "twice that angle; it is in pairs.csv as the labelled extra columns `rot_err_paper_form_*`"
            + (f" (means: partial {_fmt(pf['partial'])} deg, complete {_fmt(pf['complete'])} deg)"
-              if pf["partial"] is not None else "") + ". Improvement: (partial - complete) / partial.", ""]
+              if pf["partial"] is not None else "") + ". Improvement: (partial - complete) / partial. `pairs`: the "
+           "registered pairs each row is over; `no ICP correspondence`: those whose ICP found no point within the "
+           "maximum correspondence distance (estimate = the start pose); `E_R exactly 0`: those with a rotation "
+           "error of exactly 0 deg. The *with correspondences* rows leave out the pairs without a correspondence on "
+           "either input.", ""]
     share = summary["complete_better_share"]
     if share["rot_err"] is not None:
         md += [f"The completed input has the lower error in {100 * share['rot_err']:.1f}% of the registered pairs "
@@ -345,7 +519,9 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
         if "registration_examples" in figs:
             md += [f"![registration examples]({figs['registration_examples']})", "",
                    "Source (frame_a) moved by the ICP estimate over the target (frame_b), in the target box's frame "
-                   "(x along the car, y across, z up): bird's-eye and side views, partial and completed.", ""]
+                   "(x along the car, y across, z up, metres from the box centre): bird's-eye and side views, partial "
+                   "and completed. A panel whose rotation error exceeds 90 deg is marked *flipped*: ICP turned the "
+                   "car around, and its translation error then mostly measures that turn.", ""]
         if "error_distributions" in figs:
             md += [f"![error distributions]({figs['error_distributions']})", ""]
     if timings:
@@ -355,7 +531,7 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
         md.append(f"- {k}: `{json.dumps(v, default=str)}`")
     prov_short = {**prov, "config": {}}
     md.append(provenance_markdown(prov_short))
-    _atomic_write(out / "summary.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "summary.md", "\n".join(md) + "\n")
 
 
 def _timings_section(timings: dict) -> list[str]:
@@ -405,8 +581,11 @@ def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict
           "`box centre err` and `boxes flipped` say how far the completion boxes lie from the labels (median xy "
           "distance; share with the heading off by more than 90 deg). Improvement: "
           "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
-          f"resample whole tracks ({', '.join(map(str, tracks)) or 'no'} tracks), not single pairs.", "",
+          f"resample whole tracks ({', '.join(map(str, tracks)) or 'no'} tracks), not single pairs. `no "
+          "correspondence`: registered pairs whose ICP found no point within the maximum correspondence distance "
+          "(fitness 0), per input; `E_R exactly 0`: those with a rotation error of exactly 0 deg (next section).", "",
           markdown_table(merge_interval_columns(table)), ""]
+    md += correspondence_section(variants, "## Pairs without an ICP correspondence, per variant")
     if comparisons:
         md += ["## Each network against the template in the same boxes", "",
                "Completed errors of the variant minus those of the template variant with the same box source, on "
@@ -416,10 +595,10 @@ def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict
                markdown_table(_comparisons_table(comparisons)), ""]
     for label, s in variants:
         md += [f"- **{label}** (`{label}/summary.md`): {box_caveat(s['box_source'], s['model'])}", ""]
+    md += not_registered_section(variants, "## Pairs not registered, per variant")
     md.append(provenance_markdown(prov))
-    _atomic_write(out / "summary.md", "\n".join(md) + "\n")
-    _atomic_write(out / "summary.json", json.dumps({"variants": {l: {k: v for k, v in s.items() if k != "provenance"}
-                                                                 for l, s in variants},
-                                                    "table": rows, "comparisons": comparisons or {},
-                                                    "provenance": prov}, indent=1, default=str))
+    atomic_write_text(out / "summary.md", "\n".join(md) + "\n")
+    atomic_write_json(out / "summary.json", {"variants": {l: {k: v for k, v in s.items() if k != "provenance"}
+                                                          for l, s in variants},
+                                             "table": rows, "comparisons": comparisons or {}, "provenance": prov})
     return table

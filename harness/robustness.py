@@ -41,9 +41,11 @@ from typing import Sequence
 
 import numpy as np
 import pandas as pd
-from kitti_io.progress import progress as progress_bar
 
 from kitti_io.errors import DataError
+from kitti_io.progress import progress as progress_bar
+
+from .run_folder import guarded, write_csv, write_json, write_text
 
 __all__ = ["VISIBLE_RATIOS", "RobustnessConfig", "RobustnessResult", "view_direction", "visible_partial",
            "evaluate_robustness", "robustness_table", "table_markdown", "write_robustness", "run_robustness",
@@ -266,27 +268,11 @@ def table_markdown(table: pd.DataFrame, digits: int = 3) -> str:
 
 
 def plot_robustness(table: pd.DataFrame, path: str | Path) -> Path:
-    """CD-L1 and CD-L2 (x10^3) against the visible ratio, one line per model."""
-    from .figures import _pyplot
+    """CD-L1 and CD-L2 (x10^3) against the visible ratio, one line per model, the legend outside the axes
+    (:func:`harness.figures.robustness_figure`), written atomically to the PNG ``path``."""
+    from .figures import robustness_figure, save_figure
 
-    plt = _pyplot()
-    ratio_cols = [c for c in table.columns if c not in ("metric", "model", "shapes")]
-    xs = [float(c) for c in ratio_cols]
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
-    for ax, (metric, label) in zip(axes, METRICS.items()):
-        for r in table[table["metric"] == metric].to_dict(orient="records"):
-            ax.plot(xs, [r[c] for c in ratio_cols], marker="o", label=str(r["model"]))
-        ax.set_xlabel("visible ratio v")
-        ax.set_ylabel(label)
-        ax.set_xticks(xs)
-        ax.grid(alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.suptitle("Completion error against the visible share of the surface (planar cut)")
-    fig.tight_layout()
-    path = Path(path)
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(robustness_figure(table, METRICS), path)
 
 
 # ----------------------------------------------------------------------------------- the run
@@ -308,13 +294,13 @@ def write_robustness(out: str | Path, per_shape: pd.DataFrame, infos: list[dict]
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
     table = robustness_table(per_shape)
-    per_shape.to_csv(out / "per_shape.csv", index=False)
-    table.to_csv(out / "table.csv", index=False)
+    write_csv(per_shape, out / "per_shape.csv")
+    write_csv(table, out / "table.csv")
     prov = provenance({**config.settings(), "partials": "planar cut along a per-shape viewing direction",
                        "test_shapes": source,
                        "weights": {i["name"]: i["sha256"] for i in infos},
                        "weights_paths": {i["name"]: i.get("path") for i in infos}}, argv)
-    (out / "provenance.json").write_text(json.dumps(prov, indent=1, default=str))
+    write_json(out / "provenance.json", prov)
     if figures and len(table):
         plot_robustness(table, out / "robustness.png")
     shapes = int(per_shape["seed"].nunique()) if len(per_shape) else 0
@@ -329,15 +315,17 @@ def write_robustness(out: str | Path, per_shape: pd.DataFrame, infos: list[dict]
     if figures and len(table):
         md += ["![CD against visible ratio](robustness.png)", ""]
     md += ["Weights:", *[f"- {i['name']}: `{i.get('path')}` sha256 {i['sha256']}" for i in infos]]
-    (out / "table.md").write_text("\n".join(md) + "\n" + provenance_markdown(prov))
+    write_text(out / "table.md", "\n".join(md) + "\n" + provenance_markdown(prov))
     return table
 
 
+@guarded("robustness")
 def run_robustness(models, out: str | Path | None = None, config: RobustnessConfig | None = None,
                    gt: np.ndarray | None = None, seeds: Sequence[int] | None = None,
                    body_types: Sequence[str] | None = None, progress: bool | None = None,
                    figures: bool = True, argv: list[str] | None = None) -> RobustnessResult:
-    """Table 3 for ``models`` on the test shapes; written to ``out`` when given.
+    """Table 3 for ``models`` on the test shapes; written to ``out`` when given (checked and locked
+    before any model is read, :func:`harness.run_folder.run_folder`).
 
     Args:
         models: weights paths, model objects or (model, info) pairs (:func:`resolve_models`).
@@ -375,9 +363,7 @@ def run_robustness(models, out: str | Path | None = None, config: RobustnessConf
         df = evaluate_robustness(model, info["name"], gt, seeds, config, body_types, progress)
         if cached is not None:
             done_dir.mkdir(parents=True, exist_ok=True)
-            tmp = cached.with_suffix(".tmp")
-            df.to_csv(tmp, index=False)
-            os.replace(tmp, cached)
+            write_csv(df, cached)
         frames.append(df)
     per = pd.concat(frames, ignore_index=True)
     per["body_type"] = per["body_type"].fillna("").astype(str)

@@ -43,7 +43,6 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
-from kitti_io.atomic import atomic_to_csv
 from kitti_io.canonical import to_canonical
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
@@ -51,6 +50,7 @@ from kitti_io.errors import DataError
 
 from .box_sources import BoxSource, config_dict
 from .icp import MIN_POINTS
+from .run_folder import SEVERAL, claim_run_folder, guarded, write_csv
 from .shape_metrics import (aggregate_track, f_score, fidelity_from_distances, hidden_but_seen, recall_from_distances,
                             shares_within, surface_recall, voxel_thin)
 
@@ -310,8 +310,6 @@ def _floor_rows(cs, geo, config: ShapeConfig) -> list[dict]:
 
 def _prepare_out(out: Path, settings: dict) -> dict[str, pd.DataFrame]:
     """Create or reuse ``out``; return the rows of the models an earlier run with these settings finished."""
-    from .run_folder import claim_run_folder
-
     claim_run_folder(out, MANIFEST, settings, "shape", make=(ROWS_DIR,))
     done = {}
     for path in sorted((out / ROWS_DIR).glob("*.csv")):
@@ -329,6 +327,7 @@ def _row_file(model: str) -> str:
 # ------------------------------------------------------------------------------------ the run
 
 
+@guarded("shape")
 def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, frames: list[int] | None = None,
               progress: bool | None = None, cache_dir: str | Path | None = None, figures: bool = True,
               argv: list[str] | None = None, kitti_root: str | Path | None = None, references=None) -> ShapeResult:
@@ -349,8 +348,6 @@ def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, 
 
     config = config or ShapeConfig()
     out = Path(out)
-    if out.exists() and not out.is_dir():
-        raise DataError(out, "output path exists and is not a folder")
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     completers = {m: make_completer(m, None, config.preset, config.batch, config.template_points, cache)
                   for m in config.models}
@@ -370,7 +367,7 @@ def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, 
 
     def finish(name: str, rows: list[dict]) -> None:
         df = pd.DataFrame(rows, columns=shape_columns(config.taus))
-        atomic_to_csv(df, out / ROWS_DIR / f"{_row_file(name)}.csv")
+        write_csv(df, out / ROWS_DIR / f"{_row_file(name)}.csv")
         done[_row_file(name)] = df
 
     todo = [m for m in ("input", *config.models) if _row_file(m) not in done]
@@ -399,7 +396,7 @@ def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, 
     order = ["input", *config.models, "other half", *(["truth"] if truths else [])]
     rows = pd.concat([done[_row_file(m)] for m in order], ignore_index=True)
     rows["note"] = rows["note"].astype(object).fillna("").astype(str)
-    atomic_to_csv(rows, out / "shape.csv")
+    write_csv(rows, out / "shape.csv")
 
     run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "cache_dir": str(cache)}
     prov = provenance(run_config, argv)
@@ -448,6 +445,7 @@ def build_references(config: ShapeConfig) -> _MMD:
 # ------------------------------------------------------------------------------------ several sequences
 
 
+@guarded("shape" + SEVERAL)
 def run_shape_sequences(names: list[str], out: str | Path, config: ShapeConfig | None = None, frames=None,
                         progress: bool | None = None, cache_dir=None, figures: bool = True,
                         argv: list[str] | None = None, kitti_root=None) -> ShapeResult:

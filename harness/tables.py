@@ -37,6 +37,7 @@ from typing import Callable
 
 import pandas as pd
 
+from kitti_io.atomic import atomic_to_csv, atomic_write_text
 from kitti_io.errors import DataError
 
 __all__ = ["TableResult", "TablesResult", "make_tables", "completion_tables", "robustness_tables",
@@ -110,9 +111,9 @@ def _write(df: pd.DataFrame, out: Path, stem: str, title: str, intro: list[str],
 
     out.mkdir(parents=True, exist_ok=True)
     csv, md = out / f"{stem}.csv", out / f"{stem}.md"
-    df.to_csv(csv, index=False)
+    atomic_to_csv(df, csv)
     text = [f"# {title}", "", *intro, "", body if body is not None else markdown_table(df, digits), ""]
-    md.write_text("\n".join(text) + "\n")
+    atomic_write_text(md, "\n".join(text) + "\n")
     return [md, csv]
 
 
@@ -255,12 +256,15 @@ def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tu
 
     Errors are recomputed from the pairs (:func:`harness.registration.summarize`); beside each mean and
     median its track-resampled 95% interval (``CI lo`` / ``CI hi`` columns, empty for a run with a single
-    track) and the run's number of tracks (registered pairs' distinct track ids); the number of example
+    track) and the run's number of tracks (registered pairs' distinct track ids); per input the registered pairs
+    without an ICP correspondence (fitness 0) and with a rotation error of exactly 0 deg, and the errors over the
+    pairs with a correspondence on both inputs (``with corr.:`` columns,
+    :func:`harness.report.correspondence_columns`); the number of example
     rows is the run's ``n_examples`` (default 10), chosen as the run chose them
     (:func:`harness.registration.pick_examples`).
     """
     from .registration import pick_examples, summarize
-    from .report import error_columns
+    from .report import correspondence_columns, error_columns
 
     rows, ex = [], []
     for label, pairs, summary in runs:
@@ -273,7 +277,8 @@ def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tu
                      "pairs (mode)": (summary.get("pairing") or {}).get("mode", "adjacent"),
                      "icp": (summary.get("icp") or {}).get("backend", "open3d"),
                      "pairs": s["pairs"], "registered": s["registered"], "tracks": s["statistics"]["tracks"],
-                     **error_columns(s, intervals=True), **_still_columns(pairs)})
+                     **error_columns(s, intervals=True), **_still_columns(pairs),
+                     **correspondence_columns(s, intervals=True, counts=False)})
         k = int(cfg.get("n_examples", 10))
         exm = pick_examples(pairs, k)
         if len(exm):
@@ -306,7 +311,14 @@ def _registration(results: Path, out: Path) -> list[TableResult]:
               "over the registered pairs of each run, recomputed from its `pairs.csv`. Improvement: "
               "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
               "resample whole tracks (column `tracks`), since the pairs of one car are not independent; the CSV "
-              "holds them as `CI lo` / `CI hi` columns.", "", caveat]
+              "holds them as `CI lo` / `CI hi` columns.", "",
+              "`no correspondence`: registered pairs whose ICP found no point within the maximum correspondence "
+              "distance (fitness 0 in pairs.csv), per input; their estimate is the start pose (the centroid "
+              "alignment), so their rotation error is the true rotation itself (for scan-to-model estimates see "
+              "the run's summary.md). `E_R exactly 0`: pairs with a rotation error of exactly 0 deg, which only "
+              "says that the car did not turn. `with corr.` columns: "
+              "the errors over the pairs with a correspondence on both inputs (empty for runs whose pairs.csv has "
+              "no fitness).", "", caveat]
     from .report import markdown_table, merge_interval_columns
 
     t4_files = _write(t4, out, "table4_registration", "Table 4: registration errors, partial against completed",
@@ -481,7 +493,7 @@ BUILDERS: list[tuple[str, Callable[[Path, Path], list[TableResult]], tuple[str, 
     ("Pose by box refinement", _pose, ("pose",)),
     ("Protocol agreement", _agreement, ("agreement",)),
 ]
-SOURCE_COMMANDS = {"table1": "vpcnet eval", "table2": "vpcnet eval", "table3": "harness robustness",
+SOURCE_COMMANDS = {"table1": "vpcnet eval --update-weights-json", "table2": "vpcnet eval --update-weights-json", "table3": "harness robustness",
                    "table4": "harness registration --seq SEQ --out results/SEQ/registration",
                    "table5": "harness registration --seq SEQ --out results/SEQ/registration",
                    "completeness": "harness completeness --seq SEQ --out results/SEQ/completeness",
@@ -547,5 +559,5 @@ def make_tables(results: str | Path = "results", out: str | Path | None = None, 
                  "average registration errors, Table 5 registration examples; the completeness statistics are "
                  "the paper's overlap-ratio figure in table form.")
     readme = out / "README.md"
-    readme.write_text("\n".join(lines) + "\n" + provenance_markdown(prov))
+    atomic_write_text(readme, "\n".join(lines) + "\n" + provenance_markdown(prov))
     return TablesResult(tables, skipped, errors, readme)

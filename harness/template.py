@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import hashlib
 import json
-import os
 from functools import lru_cache
 from pathlib import Path
 
@@ -72,11 +71,12 @@ def template_canonical(n_points: int = 1024, cache_dir: str | Path | None = None
         path = Path(cache_dir) / f"template_{template_fingerprint(n_points)[:16]}.npy"
         if path.is_file():
             return np.load(path)
+        from .run_folder import save_npy, writing
+
         out = _template(int(n_points))
-        path.parent.mkdir(parents=True, exist_ok=True)
-        tmp = path.with_suffix(".tmp.npy")
-        np.save(tmp, out)
-        os.replace(tmp, path)
+        with writing(path.parent):
+            path.parent.mkdir(parents=True, exist_ok=True)
+        save_npy(path, out)
         return out.copy()
     return _template(int(n_points)).copy()
 

@@ -30,7 +30,6 @@ Cheap by design: two ``perf_counter`` calls and two reads of the high-water mark
 from __future__ import annotations
 
 import json
-import os
 import resource
 import sys
 import time
@@ -171,11 +170,9 @@ class StageTimer:
 
 def write_timings(out: str | Path, timings: dict, extra: dict | None = None) -> Path:
     """Write ``timings`` (:meth:`StageTimer.result`, plus ``extra`` keys) as ``out/timings.json`` atomically."""
-    path = Path(out) / TIMINGS
-    tmp = path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps({**timings, **(extra or {})}, indent=1))
-    os.replace(tmp, path)
-    return path
+    from .run_folder import write_json
+
+    return write_json(Path(out) / TIMINGS, {**timings, **(extra or {})})
 
 
 def read_timings(out: str | Path) -> dict:

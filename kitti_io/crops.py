@@ -19,6 +19,10 @@ from .drive import Drive, ObjectLabel
 
 DEFAULT_CLASSES = ("Car",)
 
+#: the fewest points a crop needs to be registered or completed on its own: fewer and a rigid motion is
+#: not determined (harness ICP, pose) and a completion has nothing to go on (``vpcnet complete``).
+MIN_POINTS = 3
+
 CROP_COLUMNS = [
     "seq", "frame", "track_id", "type", "num_points", "cx", "cy", "cz", "l", "w", "h", "yaw",
     "occlusion", "truncation", "timestamp", "range",

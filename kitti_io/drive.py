@@ -68,8 +68,27 @@ class Drive(ABC):
     def _expected_scan_path(self, frame: int) -> Path: ...
 
     def points(self, frame: int) -> np.ndarray:
-        """(N, 4) float32 x, y, z, reflectance in the velodyne frame; DataError if the scan is missing."""
-        return read_bin(self.scan_path(frame))
+        """(N, 4) float32 x, y, z, reflectance in the velodyne frame; DataError if the scan is missing.
+
+        Points with a NaN or infinite coordinate are dropped (no box or registration can use them);
+        how many, per frame, is kept in :attr:`nonfinite_points`.
+        """
+        pts = read_bin(self.scan_path(frame))
+        finite = np.isfinite(pts[:, :3]).all(axis=1)
+        bad = int(len(pts) - np.count_nonzero(finite))
+        if bad:
+            self.nonfinite_points[frame] = bad
+            return pts[finite]
+        self.nonfinite_points.pop(frame, None)
+        return pts
+
+    @property
+    def nonfinite_points(self) -> dict[int, int]:
+        """frame -> number of points with NaN/inf coordinates dropped, for the scans read so far (frames
+        with none are absent)."""
+        if "_nonfinite" not in self.__dict__:
+            self._nonfinite: dict[int, int] = {}
+        return self._nonfinite
 
     @abstractmethod
     def timestamp(self, frame: int) -> float:

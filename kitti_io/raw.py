@@ -2,7 +2,7 @@
 
 Calibration, oxts packets and poses come through ``pykitti.raw``; velodyne scans through
 :func:`kitti_io.velodyne.read_bin` (which checks the file size); objects from ``tracklet_labels.xml``
-(:mod:`kitti_io.tracklets`). Track ids are the tracklets' indices in the file.
+(:mod:`kitti_io.tracklets`), which must be there. Track ids are the tracklets' indices in the file.
 """
 from __future__ import annotations
 
@@ -65,7 +65,12 @@ class RawDrive(Drive):
         self._velo_dir = self.root / "velodyne_points" / "data"
         self._scan_paths = scan_files(self._velo_dir)
         tracklet_path = self.root / "tracklet_labels.xml"
-        self.tracklets: list[Tracklet] = read_tracklets(tracklet_path) if tracklet_path.exists() else []
+        if not tracklet_path.is_file():
+            # Without it every frame has no objects: extract and the harness would make 0 crops and exit 0.
+            raise DataError(tracklet_path, f"tracklet labels not found (KITTI ships them for some raw drives "
+                                           f"only, as {self.drive_name}_tracklets.zip; without them there is "
+                                           "nothing to crop)")
+        self.tracklets: list[Tracklet] = read_tracklets(tracklet_path)
         self._labels = {}
         for track_id, t in enumerate(self.tracklets):
             for frame, pose in zip(t.frames, t.poses):

@@ -15,6 +15,7 @@ from xml.etree.ElementTree import ParseError
 import defusedxml.ElementTree as SafeET
 from defusedxml import DefusedXmlException
 
+from .atomic import atomic_write_text
 from .boxes import Box
 from .errors import DataError
 
@@ -128,7 +129,8 @@ def _fmt(v) -> str:
 
 
 def write_tracklets(path: str | Path, tracklets: list[Tracklet]) -> None:
-    """Write tracklets in the boost-serialization layout KITTI's devkit and pykitti users expect."""
+    """Write tracklets in the boost-serialization layout KITTI's devkit and pykitti users expect (atomically;
+    OSError on failure)."""
     lines = [
         '<?xml version="1.0" encoding="UTF-8" standalone="yes" ?>',
         "<!DOCTYPE boost_serialization>",
@@ -158,4 +160,4 @@ def write_tracklets(path: str | Path, tracklets: list[Tracklet]) -> None:
         lines += ["\t\t</poses>", "\t\t<finished>1</finished>", "\t</item>"]
     lines += ["</tracklets>", "</boost_serialization>", ""]
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text("\n".join(lines))
+    atomic_write_text(path, "\n".join(lines))

@@ -6,6 +6,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .atomic import atomic_write_bytes
 from .errors import DataError
 
 POINT_BYTES = 16  # four float32 per point
@@ -31,7 +32,7 @@ def read_bin(path: str | Path) -> np.ndarray:
 
 
 def write_bin(path: str | Path, points: np.ndarray) -> None:
-    """Write (N, 4) points as a KITTI ``.bin`` scan (float32, little-endian)."""
+    """Write (N, 4) points as a KITTI ``.bin`` scan (float32, little-endian), atomically (OSError on failure)."""
     pts = np.ascontiguousarray(np.asarray(points, dtype="<f4").reshape(-1, 4))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    pts.tofile(path)
+    atomic_write_bytes(path, pts.tobytes())

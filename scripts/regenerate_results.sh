@@ -6,10 +6,12 @@
 #   bash scripts/regenerate_results.sh            # everything (about 30-40 min on 2 cores)
 #   bash scripts/regenerate_results.sh shape      # only some parts: registration, downstream, completeness,
 #                                                 # shape, pose, tables
+#   bash scripts/regenerate_results.sh vpcnet-eval tables   # opt-in: Tables 1-2 and the test metrics in the
+#                                                 # shipped weights' JSON (vpcnet eval --update-weights-json)
 #
 # Needs the real KITTI sample at ../shared/data/kitti (VPC_SHARED_DATA overrides the data folder) and makes
-# sim_00 in the simulation cache on first use. The training, evaluation (vpcnet eval) and robustness
-# results are not remade here: they depend on the weights only (see the README).
+# sim_00 in the simulation cache on first use. Training and robustness results are not remade here, and
+# the evaluation only when asked (vpcnet-eval): they depend on the weights only (see the README).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${VPC_BIN:-.venv/bin}"  # another checkout may use this one's virtualenv, with PYTHONPATH set to it
@@ -93,6 +95,12 @@ if want shape; then
   $BIN/harness shape --seq tracking_0000 --kitti-root "$KITTI" --quiet --out results/tracking_0000/shape
   fresh results/sim_00/shape
   $BIN/harness shape --seq sim_00 --quiet --out results/sim_00/shape
+fi
+# vpcnet eval, only when asked (`bash scripts/regenerate_results.sh vpcnet-eval`): the source of Tables 1 and 2,
+# and the one step that rewrites the test metrics in the shipped weights' JSON (it depends on the weights only).
+if want vpcnet-eval; then
+  fresh results/vpcnet_eval
+  $BIN/vpcnet eval --out results/vpcnet_eval --update-weights-json
 fi
 if want tables; then
   $BIN/harness tables

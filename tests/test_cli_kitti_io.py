@@ -60,7 +60,7 @@ def test_errors_exit_2(tiny_tracking, tmp_path, capsys, monkeypatch):
     assert main(base + ["--seq", "tracking_0004"]) == 2
     _one_line_error(capsys, "tracking/training/velodyne/0004")
     assert main(base + ["--seq", "tracking_0003", "--frames", "1-5"]) == 2
-    _one_line_error(capsys, "000003.bin: frame 3 requested but its scan is missing")
+    _one_line_error(capsys, "000003.bin: frames 3, 4, 5 requested but their scans are missing; scans present: 0-2")
     bad = tiny_tracking / "tracking/training/velodyne/0003/000001.bin"
     bad.write_bytes(bad.read_bytes()[:-4])
     assert main(base + ["--seq", "tracking_0003"]) == 2

@@ -44,4 +44,4 @@ def test_compare_cli_refuses_a_foreign_folder(drive_root, tmp_path, capsys):
     (out / "something.txt").write_text("x")
     assert main(["registration", "--seq", SEQ, "--kitti-root", str(drive_root), "--model", "template", "--compare",
                  "--out", str(out), "--quiet"]) == 2
-    assert "holds no earlier --compare run" in capsys.readouterr().err
+    assert "holds no earlier harness registration --compare run" in capsys.readouterr().err

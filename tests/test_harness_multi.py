@@ -348,6 +348,6 @@ def test_multi_bad_input_is_one_line_before_any_work(case, two_seq_root, tmp_pat
     assert len(err) == 1 and err[0].startswith("error: ")
     assert not (out / "tracking_0000").exists()  # nothing ran
     expect = {"missing_frame": "0001/000112.bin: frame 112 requested but its scan is missing",
-              "compare": "--compare takes one sequence", "foreign_out": "holds no earlier multi-sequence run",
-              "single_run_out": "holds a single-sequence run"}[case]
+              "compare": "--compare takes one sequence", "foreign_out": "holds no earlier harness registration (several sequences) run",
+              "single_run_out": "holds a harness registration run, not harness registration (several sequences)"}[case]
     assert expect in err[0]

@@ -117,7 +117,7 @@ def sim_root(tmp_path_factory):
     from kitti_io.cli import main
 
     root = tmp_path_factory.mktemp("sim")
-    assert main(["simulate", "--seq", "sim_00", "--out", str(root), "--frames", "2", "--seed", "0"]) == 0
+    assert main(["simulate", "--seq", "sim_00", "--out", str(root), "--scans", "2", "--seed", "0"]) == 0
     return root
 
 

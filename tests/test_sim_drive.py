@@ -19,7 +19,7 @@ FRAMES = 3
 @pytest.fixture(scope="module")
 def sim_root(tmp_path_factory):
     root = tmp_path_factory.mktemp("simroot")
-    assert main(["simulate", "--seq", "sim_03", "--out", str(root), "--frames", str(FRAMES), "--seed", "5"]) == 0
+    assert main(["simulate", "--seq", "sim_03", "--out", str(root), "--scans", str(FRAMES), "--seed", "5"]) == 0
     return root
 
 
@@ -77,7 +77,8 @@ def test_same_seed_same_bytes_and_resume(sim_root, tmp_path):
     files = ["tracklet_labels.xml", "velodyne_points/data/0000000002.bin", "oxts/data/0000000001.txt", "gt/0.npy"]
     for f in files:
         assert filecmp.cmp(a / f, b / f, shallow=False), f
-    # An interrupted run: frame 2 lost with the end products; the re-run gives the same bytes.
+    # An unfinished drive of an older version (sim.json with complete false, no frame records), frame 2
+    # and the end products lost: it is remade, to the same bytes (tests/test_faults_sim.py resumes one).
     root3 = tmp_path / "resumed"
     simulate_drive(root3, 3, frames=FRAMES, seed=5)
     c = drive_dir(root3, 3)
@@ -111,8 +112,8 @@ def _err(capsys):
 
 
 def test_simulate_bad_input(tmp_path, capsys):
-    assert main(["simulate", "--seq", "sim_00", "--out", str(tmp_path), "--frames", "0"]) == 2
-    assert "frame count" in _err(capsys)
+    assert main(["simulate", "--seq", "sim_00", "--out", str(tmp_path), "--scans", "0"]) == 2
+    assert "at least 1, got 0" in _err(capsys)
     assert main(["simulate", "--seq", "sim_00", "--out", str(tmp_path), "--seed", "1.5"]) == 2
     assert "--seed must be an integer" in _err(capsys)
     ro = tmp_path / "ro"

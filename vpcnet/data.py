@@ -28,6 +28,8 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
+
+from kitti_io.atomic import atomic_open, atomic_write_text
 from kitti_io.progress import progress as progress_bar
 
 SPLIT_BASE = {"train": 0, "val": 10_000_000, "test": 20_000_000}
@@ -235,9 +237,8 @@ def _merge(chunks: list[dict]) -> SplitData:
 
 def _build_chunk(cfg: DataConfig, split: str, lo: int, hi: int, path: str) -> str:
     shapes = [make_shape(cfg, SPLIT_BASE[split] + i) for i in range(lo, hi)]
-    tmp = Path(path).with_suffix(f".{os.getpid()}.tmp.npz")  # unique: DDP ranks may build the same chunk
-    np.savez(tmp, **_pack(shapes, lo))
-    os.replace(tmp, path)
+    with atomic_open(path, "wb") as f:  # the temporary name holds the pid: DDP ranks may build the same chunk
+        np.savez(f, **_pack(shapes, lo))
     return path
 
 
@@ -250,7 +251,9 @@ def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, prog
     """
     folder = Path(root or cache_root()) / cfg.key()
     folder.mkdir(parents=True, exist_ok=True)
-    (folder / "config.json").write_text(json.dumps({**asdict(cfg), "version": DATA_VERSION}, indent=1))
+    config = json.dumps({**asdict(cfg), "version": DATA_VERSION}, indent=1)
+    if not (folder / "config.json").is_file() or (folder / "config.json").read_text() != config:
+        atomic_write_text(folder / "config.json", config)
     n = cfg.size(split)
     spans = [(k, min(k + CHUNK, n), folder / f"{split}_{k:07d}_{min(k + CHUNK, n):07d}.npz") for k in range(0, n, CHUNK)]
     missing = [sp for sp in spans if not sp[2].is_file()]

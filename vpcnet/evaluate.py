@@ -7,11 +7,11 @@ input point to its nearest output point, x10^3), all in the canonical frame (car
 """
 from __future__ import annotations
 
-from pathlib import Path
 
 import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
+
 from kitti_io.progress import progress as progress_bar
 
 from .complete import complete_canonical

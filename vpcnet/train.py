@@ -12,34 +12,45 @@ from steps 0, S/10, S/5, S/2 (PCN's schedule at 10k, 20k and 50k of 100k steps, 
 Reproducible and resumable: the batch of step k is drawn from a generator seeded by (seed, k, rank), so
 a run resumed from its checkpoint draws exactly the batches an uninterrupted run would; checkpoints
 (model, optimiser, step, configuration) are written atomically every ``ckpt_every`` steps and at the
-end, and loaded with ``torch.load(weights_only=True)``.
+end, and loaded with ``torch.load(weights_only=True)``. Each save first moves the checkpoint before it to
+``checkpoint.prev.pt``; a resume whose ``checkpoint.pt`` does not load (cut off, damaged, NaN, tensors
+that do not fit its configuration) says so in one note line and continues from ``checkpoint.prev.pt``.
+One run per folder at a time (:func:`kitti_io.runlock.run_lock`).
 
 Several processes: launched by ``torchrun --nproc_per_node N``, the same command trains with
 DistributedDataParallel (gloo on CPUs, nccl on GPUs); every rank draws its own batch of ``batch``
 samples (the global batch is N x batch), rank 0 logs and checkpoints.
 
-Outputs in the run folder: ``checkpoint.pt``, ``train_log.csv`` (step, lr, alpha, losses, seconds),
-``val_log.csv`` (step, val EMD of the coarse output x10^2, val CD-L1 of the dense output x10^3),
-``learning_curve.png`` and ``run.json`` (configuration, command, versions).
+Outputs in the run folder: ``checkpoint.pt`` and ``checkpoint.prev.pt``, ``train_log.csv`` (step, lr,
+alpha, losses, seconds), ``val_log.csv`` (step, val EMD of the coarse output x10^2, val CD-L1 of the
+dense output x10^3), ``learning_curve.png`` and ``run.json`` (configuration, command, versions). The
+logs are appended a row per step; on a resume, rows past the checkpoint and a cut-off row are dropped.
 """
 from __future__ import annotations
 
 import csv
+import io
 import json
-import math
 import os
+import sys
 import time
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
+from kitti_io.atomic import atomic_open, atomic_write_bytes, atomic_write_json
+from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
+from kitti_io.runlock import run_lock
 
 from .data import DataConfig, SplitData, load_split
 from .losses import chamfer_l1, emd_assignment
 from .model import pad_batch
+from .weights import check_finite, load_state
 from .zoo import build_model, config_for
+
+PREV_CHECKPOINT = "checkpoint.prev.pt"
 
 ALPHA_STEPS = ((0.0, 0.01), (0.1, 0.1), (0.2, 0.5), (0.5, 1.0))  # (fraction of the run, alpha)
 
@@ -119,15 +130,81 @@ def _dist_info() -> tuple[int, int]:
     return 0, 1
 
 
-def _atomic_save(obj, path: Path) -> None:
-    tmp = path.with_suffix(".tmp")
-    torch.save(obj, tmp)
-    os.replace(tmp, path)
+def save_checkpoint(state: dict, path: Path, keep_previous: bool = True) -> None:
+    """``torch.save(state)`` to ``path`` atomically; with ``keep_previous`` the checkpoint there before is
+    moved to ``checkpoint.prev.pt`` first (once the new one is written in full), the fallback of a resume."""
+    with atomic_open(path, "wb") as f:
+        torch.save(state, f)
+        f.flush()
+        os.fsync(f.fileno())  # a full disk fails here, before the previous checkpoint is moved
+        if keep_previous and path.is_file():
+            os.replace(path, path.with_name(PREV_CHECKPOINT))
 
 
 def load_checkpoint(path: str | Path) -> dict:
     """A training checkpoint (model, optimiser, step, config), loaded safely."""
     return torch.load(path, map_location="cpu", weights_only=True)
+
+
+def _first_line(e: Exception) -> str:
+    text = (str(e).strip().splitlines() or [""])[0]
+    return f"{type(e).__name__}: {text[:120]}" if text else type(e).__name__
+
+
+def _load_into(path: Path, cfg: TrainConfig, model, opt) -> tuple[int, float]:
+    """Load the checkpoint at ``path`` into ``model`` and ``opt``; returns (step, seconds so far).
+
+    Raises:
+        ValueError: a checkpoint of a run with another configuration.
+        DataError: a file that does not load (cut off, damaged, NaN, tensors that do not fit).
+    """
+    try:
+        state = load_checkpoint(path)
+        saved = TrainConfig.from_dict(json.loads(state["train_config"]))
+        tensors, step, seconds = dict(state["model"]), int(state["step"]), float(state.get("seconds", 0.0))
+    except Exception as e:  # torch raises several types for cut-off or foreign files
+        raise DataError(path, f"does not load ({_first_line(e)})") from None
+    if saved.to_dict() != cfg.to_dict():
+        raise ValueError(f"{path}: holds a run with another configuration; use another --out")
+    check_finite(tensors, path)
+    load_state(model, tensors, path)
+    try:
+        opt.load_state_dict(state["optimizer"])
+    except Exception as e:
+        raise DataError(path, f"optimizer state does not load ({_first_line(e)})") from None
+    return step, seconds
+
+
+def _resume(out: Path, cfg: TrainConfig, model, opt, rank: int) -> tuple[int, float, bool]:
+    """Resume from ``checkpoint.pt``, or from ``checkpoint.prev.pt`` when the newest does not load.
+
+    Returns:
+        (start step, seconds so far, whether the next save may move checkpoint.pt to checkpoint.prev.pt:
+        not after a fallback, which would put the damaged file over the good one).
+
+    Raises:
+        DataError: checkpoints present but none loads (naming checkpoint.pt and both reasons).
+    """
+    ckpt, prev = out / "checkpoint.pt", out / PREV_CHECKPOINT
+    failed: list[str] = []  # why each file tried did not load
+    for path in (ckpt, prev):
+        if not path.is_file():
+            if path == ckpt and prev.is_file():
+                failed.append("missing")
+            continue
+        try:
+            step, seconds = _load_into(path, cfg, model, opt)
+        except DataError as e:
+            failed.append(e.reason)
+            continue
+        if failed and rank == 0:
+            print(f"note: {ckpt}: {failed[0]}; resuming from {path} (step {step})", file=sys.stderr)
+        return step, seconds, not failed
+    if len(failed) == 1:
+        raise DataError(ckpt, f"{failed[0]}; no {PREV_CHECKPOINT} to fall back to (move it away to start afresh)")
+    if failed:
+        raise DataError(ckpt, f"{failed[0]}; and {PREV_CHECKPOINT}: {failed[1]} (move both away to start afresh)")
+    return 0, 0.0, True
 
 
 @torch.no_grad()
@@ -170,10 +247,25 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
         max_seconds: stop (checkpointed) once this invocation has run this long.
         device: see `resolve_device`; not part of the run's configuration, so a run can be resumed on
             another device.
+
+    Raises:
+        ValueError: ``out`` holds a run with another configuration.
+        DataError: ``out`` cannot be written or is held by another run, or its checkpoints do not load.
     """
+    out = Path(out)
+    if _dist_info()[0] != 0:  # rank 0 holds the lock and writes the folder
+        return _train(cfg, out, progress, command, stop_at, max_seconds, device)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise DataError(out, f"cannot create the run folder ({e.strerror})") from None
+    with run_lock(out, "vpcnet train"):
+        return _train(cfg, out, progress, command, stop_at, max_seconds, device)
+
+
+def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds, device) -> Path:
     from kitti_io.provenance import provenance
 
-    out = Path(out)
     rank, world = _dist_info()
     if cfg.threads:
         torch.set_num_threads(cfg.threads)
@@ -183,25 +275,15 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
     device = resolve_device(device)
     model = build_model(mcfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    start, elapsed = 0, 0.0
-    if ckpt_path.is_file():
-        state = load_checkpoint(ckpt_path)
-        saved = TrainConfig.from_dict(json.loads(state["train_config"]))
-        if saved.to_dict() != cfg.to_dict():
-            raise ValueError(f"{ckpt_path}: holds a run with another configuration; use another --out")
-        model.load_state_dict(state["model"])
-        opt.load_state_dict(state["optimizer"])
-        start = int(state["step"])
-        elapsed = float(state.get("seconds", 0.0))
+    start, elapsed, keep_previous = _resume(out, cfg, model, opt, rank)
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
     train_split = load_split(cfg.data, "train", progress=progress if rank == 0 else False)
     val_split = load_split(cfg.data, "val", progress=progress if rank == 0 else False)
     if rank == 0:
-        out.mkdir(parents=True, exist_ok=True)
-        (out / "run.json").write_text(json.dumps({**provenance(cfg.to_dict()), **({"command": command} if command else {}),
-                                                  "model_config": mcfg.to_dict(), "world_size": world}, indent=1))
+        atomic_write_json(out / "run.json", {**provenance(cfg.to_dict()), **({"command": command} if command else {}),
+                                             "model_config": mcfg.to_dict(), "world_size": world})
     log_fields = ["step", "lr", "alpha", "total", "emd_coarse", "cd_dense", "cd_refined", "field_l1", "seconds"]
     _truncate_log(out / "train_log.csv", start) if rank == 0 else None
     _truncate_log(out / "val_log.csv", start) if rank == 0 else None
@@ -238,9 +320,10 @@ def train(cfg: TrainConfig, out: str | Path, progress: bool | None = None, comma
                 _append_csv(out / "val_log.csv", ["step", "val_emd_coarse", "val_cd_dense"],
                             {"step": done, **validate(model, val_split, mcfg, cfg.val_samples, cfg.max_input)})
             if done % cfg.ckpt_every == 0 or done == cfg.steps or stopping:
-                _atomic_save({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": done,
-                              "seconds": elapsed + time.perf_counter() - t0, "train_config": json.dumps(cfg.to_dict()), "model_config": json.dumps(mcfg.to_dict())},
-                             ckpt_path)
+                save_checkpoint({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": done,
+                                 "seconds": elapsed + time.perf_counter() - t0, "train_config": json.dumps(cfg.to_dict()),
+                                 "model_config": json.dumps(mcfg.to_dict())}, ckpt_path, keep_previous)
+                keep_previous = True
                 plot_learning_curve(out)
         if stopping:
             break
@@ -259,16 +342,21 @@ def _append_csv(path: Path, fields: list[str], row: dict) -> None:
 
 
 def _truncate_log(path: Path, step: int) -> None:
-    """Drop log rows past the checkpoint's step (written after the last checkpoint of a killed run)."""
+    """Drop log rows past the checkpoint's step (written after the last checkpoint of a killed run) and a
+    row cut off by a kill or a full disk (fewer fields than the header); rewritten atomically, or removed
+    when no row is left (so that a cut-off header is written anew)."""
     if not path.is_file():
         return
     with open(path, newline="") as f:
-        rows = list(csv.DictReader(f))
-    if not rows:
+        reader = csv.DictReader(f)
+        rows = list(reader)
+        fields = reader.fieldnames
+    keep = [r for r in rows if None not in r.values() and (r.get("step") or "").isdigit() and int(r["step"]) <= step]
+    if not fields or not keep:
+        path.unlink()
         return
-    keep = [r for r in rows if int(r["step"]) <= step]
-    with open(path, "w", newline="") as f:
-        w = csv.DictWriter(f, fieldnames=list(rows[0]))
+    with atomic_open(path, "w", newline="") as f:
+        w = csv.DictWriter(f, fieldnames=fields)
         w.writeheader()
         w.writerows(keep)
 
@@ -304,8 +392,10 @@ def plot_learning_curve(run: str | Path) -> Path | None:
         a.set_xlabel("step"); a.grid(alpha=0.3)
     fig.tight_layout()
     path = run / "learning_curve.png"
-    fig.savefig(path, dpi=90)
+    buf = io.BytesIO()
+    fig.savefig(buf, format="png", dpi=90)
     plt.close(fig)
+    atomic_write_bytes(path, buf.getvalue())
     return path
 
 

@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from ..atomic import atomic_write_text
+
 EARTH_RADIUS = 6378137.0  # metres, as pykitti
 ORIGIN_LAT, ORIGIN_LON, ORIGIN_ALT = 49.011, 8.416, 115.0  # Karlsruhe, where KITTI was recorded
 
@@ -65,14 +67,17 @@ def _nums(a) -> str:
 
 
 def write_calibration(date_dir: str | Path) -> None:
-    """Write the three ``calib_*.txt`` files of the idealised rig into ``<root>/raw/<date>/``."""
+    """Write the three ``calib_*.txt`` files of the idealised rig into ``<root>/raw/<date>/``.
+
+    The folder is shared by every drive of the date: a file that already holds these bytes is left
+    untouched, so drives simulated side by side do not rewrite each other's calibration."""
     d = Path(date_dir)
     d.mkdir(parents=True, exist_ok=True)
     stamp = "calib_time: 01-Jan-2099 00:00:00"
-    (d / "calib_velo_to_cam.txt").write_text(
+    _write_if_changed(d / "calib_velo_to_cam.txt",
         f"{stamp}\nR: {_nums(T_VELO_TO_CAM[:3, :3])}\nT: {_nums(T_VELO_TO_CAM[:3, 3])}\n"
         "delta_f: 0.000000e+00 0.000000e+00\ndelta_c: 0.000000e+00 0.000000e+00\n")
-    (d / "calib_imu_to_velo.txt").write_text(
+    _write_if_changed(d / "calib_imu_to_velo.txt",
         f"{stamp}\nR: {_nums(T_IMU_TO_VELO[:3, :3])}\nT: {_nums(T_IMU_TO_VELO[:3, 3])}\n")
     K = np.array([[FOCAL, 0, CU], [0, FOCAL, CV], [0, 0, 1.0]])
     lines = [stamp, "corner_dist: 9.950000e-02"]
@@ -82,7 +87,16 @@ def write_calibration(date_dir: str | Path) -> None:
                   f"R_{i:02d}: {_nums(np.eye(3))}", f"T_{i:02d}: {_nums([-b, 0, 0])}",
                   f"S_rect_{i:02d}: 1.242000e+03 3.750000e+02", f"R_rect_{i:02d}: {_nums(np.eye(3))}",
                   f"P_rect_{i:02d}: {_nums(P)}"]
-    (d / "calib_cam_to_cam.txt").write_text("\n".join(lines) + "\n")
+    _write_if_changed(d / "calib_cam_to_cam.txt", "\n".join(lines) + "\n")
+
+
+def _write_if_changed(path: Path, text: str) -> None:
+    try:
+        if path.read_text() == text:
+            return
+    except (OSError, UnicodeDecodeError):
+        pass
+    atomic_write_text(path, text)
 
 
 def kitti_timestamp(t: float) -> str:
@@ -96,7 +110,7 @@ def kitti_timestamp(t: float) -> str:
 
 def write_timestamps(path: str | Path, times: np.ndarray) -> None:
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text("".join(kitti_timestamp(t) + "\n" for t in times))
+    atomic_write_text(path, "".join(kitti_timestamp(t) + "\n" for t in times))
 
 
 def euler_zyx(R: np.ndarray) -> tuple[float, float, float]:
@@ -141,6 +155,6 @@ def write_oxts(drive_dir: str | Path, T_w_velo: np.ndarray, times: np.ndarray) -
     d = Path(drive_dir) / "oxts"
     (d / "data").mkdir(parents=True, exist_ok=True)
     for i, line in enumerate(oxts_lines(T_w_velo, times)):
-        (d / "data" / f"{i:010d}.txt").write_text(line + "\n")
+        atomic_write_text(d / "data" / f"{i:010d}.txt", line + "\n")
     write_timestamps(d / "timestamps.txt", times)
-    (d / "dataformat.txt").write_text(OXTS_FORMAT)
+    atomic_write_text(d / "dataformat.txt", OXTS_FORMAT)
