@@ -485,6 +485,19 @@ def test_simulate_takes_scans_not_frames(tmp_path, capsys):
     assert list(tmp_path.iterdir()) == []
 
 
+def test_simulate_into_the_cache_takes_only_the_settings_every_command_uses(tmp_path, capsys, monkeypatch):
+    """Without --out a drive goes to the simulation cache, where `harness --seq sim_NN` expects the default
+    100 scans and seed NN; another version there would make it refuse the drive, so it is refused here."""
+    cache = tmp_path / "cache"
+    monkeypatch.setenv("VPC_SIM_CACHE", str(cache))
+    assert main(["simulate", "--seq", "sim_03", "--scans", "2"]) == 2
+    assert _err_line(capsys) == ("error: the simulation cache holds sim_03 with 100 scans and seed 3, as every "
+                                 "command makes it; give --out ROOT for other --scans or --seed")
+    assert main(["simulate", "--seq", "sim_03", "--seed", "4"]) == 2
+    assert "give --out ROOT" in _err_line(capsys)
+    assert not cache.exists()
+
+
 def _help(command: str) -> dict[str, str]:
     sub = next(a for a in build_parser()._actions if a.dest == "command").choices[command]
     return {a.dest: a.help for a in sub._actions}
