@@ -148,7 +148,8 @@ def main(argv=None) -> int:
             continue
         if seq.startswith("sim"):
             print(f"{seq}: making sure the drive is in the simulation cache (outside the timing)", flush=True)
-        drive = open_sequence(seq, root if seq.startswith("tracking") else None)
+        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+        drive = open_sequence(seq, root if seq.startswith("tracking") else None, make_sim=ensure_sim_drive)
         avail = list(drive.frames)
         rows = []
         for n in counts:

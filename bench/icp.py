@@ -133,7 +133,8 @@ def _kitti_pairs(seq: str, root, max_pairs: int | None):
     from harness.inputs import load_crops
     from kitti_io.sequences import open_sequence
 
-    drive = open_sequence(seq, root)
+    from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+    drive = open_sequence(seq, root, make_sim=ensure_sim_drive)
     cs = load_crops(drive, progress=False)
     keys, skipped = [], 0
     for r in cs.pairs.itertuples():

@@ -60,11 +60,11 @@ def batch_inputs(rng: np.random.Generator, batch: int):
 
 
 def fps_time(model, pts, mask, repeats: int) -> float:
-    """Seconds of the refiner's FPS step (``_refiner_input``) on the dense cloud this call produces."""
+    """Seconds of the refiner's FPS step (``refiner_input``) on the dense cloud this call produces."""
     if not model.config.refiner or not model.config.refine_with_input:
         return 0.0
     dense = model.infer(pts, mask).dense
-    return timeit(lambda: model._refiner_input(dense, pts, mask), repeats).median
+    return timeit(lambda: model.refiner_input(dense, pts, mask), repeats).median
 
 
 def batch_sweep(args) -> list[str]:

@@ -20,10 +20,10 @@ approximate EMD).
 - FPS (pick M = N/4 of N, and the model's refiner case: all M dense points' worth from input + dense):
   the project's ``vpcnet.fps.farthest_point_sampling`` (fpsample ``bucket_fps_kdline_sampling``, the
   bucket KD-tree "QuickFPS", tree height from ``_bucket_height``), fpsample's vanilla ``fps_sampling``,
-  a plain numpy O(N M) loop (the reference), Open3D ``farthest_point_down_sample`` and the project's
-  torch loop ``vpcnet.fps.fps_reference``. Accuracy: the coverage radius (largest distance of a point to
-  the picked set, what FPS minimises) relative to the numpy reference's, and whether the pick sequence
-  is exact FPS from the implementation's own first pick.
+  Open3D ``farthest_point_down_sample`` and the project's O(N M) torch loop ``vpcnet.fps.fps_reference``
+  (float64, the reference). Accuracy: the coverage radius (largest distance of a point to the picked
+  set, what FPS minimises) relative to the reference's, and whether the pick sequence is exact FPS from
+  the implementation's own first pick.
 
 Times are medians of up to ``--repeats`` runs after one warm-up run, fewer when a run takes long (a
 per-cell time budget); the number of runs is in the tables. Writes ``results/bench/kernels.md``.
@@ -271,17 +271,11 @@ def bench_emd(clouds: Clouds, sizes, threads, repeats, budget) -> tuple[list[str
 # ---------------------------------------------------------------------------------------------- FPS
 
 
-def fps_numpy(points: np.ndarray, m: int, start: int = 0) -> np.ndarray:
-    """Plain O(N M) farthest point sampling in numpy, float64 (the reference)."""
-    pts = np.asarray(points, dtype=np.float64)
-    idx = np.empty(m, dtype=np.int64)
-    idx[0] = start
-    d = ((pts - pts[start]) ** 2).sum(1)
-    for k in range(1, m):
-        nxt = int(np.argmax(d))
-        idx[k] = nxt
-        np.minimum(d, ((pts - pts[nxt]) ** 2).sum(1), out=d)
-    return idx
+def fps_ref(points: np.ndarray, m: int, start: int = 0) -> np.ndarray:
+    """Exact FPS of ``m`` from ``start`` (the reference): the project's ``vpcnet.fps.fps_reference``, float64."""
+    from vpcnet.fps import fps_reference
+
+    return fps_reference(torch.from_numpy(np.asarray(points, dtype=np.float64)), m, start).numpy()
 
 
 def fps_impls() -> dict:
@@ -297,9 +291,8 @@ def fps_impls() -> dict:
     return {
         "vpcnet.fps.farthest_point_sampling: fpsample bucket_fps_kdline_sampling (project)": lambda p, m: fps.farthest_point_sampling(p, m),
         "fpsample.fps_sampling (vanilla, C++)": lambda p, m: np.asarray(fpsample.fps_sampling(np.ascontiguousarray(p, dtype=np.float32), m, start_idx=0), dtype=np.int64),
-        "numpy O(N M) loop, float64 (reference)": lambda p, m: fps_numpy(p, m, 0),
         "Open3D farthest_point_down_sample": o3d_fps,
-        "torch loop vpcnet.fps.fps_reference, float64": lambda p, m: fps.fps_reference(torch.from_numpy(p), m, 0).numpy(),
+        "torch loop vpcnet.fps.fps_reference, float64 (reference)": lambda p, m: fps_ref(p, m, 0),
     }
 
 
@@ -323,11 +316,11 @@ def _exactness(points: np.ndarray, idx: np.ndarray, ordered: bool = True) -> str
     """
     m = len(idx)
     if not ordered:
-        ref = fps_numpy(points, m, 0)
+        ref = fps_ref(points, m, 0)
         extra = len(np.setdiff1d(idx, ref))
         return "yes (same set as exact FPS from index 0; returned in input order)" if extra == 0 else \
             f"**no**: {extra} of {m} picks not in exact FPS from index 0"
-    ref = fps_numpy(points, m, int(idx[0]))
+    ref = fps_ref(points, m, int(idx[0]))
     bad = np.flatnonzero(ref != idx)
     if len(bad) == 0:
         return "yes"
@@ -344,7 +337,7 @@ def bench_fps(clouds: Clouds, cases, repeats, budget) -> tuple[list[str], list[d
     from vpcnet.fps import coverage_radius
 
     impls = fps_impls()
-    set_threads(1)  # fpsample, numpy and Open3D's FPS are single-threaded; the torch loop gets 1 thread too
+    set_threads(1)  # fpsample's and Open3D's FPS are single-threaded; the torch loop gets 1 thread too
     rows = ["| N points | M picks | case | implementation | median ms | runs | speed-up vs project | coverage radius x10^3 "
             "| radius / reference radius | exact FPS from its first pick |",
             "|---:|---:|---|---|---:|---:|---:|---:|---:|---|"]
@@ -363,7 +356,7 @@ def bench_fps(clouds: Clouds, cases, repeats, budget) -> tuple[list[str], list[d
             sec, runs, out = timed(lambda: f(pts, m), repeats, budget)
             idx = _as_indices(pts, np.asarray(out))
             r = coverage_radius(pts, idx)
-            if name.startswith("numpy"):
+            if name.endswith("(reference)"):
                 ref_r = r
             if proj_sec is None:
                 proj_sec = sec
@@ -469,8 +462,8 @@ def main(argv=None) -> int:
         md += ["## Farthest point sampling", "",
                "The project uses fpsample's `bucket_fps_kdline_sampling` (bucket KD-tree QuickFPS, height "
                "`_bucket_height(N)`); its first pick is not `start_idx` (fpsample 1.0.2 quirk, see vpcnet/fps.py), so "
-               "exactness is checked from each implementation's own first pick. Reference radius: the numpy loop's "
-               "(start 0).", "", *rows, ""]
+               "exactness is checked from each implementation's own first pick. Reference radius: the torch loop "
+               "`vpcnet.fps.fps_reference`'s (start 0).", "", *rows, ""]
     if ch and emd and fps:
         md += ["## Findings (from the numbers above)", "", *_findings(ch, emd, fps, args.threads), ""]
     write_report(args.out, md, dict(vars(args)), [sys.argv[0], *(argv if argv is not None else sys.argv[1:])])

@@ -245,7 +245,8 @@ def main(argv=None) -> int:
     from harness.inputs import parse_frames
 
     t0 = time.time()
-    drive = open_sequence(args.seq, args.sim_root)
+    from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+    drive = open_sequence(args.seq, args.sim_root, make_sim=ensure_sim_drive)
     frames = parse_frames(args.frames, drive)
     cache = Path(args.cache).expanduser()
     table, crops = load_crops_with_truth(drive, frames, args.samples, cache, not args.quiet)

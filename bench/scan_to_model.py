@@ -74,7 +74,8 @@ def load_pairs(seq: str, root, cache: Path) -> tuple[dict, str]:
     from harness.rotations import gt_motion
     from kitti_io.sequences import open_sequence
 
-    drive = open_sequence(seq, root)
+    from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+    drive = open_sequence(seq, root, make_sim=ensure_sim_drive)
     cs = load_crops(drive, progress=False)
     bs = BoxSource("estimated")
     keys = []

@@ -62,7 +62,8 @@ def main(argv=None) -> int:
         print(f"real KITTI sample not found under {args.kitti_root}: nothing to compare with", file=sys.stderr)
         return 2
     real = open_sequence("tracking_0000", args.kitti_root)
-    sim = open_sequence(args.sim, args.sim_root)
+    from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+    sim = open_sequence(args.sim, args.sim_root, make_sim=ensure_sim_drive)
     r, s = crop_table(real), crop_table(sim)
     table = summarise(r, "real").join(summarise(s, "sim"))
     table[("ratio", "median sim/real")] = table[("sim", "median")] / table[("real", "median")]

@@ -6,6 +6,7 @@ Modules (library first; :mod:`harness.cli` is the thin ``harness`` command):
   (``run_registration``), pairs.csv / summary.json / summary.md / figures; resumable, parallel ICP.
 - :mod:`harness.compare`: the same with completions in gt, noisy, estimated and detected boxes, and the template.
 - :mod:`harness.multi`: several sequences in one run (``--seq a,b`` / ``sim_00..sim_03``), pooled summary.
+- :mod:`harness.executor`: the one interface the pair ICP runs through (local pool or Dask ``--scheduler``).
 - :mod:`harness.timing`: wall time and peak memory per stage (``timings.json``, ``read_timings``).
 - :mod:`harness.pair_task`: one pair's ICP on both inputs, the light entry point of the ICP workers.
 - :mod:`harness.completeness`: the overlap ratio R_o = S_p / S_c of each crop (``run_completeness``).

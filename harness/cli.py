@@ -6,7 +6,7 @@
                        [--heading-prior] [--detect-offset 0.3 --detect-yaw 10 --detect-margin 0.5 --detect-seed 0]
                        [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp|yaw]
                        [--icp-method point-to-point|point-to-plane] [--pairs adjacent|first]
-                       [--protocol completed|scan-to-model] [--workers N]
+                       [--protocol completed|scan-to-model] [--workers N | --scheduler tcp://HOST:8786|local:N]
                        [--compare] [--cache DIR] --out DIR
   harness completeness --seq S [same data, model and box options] [--estimator visible|coverage]
                        [--depth-factor F --normal-k K --closing-factor F --dilation-factor F --weight-k K]
@@ -24,7 +24,8 @@
 city_NN, tracking_NNNN and sim_NN (``sim_00..sim_03``, ``city_00..05``, ``tracking_0000..0003``); with more
 than one, each runs into ``DIR/<seq>/`` and ``DIR/summary.md`` / ``summary.json`` pool them
 (:mod:`harness.multi`). ``--frames`` applies to every sequence. Registration writes ``DIR/timings.json``
-(wall time and peak memory per stage, :mod:`harness.timing`).
+(wall time and peak memory per stage, :mod:`harness.timing`). ``--scheduler`` runs the ICP of the pairs on a
+Dask cluster instead of the local pool of ``--workers`` (:mod:`harness.executor`); the results are the same.
 
 Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows the
 traceback instead. An interrupted run keeps its finished pairs; the same command continues it. Every
@@ -117,6 +118,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "crop onto the other frame's completion; the partial side carries no box)")
     p.add_argument("--workers", type=int, default=1,
                    help="processes for ICP, one pool for every sequence; results do not depend on it (default 1)")
+    p.add_argument("--scheduler", default=None, metavar="ADDRESS",
+                   help="run the ICP of the pairs on a dask cluster instead of the local pool: a scheduler address "
+                        "(tcp://HOST:8786, workers started with `dask worker tcp://HOST:8786`) or local:N (a "
+                        "LocalCluster of N worker processes here); results are identical (default: none, --workers)")
     p.add_argument("--examples", type=int, default=10, help="rows of the Table-5 style example table (default 10)")
     p.add_argument("--compare", action="store_true",
                    help="run the model and the template in every box source (gt, noisy, estimated, detected), each "
@@ -221,18 +226,16 @@ def _check_model(args) -> None:
 
 def cmd_registration(args, argv) -> int:
     from kitti_io.crops import PAIR_MODES, parse_classes
-    from kitti_io.sequences import open_sequence
 
     from .icp import BACKENDS, METHODS
-    from .inputs import parse_frames
-    from .multi import parse_sequences, run_registration_sequences
-    from .registration import RegistrationConfig, run_registration
+    from .multi import parse_sequences
+    from .registration import RegistrationConfig
     from .timing import StageTimer
 
     timer = StageTimer()
     with timer.stage("complete"):  # imports the completion code (and torch)
         _check_model(args)
-    with timer.stage("load"):  # a sim_NN name imports the simulator
+    with timer.stage("load"):  # a sim_NN name may simulate the drive first (ensure_sim_drive)
         names = parse_sequences(args.seq)
     if args.interval < 1:
         raise DataError(None, f"--interval must be >= 1, got {args.interval}")
@@ -265,14 +268,39 @@ def cmd_registration(args, argv) -> int:
                              icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
                              n_examples=max(args.examples, 0), batch=args.batch, icp=args.icp, icp_method=method,
                              pairs=args.pairs, protocol=args.protocol)
+    if len(names) > 1 and args.compare:
+        raise DataError(None, f"--compare takes one sequence, --seq '{args.seq}' names {len(names)}; "
+                              "run --compare per sequence")
+    executor = None
+    if args.scheduler is not None:
+        from .executor import make_executor, parse_scheduler
+
+        parse_scheduler(args.scheduler)  # a malformed address fails before anything connects or starts
+        if args.workers != 1:
+            raise DataError(None, "--workers and --scheduler exclude each other: the cluster's workers run the ICP")
+        with timer.stage("icp"):  # connecting to the scheduler (or starting local:N) belongs to ICP
+            executor = make_executor(args.workers, args.scheduler)
+    try:
+        return _registration(args, argv, names, cfg, timer, executor)
+    finally:
+        if executor is not None:
+            executor.close()
+
+
+def _registration(args, argv, names, cfg, timer, executor) -> int:
+    """The runs of ``harness registration`` once its options are checked (``executor``: the Dask cluster of
+    ``--scheduler``, or None for the local pool of ``--workers``)."""
+    from kitti_io.sequences import open_sequence
+
+    from .inputs import parse_frames
+    from .multi import run_registration_sequences
+    from .registration import run_registration
+
     if len(names) > 1:
-        if args.compare:
-            raise DataError(None, f"--compare takes one sequence, --seq '{args.seq}' names {len(names)}; "
-                                  "run --compare per sequence")
         res = run_registration_sequences(names, args.out, cfg, model=args.weights, frames=args.frames,
                                          workers=args.workers, progress=False if args.quiet else None,
                                          cache_dir=args.cache, figures=not args.no_figures, argv=argv,
-                                         kitti_root=args.kitti_root, timer=timer)
+                                         kitti_root=args.kitti_root, timer=timer, executor=executor)
         label = args.box_source if args.model != "template" else "template"
         for name in names:
             _print_summary(f"{label} {name}" + (" (finished earlier)" if name in res.skipped else ""),
@@ -281,11 +309,12 @@ def cmd_registration(args, argv) -> int:
         print(f"-> {res.out}/<seq>/pairs.csv, {res.out}/summary.md, timings.json")
         return 0
     with timer.stage("load"):
-        drive = open_sequence(names[0], args.kitti_root)
+        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+        drive = open_sequence(names[0], args.kitti_root, make_sim=ensure_sim_drive)
         frames = parse_frames(args.frames, drive)
     common = dict(frames=frames, workers=args.workers, progress=False if args.quiet else None,
                   figures=not args.no_figures, argv=argv, kitti_root=args.kitti_root, cache_dir=args.cache,
-                  timer=timer)
+                  timer=timer, executor=executor)
     if args.compare:
         from .compare import run_compare
 
@@ -347,7 +376,8 @@ def cmd_completeness(args, argv) -> int:
             print(f"{row['sequence']}: {row['measured']} crops measured ({row['empty']} empty): overlap ratio {stats}")
         print(f"-> {multi.out}/<seq>/completeness.csv, {multi.out}/summary.md")
         return 0
-    drive = open_sequence(names[0], args.kitti_root)
+    from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+    drive = open_sequence(names[0], args.kitti_root, make_sim=ensure_sim_drive)
     frames = parse_frames(args.frames, drive)
     res = run_completeness(drive, args.out, cfg, model=args.weights, frames=frames,
                            progress=False if args.quiet else None, figures=not args.no_figures, argv=argv,
@@ -414,7 +444,8 @@ def cmd_shape(args, argv) -> int:
     if len(names) > 1:
         res = run_shape_sequences(names, args.out, cfg, frames=args.frames, **common)
     else:
-        drive = open_sequence(names[0], args.kitti_root)
+        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+        drive = open_sequence(names[0], args.kitti_root, make_sim=ensure_sim_drive)
         res = run_shape(drive, args.out, cfg, frames=parse_frames(args.frames, drive), **common)
     t = f"hidden_recall_{cfg.taus[-1]:g}"
     for m, e in res.summary["models"].items():

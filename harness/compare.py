@@ -1,7 +1,7 @@
 """``harness registration --compare``: the same pairs with completions in different boxes, side by side.
 
 Variants, each a full registration run in its own sub-folder of ``out`` (sharing ``out/completions``
-and one ICP process pool):
+and one ICP process pool, or the Dask cluster of ``--scheduler``):
 
 - ``gt``: the network's completions in the labelled boxes;
 - ``noisy``: in labelled boxes with pose noise;
@@ -86,20 +86,22 @@ def compare_completed(pairs, ref_pairs) -> dict:
 def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None = None, model=None,
                 frames: list[int] | None = None, workers: int = 1, progress: bool | None = None,
                 figures: bool = True, argv: list[str] | None = None,
-                kitti_root: str | Path | None = None, cache_dir: str | Path | None = None, timer=None
-                ) -> dict[str, RegistrationResult]:
+                kitti_root: str | Path | None = None, cache_dir: str | Path | None = None, timer=None,
+                executor=None) -> dict[str, RegistrationResult]:
     """Run every variant of :func:`compare_variants` and write the side-by-side summary.
 
     ``cache_dir``: the completion cache shared by the variants (default ``out/completions``).
     ``timer``: a :class:`harness.timing.StageTimer` to book the stages in (default a new one); its
     result, the variants' stages included, is written to ``out/timings.json``.
+    ``executor``: a :class:`harness.executor.Executor` for every variant's ICP (e.g. a Dask cluster,
+    ``--scheduler``; left open); default one local pool of ``workers`` processes when ``workers > 1``.
 
     Returns:
         label -> :class:`~harness.registration.RegistrationResult`.
     """
     from kitti_io.provenance import provenance
 
-    from .completions import make_completer
+    from .completions import completer_for
     from .inputs import load_crops
     from .report import write_compare_report
     from .timing import StageTimer, write_timings
@@ -112,7 +114,7 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
     network = None
     if config.model != "template":
         with timer.stage("complete"):
-            network = make_completer(config.model, model, config.preset, config.batch)
+            network = completer_for(config, model)
     with timer.stage("load"):
         crops = load_crops(drive, frames, config.classes, config.interval, progress, pairs=config.pairs)
         detected = None
@@ -122,9 +124,11 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
                                   pairs=config.pairs)
     write_json(out / MANIFEST, {"variants": [v for v, _ in variants], "config": config.to_dict()})
     results: dict[str, RegistrationResult] = {}
+    from .executor import describe_executor
     from .registration import make_executor
 
-    executor = make_executor(workers) if workers > 1 else None
+    owned = make_executor(workers) if executor is None and workers > 1 else None
+    executor = executor if executor is not None else owned
     try:
         for label, cfg in variants:
             results[label] = run_registration(
@@ -134,15 +138,17 @@ def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None
                 crops=detected if cfg.box_source.name == "detected" else crops)
             timer.merge(results[label].timings)
     finally:
-        if executor is not None:
+        if owned is not None:
             with timer.stage("icp"):  # the workers' exit belongs to ICP
-                executor.shutdown(wait=True, cancel_futures=True)
+                owned.close()
     prov = provenance({"variants": {l: c.to_dict() for l, c in variants}, "workers": workers,
+                       "executor": describe_executor(executor, workers),
                        "kitti_root": None if kitti_root is None else str(kitti_root)}, argv)
     with timer.stage("write"):
         comparisons = {label: {"against": ref, **compare_completed(results[label].pairs, results[ref].pairs)}
                        for label, ref in template_partners(variants).items()}
         write_compare_report(out, [(l, r.summary) for l, r in results.items()], prov, comparisons)
     write_timings(out, timer.result(), {"seq": drive.name, "variants": {l: r.timings for l, r in results.items()},
-                                        "workers": workers})
+                                        "workers": workers,
+                                        "executor": describe_executor(executor, workers)})
     return results

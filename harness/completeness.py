@@ -217,14 +217,14 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
     """
     from kitti_io.provenance import provenance, provenance_markdown
 
-    from .completions import complete_cached, make_completer
+    from .completions import complete_cached, completer_for
     from .inputs import load_crops
     from .report import markdown_table
 
     config = config or CompletenessConfig()
     out = Path(out)
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
-    completer = make_completer(config.model, model, config.preset, config.batch, config.template_points, cache)
+    completer = completer_for(config, model, cache)
     cs = load_crops(drive, frames, config.classes, 1, progress, box_source=config.box_source)
     claim_run_folder(out, MANIFEST, completeness_settings(drive, cs.frames, config, completer), "completeness")
     bs = config.box_source

@@ -24,7 +24,8 @@ from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 
 __all__ = ["Completer", "NetworkCompleter", "TemplateCompleter", "model_fingerprint", "completion_key",
-           "complete_cached", "make_completer", "check_config", "COMPLETION_MODELS"]
+           "complete_cached", "make_completer", "completer_for", "completers_for", "check_config",
+           "COMPLETION_MODELS"]
 
 def _completion_models() -> tuple[str, ...]:
     from vpcnet.zoo import model_names
@@ -140,6 +141,32 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     model, info = load_model(path)
     check_config(model.config, model_name, preset, path)
     return NetworkCompleter(model, info, batch=batch)
+
+
+def completer_for(config, model=None, cache_dir: str | Path | None = None, *, name: str | None = None) -> Completer:
+    """The completer of a run's configuration: :func:`make_completer` with the completion settings every
+    harness configuration carries (``model``, ``preset``, ``batch``, ``template_points``).
+
+    Args:
+        config: a run configuration (:class:`harness.registration.RegistrationConfig`,
+            :class:`harness.completeness.CompletenessConfig`, :class:`harness.shape.ShapeConfig`,
+            :class:`harness.pose.PoseConfig`, ...).
+        model: as ``weights`` of :func:`make_completer` (a :class:`Completer`, a model object, a weights
+            path, or None for the shipped weights).
+        cache_dir: where the template car is cached (``model='template'`` only).
+        name: the model to make, for the configurations that name several (``config.models``); default
+            ``config.model``.
+
+    Raises:
+        DataError: as :func:`make_completer`.
+    """
+    return make_completer(config.model if name is None else name, model, config.preset, config.batch,
+                          config.template_points, cache_dir)
+
+
+def completers_for(config, cache_dir: str | Path | None = None) -> dict[str, Completer]:
+    """model -> :func:`completer_for` of each of ``config.models`` (shipped weights), in that order."""
+    return {m: completer_for(config, None, cache_dir, name=m) for m in config.models}
 
 
 def check_config(cfg, model_name: str, preset: str, path=None) -> None:

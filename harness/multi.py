@@ -24,7 +24,8 @@ Every sequence is opened, and its frames checked, before any is run.
 A re-run of the same command continues: a sequence whose folder holds a finished run with the same
 settings is not run again (its tables are read back for the pooled summary); an unfinished one
 continues from its finished pairs. ``--workers N`` makes one process pool for the whole run, shared by
-every sequence's ICP; per-pair results do not depend on N (ICP runs single-threaded per pair).
+every sequence's ICP (``--scheduler ADDRESS``: one Dask cluster instead, :mod:`harness.executor`); per-pair
+results do not depend on N or on the executor (ICP runs single-threaded per pair).
 """
 from __future__ import annotations
 
@@ -160,7 +161,8 @@ def open_sequences(names: list[str], kitti_root=None, frames=None) -> list[tuple
     out = []
     for name in names:
         t, m = time.perf_counter(), peak_rss_mb()
-        drive = open_sequence(name, kitti_root)
+        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+        drive = open_sequence(name, kitti_root, make_sim=ensure_sim_drive)
         fr = _frames_for(frames, drive)
         out.append((name, drive, fr, time.perf_counter() - t, peak_rss_mb() - m))
     return out
@@ -239,7 +241,8 @@ def _reg_row(label: str, s: dict) -> dict:
 def run_registration_sequences(names: list[str], out: str | Path, config=None, model=None, frames=None,
                                workers: int = 1, progress: bool | None = None, cache_dir: str | Path | None = None,
                                figures: bool = True, argv: list[str] | None = None,
-                               kitti_root: str | Path | None = None, on_pair_done=None, timer=None) -> MultiResult:
+                               kitti_root: str | Path | None = None, on_pair_done=None, timer=None,
+                               executor=None) -> MultiResult:
     """Register every sequence of ``names`` into ``out/<seq>/`` and write the pooled summary into ``out``.
 
     Args:
@@ -250,6 +253,8 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
         model: as :func:`harness.registration.run_registration`; a network is loaded once for all.
         frames: ``--frames`` text (``'A-B'``), a frame list, or None; the same for every sequence.
         workers: ICP processes; one pool (:func:`harness.registration.make_executor`) serves all sequences.
+        executor: a :class:`harness.executor.Executor` for every sequence's ICP instead of that pool (e.g. a
+            Dask cluster, ``--scheduler``); left open.
         progress, figures, argv, kitti_root: as :func:`~harness.registration.run_registration`.
         cache_dir: a completion cache shared by all sequences (default: each ``out/<seq>/completions``).
         on_pair_done: passed to each sequence's run (a test hook).
@@ -266,7 +271,8 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
     from kitti_io.provenance import provenance
 
     from . import registration as reg
-    from .completions import make_completer
+    from .completions import completer_for
+    from .executor import describe_executor
     from .timing import StageTimer, write_timings
 
     timer = timer if timer is not None else StageTimer()
@@ -277,14 +283,15 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
     if not names:
         raise DataError(None, "no sequences to run")
     with timer.stage("complete"):
-        completer = make_completer(config.model, model, config.preset, config.batch, config.template_points)
+        completer = completer_for(config, model)
     opened = open_sequences(names, kitti_root, frames)
     _prepare_multi_out(out, "registration", names)
     network = completer if config.model != "template" else None
 
     per_timings: dict[str, dict] = {}
     skipped: list[str] = []
-    executor = reg.make_executor(workers) if workers > 1 else None
+    owned = reg.make_executor(workers) if executor is None and workers > 1 else None
+    executor = executor if executor is not None else owned
     try:
         for name, drive, fr, open_s, open_mb in opened:
             seq_out = out / name
@@ -302,9 +309,9 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
             per_timings[name] = res.timings
             timer.merge(res.timings)
     finally:
-        if executor is not None:
+        if owned is not None:
             with timer.stage("icp"):  # the workers' exit belongs to ICP
-                executor.shutdown(wait=True, cancel_futures=True)
+                owned.close()
 
     with timer.stage("write"):
         tables = {name: reg.read_pairs(out / name / "pairs.csv") for name in names}
@@ -312,6 +319,7 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
         run_config = {"sequences": names, "frames": frames if frames is None or isinstance(frames, str) else
                       [int(f) for f in frames], **config.to_dict(), "completer": completer.name,
                       "completer_sha256": completer.fingerprint, "workers": workers,
+                      "executor": describe_executor(executor, workers),
                       "kitti_root": None if kitti_root is None else str(kitti_root),
                       "cache_dir": None if cache_dir is None else str(cache_dir)}
         prov = provenance(run_config, argv)
@@ -324,6 +332,7 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
         write_json(out / "summary.json", summary)
         _write_registration_md(out, summary, timer.result(), per_timings)
     timings = {**timer.result(), "sequences": per_timings, "workers": workers,
+               "executor": describe_executor(executor, workers),
                "pairs": combined["overall"]["pairs"]}
     write_timings(out, timings)
     return MultiResult(names, tables, summary, skipped, out, timings)
@@ -435,14 +444,14 @@ def run_completeness_sequences(names: list[str], out: str | Path, config=None, m
     from kitti_io.provenance import provenance, provenance_markdown
 
     from .completeness import CompletenessConfig, completeness_settings, run_completeness
-    from .completions import make_completer
+    from .completions import completer_for
     from .report import markdown_table
 
     config = config or CompletenessConfig()
     out = Path(out)
     if not names:
         raise DataError(None, "no sequences to run")
-    completer = make_completer(config.model, model, config.preset, config.batch, config.template_points)
+    completer = completer_for(config, model)
     opened = open_sequences(names, kitti_root, frames)
     _prepare_multi_out(out, "completeness", names)
     network = completer if config.model != "template" else None

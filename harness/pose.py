@@ -444,15 +444,14 @@ def run_pose(drive: Drive, out: str | Path, config: PoseConfig | None = None, fr
     from kitti_io.canonical import from_canonical
     from kitti_io.provenance import provenance
 
-    from .completions import complete_cached, make_completer
+    from .completions import complete_cached, completers_for
     from .inputs import load_crops
     from .pose_report import summarize_pose, write_pose_report
 
     config = config or PoseConfig()
     out = Path(out)
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
-    completers = {m: make_completer(m, None, config.preset, config.batch, config.template_points, cache)
-                  for m in config.models}
+    completers = completers_for(config, cache)
     bs = config.box_source
     cs = load_crops(drive, frames, config.classes, 1, progress, box_source=bs)
     keys = sorted(k for k, c in cs.crops.items() if len(c.points) >= config.min_points)

@@ -81,7 +81,8 @@ def cmd_pose(args, argv) -> int:
     if len(names) > 1:
         res = run_pose_sequences(names, args.out, cfg, frames=args.frames, **common)
     else:
-        drive = open_sequence(names[0], args.kitti_root)
+        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
+        drive = open_sequence(names[0], args.kitti_root, make_sim=ensure_sim_drive)
         res = run_pose(drive, args.out, cfg, frames=parse_frames(args.frames, drive), **common)
     for m in res.summary["order"]:
         e = res.summary["models"][m]

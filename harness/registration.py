@@ -27,9 +27,8 @@ from __future__ import annotations
 
 import errno
 import json
-from concurrent.futures import ProcessPoolExecutor, as_completed
+from contextlib import closing
 from dataclasses import dataclass, field
-from multiprocessing import get_context
 from pathlib import Path
 from typing import Callable
 
@@ -42,7 +41,8 @@ from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 
 from .box_sources import BoxSource, config_dict
-from .completions import complete_cached, make_completer
+from .completions import complete_cached, completer_for
+from .executor import InlineExecutor, as_executor, describe_executor, make_executor
 from .icp import BACKENDS, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
 from .pair_task import _pair_task, register_pair
 from .inputs import load_crops
@@ -248,7 +248,8 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         model: for a network: a model object (used as given, its parameters hashed for the cache), a
             weights path, or None (the shipped weights of ``config.model`` / ``config.preset``).
         frames: frames to read (default: every frame with a scan).
-        workers: processes for ICP (1: in this process); completion stays batched in this process.
+        workers: processes for ICP (1: in this process) when no ``executor`` is given; completion stays
+            batched in this process.
         progress: show progress bars (None: when stderr is a terminal).
         cache_dir: completion cache (default ``out/completions``).
         figures: write the figures.
@@ -256,8 +257,9 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
             (a test hook: raising from it simulates an interruption).
         argv: the command line for the provenance (default ``sys.argv``).
         kitti_root: recorded in the configuration only.
-        executor: a ``concurrent.futures`` executor to run ICP in instead of a new pool (it is left
-            open; :func:`make_executor` makes one), e.g. shared by the runs of ``--compare``.
+        executor: a :class:`harness.executor.Executor` (or a ``concurrent.futures`` executor) to run ICP in
+            instead of a new pool (it is left open; :func:`harness.executor.make_executor` makes one: a
+            local pool or a Dask cluster), e.g. shared by the runs of ``--compare``.
         crops: a :class:`harness.inputs.CropSet` already read with the same frames, classes, interval and
             pairing (instead of reading the drive again); ``frames`` is then ignored.
         timer: a :class:`harness.timing.StageTimer` to book the stages in (e.g. one that already holds
@@ -277,8 +279,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         raise DataError(None, f"--workers must be >= 1, got {workers}")
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     with timer.stage("complete"):  # reading the weights first: bad weights fail before any frame is read
-        completer = make_completer(config.model, model, config.preset, config.batch, config.template_points,
-                                   cache_dir=cache)
+        completer = completer_for(config, model, cache)
     with timer.stage("load"):
         cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, progress,
                                                         box_source=config.box_source, pairs=config.pairs)
@@ -325,6 +326,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         from .report import write_registration_report
 
         run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "workers": workers,
+                      "executor": describe_executor(executor, workers),
                       "cache_dir": str(cache),
                       "completer_info": {k: v for k, v in completer.info.items() if k != "model_config"},
                       "n_examples": config.n_examples}
@@ -357,7 +359,7 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
         # summary.md shows the stages so far (its own writing excluded); timings.json has the final numbers.
         write_registration_report(out, summary, examples, timings=timer.result())
     timings = {**timer.result(), "seq": drive.name, "pairs": int(len(pairs)), "pairs_registered_now": len(pending),
-               "frames": len(cs.frames), "workers": workers}
+               "frames": len(cs.frames), "workers": workers, "executor": describe_executor(executor, workers)}
     write_timings(out, timings)
     return RegistrationResult(pairs, summary, examples, out, timings)
 
@@ -426,15 +428,11 @@ def _complete(cs, need, config: RegistrationConfig, completer, cache: Path, prog
     return dict(zip(need, done))
 
 
-def make_executor(workers: int) -> ProcessPoolExecutor:
-    """The process pool for ICP ('spawn' start: no fork of a process that has run torch / OpenMP)."""
-    return ProcessPoolExecutor(max_workers=int(workers), mp_context=get_context("spawn"))
-
-
 def _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done,
                executor=None) -> float | None:
-    """Register ``pending`` pairs (in this process, or in ``executor`` / a new pool), logging each as it
-    finishes; returns the largest peak RSS (MiB) a process reported after a pair (None: no pair ran)."""
+    """Register ``pending`` pairs (in this process, or in ``executor`` / a new local pool of ``workers``),
+    logging each as it finishes; returns the largest peak RSS (MiB) a process reported after a pair (None:
+    no pair ran). The log gets the pairs in the order they finish; the caller orders the table."""
     def args_for(key):
         tid, fa, fb = key
         a, b = cs.crops[(fa, tid)], cs.crops[(fb, tid)]
@@ -459,29 +457,23 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
     with writing(out / PROGRESS):
         log = open(out / PROGRESS, "ab", buffering=0)  # unbuffered: nothing left to flush after a failed write
     with log:
-        if not pending:
-            pass
-        elif executor is None and (workers == 1 or len(pending) <= 1):
-            for n, key in enumerate(pending, 1):
-                k, res, mb = _pair_task(*args_for(key))
-                record(log, k, res, n)
-                peak = mb if peak is None else max(peak, mb)
-                bar.update()
-        else:
-            ex = executor or make_executor(workers)
-            futures = []
+        if pending:
+            owned = None
+            if executor is not None:
+                ex = as_executor(executor)
+            elif workers == 1 or len(pending) <= 1:
+                ex = InlineExecutor()
+            else:
+                ex = owned = make_executor(workers)
             try:
-                futures = [ex.submit(_pair_task, *args_for(key)) for key in pending]
-                for n, fut in enumerate(as_completed(futures), 1):
-                    k, res, mb = fut.result()
-                    record(log, k, res, n)
-                    peak = mb if peak is None else max(peak, mb)
-                    bar.update()
+                with closing(ex.map_unordered(_pair_task, (args_for(key) for key in pending))) as results:
+                    for n, (k, res, mb) in enumerate(results, 1):
+                        record(log, k, res, n)
+                        peak = mb if peak is None else max(peak, mb)
+                        bar.update()
             finally:
-                for fut in futures:
-                    fut.cancel()
-                if executor is None:
-                    ex.shutdown(wait=True, cancel_futures=True)
+                if owned is not None:
+                    owned.close()
     bar.close()
     return peak
 

@@ -342,15 +342,14 @@ def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, 
     """
     from kitti_io.provenance import provenance
 
-    from .completions import complete_cached, make_completer
+    from .completions import complete_cached, completers_for
     from .inputs import load_crops
     from .shape_report import summarize_shape, write_shape_report
 
     config = config or ShapeConfig()
     out = Path(out)
     cache = Path(cache_dir) if cache_dir is not None else out / "completions"
-    completers = {m: make_completer(m, None, config.preset, config.batch, config.template_points, cache)
-                  for m in config.models}
+    completers = completers_for(config, cache)
     cs = load_crops(drive, frames, config.classes, 1, progress, box_source=config.box_source)
     settings = {"seq": drive.name, "source": str(drive.root), "frames": [cs.frames[0], cs.frames[-1]] if cs.frames else [],
                 **config.to_dict(), "completers": {m: c.fingerprint for m, c in completers.items()}}

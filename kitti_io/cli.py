@@ -74,34 +74,43 @@ def _print_info(res: dict) -> None:
             print(f"{c:<12}{q['crops']:>7}" + "".join(f"{v:>8.0f}" for v in vals))
 
 
+def _simulate(args: argparse.Namespace) -> int:
+    """``kitti-io simulate``: one sim_NN drive into --out, or into the simulation cache as every command
+    makes it."""
+    from .sequences import SIM_DEFAULT_FRAMES, parse_sequence, sim_cache_root
+    from .sim.drive import simulate_drive
+
+    if args.frames is not None:
+        raise DataError(None, f"simulate --frames '{args.frames}': --frames is a frame range in kitti-io; "
+                              f"give the number of scans with --scans {args.frames}")
+    ref = parse_sequence(args.seq)
+    if ref.kind != "sim":
+        raise DataError(None, f"simulate takes a sim_NN name, got '{args.seq}'")
+    scans = _int_arg("--scans", args.scans)
+    if scans < 1:
+        raise DataError(None, f"--scans must be at least 1, got {scans}")
+    seed = ref.drive if args.seed is None else _int_arg("--seed", args.seed)
+    if args.out is None and (scans, seed) != (SIM_DEFAULT_FRAMES, ref.drive):
+        # The cache holds sim_NN as every other command makes it on first use; another version there
+        # would make `harness ... --seq sim_NN` refuse the cached drive.
+        raise DataError(None, f"the simulation cache holds {args.seq} with {SIM_DEFAULT_FRAMES} scans and seed "
+                              f"{ref.drive}, as every command makes it; give --out ROOT for other --scans or --seed")
+    out = simulate_drive(args.out or sim_cache_root(), ref.drive, frames=scans, seed=seed,
+                         replace_stale=args.out is None)
+    print(f"{args.seq}: {scans} scans, seed {seed} -> {out}")
+    return 0
+
+
 def run(args: argparse.Namespace) -> int:
     from .extract import extract, info, nonfinite_note, parse_frames
     from .sequences import open_sequence, parse_sequence
 
     if args.command == "simulate":
-        from .sim.drive import simulate_drive
+        return _simulate(args)
+    if args.kitti_root is None and parse_sequence(args.seq).kind == "sim":
+        from .sim import ensure_sim_drive
 
-        if args.frames is not None:
-            raise DataError(None, f"simulate --frames '{args.frames}': --frames is a frame range in kitti-io; "
-                                  f"give the number of scans with --scans {args.frames}")
-        ref = parse_sequence(args.seq)
-        if ref.kind != "sim":
-            raise DataError(None, f"simulate takes a sim_NN name, got '{args.seq}'")
-        scans = _int_arg("--scans", args.scans)
-        if scans < 1:
-            raise DataError(None, f"--scans must be at least 1, got {scans}")
-        seed = ref.drive if args.seed is None else _int_arg("--seed", args.seed)
-        from .sequences import SIM_DEFAULT_FRAMES, sim_cache_root
-
-        if args.out is None and (scans, seed) != (SIM_DEFAULT_FRAMES, ref.drive):
-            # The cache holds sim_NN as every other command makes it on first use; another version there
-            # would make `harness ... --seq sim_NN` refuse the cached drive.
-            raise DataError(None, f"the simulation cache holds {args.seq} with {SIM_DEFAULT_FRAMES} scans and seed "
-                                  f"{ref.drive}, as every command makes it; give --out ROOT for other --scans or --seed")
-        out = simulate_drive(args.out or sim_cache_root(), ref.drive, frames=scans, seed=seed,
-                             replace_stale=args.out is None)
-        print(f"{args.seq}: {scans} scans, seed {seed} -> {out}")
-        return 0
+        ensure_sim_drive(args.seq)  # first use: simulates into the cache, saying so in one note line
     drive = open_sequence(args.seq, args.kitti_root)
     if args.command == "extract" and args.interval < 1:
         raise DataError(None, f"--interval must be >= 1, got {args.interval}")

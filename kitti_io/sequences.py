@@ -8,7 +8,12 @@ Names:
   * ``sim_00`` .. ``sim_99``: simulated drives (:mod:`kitti_io.sim.drive`), stored as raw drive
     ``2099_01_01_drive_00NN`` and made with seed NN. With a root given they are read from it (write them
     there with ``kitti-io simulate --seq sim_NN --out ROOT``); without one, from the simulation cache
-    (:func:`sim_cache_root`), where they are made on first use.
+    (:func:`sim_cache_root`).
+
+This module only reads: it never imports :mod:`kitti_io.sim`. A simulated drive missing from the cache is
+made by :func:`kitti_io.sim.ensure_sim_drive` (``kitti-io simulate --seq sim_NN``, or the commands that
+do it on first use); :func:`open_sequence` is handed that function as ``make_sim`` by callers that may
+simulate, and otherwise refuses a missing drive with the command that makes it.
 
 The KITTI root comes from ``--kitti-root`` or the ``KITTI_ROOT`` environment variable and is laid out as
 ``<root>/raw/<date>/<date>_drive_<nnnn>_sync/...`` and ``<root>/tracking/training/...``.
@@ -16,12 +21,14 @@ The KITTI root comes from ``--kitti-root`` or the ``KITTI_ROOT`` environment var
 from __future__ import annotations
 
 import csv
+import json
 import os
 import re
 from dataclasses import dataclass
 from functools import lru_cache
 from importlib import resources
 from pathlib import Path
+from typing import Callable
 
 from .drive import Drive
 from .errors import DataError
@@ -31,6 +38,8 @@ _DRIVE_RE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})(_sync)?$")
 _TRACKING_RE = re.compile(r"^tracking_(\d{4})$")
 _SIM_RE = re.compile(r"^sim_(\d{2})$")
 SIM_DEFAULT_FRAMES = 100
+SIM_DATE = "2099_01_01"  # the raw-drive date of sim_NN (kitti_io.sim.drive writes it)
+SIM_MANIFEST = "sim.json"  # written last by the simulator; "complete": true once the drive is whole
 
 ROOT_LAYOUT = "<root>/raw/<date>/<date>_drive_<nnnn>_sync/ and <root>/tracking/training/{velodyne,label_02,calib}/"
 
@@ -77,8 +86,6 @@ def parse_sequence(name: str) -> SequenceRef:
         return SequenceRef(name, "tracking", tracking_seq=int(m.group(1)))
     m = _SIM_RE.match(name)
     if m:
-        from .sim.drive import SIM_DATE
-
         return SequenceRef(name, "sim", date=SIM_DATE, drive=int(m.group(1)))
     m = _DRIVE_RE.match(name)
     if m:
@@ -97,29 +104,61 @@ def kitti_root(explicit: str | Path | None = None) -> Path:
     return root
 
 
-def open_sequence(name: str, root: str | Path | None = None) -> Drive:
-    """Open a sequence by name under the KITTI root (``root`` or ``KITTI_ROOT``)."""
+def open_sequence(name: str, root: str | Path | None = None, *,
+                  make_sim: Callable[[str], Path] | None = None) -> Drive:
+    """Open a sequence by name under the KITTI root (``root`` or ``KITTI_ROOT``); it only reads.
+
+    A ``sim_NN`` name is read from ``root`` when one is given, else from the simulation cache
+    (:func:`sim_cache_root`, ``KITTI_ROOT`` is not used for it).
+
+    Args:
+        name: a sequence name (:func:`parse_sequence`).
+        root: the KITTI root (None: ``KITTI_ROOT``; for ``sim_NN``, the simulation cache).
+        make_sim: for a ``sim_NN`` name without ``root``: the function that makes the drive in the cache
+            when it is missing or unfinished there and returns the cache (pass
+            :func:`kitti_io.sim.ensure_sim_drive`, which says so in one note line first). None: such a
+            drive is refused.
+
+    Raises:
+        DataError: an unknown name, no KITTI root, a missing or unreadable drive; for ``sim_NN`` without
+            ``root`` and ``make_sim``, a drive not (completely) in the cache, naming the command that
+            makes it (``kitti-io simulate --seq sim_NN``).
+    """
     from .raw import RawDrive
     from .tracking import TrackingSequence
 
     ref = parse_sequence(name)
     if ref.kind == "sim":
-        return _open_sim(ref, root)
+        return RawDrive(_sim_root(ref, root, make_sim) / "raw", ref.date, ref.drive, name=ref.name)
     base = kitti_root(root)
     if ref.kind == "tracking":
         return TrackingSequence(base / "tracking", ref.tracking_seq)
     return RawDrive(base / "raw", ref.date, ref.drive, name=ref.name)
 
 
+def sim_drive_dir(root: str | Path, ref: SequenceRef) -> Path:
+    """The folder of the simulated drive ``ref`` under the KITTI root ``root``."""
+    return Path(root) / "raw" / ref.date / f"{ref.date}_drive_{ref.drive:04d}_sync"
 
-def _open_sim(ref: SequenceRef, root: str | Path | None) -> Drive:
-    from .raw import RawDrive
-    from .sim.drive import simulate_drive
 
+def sim_drive_complete(root: str | Path, ref: SequenceRef) -> bool:
+    """Whether the simulated drive ``ref`` is complete under ``root`` (its manifest says so)."""
+    try:
+        manifest = json.loads((sim_drive_dir(root, ref) / SIM_MANIFEST).read_text())
+    except (OSError, ValueError):
+        return False
+    return isinstance(manifest, dict) and manifest.get("complete") is True
+
+
+def _sim_root(ref: SequenceRef, root: str | Path | None, make_sim) -> Path:
+    """The KITTI root to read the simulated drive ``ref`` from (see :func:`open_sequence`)."""
     if root is not None:
-        base = kitti_root(root)
-    else:
-        base = sim_cache_root()
-        # Returns at once when the cached drive is complete; continues it when it was interrupted.
-        simulate_drive(base, ref.drive, frames=SIM_DEFAULT_FRAMES, seed=ref.drive, replace_stale=True)
-    return RawDrive(base / "raw", ref.date, ref.drive, name=ref.name)
+        return kitti_root(root)
+    if make_sim is not None:
+        return Path(make_sim(ref.name))
+    cache = sim_cache_root()
+    if not sim_drive_complete(cache, ref):
+        state = "holds an unfinished simulation of" if sim_drive_dir(cache, ref).exists() else "does not hold"
+        raise DataError(sim_drive_dir(cache, ref), f"the simulation cache {state} {ref.name}; make it with "
+                                                   f"`kitti-io simulate --seq {ref.name}`")
+    return cache

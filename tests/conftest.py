@@ -74,3 +74,113 @@ def tiny_tracking(tmp_path) -> Path:
     (tr / "label_02").mkdir(parents=True)
     (tr / "label_02" / "0003.txt").write_text("\n".join(lines) + "\n")
     return root
+
+
+# ------------------------------------------------------------------------------------- slow marker
+# `pytest -m "not slow"` (the quick loop, under a minute on the 2-core machine) leaves these out; `make test`
+# (plain `pytest`) runs everything. Marked here, by module file or by test name (parameters ignored), so
+# the test files need no edits. The times are those of one full `pytest --durations=0` run on the 2 shared cores
+# (setup included); a test was marked when it took a second or more, or needs a slow module fixture, and
+# the long tail below.
+SLOW_MODULES = {
+    "test_sim_drive.py": "every test simulates or reads a whole simulated drive (24 s)",
+    "test_vpcnet_ddp.py": "two-process DDP training with gloo (32 s)",
+    "test_vpcnet_train.py": "real training runs, resumed and uninterrupted (16 s)",
+    "test_harness_shape.py": "module fixtures simulate a world and run harness shape with MMD (11 s)",
+}
+_SIM = "simulates a drive (the LiDAR ray casting)"
+_TRAIN = "trains a tiny network for a few steps"
+_RUN = "a whole harness run end to end"
+SLOW_TESTS = {
+    # harness: whole runs, completeness (the visible-overlap estimator on every crop), worker pools
+    "test_harness_registration.py::test_completeness_table_and_an_independent_recomputation": "completeness run (58 s)",
+    "test_harness_registration.py::test_completeness_cli": "completeness run (49 s)",
+    "test_harness_registration.py::test_workers_give_the_same_pairs": "spawns an ICP pool (5 s)",
+    "test_harness_registration.py::test_cli_template_run_writes_every_output": _RUN + ", with figures (3 s)",
+    "test_harness_multi.py::test_workers_are_one_pool_and_give_identical_pairs": "spawns an ICP pool (6 s)",
+    "test_harness_multi.py::test_rerun_continues_and_skips_finished_sequences": _RUN + " twice (2 s)",
+    "test_harness_multi.py::test_completeness_over_two_sequences_pooled": "two completeness runs (2 s)",
+    "test_executor.py::test_local_pool_and_dask_local_cluster_give_byte_identical_pairs":
+        "an ICP pool and a dask LocalCluster of 2 processes each (16 s)",
+    "test_harness_overlap.py::test_ratio_does_not_depend_on_the_number_of_returns": "dense ray casting (4 s)",
+    "test_harness_overlap.py::test_visible_overlap_matches_the_ray_cast_truth_behind_an_occluder": "ray casting (2 s)",
+    "test_harness_overlap.py::test_visible_share_of_a_box_counts_the_faces_facing_the_sensor": "ray casting (2 s)",
+    "test_harness_reporting.py::test_registration_examples_have_units_and_say_flipped": "draws the figures (2 s)",
+    "test_harness_reporting.py::test_scan_to_model_rotation_not_estimated_by_hand": _RUN + " (2 s)",
+    "test_faults_harness.py::test_a_full_disk_during_completeness_names_the_file_and_a_rerun_ends_as_a_clean_run":
+        "three completeness runs, each cut and resumed (4 s)",
+    "test_faults_harness.py::test_sub_runs_take_no_lock_of_their_own": "a --compare run (2 s)",
+    "test_icp_backends.py::test_yaw_backend_recovers_a_yaw_motion_and_cannot_tilt": "the yaw solver's gates (3 s)",
+    "test_pose.py::test_run_pose_on_sim_00": _SIM + " and runs harness pose (10 s)",
+    "test_readme_commands.py::test_the_tables_command_runs_as_written_on_the_committed_results":
+        "harness tables over every committed result (57 s)",
+    "test_readme_commands.py::test_the_real_sample_commands_run_as_written": "the README's runs on the KITTI sample (13 s)",
+    # kitti_io and its simulator
+    "test_faults_sim.py::test_killed_run_resumes_to_the_same_bytes": _SIM + " (the module's reference, 21 s)",
+    "test_faults_sim.py::test_disk_full_then_truncated_frames_are_redone": _SIM + " (10 s)",
+    "test_faults_sim.py::test_stub_of_the_old_code_without_files_is_used": _SIM + " (6 s)",
+    "test_faults_sim.py::test_unfinished_drive_of_other_settings_is_replaced": _SIM + " (4 s)",
+    "test_faults_sim.py::test_second_run_waits_for_the_first": "needs the simulated reference drive",
+    "test_faults_sim.py::test_complete_drive_is_read_without_the_lock": "needs the simulated reference drive",
+    "test_sim_split.py::test_simulation_is_an_explicit_step": _SIM + " (4 s)",
+    "test_sim_vehicles.py::test_closed_two_manifold_outward": "mesh checks of 48 vehicles (8 s)",
+    "test_sim_vehicles.py::test_winding_numbers_inside_one_outside_zero": "winding numbers on dense grids (2 s)",
+    "test_cli_kitti_io.py::test_real_extract_all_45_frames": "extracts all 45 frames of the KITTI sample (3 s)",
+    "test_faults_kitti_io.py::test_extract_write_failure_at_every_write_then_resume_is_byte_identical":
+        "one extract per write (2 s)",
+    # vpcnet: training, checkpoints, inference at every preset
+    "test_faults_vpcnet.py::test_cut_off_checkpoint_resumes_from_the_previous_one": _TRAIN + " (12 s)",
+    "test_faults_vpcnet.py::test_checkpoint_whose_tensors_do_not_fit_falls_back_too": _TRAIN + " (4 s)",
+    "test_faults_vpcnet.py::test_full_disk_while_checkpointing_keeps_the_last_one_and_a_rerun_continues": _TRAIN + " (8 s)",
+    "test_faults_vpcnet.py::test_eval_writes_runs_by_default_and_weights_json_only_when_asked": "vpcnet eval runs (3 s)",
+    "test_faults_vpcnet.py::test_no_loadable_checkpoint_is_one_line_naming_it": _TRAIN + " (2 s)",
+    "test_faults_vpcnet.py::test_non_finite_weights_are_refused_by_the_one_loader": _TRAIN + " (2 s)",
+    "test_vpcnet_baselines.py::test_a_few_steps_lower_the_loss": _TRAIN + " (2 s)",
+    "test_vpcnet_infer.py::test_infer_equals_forward_at_each_preset_on_padded_batches": "every preset's network (9 s)",
+    "test_faults_vpcnet.py::test_eval_and_train_take_the_folder_lock": "builds the module's data cache when first",
+    "test_faults_vpcnet.py::test_full_disk_during_export_leaves_the_old_weights": "builds the module's data cache when first",
+    "test_faults_vpcnet.py::test_full_disk_during_eval_keeps_whole_files_and_a_rerun_matches": "vpcnet eval runs (1 s)",
+}
+# The long tail, 0.5-1.5 s each, left out so that the quick loop stays under a minute on a loaded machine. The
+# quick loop keeps one registration run (test_pairs_errors_and_notes), the resume test, the executor's order
+# and bad-address tests and the multi-sequence pooled summary.
+_TAIL = "0.5-1.5 s"
+SLOW_TESTS.update({t: _TAIL for t in (
+    "test_agreement.py::test_scores_and_runs_read_from_a_results_folder",
+    "test_cli_kitti_io.py::test_real_info",
+    "test_faults_harness.py::test_a_full_disk_at_pairs_csv_keeps_the_pairs_and_a_rerun_ends_as_a_clean_run",
+    "test_faults_harness.py::test_completeness_into_a_registration_folder_is_refused_and_leaves_it_unchanged",
+    "test_harness_compare.py::test_compare_runs_every_variant_side_by_side",
+    "test_harness_mmd.py::test_equals_brute_force_procedural_cars",
+    "test_harness_mmd.py::test_equals_brute_force_random_and_shape_like",
+    "test_harness_multi.py::test_timings_of_a_single_run",
+    "test_harness_overlap.py::test_completeness_cli_estimator_options",
+    "test_harness_overlap.py::test_completeness_uses_the_visible_estimator_and_keeps_coverage",
+    "test_harness_registration.py::test_cli_accepts_the_weights_file_of_the_right_preset",
+    "test_harness_registration.py::test_cli_bad_input_is_one_line_and_exit_2",
+    "test_harness_registration.py::test_cli_runs_the_shipped_baselines",
+    "test_harness_registration.py::test_completions_are_cached_and_reused",
+    "test_harness_registration.py::test_scan_to_model_protocol_columns_and_an_independent_recomputation",
+    "test_harness_reporting.py::test_counts_and_the_rows_without_them_match_a_hand_computation",
+    "test_harness_reporting.py::test_error_distributions_have_units_and_count_the_zeros",
+    "test_harness_reporting.py::test_robustness_legend_hides_no_point",
+    "test_harness_robustness.py::test_partials_show_the_requested_share_of_the_surface",
+    "test_harness_robustness.py::test_run_writes_table3_with_the_per_shape_means",
+    "test_icp_backends.py::test_fitness_and_rmse_are_open3d_s_definition_for_every_backend",
+    "test_pose.py::test_refinement_recovers_a_flipped_shifted_box",
+    "test_scan_to_model.py::test_yaw_hypotheses_recover_a_larger_rotation",
+    "test_sim_vehicles.py::test_same_bytes_in_a_fresh_process",
+    "test_sim_vehicles.py::test_same_seed_same_bytes_different_seed_different_shape",
+    "test_sim_vehicles.py::test_wheels_on_the_ground_in_arches_body_clears",
+    "test_vpcnet_model.py::test_a_few_training_steps_lower_the_loss",
+    "test_vpcnet_model.py::test_fps_matches_reference",
+)})
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        path, _, rest = item.nodeid.partition("::")
+        module = path.rsplit("/", 1)[-1]
+        test = f"{module}::{rest.split('[', 1)[0]}"
+        if module in SLOW_MODULES or test in SLOW_TESTS:
+            item.add_marker(pytest.mark.slow)

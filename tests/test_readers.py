@@ -123,6 +123,22 @@ def test_kitti_root_errors(monkeypatch, tmp_path):
         open_sequence("city_05")
 
 
+def test_sim_names_are_only_read(monkeypatch, tmp_path):
+    """open_sequence never simulates: a sim drive missing or unfinished in the cache is refused with the
+    command that makes it (kitti_io.sim.ensure_sim_drive, tests/test_sim_split.py, is what makes it)."""
+    monkeypatch.setenv("VPC_SIM_CACHE", str(tmp_path))
+    with pytest.raises(DataError, match=r"2099_01_01_drive_0002_sync: the simulation cache does not hold sim_02; "
+                                        r"make it with `kitti-io simulate --seq sim_02`"):
+        open_sequence("sim_02")
+    drive = tmp_path / "raw" / "2099_01_01" / "2099_01_01_drive_0002_sync"
+    drive.mkdir(parents=True)
+    (drive / "sim.partial.json").write_text("{}")
+    (drive / "sim.json").write_text('{"complete": false}')
+    with pytest.raises(DataError, match="holds an unfinished simulation of sim_02"):
+        open_sequence("sim_02")
+    assert sorted(p.name for p in drive.iterdir()) == ["sim.json", "sim.partial.json"]
+
+
 # ---- the real sample -------------------------------------------------------------------------------
 
 def test_real_tracking_0000(kitti_sample):

@@ -17,7 +17,8 @@ from vpcnet.epn3d import (
     surface_points,
     voxel_centres,
 )
-from vpcnet.model import CompletionOutput, ModelConfig, pad_batch
+from vpcnet.layers import pad_batch
+from vpcnet.model import CompletionOutput, ModelConfig
 from vpcnet.topnet import TopNetConfig
 from vpcnet.zoo import build_model, config_for, config_from_dict, model_names, name_of
 
@@ -71,6 +72,7 @@ def test_cpu_presets_share_the_output_size_and_fit_the_weights_cap():
 def test_topnet_output_shape_and_tree_structure():
     cfg = config_for("topnet", "cpu")
     assert cfg.num_output == math.prod(cfg.arities) == 1024
+    torch.manual_seed(0)  # the initial weights, not the global RNG state left by earlier tests, decide the test
     model = build_model(cfg).eval()
     pts, mask = pad_batch(_clouds(0))
     out = model.infer(pts, mask)

@@ -1,7 +1,8 @@
-"""VPC-Net / PCN model: configuration, parameter counts, T-Net, refiner, fast path, masking, errors, FPS."""
-from __future__ import annotations
+"""VPC-Net / PCN model: configuration, parameter counts, shared layers, T-Net, refiner, masking, errors, FPS.
 
-import dataclasses
+The fast path `VPCNet.infer` against `forward`: tests/test_vpcnet_infer.py.
+"""
+from __future__ import annotations
 
 import numpy as np
 import pytest
@@ -9,10 +10,9 @@ import torch
 
 from vpcnet.fps import coverage_radius, farthest_point_sampling, fps_reference
 from vpcnet.losses import completion_loss
-from vpcnet.model import MODEL_FLAGS, PRESETS, CompletionOutput, ModelConfig, pad_batch
+from vpcnet.layers import pad_batch
+from vpcnet.model import MODEL_FLAGS, CompletionOutput, ModelConfig
 from vpcnet.zoo import build_model, config_for
-
-
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -160,6 +160,23 @@ def test_paper_preset_output_shapes():
     assert float(spread) < 1.0
 
 
+def test_shared_layers_live_in_layers_and_model_re_exports_them():
+    import ast
+    from pathlib import Path
+
+    import vpcnet.layers
+    import vpcnet.model
+
+    for name in ("MaskedBatchNorm1d", "PointMLP", "TNet", "masked_max", "pad_batch", "prepare_points"):
+        assert getattr(vpcnet.model, name) is getattr(vpcnet.layers, name), name  # `from vpcnet.model import` works
+    # no vpcnet module imports a private name of another
+    for path in sorted((Path(vpcnet.model.__file__).parent).glob("*.py")):
+        for node in ast.walk(ast.parse(path.read_text())):
+            if isinstance(node, ast.ImportFrom) and node.module != "__future__":
+                private = [a.name for a in node.names if a.name.startswith("_")]
+                assert not private, f"{path.name}:{node.lineno} imports {private} from {node.module}"
+
+
 # ------------------------------------------------------------------------------------------ T-Net
 
 
@@ -253,83 +270,6 @@ def test_refiner_batch_norm_uses_batch_statistics_in_training_and_running_ones_i
     b = model(pts[:1]).refined  # eval: one cloud's output does not depend on the other
     assert torch.equal(bn.running_mean, frozen)
     assert torch.allclose(a[:1], b, atol=1e-10)
-
-
-# ------------------------------------------------------------------------------------- fast path
-
-
-@pytest.mark.parametrize("n_points", [1, 9, 150, 1200])
-@pytest.mark.parametrize("name", ["vpcnet", "pcn", "stn_pfe"])
-def test_infer_equals_forward_float32(name, n_points):
-    # refine_with_input=False keeps FPS out: FPS is discontinuous, so in float32 a 1e-8 difference of
-    # the dense points can flip a pick among near-coincident ones (checked in float64 below).
-    torch.manual_seed(5)
-    model = build_model(tiny(name, refine_with_input=False)).eval()
-    randomise_bn(model)
-    pts, mask = pad_batch([cloud(n_points, 11), cloud(max(1, n_points // 3), 12)])
-    with torch.no_grad():
-        ref = model(pts, mask)
-    fast = model.infer(pts, mask)
-    for key in ("coarse", "dense", "refined"):
-        a, b = getattr(ref, key), getattr(fast, key)
-        if a is None:
-            assert b is None
-        else:
-            assert torch.allclose(a, b, atol=1e-5, rtol=0), key
-
-
-@pytest.mark.parametrize("n_points", [3, 64, 700])
-def test_infer_equals_forward_with_fps_in_float64(n_points):
-    torch.manual_seed(6)
-    model = build_model(tiny()).double().eval()
-    randomise_bn(model)
-    pts, mask = pad_batch([cloud(n_points, 13), cloud(n_points + 5, 14)], dtype=torch.float64)
-    with torch.no_grad():
-        ref = model(pts, mask)
-    fast = model.infer(pts, mask)
-    for key in ("coarse", "dense", "sampled", "refined"):
-        assert torch.allclose(getattr(ref, key), getattr(fast, key), atol=1e-10, rtol=0), key
-
-
-def test_infer_weight_cache_follows_every_change_of_the_model():
-    """infer caches BN-folded weights; in-place edits, swapped tensors and loaded state must all reach it."""
-    torch.manual_seed(7)
-    model = build_model(tiny()).double().eval()
-    randomise_bn(model, seed=1)
-    pts, mask = pad_batch([cloud(50, 21), cloud(80, 22)], dtype=torch.float64)
-
-    def check():
-        with torch.no_grad():
-            ref = model(pts, mask)
-        fast = model.infer(pts, mask)
-        for key in ("coarse", "dense", "refined"):
-            assert torch.allclose(getattr(ref, key), getattr(fast, key), atol=1e-10, rtol=0), key
-        return fast.refined.clone()
-
-    first = check()
-    # (a refiner BN: the T-Net's output layer starts at zero, so its BN layers change nothing yet)
-    norm = next(m for m in model.refiner_encoder.modules() if isinstance(m, torch.nn.BatchNorm1d))
-    with torch.no_grad():
-        norm.running_mean.add_(0.3)  # in place: same tensor, new version
-    second = check()
-    assert not torch.allclose(first, second)
-    norm.running_var = norm.running_var * 2.0  # a new tensor in the module's buffers
-    check()
-    with torch.no_grad():
-        model.refiner_out.weight.add_(0.05)
-    check()
-    other = build_model(tiny()).double().eval()
-    randomise_bn(other, seed=2)
-    model.load_state_dict(other.state_dict())  # copies into the existing tensors
-    third = check()
-    with torch.no_grad():
-        assert torch.allclose(third, other.infer(pts, mask).refined, atol=1e-10, rtol=0)
-
-
-def test_infer_needs_eval_mode():
-    model = build_model(tiny())
-    with pytest.raises(RuntimeError, match="eval"):
-        model.infer(torch.zeros(1, 5, 3))
 
 
 # ---------------------------------------------------------------------------------------- masking

@@ -18,7 +18,8 @@ from kitti_io.canonical import from_canonical, to_canonical
 from kitti_io.crops import MIN_POINTS  # noqa: F401  (re-exported: the fewest input points `vpcnet complete` accepts)
 from kitti_io.errors import DataError
 
-from .model import VPCNet, pad_batch
+from .layers import pad_batch
+from .model import VPCNet
 
 
 @torch.no_grad()

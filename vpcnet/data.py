@@ -121,7 +121,7 @@ def lidar_partial(mesh, rng: np.random.Generator, range_m: tuple[float, float], 
 
     Returns: ((N, 3) float64 canonical frame, range in metres).
     """
-    from kitti_io.boxes import Box, points_in_boxes
+    from kitti_io.boxes import Box, points_in_boxes, yaw_matrix
     from kitti_io.canonical import to_canonical
     from kitti_io.sim.lidar_model import kitti_hdl64e, paint_reflectivity, vehicle_keep_prob
     from kitti_io.sim.scanners import KITTI_VELODYNE_HEIGHT, Scene, azimuth_window, ground_plane_mesh
@@ -131,8 +131,7 @@ def lidar_partial(mesh, rng: np.random.Generator, range_m: tuple[float, float], 
     yaw = float(rng.uniform(-np.pi, np.pi))
     x, y, z = r * np.cos(az), r * np.sin(az), -KITTI_VELODYNE_HEIGHT
     box = mesh.box(x, y, z, yaw)
-    c, s = np.cos(yaw), np.sin(yaw)
-    verts = mesh.vertices @ np.array([[c, -s, 0], [s, c, 0], [0, 0, 1.0]]).T + [x, y, z]
+    verts = mesh.vertices @ yaw_matrix(yaw).T + [x, y, z]
     scene = Scene(nthreads=1)
     scene.add_mesh(*ground_plane_mesh(z=z, half_size=80.0), object_id=0, reflectivity=0.25)
     scene.add_mesh(verts, mesh.triangles, object_id=1, keep_prob=vehicle_keep_prob(mesh),

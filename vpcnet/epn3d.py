@@ -48,7 +48,8 @@ from scipy.spatial import cKDTree
 from torch import nn
 
 from .fps import farthest_point_sampling
-from .model import CompletionOutput, prepare_points
+from .layers import prepare_points
+from .model import CompletionOutput
 
 __all__ = ["EPNConfig", "EPN_PRESETS", "EPN3D", "voxel_centres", "distance_field", "known_mask",
            "estimate_viewpoint", "input_grid", "surface_points"]

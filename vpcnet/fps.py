@@ -3,7 +3,8 @@
 `farthest_point_sampling` is the one the model uses. It runs fpsample's bucket KD-tree FPS ("QuickFPS",
 `fpsample.bucket_fps_kdline_sampling`), which picks 16,384 of ~17,000 points in a few tens of
 milliseconds where a Python/numpy loop takes seconds. `fps_reference` is the textbook O(N * n) loop in
-torch, kept as the correctness reference for tests and as a fallback for callers without fpsample.
+torch, the project's one FPS reference (the tests and bench/kernels.py check against it) and the
+fallback for callers without fpsample.
 
 FPS is not differentiable: both functions return indices, and callers gather coordinates with them so
 gradients flow through the gathered points.

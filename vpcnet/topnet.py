@@ -30,7 +30,8 @@ from typing import Mapping, Sequence
 import torch
 from torch import nn
 
-from .model import CompletionOutput, PointMLP, _masked_max, _widths, prepare_points
+from .layers import PointMLP, masked_max, prepare_points, widths
+from .model import CompletionOutput
 
 __all__ = ["TopNetConfig", "TOPNET_PRESETS", "TopNet"]
 
@@ -60,7 +61,7 @@ class TopNetConfig:
 
     def __post_init__(self) -> None:
         for name, min_len in [("arities", 2), ("pointnet1", 1), ("pointnet2", 1), ("root_mlp", 0)]:
-            object.__setattr__(self, name, _widths(getattr(self, name), name, min_len))
+            object.__setattr__(self, name, widths(getattr(self, name), name, min_len))
         if int(self.node_features) < 1:
             raise ValueError(f"node_features must be >= 1, got {self.node_features}")
         if self.chamfer not in ("l1", "l2"):
@@ -110,9 +111,9 @@ class TopNet(nn.Module):
     def encode(self, points: torch.Tensor, mask: torch.Tensor) -> torch.Tensor:
         """(B, N, 3) valid-masked points -> (B, D) code (PCN encoder)."""
         f1_points = self.pointnet1(points)
-        f1 = _masked_max(f1_points, mask)
+        f1 = masked_max(f1_points, mask)
         h = torch.cat([f1_points, f1.unsqueeze(1).expand_as(f1_points)], dim=-1)
-        return _masked_max(self.pointnet2(h), mask)
+        return masked_max(self.pointnet2(h), mask)
 
     def decode(self, code: torch.Tensor) -> torch.Tensor:
         """(B, D) code -> (B, prod(arities), 3) leaves; leaf ``n`` descends from root child ``n // prod(a_2..)``."""

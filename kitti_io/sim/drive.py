@@ -1,7 +1,7 @@
 """Simulated drives in the KITTI raw layout, with the complete shape of every vehicle.
 
 ``simulate_drive`` draws a street (:mod:`kitti_io.sim.street`), scans it frame by frame with the
-HDL-64E model from the moving ego car (:mod:`kitti_io.sim.scanners`), and writes under a KITTI root:
+HDL-64E model from the moving ego car (:mod:`kitti_io.sim.hdl64e`), and writes under a KITTI root:
 
   raw/<date>/calib_*.txt                                    idealised calibration (kitti_layout)
   raw/<date>/<date>_drive_<nnnn>_sync/velodyne_points/      data/*.bin, timestamps*.txt
@@ -41,17 +41,17 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_open, atomic_write_bytes, atomic_write_json, atomic_save_npy, file_record, verify_file
-from ..boxes import Box
+from ..boxes import Box, yaw_matrix
 from ..canonical import to_canonical
 from ..errors import DataError
 from ..progress import progress as progress_bar
 from ..runlock import LOCK_NAME, run_lock
+from ..sequences import SIM_DATE, SIM_MANIFEST
 from ..tracklets import Tracklet, TrackletPose, write_tracklets
 from . import kitti_layout
 from .lidar_model import kitti_hdl64e, paint_reflectivity, vehicle_keep_prob
 from .street import VEHICLE_ID_BASE, Street, VehiclePlan, make_street
 
-SIM_DATE = "2099_01_01"
 SIM_EPOCH = 4070952000.0  # 2099-01-01 12:00:00 UTC, the first scan's time
 RATE_HZ = 10.0
 LABEL_RANGE = 80.0  # metres from the sensor, horizontal
@@ -60,7 +60,7 @@ CAMERA_HALF_FOV = np.arctan(1242.0 / 2 / kitti_layout.FOCAL)
 GT_POINTS = 16384
 SIM_VERSION = 2  # bump when the scene or sensor model changes: cached drives are then remade
 SEED_MAX = 2**32 - 1  # numpy's legacy seed range, so that a seed suits every numpy generator
-MANIFEST = "sim.json"  # written last: the drive is complete
+MANIFEST = SIM_MANIFEST  # written last: the drive is complete (kitti_io.sequences reads it)
 PARTIAL = "sim.partial.json"  # written first: settings, then each finished frame's file record and labels
 LOCK_WAIT_S = 3600.0  # a second simulation of one drive waits this long for the first (a drive takes minutes)
 LOCK_POLL_S = 2.0
@@ -101,9 +101,7 @@ class _Fleet:
 
 def _world_vertices(mesh, plan: VehiclePlan, t: float) -> np.ndarray:
     x, y = plan.position(t)
-    c, s = np.cos(plan.heading), np.sin(plan.heading)
-    R = np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-    return mesh.vertices @ R.T + [x, y, 0.0]
+    return mesh.vertices @ yaw_matrix(plan.heading).T + [x, y, 0.0]
 
 
 def _velo_box(mesh, plan: VehiclePlan, t: float, T_w_velo: np.ndarray) -> Box:
@@ -155,12 +153,12 @@ def frame_scene(street: Street, frame: int, fleet: "_Fleet | None" = None):
         fleet: the drive's vehicle-mesh cache (None: a new one).
 
     Returns:
-        ``(scene, near)``: a :class:`~kitti_io.sim.scanners.Scene` in the world frame holding
+        ``(scene, near)``: a :class:`~kitti_io.sim.scene.Scene` in the world frame holding
         ``street.static`` and every vehicle within SCENE_RANGE of the sensor at t (object id
         ``VEHICLE_ID_BASE + plan.track_id``, the street's vehicle id, not the tracklet id), and the list of
         those vehicles' :class:`VehiclePlan`.
     """
-    from .scanners import Scene
+    from .scene import Scene
 
     fleet = _Fleet(street) if fleet is None else fleet
     t = frame / RATE_HZ
@@ -301,6 +299,15 @@ def _write_frame(path: Path, points: np.ndarray) -> dict:
     return file_record(path)
 
 
+def drive_is_made(root: str | Path, drive: int, frames: int = 100, seed: int = 0, date: str = SIM_DATE,
+                  replace_stale: bool = False) -> bool:
+    """Whether ``root`` holds the complete drive of these settings, so that :func:`simulate_drive` with the
+    same arguments returns at once; DataError when it holds a complete drive of other settings."""
+    out = drive_dir(root, drive, date)
+    settings = {"version": SIM_VERSION, "seed": seed, "frames": frames, "date": date, "drive": drive}
+    return _finished(out, settings, replace_stale) and not (out / PARTIAL).exists()
+
+
 def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 0, progress: bool | None = None,
                    date: str = SIM_DATE, replace_stale: bool = False, wait_s: float = LOCK_WAIT_S) -> Path:
     """Simulate one drive into the KITTI root ``root``; returns the drive folder.
@@ -400,8 +407,7 @@ def _simulate(out: Path, settings: dict, done: dict[int, dict], progress: bool |
 
 def _probe_world(probes: np.ndarray, plan: VehiclePlan, t: float) -> np.ndarray:
     x, y = plan.position(t)
-    c, s = np.cos(plan.heading), np.sin(plan.heading)
-    return probes @ np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]]).T + [x, y, 0.0]
+    return probes @ yaw_matrix(plan.heading).T + [x, y, 0.0]
 
 
 def _tracklets(street: Street, fleet: _Fleet, labels: dict[int, list], frames: int) -> list[tuple[int, Tracklet]]:

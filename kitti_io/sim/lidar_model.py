@@ -9,7 +9,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .scanners import HDL64E
+from .hdl64e import HDL64E
 
 BODY_KEEP = 0.55  # glossy paint: many beams are reflected away rather than back
 WINDOW_KEEP = 0.1
@@ -25,8 +25,8 @@ def kitti_hdl64e() -> HDL64E:
 
 
 def vehicle_keep_prob(mesh) -> np.ndarray:
-    """(F,) chance that a return from each triangle of a :class:`~kitti_io.sim.vehicles.VehicleMesh` survives."""
-    from .vehicles import PART_WHEEL, PART_WINDOW
+    """(F,) chance that a return from each triangle of a :class:`~kitti_io.sim.vehicle_mesh.VehicleMesh` survives."""
+    from .vehicle_mesh import PART_WHEEL, PART_WINDOW
 
     keep = np.full(len(mesh.triangles), BODY_KEEP)
     keep[mesh.parts == PART_WINDOW] = WINDOW_KEEP

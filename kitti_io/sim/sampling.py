@@ -4,7 +4,7 @@
 probability proportional to its area, then a point uniformly inside it with the square-root trick
 (barycentric ``(1 - sqrt(r1), sqrt(r1) (1 - r2), sqrt(r1) r2)`` for r1, r2 uniform on [0, 1)), which
 has constant density over the triangle. :func:`sample_vehicle_canonical` does this for a
-:class:`~kitti_io.sim.vehicles.VehicleMesh` and maps the points into the canonical vehicle frame of
+:class:`~kitti_io.sim.vehicle_mesh.VehicleMesh` and maps the points into the canonical vehicle frame of
 docs/design.md (box centre at the origin, x along the length, y up, z across, car length 1), the frame in
 which completion ground truth and all shape metrics live.
 
@@ -74,7 +74,7 @@ def sample_vehicle_canonical(mesh, n: int = 16384, seed: int = 0) -> np.ndarray:
     """Uniform surface points of a vehicle mesh in its canonical frame (docs/design.md).
 
     Args:
-        mesh: a :class:`~kitti_io.sim.vehicles.VehicleMesh` (vertices in its body frame).
+        mesh: a :class:`~kitti_io.sim.vehicle_mesh.VehicleMesh` (vertices in its body frame).
         n: number of points.
         seed: sampling seed.
 

@@ -1,4 +1,4 @@
-"""ShapeNetCore car models (synset 02958343) as :class:`~kitti_io.sim.vehicles.VehicleMesh`.
+"""ShapeNetCore car models (synset 02958343) as :class:`~kitti_io.sim.vehicle_mesh.VehicleMesh`.
 
 Layout: ``<root>/02958343/<model_id>/models/model_normalized.obj`` (ShapeNetCore v2). The OBJ is read
 with Open3D (``open3d.io.read_triangle_mesh``; materials and textures are ignored) and converted to the
@@ -32,7 +32,7 @@ from pathlib import Path
 import numpy as np
 
 from ..errors import DataError
-from .vehicles import PART_BODY, VehicleMesh
+from .vehicle_mesh import PART_BODY, VehicleMesh
 
 __all__ = [
     "SHAPENET_CAR_SYNSET",

@@ -2,7 +2,7 @@
 
 World frame: east-north-up metres, the street running along +x (east), the ground at z = 0. The ego
 car drives the right-hand lane of the carriageway heading +x at a constant speed; its velodyne sits
-:data:`~kitti_io.sim.scanners.KITTI_VELODYNE_HEIGHT` above the road. Cross-section, from the ego side
+:data:`~kitti_io.sim.hdl64e.KITTI_VELODYNE_HEIGHT` above the road. Cross-section, from the ego side
 (y < 0) outwards: driving lanes, a parking lane, a kerb, the pavement with poles and trees, then the
 building fronts; mirrored on the other side. Vehicles move along x at constant speed in their lane
 (same direction as the ego on y < 0, the opposite one on y > 0); parked ones stand in the parking lanes.
@@ -15,7 +15,8 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from ..boxes import Box
-from .scanners import KITTI_VELODYNE_HEIGHT, box_mesh, sensor_pose
+from .hdl64e import KITTI_VELODYNE_HEIGHT, sensor_pose
+from .scene import box_mesh
 
 # Object ids in a scanned scene: 0 ground, 1 kerbs and pavements, 2 buildings, 3 poles and trees;
 # vehicles are VEHICLE_ID_BASE + track id.
@@ -99,7 +100,7 @@ def _box(x0, x1, y0, y1, z0, z1):
 
 
 def _body_type(rng: np.random.Generator, body_types: tuple[str, ...]) -> str:
-    from .vehicles import BODY_TYPE_WEIGHTS
+    from .vehicle_params import BODY_TYPE_WEIGHTS
 
     w = np.array([BODY_TYPE_WEIGHTS.get(n, 0.05) for n in body_types])
     return str(rng.choice(list(body_types), p=w / w.sum()))
@@ -114,7 +115,7 @@ def make_street(seed: int, frames: int, rate_hz: float = 10.0, body_types: tuple
         body_types: the procedural body types to draw from (default: all of kitti_io.sim.vehicles).
     """
     if body_types is None:
-        from .vehicles import BODY_TYPES as body_types
+        from .vehicle_params import BODY_TYPES as body_types
     rng = np.random.default_rng(np.random.SeedSequence([seed, 0x57EE7]))
     duration = frames / rate_hz
     ego_speed = float(rng.uniform(5.0, 15.0))
@@ -126,6 +127,17 @@ def make_street(seed: int, frames: int, rate_hz: float = 10.0, body_types: tuple
     x_lo, x_hi = -80.0, ego_speed * duration + 80.0
     road_half = lanes * lane_w
     kerb_y = road_half + park_w  # |y| of the kerb line
+    static = _static_parts(rng, x_lo, x_hi, kerb_y, walk_w, kerb_h)
+    vehicles = _vehicle_plans(rng, tuple(body_types), x_lo, x_hi, road_half, park_w, lanes, lane_w,
+                              ego_speed)
+    params = {"ego_speed": ego_speed, "lane_width": lane_w, "lanes_per_direction": lanes, "kerb_height": kerb_h,
+              "pavement_width": walk_w, "parking_lane_width": park_w, "street_x": [x_lo, x_hi]}
+    return Street(static, vehicles, ego_speed, -0.5 * lane_w, (x_lo, x_hi), lane_w, lanes, params)
+
+
+def _static_parts(rng: np.random.Generator, x_lo: float, x_hi: float, kerb_y: float, walk_w: float,
+                  kerb_h: float) -> list[StaticPart]:
+    """Ground, kerbs and pavements, building fronts, poles and trees along both sides (drawn from ``rng``)."""
     static: list[StaticPart] = []
     ground = _box(x_lo - 40, x_hi + 40, -kerb_y - walk_w - 30, kerb_y + walk_w + 30, -0.2, 0.0)
     static.append(StaticPart(*ground, GROUND_ID, 0.25))
@@ -157,12 +169,18 @@ def make_street(seed: int, frames: int, rate_hz: float = 10.0, body_types: tuple
                 static.append(StaticPart(*_cylinder(xt, yt, kerb_h, 0.15, h), CLUTTER_ID, 0.4))
                 static.append(StaticPart(*_sphere(xt, yt, kerb_h + h + 1.2, float(rng.uniform(1.5, 2.5))), CLUTTER_ID, 0.3))
             x += float(rng.uniform(12.0, 35.0))
+    return static
 
+
+def _vehicle_plans(rng: np.random.Generator, body_types: tuple[str, ...], x_lo: float, x_hi: float,
+                   road_half: float, park_w: float, lanes: int, lane_w: float,
+                   ego_speed: float) -> list[VehiclePlan]:
+    """Parked vehicles on both sides, then the moving traffic of every lane (drawn from ``rng``, in this order)."""
     vehicles: list[VehiclePlan] = []
 
     def add(x0, y, heading, speed, parked):
         tid = len(vehicles)
-        vehicles.append(VehiclePlan(tid, int(rng.integers(0, 2**31 - 1)), _body_type(rng, tuple(body_types)),
+        vehicles.append(VehiclePlan(tid, int(rng.integers(0, 2**31 - 1)), _body_type(rng, body_types),
                                     float(x0), float(y), float(heading), float(speed), parked))
 
     # Parked vehicles: bumper-to-bumper with gaps, facing the traffic direction of their side.
@@ -192,6 +210,4 @@ def make_street(seed: int, frames: int, rate_hz: float = 10.0, body_types: tuple
                 if not (own_lane and abs(x) < 15.0):
                     add(x, y, 0.0 if direction > 0 else np.pi, speed, False)
                 x += float(rng.uniform(20.0, 70.0))
-    params = {"ego_speed": ego_speed, "lane_width": lane_w, "lanes_per_direction": lanes, "kerb_height": kerb_h,
-              "pavement_width": walk_w, "parking_lane_width": park_w, "street_x": [x_lo, x_hi]}
-    return Street(static, vehicles, ego_speed, -0.5 * lane_w, (x_lo, x_hi), lane_w, lanes, params)
+    return vehicles
