@@ -87,6 +87,7 @@ SLOW_MODULES = {
     "test_vpcnet_ddp.py": "two-process DDP training with gloo (32 s)",
     "test_vpcnet_train.py": "real training runs, resumed and uninterrupted (16 s)",
     "test_harness_shape.py": "module fixtures simulate a world and run harness shape with MMD (11 s)",
+    "test_demo_reproduces.py": "makes sim_00 in the cache on first use (2-3 min) and registers 5 frames",
 }
 _SIM = "simulates a drive (the LiDAR ray casting)"
 _TRAIN = "trains a tiny network for a few steps"
