@@ -10,6 +10,8 @@ import pandas as pd
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.provenance import provenance_markdown
 
+from .report_baselines import box_caveat, box_error_lines, interval_text, scan_to_model_lines, still_lines
+
 __all__ = ["write_registration_report", "reason_counts", "box_caveat", "write_compare_report", "markdown_table", "error_columns",
            "interval_text", "merge_interval_columns", "statistics_section", "correspondence_columns",
            "correspondence_text", "correspondence_section", "not_registered_section", "warning_lines"]
@@ -88,19 +90,6 @@ def correspondence_columns(summary: dict, intervals: bool = False, counts: bool 
                     if intervals:
                         cols[f"{name} CI lo"], cols[f"{name} CI hi"] = ci.get("lo"), ci.get("hi")
     return cols
-
-
-def interval_text(ci: dict | None, digits: int = 3, percent: bool = False) -> str:
-    """``"4.659 [2.389, 7.270]"`` of an :meth:`harness.stats.Interval.to_dict`; just the estimate when the
-    interval has no ends (one track), ``""`` when there is no estimate. ``percent``: shares as %."""
-    if not ci or ci.get("estimate") is None:
-        return ""
-    k = 100.0 if percent else 1.0
-    unit = "%" if percent else ""
-    text = f"{k * ci['estimate']:.{digits}f}{unit}"
-    if ci.get("lo") is not None and ci.get("hi") is not None:
-        text += f" [{k * ci['lo']:.{digits}f}, {k * ci['hi']:.{digits}f}]"
-    return text
 
 
 def merge_interval_columns(df: pd.DataFrame, digits: int = 3) -> pd.DataFrame:
@@ -282,125 +271,6 @@ def not_registered_section(items: list[tuple[str, dict]], title: str = "## Pairs
         md += [f"**{name}** ({s['not_registered']} of {s['pairs']} pairs, all in "
                f"{where.format(label=name)}):", "", *reason_lines(s.get("not_registered_reasons") or {}), ""]
     return md
-
-
-def box_caveat(box_source: dict, model: str) -> str:
-    """The paragraph that says how much of the completed result may come from the box."""
-    name = box_source["name"]
-    if name == "gt":
-        where = ("Completions were made in the **labelled boxes**, the same boxes the ground-truth motion is "
-                 "computed from, and mapped back with them.")
-    elif name == "noisy":
-        where = (f"Completions were made in **labelled boxes with pose noise** (sigma {box_source['sigma_xy']:g} m "
-                 f"in x and y, {box_source['sigma_yaw_deg']:g} deg in yaw, drawn per crop from seed "
-                 f"{box_source['seed']}; sizes and z unchanged). The completed clouds carry the noisy pose, while "
-                 "the ground truth still comes from the labelled boxes.")
-    elif name == "detected":
-        where = ("Completions were made in **boxes from the detection pipeline** (harness/detection.py): a "
-                 "detector stand-in region (the labelled box shifted by a stated, seeded offset) enlarged by a "
-                 "margin, ground removed, DBSCAN, the clusters mostly inside the region kept as the crop, a box "
-                 "fitted to them (L-shape heading, KITTI class-mean sizes, bottom on the fitted ground; heading "
-                 + ("resolved towards the region's heading" if box_source.get("heading_prior")
-                    else "ambiguity of 180 deg kept") + "). The partial crops are those clusters too. No labelled "
-                 "box reaches a crop or a completion except through the region, so the completed and template "
-                 "errors here measure shapes, not the label.")
-    else:
-        where = ("Completions were made in **boxes fitted to the partial points alone** (minimum-area rectangle of "
-                 "the xy footprint for the yaw, longer side as the length, labelled sizes as prior, box flush with "
-                 "the points on the sensor side, bottom at the lowest point; heading "
-                 + ("resolved towards the labelled heading, a use of the label" if box_source.get("heading_prior")
-                    else "ambiguity of 180 deg kept, not resolved") +
-                 "). The crops themselves are still cut out of the scan with the labelled boxes.")
-    if model == "template":
-        text = ("This is the **template baseline**: every completion is the same fixed car shape (no network) "
-                "stretched into its box, so whatever it gains over the partial crops comes from the box, not from "
-                "the crop. " + where)
-        if name == "gt":
-            text += (" Two copies of one shape placed by the labelled boxes differ by exactly the labelled motion, "
-                     "so ICP recovers the ground truth up to its own error: this is what the labelled box alone "
-                     "gives.")
-        return text
-    if name == "gt":
-        return where + (" A completion therefore sits where its labelled box says, so registering completions partly "
-                        "recovers the ground truth by construction: read the completed errors as an upper bound of "
-                        "what completion buys. `--box-source noisy` and `--box-source estimated` take the labelled "
-                        "pose away, and `--model template` (a fixed car in the box, no network) measures what the "
-                        "box alone gives; `--compare` runs them side by side.")
-    return where
-
-
-def still_lines(st: dict | None) -> list[str]:
-    """Markdown lines of the still baseline: no rotation, the partial centroids' shift, no registration."""
-    if not st:
-        return []
-    r, t = st["rot_err"], st["trans_err"]
-    return ["**Still baseline** (no registration: identity rotation, translation = shift of the partial crops' "
-            f"centroids): E_R mean {interval_text(r['still']['mean'])} deg, median {interval_text(r['still']['median'])}; "
-            f"E_T mean {interval_text(t['still']['mean'])} m. Complete minus still: E_R mean "
-            f"{interval_text(r['complete_minus_still']['mean'])} deg, E_T mean "
-            f"{interval_text(t['complete_minus_still']['mean'])} m; partial minus still: E_R mean "
-            f"{interval_text(r['partial_minus_still']['mean'])} deg. Adjacent frames of a car turn by about a "
-            "degree, so a rotation error is only worth something below the still one.", ""]
-
-
-def scan_to_model_lines(st: dict | None) -> list[str]:
-    """Markdown lines of the scan-to-model extras: the like-for-like partial baseline and both directions."""
-    if not st:
-        return []
-
-    def iv(d: dict, digits: int = 3) -> str:
-        if not d or d.get("estimate") is None:
-            return "-"
-        ci = f" [{d['lo']:.{digits}f}, {d['hi']:.{digits}f}]" if d.get("lo") is not None else ""
-        return f"{d['estimate']:.{digits}f}{ci}"
-
-    rows = ["## Scan-to-model: the like-for-like baseline and both directions", "",
-            "The scan-to-model solver estimates x, y, z and yaw only, the partial and completed ICP all six degrees "
-            "of freedom; `partial, same solver` registers the partial crops with the scan-to-model solver itself, so "
-            "the difference to it is the completion's alone.", "",
-            "| input | rotation mean (deg) | rotation median (deg) | translation mean (m) |", "|---|---|---|---|"]
-    for label, key in (("partial, same solver", "partial_4dof"), ("partial a onto completion b", "ab"),
-                       ("partial b onto completion a", "ba")):
-        d = st[key]
-        rows.append(f"| {label} | {iv(d['rot_err']['mean'])} | {iv(d['rot_err']['median'])} | {iv(d['trans_err']['mean'])} |")
-    ne = st.get("rotation_not_estimated")
-    if ne:
-        both = ne["estimated_in_both"]
-        for label, key in (("partial, same solver, rotation estimated", "partial_4dof"),
-                           ("kept direction, rotation estimated", "kept")):
-            d = both[key]
-            rows.append(f"| {label} | {iv(d['rot_err']['mean'])} | {iv(d['rot_err']['median'])} | "
-                        f"{iv(d['trans_err']['mean'])} |")
-        rows += ["", f"The scan-to-model solver estimates no rotation for a source under {ne['min_points_rotation']} "
-                 "points (translation only; the start's zero yaw is kept): "
-                 f"{ne['kept']} pairs in the kept direction and {ne['partial_4dof']} for `partial, same solver`. On a "
-                 "drive without turns each such pair scores exactly 0 deg, which says the car did not turn, not that a "
-                 f"rotation was found ({ne['zero_rotation']['kept']} and {ne['zero_rotation']['partial_4dof']} exact "
-                 f"zeros here). The rows *rotation estimated* keep the {both['pairs']} pairs ({both['tracks']} "
-                 f"tracks) whose sources have at least {ne['min_points_rotation']} points in both."]
-    pv = st["paired_vs_partial_4dof"]
-    rows += ["", f"Kept direction (higher fitness, no label used) is a onto b in {100 * (st['best_is_ab'] or 0):.1f}% "
-             f"of the pairs. Completed minus partial with the same solver: rotation mean {iv(pv['rot_err']['mean'])} "
-             f"deg, translation mean {iv(pv['trans_err']['mean'])} m (95% intervals over tracks).", ""]
-    return rows
-
-
-def box_error_lines(be: dict | None) -> list[str]:
-    """Markdown lines: how far the boxes the completions were made in lie from the labels."""
-    if not be or not be.get("boxes"):
-        return []
-
-    def iv(key: str, stat: str = "median", digits: int = 3) -> str:
-        d = (be.get(key) or {}).get(stat) or {}
-        if d.get("estimate") is None:
-            return "-"
-        ci = f" [{d['lo']:.{digits}f}, {d['hi']:.{digits}f}]" if d.get("lo") is not None else ""
-        return f"{d['estimate']:.{digits}f}{ci}"
-
-    return [f"The {be['boxes']} boxes the completions were made in, against the labels (median, 95% interval over "
-            f"{be['tracks']} tracks): centre {iv('centre_err_xy')} m in xy, heading {iv('heading_err_180', digits=2)} "
-            f"deg with the 180-deg ambiguity removed, {100 * be['flipped_share']:.1f}% flipped by more than 90 deg, "
-            f"BEV IoU {iv('bev_iou')} (mean {iv('bev_iou', 'mean')}), length error {iv('size_err_l')} m.", ""]
 
 
 def _improvement(p, c):
