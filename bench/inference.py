@@ -90,7 +90,8 @@ def batch_sweep(args) -> list[str]:
     return lines
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line (module docstring); ``--quick`` caps the repeats and picks batches 1,4."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--threads", type=int, default=2, help="torch threads (default 2, the project machine's cores)")
     ap.add_argument("--presets", default="cpu,paper")
@@ -108,56 +109,55 @@ def main(argv=None) -> int:
         args.repeats = min(args.repeats, 3)
     if args.batches is None:
         args.batches = "1,4" if args.quick else "1,16"
-    torch.set_num_threads(args.threads)
-    if args.baseline:
-        from _infer_baseline import infer_baseline
+    return args
 
-    peak = matmul_gflops(args.threads, repeats=3 if args.quick else 9)
-    print(f"matmul: {peak.median:.0f} GFLOP/s (median), {peak.minimum:.0f} best", flush=True)
 
+def table_heads(baseline: bool) -> tuple[list[str], list[str]]:
+    """Header rows of the main table (with the before/after columns when ``baseline``) and of the table of
+    the other aten ops."""
     head = ["| preset | model | batch | points/crop | GFLOP/crop | matmul GFLOP/s | bound ms/crop | infer ms/crop (median / best) "
             "| crops/s | ratio time/bound | ratio without FPS | matmuls alone ms/crop | FPS ms/crop | rest ms/crop |"
-            + (" before ms/crop | speed-up |" if args.baseline else ""),
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if args.baseline else "")]
-    rows, weights = list(head), {}
-    ops_rows = ["| preset | model | batch | matmul calls | other aten calls | M elements written by other ops "
+            + (" before ms/crop | speed-up |" if baseline else ""),
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if baseline else "")]
+    ops_head = ["| preset | model | batch | matmul calls | other aten calls | M elements written by other ops "
                 "| largest other ops (M elements) |", "|---|---|---:|---:|---:|---:|---|"]
-    results = []
-    for preset in args.presets.split(","):
-        reps = args.repeats if preset != "paper" else max(2, args.repeats // 2)
-        for name in args.models.split(","):
-            model, weights[f"{name}/{preset}"] = load_bench_model(name, preset)
-            for b in (int(v) for v in args.batches.split(",")):
-                rng = np.random.default_rng(1000 * b + 7)
-                pts, mask, sizes = batch_inputs(rng, b)
-                row_peak = matmul_gflops(args.threads, repeats=5)  # this row's bound uses the rate right before it
-                t = timeit(lambda: model.infer(pts, mask), reps)
-                flops = model_flops(lambda: model.infer(pts, mask))
-                rec = OpRecorder().record(lambda: model.infer(pts, mask))
-                mm_alone = replay_matmuls(rec.matmuls, reps).median
-                fps = fps_time(model, pts, mask, reps)
-                bound = flops["total"] / (row_peak.median * 1e9)
-                rest = t.median - mm_alone - fps
-                ratio = t.median / bound
-                row = (f"| {preset} | {name} | {b} | {np.mean(sizes):.0f} | {flops['total'] / b / 1e9:.3f} | {row_peak.median:.0f} | "
-                       f"{bound / b * 1e3:.2f} | {t.median / b * 1e3:.2f} / {t.minimum / b * 1e3:.2f} | {b / t.median:.1f} | "
-                       f"**{ratio:.2f}** | {(t.median - fps) / bound:.2f} | {mm_alone / b * 1e3:.2f} | {fps / b * 1e3:.2f} | {rest / b * 1e3:.2f} |")
-                res = {"preset": preset, "model": name, "batch": b, "ratio": ratio, "fps": fps, "bound": bound,
-                       "time": t.median, "mm_alone": mm_alone}
-                if args.baseline:
-                    tb = timeit(lambda: infer_baseline(model, pts, mask), reps)
-                    row += f" {tb.median / b * 1e3:.2f} | {tb.median / t.median:.2f}x |"
-                    res["before"] = tb.median
-                rows.append(row)
-                results.append(res)
-                top = sorted(rec.other_ops.items(), key=lambda kv: -kv[1][1])[:4]
-                ops_rows.append(f"| {preset} | {name} | {b} | {len(rec.matmuls)} | {rec.n_other_calls} | "
-                                f"{rec.n_other_elements / 1e6:.2f} | "
-                                + ", ".join(f"{k} {v[1] / 1e6:.2f}" for k, v in top) + " |")
-                print(row, flush=True)
-    sweep = batch_sweep(args) if args.sweep else []
-    peak_end = matmul_gflops(args.threads, repeats=3 if args.quick else 9)
+    return head, ops_head
 
+
+def measure(model, preset: str, name: str, b: int, reps: int, threads: int, infer_baseline=None
+            ) -> tuple[str, dict, str]:
+    """One configuration (preset, model, batch ``b``): its row of the main table, its numbers (seconds per
+    call) and its row of the other-ops table; ``infer_baseline``: the old infer to time too, or None."""
+    rng = np.random.default_rng(1000 * b + 7)
+    pts, mask, sizes = batch_inputs(rng, b)
+    row_peak = matmul_gflops(threads, repeats=5)  # this row's bound uses the rate right before it
+    t = timeit(lambda: model.infer(pts, mask), reps)
+    flops = model_flops(lambda: model.infer(pts, mask))
+    rec = OpRecorder().record(lambda: model.infer(pts, mask))
+    mm_alone = replay_matmuls(rec.matmuls, reps).median
+    fps = fps_time(model, pts, mask, reps)
+    bound = flops["total"] / (row_peak.median * 1e9)
+    rest = t.median - mm_alone - fps
+    ratio = t.median / bound
+    row = (f"| {preset} | {name} | {b} | {np.mean(sizes):.0f} | {flops['total'] / b / 1e9:.3f} | {row_peak.median:.0f} | "
+           f"{bound / b * 1e3:.2f} | {t.median / b * 1e3:.2f} / {t.minimum / b * 1e3:.2f} | {b / t.median:.1f} | "
+           f"**{ratio:.2f}** | {(t.median - fps) / bound:.2f} | {mm_alone / b * 1e3:.2f} | {fps / b * 1e3:.2f} | {rest / b * 1e3:.2f} |")
+    res = {"preset": preset, "model": name, "batch": b, "ratio": ratio, "fps": fps, "bound": bound,
+           "time": t.median, "mm_alone": mm_alone}
+    if infer_baseline is not None:
+        tb = timeit(lambda: infer_baseline(model, pts, mask), reps)
+        row += f" {tb.median / b * 1e3:.2f} | {tb.median / t.median:.2f}x |"
+        res["before"] = tb.median
+    top = sorted(rec.other_ops.items(), key=lambda kv: -kv[1][1])[:4]
+    ops_row = (f"| {preset} | {name} | {b} | {len(rec.matmuls)} | {rec.n_other_calls} | "
+               f"{rec.n_other_elements / 1e6:.2f} | "
+               + ", ".join(f"{k} {v[1] / 1e6:.2f}" for k, v in top) + " |")
+    return row, res, ops_row
+
+
+def report(args, peak, peak_end, weights: dict, rows: list[str], results: list[dict], ops_rows: list[str],
+           sweep: list[str]) -> list[str]:
+    """The Markdown lines of the report: machine, method, the tables, and why a configuration misses the target."""
     md = ["# Completion latency of VPCNet.infer against the compute bound", "",
           *machine_note(args.threads, peak, peak_end),
           "- weights: " + ", ".join(f"{k}: {v}" for k, v in weights.items()),
@@ -187,6 +187,37 @@ def main(argv=None) -> int:
            "aten ops of one `infer` call other than matmuls (recorded with a TorchDispatchMode; views excluded), "
            "with the elements they write: each is a memory pass, and each call a dispatch.", "", *ops_rows]
     md += sweep
+    return md
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    torch.set_num_threads(args.threads)
+    if args.baseline:
+        from _infer_baseline import infer_baseline
+    else:
+        infer_baseline = None
+
+    peak = matmul_gflops(args.threads, repeats=3 if args.quick else 9)
+    print(f"matmul: {peak.median:.0f} GFLOP/s (median), {peak.minimum:.0f} best", flush=True)
+
+    head, ops_rows = table_heads(args.baseline)
+    rows, weights = list(head), {}
+    results = []
+    for preset in args.presets.split(","):
+        reps = args.repeats if preset != "paper" else max(2, args.repeats // 2)
+        for name in args.models.split(","):
+            model, weights[f"{name}/{preset}"] = load_bench_model(name, preset)
+            for b in (int(v) for v in args.batches.split(",")):
+                row, res, ops_row = measure(model, preset, name, b, reps, args.threads, infer_baseline)
+                rows.append(row)
+                results.append(res)
+                ops_rows.append(ops_row)
+                print(row, flush=True)
+    sweep = batch_sweep(args) if args.sweep else []
+    peak_end = matmul_gflops(args.threads, repeats=3 if args.quick else 9)
+
+    md = report(args, peak, peak_end, weights, rows, results, ops_rows, sweep)
     write_report(args.out, md, vars(args), [sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     return 0
 

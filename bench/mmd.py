@@ -29,7 +29,9 @@ import time
 from pathlib import Path
 
 import numpy as np
+from scipy.spatial import cKDTree
 
+from harness.mmd import ReferenceIndex, chamfer_pair, mmd, mmd_brute_force
 from kitti_io.provenance import write_report
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -88,13 +90,15 @@ def _git() -> str:
 
     rev = run("rev-parse", "HEAD")
     dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
-    mine = ["harness/mmd.py", "harness/references.py", "bench/mmd.py"]
+    mine = ["harness/mmd.py", "harness/mmd_bounds.py", "harness/mmd_index.py", "harness/mmd_search.py",
+            "harness/references.py", "bench/mmd.py"]
     untracked = [f for f in mine if not run("ls-files", f)]
     return (f"git rev-parse HEAD: {rev}; tracked files modified: {'yes' if dirty else 'no'}"
             + (f"; not yet committed: {', '.join(untracked)}" if untracked else ""))
 
 
-def main(argv=None) -> int:
+def parse_args(argv=None) -> argparse.Namespace:
+    """The command line (module docstring)."""
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--completions", type=int, default=2500)
     ap.add_argument("--references", type=int, default=1000)
@@ -106,55 +110,51 @@ def main(argv=None) -> int:
     ap.add_argument("--k", type=int, default=4)
     ap.add_argument("--forms", default="l2", help="comma list of l2, l1")
     ap.add_argument("--out", default=str(REPO / "results/bench/mmd.md"))
-    args = ap.parse_args(argv)
-    from scipy.spatial import cKDTree
+    return ap.parse_args(argv)
 
-    from harness.mmd import ReferenceIndex, chamfer_pair, mmd, mmd_brute_force
 
-    load_start = load_average()
-    busy = load_note()
+def measure(refs: np.ndarray, comps: np.ndarray, points: int, form: str, args) -> tuple[tuple, str]:
+    """One row: the index and the exact MMD of ``comps`` (n, points, 3) against ``refs`` (R, P, 3), timed,
+    beside brute force on the first ``args.brute`` completions (and, for a second rate, on a quarter of those
+    with every tree built once). Returns (points, form, index s, MMDResult, MMD s, brute-force pairs/s,
+    pairs/s with trees built once) and the line of the agreement check."""
     t0 = time.perf_counter()
-    refs = bench_references(args.references)
-    t_refs = time.perf_counter() - t0
+    index = ReferenceIndex(refs, spacing=args.spacing, k=args.k, workers=args.workers)
+    t_index = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    res = mmd(comps, index, form=form, workers=args.workers)
+    t_mmd = time.perf_counter() - t0
+    nb = min(args.brute, len(comps))
+    t0 = time.perf_counter()
+    bf = mmd_brute_force(comps[:nb], refs, form=form)
+    t_bf = time.perf_counter() - t0
+    # brute force with every tree built once (the fastest plain loop): a second rate
+    sub = [c.astype(np.float64) for c in comps[:max(1, nb // 4)]]
+    refs64 = [r.astype(np.float64) for r in refs]
+    t0 = time.perf_counter()
+    sub_trees = [cKDTree(c) for c in sub]
+    vals = [[chamfer_pair(c, r, form, ct, rt) for r, rt in zip(refs64, index.trees)]
+            for c, ct in zip(sub, sub_trees)]
+    t_bf2 = time.perf_counter() - t0
+    assert np.allclose(np.min(vals, axis=1), bf.values[:len(sub)], rtol=0, atol=1e-12)
+    rate, rate2 = nb * len(refs) / t_bf, len(sub) * len(refs) / t_bf2
+    diff = float(np.abs(bf.values - res.values[:nb]).max())
+    same = int((bf.nearest == res.nearest[:nb]).sum())
+    check = (f"- {points} points, {form}: brute force on the first {nb} completions x {len(refs)} "
+             f"references: max |value difference| {diff:.1e}, same nearest reference {same}/{nb}; "
+             f"MMD of the set {res.mmd * 1e3:.4f} x10^-3")
+    return (points, form, t_index, res, t_mmd, rate, rate2), check
 
-    rows, checks = [], []
-    for points in [int(v) for v in args.points.split(",")]:
-        comps = bench_completions(args.completions, points)
-        for form in args.forms.split(","):
-            t0 = time.perf_counter()
-            index = ReferenceIndex(refs, spacing=args.spacing, k=args.k, workers=args.workers)
-            t_index = time.perf_counter() - t0
-            t0 = time.perf_counter()
-            res = mmd(comps, index, form=form, workers=args.workers)
-            t_mmd = time.perf_counter() - t0
-            nb = min(args.brute, len(comps))
-            t0 = time.perf_counter()
-            bf = mmd_brute_force(comps[:nb], refs, form=form)
-            t_bf = time.perf_counter() - t0
-            # brute force with every tree built once (the fastest plain loop): a second rate
-            sub = [c.astype(np.float64) for c in comps[:max(1, nb // 4)]]
-            refs64 = [r.astype(np.float64) for r in refs]
-            t0 = time.perf_counter()
-            sub_trees = [cKDTree(c) for c in sub]
-            vals = [[chamfer_pair(c, r, form, ct, rt) for r, rt in zip(refs64, index.trees)]
-                    for c, ct in zip(sub, sub_trees)]
-            t_bf2 = time.perf_counter() - t0
-            assert np.allclose(np.min(vals, axis=1), bf.values[:len(sub)], rtol=0, atol=1e-12)
-            rate, rate2 = nb * len(refs) / t_bf, len(sub) * len(refs) / t_bf2
-            diff = float(np.abs(bf.values - res.values[:nb]).max())
-            same = int((bf.nearest == res.nearest[:nb]).sum())
-            rows.append((points, form, t_index, res, t_mmd, rate, rate2))
-            checks.append(f"- {points} points, {form}: brute force on the first {nb} completions x {len(refs)} "
-                          f"references: max |value difference| {diff:.1e}, same nearest reference {same}/{nb}; "
-                          f"MMD of the set {res.mmd * 1e3:.4f} x10^-3")
 
-    load_end = load_average()
+def report(args, n_refs: int, t_refs: float, rows: list[tuple], checks: list[str], load_start: str,
+           load_end: str, busy: str) -> list[str]:
+    """The Markdown lines of the report: machine and data, the timing table, the stages, the agreement."""
     w = args.workers
     md = ["# Exact MMD (harness.mmd) against brute force", "",
           f"{os.cpu_count()} cores; load average (1, 5, 15 min) at the start {load_start}, at the end {load_end} "
           "(other work shares this machine: a load above 2 means the cores were shared and the times are "
           "inflated). " + _versions() + ".",
-          f"Data: {args.completions} completions, {len(refs)} references of 2,048 points (bench/mmd.py docstring: "
+          f"Data: {args.completions} completions, {n_refs} references of 2,048 points (bench/mmd.py docstring: "
           "200 procedural test cars + 4 scaled/jittered variants each; completions are noisy, rescaled variants of "
           f"500 validation cars; {t_refs:.0f} s to load/make the references). ReferenceIndex(spacing={args.spacing}, "
           f"k={args.k}), {w} workers (threads) for the table queries and the search.", "",
@@ -186,6 +186,27 @@ def main(argv=None) -> int:
                   f"{int(s['abandoned'])} |")
     md += ["", "Agreement with brute force (`mmd_brute_force`: `vpcnet.metrics.chamfer` on every pair):", "", *checks,
            "", f"- {_git()}", ""]
+    return md
+
+
+def main(argv=None) -> int:
+    args = parse_args(argv)
+    load_start = load_average()
+    busy = load_note()
+    t0 = time.perf_counter()
+    refs = bench_references(args.references)
+    t_refs = time.perf_counter() - t0
+
+    rows, checks = [], []
+    for points in [int(v) for v in args.points.split(",")]:
+        comps = bench_completions(args.completions, points)
+        for form in args.forms.split(","):
+            row, check = measure(refs, comps, points, form, args)
+            rows.append(row)
+            checks.append(check)
+
+    load_end = load_average()
+    md = report(args, len(refs), t_refs, rows, checks, load_start, load_end, busy)
     write_report(args.out, md, dict(vars(args)), [sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     return 0
 

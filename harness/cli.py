@@ -41,66 +41,25 @@ from pathlib import Path
 
 from kitti_io.errors import DataError, run_command
 
-
-def _data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = None, box_source: str = "gt") -> None:
-    """The data, model, box and output options of the commands that read a sequence. ``models``: the
-    default models of a command that takes a comma list of them (None: one ``--model``, default vpcnet);
-    ``box_source``: the default ``--box-source``."""
-    p.add_argument("--seq", required=True,
-                   help="tracking_NNNN, city_NN, sim_NN or a raw drive name; several as a comma list and/or "
-                        "ranges FIRST..LAST (sim_00..sim_03, city_00..05, tracking_0000..0003), each into DIR/<seq>/")
-    p.add_argument("--kitti-root", default=None, help="KITTI root (default: $KITTI_ROOT)")
-    p.add_argument("--frames", default=None,
-                   help="inclusive frame range A-B, the same for every sequence (default: every frame with a scan)")
-    p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
-    kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), or template (a fixed "
-             "car in the box, no network)")
-    if models is None:
-        p.add_argument("--model", default="vpcnet", help=f"completion model: {kinds} (default %(default)s)")
-    else:
-        p.add_argument("--model", default=None,
-                       help=f"completion models, a comma list of {kinds} "
-                            f"(default {','.join(models)})")
-    p.add_argument("--weights", default=None,
-                   help="weights file (default: vpcnet/weights/<model>_<preset>.pt)" if models is None else
-                   "not taken by this command (default none): each --model uses its shipped weights of --preset")
-    p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default %(default)s)")
-    p.add_argument("--box-source", default=box_source,
-                   help="boxes the completions are made in: gt, noisy, estimated, or detected (crops and boxes from a "
-                        "detector stand-in region, ground removal and DBSCAN, with class-mean sizes: no labelled box "
-                        "reaches the crop or the completion) (default %(default)s)")
-    p.add_argument("--noise-xy", type=float, default=0.2, help="noisy boxes: sigma of x and y, metres (default %(default)g)")
-    p.add_argument("--noise-yaw", type=float, default=5.0, help="noisy boxes: sigma of yaw, degrees (default %(default)g)")
-    p.add_argument("--noise-seed", type=int, default=0, help="noisy boxes: base seed, drawn per crop (default %(default)s)")
-    p.add_argument("--heading-prior", action="store_true",
-                   help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading; "
-                        "detected boxes: towards the region's (the detector's) heading (default: off)")
-    from .detection import DetectionParams
-
-    dp = DetectionParams()
-    p.add_argument("--detect-offset", type=float, default=dp.offset_m,
-                   help="detected: shift of the detector stand-in region from the labelled box, metres (default %(default)g)")
-    p.add_argument("--detect-yaw", type=float, default=dp.yaw_offset_deg,
-                   help="detected: the region turns by up to this many degrees (default %(default)g)")
-    p.add_argument("--detect-margin", type=float, default=dp.margin_m,
-                   help="detected: the region is enlarged by this on every side, metres (default %(default)g)")
-    p.add_argument("--detect-seed", type=int, default=dp.seed, help="detected: seed of the region offsets (default %(default)s)")
-    p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
-    p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
-    p.add_argument("--cache", default=None,
-                   help="completion cache folder, shareable between runs (default: DIR/completions)")
-    p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
+from .cli_options import box_source_of, check_model, data_options, floats, model_list
+from .run_context import context_from_args
 
 
 def build_parser() -> argparse.ArgumentParser:
-    from .icp import NORMAL_NEIGHBORS
-
     parser = argparse.ArgumentParser(prog="harness", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
+    for add in (_registration_parser, _completeness_parser, _shape_parser, _pose_parser, _robustness_parser,
+                _tables_parser):
+        add(sub)
+    return parser
+
+
+def _registration_parser(sub) -> None:
+    """The options of ``harness registration``."""
+    from .icp import NORMAL_NEIGHBORS
+
     p = sub.add_parser("registration", help="ICP between frames of a track on partial and completed crops")
-    _data_options(p)
+    data_options(p)
     p.add_argument("--interval", type=int, default=1, help="frame gap of a pair, frames (default 1)")
     p.add_argument("--icp-max-dist", type=float, default=0.05, help="max correspondence distance, m (default 0.05)")
     p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
@@ -126,8 +85,12 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--compare", action="store_true",
                    help="run the model and the template in every box source (gt, noisy, estimated, detected), each "
                         "into DIR/<variant>/, side by side in DIR/summary.md (default: off)")
+
+
+def _completeness_parser(sub) -> None:
+    """The options of ``harness completeness``."""
     p = sub.add_parser("completeness", help="overlap ratio R_o = S_p / S_c of every crop")
-    _data_options(p)
+    data_options(p)
     p.add_argument("--estimator", default="visible",
                    help="visible (default: area share of the completion visible from the sensor and inside the "
                         "returns' angular footprint) or coverage (share of completion points near an input point; "
@@ -150,11 +113,15 @@ def build_parser() -> argparse.ArgumentParser:
                    help=f"visible: footprint dilation radius in return spacings (default {vp.dilation_factor:g})")
     p.add_argument("--weight-k", type=int, default=vp.weight_k,
                    help=f"visible: neighbours of the area weights, 0 for equal weights (default {vp.weight_k})")
+
+
+def _shape_parser(sub) -> None:
+    """The options of ``harness shape``."""
     p = sub.add_parser("shape", help="shape scores of every model on real crops: hidden-surface recall, Fidelity, MMD, "
                                      "Consistency (and against the truth on simulated drives)")
     from .shape import DEFAULT_MODELS
 
-    _data_options(p, models=DEFAULT_MODELS)
+    data_options(p, models=DEFAULT_MODELS)
     p.add_argument("--hidden-radius", type=float, default=0.05,
                    help="aggregated points within this many car lengths of the frame's input count as seen (default 0.05)")
     p.add_argument("--voxel", type=float, default=0.02, help="grid that thins the hidden set, car lengths (default 0.02)")
@@ -168,9 +135,17 @@ def build_parser() -> argparse.ArgumentParser:
                         "procedural shapes)")
     p.add_argument("--mmd-forms", default="l1,l2",
                    help="Chamfer forms of MMD: l1 (PCN), l2 (PoinTr), or both (default l1,l2)")
+
+
+def _pose_parser(sub) -> None:
+    """The options of ``harness pose`` (:mod:`harness.pose_cli`)."""
     from .pose_cli import add_pose_parser
 
-    add_pose_parser(sub, _data_options)
+    add_pose_parser(sub)
+
+
+def _robustness_parser(sub) -> None:
+    """The options of ``harness robustness``."""
     p = sub.add_parser("robustness", help="CD by visible ratio on the test shapes (the paper's Table 3)")
     p.add_argument("--weights", default=None,
                    help="comma-separated weights (default: every shipped network, cpu preset)")
@@ -187,87 +162,28 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-figures", action="store_true", help="skip the figure")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def _tables_parser(sub) -> None:
+    """The options of ``harness tables``."""
     p = sub.add_parser("tables", help="regenerate every results table from the saved runs")
     p.add_argument("--results", default="results", help="results folder (default results)")
     p.add_argument("--out", default=None,
                    help="output folder; its tables are regenerated, a folder of another run is refused "
                         "(default RESULTS/tables)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
-    return parser
-
-
-def _box_source(args):
-    from .box_sources import BOX_SOURCES, BoxSource
-
-    if args.box_source not in BOX_SOURCES:
-        raise DataError(None, f"unknown --box-source '{args.box_source}'; choose one of {', '.join(BOX_SOURCES)}")
-    if args.noise_xy < 0 or args.noise_yaw < 0:
-        raise DataError(None, "--noise-xy and --noise-yaw must be >= 0")
-    from .detection import DetectionParams
-
-    try:
-        det = DetectionParams(margin_m=args.detect_margin, offset_m=args.detect_offset,
-                              yaw_offset_deg=args.detect_yaw, seed=args.detect_seed)
-    except ValueError as e:
-        raise DataError(None, f"detected boxes: {e}") from None
-    return BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior, det)
-
-
-def _check_model(args) -> None:
-    from .completions import COMPLETION_MODELS
-
-    if args.model not in COMPLETION_MODELS:
-        raise DataError(None, f"unknown --model '{args.model}'; choose one of {', '.join(COMPLETION_MODELS)}")
-    if args.batch < 1:
-        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
-    if args.model == "template" and args.weights is not None:
-        raise DataError(args.weights, "--weights does not apply to --model template (no network)")
-
 
 def cmd_registration(args, argv) -> int:
-    from kitti_io.crops import PAIR_MODES, parse_classes
-
-    from .icp import BACKENDS, METHODS
-    from .multi import parse_sequences
-    from .registration import RegistrationConfig
+    """``harness registration``: check the options, build the configuration and the run context, run."""
+    from .sequence_list import parse_sequences
     from .timing import StageTimer
 
     timer = StageTimer()
     with timer.stage("complete"):  # imports the completion code (and torch)
-        _check_model(args)
-    with timer.stage("load"):  # a sim_NN name may simulate the drive first (ensure_sim_drive)
+        check_model(args)
+    with timer.stage("load"):  # reading the --seq list (the sequences open later, each timed under load)
         names = parse_sequences(args.seq)
-    if args.interval < 1:
-        raise DataError(None, f"--interval must be >= 1, got {args.interval}")
-    if not args.icp_max_dist > 0 or args.icp_max_iter < 1:
-        raise DataError(None, "--icp-max-dist must be > 0 and --icp-max-iter >= 1")
-    if args.icp not in BACKENDS:
-        raise DataError(None, f"unknown --icp '{args.icp}'; choose one of {', '.join(BACKENDS)}")
-    method = args.icp_method.replace("-", "_")
-    if method not in METHODS:
-        raise DataError(None, f"unknown --icp-method '{args.icp_method}'; choose one of "
-                              f"{', '.join(m.replace('_', '-') for m in METHODS)}")
-    if args.icp == "small_gicp":
-        from importlib.util import find_spec
-
-        if find_spec("small_gicp") is None:
-            raise DataError(None, "--icp small_gicp needs the small_gicp package (pip install small_gicp==1.0.1)")
-    from .registration import PROTOCOLS
-
-    if args.protocol not in PROTOCOLS:
-        raise DataError(None, f"unknown --protocol '{args.protocol}'; choose one of {', '.join(PROTOCOLS)}")
-    if args.pairs not in PAIR_MODES:
-        raise DataError(None, f"unknown --pairs '{args.pairs}'; choose one of {', '.join(PAIR_MODES)}")
-    if args.pairs == "first" and args.interval != 1:
-        raise DataError(None, f"--pairs first takes no --interval (got {args.interval}): every later crop pairs "
-                              "with the track's first one")
-    if args.workers < 1:
-        raise DataError(None, f"--workers must be >= 1, got {args.workers}")
-    cfg = RegistrationConfig(model=args.model, preset=args.preset, box_source=_box_source(args),
-                             classes=parse_classes(args.classes), interval=args.interval,
-                             icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
-                             n_examples=max(args.examples, 0), batch=args.batch, icp=args.icp, icp_method=method,
-                             pairs=args.pairs, protocol=args.protocol)
+    cfg = _registration_config(args)
     if len(names) > 1 and args.compare:
         raise DataError(None, f"--compare takes one sequence, --seq '{args.seq}' names {len(names)}; "
                               "run --compare per sequence")
@@ -281,50 +197,60 @@ def cmd_registration(args, argv) -> int:
         with timer.stage("icp"):  # connecting to the scheduler (or starting local:N) belongs to ICP
             executor = make_executor(args.workers, args.scheduler)
     try:
-        return _registration(args, argv, names, cfg, timer, executor)
+        ctx = context_from_args(args, argv, timer=timer, workers=args.workers, executor=executor)
+        return _registration(args, names, cfg, ctx)
     finally:
         if executor is not None:
             executor.close()
 
 
-def _registration(args, argv, names, cfg, timer, executor) -> int:
-    """The runs of ``harness registration`` once its options are checked (``executor``: the Dask cluster of
-    ``--scheduler``, or None for the local pool of ``--workers``)."""
-    from kitti_io.sequences import open_sequence
+def _registration_config(args):
+    """The :class:`harness.registration.RegistrationConfig` of the options (a bad one raises
+    :class:`kitti_io.errors.SettingError`, reported naming its option)."""
+    from kitti_io.crops import parse_classes
 
-    from .inputs import parse_frames
+    from .registration import RegistrationConfig
+
+    if args.icp == "small_gicp":
+        from importlib.util import find_spec
+
+        if find_spec("small_gicp") is None:
+            raise DataError(None, "--icp small_gicp needs the small_gicp package (pip install small_gicp==1.0.1)")
+    return RegistrationConfig(model=args.model, preset=args.preset, box_source=box_source_of(args),
+                              classes=parse_classes(args.classes), interval=args.interval,
+                              icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
+                              n_examples=max(args.examples, 0), batch=args.batch, icp=args.icp,
+                              icp_method=args.icp_method.replace("-", "_"), pairs=args.pairs, protocol=args.protocol)
+
+
+def _registration(args, names, cfg, ctx) -> int:
+    """The runs of ``harness registration`` once its options are checked: several sequences, the
+    ``--compare`` variants or one run."""
     from .multi import run_registration_sequences
     from .registration import run_registration
+    from .sequence_list import open_one
 
+    label = args.box_source if args.model != "template" else "template"
     if len(names) > 1:
-        res = run_registration_sequences(names, args.out, cfg, model=args.weights, frames=args.frames,
-                                         workers=args.workers, progress=False if args.quiet else None,
-                                         cache_dir=args.cache, figures=not args.no_figures, argv=argv,
-                                         kitti_root=args.kitti_root, timer=timer, executor=executor)
-        label = args.box_source if args.model != "template" else "template"
+        res = run_registration_sequences(names, ctx, cfg, model=args.weights, frames=args.frames)
         for name in names:
             _print_summary(f"{label} {name}" + (" (finished earlier)" if name in res.skipped else ""),
                            res.summary["per_sequence"][name])
         _print_summary(f"{label} all {len(names)} sequences, pooled", res.summary["overall"])
         print(f"-> {res.out}/<seq>/pairs.csv, {res.out}/summary.md, timings.json")
         return 0
-    with timer.stage("load"):
-        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
-        drive = open_sequence(names[0], args.kitti_root, make_sim=ensure_sim_drive)
-        frames = parse_frames(args.frames, drive)
-    common = dict(frames=frames, workers=args.workers, progress=False if args.quiet else None,
-                  figures=not args.no_figures, argv=argv, kitti_root=args.kitti_root, cache_dir=args.cache,
-                  timer=timer, executor=executor)
+    with ctx.timer.stage("load"):
+        drive, frames = open_one(names[0], args.kitti_root, args.frames)
     if args.compare:
         from .compare import run_compare
 
-        results = run_compare(drive, args.out, cfg, model=args.weights, **common)
-        for label, r in results.items():
-            _print_summary(label, r.summary)
+        results = run_compare(drive, ctx, cfg, model=args.weights, frames=frames)
+        for variant, r in results.items():
+            _print_summary(variant, r.summary)
         print(f"-> {args.out}/summary.md")
         return 0
-    res = run_registration(drive, args.out, cfg, model=args.weights, **common)
-    _print_summary(args.box_source if args.model != "template" else "template", res.summary)
+    res = run_registration(drive, ctx, cfg, model=args.weights, frames=frames)
+    _print_summary(label, res.summary)
     print(f"-> {res.out}/pairs.csv, summary.md, timings.json")
     return 0
 
@@ -342,13 +268,12 @@ def _print_summary(label: str, s: dict) -> None:
 
 def cmd_completeness(args, argv) -> int:
     from kitti_io.crops import parse_classes
-    from kitti_io.sequences import open_sequence
 
     from .completeness import CompletenessConfig, run_completeness
-    from .inputs import parse_frames
-    from .multi import parse_sequences, run_completeness_sequences
+    from .multi import run_completeness_sequences
+    from .sequence_list import open_one, parse_sequences
 
-    _check_model(args)
+    check_model(args)
     names = parse_sequences(args.seq)
     if args.radius is not None and not args.radius > 0:
         raise DataError(None, f"--radius must be > 0, got {args.radius}")
@@ -359,7 +284,7 @@ def cmd_completeness(args, argv) -> int:
     if args.estimator not in ESTIMATORS:
         raise DataError(None, f"unknown --estimator '{args.estimator}'; choose one of {', '.join(ESTIMATORS)}")
     try:
-        cfg = CompletenessConfig(model=args.model, preset=args.preset, box_source=_box_source(args),
+        cfg = CompletenessConfig(model=args.model, preset=args.preset, box_source=box_source_of(args),
                                  classes=parse_classes(args.classes), radius=args.radius,
                                  radius_factor=args.radius_factor, batch=args.batch, estimator=args.estimator,
                                  depth_factor=args.depth_factor,
@@ -367,21 +292,16 @@ def cmd_completeness(args, argv) -> int:
                                  dilation_factor=args.dilation_factor, weight_k=args.weight_k)
     except ValueError as e:
         raise DataError(None, f"bad estimator option: {e}") from None
+    ctx = context_from_args(args, argv)
     if len(names) > 1:
-        multi = run_completeness_sequences(names, args.out, cfg, model=args.weights, frames=args.frames,
-                                           progress=False if args.quiet else None, cache_dir=args.cache,
-                                           figures=not args.no_figures, argv=argv, kitti_root=args.kitti_root)
+        multi = run_completeness_sequences(names, ctx, cfg, model=args.weights, frames=args.frames)
         for row in multi.summary["table"]:
             stats = "n/a" if row["median R_o"] is None else f"median {row['median R_o']:.3f}, mean {row['mean R_o']:.3f}"
             print(f"{row['sequence']}: {row['measured']} crops measured ({row['empty']} empty): overlap ratio {stats}")
         print(f"-> {multi.out}/<seq>/completeness.csv, {multi.out}/summary.md")
         return 0
-    from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
-    drive = open_sequence(names[0], args.kitti_root, make_sim=ensure_sim_drive)
-    frames = parse_frames(args.frames, drive)
-    res = run_completeness(drive, args.out, cfg, model=args.weights, frames=frames,
-                           progress=False if args.quiet else None, figures=not args.no_figures, argv=argv,
-                           kitti_root=args.kitti_root, cache_dir=args.cache)
+    drive, frames = open_one(names[0], args.kitti_root, args.frames)
+    res = run_completeness(drive, ctx, cfg, model=args.weights, frames=frames)
     q = res.summary["overlap_ratio"]
     stats = "n/a" if q.get("q50") is None else f"median {q['q50']:.3f}, mean {q['mean']:.3f}"
     print(f"{res.summary['measured']} crops measured ({res.summary['empty']} empty): overlap ratio {stats} "
@@ -389,44 +309,14 @@ def cmd_completeness(args, argv) -> int:
     return 0
 
 
-def _floats(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
-    try:
-        v = tuple(float(x) for x in text.split(",") if x.strip())
-    except ValueError:
-        raise DataError(None, f"{option} '{text}': expected comma-separated numbers") from None
-    if not v or (count is not None and len(v) != count):
-        raise DataError(None, f"{option} '{text}': expected {count or 'one or more'} comma-separated numbers")
-    return v
-
-
-def _model_list(args, default: tuple[str, ...], refusal: str) -> tuple[str, ...]:
-    """The models of a multi-model command's ``--model a,b,...`` (default ``default``), checked, with its
-    ``--weights`` (refused: ``refusal`` says why) and ``--batch``."""
-    from .completions import COMPLETION_MODELS
-
-    models = default if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
-    for m in models:
-        if m not in COMPLETION_MODELS:
-            raise DataError(None, f"unknown --model '{m}'; choose from {', '.join(COMPLETION_MODELS)} (a comma list)")
-    if not models or len(set(models)) != len(models):
-        raise DataError(None, f"--model '{args.model}': give each model once")
-    if args.weights is not None:
-        raise DataError(args.weights, f"--weights does not apply to {refusal}")
-    if args.batch < 1:
-        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
-    return models
-
-
 def cmd_shape(args, argv) -> int:
     from kitti_io.crops import parse_classes
-    from kitti_io.sequences import open_sequence
 
-    from .inputs import parse_frames
-    from .multi import parse_sequences
+    from .sequence_list import open_one, parse_sequences
     from .shape import DEFAULT_MODELS, ShapeConfig, run_shape, run_shape_sequences
 
-    models = _model_list(args, DEFAULT_MODELS, "harness shape (it scores the shipped weights of each --model)")
-    taus = _floats(args.taus, "--taus")
+    models = model_list(args, DEFAULT_MODELS, "harness shape (it scores the shipped weights of each --model)")
+    taus = floats(args.taus, "--taus")
     if any(t <= 0 for t in taus) or not args.hidden_radius > 0 or not args.voxel > 0:
         raise DataError(None, "--taus, --hidden-radius and --voxel must be > 0")
     if args.min_hidden < 1 or args.mmd_refs < 1:
@@ -434,19 +324,17 @@ def cmd_shape(args, argv) -> int:
     forms = tuple(f.strip() for f in args.mmd_forms.split(",") if f.strip())
     if not forms or not set(forms) <= {"l1", "l2"} or len(set(forms)) != len(forms):
         raise DataError(None, f"--mmd-forms '{args.mmd_forms}': give l1, l2 or l1,l2")
-    cfg = ShapeConfig(models=models, preset=args.preset, box_source=_box_source(args),
+    cfg = ShapeConfig(models=models, preset=args.preset, box_source=box_source_of(args),
                       classes=parse_classes(args.classes), hidden_radius=args.hidden_radius, voxel=args.voxel,
                       taus=tuple(sorted(taus)), min_hidden=args.min_hidden, mmd=not args.no_mmd,
                       mmd_refs=args.mmd_refs, mmd_folder=args.mmd_folder, mmd_forms=forms, batch=args.batch)
     names = parse_sequences(args.seq)
-    common = dict(progress=False if args.quiet else None, cache_dir=args.cache, figures=not args.no_figures,
-                  argv=argv, kitti_root=args.kitti_root)
+    ctx = context_from_args(args, argv)
     if len(names) > 1:
-        res = run_shape_sequences(names, args.out, cfg, frames=args.frames, **common)
+        res = run_shape_sequences(names, ctx, cfg, frames=args.frames)
     else:
-        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
-        drive = open_sequence(names[0], args.kitti_root, make_sim=ensure_sim_drive)
-        res = run_shape(drive, args.out, cfg, frames=parse_frames(args.frames, drive), **common)
+        drive, frames = open_one(names[0], args.kitti_root, args.frames)
+        res = run_shape(drive, ctx, cfg, frames=frames)
     t = f"hidden_recall_{cfg.taus[-1]:g}"
     for m, e in res.summary["models"].items():
         ci = e.get(t, {}).get("mean", {})
@@ -460,11 +348,10 @@ def cmd_shape(args, argv) -> int:
 
 def cmd_robustness(args, argv) -> int:
     from .robustness import RobustnessConfig, run_robustness, table_markdown
-
-    ratios = _floats(args.ratios, "--ratios")
+    ratios = floats(args.ratios, "--ratios")
     if any(not 0 < r <= 1 for r in ratios):
         raise DataError(None, f"--ratios '{args.ratios}': each visible ratio must lie in (0, 1]")
-    elevation = _floats(args.elevation, "--elevation", 2)
+    elevation = floats(args.elevation, "--elevation", 2)
     if not -90 <= elevation[0] <= elevation[1] <= 90:
         raise DataError(None, f"--elevation '{args.elevation}': need -90 <= lo <= hi <= 90")
     if args.shapes < 1 or args.points < 0 or args.batch < 1 or args.threads < 0:
@@ -481,8 +368,7 @@ def cmd_robustness(args, argv) -> int:
         paths = [str(p) for p in shipped_weights()]
     cfg = RobustnessConfig(ratios=ratios, shapes=args.shapes, n_points=args.points or None,
                            elevation_deg=elevation, batch=args.batch)
-    res = run_robustness(paths, args.out, cfg, progress=False if args.quiet else None,
-                         figures=not args.no_figures, argv=argv)
+    res = run_robustness(paths, context_from_args(args, argv), cfg)
     print(table_markdown(res.table))
     print(f"-> {res.out}/table.md, table.csv, per_shape.csv")
     return 0
@@ -512,7 +398,7 @@ def _out_folder(args) -> tuple[Path, str]:
         return (Path(args.out) if args.out is not None else Path(args.results) / "tables"), "tables"
     if args.command == "robustness":
         return Path(args.out), "robustness"
-    from .multi import parse_sequences
+    from .sequence_list import parse_sequences
     from .run_folder import SEVERAL
 
     if len(parse_sequences(args.seq)) > 1:

@@ -25,7 +25,11 @@ from pathlib import Path
 from kitti_io.drive import Drive
 
 from .box_sources import BOX_SOURCES
+from .completions import completer_for
+from .executor import make_executor
+from .inputs import load_crops
 from .registration import RegistrationConfig, RegistrationResult, run_registration
+from .run_context import RunContext
 from .run_folder import guarded, write_json
 
 __all__ = ["compare_variants", "run_compare", "template_partners", "compare_completed"]
@@ -83,72 +87,67 @@ def compare_completed(pairs, ref_pairs) -> dict:
 
 
 @guarded("registration --compare")
-def run_compare(drive: Drive, out: str | Path, config: RegistrationConfig | None = None, model=None,
-                frames: list[int] | None = None, workers: int = 1, progress: bool | None = None,
-                figures: bool = True, argv: list[str] | None = None,
-                kitti_root: str | Path | None = None, cache_dir: str | Path | None = None, timer=None,
-                executor=None) -> dict[str, RegistrationResult]:
-    """Run every variant of :func:`compare_variants` and write the side-by-side summary.
+def run_compare(drive: Drive, ctx: RunContext | str | Path, config: RegistrationConfig | None = None, model=None,
+                frames: list[int] | None = None) -> dict[str, RegistrationResult]:
+    """Run every variant of :func:`compare_variants` into ``ctx.out/<variant>/`` and write the side-by-side
+    summary.
 
-    ``cache_dir``: the completion cache shared by the variants (default ``out/completions``).
-    ``timer``: a :class:`harness.timing.StageTimer` to book the stages in (default a new one); its
-    result, the variants' stages included, is written to ``out/timings.json``.
-    ``executor``: a :class:`harness.executor.Executor` for every variant's ICP (e.g. a Dask cluster,
-    ``--scheduler``; left open); default one local pool of ``workers`` processes when ``workers > 1``.
+    ``ctx`` (:class:`harness.run_context.RunContext` or a path): its completion cache is shared by the
+    variants; its timer gets every variant's stages and is written to ``ctx.out/timings.json``; its
+    executor runs every variant's ICP (left open), else one local pool of ``ctx.workers`` processes is
+    made for all of them when ``ctx.workers > 1``.
 
     Returns:
         label -> :class:`~harness.registration.RegistrationResult`.
     """
-    from kitti_io.provenance import provenance
-
-    from .completions import completer_for
-    from .inputs import load_crops
     from .report import write_compare_report
-    from .timing import StageTimer, write_timings
+    from .timing import write_timings
 
-    timer = timer if timer is not None else StageTimer()
+    ctx = RunContext.of(ctx)
     config = config or RegistrationConfig()
-    out = Path(out)  # checked and locked by the guard (harness.run_folder)
+    timer = ctx.timer
     variants = compare_variants(config)
-    cache = Path(cache_dir) if cache_dir is not None else out / "completions"
     network = None
     if config.model != "template":
         with timer.stage("complete"):
             network = completer_for(config, model)
     with timer.stage("load"):
-        crops = load_crops(drive, frames, config.classes, config.interval, progress, pairs=config.pairs)
-        detected = None
-        if any(cfg.box_source.name == "detected" for _, cfg in variants):
-            bs = next(cfg.box_source for _, cfg in variants if cfg.box_source.name == "detected")
-            detected = load_crops(drive, frames, config.classes, config.interval, progress, box_source=bs,
-                                  pairs=config.pairs)
-    write_json(out / MANIFEST, {"variants": [v for v, _ in variants], "config": config.to_dict()})
+        crops, detected = _load_variant_crops(drive, frames, config, variants, ctx.progress)
+    write_json(ctx.out / MANIFEST, {"variants": [v for v, _ in variants], "config": config.to_dict()})
+    owned = make_executor(ctx.workers) if ctx.executor is None and ctx.workers > 1 else None
+    if owned is not None:
+        ctx = dataclasses.replace(ctx, executor=owned)
     results: dict[str, RegistrationResult] = {}
-    from .executor import describe_executor
-    from .registration import make_executor
-
-    owned = make_executor(workers) if executor is None and workers > 1 else None
-    executor = executor if executor is not None else owned
     try:
         for label, cfg in variants:
             results[label] = run_registration(
-                drive, out / label, cfg, model=network if cfg.model != "template" else None, frames=frames,
-                workers=workers, progress=progress, cache_dir=cache, figures=figures, argv=argv,
-                kitti_root=kitti_root, executor=executor,
+                drive, ctx.sub(ctx.out / label, cache_dir=ctx.cache), cfg,
+                model=network if cfg.model != "template" else None,
                 crops=detected if cfg.box_source.name == "detected" else crops)
             timer.merge(results[label].timings)
     finally:
         if owned is not None:
             with timer.stage("icp"):  # the workers' exit belongs to ICP
                 owned.close()
-    prov = provenance({"variants": {l: c.to_dict() for l, c in variants}, "workers": workers,
-                       "executor": describe_executor(executor, workers),
-                       "kitti_root": None if kitti_root is None else str(kitti_root)}, argv)
+    prov = ctx.provenance({"variants": {l: c.to_dict() for l, c in variants}, "workers": ctx.workers,
+                           "executor": ctx.describe_executor(),
+                           "kitti_root": None if ctx.kitti_root is None else str(ctx.kitti_root)})
     with timer.stage("write"):
         comparisons = {label: {"against": ref, **compare_completed(results[label].pairs, results[ref].pairs)}
                        for label, ref in template_partners(variants).items()}
-        write_compare_report(out, [(l, r.summary) for l, r in results.items()], prov, comparisons)
-    write_timings(out, timer.result(), {"seq": drive.name, "variants": {l: r.timings for l, r in results.items()},
-                                        "workers": workers,
-                                        "executor": describe_executor(executor, workers)})
+        write_compare_report(ctx.out, [(l, r.summary) for l, r in results.items()], prov, comparisons)
+    write_timings(ctx.out, timer.result(), {"seq": drive.name, "variants": {l: r.timings for l, r in results.items()},
+                                            "workers": ctx.workers, "executor": ctx.describe_executor()})
     return results
+
+
+def _load_variant_crops(drive: Drive, frames, config: RegistrationConfig, variants, progress):
+    """The crops of the labelled boxes and, when a variant uses the detected source, that source's own
+    crops (else None)."""
+    crops = load_crops(drive, frames, config.classes, config.interval, progress, pairs=config.pairs)
+    detected = None
+    if any(cfg.box_source.name == "detected" for _, cfg in variants):
+        bs = next(cfg.box_source for _, cfg in variants if cfg.box_source.name == "detected")
+        detected = load_crops(drive, frames, config.classes, config.interval, progress, box_source=bs,
+                              pairs=config.pairs)
+    return crops, detected

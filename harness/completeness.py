@@ -36,6 +36,7 @@ from kitti_io.drive import Drive
 
 from .box_sources import BoxSource, config_dict
 from .overlap import VisibleParams, visible_overlap
+from .run_context import RunContext
 from .run_folder import claim_run_folder, guarded, write_csv, write_json, write_text
 
 _VP = VisibleParams()
@@ -198,40 +199,66 @@ def completeness_settings(drive: Drive, frames: list[int], config: CompletenessC
                                   "completer": completer.name, "completer_sha256": completer.fingerprint}))
 
 
+#: the bins of completeness.md's "By points per crop" and "By range" tables.
+POINT_BINS = [1, 10, 30, 100, 300, 1000, np.inf]
+RANGE_BINS = [0, 10, 20, 30, 50, np.inf]
+
+
 @guarded("completeness")
-def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig | None = None, model=None,
-                     frames: list[int] | None = None, progress: bool | None = None,
-                     cache_dir: str | Path | None = None, figures: bool = True, argv: list[str] | None = None,
-                     kitti_root: str | Path | None = None) -> CompletenessResult:
+def run_completeness(drive: Drive, ctx: RunContext | str | Path, config: CompletenessConfig | None = None,
+                     model=None, frames: list[int] | None = None) -> CompletenessResult:
     """Overlap ratio of every crop of ``drive`` with its completion.
 
     Writes ``completeness.csv`` (one row per crop; an empty crop keeps its row with an empty ratio and a
     note), ``completeness.json``, ``completeness.md`` (quantiles, R_o by points and by range, settings,
-    provenance), ``completeness_hist.png`` and ``completeness_vs_points_range.png`` into ``out``, and
-    the settings as :data:`MANIFEST` first. Completions are cached in ``cache_dir`` (default
+    provenance), ``completeness_hist.png`` and ``completeness_vs_points_range.png`` into ``ctx.out``, and
+    the settings as :data:`MANIFEST` first. Completions are cached in ``ctx.cache`` (default
     ``out/completions``), as in registration, so an interrupted run continues with the crops not yet
     completed; a re-run with other settings is refused.
 
     Args:
+        drive: the sequence (crops in the velodyne frame of each scan).
+        ctx: the :class:`harness.run_context.RunContext` (output folder, completion cache, progress,
+            figures, command line and KITTI root of the provenance), or an output folder path (the default
+            context there).
+        config: the settings (None: ``CompletenessConfig()``).
         model: a model object, a weights path, or None (shipped weights), as in :func:`run_registration`.
+        frames: the frames to measure (None: every frame with a scan).
     """
-    from kitti_io.provenance import provenance, provenance_markdown
-
-    from .completions import complete_cached, completer_for
+    from .completions import completer_for
     from .inputs import load_crops
-    from .report import markdown_table
 
+    ctx = RunContext.of(ctx)
     config = config or CompletenessConfig()
-    out = Path(out)
-    cache = Path(cache_dir) if cache_dir is not None else out / "completions"
-    completer = completer_for(config, model, cache)
-    cs = load_crops(drive, frames, config.classes, 1, progress, box_source=config.box_source)
-    claim_run_folder(out, MANIFEST, completeness_settings(drive, cs.frames, config, completer), "completeness")
+    completer = completer_for(config, model, ctx.cache)
+    cs = load_crops(drive, frames, config.classes, 1, ctx.progress, box_source=config.box_source)
+    claim_run_folder(ctx.out, MANIFEST, completeness_settings(drive, cs.frames, config, completer), "completeness")
+    completions = _complete(cs, config, completer, ctx)
+    table = _overlap_table(cs, completions, config)
+    write_csv(table, ctx.out / "completeness.csv")
+    prov = ctx.provenance(_run_config(drive, cs.frames, config, completer, ctx))
+    summary = _summary(drive, table, config, completer, prov)
+    summary["figures"] = _figures(table, summary["measured"], ctx)
+    write_json(ctx.out / "completeness.json", summary)
+    write_text(ctx.out / "completeness.md", _markdown(drive, table, summary, config, completer))
+    return CompletenessResult(table, summary, ctx.out)
+
+
+def _complete(cs, config: CompletenessConfig, completer, ctx: RunContext) -> dict:
+    """{(frame, track_id): (M, 3) completion in the velodyne frame} of every crop with points (cached in
+    ``ctx.cache``)."""
+    from .completions import complete_cached
+
     bs = config.box_source
     keys = [k for k in sorted(cs.crops) if len(cs.crops[k].points) >= 1]
     items = [(cs.crops[k].points[:, :3], cs.completion_box(k, bs)) for k in keys]
-    done = complete_cached(completer, items, cache, json.dumps(bs.settings(), sort_keys=True), progress=progress)
-    comp = dict(zip(keys, done))
+    done = complete_cached(completer, items, ctx.cache, json.dumps(bs.settings(), sort_keys=True),
+                           progress=ctx.progress)
+    return dict(zip(keys, done))
+
+
+def _overlap_table(cs, completions: dict, config: CompletenessConfig) -> pd.DataFrame:
+    """completeness.csv (:data:`COMPLETENESS_COLUMNS`): one row per crop, empty crops with a note."""
     rows = []
     vp = config.visible_params()
     for key in sorted(cs.crops):
@@ -240,71 +267,90 @@ def run_completeness(drive: Drive, out: str | Path, config: CompletenessConfig |
         row = {"frame": c.frame, "track_id": c.track_id, "num_points": len(c.points), "range": rng,
                "overlap_ratio": np.nan, "coverage_radius": np.nan, "note": "", "coverage_ratio": np.nan,
                "visible_share": np.nan, "footprint_share": np.nan}
-        if key in comp:
-            res = overlap_ratio(c.points, comp[key], config.radius, config.radius_factor)
+        if key in completions:
+            res = overlap_ratio(c.points, completions[key], config.radius, config.radius_factor)
             row.update(coverage_ratio=res.ratio, coverage_radius=res.radius, overlap_ratio=res.ratio)
             if config.estimator == "visible":
-                v = visible_overlap(c.points, comp[key], params=vp)
+                v = visible_overlap(c.points, completions[key], params=vp)
                 row.update(overlap_ratio=v.ratio, visible_share=v.visible, footprint_share=v.footprint)
         else:
             row["note"] = "empty crop: nothing to complete"
         rows.append(row)
-    table = pd.DataFrame(rows, columns=COMPLETENESS_COLUMNS)
-    write_csv(table, out / "completeness.csv")
+    return pd.DataFrame(rows, columns=COMPLETENESS_COLUMNS)
 
-    run_config = {"seq": drive.name, "source": str(drive.root), "kitti_root": None if kitti_root is None else str(kitti_root),
-                  "frames": [cs.frames[0], cs.frames[-1]] if cs.frames else [], **config.to_dict(),
-                  "completer": completer.name, "completer_sha256": completer.fingerprint, "cache_dir": str(cache)}
-    prov = provenance(run_config, argv)
-    radius_text = (f"a fixed {config.radius:g} m" if config.radius is not None else
-                   f"{config.radius_factor:g} x the completion's median nearest-neighbour spacing")
-    est_text = estimator_text(config)
-    by_points = _binned(table, "num_points", [1, 10, 30, 100, 300, 1000, np.inf])
-    by_range = _binned(table, "range", [0, 10, 20, 30, 50, np.inf])
-    summary = {"seq": drive.name, "crops": int(len(table)), "measured": int(table["overlap_ratio"].notna().sum()),
-               "empty": int(table["overlap_ratio"].isna().sum()), "overlap_ratio": quantile_table(table["overlap_ratio"]),
-               "estimator": config.estimator, "estimator_description": est_text,
-               "estimator_params": (asdict(vp) if config.estimator == "visible" else
-                                    {"radius": config.radius, "radius_factor": config.radius_factor}),
-               "overlap_ratio_intervals": _intervals(table),
-               "coverage_ratio": quantile_table(table["coverage_ratio"]),
-               "coverage_radius": radius_text,
-               "coverage_radius_m": quantile_table(table["coverage_radius"]),
-               "by_points": by_points.to_dict(orient="records"), "by_range": by_range.to_dict(orient="records"),
-               "weights": {"name": completer.info.get("name"), "sha256": completer.fingerprint},
-               "box_source": bs.settings(), "provenance": prov}
-    figs = {}
-    if figures and summary["measured"]:
-        from .figures import plot_completeness
 
-        h, s = plot_completeness(table, out / "completeness_hist.png", out / "completeness_vs_points_range.png")
-        figs = {"histogram": h.name, "vs_points_range": s.name}
-    summary["figures"] = figs
-    write_json(out / "completeness.json", summary)
+def _run_config(drive: Drive, frames: list[int], config: CompletenessConfig, completer, ctx: RunContext) -> dict:
+    """The configuration the provenance records: the settings, the KITTI root and the cache folder."""
+    return {"seq": drive.name, "source": str(drive.root),
+            "kitti_root": None if ctx.kitti_root is None else str(ctx.kitti_root),
+            "frames": [frames[0], frames[-1]] if frames else [], **config.to_dict(),
+            "completer": completer.name, "completer_sha256": completer.fingerprint, "cache_dir": str(ctx.cache)}
+
+
+def _radius_text(config: CompletenessConfig) -> str:
+    return (f"a fixed {config.radius:g} m" if config.radius is not None else
+            f"{config.radius_factor:g} x the completion's median nearest-neighbour spacing")
+
+
+def _summary(drive: Drive, table: pd.DataFrame, config: CompletenessConfig, completer, prov: dict) -> dict:
+    """completeness.json, without its ``figures``."""
+    bs = config.box_source
+    params = (asdict(config.visible_params()) if config.estimator == "visible" else
+              {"radius": config.radius, "radius_factor": config.radius_factor})
+    return {"seq": drive.name, "crops": int(len(table)), "measured": int(table["overlap_ratio"].notna().sum()),
+            "empty": int(table["overlap_ratio"].isna().sum()), "overlap_ratio": quantile_table(table["overlap_ratio"]),
+            "estimator": config.estimator, "estimator_description": estimator_text(config),
+            "estimator_params": params,
+            "overlap_ratio_intervals": _intervals(table),
+            "coverage_ratio": quantile_table(table["coverage_ratio"]),
+            "coverage_radius": _radius_text(config),
+            "coverage_radius_m": quantile_table(table["coverage_radius"]),
+            "by_points": _binned(table, "num_points", POINT_BINS).to_dict(orient="records"),
+            "by_range": _binned(table, "range", RANGE_BINS).to_dict(orient="records"),
+            "weights": {"name": completer.info.get("name"), "sha256": completer.fingerprint},
+            "box_source": bs.settings(), "provenance": prov}
+
+
+def _figures(table: pd.DataFrame, measured: int, ctx: RunContext) -> dict:
+    """The histogram and the R_o-against-points-and-range figure in ``ctx.out`` (when ``ctx.figures`` and
+    some crop was measured): {"histogram": name, "vs_points_range": name}, else {}."""
+    if not (ctx.figures and measured):
+        return {}
+    from .figures import plot_completeness
+
+    h, s = plot_completeness(table, ctx.out / "completeness_hist.png", ctx.out / "completeness_vs_points_range.png")
+    return {"histogram": h.name, "vs_points_range": s.name}
+
+
+def _markdown(drive: Drive, table: pd.DataFrame, summary: dict, config: CompletenessConfig, completer) -> str:
+    """completeness.md."""
+    from kitti_io.provenance import provenance_markdown
+
+    from .report import markdown_table
+
     q = summary["overlap_ratio"]
     qt = pd.DataFrame([{k: q.get(k) for k in ("count", "mean", "q00", "q10", "q25", "q50", "q75", "q90", "q100",
                                                "share_below_0.5")}])
     qt.columns = ["crops", "mean", "min", "q10", "q25", "median", "q75", "q90", "max", "share < 0.5"]
-    cov = summary["coverage_ratio"]
+    cov, figs = summary["coverage_ratio"], summary["figures"]
     md = [f"# Completeness (overlap ratio) of the crops of {drive.name}", "",
-          f"R_o = S_p / S_c: the share of the completed surface that the input observes. Estimator: {est_text} "
+          f"R_o = S_p / S_c: the share of the completed surface that the input observes. Estimator: "
+          f"{summary['estimator_description']} "
           f"Completions: {config.model} ({completer.info.get('name')}, sha256 `{completer.fingerprint}`) in "
-          f"{bs.describe()}.", "",
+          f"{config.box_source.describe()}.", "",
           f"{summary['crops']} crops, {summary['measured']} measured, {summary['empty']} empty (no points: no ratio).", "",
           _interval_text(summary["overlap_ratio_intervals"]), "",
           "## Quantiles", "", markdown_table(qt, 3), "",
-          f"The `coverage` estimator on the same crops (column `coverage_ratio`; radius: {radius_text}, median "
-          f"{_num(summary['coverage_radius_m'].get('q50'))} m): median {_num(cov.get('q50'))}, mean "
+          f"The `coverage` estimator on the same crops (column `coverage_ratio`; radius: {summary['coverage_radius']}, "
+          f"median {_num(summary['coverage_radius_m'].get('q50'))} m): median {_num(cov.get('q50'))}, mean "
           f"{_num(cov.get('mean'))}.", "",
-          "## By points per crop", "", markdown_table(by_points, 3), "",
-          "## By range", "", markdown_table(by_range, 3), ""]
+          "## By points per crop", "", markdown_table(_binned(table, "num_points", POINT_BINS), 3), "",
+          "## By range", "", markdown_table(_binned(table, "range", RANGE_BINS), 3), ""]
     if figs:
         md += ["## Figures", "", f"![overlap ratio histogram]({figs['histogram']})", "",
                f"![overlap ratio against points and range]({figs['vs_points_range']})", ""]
-    md.append(provenance_markdown(prov))
-    write_text(out / "completeness.md", "\n".join(md) + "\n")
-    return CompletenessResult(table, summary, out)
-
+    md.append(provenance_markdown(summary["provenance"]))
+    return "\n".join(md) + "\n"
 
 def _num(v) -> str:
     return "" if v is None else f"{v:.3f}"

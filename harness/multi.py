@@ -1,17 +1,7 @@
 """Several sequences in one ``harness registration`` / ``harness completeness`` run, and a pooled summary.
 
-``--seq`` takes one name or several (:func:`parse_sequences`):
-
-- a comma list: ``--seq city_00,city_05,sim_00`` (any names :func:`kitti_io.sequences.parse_sequence`
-  knows, raw drive names included);
-- ranges ``FIRST..LAST`` over the numbered families ``city_NN``, ``tracking_NNNN`` and ``sim_NN``,
-  both ends included; ``LAST`` is a name of the same family or just its number, written with the
-  family's digits: ``sim_00..sim_03``, ``city_00..05``, ``tracking_0000..0003``;
-- both mixed: ``--seq city_00..02,sim_00``.
-
-A range that runs backwards, mixes families, has a missing end, numbers of the wrong width or names
-past the family's last member, an empty item and a name given twice are refused with a one-line
-:class:`~kitti_io.errors.DataError`.
+``--seq`` takes one name or several (:func:`harness.sequence_list.parse_sequences`: comma lists and
+``FIRST..LAST`` ranges).
 
 With one sequence a run writes into ``OUT`` as it always did. With more than one, each sequence runs
 into ``OUT/<seq>/`` exactly as a single run would (its own ``pairs.csv``, summaries, figures,
@@ -29,9 +19,8 @@ results do not depend on N or on the executor (ICP runs single-threaded per pair
 """
 from __future__ import annotations
 
+import dataclasses
 import json
-import re
-import time
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -39,134 +28,12 @@ import pandas as pd
 
 from kitti_io.errors import DataError
 
+from .run_context import RunContext
+from .sequence_list import open_sequences
 from .run_folder import MULTI_MANIFEST, SEVERAL, check_run_folder, guarded, write_json, write_text
 
-__all__ = ["parse_sequences", "RANGE_FAMILIES", "MULTI_MANIFEST", "MultiResult", "open_sequences",
-           "run_registration_sequences", "combine_registration", "pooled_track_labels",
-           "run_completeness_sequences", "combine_completeness"]
-
-#: family -> digits of its number, for ``FIRST..LAST`` ranges.
-RANGE_FAMILIES = {"city": 2, "tracking": 4, "sim": 2}
-_FAMILY_NAME = re.compile(r"^(city|tracking|sim)_([0-9]+)$")
-_NUMBER = re.compile(r"^[0-9]+$")
-_RANGE_HELP = "a range is FIRST..LAST, e.g. sim_00..sim_03, city_00..05 or tracking_0000..0003"
-
-
-# ------------------------------------------------------------------------------------- --seq parsing
-
-
-def _expand_range(item: str) -> list[str]:
-    from kitti_io.sequences import parse_sequence
-
-    parts = [p.strip() for p in item.split("..")]
-    if len(parts) != 2 or not parts[0] or not parts[1]:
-        raise DataError(None, f"--seq '{item}': {_RANGE_HELP}")
-    first, last = parts
-    m = _FAMILY_NAME.match(first)
-    if not m:
-        raise DataError(None, f"--seq '{item}': a range starts at a city_NN, tracking_NNNN or sim_NN name, "
-                              f"not '{first}'")
-    family, a = m.groups()
-    width = RANGE_FAMILIES[family]
-    ml = _FAMILY_NAME.match(last)
-    if ml:
-        if ml.group(1) != family:
-            raise DataError(None, f"--seq '{item}': both ends of a range must be {family}_ names, not '{last}'")
-        b = ml.group(2)
-    elif _NUMBER.match(last):
-        b = last
-    else:
-        raise DataError(None, f"--seq '{item}': the end '{last}' is neither a {family}_ name nor a number; "
-                              f"{_RANGE_HELP}")
-    for digits in (a, b):
-        if len(digits) != width:
-            raise DataError(None, f"--seq '{item}': {family} numbers have {width} digits, got '{digits}'")
-    lo, hi = int(a), int(b)
-    if hi < lo:
-        raise DataError(None, f"--seq '{item}': the range runs backwards ({lo} > {hi})")
-    names = [f"{family}_{i:0{width}d}" for i in range(lo, hi + 1)]
-    for n in names:
-        try:
-            parse_sequence(n)
-        except DataError as e:
-            raise DataError(None, f"--seq '{item}': {e.reason}") from None
-    return names
-
-
-def parse_sequences(text: str) -> list[str]:
-    """The sequence names of a ``--seq`` value: one name, a comma list, ``FIRST..LAST`` ranges, or a mix.
-
-    Ranges run over the numbered families of :data:`RANGE_FAMILIES` (``city_NN``, ``tracking_NNNN``,
-    ``sim_NN``), both ends included; the end is a name of the same family or its bare number with the
-    family's digits (``city_00..05`` = city_00, ..., city_05). Names come back normalised by
-    :func:`kitti_io.sequences.parse_sequence` (a raw drive's ``_sync`` suffix dropped), in the order given.
-
-    Raises:
-        DataError: an empty value or item, a malformed or backwards range, an unknown name, or a name
-            given twice (two runs would share ``OUT/<seq>/``).
-    """
-    from kitti_io.sequences import parse_sequence
-
-    if text is None or not str(text).strip():
-        raise DataError(None, "--seq is empty: give a sequence name, a comma list or a range such as sim_00..sim_03")
-    names: list[str] = []
-    for raw in str(text).split(","):
-        item = raw.strip()
-        if not item:
-            raise DataError(None, f"--seq '{text}': an empty name between commas")
-        if ".." in item:
-            names += _expand_range(item)
-        else:
-            names.append(parse_sequence(item).name)
-    seen: set[str] = set()
-    for n in names:
-        if n in seen:
-            raise DataError(None, f"--seq '{text}': sequence '{n}' is named twice")
-        seen.add(n)
-    return names
-
-
-# ------------------------------------------------------------------------------------- opening
-
-
-def _frames_for(frames, drive) -> list[int]:
-    from kitti_io.extract import check_frames
-
-    from .inputs import parse_frames
-
-    if frames is None or isinstance(frames, str):
-        return parse_frames(frames, drive)
-    out = [int(f) for f in frames]
-    check_frames(drive, out)
-    return out
-
-
-def open_sequences(names: list[str], kitti_root=None, frames=None) -> list[tuple[str, object, list[int], float, float]]:
-    """Open every sequence and choose its frames before any is run (bad input fails early).
-
-    Args:
-        names: from :func:`parse_sequences`.
-        kitti_root: ``--kitti-root`` (None: ``$KITTI_ROOT``; sim drives without a root are made in the
-            simulation cache on first use).
-        frames: the ``--frames`` text (``'A-B'``, parsed per sequence), a list of frames, or None (every
-            frame with a scan); the same for every sequence.
-
-    Returns:
-        one ``(name, drive, frames, open_seconds, peak_rss_growth_mb)`` per sequence, in order.
-    """
-    from kitti_io.sequences import open_sequence
-
-    from .timing import peak_rss_mb
-
-    out = []
-    for name in names:
-        t, m = time.perf_counter(), peak_rss_mb()
-        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
-        drive = open_sequence(name, kitti_root, make_sim=ensure_sim_drive)
-        fr = _frames_for(frames, drive)
-        out.append((name, drive, fr, time.perf_counter() - t, peak_rss_mb() - m))
-    return out
-
+__all__ = ["MULTI_MANIFEST", "MultiResult", "run_registration_sequences", "combine_registration",
+           "run_completeness_sequences", "combine_completeness", "run_each_sequence"]
 
 def _prepare_multi_out(out: Path, kind: str, names: list[str]) -> None:
     """Claim ``out`` for a run of ``kind`` over several sequences (:func:`harness.run_folder.check_run_folder`,
@@ -174,6 +41,19 @@ def _prepare_multi_out(out: Path, kind: str, names: list[str]) -> None:
     check_run_folder(out, kind + SEVERAL)
     out.mkdir(parents=True, exist_ok=True)
     write_json(out / MULTI_MANIFEST, {"kind": kind, "sequences": names})
+
+
+def run_each_sequence(opened, ctx: RunContext, run_one) -> tuple[pd.DataFrame, dict[str, dict]]:
+    """Run ``run_one(drive, sub_ctx, frames)`` for every sequence of ``opened`` (:func:`harness.sequence_list.open_sequences`)
+    into ``ctx.out/<seq>/`` (``ctx.sub``); returns the rows of all of them, concatenated in the order of
+    ``opened``, and each one's summary by name (for the runs whose result has ``rows`` and ``summary``:
+    shape, pose)."""
+    parts, per_seq = [], {}
+    for name, drive, fr, _, _ in opened:
+        res = run_one(drive, ctx.sub(ctx.out / name), fr)
+        parts.append(res.rows)
+        per_seq[name] = res.summary
+    return pd.concat(parts, ignore_index=True), per_seq
 
 
 @dataclass
@@ -215,19 +95,15 @@ def combine_registration(tables: dict[str, pd.DataFrame]) -> dict:
         track ids of different sequences stay different tracks.
     """
     from .registration import PAIR_COLUMNS, summarize
+    from .stats import track_groups
 
     per = {seq: summarize(p) for seq, p in tables.items()}
     pooled = pd.concat([p.assign(seq=seq) for seq, p in tables.items()], ignore_index=True) if tables else \
         pd.DataFrame(columns=[*PAIR_COLUMNS, "seq"])
-    overall = summarize(pooled, groups=pooled_track_labels(pooled))
+    overall = summarize(pooled, groups=list(track_groups(pooled)))
     overall["statistics"]["groups"] = "seq/track_id"
     rows = [_reg_row(seq, s) for seq, s in per.items()] + [_reg_row("all (pooled)", overall)]
     return {"per_sequence": per, "overall": overall, "table": rows}
-
-
-def pooled_track_labels(pooled: pd.DataFrame) -> list[str]:
-    """``"seq/track_id"`` of every row of pooled pairs tables (columns ``seq`` and ``track_id``)."""
-    return [f"{s}/{t}" for s, t in zip(pooled["seq"], pooled["track_id"])]
 
 
 def _reg_row(label: str, s: dict) -> dict:
@@ -238,27 +114,22 @@ def _reg_row(label: str, s: dict) -> dict:
 
 
 @guarded("registration" + SEVERAL)
-def run_registration_sequences(names: list[str], out: str | Path, config=None, model=None, frames=None,
-                               workers: int = 1, progress: bool | None = None, cache_dir: str | Path | None = None,
-                               figures: bool = True, argv: list[str] | None = None,
-                               kitti_root: str | Path | None = None, on_pair_done=None, timer=None,
-                               executor=None) -> MultiResult:
-    """Register every sequence of ``names`` into ``out/<seq>/`` and write the pooled summary into ``out``.
+def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, config=None, model=None,
+                               frames=None) -> MultiResult:
+    """Register every sequence of ``names`` into ``ctx.out/<seq>/`` and write the pooled summary into ``ctx.out``.
 
     Args:
-        names: two or more sequence names (:func:`parse_sequences`); one works too (into ``out/<seq>/``).
-        out: output folder; holds ``sequences.json`` (the kind of run and its sequences), ``summary.json``,
-            ``summary.md``, ``timings.json`` and one folder per sequence.
+        names: two or more sequence names (:func:`harness.sequence_list.parse_sequences`); one works too (into ``out/<seq>/``).
+        ctx: the run context (:class:`harness.run_context.RunContext`, or a path: the default context).
+            ``ctx.out`` holds ``sequences.json`` (the kind of run and its sequences), ``summary.json``,
+            ``summary.md``, ``timings.json`` and one folder per sequence; each sequence runs with
+            ``ctx.sub(ctx.out / seq)``. One pool of ``ctx.workers`` processes
+            (:func:`harness.executor.make_executor`), or ``ctx.executor`` (left open), serves all sequences;
+            ``ctx.cache_dir`` is a completion cache shared by all (default: each ``out/<seq>/completions``);
+            ``ctx.timer`` times the whole run.
         config: :class:`harness.registration.RegistrationConfig` (default settings when None).
         model: as :func:`harness.registration.run_registration`; a network is loaded once for all.
         frames: ``--frames`` text (``'A-B'``), a frame list, or None; the same for every sequence.
-        workers: ICP processes; one pool (:func:`harness.registration.make_executor`) serves all sequences.
-        executor: a :class:`harness.executor.Executor` for every sequence's ICP instead of that pool (e.g. a
-            Dask cluster, ``--scheduler``); left open.
-        progress, figures, argv, kitti_root: as :func:`~harness.registration.run_registration`.
-        cache_dir: a completion cache shared by all sequences (default: each ``out/<seq>/completions``).
-        on_pair_done: passed to each sequence's run (a test hook).
-        timer: a :class:`harness.timing.StageTimer` for the whole run (default a new one).
 
     Returns:
         :class:`MultiResult` (``timings`` = ``out/timings.json``: stages summed over the sequences run now,
@@ -268,74 +139,78 @@ def run_registration_sequences(names: list[str], out: str | Path, config=None, m
     Raises:
         DataError: bad names, frames, weights or output folder (before any sequence runs), or bad data.
     """
-    from kitti_io.provenance import provenance
-
     from . import registration as reg
     from .completions import completer_for
-    from .executor import describe_executor
-    from .timing import StageTimer, write_timings
+    from .timing import write_timings
 
-    timer = timer if timer is not None else StageTimer()
+    ctx = RunContext.of(ctx)
     config = config or reg.RegistrationConfig()
-    out = Path(out)
-    if workers < 1:
-        raise DataError(None, f"--workers must be >= 1, got {workers}")
+    timer = ctx.timer
     if not names:
         raise DataError(None, "no sequences to run")
     with timer.stage("complete"):
         completer = completer_for(config, model)
-    opened = open_sequences(names, kitti_root, frames)
-    _prepare_multi_out(out, "registration", names)
-    network = completer if config.model != "template" else None
-
-    per_timings: dict[str, dict] = {}
-    skipped: list[str] = []
-    owned = reg.make_executor(workers) if executor is None and workers > 1 else None
-    executor = executor if executor is not None else owned
+    opened = open_sequences(names, ctx.kitti_root, frames)
+    _prepare_multi_out(ctx.out, "registration", names)
+    owned = reg.make_executor(ctx.workers) if ctx.executor is None and ctx.workers > 1 else None
+    if owned is not None:
+        ctx = dataclasses.replace(ctx, executor=owned)
     try:
-        for name, drive, fr, open_s, open_mb in opened:
-            seq_out = out / name
-            if reg.registration_finished(seq_out, reg.run_settings(drive, fr, config, completer)):
-                skipped.append(name)
-                per_timings[name] = {"skipped": "finished by an earlier run with the same settings"}
-                timer.add("load", open_s, open_mb, before=False)
-                continue
-            t = StageTimer()
-            t.add("load", open_s, open_mb)
-            res = reg.run_registration(drive, seq_out, config, model=network, frames=fr, workers=workers,
-                                       progress=progress, cache_dir=cache_dir, figures=figures,
-                                       on_pair_done=on_pair_done, argv=argv, kitti_root=kitti_root,
-                                       executor=executor, timer=t)
-            per_timings[name] = res.timings
-            timer.merge(res.timings)
+        per_timings, skipped = _register_each(opened, ctx, config, completer)
     finally:
         if owned is not None:
             with timer.stage("icp"):  # the workers' exit belongs to ICP
                 owned.close()
-
     with timer.stage("write"):
-        tables = {name: reg.read_pairs(out / name / "pairs.csv") for name in names}
+        tables = {name: reg.read_pairs(ctx.out / name / "pairs.csv") for name in names}
         combined = combine_registration(tables)
-        run_config = {"sequences": names, "frames": frames if frames is None or isinstance(frames, str) else
-                      [int(f) for f in frames], **config.to_dict(), "completer": completer.name,
-                      "completer_sha256": completer.fingerprint, "workers": workers,
-                      "executor": describe_executor(executor, workers),
-                      "kitti_root": None if kitti_root is None else str(kitti_root),
-                      "cache_dir": None if cache_dir is None else str(cache_dir)}
-        prov = provenance(run_config, argv)
-        summary = {"kind": "registration", "sequences": names, "skipped": skipped, **combined,
-                   "model": config.model, "box_source": config.box_source.settings(),
-                   "box_source_description": config.box_source.describe(),
-                   "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
-                               "sha256": completer.fingerprint},
-                   "provenance": prov}
-        write_json(out / "summary.json", summary)
-        _write_registration_md(out, summary, timer.result(), per_timings)
-    timings = {**timer.result(), "sequences": per_timings, "workers": workers,
-               "executor": describe_executor(executor, workers),
-               "pairs": combined["overall"]["pairs"]}
-    write_timings(out, timings)
-    return MultiResult(names, tables, summary, skipped, out, timings)
+        summary = _registration_summary(names, frames, skipped, combined, config, completer, ctx)
+        write_json(ctx.out / "summary.json", summary)
+        _write_registration_md(ctx.out, summary, timer.result(), per_timings)
+    timings = {**timer.result(), "sequences": per_timings, "workers": ctx.workers,
+               "executor": ctx.describe_executor(), "pairs": combined["overall"]["pairs"]}
+    write_timings(ctx.out, timings)
+    return MultiResult(names, tables, summary, skipped, ctx.out, timings)
+
+
+def _register_each(opened, ctx: RunContext, config, completer) -> tuple[dict[str, dict], list[str]]:
+    """Run :func:`harness.registration.run_registration` for each opened sequence (:func:`harness.sequence_list.open_sequences`)
+    that no earlier run finished with the same settings; returns the per-sequence timings and the names
+    skipped as finished."""
+    from . import registration as reg
+
+    network = completer if config.model != "template" else None
+    per_timings: dict[str, dict] = {}
+    skipped: list[str] = []
+    for name, drive, fr, open_s, open_mb in opened:
+        seq_out = ctx.out / name
+        if reg.registration_finished(seq_out, reg.run_settings(drive, fr, config, completer)):
+            skipped.append(name)
+            per_timings[name] = {"skipped": "finished by an earlier run with the same settings"}
+            ctx.timer.add("load", open_s, open_mb, before=False)
+            continue
+        sub = ctx.sub(seq_out)
+        sub.timer.add("load", open_s, open_mb)
+        res = reg.run_registration(drive, sub, config, model=network, frames=fr)
+        per_timings[name] = res.timings
+        ctx.timer.merge(res.timings)
+    return per_timings, skipped
+
+
+def _registration_summary(names, frames, skipped, combined: dict, config, completer, ctx: RunContext) -> dict:
+    """The content of the pooled ``summary.json``."""
+    run_config = {"sequences": names, "frames": frames if frames is None or isinstance(frames, str) else
+                  [int(f) for f in frames], **config.to_dict(), "completer": completer.name,
+                  "completer_sha256": completer.fingerprint, "workers": ctx.workers,
+                  "executor": ctx.describe_executor(),
+                  "kitti_root": None if ctx.kitti_root is None else str(ctx.kitti_root),
+                  "cache_dir": None if ctx.cache_dir is None else str(ctx.cache_dir)}
+    return {"kind": "registration", "sequences": names, "skipped": skipped, **combined,
+            "model": config.model, "box_source": config.box_source.settings(),
+            "box_source_description": config.box_source.describe(),
+            "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
+                        "sha256": completer.fingerprint},
+            "provenance": ctx.provenance(run_config)}
 
 
 def _icp_words(cfg: dict) -> str:
@@ -431,64 +306,96 @@ def _completeness_finished(seq_out: Path, settings: dict) -> bool:
 
 
 @guarded("completeness" + SEVERAL)
-def run_completeness_sequences(names: list[str], out: str | Path, config=None, model=None, frames=None,
-                               progress: bool | None = None, cache_dir: str | Path | None = None,
-                               figures: bool = True, argv: list[str] | None = None,
-                               kitti_root: str | Path | None = None) -> MultiResult:
-    """``harness completeness`` over several sequences: each into ``out/<seq>/``, pooled summary in ``out``.
+def run_completeness_sequences(names: list[str], ctx: RunContext | str | Path, config=None, model=None,
+                               frames=None) -> MultiResult:
+    """``harness completeness`` over several sequences: each into ``ctx.out/<seq>/``, pooled summary in ``ctx.out``.
 
-    As :func:`run_registration_sequences` (same ``names``, ``frames``, ``cache_dir`` rules); a sequence whose
-    folder holds a finished run with the same settings is read back, not run again. ``out/summary.json``:
-    ``per_sequence`` and ``overall`` (count, mean, quantiles of R_o over every crop pooled), ``table``.
+    As :func:`run_registration_sequences` (same ``names``, ``frames`` and shared-cache rules); a sequence
+    whose folder holds a finished run with the same settings is read back, not run again.
+    ``ctx.out/summary.json``: ``per_sequence`` and ``overall`` (count, mean, quantiles of R_o over every
+    crop pooled), ``table``.
+
+    Args:
+        names: the sequences (:func:`harness.sequence_list.parse_sequences`).
+        ctx: the run context (:class:`harness.run_context.RunContext`, or a path: the default context);
+            each sequence runs with ``ctx.sub(ctx.out / seq)``, so ``ctx.cache_dir`` is a completion cache
+            shared by all (default: each ``out/<seq>/completions``).
+        config: :class:`harness.completeness.CompletenessConfig` (default settings when None).
+        model: as :func:`harness.completeness.run_completeness`; a network is loaded once for all.
+        frames: ``--frames`` text (``'A-B'``), a frame list, or None; the same for every sequence.
+
+    Raises:
+        DataError: bad names, frames, weights or output folder (before any sequence runs), or bad data.
     """
-    from kitti_io.provenance import provenance, provenance_markdown
-
-    from .completeness import CompletenessConfig, completeness_settings, run_completeness
+    from .completeness import CompletenessConfig
     from .completions import completer_for
-    from .report import markdown_table
 
+    ctx = RunContext.of(ctx)
     config = config or CompletenessConfig()
-    out = Path(out)
     if not names:
         raise DataError(None, "no sequences to run")
     completer = completer_for(config, model)
-    opened = open_sequences(names, kitti_root, frames)
-    _prepare_multi_out(out, "completeness", names)
+    opened = open_sequences(names, ctx.kitti_root, frames)
+    _prepare_multi_out(ctx.out, "completeness", names)
+    skipped = _complete_each(opened, ctx, config, completer)
+    tables = {name: _read_completeness(ctx.out / name / "completeness.csv") for name in names}
+    combined = combine_completeness(tables)
+    summary = _completeness_summary(names, frames, skipped, combined, config, completer, ctx)
+    write_json(ctx.out / "summary.json", summary)
+    _write_completeness_md(ctx.out, summary, config, completer)
+    return MultiResult(names, tables, summary, skipped, ctx.out)
+
+
+def _complete_each(opened, ctx: RunContext, config, completer) -> list[str]:
+    """Run :func:`harness.completeness.run_completeness` for each opened sequence (:func:`harness.sequence_list.open_sequences`)
+    that no earlier run finished with the same settings; returns the names skipped as finished."""
+    from .completeness import completeness_settings, run_completeness
+
     network = completer if config.model != "template" else None
     skipped = []
     for name, drive, fr, _, _ in opened:
-        seq_out = out / name
+        seq_out = ctx.out / name
         if _completeness_finished(seq_out, completeness_settings(drive, fr, config, completer)):
             skipped.append(name)
             continue
-        run_completeness(drive, seq_out, config, model=network, frames=fr, progress=progress, cache_dir=cache_dir,
-                         figures=figures, argv=argv, kitti_root=kitti_root)
-    tables = {}
-    for name in names:
-        path = out / name / "completeness.csv"
-        try:
-            tables[name] = pd.read_csv(path)
-        except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
-            raise DataError(path, f"cannot read the completeness table ({e})") from None
-    combined = combine_completeness(tables)
+        run_completeness(drive, ctx.sub(seq_out), config, model=network, frames=fr)
+    return skipped
+
+
+def _read_completeness(path: Path) -> pd.DataFrame:
+    try:
+        return pd.read_csv(path)
+    except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
+        raise DataError(path, f"cannot read the completeness table ({e})") from None
+
+
+def _completeness_summary(names, frames, skipped, combined: dict, config, completer, ctx: RunContext) -> dict:
+    """The content of the pooled ``summary.json``."""
     run_config = {"sequences": names, "frames": frames if frames is None or isinstance(frames, str) else
                   [int(f) for f in frames], **config.to_dict(), "completer": completer.name,
                   "completer_sha256": completer.fingerprint,
-                  "kitti_root": None if kitti_root is None else str(kitti_root),
-                  "cache_dir": None if cache_dir is None else str(cache_dir)}
-    prov = provenance(run_config, argv)
-    summary = {"kind": "completeness", "sequences": names, "skipped": skipped, **combined,
-               "model": config.model, "box_source": config.box_source.settings(),
-               "weights": {"name": completer.info.get("name"), "sha256": completer.fingerprint}, "provenance": prov}
-    write_json(out / "summary.json", summary)
+                  "kitti_root": None if ctx.kitti_root is None else str(ctx.kitti_root),
+                  "cache_dir": None if ctx.cache_dir is None else str(ctx.cache_dir)}
+    return {"kind": "completeness", "sequences": names, "skipped": skipped, **combined,
+            "model": config.model, "box_source": config.box_source.settings(),
+            "weights": {"name": completer.info.get("name"), "sha256": completer.fingerprint},
+            "provenance": ctx.provenance(run_config)}
+
+
+def _write_completeness_md(out: Path, summary: dict, config, completer) -> None:
+    """The pooled ``summary.md``: the per-sequence and pooled table, the sequences read back."""
+    from kitti_io.provenance import provenance_markdown
+
+    from .report import markdown_table
+
+    names, skipped, prov = summary["sequences"], summary["skipped"], summary["provenance"]
     md = [f"# Completeness (overlap ratio) over {len(names)} sequences: {', '.join(names)}", "",
           f"R_o = S_p / S_c of every crop, per sequence in `<seq>/completeness.md`; completions: {config.model} "
-          f"({completer.info.get('name')}) in {config.box_source.describe()}; frames `{run_config['frames'] or 'all'}` "
-          "of every sequence. The last row pools the crops of every sequence (counts summed, statistics over all "
-          "measured crops together, not means of the per-sequence numbers).", "",
-          markdown_table(pd.DataFrame(combined["table"]), 3), ""]
+          f"({completer.info.get('name')}) in {config.box_source.describe()}; frames "
+          f"`{prov['config']['frames'] or 'all'}` of every sequence. The last row pools the crops of every sequence "
+          "(counts summed, statistics over all measured crops together, not means of the per-sequence numbers).", "",
+          markdown_table(pd.DataFrame(summary["table"]), 3), ""]
     if skipped:
         md += [f"Finished by an earlier run and read back, not run again: {', '.join(skipped)}.", ""]
     md.append(provenance_markdown({**prov, "config": {}}))
     write_text(out / "summary.md", "\n".join(md) + "\n")
-    return MultiResult(names, tables, summary, skipped, out)

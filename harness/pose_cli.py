@@ -5,7 +5,7 @@
                [--max-corr 0.5] [--cap 0.5] [--z-dof] [--free-space-weight 1] [--free-space-cell 0.5]
                [--free-space-margin 0.2] [--max-points 512] [--min-align-points 10] [--no-truth] --out DIR
 
-``harness/cli.py`` wires it in: ``add_pose_parser(sub, _data_options)`` in ``build_parser`` and
+``harness/cli.py`` wires it in: ``add_pose_parser(sub)`` in ``build_parser`` and
 ``"pose": cmd_pose`` in ``main``. Bad input raises :class:`kitti_io.errors.DataError` (one line, exit 2).
 """
 from __future__ import annotations
@@ -17,9 +17,10 @@ from kitti_io.errors import DataError
 __all__ = ["add_pose_parser", "cmd_pose"]
 
 
-def add_pose_parser(subparsers, data_options) -> argparse.ArgumentParser:
-    """Add the ``pose`` subcommand to ``subparsers``; ``data_options(p, models=..., box_source=...)`` adds the
-    shared data, model and box options (``harness.cli._data_options``). Returns the subparser."""
+def add_pose_parser(subparsers) -> argparse.ArgumentParser:
+    """Add the ``pose`` subcommand to ``subparsers``, with the shared data, model and box options
+    (:func:`harness.cli_options.data_options`). Returns the subparser."""
+    from .cli_options import data_options
     from .pose import DEFAULT_MODELS, RefineParams
 
     d = RefineParams()
@@ -54,36 +55,45 @@ def add_pose_parser(subparsers, data_options) -> argparse.ArgumentParser:
     return p
 
 
-def cmd_pose(args, argv) -> int:
-    """Run ``harness pose`` from parsed ``args``; print the headline; return the exit code (0)."""
+def _pose_config(args):
+    """The :class:`harness.pose.PoseConfig` of parsed ``args``.
+
+    Raises:
+        DataError: a bad ``--model``, ``--yaw-offsets``, box or refinement option.
+    """
     from kitti_io.crops import parse_classes
-    from kitti_io.sequences import open_sequence
 
-    from .cli import _box_source, _floats, _model_list
-    from .inputs import parse_frames
-    from .multi import parse_sequences
-    from .pose import DEFAULT_MODELS, PoseConfig, RefineParams, run_pose, run_pose_sequences
+    from .cli_options import box_source_of, floats, model_list
+    from .pose import DEFAULT_MODELS, PoseConfig, RefineParams
 
-    models = _model_list(args, DEFAULT_MODELS, "harness pose (it refines with the shipped weights of each --model)")
-    offsets = _floats(str(args.yaw_offsets), "--yaw-offsets")
+    models = model_list(args, DEFAULT_MODELS, "harness pose (it refines with the shipped weights of each --model)")
+    offsets = floats(str(args.yaw_offsets), "--yaw-offsets")
     try:
         params = RefineParams(iterations=args.iterations, yaw_offsets_deg=offsets, flip=not args.no_flip,
                               icp_iterations=args.icp_iterations, max_corr=args.max_corr, cap=args.cap,
                               z_dof=args.z_dof, free_space_weight=args.free_space_weight,
                               free_space_cell_deg=args.free_space_cell, free_space_margin=args.free_space_margin,
                               max_points=args.max_points, min_align_points=args.min_align_points)
-        cfg = PoseConfig(models=models, preset=args.preset, box_source=_box_source(args),
-                         classes=parse_classes(args.classes), refine=params, truth=not args.no_truth, batch=args.batch)
+        return PoseConfig(models=models, preset=args.preset, box_source=box_source_of(args),
+                          classes=parse_classes(args.classes), refine=params, truth=not args.no_truth, batch=args.batch)
     except ValueError as e:
         raise DataError(None, f"bad pose option: {e}") from None
-    names = parse_sequences(args.seq)
-    common = dict(progress=False if args.quiet else None, cache_dir=args.cache, argv=argv, kitti_root=args.kitti_root)
+
+
+def _run(names: list[str], ctx, cfg, frames):
+    """:func:`harness.pose.run_pose_sequences` for several sequences, else :func:`harness.pose.run_pose` of
+    the one sequence (opened here; a ``sim_NN`` name is made in the cache on first use)."""
+    from .pose import run_pose, run_pose_sequences
+    from .sequence_list import open_one
+
     if len(names) > 1:
-        res = run_pose_sequences(names, args.out, cfg, frames=args.frames, **common)
-    else:
-        from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
-        drive = open_sequence(names[0], args.kitti_root, make_sim=ensure_sim_drive)
-        res = run_pose(drive, args.out, cfg, frames=parse_frames(args.frames, drive), **common)
+        return run_pose_sequences(names, ctx, cfg, frames=frames)
+    drive, frames = open_one(names[0], ctx.kitti_root, frames)
+    return run_pose(drive, ctx, cfg, frames=frames)
+
+
+def _print_headline(res) -> None:
+    """Each row model's headline errors, the verdict and where the results are."""
     for m in res.summary["order"]:
         e = res.summary["models"][m]
 
@@ -96,4 +106,14 @@ def cmd_pose(args, argv) -> int:
               f"BEV IoU mean {est('bev_iou', 'mean')}")
     print(res.summary["verdict"]["sentence"])
     print(f"-> {res.out}/pose.csv, {res.out}/summary.md")
+
+
+def cmd_pose(args, argv) -> int:
+    """Run ``harness pose`` from parsed ``args``; print the headline; return the exit code (0)."""
+    from .sequence_list import parse_sequences
+    from .run_context import context_from_args
+
+    cfg = _pose_config(args)
+    names = parse_sequences(args.seq)
+    _print_headline(_run(names, context_from_args(args, argv), cfg, args.frames))
     return 0

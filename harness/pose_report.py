@@ -30,11 +30,6 @@ _LABELS = {"heading_err_360": "heading mod 360 (deg)", "heading_err_180": "headi
            "iou_3d": "3D IoU"}
 
 
-def _groups(rows: pd.DataFrame) -> np.ndarray:
-    """Track labels "seq/track_id": the crops of one track are not independent."""
-    return (rows["seq"].astype(str) + "/" + rows["track_id"].astype(str)).to_numpy(dtype=object)
-
-
 def summarize_pose(rows: pd.DataFrame, order: list[str]) -> dict:
     """Per row model: mean and median of every error with 95% track-resampled intervals, success shares
     (:data:`SUCCESS`) with intervals, medians by point count; paired differences (model minus base, per
@@ -45,12 +40,12 @@ def summarize_pose(rows: pd.DataFrame, order: list[str]) -> dict:
         rows: pose.csv (:func:`harness.pose.pose_columns`).
         order: the row models in report order.
     """
-    from .stats import bootstrap_ci, describe, paired_difference_ci, wilcoxon_paired
+    from .stats import bootstrap_ci, describe, paired_comparison, track_groups
 
     models: dict = {}
     for m in order:
         sub = rows[rows["model"] == m]
-        g = _groups(sub)
+        g = track_groups(sub)
         entry = {"crops": int(len(sub)), "tracks": int(len(set(g))),
                  "refined": int((sub["iterations"] > 0).sum())}
         for col in ERROR_COLUMNS:
@@ -69,24 +64,15 @@ def summarize_pose(rows: pd.DataFrame, order: list[str]) -> dict:
                 "crops": int(len(b)), **{col: (float(b[col].median()) if len(b) else None) for col in ERROR_COLUMNS}}
         entry["by_points"] = bins
         models[m] = entry
-    key = ["seq", "frame", "track_id"]
     paired: dict = {}
     for base in ("partial", "template"):
         if base not in order:
             continue
-        b = rows[rows["model"] == base]
         for m in order:
             if m == base or (base == "template" and m == "partial"):
                 continue
-            both = rows[rows["model"] == m].merge(b, on=key, how="inner", suffixes=("", "_base"))
-            g = _groups(both)
-            res = {}
-            for col in ERROR_COLUMNS:
-                x, y = both[col].to_numpy(dtype=float), both[f"{col}_base"].to_numpy(dtype=float)
-                res[col] = {"difference_mean": paired_difference_ci(x, y, g, "mean").to_dict(),
-                            "difference_median": paired_difference_ci(x, y, g, "median").to_dict(),
-                            "wilcoxon": wilcoxon_paired(x, y)}
-            paired.setdefault(f"vs {base}", {})[m] = res
+            paired.setdefault(f"vs {base}", {})[m] = paired_comparison(rows, m, base, ERROR_COLUMNS,
+                                                                       statistics=("mean", "median"))
     return {"models": models, "paired": paired, "order": list(order), "verdict": _verdict(paired, order)}
 
 

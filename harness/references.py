@@ -24,6 +24,7 @@ import numpy as np
 from kitti_io.errors import DataError
 
 __all__ = ["REFERENCES_VERSION", "procedural_references", "procedural_reference", "folder_references",
+           "MMDReferences", "mmd_references",
            "MESH_SUFFIXES", "POINT_SUFFIXES"]
 
 REFERENCES_VERSION = 1
@@ -180,3 +181,31 @@ def folder_references(path: str | Path, points: int = 2048, version: int | None 
     if not files:
         raise DataError(folder, f"no reference files ({', '.join(MESH_SUFFIXES + POINT_SUFFIXES)}) in the folder")
     return [_read_one(f, points, version, seed=i) for i, f in enumerate(files)]
+
+
+class MMDReferences:
+    """``mmd(completions, form) -> (n,) values`` against one reference index (:class:`harness.mmd.ReferenceIndex`),
+    with the words that describe the set in the summaries (``describe``)."""
+
+    def __init__(self, index, describe: str):
+        self.index, self.describe = index, describe
+
+    def __call__(self, completions, form):
+        from .mmd import mmd
+
+        return mmd(completions, self.index, form=form, workers=2).values
+
+
+def mmd_references(folder: str | Path | None, n: int, points: int) -> MMDReferences:
+    """The MMD reference set of ``harness shape``: the cars of ``folder`` when given, else the first ``n``
+    procedural test-split shapes; ``points`` points each."""
+    from .mmd import ReferenceIndex
+
+    if folder:
+        refs = folder_references(folder, points=points)
+        what = f"{len(refs)} cars of {folder}, {points} points each"
+    else:
+        refs = procedural_references(n=n, points=points)
+        what = (f"the first {n} procedural test-split shapes (seeds from 20,000,000), "
+                f"{points} points each (FPS)")
+    return MMDReferences(ReferenceIndex(refs), what)

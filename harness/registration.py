@@ -25,41 +25,41 @@ Several sequences in one run (one folder each, a pooled summary, one process poo
 """
 from __future__ import annotations
 
-import errno
 import json
 from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Callable
 
 import numpy as np
 import pandas as pd
 
 from kitti_io.crops import DEFAULT_CLASSES, PAIR_MODES
 from kitti_io.drive import Drive
-from kitti_io.errors import DataError
+from kitti_io.errors import DataError, SettingError
 from kitti_io.progress import progress as progress_bar
 
+from .box_metrics import summarize_box_errors
 from .box_sources import BoxSource, config_dict
 from .completions import complete_cached, completer_for
-from .executor import InlineExecutor, as_executor, describe_executor, make_executor
+from .executor import InlineExecutor, as_executor, make_executor
 from .icp import BACKENDS, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
-from .pair_task import _pair_task, register_pair
 from .inputs import load_crops
-from .rotations import gt_motion
+from .pair_log import MANIFEST, PROGRESS, PairLog, prepare_registration_folder, registration_finished
+from .pair_task import S2M_COLUMNS, _pair_task, register_pair
 from .registration_stats import (INPUTS, LEVEL, METRICS, MIN_FITNESS, N_BOOT, ROT_THRESHOLDS_DEG,
                                  STILL_COLUMNS, TRANS_THRESHOLDS_M, add_still_baseline, registration_statistics,
                                  scan_to_model_statistics, still_statistics, summarize)
-from .run_folder import claim_run_folder, guarded, write_csv, write_json, write_text, writing
-from .timing import StageTimer, write_timings
+from .report import write_registration_report
+from .rotations import gt_motion
+from .run_context import RunContext
+from .run_folder import guarded, write_csv
+from .timing import write_timings
 
 __all__ = ["RegistrationConfig", "RegistrationResult", "PAIR_COLUMNS", "register_pair", "run_registration",
            "summarize", "pick_examples", "make_executor", "transform_from_list", "MANIFEST", "PROGRESS",
            "run_settings", "registration_finished", "read_pairs", "registration_statistics", "MIN_FITNESS",
-           "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "INPUTS", "METRICS", "STILL_COLUMNS", "PAIRING_LABELS", "registration_protocol"]
-
-MANIFEST = "registration.json"
-PROGRESS = ".progress.jsonl"
+           "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "INPUTS", "METRICS", "STILL_COLUMNS", "PAIRING_LABELS",
+           "registration_protocol", "plan_pairs", "PairPlan"]
 
 PAIR_COLUMNS = [
     "track_id", "frame_a", "frame_b", "n_points_a", "n_points_b",
@@ -75,9 +75,6 @@ PAIRING_LABELS = {
               "adjacent-frame protocol (as in the script, the first crop, frame_a, is the source and each later "
               "crop, frame_b, the target)"),
 }
-# Manifests written before these settings existed were made with these values.
-_LEGACY_SETTINGS = {"icp": "open3d", "icp_method": "point_to_point", "pairs": "adjacent", "protocol": "completed"}
-
 PROTOCOLS = ("completed", "scan-to-model")
 PROTOCOL_LABELS = {
     "completed": "completed-to-completed (the paper's protocol): the completion at frame_a onto the completion at "
@@ -138,22 +135,23 @@ class RegistrationConfig:
     protocol: str = "completed"
 
     def __post_init__(self) -> None:
-        if self.protocol not in PROTOCOLS:
-            raise ValueError(f"unknown protocol '{self.protocol}'; choose one of {', '.join(PROTOCOLS)}")
+        choices = {"protocol": PROTOCOLS, "icp": BACKENDS, "icp_method": METHODS, "pairs": PAIR_MODES}
+        for name, allowed in choices.items():
+            value = getattr(self, name)
+            if value not in allowed:
+                shown = allowed if name != "icp_method" else [m.replace("_", "-") for m in allowed]
+                raise SettingError(f"unknown {{}} '{value}'; choose one of {', '.join(shown)}", name)
         if self.interval < 1:
-            raise ValueError(f"interval must be >= 1, got {self.interval}")
-        if self.icp not in BACKENDS:
-            raise ValueError(f"unknown icp '{self.icp}'; choose one of {', '.join(BACKENDS)}")
-        if self.icp_method not in METHODS:
-            raise ValueError(f"unknown icp_method '{self.icp_method}'; choose one of {', '.join(METHODS)}")
-        if self.pairs not in PAIR_MODES:
-            raise ValueError(f"unknown pairs '{self.pairs}'; choose one of {', '.join(PAIR_MODES)}")
+            raise SettingError(f"{{}} must be >= 1, got {self.interval}", "interval")
         if self.pairs == "first" and self.interval != 1:
-            raise ValueError(f"pairs='first' takes no interval (got {self.interval})")
+            raise SettingError(f"{{}} first takes no {{}} (got {self.interval}): every later crop pairs with the "
+                               "track's first one", "pairs", "interval")
         if self.min_points < MIN_POINTS:
-            raise ValueError(f"min_points must be >= {MIN_POINTS}, got {self.min_points}")
+            raise SettingError(f"{{}} must be >= {MIN_POINTS}, got {self.min_points}", "min_points")
         if not self.icp_max_dist > 0 or self.icp_max_iter < 1:
-            raise ValueError("icp_max_dist must be > 0 and icp_max_iter >= 1")
+            raise SettingError("{} must be > 0 and {} >= 1", "icp_max_dist", "icp_max_iter")
+        if self.batch < 1:
+            raise SettingError(f"{{}} must be >= 1, got {self.batch}", "batch")
 
     def to_dict(self) -> dict:
         return config_dict(self)
@@ -187,84 +185,64 @@ def transform_from_list(v) -> tuple[np.ndarray, np.ndarray]:
     return a[:9].reshape(3, 3), a[9:12]
 
 
-# ------------------------------------------------------------------------------------ output folder
-
-
-def _with_legacy_settings(old):
-    """A registration manifest read back, with the settings it predates filled in at the values it ran with."""
-    if isinstance(old, dict) and "icp_max_dist" in old:
-        return {**old, **{k: v for k, v in _LEGACY_SETTINGS.items() if k not in old}}
-    return old
-
-
-def _prepare_out(out: Path, settings: dict) -> dict[tuple[int, int, int], dict]:
-    """Create or reuse ``out``; return the rows an earlier run with the same settings finished."""
-    path = out / MANIFEST
-    try:
-        old = json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        old = None
-    if old is not None and old != settings and _with_legacy_settings(old) == settings:
-        write_json(path, settings)  # a run from before the icp / pairs settings, with their old values
-    claim_run_folder(out, MANIFEST, settings, "registration")
-    done = _read_progress(out / PROGRESS)
-    # Rewrite the log with only its complete records, so that new records never follow a cut-off line
-    # (atomically: a full disk while rewriting must not lose the records).
-    write_text(out / PROGRESS, "".join(json.dumps(row) + "\n" for row in done.values()))
-    return done
-
-
-def _read_progress(path: Path) -> dict[tuple[int, int, int], dict]:
-    """Rows logged by an earlier run; a line cut short by an interruption ends the log."""
-    done: dict[tuple[int, int, int], dict] = {}
-    if path.is_file():
-        for line in path.read_text().splitlines():
-            try:
-                row = json.loads(line)
-                key = (int(row["track_id"]), int(row["frame_a"]), int(row["frame_b"]))
-                _ = [row[c] for c in PAIR_COLUMNS] + [row["est_partial"], row["est_complete"]]
-            except (json.JSONDecodeError, KeyError, TypeError, ValueError):
-                break
-            done[key] = row
-    return done
-
-
 # -------------------------------------------------------------------------------------- the run
 
 
+@dataclass(frozen=True)
+class PairPlan:
+    """Which pairs of a crop set a run registers (:func:`plan_pairs`).
+
+    Attributes:
+        keys: every pair ``(track_id, frame_a, frame_b)``, in the crop set's order.
+        todo: the pairs with enough points in both crops.
+        skipped: the other pairs -> their ``pairs.csv`` row (point counts and a note saying why).
+        need: the crops ``(frame, track_id)`` the ``todo`` pairs need completed, sorted.
+    """
+
+    keys: list[tuple[int, int, int]]
+    todo: list[tuple[int, int, int]]
+    skipped: dict[tuple[int, int, int], dict]
+    need: list[tuple[int, int]]
+
+
+def plan_pairs(cs, min_points: int) -> PairPlan:
+    """The pairs of ``cs`` (a :class:`harness.inputs.CropSet`) that can be registered: both crops with at
+    least ``min_points`` points."""
+    keys = [(int(r.track_id), int(r.frame_a), int(r.frame_b)) for r in cs.pairs.itertuples()]
+    skipped: dict[tuple, dict] = {}
+    todo: list[tuple] = []
+    for key in keys:
+        tid, fa, fb = key
+        na, nb = len(cs.crops[(fa, tid)].points), len(cs.crops[(fb, tid)].points)
+        if min(na, nb) < min_points:
+            which = " and ".join(f"frame {f} has {n}" for f, n in ((fa, na), (fb, nb)) if n < min_points)
+            skipped[key] = {"track_id": tid, "frame_a": fa, "frame_b": fb, "n_points_a": na, "n_points_b": nb,
+                            "note": f"not registered: fewer than {min_points} points in a crop ({which})"}
+        else:
+            todo.append(key)
+    need = sorted({(fa, tid) for tid, fa, _ in todo} | {(fb, tid) for tid, _, fb in todo})
+    return PairPlan(keys, todo, skipped, need)
+
+
 @guarded("registration")
-def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig | None = None, model=None,
-                     frames: list[int] | None = None, workers: int = 1, progress: bool | None = None,
-                     cache_dir: str | Path | None = None, figures: bool = True,
-                     on_pair_done: Callable[[int], None] | None = None, argv: list[str] | None = None,
-                     kitti_root: str | Path | None = None, executor=None, crops=None,
-                     timer: StageTimer | None = None) -> RegistrationResult:
+def run_registration(drive: Drive, ctx: RunContext | str | Path, config: RegistrationConfig | None = None,
+                     model=None, frames: list[int] | None = None, crops=None) -> RegistrationResult:
     """Register every pair of ``drive`` (``config.pairs``) on partial and on completed crops.
 
     Args:
         drive: the sequence (:func:`kitti_io.sequences.open_sequence`).
-        out: output folder (created; an earlier run there with the same settings is continued).
+        ctx: the output folder (created; an earlier run there with the same settings is continued), its
+            completion cache, progress, figures, provenance, ICP workers or executor and stage timer
+            (:class:`harness.run_context.RunContext`; a path: the default context of that folder). ICP runs
+            in ``ctx.executor`` (left open), else in a local pool of ``ctx.workers`` (1: this process);
+            completion stays batched in this process. The timer's result is written to ``timings.json``
+            and returned as ``RegistrationResult.timings``.
         config: settings (default :class:`RegistrationConfig`).
         model: for a network: a model object (used as given, its parameters hashed for the cache), a
             weights path, or None (the shipped weights of ``config.model`` / ``config.preset``).
         frames: frames to read (default: every frame with a scan).
-        workers: processes for ICP (1: in this process) when no ``executor`` is given; completion stays
-            batched in this process.
-        progress: show progress bars (None: when stderr is a terminal).
-        cache_dir: completion cache (default ``out/completions``).
-        figures: write the figures.
-        on_pair_done: called with the number of pairs this call has finished, after each one is logged
-            (a test hook: raising from it simulates an interruption).
-        argv: the command line for the provenance (default ``sys.argv``).
-        kitti_root: recorded in the configuration only.
-        executor: a :class:`harness.executor.Executor` (or a ``concurrent.futures`` executor) to run ICP in
-            instead of a new pool (it is left open; :func:`harness.executor.make_executor` makes one: a
-            local pool or a Dask cluster), e.g. shared by the runs of ``--compare``.
         crops: a :class:`harness.inputs.CropSet` already read with the same frames, classes, interval and
             pairing (instead of reading the drive again); ``frames`` is then ignored.
-        timer: a :class:`harness.timing.StageTimer` to book the stages in (e.g. one that already holds
-            the time spent opening the sequence); default a new one. Its result is written to
-            ``out/timings.json`` and returned as ``RegistrationResult.timings``.
 
     Returns:
         :class:`RegistrationResult`.
@@ -272,96 +250,84 @@ def run_registration(drive: Drive, out: str | Path, config: RegistrationConfig |
     Raises:
         DataError: bad output folder, weights, or input data.
     """
-    timer = timer if timer is not None else StageTimer()
+    ctx = RunContext.of(ctx)
     config = config or RegistrationConfig()
-    out = Path(out)
-    if workers < 1:
-        raise DataError(None, f"--workers must be >= 1, got {workers}")
-    cache = Path(cache_dir) if cache_dir is not None else out / "completions"
+    timer = ctx.timer
     with timer.stage("complete"):  # reading the weights first: bad weights fail before any frame is read
-        completer = completer_for(config, model, cache)
+        completer = completer_for(config, model, ctx.cache)
     with timer.stage("load"):
-        cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, progress,
+        cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, ctx.progress,
                                                         box_source=config.box_source, pairs=config.pairs)
     if (config.box_source.name == "detected") != (cs.box_source is not None):
         raise ValueError("crops were cut for another box source: the detected source needs its own crops")
     settings = run_settings(drive, cs.frames, config, completer)
-    done = _prepare_out(out, settings)
-
-    # Which pairs can be registered, and the crops they need completed.
-    pair_keys = [(int(r.track_id), int(r.frame_a), int(r.frame_b)) for r in cs.pairs.itertuples()]
-    skipped: dict[tuple, dict] = {}
-    todo: list[tuple] = []
-    for key in pair_keys:
-        tid, fa, fb = key
-        na, nb = len(cs.crops[(fa, tid)].points), len(cs.crops[(fb, tid)].points)
-        if min(na, nb) < config.min_points:
-            which = " and ".join(f"frame {f} has {n}" for f, n in ((fa, na), (fb, nb)) if n < config.min_points)
-            skipped[key] = {"track_id": tid, "frame_a": fa, "frame_b": fb, "n_points_a": na, "n_points_b": nb,
-                            "note": f"not registered: fewer than {config.min_points} points in a crop ({which})"}
-        else:
-            todo.append(key)
-    need = sorted({(fa, tid) for tid, fa, _ in todo} | {(fb, tid) for tid, _, fb in todo})
+    done = prepare_registration_folder(ctx.out, settings, PAIR_COLUMNS)
+    plan = plan_pairs(cs, config.min_points)
     with timer.stage("complete"):
-        completions = _complete(cs, need, config, completer, cache, progress)
-
-    pending = [k for k in todo if k not in done]
+        completions = _complete(cs, plan.need, config, completer, ctx.cache, ctx.progress)
+    pending = [k for k in plan.todo if k not in done]
     with timer.stage("icp"):
-        workers_peak = _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done,
-                                  executor)
-    timer.note_workers_peak(workers_peak)
-
+        timer.note_workers_peak(_run_pairs(cs, pending, completions, config, ctx, done))
     with timer.stage("write"):
-        rows = [{**skipped[k]} if k in skipped else done[k] for k in pair_keys]
-        from .pair_task import S2M_COLUMNS
-
-        pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS + (S2M_COLUMNS if config.protocol == "scan-to-model" else []))
-        pairs["note"] = pairs["note"].fillna("")
-        pairs = add_still_baseline(pairs, cs)
-        pairs = pairs.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)
-        write_csv(pairs, out / "pairs.csv")
-
-        from kitti_io.provenance import provenance
-
-        from .report import write_registration_report
-
-        run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "workers": workers,
-                      "executor": describe_executor(executor, workers),
-                      "cache_dir": str(cache),
-                      "completer_info": {k: v for k, v in completer.info.items() if k != "model_config"},
-                      "n_examples": config.n_examples}
-        prov = provenance(run_config, argv)
-        summary = summarize(pairs)
-        from .box_metrics import summarize_box_errors
-
-        summary["box_errors"] = summarize_box_errors([cs.completion_box(k, config.box_source) for k in need],
-                                                     [cs.crops[k].box for k in need], [k[1] for k in need])
-        summary["still"] = still_statistics(pairs)
-        if config.protocol == "scan-to-model":
-            summary["scan_to_model"] = scan_to_model_statistics(pairs)
-        summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
-                        "box_source_description": config.box_source.describe(), "model": config.model,
-                        **registration_protocol(config),
-                        "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
-                                    "sha256": completer.fingerprint},
-                        "provenance": prov})
+        pairs = _pair_table(plan, done, cs, config)
+        write_csv(pairs, ctx.out / "pairs.csv")
+        summary = _summary(drive, pairs, cs, plan, config, completer, settings, ctx)
         examples = pick_examples(pairs, config.n_examples)
-        fig_paths = {}
-        if figures:
-            from .figures import plot_error_distributions, plot_registration_examples
-
-            fig_paths["error_distributions"] = plot_error_distributions(pairs, out / "error_distributions.png")
-            fig_ex = _figure_examples(examples, config.n_figure_examples, cs, completions, done)
-            if fig_ex:
-                fig_paths["registration_examples"] = plot_registration_examples(fig_ex, out / "registration_examples.png")
-        summary["figures"] = {k: Path(v).name for k, v in fig_paths.items()}
-        write_csv(examples, out / "examples.csv")
+        summary["figures"] = _write_figures(pairs, examples, cs, completions, done, config, ctx)
+        write_csv(examples, ctx.out / "examples.csv")
         # summary.md shows the stages so far (its own writing excluded); timings.json has the final numbers.
-        write_registration_report(out, summary, examples, timings=timer.result())
+        write_registration_report(ctx.out, summary, examples, timings=timer.result())
     timings = {**timer.result(), "seq": drive.name, "pairs": int(len(pairs)), "pairs_registered_now": len(pending),
-               "frames": len(cs.frames), "workers": workers, "executor": describe_executor(executor, workers)}
-    write_timings(out, timings)
-    return RegistrationResult(pairs, summary, examples, out, timings)
+               "frames": len(cs.frames), "workers": ctx.workers, "executor": ctx.describe_executor()}
+    write_timings(ctx.out, timings)
+    return RegistrationResult(pairs, summary, examples, ctx.out, timings)
+
+
+def _pair_table(plan: PairPlan, done: dict, cs, config: RegistrationConfig) -> pd.DataFrame:
+    """The table of ``pairs.csv``: every pair of ``plan`` (a logged or a skipped row), with the
+    standing-still baseline, sorted by track_id, frame_a, frame_b."""
+    rows = [{**plan.skipped[k]} if k in plan.skipped else done[k] for k in plan.keys]
+    pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS + (S2M_COLUMNS if config.protocol == "scan-to-model" else []))
+    pairs["note"] = pairs["note"].fillna("")
+    pairs = add_still_baseline(pairs, cs)
+    return pairs.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)
+
+
+def _summary(drive: Drive, pairs: pd.DataFrame, cs, plan: PairPlan, config: RegistrationConfig, completer,
+             settings: dict, ctx: RunContext) -> dict:
+    """The content of ``summary.json`` (without ``figures``): the statistics of ``pairs``, the errors of
+    the completion boxes, the protocol, the weights and the provenance."""
+    run_config = {**settings, **ctx.record(),
+                  "completer_info": {k: v for k, v in completer.info.items() if k != "model_config"},
+                  "n_examples": config.n_examples}
+    summary = summarize(pairs)
+    need = plan.need
+    summary["box_errors"] = summarize_box_errors([cs.completion_box(k, config.box_source) for k in need],
+                                                 [cs.crops[k].box for k in need], [k[1] for k in need])
+    summary["still"] = still_statistics(pairs)
+    if config.protocol == "scan-to-model":
+        summary["scan_to_model"] = scan_to_model_statistics(pairs)
+    summary.update({"seq": drive.name, "box_source": config.box_source.settings(),
+                    "box_source_description": config.box_source.describe(), "model": config.model,
+                    **registration_protocol(config),
+                    "weights": {"name": completer.info.get("name"), "path": completer.info.get("path"),
+                                "sha256": completer.fingerprint},
+                    "provenance": ctx.provenance(run_config)})
+    return summary
+
+
+def _write_figures(pairs: pd.DataFrame, examples: pd.DataFrame, cs, completions, done, config: RegistrationConfig,
+                   ctx: RunContext) -> dict[str, str]:
+    """The figures of the run (none when ``ctx.figures`` is off): figure name -> file name."""
+    if not ctx.figures:
+        return {}
+    from .figures import plot_error_distributions, plot_registration_examples
+
+    paths = {"error_distributions": plot_error_distributions(pairs, ctx.out / "error_distributions.png")}
+    fig_ex = _figure_examples(examples, config.n_figure_examples, cs, completions, done)
+    if fig_ex:
+        paths["registration_examples"] = plot_registration_examples(fig_ex, ctx.out / "registration_examples.png")
+    return {k: Path(v).name for k, v in paths.items()}
 
 
 def registration_protocol(config: RegistrationConfig) -> dict:
@@ -393,17 +359,6 @@ def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, co
     return settings
 
 
-def registration_finished(out: str | Path, settings: dict) -> bool:
-    """True when ``out`` holds a registration run with exactly ``settings`` (:func:`run_settings`) that got
-    to its end (``pairs.csv`` and ``summary.json`` are written last)."""
-    out = Path(out)
-    try:
-        old = _with_legacy_settings(json.loads((out / MANIFEST).read_text()))
-    except (OSError, json.JSONDecodeError):
-        return False
-    return old == settings and (out / "pairs.csv").is_file() and (out / "summary.json").is_file()
-
-
 def read_pairs(path: str | Path) -> pd.DataFrame:
     """A ``pairs.csv`` read back (:data:`PAIR_COLUMNS`; empty notes as '', empty errors as NaN)."""
     try:
@@ -428,11 +383,11 @@ def _complete(cs, need, config: RegistrationConfig, completer, cache: Path, prog
     return dict(zip(need, done))
 
 
-def _run_pairs(cs, pending, completions, config, out, done, workers, progress, on_pair_done,
-               executor=None) -> float | None:
-    """Register ``pending`` pairs (in this process, or in ``executor`` / a new local pool of ``workers``),
-    logging each as it finishes; returns the largest peak RSS (MiB) a process reported after a pair (None:
-    no pair ran). The log gets the pairs in the order they finish; the caller orders the table."""
+def _run_pairs(cs, pending, completions, config: RegistrationConfig, ctx: RunContext, done: dict) -> float | None:
+    """Register ``pending`` pairs (in this process, or in ``ctx.executor`` / a new local pool of
+    ``ctx.workers``), logging each as it finishes into ``done`` and the pair log; returns the largest peak
+    RSS (MiB) a process reported after a pair (None: no pair ran). The log gets the pairs in the order they
+    finish; the caller orders the table."""
     def args_for(key):
         tid, fa, fb = key
         a, b = cs.crops[(fa, tid)], cs.crops[(fb, tid)]
@@ -440,35 +395,28 @@ def _run_pairs(cs, pending, completions, config, out, done, workers, progress, o
         return (key, a.points[:, :3], b.points[:, :3], completions[(fa, tid)], completions[(fb, tid)], R_gt, t_gt,
                 config.icp_max_dist, config.icp_max_iter, config.icp, config.icp_method, config.protocol)
 
-    def record(log, key, res, n):
-        tid, fa, fb = key
-        row = {"track_id": tid, "frame_a": fa, "frame_b": fb, "n_points_a": len(cs.crops[(fa, tid)].points),
-               "n_points_b": len(cs.crops[(fb, tid)].points), **res}
-        line = (json.dumps(row) + "\n").encode()
-        with writing(out / PROGRESS):  # a line cut short by a full disk ends the log (_read_progress)
-            if log.write(line) != len(line):
-                raise OSError(errno.ENOSPC, "short write")
-        done[key] = row
-        if on_pair_done is not None:
-            on_pair_done(n)
-
     peak: float | None = None
-    bar = progress_bar(total=len(pending), desc="register pairs", unit="pair", progress=progress)
-    with writing(out / PROGRESS):
-        log = open(out / PROGRESS, "ab", buffering=0)  # unbuffered: nothing left to flush after a failed write
-    with log:
+    bar = progress_bar(total=len(pending), desc="register pairs", unit="pair", progress=ctx.progress)
+    with PairLog(ctx.out) as log:
         if pending:
             owned = None
-            if executor is not None:
-                ex = as_executor(executor)
-            elif workers == 1 or len(pending) <= 1:
+            if ctx.executor is not None:
+                ex = as_executor(ctx.executor)
+            elif ctx.workers == 1 or len(pending) <= 1:
                 ex = InlineExecutor()
             else:
-                ex = owned = make_executor(workers)
+                ex = owned = make_executor(ctx.workers)
             try:
                 with closing(ex.map_unordered(_pair_task, (args_for(key) for key in pending))) as results:
-                    for n, (k, res, mb) in enumerate(results, 1):
-                        record(log, k, res, n)
+                    for n, (key, res, mb) in enumerate(results, 1):
+                        tid, fa, fb = key
+                        row = {"track_id": tid, "frame_a": fa, "frame_b": fb,
+                               "n_points_a": len(cs.crops[(fa, tid)].points),
+                               "n_points_b": len(cs.crops[(fb, tid)].points), **res}
+                        log.append(row)
+                        done[key] = row
+                        if ctx.on_pair_done is not None:
+                            ctx.on_pair_done(n)
                         peak = mb if peak is None else max(peak, mb)
                         bar.update()
             finally:

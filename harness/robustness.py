@@ -45,6 +45,7 @@ import pandas as pd
 from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 
+from .run_context import RunContext
 from .run_folder import guarded, write_csv, write_json, write_text
 
 __all__ = ["VISIBLE_RATIOS", "RobustnessConfig", "RobustnessResult", "view_direction", "visible_partial",
@@ -319,26 +320,13 @@ def write_robustness(out: str | Path, per_shape: pd.DataFrame, infos: list[dict]
     return table
 
 
-@guarded("robustness")
-def run_robustness(models, out: str | Path | None = None, config: RobustnessConfig | None = None,
-                   gt: np.ndarray | None = None, seeds: Sequence[int] | None = None,
-                   body_types: Sequence[str] | None = None, progress: bool | None = None,
-                   figures: bool = True, argv: list[str] | None = None) -> RobustnessResult:
-    """Table 3 for ``models`` on the test shapes; written to ``out`` when given (checked and locked
-    before any model is read, :func:`harness.run_folder.run_folder`).
-
-    Args:
-        models: weights paths, model objects or (model, info) pairs (:func:`resolve_models`).
-        gt, seeds, body_types: the test shapes (S, G, 3) and their seeds; default: the first
-            ``config.shapes`` shapes of ``vpcnet.data.load_split(DataConfig(), 'test')``.
+def _test_shapes(config: RobustnessConfig, gt, seeds, body_types, progress: bool | None):
+    """``(gt, seeds, body_types, source)``: the given shapes (the first ``config.shapes``; seeds 0.. when
+    None), or the first ``config.shapes`` of the test split with its description as ``source``.
 
     Raises:
-        DataError: missing or bad weights, no shapes.
+        DataError: no shapes.
     """
-    config = config or RobustnessConfig()
-    resolved = resolve_models(models)
-    if not resolved:
-        raise DataError(None, "no models to evaluate")
     source = ""
     if gt is None:
         from vpcnet.data import SPLIT_BASE, DataConfig, load_split
@@ -353,8 +341,14 @@ def run_robustness(models, out: str | Path | None = None, config: RobustnessConf
         body_types = None if body_types is None else list(body_types)[:config.shapes]
     if len(gt) == 0:
         raise DataError(None, "no test shapes")
+    return gt, seeds, body_types, source
+
+
+def _per_shape(resolved: list[tuple[object, dict]], gt: np.ndarray, seeds, body_types, config: RobustnessConfig,
+               done_dir: Path | None, progress: bool | None) -> pd.DataFrame:
+    """Every model's :func:`evaluate_robustness` rows, one model after the other; a model finished before is
+    read back from ``done_dir`` (``out/.models``; None: nothing kept) and a new one is kept there."""
     frames = []
-    done_dir = Path(out) / ".models" if out is not None else None
     for model, info in resolved:
         cached = done_dir / f"{_run_key(info, config, seeds, gt)}.csv" if done_dir is not None else None
         if cached is not None and cached.is_file():
@@ -367,9 +361,39 @@ def run_robustness(models, out: str | Path | None = None, config: RobustnessConf
         frames.append(df)
     per = pd.concat(frames, ignore_index=True)
     per["body_type"] = per["body_type"].fillna("").astype(str)
+    return per
+
+
+@guarded("robustness")
+def run_robustness(models, ctx: RunContext | str | Path | None = None, config: RobustnessConfig | None = None,
+                   gt: np.ndarray | None = None, seeds: Sequence[int] | None = None,
+                   body_types: Sequence[str] | None = None) -> RobustnessResult:
+    """Table 3 for ``models`` on the test shapes; written to ``ctx.out`` when a context is given (checked and
+    locked before any model is read, :func:`harness.run_folder.run_folder`).
+
+    Args:
+        models: weights paths, model objects or (model, info) pairs (:func:`resolve_models`).
+        ctx: the :class:`harness.run_context.RunContext` (or an output folder: its default context): the
+            folder, progress bars, figures and the command line of the provenance; None: nothing is
+            written or kept, progress bars when stderr is a terminal.
+        config: :class:`RobustnessConfig` (default settings when None).
+        gt, seeds, body_types: the test shapes (S, G, 3) and their seeds; default: the first
+            ``config.shapes`` shapes of ``vpcnet.data.load_split(DataConfig(), 'test')``.
+
+    Raises:
+        DataError: missing or bad weights, no shapes.
+    """
+    ctx = None if ctx is None else RunContext.of(ctx)
+    progress = None if ctx is None else ctx.progress
+    config = config or RobustnessConfig()
+    resolved = resolve_models(models)
+    if not resolved:
+        raise DataError(None, "no models to evaluate")
+    gt, seeds, body_types, source = _test_shapes(config, gt, seeds, body_types, progress)
+    per = _per_shape(resolved, gt, seeds, body_types, config, None if ctx is None else ctx.out / ".models", progress)
     infos = [i for _, i in resolved]
-    if out is not None:
-        table = write_robustness(out, per, infos, config, argv, figures, source)
-    else:
-        table = robustness_table(per)
-    return RobustnessResult(per, table, None if out is None else Path(out), infos)
+    if ctx is None:
+        return RobustnessResult(per, robustness_table(per), None, infos)
+    argv = None if ctx.argv is None else list(ctx.argv)
+    table = write_robustness(ctx.out, per, infos, config, argv, ctx.figures, source)
+    return RobustnessResult(per, table, ctx.out, infos)

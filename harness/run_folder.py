@@ -166,14 +166,17 @@ def run_folder(out: str | Path, kind: str):
 
 
 def guarded(kind: str):
-    """Decorator: run a ``run_*(…, out, …)`` function inside :func:`run_folder` of its ``out`` argument
-    (no guard when ``out`` is None)."""
+    """Decorator: run a ``run_*(…, ctx, …)`` function inside :func:`run_folder` of its ``ctx`` argument's
+    folder (a :class:`harness.run_context.RunContext` or a path; an ``out`` argument where the function
+    takes one instead; no guard when it is None)."""
     def wrap(fn):
         signature = inspect.signature(fn)
 
         @functools.wraps(fn)
         def run(*args, **kwargs):
-            out = signature.bind(*args, **kwargs).arguments.get("out")
+            bound = signature.bind(*args, **kwargs).arguments
+            out = bound.get("ctx", bound.get("out"))
+            out = getattr(out, "out", out)  # a RunContext's folder
             if out is None:
                 return fn(*args, **kwargs)
             with run_folder(out, kind):

@@ -236,79 +236,115 @@ def register_scan_to_model(partial_src: np.ndarray, model_tgt: np.ndarray,
     Raises:
         ValueError: a cloud with fewer than :data:`MIN_POINTS` points, or non-finite coordinates.
     """
-    from open3d import geometry, utility
-    from open3d.pipelines import registration as reg
-    from scipy.spatial import cKDTree
+    from open3d import utility
 
     src = _check(partial_src, "partial_src")
     model = _check(model_tgt, "model_tgt")
-    p = params
     threads = utility.get_max_threads()
     utility.set_max_threads(1)
     try:
-        model_cloud = _cloud(model)
-        if p.method == "point_to_plane":
-            model_cloud.estimate_normals(geometry.KDTreeSearchParamKNN(int(p.normal_knn)))
-            normals = np.asarray(model_cloud.normals).copy()
-        tree = cKDTree(model)
-
-        def dists(x):
-            return tree.query(x, k=1)[0]
-
-        def target_cloud(idx):
-            c = _cloud(model[idx])
-            if p.method == "point_to_plane":
-                c.normals = utility.Vector3dVector(normals[idx])
-            return c
-
-        def estimator(gate):
-            if p.method == "point_to_point" or len(src) < p.min_points_plane:
-                return reg.TransformationEstimationPointToPoint(with_scaling=False)
-            if p.kernel == "none":
-                return reg.TransformationEstimationPointToPlane()
-            k = float(p.kernel_scale) * float(gate)
-            return reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k) if p.kernel == "tukey" else reg.HuberLoss(k))
-
-        every = np.arange(len(model), dtype=np.int64)
-        vis0 = visible_part(model, (0.0, 0.0, 0.0), p.hpr_radius_factor)
-        c_s = src.mean(axis=0)
-        c_v = model[vis0].mean(axis=0) if p.start == "visible" else model.mean(axis=0)
-        src_cloud = _cloud(src)
-        crit = reg.ICPConvergenceCriteria(max_iteration=int(p.max_iter))
-        cands = []
-        for yaw in p.yaw_hypotheses_deg:
-            R0 = _yaw(yaw)
-            T = np.eye(4)
-            T[:3, :3] = R0
-            T[:3, 3] = c_v - R0 @ c_s
-            idx = vis0 if p.icp_target == "visible" else every
-            tgt = target_cloud(idx)
-            for stage, gate in enumerate(p.gates):
-                if stage > 0 and p.refine_view and p.icp_target == "visible":
-                    new = visible_part(model, T[:3, 3], p.hpr_radius_factor)
-                    if not np.array_equal(new, idx):
-                        idx, tgt = new, target_cloud(new)
-                if p.dof == "4" or len(src) < p.min_points_rotation:
-                    plane = p.method == "point_to_plane" and len(src) >= p.min_points_plane
-                    kern = p.kernel if plane else "none"
-                    T = _icp_yaw(src, model[idx], normals[idx] if plane else None, T, float(gate), p.max_iter,
-                                 kern, float(p.kernel_scale) * float(gate), yaw=len(src) >= p.min_points_rotation)
-                else:
-                    res = reg.registration_icp(src_cloud, tgt, float(gate), T, estimator(gate), crit)
-                    T = np.asarray(res.transformation, dtype=np.float64).copy()
-            fit, rmse, cost = _score(src, dists, T, p.gates[-1])
-            key = (-fit, rmse) if p.criterion == "fitness" else (cost,)
-            cands.append((key, abs(yaw), yaw, T, fit, rmse))
+        cands = _hypotheses(src, model, params)
     finally:
         utility.set_max_threads(threads)
-
-    def order(c):
-        key = c[0]
-        # Ties within 1e-9 count as equal: round the score, then prefer the smallest |yaw|, then negative.
-        return (tuple(round(k, 9) for k in key), c[1], c[2])
-
-    _, _, _, T, fit, rmse = min(cands, key=order)
+    _, _, _, T, fit, rmse = min(cands, key=_order)
     return IcpResult(T[:3, :3].copy(), T[:3, 3].copy(), fit, rmse)
+
+
+def _hypotheses(src: np.ndarray, model: np.ndarray, p: ScanToModelParams) -> list[tuple]:
+    """Steps 1-4 of the protocol for every start yaw: one ``(key, |yaw|, yaw, T, fitness, rmse)`` per
+    hypothesis, ``T`` the (4, 4) final estimate, ``key`` the criterion's score (smaller is better). Run
+    under one Open3D thread."""
+    from open3d.pipelines import registration as reg
+    from scipy.spatial import cKDTree
+
+    normals = _model_normals(model, p)
+    tree = cKDTree(model)
+
+    def dists(x):
+        return tree.query(x, k=1)[0]
+
+    vis0 = visible_part(model, (0.0, 0.0, 0.0), p.hpr_radius_factor)
+    c_s = src.mean(axis=0)
+    c_v = model[vis0].mean(axis=0) if p.start == "visible" else model.mean(axis=0)
+    src_cloud = _cloud(src)
+    crit = reg.ICPConvergenceCriteria(max_iteration=int(p.max_iter))
+    cands = []
+    for yaw in p.yaw_hypotheses_deg:
+        R0 = _yaw(yaw)
+        T = np.eye(4)
+        T[:3, :3] = R0
+        T[:3, 3] = c_v - R0 @ c_s
+        T = _icp_stages(src, src_cloud, model, normals, vis0, T, p, crit)
+        fit, rmse, cost = _score(src, dists, T, p.gates[-1])
+        key = (-fit, rmse) if p.criterion == "fitness" else (cost,)
+        cands.append((key, abs(yaw), yaw, T, fit, rmse))
+    return cands
+
+
+def _order(c: tuple) -> tuple:
+    """Sort key of a hypothesis of :func:`_hypotheses`: ties within 1e-9 count as equal (the score is
+    rounded), then the smallest |yaw| wins, then the negative yaw."""
+    key = c[0]
+    return (tuple(round(k, 9) for k in key), c[1], c[2])
+
+
+def _model_normals(model: np.ndarray, p: ScanToModelParams) -> np.ndarray | None:
+    """(M, 3) normals of the whole model for point-to-plane (Open3D ``estimate_normals``, ``normal_knn``
+    neighbours), else None."""
+    from open3d import geometry
+
+    if p.method != "point_to_plane":
+        return None
+    model_cloud = _cloud(model)
+    model_cloud.estimate_normals(geometry.KDTreeSearchParamKNN(int(p.normal_knn)))
+    return np.asarray(model_cloud.normals).copy()
+
+
+def _target_cloud(model: np.ndarray, normals: np.ndarray | None, idx: np.ndarray):
+    """The Open3D cloud of the model points ``idx`` (with their normals when there are any)."""
+    from open3d import utility
+
+    c = _cloud(model[idx])
+    if normals is not None:
+        c.normals = utility.Vector3dVector(normals[idx])
+    return c
+
+
+def _estimator(p: ScanToModelParams, n_src: int, gate: float):
+    """Open3D's transformation estimation of a full-rigid stage at ``gate`` for a source of ``n_src`` points."""
+    from open3d.pipelines import registration as reg
+
+    if p.method == "point_to_point" or n_src < p.min_points_plane:
+        return reg.TransformationEstimationPointToPoint(with_scaling=False)
+    if p.kernel == "none":
+        return reg.TransformationEstimationPointToPlane()
+    k = float(p.kernel_scale) * float(gate)
+    return reg.TransformationEstimationPointToPlane(reg.TukeyLoss(k) if p.kernel == "tukey" else reg.HuberLoss(k))
+
+
+def _icp_stages(src: np.ndarray, src_cloud, model: np.ndarray, normals: np.ndarray | None, vis0: np.ndarray,
+                T: np.ndarray, p: ScanToModelParams, crit) -> np.ndarray:
+    """Step 3: ICP of ``src`` (N, 3) onto the model (M, 3) from the (4, 4) start ``T``, one stage per gate
+    (coarse to fine), yaw-only (:func:`_icp_yaw`) or Open3D ``registration_icp``; ``vis0``: indices of the
+    part visible from the target's origin. Returns the (4, 4) estimate."""
+    from open3d.pipelines import registration as reg
+
+    idx = vis0 if p.icp_target == "visible" else np.arange(len(model), dtype=np.int64)
+    tgt = _target_cloud(model, normals, idx)
+    for stage, gate in enumerate(p.gates):
+        if stage > 0 and p.refine_view and p.icp_target == "visible":
+            new = visible_part(model, T[:3, 3], p.hpr_radius_factor)
+            if not np.array_equal(new, idx):
+                idx, tgt = new, _target_cloud(model, normals, new)
+        if p.dof == "4" or len(src) < p.min_points_rotation:
+            plane = p.method == "point_to_plane" and len(src) >= p.min_points_plane
+            kern = p.kernel if plane else "none"
+            T = _icp_yaw(src, model[idx], normals[idx] if plane else None, T, float(gate), p.max_iter,
+                         kern, float(p.kernel_scale) * float(gate), yaw=len(src) >= p.min_points_rotation)
+        else:
+            res = reg.registration_icp(src_cloud, tgt, float(gate), T, _estimator(p, len(src), gate), crit)
+            T = np.asarray(res.transformation, dtype=np.float64).copy()
+    return T
 
 
 def _robust_weights(r: np.ndarray, kernel: str, k: float) -> np.ndarray:

@@ -50,6 +50,7 @@ from kitti_io.errors import DataError
 
 from .box_sources import BoxSource, config_dict
 from .icp import MIN_POINTS
+from .run_context import RunContext
 from .run_folder import SEVERAL, claim_run_folder, guarded, write_csv
 from .shape_metrics import (aggregate_track, f_score, fidelity_from_distances, hidden_but_seen, recall_from_distances,
                             shares_within, surface_recall, voxel_thin)
@@ -328,58 +329,76 @@ def _row_file(model: str) -> str:
 
 
 @guarded("shape")
-def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, frames: list[int] | None = None,
-              progress: bool | None = None, cache_dir: str | Path | None = None, figures: bool = True,
-              argv: list[str] | None = None, kitti_root: str | Path | None = None, references=None) -> ShapeResult:
-    """Score every crop of ``drive`` with every model of ``config``; write ``out`` (see the module doc).
+def run_shape(drive: Drive, ctx: RunContext | str | Path, config: ShapeConfig | None = None,
+              frames: list[int] | None = None, references=None) -> ShapeResult:
+    """Score every crop of ``drive`` with every model of ``config``; write ``ctx.out`` (see the module doc).
 
     Args:
-        references: an MMD reference index already built (:class:`harness.mmd.ReferenceIndex`), shared
+        drive: the sequence (crops in the velodyne frame of each scan; every score in the canonical frame
+            of the crop's labelled box).
+        ctx: the :class:`harness.run_context.RunContext` (output folder, completion cache ``ctx.cache``,
+            progress, figures, command line and KITTI root of the provenance), or an output folder path
+            (the default context there).
+        config: the settings (None: ``ShapeConfig()``).
+        frames: the frames to score (None: every frame with a scan).
+        references: MMD references already built (:class:`harness.references.MMDReferences`), shared
             by the sequences of a multi-sequence run; None: built from ``config`` when ``config.mmd``.
 
     Raises:
         DataError: bad output folder, weights or input data.
     """
-    from kitti_io.provenance import provenance
-
-    from .completions import complete_cached, completers_for
+    from .completions import completers_for
     from .inputs import load_crops
     from .shape_report import summarize_shape, write_shape_report
 
+    ctx = RunContext.of(ctx)
     config = config or ShapeConfig()
-    out = Path(out)
-    cache = Path(cache_dir) if cache_dir is not None else out / "completions"
-    completers = completers_for(config, cache)
-    cs = load_crops(drive, frames, config.classes, 1, progress, box_source=config.box_source)
-    settings = {"seq": drive.name, "source": str(drive.root), "frames": [cs.frames[0], cs.frames[-1]] if cs.frames else [],
-                **config.to_dict(), "completers": {m: c.fingerprint for m, c in completers.items()}}
-    settings.pop("batch")
-    done = _prepare_out(out, settings)
-
+    completers = completers_for(config, ctx.cache)
+    cs = load_crops(drive, frames, config.classes, 1, ctx.progress, box_source=config.box_source)
+    settings = _settings(drive, cs.frames, config, completers)
+    done = _prepare_out(ctx.out, settings)
     truths = _truth_shapes(drive, [tid for _, tid in cs.crops], config.truth_points)
     geo = _geometry(cs, config, truths)
+    mmd = (references if references is not None else _references(config)) if config.mmd and geo else None
+    _score_models(cs, geo, truths, config, completers, mmd, done, ctx)
+    order = ["input", *config.models, "other half", *(["truth"] if truths else [])]
+    rows = _write_rows(ctx.out, done, order)
+    prov = ctx.provenance({**settings, "kitti_root": None if ctx.kitti_root is None else str(ctx.kitti_root),
+                           "cache_dir": str(ctx.cache)})
+    summary = summarize_shape(rows, config, order)
+    summary.update({"seq": drive.name, "crops": int(len(cs.crops)), "scored_crops": len(geo),
+                    "skipped_small": int(sum(1 for c in cs.crops.values() if len(c.points) < config.min_points)),
+                    "box_source": config.box_source.settings(), "box_source_description": config.box_source.describe(),
+                    "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint} for m, c in completers.items()},
+                    "mmd_references": None if mmd is None else mmd.describe, "has_truth": bool(truths),
+                    "provenance": prov})
+    write_shape_report(ctx.out, rows, summary, config, ctx.figures)
+    return ShapeResult(rows, summary, ctx.out)
+
+
+def _settings(drive: Drive, frames: list[int], config: ShapeConfig, completers: dict) -> dict:
+    """The settings that change a run's results (the manifest :data:`MANIFEST`; ``batch`` does not)."""
+    settings = {"seq": drive.name, "source": str(drive.root), "frames": [frames[0], frames[-1]] if frames else [],
+                **config.to_dict(), "completers": {m: c.fingerprint for m, c in completers.items()}}
+    settings.pop("batch")
+    return settings
+
+
+def _score_models(cs, geo, truths: dict, config: ShapeConfig, completers: dict, mmd, done: dict,
+                  ctx: RunContext) -> None:
+    """Score the input, every model of ``config``, the other-half floor and (simulated drives) the truth,
+    each not in ``done`` yet: its rows go to ``ctx.out/.rows/<model>.csv`` and into ``done``."""
     keys = sorted(geo)
-    mmd = _mmd_function(config, references) if config.mmd and keys else None
-    bs = config.box_source
-    tag = json.dumps(bs.settings(), sort_keys=True)
-    boxes = {k: cs.completion_box(k, bs) for k in keys}
+    boxes = {k: cs.completion_box(k, config.box_source) for k in keys}
 
     def finish(name: str, rows: list[dict]) -> None:
         df = pd.DataFrame(rows, columns=shape_columns(config.taus))
-        write_csv(df, out / ROWS_DIR / f"{_row_file(name)}.csv")
+        write_csv(df, ctx.out / ROWS_DIR / f"{_row_file(name)}.csv")
         done[_row_file(name)] = df
 
     todo = [m for m in ("input", *config.models) if _row_file(m) not in done]
     for name in todo:
-        if name == "input":
-            lab = {k: geo[k].own for k in keys}
-            box = lab if bs.name == "gt" else {k: to_canonical(cs.crops[k].points, boxes[k]) for k in keys}
-        else:
-            items = [(cs.crops[k].points[:, :3], boxes[k]) for k in keys]
-            comps = complete_cached(completers[name], items, cache, tag, chunk=max(config.batch, 1) * 2,
-                                    progress=progress)
-            lab = {k: to_canonical(c, cs.crops[k].box) for k, c in zip(keys, comps)}
-            box = {k: to_canonical(c, boxes[k]) for k, c in zip(keys, comps)}
+        lab, box = _canonical_completions(cs, geo, keys, boxes, name, config, completers, ctx)
         finish(name, _model_rows(cs, geo, name, lab, box, config, mmd))
     if _row_file("other half") not in done:
         finish("other half", _floor_rows(cs, geo, config))
@@ -392,80 +411,65 @@ def run_shape(drive: Drive, out: str | Path, config: ShapeConfig | None = None, 
             lab[k] = t[farthest_point_sampling(t, min(config.template_points, len(t)))]
         finish("truth", _model_rows(cs, geo, "truth", lab, lab, config, mmd))
 
-    order = ["input", *config.models, "other half", *(["truth"] if truths else [])]
+
+def _canonical_completions(cs, geo, keys, boxes: dict, name: str, config: ShapeConfig, completers: dict,
+                           ctx: RunContext) -> tuple[dict, dict]:
+    """Model ``name``'s completions (the input itself for 'input') of the crops ``keys``, {key: (M, 3)} in
+    the labelled box's and in the completion box's (``boxes``) canonical frame; cached in ``ctx.cache``."""
+    from .completions import complete_cached
+
+    bs = config.box_source
+    if name == "input":
+        lab = {k: geo[k].own for k in keys}
+        return lab, (lab if bs.name == "gt" else {k: to_canonical(cs.crops[k].points, boxes[k]) for k in keys})
+    items = [(cs.crops[k].points[:, :3], boxes[k]) for k in keys]
+    comps = complete_cached(completers[name], items, ctx.cache, json.dumps(bs.settings(), sort_keys=True),
+                            chunk=max(config.batch, 1) * 2, progress=ctx.progress)
+    lab = {k: to_canonical(c, cs.crops[k].box) for k, c in zip(keys, comps)}
+    return lab, {k: to_canonical(c, boxes[k]) for k, c in zip(keys, comps)}
+
+
+def _write_rows(out: Path, done: dict, order: list[str]) -> pd.DataFrame:
+    """``out/shape.csv``: the rows of every model of ``order``, in that order."""
     rows = pd.concat([done[_row_file(m)] for m in order], ignore_index=True)
     rows["note"] = rows["note"].astype(object).fillna("").astype(str)
     write_csv(rows, out / "shape.csv")
-
-    run_config = {**settings, "kitti_root": None if kitti_root is None else str(kitti_root), "cache_dir": str(cache)}
-    prov = provenance(run_config, argv)
-    summary = summarize_shape(rows, config, order)
-    summary.update({"seq": drive.name, "crops": int(len(cs.crops)), "scored_crops": len(keys),
-                    "skipped_small": int(sum(1 for c in cs.crops.values() if len(c.points) < config.min_points)),
-                    "box_source": bs.settings(), "box_source_description": bs.describe(),
-                    "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint} for m, c in completers.items()},
-                    "mmd_references": None if mmd is None else mmd.describe, "has_truth": bool(truths),
-                    "provenance": prov})
-    write_shape_report(out, rows, summary, config, figures)
-    return ShapeResult(rows, summary, out)
+    return rows
 
 
-class _MMD:
-    """``mmd(completions, form) -> (n,) values`` against one reference index, with its description."""
+def _references(config: ShapeConfig):
+    from .references import mmd_references
 
-    def __init__(self, index, describe: str):
-        self.index, self.describe = index, describe
-
-    def __call__(self, completions, form):
-        from .mmd import mmd
-
-        return mmd(completions, self.index, form=form, workers=2).values
-
-
-def _mmd_function(config: ShapeConfig, references=None) -> _MMD:
-    return references if isinstance(references, _MMD) else build_references(config)
-
-
-def build_references(config: ShapeConfig) -> _MMD:
-    """The MMD reference set of ``config`` (procedural test-split shapes, or ``config.mmd_folder``)."""
-    from .mmd import ReferenceIndex
-    from .references import folder_references, procedural_references
-
-    if config.mmd_folder:
-        refs = folder_references(config.mmd_folder, points=config.mmd_points)
-        what = f"{len(refs)} cars of {config.mmd_folder}, {config.mmd_points} points each"
-    else:
-        refs = procedural_references(n=config.mmd_refs, points=config.mmd_points)
-        what = (f"the first {config.mmd_refs} procedural test-split shapes (seeds from 20,000,000), "
-                f"{config.mmd_points} points each (FPS)")
-    return _MMD(ReferenceIndex(refs), what)
+    return mmd_references(config.mmd_folder, config.mmd_refs, config.mmd_points)
 
 
 # ------------------------------------------------------------------------------------ several sequences
 
 
 @guarded("shape" + SEVERAL)
-def run_shape_sequences(names: list[str], out: str | Path, config: ShapeConfig | None = None, frames=None,
-                        progress: bool | None = None, cache_dir=None, figures: bool = True,
-                        argv: list[str] | None = None, kitti_root=None) -> ShapeResult:
-    """``run_shape`` for each sequence into ``out/<seq>/``, and a pooled ``out/summary.md`` / ``summary.json``
-    computed from every sequence's rows together (tracks of different sequences kept apart)."""
-    from kitti_io.provenance import provenance
+def run_shape_sequences(names: list[str], ctx: RunContext | str | Path, config: ShapeConfig | None = None,
+                        frames=None) -> ShapeResult:
+    """``run_shape`` for each sequence into ``ctx.out/<seq>/``, and a pooled ``ctx.out/summary.md`` /
+    ``summary.json`` computed from every sequence's rows together (tracks of different sequences kept apart).
 
-    from .multi import _prepare_multi_out, open_sequences
+    Args:
+        names: the sequences (:func:`harness.sequence_list.parse_sequences`).
+        ctx: the run context (:class:`harness.run_context.RunContext`, or a path: the default context);
+            each sequence runs with ``ctx.sub(ctx.out / seq)``, so ``ctx.cache_dir`` is a completion cache
+            shared by all (default: each ``out/<seq>/completions``).
+        config: the settings (None: ``ShapeConfig()``); one MMD reference index is built for all sequences.
+        frames: ``--frames`` text (``'A-B'``), a frame list, or None; the same for every sequence.
+    """
+    from .multi import _prepare_multi_out, run_each_sequence
+    from .sequence_list import open_sequences
     from .shape_report import summarize_shape, write_shape_report
 
+    ctx = RunContext.of(ctx)
     config = config or ShapeConfig()
-    out = Path(out)
-    opened = open_sequences(names, kitti_root, frames)
-    _prepare_multi_out(out, "shape", names)
-    refs = build_references(config) if config.mmd else None
-    parts, per_seq = [], {}
-    for name, drive, fr, _, _ in opened:
-        res = run_shape(drive, out / name, config, fr, progress, cache_dir, figures, argv, kitti_root, refs)
-        parts.append(res.rows)
-        per_seq[name] = res.summary
-    rows = pd.concat(parts, ignore_index=True)
+    opened = open_sequences(names, ctx.kitti_root, frames)
+    _prepare_multi_out(ctx.out, "shape", names)
+    refs = _references(config) if config.mmd else None
+    rows, per_seq = run_each_sequence(opened, ctx, lambda drive, sub, fr: run_shape(drive, sub, config, fr, refs))
     order = ["input", *config.models, "other half", *(["truth"] if any(s["has_truth"] for s in per_seq.values()) else [])]
     summary = summarize_shape(rows, config, order)
     summary.update({"sequences": names, "seq": ",".join(names), "box_source": config.box_source.settings(),
@@ -475,6 +479,6 @@ def run_shape_sequences(names: list[str], out: str | Path, config: ShapeConfig |
                     "crops": int(sum(s["crops"] for s in per_seq.values())),
                     "scored_crops": int(sum(s["scored_crops"] for s in per_seq.values())),
                     "skipped_small": int(sum(s["skipped_small"] for s in per_seq.values())),
-                    "provenance": provenance({"sequences": names, **config.to_dict()}, argv)})
-    write_shape_report(out, rows, summary, config, figures)
-    return ShapeResult(rows, summary, out)
+                    "provenance": ctx.provenance({"sequences": names, **config.to_dict()})})
+    write_shape_report(ctx.out, rows, summary, config, ctx.figures)
+    return ShapeResult(rows, summary, ctx.out)

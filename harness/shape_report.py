@@ -30,11 +30,6 @@ def _metrics(taus) -> dict[str, bool]:
     return out
 
 
-def _groups(rows: pd.DataFrame) -> np.ndarray:
-    """Track labels "seq/track_id": pairs and crops of one track are not independent."""
-    return (rows["seq"].astype(str) + "/" + rows["track_id"].astype(str)).to_numpy(dtype=object)
-
-
 def summarize_shape(rows: pd.DataFrame, config, order: list[str]) -> dict:
     """Per model: every score's mean and median with 95% track-resampled intervals; paired tests of each
     model against the template and the input on the hidden-surface scores; the rank agreement of the
@@ -45,13 +40,13 @@ def summarize_shape(rows: pd.DataFrame, config, order: list[str]) -> dict:
         config: the :class:`harness.shape.ShapeConfig`.
         order: the models in report order.
     """
-    from .stats import describe, paired_difference_ci, wilcoxon_paired
+    from .stats import describe, paired_comparison, track_groups
 
     metrics = _metrics(config.taus)
     models: dict = {}
     for m in order:
         sub = rows[rows["model"] == m]
-        g = _groups(sub)
+        g = track_groups(sub)
         entry = {"crops": int(len(sub)), "tracks": int(len(set(g))),
                  "hidden_scored": int(sub[f"hidden_recall_{config.taus[0]:g}"].notna().sum()),
                  "hidden_too_small": int(sub["note"].astype(str).str.startswith("hidden set too small").sum())}
@@ -59,7 +54,6 @@ def summarize_shape(rows: pd.DataFrame, config, order: list[str]) -> dict:
             if sub[col].notna().any():
                 entry[col] = describe(sub[col].to_numpy(dtype=float), g)
         models[m] = entry
-    key = ["seq", "frame", "track_id"]
     paired: dict = {}
     hidden_cols = [f"hidden_recall_{t:g}" for t in config.taus] + ["hidden_mean_dist"]
     if rows["truth_cd_l1"].notna().any():
@@ -67,19 +61,10 @@ def summarize_shape(rows: pd.DataFrame, config, order: list[str]) -> dict:
     for base in ("template", "input"):
         if base not in order:
             continue
-        b = rows[rows["model"] == base]
         for m in order:
             if m in (base, "other half") or (base == "template" and m == "input"):
                 continue
-            both = rows[rows["model"] == m].merge(b, on=key, how="inner", suffixes=("", "_base"))
-            g = _groups(both)
-            res = {}
-            for col in hidden_cols:
-                x, y = both[col].to_numpy(dtype=float), both[f"{col}_base"].to_numpy(dtype=float)
-                if np.isfinite(x).any() and np.isfinite(y).any():
-                    res[col] = {"difference_mean": paired_difference_ci(x, y, g).to_dict(),
-                                "wilcoxon": wilcoxon_paired(x, y)}
-            paired.setdefault(f"vs {base}", {})[m] = res
+            paired.setdefault(f"vs {base}", {})[m] = paired_comparison(rows, m, base, hidden_cols, finite_only=True)
     out = {"models": models, "paired": paired, "taus": list(config.taus),
            "settings": {"hidden_radius": config.hidden_radius, "voxel": config.voxel,
                         "min_hidden": config.min_hidden, "min_points": config.min_points}}
@@ -98,13 +83,13 @@ def rank_agreement(rows: pd.DataFrame, models: list[str], taus, n_boot: int = 10
     """
     from scipy.stats import spearmanr
 
-    from .stats import draw_group_counts
+    from .stats import draw_group_counts, track_groups
 
     pairs = [(f"hidden_recall_{t:g}", f"truth_hidden_recall_{t:g}") for t in taus]
     pairs += [("hidden_mean_dist", "truth_hidden_mean_dist")]
     pairs += [(f"hidden_recall_{t:g}", "truth_cd_l1") for t in taus]
     sub = rows[rows["model"].isin(models)]
-    labels = _groups(sub)
+    labels = track_groups(sub)
     codes, uniq = pd.factorize(pd.Series(labels, dtype=object))
     counts = draw_group_counts(len(uniq), n_boot, seed)
     out = {}

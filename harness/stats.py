@@ -19,7 +19,7 @@ import numpy as np
 import pandas as pd
 
 __all__ = ["Interval", "bootstrap_ci", "paired_difference_ci", "wilcoxon_paired", "success_rates", "describe",
-           "STATISTICS"]
+           "STATISTICS", "track_groups", "paired_comparison"]
 
 STATISTICS = ("mean", "median", "share")
 #: bootstrap draws x values held in memory at once by the median (int64 weights: 8 bytes each)
@@ -217,3 +217,29 @@ def draw_group_counts(n_groups: int, n_boot: int, seed: int = 0) -> np.ndarray:
     groups with replacement (the resampling every interval of this module uses), for callers that
     bootstrap their own statistic over tracks (e.g. a rank correlation of per-model means)."""
     return _draw_counts(int(n_groups), int(n_boot), int(seed))
+
+
+def track_groups(rows: pd.DataFrame) -> np.ndarray:
+    """(n,) object labels ``"seq/track_id"`` of a table with ``seq`` and ``track_id`` columns: the units the
+    intervals resample (the crops and pairs of one track are not independent)."""
+    return (rows["seq"].astype(str) + "/" + rows["track_id"].astype(str)).to_numpy(dtype=object)
+
+
+def paired_comparison(rows: pd.DataFrame, model: str, base: str, columns, key=("seq", "frame", "track_id"),
+                      statistics=("mean",), finite_only: bool = False) -> dict:
+    """``model`` against ``base`` on the rows of a long table (column ``model``) that both have for the same
+    ``key``: per column, the track-resampled interval of the paired difference model - base for each of
+    ``statistics`` (``difference_mean``, ``difference_median``: :func:`paired_difference_ci`) and the
+    Wilcoxon signed-rank test (``wilcoxon``); ``finite_only``: leave out a column without a finite value
+    on either side."""
+    both = rows[rows["model"] == model].merge(rows[rows["model"] == base], on=list(key), how="inner",
+                                              suffixes=("", "_base"))
+    g = track_groups(both)
+    out = {}
+    for col in columns:
+        x, y = both[col].to_numpy(dtype=float), both[f"{col}_base"].to_numpy(dtype=float)
+        if finite_only and not (np.isfinite(x).any() and np.isfinite(y).any()):
+            continue
+        out[col] = {**{f"difference_{stat}": paired_difference_ci(x, y, g, stat).to_dict() for stat in statistics},
+                    "wilcoxon": wilcoxon_paired(x, y)}
+    return out

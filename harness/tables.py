@@ -27,33 +27,31 @@ Registration runs are found as ``<results>/*/registration/pairs.csv`` and, for `
 a file that exists but cannot be read is reported (the other tables are still made).
 ``<results>/tables/README.md`` lists which table came from which files and the command that made each
 source (from its provenance or summary file).
+
+This module makes Tables 1-3 and the index; the other tables are made in :mod:`harness.tables_registration`
+(Tables 4, 5), :mod:`harness.tables_shape` (completeness, shape) and :mod:`harness.tables_downstream` (pose,
+agreement), all with the readers and writer of :mod:`harness.tables_io`; the functions of the first two and of
+:mod:`harness.tables_io` are importable from here too.
 """
 from __future__ import annotations
 
-import json
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Callable
 
 import pandas as pd
 
-from kitti_io.atomic import atomic_to_csv, atomic_write_text
+from kitti_io.atomic import atomic_write_text
 from kitti_io.errors import DataError
+
+from .tables_io import TableResult, _command, _read_csv, _read_json, _rel, _write
+from .tables_registration import _registration, find_registration_runs, registration_tables
+from .tables_shape import (_completeness, _shape, completeness_table, find_completeness_runs, find_shape_runs,
+                           shape_table)
 
 __all__ = ["TableResult", "TablesResult", "make_tables", "completion_tables", "robustness_tables",
            "registration_tables", "completeness_table", "model_flags", "find_registration_runs",
-           "find_completeness_runs"]
-
-
-@dataclass
-class TableResult:
-    """One regenerated table: its key, title, written files, sources and their commands."""
-
-    key: str
-    title: str
-    table: pd.DataFrame
-    files: list[Path] = field(default_factory=list)
-    sources: list[tuple[Path, str | None]] = field(default_factory=list)  # (file, command that made it)
+           "find_completeness_runs", "find_shape_runs", "shape_table"]
 
 
 @dataclass
@@ -65,56 +63,6 @@ class TablesResult:
     skipped: dict[str, str]
     errors: dict[str, str]
     readme: Path
-
-
-# ------------------------------------------------------------------------------------------ reading
-
-
-def _read_csv(path: Path, need: list[str]) -> pd.DataFrame:
-    try:
-        df = pd.read_csv(path, keep_default_na=False, na_values=[""])
-    except (OSError, ValueError, pd.errors.ParserError) as e:
-        raise DataError(path, f"not a readable CSV ({e.__class__.__name__})") from None
-    missing = [c for c in need if c not in df.columns]
-    if missing:
-        raise DataError(path, f"lacks the column(s) {', '.join(missing)}")
-    return df
-
-
-def _read_json(path: Path) -> dict | None:
-    if not path.is_file():
-        return None
-    try:
-        return json.loads(path.read_text())
-    except (OSError, json.JSONDecodeError):
-        raise DataError(path, "not a readable JSON file") from None
-
-
-def _command(prov: dict | None) -> str | None:
-    if not prov:
-        return None
-    if "command" in prov:
-        return prov.get("command")
-    return (prov.get("provenance") or {}).get("command")
-
-
-def _rel(path: Path, root: Path) -> str:
-    try:
-        return str(Path(path).relative_to(root))
-    except ValueError:
-        return str(path)
-
-
-def _write(df: pd.DataFrame, out: Path, stem: str, title: str, intro: list[str], digits: int = 3,
-           body: str | None = None) -> list[Path]:
-    from .report import markdown_table
-
-    out.mkdir(parents=True, exist_ok=True)
-    csv, md = out / f"{stem}.csv", out / f"{stem}.md"
-    atomic_to_csv(df, csv)
-    text = [f"# {title}", "", *intro, "", body if body is not None else markdown_table(df, digits), ""]
-    atomic_write_text(md, "\n".join(text) + "\n")
-    return [md, csv]
 
 
 # ----------------------------------------------------------------------------- Tables 1 and 2
@@ -218,252 +166,6 @@ def _robustness(results: Path, out: Path) -> list[TableResult]:
     files = _write(t, out, "table3_robustness", "Table 3: robustness to missing content (visible ratio)", intro,
                    body=table_markdown(t))
     return [TableResult("table3", "Table 3: robustness by visible ratio", t, files, [(src, _command(prov))])]
-
-
-# ----------------------------------------------------------------------------- Tables 4 and 5
-
-
-def find_registration_runs(results: Path) -> list[tuple[str, Path]]:
-    """(label, folder) of every registration run under ``results``: ``<seq>/registration`` and the
-    variants of a ``--compare`` run (``<seq>/registration/<variant>``, label ``<seq>/<variant>``)."""
-    runs = []
-    for reg in sorted(Path(results).glob("*/registration")):
-        if not reg.is_dir():
-            continue
-        seq_dir = reg.parent.name
-        if (reg / "pairs.csv").is_file():
-            runs.append((seq_dir, reg))
-        for sub in sorted(p for p in reg.iterdir() if p.is_dir() and (p / "pairs.csv").is_file()):
-            runs.append((f"{seq_dir}/{sub.name}", sub))
-    return runs
-
-
-REG_COLUMNS = ["track_id", "frame_a", "frame_b", "n_points_a", "n_points_b", "rot_err_partial", "trans_err_partial",
-               "rot_err_complete", "trans_err_complete"]
-
-
-def _still_columns(pairs: pd.DataFrame) -> dict:
-    """Mean still-baseline errors (no registration) of the registered pairs, when the run has them."""
-    if "rot_err_still" not in pairs:
-        return {"still mean rot (deg)": None, "still mean trans (m)": None}
-    reg = pairs[pairs["rot_err_partial"].notna()]
-    return {"still mean rot (deg)": float(reg["rot_err_still"].mean()) if len(reg) else None,
-            "still mean trans (m)": float(reg["trans_err_still"].mean()) if len(reg) else None}
-
-
-def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tuple[pd.DataFrame, pd.DataFrame]:
-    """Table 4 (one row per run) and Table 5 (example rows of every run) from (label, pairs, summary).
-
-    Errors are recomputed from the pairs (:func:`harness.registration.summarize`); beside each mean and
-    median its track-resampled 95% interval (``CI lo`` / ``CI hi`` columns, empty for a run with a single
-    track) and the run's number of tracks (registered pairs' distinct track ids); per input the registered pairs
-    without an ICP correspondence (fitness 0) and with a rotation error of exactly 0 deg, and the errors over the
-    pairs with a correspondence on both inputs (``with corr.:`` columns,
-    :func:`harness.report.correspondence_columns`); the number of example
-    rows is the run's ``n_examples`` (default 10), chosen as the run chose them
-    (:func:`harness.registration.pick_examples`).
-    """
-    from .registration import pick_examples, summarize
-    from .report import correspondence_columns, error_columns
-
-    rows, ex = [], []
-    for label, pairs, summary in runs:
-        s = summarize(pairs)
-        summary = summary or {}
-        cfg = (summary.get("provenance") or {}).get("config", {})
-        rows.append({"run": label, "seq": summary.get("seq", label.split("/")[0]), "model": summary.get("model", ""),
-                     "box source": (summary.get("box_source") or {}).get("name", ""),
-                     "protocol": (summary.get("protocol") or {}).get("name", "completed"),
-                     "pairs (mode)": (summary.get("pairing") or {}).get("mode", "adjacent"),
-                     "icp": (summary.get("icp") or {}).get("backend", "open3d"),
-                     "pairs": s["pairs"], "registered": s["registered"], "tracks": s["statistics"]["tracks"],
-                     **error_columns(s, intervals=True), **_still_columns(pairs),
-                     **correspondence_columns(s, intervals=True, counts=False)})
-        k = int(cfg.get("n_examples", 10))
-        exm = pick_examples(pairs, k)
-        if len(exm):
-            exm = exm.copy()
-            exm.insert(0, "run", label)
-            ex.append(exm)
-    t4 = pd.DataFrame(rows)
-    cols5 = ["run", "Example", *REG_COLUMNS]
-    t5 = pd.concat(ex, ignore_index=True)[cols5] if ex else pd.DataFrame(columns=cols5)
-    return t4, t5
-
-
-def _registration(results: Path, out: Path) -> list[TableResult]:
-    found = find_registration_runs(results)
-    if not found:
-        raise FileNotFoundError(results / "<seq>" / "registration" / "pairs.csv")
-    runs, sources = [], []
-    for label, folder in found:
-        pairs = _read_csv(folder / "pairs.csv", REG_COLUMNS)
-        summary = _read_json(folder / "summary.json")
-        runs.append((label, pairs, summary))
-        sources.append((folder / "pairs.csv", _command(summary)))
-    t4, t5 = registration_tables(runs)
-    caveat = ("Completions made in the labelled boxes carry the ground-truth pose (see each run's summary.md, "
-              "*Where the gain comes from*); compare with the `noisy`, `estimated`, `detected` and `template` rows "
-              "of `--compare` runs. `still`: no registration at all (identity rotation, shift of the partial "
-              "crops' centroids), the floor a registration has to beat; empty for runs made before it existed. "
-              "For scan-to-model runs the complete columns are that protocol's estimates.")
-    intro4 = ["Rotation error: geodesic angle from unit quaternions (deg); translation error ||t_est - t_gt|| (m); "
-              "over the registered pairs of each run, recomputed from its `pairs.csv`. Improvement: "
-              "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
-              "resample whole tracks (column `tracks`), since the pairs of one car are not independent; the CSV "
-              "holds them as `CI lo` / `CI hi` columns.", "",
-              "`no correspondence`: registered pairs whose ICP found no point within the maximum correspondence "
-              "distance (fitness 0 in pairs.csv), per input; their estimate is the start pose (the centroid "
-              "alignment), so their rotation error is the true rotation itself (for scan-to-model estimates see "
-              "the run's summary.md). `E_R exactly 0`: pairs with a rotation error of exactly 0 deg, which only "
-              "says that the car did not turn. `with corr.` columns: "
-              "the errors over the pairs with a correspondence on both inputs (empty for runs whose pairs.csv has "
-              "no fitness).", "", caveat]
-    from .report import markdown_table, merge_interval_columns
-
-    t4_files = _write(t4, out, "table4_registration", "Table 4: registration errors, partial against completed",
-                      intro4, digits=4, body=markdown_table(merge_interval_columns(t4, 4), 4))
-
-    body = []
-    for label in dict.fromkeys(t5["run"]):
-        part = t5[t5["run"] == label].drop(columns=["run"])
-        body += [f"## {label}", "", markdown_table(part.reset_index(drop=True), 4), ""]
-    intro5 = ["Per run, registered pairs at evenly spaced ranks of the partial rotation error (easiest to hardest), "
-              "as each run chose them; rotation error in degrees, translation error in metres."]
-    t5_files = _write(t5, out, "table5_registration_examples", "Table 5: registration examples", intro5,
-                      body="\n".join(body) if body else "(no registered pairs)")
-    return [TableResult("table4", "Table 4: average registration errors", t4, t4_files, sources),
-            TableResult("table5", "Table 5: registration examples", t5, t5_files, sources)]
-
-
-# ------------------------------------------------------------------------------------ completeness
-
-
-def find_completeness_runs(results: Path) -> list[tuple[str, Path]]:
-    """(label, folder) of every ``<results>/<seq>/completeness`` run with a completeness.csv."""
-    return [(p.parent.parent.name, p.parent) for p in sorted(Path(results).glob("*/completeness/completeness.csv"))]
-
-
-COMPLETENESS_STATS = [("count", "crops measured"), ("mean", "mean"), ("q00", "min"), ("q10", "q10"),
-                      ("q25", "q25"), ("q50", "median"), ("q75", "q75"), ("q90", "q90"), ("q100", "max"),
-                      ("share_below_0.5", "share < 0.5")]
-
-
-def completeness_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> pd.DataFrame:
-    """Overlap-ratio quantiles per run (:func:`harness.completeness.quantile_table`) from (label, table, json)."""
-    from .completeness import quantile_table
-
-    from .stats import describe
-
-    rows = []
-    for label, table, summary in runs:
-        q = quantile_table(table["overlap_ratio"])
-        summary = summary or {}
-        row = {"run": label, "seq": summary.get("seq", label), "estimator": summary.get("estimator", "coverage"),
-               "crops": int(len(table)), "empty": int(table["overlap_ratio"].isna().sum())}
-        for k, name in COMPLETENESS_STATS:
-            row[name] = q.get(k)
-        if "track_id" in table:  # mean and median with intervals that resample whole tracks
-            d = describe(table["overlap_ratio"].to_numpy(dtype=float), table["track_id"].to_numpy())
-            for stat, name in (("mean", "mean"), ("median", "median")):
-                row[f"{name} CI lo"], row[f"{name} CI hi"] = d[stat]["lo"], d[stat]["hi"]
-        rows.append(row)
-    return pd.DataFrame(rows)
-
-
-def _completeness(results: Path, out: Path) -> list[TableResult]:
-    found = find_completeness_runs(results)
-    if not found:
-        raise FileNotFoundError(results / "<seq>" / "completeness" / "completeness.csv")
-    runs, sources = [], []
-    for label, folder in found:
-        table = _read_csv(folder / "completeness.csv", ["overlap_ratio"])
-        summary = _read_json(folder / "completeness.json")
-        runs.append((label, table, summary))
-        sources.append((folder / "completeness.csv", _command(summary)))
-    t = completeness_table(runs)
-    intro = ["Overlap ratio R_o = S_p / S_c of every crop with its completion, by the estimator each run names "
-             "(`visible`, the default: the area share of the completed surface that faces and is visible from the "
-             "sensor and lies inside the angular footprint of the input returns; `coverage`: the share of "
-             "completion points within a coverage radius of an input point, which counts points rather than "
-             "area, see results/overlap/overlap_truth.md); quantiles over the measured crops of each run (empty "
-             "crops have no ratio), mean and median with 95% intervals that resample whole tracks, recomputed "
-             "from its `completeness.csv`. The paper shows these as a histogram (its completeness figure); each "
-             "run's completeness_hist.png is that figure."]
-    from .report import markdown_table, merge_interval_columns
-
-    files = _write(t, out, "completeness", "Completeness: overlap-ratio quantiles per sequence", intro,
-                   body=markdown_table(merge_interval_columns(t, 3), 3))
-    return [TableResult("completeness", "Completeness (overlap ratio quantiles)", t, files, sources)]
-
-
-# ------------------------------------------------------------------------------------ shape
-
-
-def find_shape_runs(results: Path) -> list[tuple[str, Path]]:
-    """(label, folder) of every ``<results>/<seq>/shape`` run with a shape.csv and its shape.json."""
-    return [(p.parent.parent.name, p.parent) for p in sorted(Path(results).glob("*/shape/shape.csv"))
-            if (p.parent / "shape.json").is_file()]
-
-
-def shape_table(runs: list[tuple[str, pd.DataFrame, dict]]) -> pd.DataFrame:
-    """Per run and model, the headline shape scores recomputed from shape.csv with their track intervals
-    (:func:`harness.shape_report.summarize_shape`); ``runs``: (label, shape.csv rows, shape.json settings)."""
-    from .shape import ShapeConfig
-    from .shape_report import summarize_shape
-
-    rows = []
-    for label, table, settings in runs:
-        cfg = ShapeConfig(models=tuple(settings["models"]), taus=tuple(settings["taus"]),
-                          hidden_radius=settings["hidden_radius"], voxel=settings["voxel"],
-                          min_hidden=settings["min_hidden"], min_points=settings["min_points"],
-                          mmd_forms=tuple(settings.get("mmd_forms", ("l1", "l2"))))
-        order = list(dict.fromkeys(table["model"]))
-        summary = summarize_shape(table, cfg, order)
-        for m, e in summary["models"].items():
-            row = {"run": label, "model": m, "crops": e["crops"], "tracks": e["tracks"], "hidden scored": e["hidden_scored"]}
-            for col, name, scale in ([(f"hidden_recall_{t:g}", f"hidden recall @{t:g}", 1.0) for t in cfg.taus]
-                                     + [("hidden_mean_dist", "hidden mean dist x10^3", 1e3),
-                                        ("fidelity_l1", "Fidelity L1 x10^3", 1e3), ("mmd_l1", "MMD L1 x10^3", 1e3),
-                                        ("mmd_l2", "MMD L2 x10^4", 1e4),
-                                        ("consistency_l1", "Consistency L1 x10^3", 1e3)]
-                                     + [(f"truth_hidden_recall_{t:g}", f"true hidden recall @{t:g}", 1.0) for t in cfg.taus]
-                                     + [("truth_cd_l1", "true CD-L1 x10^3", 1e3)]):
-                iv = e.get(col, {}).get("mean")
-                row[name] = None if not iv or iv.get("estimate") is None else iv["estimate"] * scale
-                row[f"{name} CI lo"] = None if not iv or iv.get("lo") is None else iv["lo"] * scale
-                row[f"{name} CI hi"] = None if not iv or iv.get("hi") is None else iv["hi"] * scale
-            rows.append(row)
-    return pd.DataFrame(rows)
-
-
-def _shape(results: Path, out: Path) -> list[TableResult]:
-    found = find_shape_runs(results)
-    if not found:
-        raise FileNotFoundError(results / "<seq>" / "shape" / "shape.csv")
-    runs, sources = [], []
-    for label, folder in found:
-        table = _read_csv(folder / "shape.csv", ["model", "seq", "track_id", "hidden_recall_0.05"])
-        table["note"] = table["note"].astype(object).fillna("").astype(str) if "note" in table else ""
-        settings = _read_json(folder / "shape.json") or {}
-        summary = _read_json(folder / "summary.json")
-        runs.append((label, table, settings))
-        sources.append((folder / "shape.csv", _command(summary)))
-    t = shape_table(runs)
-    intro = ["Shape quality on real and simulated crops without the box doing the work (`harness shape`): "
-             "hidden-surface recall = share of the track-aggregated surface that this frame did not see but "
-             "other frames did (H_t) within tau car lengths of the completion, every model in the same labelled "
-             "box; Fidelity, MMD and Consistency as PCN (L1 forms; the L2 forms are in each run's summary); "
-             "`true` columns against the true shape (simulated drives only). Means over crops with 95% intervals "
-             "that resample whole tracks, recomputed from each run's shape.csv. `input` is the raw crop, `other "
-             "half` the reference against itself (its floor), `truth` the true shape thinned to 1,024 points."]
-    from .report import markdown_table, merge_interval_columns
-
-    md = markdown_table(merge_interval_columns(t.dropna(axis=1, how="all"), 3), 3)
-    files = _write(t, out, "shape", "Shape quality without ground truth (hidden-surface recall, PCN's KITTI metrics)",
-                   intro, body=md)
-    return [TableResult("shape", "Shape quality (hidden-surface recall, Fidelity, MMD, Consistency)", t, files,
-                        sources)]
 
 
 # ---------------------------------------------------------------------------------- pose, agreement

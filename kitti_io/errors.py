@@ -22,20 +22,38 @@ class DataError(Exception):
         super().__init__(f"{self.path}: {reason}" if self.path else reason)
 
 
+class SettingError(ValueError):
+    """A bad setting of a configuration object (a ``*Config`` dataclass).
+
+    ``text`` names the settings as ``{}`` fields, filled from ``names`` (the dataclass field names):
+    ``str()`` spells them as the fields (``unknown icp 'foo'``), :meth:`as_options` as the command-line
+    options they come from (``unknown --icp 'foo'``), so a CLI builds its configuration directly and
+    its user reads the option that is wrong (:func:`run_command`).
+    """
+
+    def __init__(self, text: str, *names: str):
+        self.text, self.names = text, names
+        super().__init__(text.format(*names))
+
+    def as_options(self) -> str:
+        return self.text.format(*("--" + n.replace("_", "-") for n in self.names))
+
+
 def run_command(command, args, interrupted: str) -> int:
     """Run a CLI command function with the project's error convention.
 
     ``DataError`` -> one line ``error: <path>: <reason>`` on stderr and exit code 2 (the traceback
-    instead when ``args.debug``); Ctrl-C -> ``interrupted`` on stderr and exit code 130.
+    instead when ``args.debug``); a :class:`SettingError` the same, naming the command-line options;
+    Ctrl-C -> ``interrupted`` on stderr and exit code 130.
     """
     import sys
 
     try:
         return command()
-    except DataError as e:
+    except (DataError, SettingError) as e:
         if getattr(args, "debug", False):
             raise
-        print(f"error: {e}", file=sys.stderr)
+        print(f"error: {e.as_options() if isinstance(e, SettingError) else e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(interrupted, file=sys.stderr)

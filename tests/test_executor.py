@@ -20,6 +20,7 @@ from kitti_io.sequences import open_sequence
 from harness.cli import main
 from harness.executor import Executor, InlineExecutor, as_executor, parse_scheduler
 from harness.registration import PROGRESS, RegistrationConfig, run_registration
+from harness.run_context import RunContext
 
 from .conftest import VELO_TO_CAM_ROT, write_tracking_calib
 
@@ -122,8 +123,8 @@ def test_results_do_not_depend_on_the_order_tasks_finish_in(root, tmp_path):
     cfg = RegistrationConfig(model="template")
     run = dict(progress=False, figures=False)
     assert isinstance(Reversed(), Executor)
-    run_registration(drive, tmp_path / "inline", cfg, **run)
-    run_registration(drive, tmp_path / "rev", cfg, executor=Reversed(), **run)
+    run_registration(drive, RunContext(tmp_path / "inline", **run), cfg)
+    run_registration(drive, RunContext(tmp_path / "rev", executor=Reversed(), **run), cfg)
     ref = (tmp_path / "inline" / "pairs.csv").read_text()
     assert (tmp_path / "rev" / "pairs.csv").read_text() == ref
     keys = list(_log(tmp_path / "rev"))
@@ -135,10 +136,10 @@ def test_results_do_not_depend_on_the_order_tasks_finish_in(root, tmp_path):
             raise KeyboardInterrupt
 
     with pytest.raises(KeyboardInterrupt):
-        run_registration(drive, tmp_path / "cut", cfg, executor=Reversed(), on_pair_done=stop, **run)
+        run_registration(drive, RunContext(tmp_path / "cut", executor=Reversed(), on_pair_done=stop, **run), cfg)
     assert len(_log(tmp_path / "cut")) == 5
     calls = []
-    run_registration(drive, tmp_path / "cut", cfg, executor=Reversed(), on_pair_done=calls.append, **run)
+    run_registration(drive, RunContext(tmp_path / "cut", executor=Reversed(), on_pair_done=calls.append, **run), cfg)
     assert calls == list(range(1, 8))
     assert (tmp_path / "cut" / "pairs.csv").read_text() == ref
 

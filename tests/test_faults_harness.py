@@ -7,6 +7,7 @@ moves rigidly by 3 deg and (0.8, 0.1, 0) m per frame, and a Car of 12 points tha
 run uses the template (no network), so a run takes a second or two.
 """
 import argparse
+import dataclasses
 import errno
 import json
 import os
@@ -242,10 +243,10 @@ def test_the_lock_goes_on_error_and_on_ctrl_c_and_a_rerun_continues(root, clean,
     out = tmp_path / "o"
     real = reg._run_pairs
 
-    def interrupted(*a, **k):
+    def interrupted(cs, pending, completions, config, ctx, done):
         def stop(n):
             raise KeyboardInterrupt
-        return real(*a[:8], stop, *a[9:], **k)
+        return real(cs, pending, completions, config, dataclasses.replace(ctx, on_pair_done=stop), done)
 
     monkeypatch.setattr(reg, "_run_pairs", interrupted)
     assert main(_args("registration", root, out)) == 130
@@ -393,15 +394,14 @@ def test_a_full_disk_in_the_pair_log_keeps_the_logged_pairs(root, clean, tmp_pat
                 raise OSError(errno.ENOSPC, "No space left on device")
             return self.f.write(data)
 
-        def __enter__(self):
-            return self
-
-        def __exit__(self, *exc):
+        def close(self):
             self.f.close()
 
     import builtins
 
-    monkeypatch.setattr(reg, "open", lambda *a, **k: Log(builtins.open(*a, **k)), raising=False)
+    import harness.pair_log
+
+    monkeypatch.setattr(harness.pair_log, "open", lambda *a, **k: Log(builtins.open(*a, **k)), raising=False)
     assert main(_args("registration", root, out)) == 2
     assert _one_error(capsys) == f"error: {out / reg.PROGRESS}: cannot write (No space left on device)"
     monkeypatch.undo()

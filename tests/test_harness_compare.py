@@ -6,6 +6,7 @@ import pytest
 from harness.cli import main
 from harness.compare import compare_variants, run_compare
 from harness.registration import RegistrationConfig
+from harness.run_context import RunContext
 
 from .test_harness_registration import SEQ, drive, drive_root, model  # noqa: F401 (fixtures)
 
@@ -20,7 +21,8 @@ def test_compare_variants():
 
 
 def test_compare_runs_every_variant_side_by_side(drive, model, tmp_path):
-    res = run_compare(drive, tmp_path / "cmp", RegistrationConfig(), model=model, progress=False, figures=False)
+    res = run_compare(drive, RunContext(tmp_path / "cmp", progress=False, figures=False), RegistrationConfig(),
+                      model=model)
     assert list(res) == ["gt", "noisy", "estimated", "detected",
                          "template-gt", "template-noisy", "template-estimated", "template-detected"]
     partial = {k: r.pairs["rot_err_partial"].fillna(-1.0).tolist() for k, r in res.items()}

@@ -13,8 +13,10 @@ import pytest
 
 from kitti_io.errors import DataError
 from harness.cli import main
-from harness.multi import combine_registration, parse_sequences, run_registration_sequences
+from harness.multi import combine_registration, run_registration_sequences
+from harness.sequence_list import parse_sequences
 from harness.registration import PAIR_COLUMNS, PROGRESS, RegistrationConfig
+from harness.run_context import RunContext
 from harness.timing import STAGES, StageTimer, read_timings
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -187,13 +189,15 @@ def test_rerun_continues_and_skips_finished_sequences(pooled_run, two_seq_root, 
     out = tmp_path / "cut"
     names = parse_sequences(SEQS)
     with pytest.raises(KeyboardInterrupt):
-        run_registration_sequences(names, out, cfg, frames=FRAMES, progress=False, figures=False,
-                                   kitti_root=two_seq_root, on_pair_done=stop)
+        run_registration_sequences(
+            names, RunContext(out, progress=False, figures=False, kitti_root=two_seq_root, on_pair_done=stop), cfg,
+            frames=FRAMES)
     assert (out / "tracking_0000" / "summary.json").is_file() and not (out / "tracking_0001" / "pairs.csv").exists()
     assert len((out / "tracking_0001" / PROGRESS).read_text().splitlines()) == 3
     calls.clear()
-    res = run_registration_sequences(names, out, cfg, frames=FRAMES, progress=False, figures=False,
-                                     kitti_root=two_seq_root, on_pair_done=calls.append)
+    res = run_registration_sequences(
+        names, RunContext(out, progress=False, figures=False, kitti_root=two_seq_root, on_pair_done=calls.append), cfg,
+            frames=FRAMES)
     assert res.skipped == ["tracking_0000"] and len(calls) == n1 - 3
     for seq in names:
         assert (out / seq / "pairs.csv").read_text() == (pooled_run / seq / "pairs.csv").read_text()
@@ -201,8 +205,9 @@ def test_rerun_continues_and_skips_finished_sequences(pooled_run, two_seq_root, 
     assert res.timings["sequences"]["tracking_0000"] == {"skipped": "finished by an earlier run with the same settings"}
     # Everything finished: nothing is registered again.
     calls.clear()
-    again = run_registration_sequences(names, out, cfg, frames=FRAMES, progress=False, figures=False,
-                                       kitti_root=two_seq_root, on_pair_done=calls.append)
+    again = run_registration_sequences(
+        names, RunContext(out, progress=False, figures=False, kitti_root=two_seq_root, on_pair_done=calls.append), cfg,
+            frames=FRAMES)
     assert again.skipped == names and calls == []
     assert again.timings["stages"]["icp"]["wall_s"] == 0.0
 
@@ -319,8 +324,9 @@ def test_completeness_over_two_sequences_pooled(two_seq_root, tmp_path):
     from harness.completeness import CompletenessConfig
     from harness.multi import run_completeness_sequences
 
-    again = run_completeness_sequences(parse_sequences(SEQS), out, CompletenessConfig(model="template"),
-                                       frames=FRAMES, progress=False, figures=False, kitti_root=two_seq_root)
+    again = run_completeness_sequences(parse_sequences(SEQS),
+                                       RunContext(out, progress=False, figures=False, kitti_root=two_seq_root),
+                                       CompletenessConfig(model="template"), frames=FRAMES)
     assert again.skipped == ["tracking_0000", "tracking_0001"]
     assert (out / "tracking_0001" / "completeness.csv").stat().st_mtime_ns == stamp
     assert again.summary["overall"] == s["overall"]

@@ -257,12 +257,14 @@ def test_completeness_uses_the_visible_estimator_and_keeps_coverage(scanned_root
     import pandas as pd
 
     from harness.completeness import CompletenessConfig, overlap_ratio, run_completeness
+    from harness.run_context import RunContext
     from harness.template import place_template, template_canonical
     from kitti_io.crops import frame_crops
     from kitti_io.sequences import open_sequence
 
     drive = open_sequence("tracking_0005", scanned_root)
-    res = run_completeness(drive, tmp_path / "c", CompletenessConfig(model="template"), progress=False, figures=False)
+    res = run_completeness(drive, RunContext(tmp_path / "c", progress=False, figures=False),
+                           CompletenessConfig(model="template"))
     t = pd.read_csv(tmp_path / "c" / "completeness.csv")
     crop = frame_crops(drive, 0)[0]
     assert len(crop.points) > 300

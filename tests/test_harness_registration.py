@@ -23,6 +23,7 @@ from kitti_io.sequences import open_sequence
 from harness.box_sources import BoxSource
 from harness.cli import main
 from harness.completeness import CompletenessConfig, overlap_ratio, run_completeness
+from harness.run_context import RunContext
 from harness.registration import PAIR_COLUMNS, PROGRESS, STILL_COLUMNS, RegistrationConfig, run_registration
 from harness.rotations import rotation_error_deg, translation_error
 
@@ -101,9 +102,9 @@ def drive(drive_root):
     return open_sequence(SEQ, drive_root)
 
 
-def _run(drive, out, model, **kw):
-    cfg = kw.pop("config", RegistrationConfig())
-    return run_registration(drive, out, cfg, model=model, progress=False, figures=kw.pop("figures", False), **kw)
+def _run(drive, out, model, config=None, figures=False, **context):
+    ctx = RunContext(out, progress=False, figures=figures, **context)
+    return run_registration(drive, ctx, config or RegistrationConfig(), model=model)
 
 
 # ------------------------------------------------------------------------------------ registration
@@ -300,7 +301,7 @@ def test_completeness_table_and_an_independent_recomputation(drive, tmp_path):
 
     from harness.template import place_template, template_canonical
 
-    res = run_completeness(drive, tmp_path / "c", CompletenessConfig(model="template"), progress=False, figures=True)
+    res = run_completeness(drive, RunContext(tmp_path / "c", progress=False), CompletenessConfig(model="template"))
     t = pd.read_csv(tmp_path / "c" / "completeness.csv")
     assert list(t.columns[:5]) == ["frame", "track_id", "num_points", "range", "overlap_ratio"]
     assert len(t) == 6  # track 1 in frames 0-3, track 2 in frames 0-1

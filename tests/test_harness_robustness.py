@@ -13,6 +13,7 @@ from harness import robustness as rb
 from harness.cli import main
 from harness.robustness import (RobustnessConfig, robustness_table, run_robustness, view_direction,
                                 visible_partial)
+from harness.run_context import RunContext
 from kitti_io.sim.sampling import sample_vehicle_canonical
 from kitti_io.sim.vehicles import make_vehicle
 from vpcnet.zoo import build_model, config_for
@@ -105,7 +106,7 @@ def test_run_writes_table3_with_the_per_shape_means(shapes, tmp_path, monkeypatc
     seeds = np.array(SEEDS[:2])
     models = _models()
     cfg = RobustnessConfig(shapes=2)
-    res = run_robustness(models, tmp_path / "rob", cfg, gt=gt, seeds=seeds, body_types=["a", "b"], progress=False)
+    res = run_robustness(models, RunContext(tmp_path / "rob", progress=False), cfg, gt=gt, seeds=seeds, body_types=["a", "b"])
     per, table = res.per_shape, res.table
     assert len(per) == 2 * 2 * 4
     assert list(table.columns) == ["metric", "model", "shapes", "0.25", "0.40", "0.60", "0.80"]
@@ -139,15 +140,16 @@ def test_run_writes_table3_with_the_per_shape_means(shapes, tmp_path, monkeypatc
     assert "| vpcnet | 2 |" in md and "0.25" in md and "## Provenance" in md
     # a re-run takes the finished models from out/.models instead of completing again
     monkeypatch.setattr(rb, "evaluate_robustness", lambda *a, **k: (_ for _ in ()).throw(AssertionError("rerun")))
-    again = run_robustness(models, out, cfg, gt=gt, seeds=seeds, body_types=["a", "b"], progress=False, figures=False)
+    again = run_robustness(models, RunContext(out, progress=False, figures=False), cfg, gt=gt, seeds=seeds,
+                           body_types=["a", "b"])
     pd.testing.assert_frame_equal(again.table, table)
 
 
 def test_weights_files_and_their_sha256_in_the_provenance(shapes, tmp_path):
     path = save_weights(build_model(config_for("vpcnet", "cpu")).eval(), tmp_path / "w.pt", "vpcnet_cpu")
     gt = shapes[0][0][None].astype(np.float32)
-    res = run_robustness([str(path)], tmp_path / "rob", RobustnessConfig(shapes=1, ratios=(0.4,)), gt=gt,
-                         seeds=[SEEDS[0]], progress=False, figures=False)
+    res = run_robustness([str(path)], RunContext(tmp_path / "rob", progress=False, figures=False),
+                         RobustnessConfig(shapes=1, ratios=(0.4,)), gt=gt, seeds=[SEEDS[0]])
     assert list(res.table["model"]) == ["vpcnet_cpu", "vpcnet_cpu"]
     prov = json.loads((tmp_path / "rob" / "provenance.json").read_text())
     assert prov["config"]["weights"] == {"vpcnet_cpu": hashlib.sha256(path.read_bytes()).hexdigest()}

@@ -15,6 +15,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from harness.cli import main
+from harness.run_context import RunContext
 from harness.shape import ShapeConfig, run_shape
 from harness.shape_metrics import (aggregate_track, f_score, fidelity, hidden_but_seen, precision, surface_recall,
                                    voxel_thin)
@@ -133,7 +134,7 @@ def run(world, tmp_path_factory):
     drive = open_sequence(SEQ, world["root"])
     cfg = ShapeConfig(models=("template",), mmd=False)
     out = tmp_path_factory.mktemp("shape_out") / "run"
-    return run_shape(drive, out, cfg, progress=False, figures=False), cfg, drive
+    return run_shape(drive, RunContext(out, progress=False, figures=False), cfg), cfg, drive
 
 
 def _row(rows, model, frame):
@@ -201,11 +202,11 @@ def test_the_true_shape_recalls_the_hidden_surface_and_the_template_less(run):
 def test_a_rerun_continues_and_other_settings_are_refused(world, run):
     res, cfg, drive = run
     (res.out / "shape.csv").unlink()
-    again = run_shape(drive, res.out, cfg, progress=False, figures=False)
+    again = run_shape(drive, RunContext(res.out, progress=False, figures=False), cfg)
     pd.testing.assert_frame_equal(again.rows, res.rows)
     with pytest.raises(DataError, match="other settings"):
-        run_shape(drive, res.out, ShapeConfig(models=("template",), mmd=False, voxel=0.03), progress=False,
-                  figures=False)
+        run_shape(drive, RunContext(res.out, progress=False, figures=False),
+                  ShapeConfig(models=("template",), mmd=False, voxel=0.03))
 
 
 def test_cli_writes_every_output_and_refuses_bad_options(world, tmp_path, capsys):
@@ -246,7 +247,7 @@ def test_harness_tables_recomputes_the_shape_table_from_shape_csv(run, tmp_path)
 
 def test_mmd_column_is_the_chamfer_distance_to_the_nearest_reference(world, tmp_path):
     from harness.mmd import ReferenceIndex
-    from harness.shape import _MMD
+    from harness.references import MMDReferences
     from harness.template import place_template, template_canonical
 
     rng = np.random.default_rng(3)
@@ -255,8 +256,8 @@ def test_mmd_column_is_the_chamfer_distance_to_the_nearest_reference(world, tmp_
             world["truth"][:400] * 1.1]
     drive = open_sequence(SEQ, world["root"])
     cfg = ShapeConfig(models=("template",))
-    res = run_shape(drive, tmp_path / "mmd", cfg, progress=False, figures=False,
-                    references=_MMD(ReferenceIndex(refs), "three test references"))
+    res = run_shape(drive, RunContext(tmp_path / "mmd", progress=False, figures=False), cfg,
+                    references=MMDReferences(ReferenceIndex(refs), "three test references"))
     template = template_canonical(cfg.template_points)
     for f in range(3):
         comp = _canonical(place_template(world["boxes"][f], template), world["boxes"][f])

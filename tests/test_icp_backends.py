@@ -14,6 +14,7 @@ from scipy.spatial.transform import Rotation
 from harness.cli import main
 from harness.icp import NORMAL_NEIGHBORS, fitness_rmse, register_icp
 from harness.registration import PROGRESS, RegistrationConfig, run_registration
+from harness.run_context import RunContext
 from harness.rotations import rotation_error_deg, translation_error
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.crops import make_pairs
@@ -260,7 +261,7 @@ def test_cli_pairs_first_with_small_gicp(drive_root, tmp_path, capsys, method):
 def test_default_run_is_adjacent_open3d_and_resumes_a_manifest_from_before_the_settings(drive_root, tmp_path):
     drive = open_sequence(SEQ, drive_root)
     out = tmp_path / "adj"
-    res = run_registration(drive, out, RegistrationConfig(model="template"), progress=False, figures=False)
+    res = run_registration(drive, RunContext(out, progress=False, figures=False), RegistrationConfig(model="template"))
     assert [tuple(r) for r in res.pairs[["track_id", "frame_a", "frame_b"]].to_numpy()] == \
         [(1, 0, 1), (1, 1, 2), (1, 2, 3), (2, 0, 1)]
     assert res.summary["pairing"]["mode"] == "adjacent" and res.summary["icp"]["backend"] == "open3d"
@@ -273,13 +274,13 @@ def test_default_run_is_adjacent_open3d_and_resumes_a_manifest_from_before_the_s
     for k in ("icp", "icp_method", "pairs"):
         man.pop(k)
     (out / "registration.json").write_text(json.dumps(man))
-    again = run_registration(drive, out, RegistrationConfig(model="template"), progress=False, figures=False)
+    again = run_registration(drive, RunContext(out, progress=False, figures=False), RegistrationConfig(model="template"))
     assert again.timings["pairs_registered_now"] == 0
     assert json.loads((out / "registration.json").read_text())["icp"] == "open3d"
     # Other settings into that folder are refused.
     with pytest.raises(DataError, match="other settings"):
-        run_registration(drive, out, RegistrationConfig(model="template", icp="small_gicp"), progress=False,
-                         figures=False)
+        run_registration(drive, RunContext(out, progress=False, figures=False),
+                         RegistrationConfig(model="template", icp="small_gicp"))
 
 
 @pytest.mark.parametrize("extra,message", [

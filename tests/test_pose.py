@@ -1,5 +1,6 @@
-"""``harness pose`` (harness/pose.py): the alignment and the refinement where the truth is known, the
-free-space test by hand, and a tiny whole run on the first frames of the simulated sequence sim_00."""
+"""``harness pose`` (harness/pose.py, harness/pose_refine.py): the alignment and the refinement where the
+truth is known, the free-space test by hand, and a tiny whole run on the first frames of the simulated
+sequence sim_00."""
 import json
 
 import numpy as np
@@ -9,6 +10,7 @@ import pytest
 from harness.box_sources import estimate_box
 from harness.pose import (PoseConfig, RefineParams, align_completion, free_space_share, pose_columns, refine_box,
                           run_pose)
+from harness.run_context import RunContext
 from harness.template import place_template, template_canonical
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import DataError
@@ -130,7 +132,7 @@ def test_run_pose_on_sim_00(sim_root, tmp_path, one_torch_thread):
     drive = open_sequence("sim_00", sim_root)
     cfg = PoseConfig(models=("template", "pcn"), refine=RefineParams(icp_iterations=10))
     out = tmp_path / "pose"
-    res = run_pose(drive, out, cfg, frames=[0, 1], progress=False)
+    res = run_pose(drive, RunContext(out, progress=False), cfg, frames=[0, 1])
     rows = pd.read_csv(out / "pose.csv")
     assert list(rows.columns) == pose_columns()
     assert list(dict.fromkeys(rows["model"])) == ["partial", "template", "pcn", "truth"]
@@ -178,20 +180,19 @@ def test_run_pose_on_sim_00(sim_root, tmp_path, one_torch_thread):
     assert summary["models"]["partial"]["crops"] == len(part)
 
     # A re-run with the same settings reads the finished rows back; other settings are refused.
-    again = run_pose(drive, out, cfg, frames=[0, 1], progress=False)
+    again = run_pose(drive, RunContext(out, progress=False), cfg, frames=[0, 1])
     pd.testing.assert_frame_equal(again.rows, res.rows)
     with pytest.raises(DataError, match="other settings"):
-        run_pose(drive, out, PoseConfig(models=("template",)), frames=[0, 1], progress=False)
+        run_pose(drive, RunContext(out, progress=False), PoseConfig(models=("template",)), frames=[0, 1])
 
 
 def _pose_args(argv):
     import argparse
 
-    from harness.cli import _data_options
     from harness.pose_cli import add_pose_parser
 
     p = argparse.ArgumentParser(prog="harness")
-    add_pose_parser(p.add_subparsers(dest="command", required=True), _data_options)
+    add_pose_parser(p.add_subparsers(dest="command", required=True))
     return p.parse_args(argv)
 
 

@@ -1,0 +1,122 @@
+"""The options the ``harness`` commands share, and turning them into settings.
+
+:func:`data_options` adds the data, model, box and output options of every command that reads a
+sequence (``harness/cli.py`` and ``harness/pose_cli.py``); :func:`box_source_of`, :func:`check_model`,
+:func:`floats` and :func:`model_list` read them back, each refusing a bad value with one line naming
+its option (:class:`kitti_io.errors.DataError`).
+"""
+from __future__ import annotations
+
+import argparse
+
+from kitti_io.errors import DataError
+
+__all__ = ["data_options", "box_source_of", "check_model", "floats", "model_list"]
+
+
+def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = None, box_source: str = "gt") -> None:
+    """The data, model, box and output options of the commands that read a sequence. ``models``: the
+    default models of a command that takes a comma list of them (None: one ``--model``, default vpcnet);
+    ``box_source``: the default ``--box-source``."""
+    p.add_argument("--seq", required=True,
+                   help="tracking_NNNN, city_NN, sim_NN or a raw drive name; several as a comma list and/or "
+                        "ranges FIRST..LAST (sim_00..sim_03, city_00..05, tracking_0000..0003), each into DIR/<seq>/")
+    p.add_argument("--kitti-root", default=None, help="KITTI root (default: $KITTI_ROOT)")
+    p.add_argument("--frames", default=None,
+                   help="inclusive frame range A-B, the same for every sequence (default: every frame with a scan)")
+    p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
+    kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), or template (a fixed "
+             "car in the box, no network)")
+    if models is None:
+        p.add_argument("--model", default="vpcnet", help=f"completion model: {kinds} (default %(default)s)")
+    else:
+        p.add_argument("--model", default=None,
+                       help=f"completion models, a comma list of {kinds} "
+                            f"(default {','.join(models)})")
+    p.add_argument("--weights", default=None,
+                   help="weights file (default: vpcnet/weights/<model>_<preset>.pt)" if models is None else
+                   "not taken by this command (default none): each --model uses its shipped weights of --preset")
+    p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default %(default)s)")
+    p.add_argument("--box-source", default=box_source,
+                   help="boxes the completions are made in: gt, noisy, estimated, or detected (crops and boxes from a "
+                        "detector stand-in region, ground removal and DBSCAN, with class-mean sizes: no labelled box "
+                        "reaches the crop or the completion) (default %(default)s)")
+    p.add_argument("--noise-xy", type=float, default=0.2, help="noisy boxes: sigma of x and y, metres (default %(default)g)")
+    p.add_argument("--noise-yaw", type=float, default=5.0, help="noisy boxes: sigma of yaw, degrees (default %(default)g)")
+    p.add_argument("--noise-seed", type=int, default=0, help="noisy boxes: base seed, drawn per crop (default %(default)s)")
+    p.add_argument("--heading-prior", action="store_true",
+                   help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading; "
+                        "detected boxes: towards the region's (the detector's) heading (default: off)")
+    from .detection import DetectionParams
+
+    dp = DetectionParams()
+    p.add_argument("--detect-offset", type=float, default=dp.offset_m,
+                   help="detected: shift of the detector stand-in region from the labelled box, metres (default %(default)g)")
+    p.add_argument("--detect-yaw", type=float, default=dp.yaw_offset_deg,
+                   help="detected: the region turns by up to this many degrees (default %(default)g)")
+    p.add_argument("--detect-margin", type=float, default=dp.margin_m,
+                   help="detected: the region is enlarged by this on every side, metres (default %(default)g)")
+    p.add_argument("--detect-seed", type=int, default=dp.seed, help="detected: seed of the region offsets (default %(default)s)")
+    p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
+    p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
+    p.add_argument("--cache", default=None,
+                   help="completion cache folder, shareable between runs (default: DIR/completions)")
+    p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def box_source_of(args):
+    from .box_sources import BOX_SOURCES, BoxSource
+
+    if args.box_source not in BOX_SOURCES:
+        raise DataError(None, f"unknown --box-source '{args.box_source}'; choose one of {', '.join(BOX_SOURCES)}")
+    if args.noise_xy < 0 or args.noise_yaw < 0:
+        raise DataError(None, "--noise-xy and --noise-yaw must be >= 0")
+    from .detection import DetectionParams
+
+    try:
+        det = DetectionParams(margin_m=args.detect_margin, offset_m=args.detect_offset,
+                              yaw_offset_deg=args.detect_yaw, seed=args.detect_seed)
+    except ValueError as e:
+        raise DataError(None, f"detected boxes: {e}") from None
+    return BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior, det)
+
+
+def check_model(args) -> None:
+    from .completions import COMPLETION_MODELS
+
+    if args.model not in COMPLETION_MODELS:
+        raise DataError(None, f"unknown --model '{args.model}'; choose one of {', '.join(COMPLETION_MODELS)}")
+    if args.batch < 1:
+        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
+    if args.model == "template" and args.weights is not None:
+        raise DataError(args.weights, "--weights does not apply to --model template (no network)")
+
+
+def floats(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
+    try:
+        v = tuple(float(x) for x in text.split(",") if x.strip())
+    except ValueError:
+        raise DataError(None, f"{option} '{text}': expected comma-separated numbers") from None
+    if not v or (count is not None and len(v) != count):
+        raise DataError(None, f"{option} '{text}': expected {count or 'one or more'} comma-separated numbers")
+    return v
+
+
+def model_list(args, default: tuple[str, ...], refusal: str) -> tuple[str, ...]:
+    """The models of a multi-model command's ``--model a,b,...`` (default ``default``), checked, with its
+    ``--weights`` (refused: ``refusal`` says why) and ``--batch``."""
+    from .completions import COMPLETION_MODELS
+
+    models = default if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
+    for m in models:
+        if m not in COMPLETION_MODELS:
+            raise DataError(None, f"unknown --model '{m}'; choose from {', '.join(COMPLETION_MODELS)} (a comma list)")
+    if not models or len(set(models)) != len(models):
+        raise DataError(None, f"--model '{args.model}': give each model once")
+    if args.weights is not None:
+        raise DataError(args.weights, f"--weights does not apply to {refusal}")
+    if args.batch < 1:
+        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
+    return models

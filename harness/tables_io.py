@@ -1,0 +1,73 @@
+"""What every table of ``harness tables`` (:mod:`harness.tables`) is made with: the readers of saved runs'
+files, the writer of a table (Markdown and CSV side by side) and :class:`TableResult`, what a builder returns.
+"""
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import pandas as pd
+
+from kitti_io.atomic import atomic_to_csv, atomic_write_text
+from kitti_io.errors import DataError
+
+__all__ = ["TableResult"]
+
+
+@dataclass
+class TableResult:
+    """One regenerated table: its key, title, written files, sources and their commands."""
+
+    key: str
+    title: str
+    table: pd.DataFrame
+    files: list[Path] = field(default_factory=list)
+    sources: list[tuple[Path, str | None]] = field(default_factory=list)  # (file, command that made it)
+
+
+def _read_csv(path: Path, need: list[str]) -> pd.DataFrame:
+    try:
+        df = pd.read_csv(path, keep_default_na=False, na_values=[""])
+    except (OSError, ValueError, pd.errors.ParserError) as e:
+        raise DataError(path, f"not a readable CSV ({e.__class__.__name__})") from None
+    missing = [c for c in need if c not in df.columns]
+    if missing:
+        raise DataError(path, f"lacks the column(s) {', '.join(missing)}")
+    return df
+
+
+def _read_json(path: Path) -> dict | None:
+    if not path.is_file():
+        return None
+    try:
+        return json.loads(path.read_text())
+    except (OSError, json.JSONDecodeError):
+        raise DataError(path, "not a readable JSON file") from None
+
+
+def _command(prov: dict | None) -> str | None:
+    if not prov:
+        return None
+    if "command" in prov:
+        return prov.get("command")
+    return (prov.get("provenance") or {}).get("command")
+
+
+def _rel(path: Path, root: Path) -> str:
+    try:
+        return str(Path(path).relative_to(root))
+    except ValueError:
+        return str(path)
+
+
+def _write(df: pd.DataFrame, out: Path, stem: str, title: str, intro: list[str], digits: int = 3,
+           body: str | None = None) -> list[Path]:
+    from .report import markdown_table
+
+    out.mkdir(parents=True, exist_ok=True)
+    csv, md = out / f"{stem}.csv", out / f"{stem}.md"
+    atomic_to_csv(df, csv)
+    text = [f"# {title}", "", *intro, "", body if body is not None else markdown_table(df, digits), ""]
+    atomic_write_text(md, "\n".join(text) + "\n")
+    return [md, csv]

@@ -1,0 +1,125 @@
+"""Tables 4 and 5 of ``harness tables`` (:mod:`harness.tables`): registration errors per run and example pairs,
+recomputed from every run's ``pairs.csv``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from .tables_io import TableResult, _command, _read_csv, _read_json, _write
+
+__all__ = ["find_registration_runs", "registration_tables", "REG_COLUMNS"]
+
+
+def find_registration_runs(results: Path) -> list[tuple[str, Path]]:
+    """(label, folder) of every registration run under ``results``: ``<seq>/registration`` and the
+    variants of a ``--compare`` run (``<seq>/registration/<variant>``, label ``<seq>/<variant>``)."""
+    runs = []
+    for reg in sorted(Path(results).glob("*/registration")):
+        if not reg.is_dir():
+            continue
+        seq_dir = reg.parent.name
+        if (reg / "pairs.csv").is_file():
+            runs.append((seq_dir, reg))
+        for sub in sorted(p for p in reg.iterdir() if p.is_dir() and (p / "pairs.csv").is_file()):
+            runs.append((f"{seq_dir}/{sub.name}", sub))
+    return runs
+
+
+REG_COLUMNS = ["track_id", "frame_a", "frame_b", "n_points_a", "n_points_b", "rot_err_partial", "trans_err_partial",
+               "rot_err_complete", "trans_err_complete"]
+
+
+def _still_columns(pairs: pd.DataFrame) -> dict:
+    """Mean still-baseline errors (no registration) of the registered pairs, when the run has them."""
+    if "rot_err_still" not in pairs:
+        return {"still mean rot (deg)": None, "still mean trans (m)": None}
+    reg = pairs[pairs["rot_err_partial"].notna()]
+    return {"still mean rot (deg)": float(reg["rot_err_still"].mean()) if len(reg) else None,
+            "still mean trans (m)": float(reg["trans_err_still"].mean()) if len(reg) else None}
+
+
+def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """Table 4 (one row per run) and Table 5 (example rows of every run) from (label, pairs, summary).
+
+    Errors are recomputed from the pairs (:func:`harness.registration.summarize`); beside each mean and
+    median its track-resampled 95% interval (``CI lo`` / ``CI hi`` columns, empty for a run with a single
+    track) and the run's number of tracks (registered pairs' distinct track ids); per input the registered pairs
+    without an ICP correspondence (fitness 0) and with a rotation error of exactly 0 deg, and the errors over the
+    pairs with a correspondence on both inputs (``with corr.:`` columns,
+    :func:`harness.report.correspondence_columns`); the number of example
+    rows is the run's ``n_examples`` (default 10), chosen as the run chose them
+    (:func:`harness.registration.pick_examples`).
+    """
+    from .registration import pick_examples, summarize
+    from .report import correspondence_columns, error_columns
+
+    rows, ex = [], []
+    for label, pairs, summary in runs:
+        s = summarize(pairs)
+        summary = summary or {}
+        cfg = (summary.get("provenance") or {}).get("config", {})
+        rows.append({"run": label, "seq": summary.get("seq", label.split("/")[0]), "model": summary.get("model", ""),
+                     "box source": (summary.get("box_source") or {}).get("name", ""),
+                     "protocol": (summary.get("protocol") or {}).get("name", "completed"),
+                     "pairs (mode)": (summary.get("pairing") or {}).get("mode", "adjacent"),
+                     "icp": (summary.get("icp") or {}).get("backend", "open3d"),
+                     "pairs": s["pairs"], "registered": s["registered"], "tracks": s["statistics"]["tracks"],
+                     **error_columns(s, intervals=True), **_still_columns(pairs),
+                     **correspondence_columns(s, intervals=True, counts=False)})
+        k = int(cfg.get("n_examples", 10))
+        exm = pick_examples(pairs, k)
+        if len(exm):
+            exm = exm.copy()
+            exm.insert(0, "run", label)
+            ex.append(exm)
+    t4 = pd.DataFrame(rows)
+    cols5 = ["run", "Example", *REG_COLUMNS]
+    t5 = pd.concat(ex, ignore_index=True)[cols5] if ex else pd.DataFrame(columns=cols5)
+    return t4, t5
+
+
+def _registration(results: Path, out: Path) -> list[TableResult]:
+    found = find_registration_runs(results)
+    if not found:
+        raise FileNotFoundError(results / "<seq>" / "registration" / "pairs.csv")
+    runs, sources = [], []
+    for label, folder in found:
+        pairs = _read_csv(folder / "pairs.csv", REG_COLUMNS)
+        summary = _read_json(folder / "summary.json")
+        runs.append((label, pairs, summary))
+        sources.append((folder / "pairs.csv", _command(summary)))
+    t4, t5 = registration_tables(runs)
+    caveat = ("Completions made in the labelled boxes carry the ground-truth pose (see each run's summary.md, "
+              "*Where the gain comes from*); compare with the `noisy`, `estimated`, `detected` and `template` rows "
+              "of `--compare` runs. `still`: no registration at all (identity rotation, shift of the partial "
+              "crops' centroids), the floor a registration has to beat; empty for runs made before it existed. "
+              "For scan-to-model runs the complete columns are that protocol's estimates.")
+    intro4 = ["Rotation error: geodesic angle from unit quaternions (deg); translation error ||t_est - t_gt|| (m); "
+              "over the registered pairs of each run, recomputed from its `pairs.csv`. Improvement: "
+              "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
+              "resample whole tracks (column `tracks`), since the pairs of one car are not independent; the CSV "
+              "holds them as `CI lo` / `CI hi` columns.", "",
+              "`no correspondence`: registered pairs whose ICP found no point within the maximum correspondence "
+              "distance (fitness 0 in pairs.csv), per input; their estimate is the start pose (the centroid "
+              "alignment), so their rotation error is the true rotation itself (for scan-to-model estimates see "
+              "the run's summary.md). `E_R exactly 0`: pairs with a rotation error of exactly 0 deg, which only "
+              "says that the car did not turn. `with corr.` columns: "
+              "the errors over the pairs with a correspondence on both inputs (empty for runs whose pairs.csv has "
+              "no fitness).", "", caveat]
+    from .report import markdown_table, merge_interval_columns
+
+    t4_files = _write(t4, out, "table4_registration", "Table 4: registration errors, partial against completed",
+                      intro4, digits=4, body=markdown_table(merge_interval_columns(t4, 4), 4))
+
+    body = []
+    for label in dict.fromkeys(t5["run"]):
+        part = t5[t5["run"] == label].drop(columns=["run"])
+        body += [f"## {label}", "", markdown_table(part.reset_index(drop=True), 4), ""]
+    intro5 = ["Per run, registered pairs at evenly spaced ranks of the partial rotation error (easiest to hardest), "
+              "as each run chose them; rotation error in degrees, translation error in metres."]
+    t5_files = _write(t5, out, "table5_registration_examples", "Table 5: registration examples", intro5,
+                      body="\n".join(body) if body else "(no registered pairs)")
+    return [TableResult("table4", "Table 4: average registration errors", t4, t4_files, sources),
+            TableResult("table5", "Table 5: registration examples", t5, t5_files, sources)]

@@ -1,0 +1,142 @@
+"""The completeness and shape-quality tables of ``harness tables`` (:mod:`harness.tables`), recomputed from
+every sequence's ``completeness.csv`` and ``shape.csv``.
+"""
+from __future__ import annotations
+
+from pathlib import Path
+
+import pandas as pd
+
+from .tables_io import TableResult, _command, _read_csv, _read_json, _write
+
+__all__ = ["find_completeness_runs", "completeness_table", "COMPLETENESS_STATS", "find_shape_runs", "shape_table"]
+
+
+# ------------------------------------------------------------------------------------ completeness
+
+
+def find_completeness_runs(results: Path) -> list[tuple[str, Path]]:
+    """(label, folder) of every ``<results>/<seq>/completeness`` run with a completeness.csv."""
+    return [(p.parent.parent.name, p.parent) for p in sorted(Path(results).glob("*/completeness/completeness.csv"))]
+
+
+COMPLETENESS_STATS = [("count", "crops measured"), ("mean", "mean"), ("q00", "min"), ("q10", "q10"),
+                      ("q25", "q25"), ("q50", "median"), ("q75", "q75"), ("q90", "q90"), ("q100", "max"),
+                      ("share_below_0.5", "share < 0.5")]
+
+
+def completeness_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> pd.DataFrame:
+    """Overlap-ratio quantiles per run (:func:`harness.completeness.quantile_table`) from (label, table, json)."""
+    from .completeness import quantile_table
+
+    from .stats import describe
+
+    rows = []
+    for label, table, summary in runs:
+        q = quantile_table(table["overlap_ratio"])
+        summary = summary or {}
+        row = {"run": label, "seq": summary.get("seq", label), "estimator": summary.get("estimator", "coverage"),
+               "crops": int(len(table)), "empty": int(table["overlap_ratio"].isna().sum())}
+        for k, name in COMPLETENESS_STATS:
+            row[name] = q.get(k)
+        if "track_id" in table:  # mean and median with intervals that resample whole tracks
+            d = describe(table["overlap_ratio"].to_numpy(dtype=float), table["track_id"].to_numpy())
+            for stat, name in (("mean", "mean"), ("median", "median")):
+                row[f"{name} CI lo"], row[f"{name} CI hi"] = d[stat]["lo"], d[stat]["hi"]
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _completeness(results: Path, out: Path) -> list[TableResult]:
+    found = find_completeness_runs(results)
+    if not found:
+        raise FileNotFoundError(results / "<seq>" / "completeness" / "completeness.csv")
+    runs, sources = [], []
+    for label, folder in found:
+        table = _read_csv(folder / "completeness.csv", ["overlap_ratio"])
+        summary = _read_json(folder / "completeness.json")
+        runs.append((label, table, summary))
+        sources.append((folder / "completeness.csv", _command(summary)))
+    t = completeness_table(runs)
+    intro = ["Overlap ratio R_o = S_p / S_c of every crop with its completion, by the estimator each run names "
+             "(`visible`, the default: the area share of the completed surface that faces and is visible from the "
+             "sensor and lies inside the angular footprint of the input returns; `coverage`: the share of "
+             "completion points within a coverage radius of an input point, which counts points rather than "
+             "area, see results/overlap/overlap_truth.md); quantiles over the measured crops of each run (empty "
+             "crops have no ratio), mean and median with 95% intervals that resample whole tracks, recomputed "
+             "from its `completeness.csv`. The paper shows these as a histogram (its completeness figure); each "
+             "run's completeness_hist.png is that figure."]
+    from .report import markdown_table, merge_interval_columns
+
+    files = _write(t, out, "completeness", "Completeness: overlap-ratio quantiles per sequence", intro,
+                   body=markdown_table(merge_interval_columns(t, 3), 3))
+    return [TableResult("completeness", "Completeness (overlap ratio quantiles)", t, files, sources)]
+
+
+# ------------------------------------------------------------------------------------ shape
+
+
+def find_shape_runs(results: Path) -> list[tuple[str, Path]]:
+    """(label, folder) of every ``<results>/<seq>/shape`` run with a shape.csv and its shape.json."""
+    return [(p.parent.parent.name, p.parent) for p in sorted(Path(results).glob("*/shape/shape.csv"))
+            if (p.parent / "shape.json").is_file()]
+
+
+def shape_table(runs: list[tuple[str, pd.DataFrame, dict]]) -> pd.DataFrame:
+    """Per run and model, the headline shape scores recomputed from shape.csv with their track intervals
+    (:func:`harness.shape_report.summarize_shape`); ``runs``: (label, shape.csv rows, shape.json settings)."""
+    from .shape import ShapeConfig
+    from .shape_report import summarize_shape
+
+    rows = []
+    for label, table, settings in runs:
+        cfg = ShapeConfig(models=tuple(settings["models"]), taus=tuple(settings["taus"]),
+                          hidden_radius=settings["hidden_radius"], voxel=settings["voxel"],
+                          min_hidden=settings["min_hidden"], min_points=settings["min_points"],
+                          mmd_forms=tuple(settings.get("mmd_forms", ("l1", "l2"))))
+        order = list(dict.fromkeys(table["model"]))
+        summary = summarize_shape(table, cfg, order)
+        for m, e in summary["models"].items():
+            row = {"run": label, "model": m, "crops": e["crops"], "tracks": e["tracks"], "hidden scored": e["hidden_scored"]}
+            for col, name, scale in ([(f"hidden_recall_{t:g}", f"hidden recall @{t:g}", 1.0) for t in cfg.taus]
+                                     + [("hidden_mean_dist", "hidden mean dist x10^3", 1e3),
+                                        ("fidelity_l1", "Fidelity L1 x10^3", 1e3), ("mmd_l1", "MMD L1 x10^3", 1e3),
+                                        ("mmd_l2", "MMD L2 x10^4", 1e4),
+                                        ("consistency_l1", "Consistency L1 x10^3", 1e3)]
+                                     + [(f"truth_hidden_recall_{t:g}", f"true hidden recall @{t:g}", 1.0) for t in cfg.taus]
+                                     + [("truth_cd_l1", "true CD-L1 x10^3", 1e3)]):
+                iv = e.get(col, {}).get("mean")
+                row[name] = None if not iv or iv.get("estimate") is None else iv["estimate"] * scale
+                row[f"{name} CI lo"] = None if not iv or iv.get("lo") is None else iv["lo"] * scale
+                row[f"{name} CI hi"] = None if not iv or iv.get("hi") is None else iv["hi"] * scale
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _shape(results: Path, out: Path) -> list[TableResult]:
+    found = find_shape_runs(results)
+    if not found:
+        raise FileNotFoundError(results / "<seq>" / "shape" / "shape.csv")
+    runs, sources = [], []
+    for label, folder in found:
+        table = _read_csv(folder / "shape.csv", ["model", "seq", "track_id", "hidden_recall_0.05"])
+        table["note"] = table["note"].astype(object).fillna("").astype(str) if "note" in table else ""
+        settings = _read_json(folder / "shape.json") or {}
+        summary = _read_json(folder / "summary.json")
+        runs.append((label, table, settings))
+        sources.append((folder / "shape.csv", _command(summary)))
+    t = shape_table(runs)
+    intro = ["Shape quality on real and simulated crops without the box doing the work (`harness shape`): "
+             "hidden-surface recall = share of the track-aggregated surface that this frame did not see but "
+             "other frames did (H_t) within tau car lengths of the completion, every model in the same labelled "
+             "box; Fidelity, MMD and Consistency as PCN (L1 forms; the L2 forms are in each run's summary); "
+             "`true` columns against the true shape (simulated drives only). Means over crops with 95% intervals "
+             "that resample whole tracks, recomputed from each run's shape.csv. `input` is the raw crop, `other "
+             "half` the reference against itself (its floor), `truth` the true shape thinned to 1,024 points."]
+    from .report import markdown_table, merge_interval_columns
+
+    md = markdown_table(merge_interval_columns(t.dropna(axis=1, how="all"), 3), 3)
+    files = _write(t, out, "shape", "Shape quality without ground truth (hidden-surface recall, PCN's KITTI metrics)",
+                   intro, body=md)
+    return [TableResult("shape", "Shape quality (hidden-surface recall, Fidelity, MMD, Consistency)", t, files,
+                        sources)]
