@@ -25,18 +25,21 @@ class DataError(Exception):
 class SettingError(ValueError):
     """A bad setting of a configuration object (a ``*Config`` dataclass).
 
-    ``text`` names the settings as ``{}`` fields, filled from ``names`` (the dataclass field names):
-    ``str()`` spells them as the fields (``unknown icp 'foo'``), :meth:`as_options` as the command-line
-    options they come from (``unknown --icp 'foo'``), so a CLI builds its configuration directly and
-    its user reads the option that is wrong (:func:`run_command`).
+    ``text`` names the settings as ``{}`` fields, filled from ``names``: each a dataclass field name, or
+    ``field=option`` where the command-line option is spelled otherwise (``n_points=points``). ``str()``
+    spells them as the fields (``unknown icp 'foo'``), :meth:`as_options` as the command-line options they
+    come from (``unknown --icp 'foo'``, ``--points must be >= 1``), so a CLI builds its configuration
+    directly and its user reads the option that is wrong (:func:`run_command`).
     """
 
     def __init__(self, text: str, *names: str):
-        self.text, self.names = text, names
-        super().__init__(text.format(*names))
+        self.text = text
+        self.fields = tuple(n.split("=", 1)[0] for n in names)
+        self.options = tuple("--" + n.split("=", 1)[-1].replace("_", "-") for n in names)
+        super().__init__(text.format(*self.fields))
 
     def as_options(self) -> str:
-        return self.text.format(*("--" + n.replace("_", "-") for n in self.names))
+        return self.text.format(*self.options)
 
 
 def run_command(command, args, interrupted: str) -> int:
