@@ -184,3 +184,30 @@ def test_the_tables_command_runs_as_written_on_the_committed_results(tmp_path, c
     assert _main("harness")(argv[1:]) == 0
     assert " 0 skipped" in capsys.readouterr().out
     assert (tmp_path / "tables" / "agreement.md").is_file() and (tmp_path / "tables" / "pose.md").is_file()
+
+
+def readme_python_blocks() -> list[str]:
+    """The README's fenced ``python`` code blocks."""
+    return re.findall(r"```python\n(.*?)```", README.read_text(), flags=re.S)
+
+
+def test_the_readme_python_example_runs_as_written(kitti_sample, tmp_path, monkeypatch, capsys):
+    """The Python example on the real sample (its paths moved to the sample and a temporary folder) prints
+    the same mean as the summary of the run it made, and that run equals the CLI's."""
+    import json
+
+    from harness.cli import main
+
+    (block,) = readme_python_blocks()
+    monkeypatch.setenv("VPC_PROGRESS_SECONDS", "600")
+    code = block.replace('"../shared/data/kitti"', repr(str(kitti_sample))).replace('"runs/reg"',
+                                                                                     repr(str(tmp_path / "py")))
+    assert code != block
+    exec(compile(code, "README.md", "exec"), {})
+    printed = float(capsys.readouterr().out.strip().splitlines()[-1])
+    summary = json.loads((tmp_path / "py" / "summary.json").read_text())
+    assert printed == summary["errors"]["complete"]["rot_err"]["mean"]
+    assert main(["registration", "--seq", "tracking_0000", "--kitti-root", str(kitti_sample), "--frames", "109-118",
+                 "--model", "template", "--icp-method", "point-to-plane", "--no-figures", "--quiet",
+                 "--out", str(tmp_path / "cli")]) == 0
+    assert (tmp_path / "cli" / "pairs.csv").read_bytes() == (tmp_path / "py" / "pairs.csv").read_bytes()

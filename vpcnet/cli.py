@@ -17,7 +17,6 @@ only with ``--update-weights-json`` (``scripts/regenerate_results.sh vpcnet-eval
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -116,11 +115,13 @@ def _parse_box(text: str):
 def cmd_train(args) -> int:
     from dataclasses import replace
 
+    import torch
+
     from kitti_io.provenance import command_line
 
     from .data import DataConfig
+    from .train import TrainConfig, init_distributed, resolve_device, train
     from .zoo import model_names, preset_names
-    from .train import TrainConfig, train
 
     if args.model not in model_names:
         raise DataError(None, f"unknown --model '{args.model}'; choose one of {', '.join(model_names)}")
@@ -132,15 +133,13 @@ def cmd_train(args) -> int:
     data = DataConfig() if args.shapes is None else replace(DataConfig(), n_train=args.shapes)
     cfg = TrainConfig(model=args.model, preset=args.preset, steps=args.steps, batch=args.batch, seed=args.seed,
                       threads=args.threads, val_every=args.val_every, ckpt_every=args.ckpt_every, data=data)
-    from .train import resolve_device
-
     try:
         device = resolve_device(args.device)
-        if device.type == "cuda" and not __import__("torch").cuda.is_available():
+        if device.type == "cuda" and not torch.cuda.is_available():
             raise RuntimeError
     except RuntimeError:
         raise DataError(None, f"--device '{args.device}': not a usable device here (cpu, cuda, cuda:N or auto)") from None
-    _init_distributed()
+    init_distributed()
     try:
         ckpt = train(cfg, args.out, command=command_line(), device=device)
     except ValueError as e:
@@ -152,136 +151,29 @@ def cmd_train(args) -> int:
     return 0
 
 
-def _init_distributed() -> None:
-    import os
-
-    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
-        import torch
-
-        if torch.cuda.is_available():  # one GPU per process, picked by torchrun's LOCAL_RANK
-            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")) % torch.cuda.device_count())
-        backend = "nccl" if torch.cuda.is_available() else "gloo"
-        torch.distributed.init_process_group(backend=backend)
-
-
 def cmd_export(args) -> int:
-    import pandas as pd
-    import torch
-
-    from kitti_io.atomic import atomic_write_json
-    from kitti_io.provenance import command_line, file_sha256
-
-    from .data import load_split
-    from .train import TrainConfig, load_checkpoint, recalibrate_batchnorm
-    from .weights import load_model, save_weights
+    from .export import export_weights
 
     _check_ints(args, {"bn_batches": 0})
-    if Path(args.out).resolve() == Path(args.checkpoint).resolve():
-        raise DataError(args.out, "is the checkpoint itself; write the weights to another file")
-    model, info = load_model(args.checkpoint)
-    state = load_checkpoint(args.checkpoint)
-    if "train_config" not in state or "step" not in state:
-        raise DataError(args.checkpoint, "a weights file, not a training checkpoint (no train_config); "
-                                         "export reads RUN/checkpoint.pt of vpcnet train")
-    cfg = TrainConfig.from_dict(json.loads(state["train_config"]))
-    name = args.name or f"{cfg.model}_{cfg.preset}"
-    has_bn = any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm) for m in model.modules())
-    if args.bn_batches > 0 and has_bn:
-        recalibrate_batchnorm(model, load_split(cfg.data, "train"), cfg, args.bn_batches)
-    try:
-        out = save_weights(model, args.out, name)
-    except OSError as e:
-        raise DataError(args.out, f"cannot write: {e.strerror or e}") from None
-    run = Path(args.checkpoint).parent
-    meta = {"name": name, "model": cfg.model, "preset": cfg.preset, "steps": int(state["step"]),
-            "train_config": cfg.to_dict(), "model_config": info["model_config"],
-            "checkpoint_sha256": info["sha256"], "weights_sha256": file_sha256(out), "storage": "float16",
-            "bn_recalibration": ({"batches": args.bn_batches, "seed": 777, "split": "train"}
-                                 if args.bn_batches > 0 and has_bn else None),
-            "export_command": command_line()}
-    if (run / "run.json").is_file():
-        r = json.loads((run / "run.json").read_text())
-        meta["training_command"] = r.get("command")
-        meta["training_versions"] = r.get("versions")
-    if (run / "train_log.csv").is_file():
-        meta["training_seconds"] = float(pd.read_csv(run / "train_log.csv")["seconds"].iloc[-1])
-    if (run / "val_log.csv").is_file():
-        meta["final_validation"] = pd.read_csv(run / "val_log.csv").iloc[-1].to_dict()
-    try:
-        atomic_write_json(Path(out).with_suffix(".json"), meta)
-    except OSError as e:
-        raise DataError(Path(out).with_suffix(".json"), f"cannot write: {e.strerror or e}") from None
-    print(f"{out} ({Path(out).stat().st_size / 1e6:.1f} MB)")
+    out, _ = export_weights(args.checkpoint, args.out, args.name, args.bn_batches)
+    print(f"{out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0
 
 
 def cmd_eval(args) -> int:
-    from kitti_io.atomic import atomic_to_csv, atomic_write_json, atomic_write_text
-    from kitti_io.provenance import provenance, provenance_markdown
-    from kitti_io.runlock import run_lock
-
-    from .data import DataConfig, load_split
-    from .evaluate import evaluate_model, pick_partials, summary_table
-    from .weights import load_model, shipped_weights
+    from .data import DataConfig
+    from .evaluate import run_eval
 
     _check_ints(args, {"shapes": 1, "per_shape": 1})
-    paths = args.weights.split(",") if args.weights is not None else [str(p) for p in shipped_weights()]
-    if not all(p.strip() for p in paths):
+    paths = None if args.weights is None else [p.strip() for p in args.weights.split(",")]
+    if paths is not None and not all(paths):
         raise DataError(None, f"--weights '{args.weights}': an empty entry in the comma list")
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise DataError(out, "--out exists and is not a folder")
-    models = [load_model(p.strip()) for p in paths]  # bad weights fail before any work
-    try:
-        out.mkdir(parents=True, exist_ok=True)
-    except OSError as e:
-        raise DataError(out, f"cannot create the output folder ({e.strerror})") from None
-    with run_lock(out, "vpcnet eval"):
-        test = load_split(DataConfig(), "test")
-        idx = pick_partials(test, args.shapes, args.per_shape)
-        import pandas as pd
-
-        per = pd.concat([evaluate_model(m, info["name"], test, idx) for m, info in models], ignore_index=True)
-        table = summary_table(per)
-        prov = provenance({"shapes": args.shapes, "per_shape": args.per_shape, "test_split_seeds": "20000000 + i",
-                           "weights": {i["name"]: i["sha256"] for _, i in models}})
-        md = ["# Completion on the held-out test split (procedural vehicles)", "",
-              f"{len(idx)} partials of {min(args.shapes, len(test.gt))} test shapes, canonical frame (car length 1).",
-              "CD-L1 and CD-L2 x10^3 (against 16,384 ground-truth points), EMD x10^2 (exact assignment against the",
-              "ground truth subsampled to the output size), Fidelity x10^3 (input to nearest output point).", "",
-              table.round(3).to_markdown(index=False), "", "Weights:",
-              *[f"- {i['name']}: `{i['path']}` sha256 {i['sha256'][:16]}" for _, i in models]]
-        try:
-            atomic_to_csv(per, out / "per_shape.csv")
-            atomic_to_csv(table, out / "table.csv")
-            atomic_write_json(out / "provenance.json", prov)
-            atomic_write_text(out / "table.md", "\n".join(md) + "\n" + provenance_markdown(prov))
-            if args.update_weights_json:
-                _record_test_metrics(models, table, prov, out)
-        except OSError as e:
-            raise DataError(e.filename or out, f"cannot write: {e.strerror or e}") from None
-    print("\n".join(md))
+    result = run_eval(paths, out, args.shapes, args.per_shape, args.update_weights_json, data=DataConfig())
+    print(result.markdown)
     return 0
-
-
-def _record_test_metrics(models, table, prov: dict, out: Path) -> None:
-    """Write each model's test metrics into the JSON beside its weights file, when there is one."""
-    from kitti_io.atomic import atomic_write_json
-
-    for _, info in models:
-        meta_path = Path(info["path"]).with_suffix(".json")
-        if not meta_path.is_file():
-            continue
-        meta = json.loads(meta_path.read_text())
-        if meta.get("weights_sha256") != info["sha256"]:
-            continue  # the JSON describes another file
-        rows = table[table["model"] == info["name"]]
-        meta["test_metrics"] = {r["kind"]: {k: float(r[k]) for k in ("cd_l1", "cd_l2", "emd", "fidelity")} | {
-            "partials": int(r["partials"])} for _, r in rows.iterrows()}
-        meta["test_metrics_units"] = "CD x10^3, EMD x10^2, Fidelity x10^3, canonical frame (car length 1)"
-        meta["test_metrics_command"] = prov["command"]
-        meta["test_metrics_table"] = str(out / "table.md")
-        atomic_write_json(meta_path, meta)
 
 
 def cmd_complete(args) -> int:

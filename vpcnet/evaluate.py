@@ -4,19 +4,32 @@ For each model and each evaluated partial: CD-L1 and CD-L2 (x10^3) against the c
 (16,384 points), EMD (x10^2) against the complete cloud subsampled to the output size (exact linear
 assignment up to 2,048 points, :func:`vpcnet.metrics.emd`), and Fidelity (mean distance from each
 input point to its nearest output point, x10^3), all in the canonical frame (car length 1).
+
+:func:`run_eval` is the whole command: it writes ``per_shape.csv``, ``table.csv``, ``provenance.json``
+and ``table.md`` to its folder and, when asked, the test metrics into the JSON beside each weights file
+(:func:`record_test_metrics`).
 """
 from __future__ import annotations
 
+import json
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Sequence
 
 import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
+from kitti_io.atomic import atomic_to_csv, atomic_write_json, atomic_write_text
+from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
+from kitti_io.provenance import provenance, provenance_markdown
+from kitti_io.runlock import run_lock
 
 from .complete import complete_canonical
-from .data import SplitData
+from .data import DataConfig, SplitData, load_split
 from .metrics import chamfer, emd
+from .weights import load_model, shipped_weights
 
 KIND_NAMES = {0: "depth", 1: "lidar"}
 
@@ -62,3 +75,89 @@ def summary_table(per_shape: pd.DataFrame) -> pd.DataFrame:
                        int(((per_shape["model"] == m) & (per_shape["kind"] == k)).sum())
                        for m, k in zip(out["model"], out["kind"])]
     return out[["kind", "model", "partials", *metrics]].reset_index(drop=True)
+
+
+@dataclass
+class EvalResult:
+    """One ``vpcnet eval`` run: ``per_shape`` (per_shape.csv, a row per model and partial), ``table``
+    (table.csv, :func:`summary_table`), ``provenance`` (provenance.json), ``markdown`` (table.md without
+    its provenance block) and the folder ``out`` they were written to."""
+
+    per_shape: pd.DataFrame
+    table: pd.DataFrame
+    provenance: dict
+    markdown: str
+    out: Path
+
+
+def run_eval(weights_paths: Sequence[str | Path] | None, out: str | Path, shapes: int, per_shape: int,
+             update_weights_json: bool = False, data: DataConfig | None = None) -> EvalResult:
+    """Evaluate networks on the test split of ``data`` and write the results to the folder ``out``.
+
+    Args:
+        weights_paths: weights files (default None: every shipped network, :func:`shipped_weights`).
+        shapes, per_shape: the first ``shapes`` test shapes, ``per_shape`` partials of each
+            (:func:`pick_partials`).
+        update_weights_json: also write the test metrics into the JSON beside each weights file.
+        data: the data whose test split is used (default ``DataConfig()``).
+
+    Raises:
+        DataError: a weights file that does not load (before any folder is made), ``out`` cannot be
+            created or written, or it is held by another run.
+    """
+    paths = [str(p) for p in shipped_weights()] if weights_paths is None else weights_paths
+    models = [load_model(p) for p in paths]  # bad weights fail before any work
+    out = Path(out)
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as e:
+        raise DataError(out, f"cannot create the output folder ({e.strerror})") from None
+    infos = [info for _, info in models]
+    with run_lock(out, "vpcnet eval"):
+        test = load_split(data if data is not None else DataConfig(), "test")
+        idx = pick_partials(test, shapes, per_shape)
+        per = pd.concat([evaluate_model(m, info["name"], test, idx) for m, info in models], ignore_index=True)
+        table = summary_table(per)
+        prov = provenance({"shapes": shapes, "per_shape": per_shape, "test_split_seeds": "20000000 + i",
+                           "weights": {i["name"]: i["sha256"] for i in infos}})
+        md = eval_markdown(table, infos, len(idx), min(shapes, len(test.gt)))
+        try:
+            atomic_to_csv(per, out / "per_shape.csv")
+            atomic_to_csv(table, out / "table.csv")
+            atomic_write_json(out / "provenance.json", prov)
+            atomic_write_text(out / "table.md", md + "\n" + provenance_markdown(prov))
+            if update_weights_json:
+                record_test_metrics(infos, table, prov, out)
+        except OSError as e:
+            raise DataError(e.filename or out, f"cannot write: {e.strerror or e}") from None
+    return EvalResult(per, table, prov, md, out)
+
+
+def eval_markdown(table: pd.DataFrame, infos: list[dict], partials: int, shapes: int) -> str:
+    """table.md before its provenance block: the title, what was measured, ``table`` and the weights."""
+    return "\n".join([
+        "# Completion on the held-out test split (procedural vehicles)", "",
+        f"{partials} partials of {shapes} test shapes, canonical frame (car length 1).",
+        "CD-L1 and CD-L2 x10^3 (against 16,384 ground-truth points), EMD x10^2 (exact assignment against the",
+        "ground truth subsampled to the output size), Fidelity x10^3 (input to nearest output point).", "",
+        table.round(3).to_markdown(index=False), "", "Weights:",
+        *[f"- {i['name']}: `{i['path']}` sha256 {i['sha256'][:16]}" for i in infos]])
+
+
+def record_test_metrics(infos: list[dict], table: pd.DataFrame, prov: dict, out: Path) -> None:
+    """Write each model's rows of ``table`` into the JSON beside its weights file (``infos``: the info
+    dicts of :func:`vpcnet.weights.load_model`), when there is one and it describes that file."""
+    for info in infos:
+        meta_path = Path(info["path"]).with_suffix(".json")
+        if not meta_path.is_file():
+            continue
+        meta = json.loads(meta_path.read_text())
+        if meta.get("weights_sha256") != info["sha256"]:
+            continue  # the JSON describes another file
+        rows = table[table["model"] == info["name"]]
+        meta["test_metrics"] = {r["kind"]: {k: float(r[k]) for k in ("cd_l1", "cd_l2", "emd", "fidelity")} | {
+            "partials": int(r["partials"])} for _, r in rows.iterrows()}
+        meta["test_metrics_units"] = "CD x10^3, EMD x10^2, Fidelity x10^3, canonical frame (car length 1)"
+        meta["test_metrics_command"] = prov["command"]
+        meta["test_metrics_table"] = str(out / "table.md")
+        atomic_write_json(meta_path, meta)

@@ -18,8 +18,9 @@ that do not fit its configuration) says so in one note line and continues from `
 One run per folder at a time (:func:`kitti_io.runlock.run_lock`).
 
 Several processes: launched by ``torchrun --nproc_per_node N``, the same command trains with
-DistributedDataParallel (gloo on CPUs, nccl on GPUs); every rank draws its own batch of ``batch``
-samples (the global batch is N x batch), rank 0 logs and checkpoints.
+DistributedDataParallel (gloo on CPUs, nccl on GPUs; :func:`init_distributed` joins the group); every
+rank draws its own batch of ``batch`` samples (the global batch is N x batch), rank 0 logs and
+checkpoints.
 
 Outputs in the run folder: ``checkpoint.pt`` and ``checkpoint.prev.pt``, ``train_log.csv`` (step, lr,
 alpha, losses, seconds), ``val_log.csv`` (step, val EMD of the coarse output x10^2, val CD-L1 of the
@@ -128,6 +129,16 @@ def _dist_info() -> tuple[int, int]:
     if torch.distributed.is_available() and torch.distributed.is_initialized():
         return torch.distributed.get_rank(), torch.distributed.get_world_size()
     return 0, 1
+
+
+def init_distributed() -> None:
+    """Join torchrun's process group when ``WORLD_SIZE`` > 1 (nccl with one GPU per process, picked by
+    ``LOCAL_RANK``; gloo without CUDA); a single process does nothing. Call once, before :func:`train`."""
+    if int(os.environ.get("WORLD_SIZE", "1")) > 1:
+        if torch.cuda.is_available():
+            torch.cuda.set_device(int(os.environ.get("LOCAL_RANK", "0")) % torch.cuda.device_count())
+        backend = "nccl" if torch.cuda.is_available() else "gloo"
+        torch.distributed.init_process_group(backend=backend)
 
 
 def save_checkpoint(state: dict, path: Path, keep_previous: bool = True) -> None:
