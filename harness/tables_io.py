@@ -71,3 +71,22 @@ def _write(df: pd.DataFrame, out: Path, stem: str, title: str, intro: list[str],
     text = [f"# {title}", "", *intro, "", body if body is not None else markdown_table(df, digits), ""]
     atomic_write_text(md, "\n".join(text) + "\n")
     return [md, csv]
+
+
+def saved_runs(results: Path, find, kind: str, csv_name: str, need: list[str], summary_name: str = "summary.json"):
+    """The saved runs of one kind under ``results``: ``find(results)`` gives ``(label, folder)`` pairs;
+    returns ``[(label, folder, table, summary)]`` (``folder/csv_name`` read with the columns ``need``,
+    ``folder/summary_name`` or None) and the sources ``[(csv path, command)]`` of the tables made from them.
+
+    Raises:
+        FileNotFoundError: no such run (named as ``results/<seq>/kind/csv_name``).
+    """
+    found = find(results)
+    if not found:
+        raise FileNotFoundError(results / "<seq>" / kind / csv_name)
+    runs = []
+    for label, folder in found:
+        table = _read_csv(folder / csv_name, need)
+        runs.append((label, folder, table, _read_json(folder / summary_name)))
+    return runs, [(folder / csv_name, _command(summary)) for _, folder, _, summary in runs]
+

@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .tables_io import TableResult, _command, _read_csv, _read_json, _write
+from .tables_io import TableResult, _write, saved_runs
 
 __all__ = ["find_registration_runs", "registration_tables", "REG_COLUMNS"]
 
@@ -81,15 +81,8 @@ def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tu
 
 
 def _registration(results: Path, out: Path) -> list[TableResult]:
-    found = find_registration_runs(results)
-    if not found:
-        raise FileNotFoundError(results / "<seq>" / "registration" / "pairs.csv")
-    runs, sources = [], []
-    for label, folder in found:
-        pairs = _read_csv(folder / "pairs.csv", REG_COLUMNS)
-        summary = _read_json(folder / "summary.json")
-        runs.append((label, pairs, summary))
-        sources.append((folder / "pairs.csv", _command(summary)))
+    saved, sources = saved_runs(results, find_registration_runs, "registration", "pairs.csv", REG_COLUMNS)
+    runs = [(label, pairs, summary) for label, _, pairs, summary in saved]
     t4, t5 = registration_tables(runs)
     caveat = ("Completions made in the labelled boxes carry the ground-truth pose (see each run's summary.md, "
               "*Where the gain comes from*); compare with the `noisy`, `estimated`, `detected` and `template` rows "

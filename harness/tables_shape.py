@@ -7,7 +7,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from .tables_io import TableResult, _command, _read_csv, _read_json, _write
+from .tables_io import TableResult, _read_json, _write, saved_runs
 
 __all__ = ["find_completeness_runs", "completeness_table", "COMPLETENESS_STATS", "find_shape_runs", "shape_table"]
 
@@ -48,16 +48,9 @@ def completeness_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> pd.
 
 
 def _completeness(results: Path, out: Path) -> list[TableResult]:
-    found = find_completeness_runs(results)
-    if not found:
-        raise FileNotFoundError(results / "<seq>" / "completeness" / "completeness.csv")
-    runs, sources = [], []
-    for label, folder in found:
-        table = _read_csv(folder / "completeness.csv", ["overlap_ratio"])
-        summary = _read_json(folder / "completeness.json")
-        runs.append((label, table, summary))
-        sources.append((folder / "completeness.csv", _command(summary)))
-    t = completeness_table(runs)
+    saved, sources = saved_runs(results, find_completeness_runs, "completeness", "completeness.csv", ["overlap_ratio"],
+                                "completeness.json")
+    t = completeness_table([(label, table, summary) for label, _, table, summary in saved])
     intro = ["Overlap ratio R_o = S_p / S_c of every crop with its completion, by the estimator each run names "
              "(`visible`, the default: the area share of the completed surface that faces and is visible from the "
              "sensor and lies inside the angular footprint of the input returns; `coverage`: the share of "
@@ -114,17 +107,12 @@ def shape_table(runs: list[tuple[str, pd.DataFrame, dict]]) -> pd.DataFrame:
 
 
 def _shape(results: Path, out: Path) -> list[TableResult]:
-    found = find_shape_runs(results)
-    if not found:
-        raise FileNotFoundError(results / "<seq>" / "shape" / "shape.csv")
-    runs, sources = [], []
-    for label, folder in found:
-        table = _read_csv(folder / "shape.csv", ["model", "seq", "track_id", "hidden_recall_0.05"])
+    saved, sources = saved_runs(results, find_shape_runs, "shape", "shape.csv",
+                                ["model", "seq", "track_id", "hidden_recall_0.05"])
+    runs = []
+    for label, folder, table, _ in saved:
         table["note"] = table["note"].astype(object).fillna("").astype(str) if "note" in table else ""
-        settings = _read_json(folder / "shape.json") or {}
-        summary = _read_json(folder / "summary.json")
-        runs.append((label, table, settings))
-        sources.append((folder / "shape.csv", _command(summary)))
+        runs.append((label, table, _read_json(folder / "shape.json") or {}))
     t = shape_table(runs)
     intro = ["Shape quality on real and simulated crops without the box doing the work (`harness shape`): "
              "hidden-surface recall = share of the track-aggregated surface that this frame did not see but "
