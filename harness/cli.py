@@ -275,23 +275,13 @@ def cmd_completeness(args, argv) -> int:
 
     check_model(args)
     names = parse_sequences(args.seq)
-    if args.radius is not None and not args.radius > 0:
-        raise DataError(None, f"--radius must be > 0, got {args.radius}")
-    if not args.radius_factor > 0:
-        raise DataError(None, f"--radius-factor must be > 0, got {args.radius_factor}")
-    from .completeness import ESTIMATORS
-
-    if args.estimator not in ESTIMATORS:
-        raise DataError(None, f"unknown --estimator '{args.estimator}'; choose one of {', '.join(ESTIMATORS)}")
-    try:
-        cfg = CompletenessConfig(model=args.model, preset=args.preset, box_source=box_source_of(args),
-                                 classes=parse_classes(args.classes), radius=args.radius,
-                                 radius_factor=args.radius_factor, batch=args.batch, estimator=args.estimator,
-                                 depth_factor=args.depth_factor,
-                                 normal_k=args.normal_k, closing_factor=args.closing_factor,
-                                 dilation_factor=args.dilation_factor, weight_k=args.weight_k)
-    except ValueError as e:
-        raise DataError(None, f"bad estimator option: {e}") from None
+    # the configuration checks its settings (a bad one: kitti_io.errors.SettingError, naming the option)
+    cfg = CompletenessConfig(model=args.model, preset=args.preset, box_source=box_source_of(args),
+                             classes=parse_classes(args.classes), radius=args.radius,
+                             radius_factor=args.radius_factor, batch=args.batch, estimator=args.estimator,
+                             depth_factor=args.depth_factor,
+                             normal_k=args.normal_k, closing_factor=args.closing_factor,
+                             dilation_factor=args.dilation_factor, weight_k=args.weight_k)
     ctx = context_from_args(args, argv)
     if len(names) > 1:
         multi = run_completeness_sequences(names, ctx, cfg, model=args.weights, frames=args.frames)
@@ -317,13 +307,8 @@ def cmd_shape(args, argv) -> int:
 
     models = model_list(args, DEFAULT_MODELS, "harness shape (it scores the shipped weights of each --model)")
     taus = floats(args.taus, "--taus")
-    if any(t <= 0 for t in taus) or not args.hidden_radius > 0 or not args.voxel > 0:
-        raise DataError(None, "--taus, --hidden-radius and --voxel must be > 0")
-    if args.min_hidden < 1 or args.mmd_refs < 1:
-        raise DataError(None, "--min-hidden and --mmd-refs must be >= 1")
     forms = tuple(f.strip() for f in args.mmd_forms.split(",") if f.strip())
-    if not forms or not set(forms) <= {"l1", "l2"} or len(set(forms)) != len(forms):
-        raise DataError(None, f"--mmd-forms '{args.mmd_forms}': give l1, l2 or l1,l2")
+    # the configuration checks its settings (a bad one: kitti_io.errors.SettingError, naming the option)
     cfg = ShapeConfig(models=models, preset=args.preset, box_source=box_source_of(args),
                       classes=parse_classes(args.classes), hidden_radius=args.hidden_radius, voxel=args.voxel,
                       taus=tuple(sorted(taus)), min_hidden=args.min_hidden, mmd=not args.no_mmd,
@@ -348,14 +333,13 @@ def cmd_shape(args, argv) -> int:
 
 def cmd_robustness(args, argv) -> int:
     from .robustness import RobustnessConfig, run_robustness, table_markdown
-    ratios = floats(args.ratios, "--ratios")
-    if any(not 0 < r <= 1 for r in ratios):
-        raise DataError(None, f"--ratios '{args.ratios}': each visible ratio must lie in (0, 1]")
-    elevation = floats(args.elevation, "--elevation", 2)
-    if not -90 <= elevation[0] <= elevation[1] <= 90:
-        raise DataError(None, f"--elevation '{args.elevation}': need -90 <= lo <= hi <= 90")
-    if args.shapes < 1 or args.points < 0 or args.batch < 1 or args.threads < 0:
-        raise DataError(None, "--shapes and --batch must be >= 1, --points and --threads >= 0")
+
+    # the configuration checks its settings (a bad one: kitti_io.errors.SettingError, naming the option)
+    cfg = RobustnessConfig(ratios=floats(args.ratios, "--ratios"), shapes=args.shapes,
+                           n_points=args.points or None, elevation_deg=floats(args.elevation, "--elevation", 2),
+                           batch=args.batch)
+    if args.threads < 0:  # not a setting of the run: torch's, for this process
+        raise DataError(None, f"--threads must be >= 0, got {args.threads}")
     if args.threads:
         import torch
 
@@ -366,8 +350,6 @@ def cmd_robustness(args, argv) -> int:
         from vpcnet.weights import shipped_weights
 
         paths = [str(p) for p in shipped_weights()]
-    cfg = RobustnessConfig(ratios=ratios, shapes=args.shapes, n_points=args.points or None,
-                           elevation_deg=elevation, batch=args.batch)
     res = run_robustness(paths, context_from_args(args, argv), cfg)
     print(table_markdown(res.table))
     print(f"-> {res.out}/table.md, table.csv, per_shape.csv")

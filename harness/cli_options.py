@@ -2,8 +2,11 @@
 
 :func:`data_options` adds the data, model, box and output options of every command that reads a
 sequence (``harness/cli.py`` and ``harness/pose_cli.py``); :func:`box_source_of`, :func:`check_model`,
-:func:`floats` and :func:`model_list` read them back, each refusing a bad value with one line naming
-its option (:class:`kitti_io.errors.DataError`).
+:func:`floats` and :func:`model_list` read them back, each refusing what only the command line can get
+wrong (text that is no list of numbers, an unknown model name, ``--weights`` where none applies) with one
+line naming its option (:class:`kitti_io.errors.DataError`). The values themselves are checked once, by
+the configuration they go into (:class:`harness.detection.DetectionParams`, the commands' ``*Config``):
+a :class:`kitti_io.errors.SettingError`, which :func:`kitti_io.errors.run_command` reports naming the option.
 """
 from __future__ import annotations
 
@@ -75,11 +78,8 @@ def box_source_of(args):
         raise DataError(None, "--noise-xy and --noise-yaw must be >= 0")
     from .detection import DetectionParams
 
-    try:
-        det = DetectionParams(margin_m=args.detect_margin, offset_m=args.detect_offset,
-                              yaw_offset_deg=args.detect_yaw, seed=args.detect_seed)
-    except ValueError as e:
-        raise DataError(None, f"detected boxes: {e}") from None
+    det = DetectionParams(margin_m=args.detect_margin, offset_m=args.detect_offset,  # SettingError: --detect-*
+                          yaw_offset_deg=args.detect_yaw, seed=args.detect_seed)
     return BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior, det)
 
 
@@ -88,13 +88,13 @@ def check_model(args) -> None:
 
     if args.model not in COMPLETION_MODELS:
         raise DataError(None, f"unknown --model '{args.model}'; choose one of {', '.join(COMPLETION_MODELS)}")
-    if args.batch < 1:
-        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
     if args.model == "template" and args.weights is not None:
         raise DataError(args.weights, "--weights does not apply to --model template (no network)")
 
 
 def floats(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
+    """The numbers of a comma list ``text`` of ``option`` (``count`` of them, else one or more); whether
+    they are good values is the configuration's to say."""
     try:
         v = tuple(float(x) for x in text.split(",") if x.strip())
     except ValueError:
@@ -105,18 +105,15 @@ def floats(text: str, option: str, count: int | None = None) -> tuple[float, ...
 
 
 def model_list(args, default: tuple[str, ...], refusal: str) -> tuple[str, ...]:
-    """The models of a multi-model command's ``--model a,b,...`` (default ``default``), checked, with its
-    ``--weights`` (refused: ``refusal`` says why) and ``--batch``."""
+    """The models of a multi-model command's ``--model a,b,...`` (default ``default``), each a known one,
+    with its ``--weights`` refused (``refusal`` says why); an empty list or a model named twice is the
+    configuration's to refuse."""
     from .completions import COMPLETION_MODELS
 
     models = default if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
     for m in models:
         if m not in COMPLETION_MODELS:
             raise DataError(None, f"unknown --model '{m}'; choose from {', '.join(COMPLETION_MODELS)} (a comma list)")
-    if not models or len(set(models)) != len(models):
-        raise DataError(None, f"--model '{args.model}': give each model once")
     if args.weights is not None:
         raise DataError(args.weights, f"--weights does not apply to {refusal}")
-    if args.batch < 1:
-        raise DataError(None, f"--batch must be >= 1, got {args.batch}")
     return models

@@ -33,6 +33,7 @@ from scipy.spatial import cKDTree
 
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
+from kitti_io.errors import SettingError
 
 from .box_sources import BoxSource, config_dict
 from .overlap import VisibleParams, visible_overlap
@@ -147,9 +148,18 @@ class CompletenessConfig:
     weight_k: int = _VP.weight_k
 
     def __post_init__(self):
+        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (``--estimator``, ``--radius``, ...
+        on the command line)."""
         if self.estimator not in ESTIMATORS:
-            raise ValueError(f"unknown estimator '{self.estimator}'; choose one of {', '.join(ESTIMATORS)}")
-        self.visible_params()  # checks the values
+            shown = SettingError.literal(self.estimator)
+            raise SettingError(f"unknown {{}} '{shown}'; choose one of {', '.join(ESTIMATORS)}", "estimator")
+        if self.radius is not None and not self.radius > 0:
+            raise SettingError(f"{{}} must be > 0, got {self.radius}", "radius")
+        if not self.radius_factor > 0:
+            raise SettingError(f"{{}} must be > 0, got {self.radius_factor}", "radius_factor")
+        if self.batch < 1:
+            raise SettingError(f"{{}} must be >= 1, got {self.batch}", "batch")
+        self.visible_params()  # checks the visible estimator's values (the same field names)
 
     def visible_params(self) -> VisibleParams:
         return VisibleParams(self.depth_factor, self.normal_k, self.sd_k, self.step_factor, self.closing_factor,

@@ -36,6 +36,7 @@ import numpy as np
 from kitti_io.boxes import Box, points_in_boxes
 from kitti_io.crops import Crop
 from kitti_io.drive import Drive
+from kitti_io.errors import SettingError
 
 __all__ = ["CLASS_MEAN_SIZES", "DetectionParams", "Detection", "detection_region", "fit_ground_plane",
            "detect_object", "detect_frame"]
@@ -55,6 +56,12 @@ CLASS_MEAN_SIZES: dict[str, tuple[float, float, float]] = {
 }
 
 
+#: the :class:`DetectionParams` fields set by a command-line option, as :class:`kitti_io.errors.SettingError`
+#: names them (``field=option``: ``offset_m`` is ``--detect-offset``).
+OPTIONS = {"margin_m": "margin_m=detect_margin", "offset_m": "offset_m=detect_offset",
+           "yaw_offset_deg": "yaw_offset_deg=detect_yaw", "seed": "seed=detect_seed"}
+
+
 @dataclass(frozen=True)
 class DetectionParams:
     """Settings of the ``detected`` crops and boxes (module docstring); lengths in metres."""
@@ -72,16 +79,20 @@ class DetectionParams:
     inside_share: float = 0.5
 
     def __post_init__(self) -> None:
+        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting; the four with a command-line
+        option as it is spelled there (:data:`OPTIONS`: ``--detect-offset``, ...)."""
         for k in ("margin_m", "offset_m", "yaw_offset_deg", "ground_clearance_m"):
-            if getattr(self, k) < 0:
-                raise ValueError(f"{k} must be >= 0, got {getattr(self, k)}")
+            if not getattr(self, k) >= 0:
+                raise SettingError(f"{{}} must be >= 0, got {getattr(self, k)}", OPTIONS.get(k, k))
         for k in ("ground_radius_m", "ground_cell_m", "ground_inlier_m", "eps_m"):
             if not getattr(self, k) > 0:
-                raise ValueError(f"{k} must be > 0, got {getattr(self, k)}")
+                raise SettingError(f"{{}} must be > 0, got {getattr(self, k)}", k)
         if not 0.0 < self.inside_share <= 1.0:
-            raise ValueError(f"inside_share must be in (0, 1], got {self.inside_share}")
+            raise SettingError(f"{{}} must be in (0, 1], got {self.inside_share}", "inside_share")
         if self.min_points < 1:
-            raise ValueError(f"min_points must be >= 1, got {self.min_points}")
+            raise SettingError(f"{{}} must be >= 1, got {self.min_points}", "min_points")
+        if self.seed < 0:
+            raise SettingError(f"{{}} must be >= 0, got {self.seed}", OPTIONS["seed"])
 
     def to_dict(self) -> dict:
         return asdict(self)

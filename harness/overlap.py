@@ -56,6 +56,8 @@ import numpy as np
 from scipy import ndimage
 from scipy.spatial import cKDTree
 
+from kitti_io.errors import SettingError
+
 __all__ = ["ScanGrid", "VisibleParams", "VisibleOverlap", "spherical", "solid_visibility", "angular_footprint",
            "area_weights", "visible_overlap"]
 
@@ -131,18 +133,18 @@ class VisibleParams:
     weight_k: int = 8
 
     def __post_init__(self):
+        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (the fields are spelled as the
+        options of ``harness completeness``: ``--depth-factor``, ``--normal-k``, ...)."""
         for name in ("depth_factor", "closing_factor", "dilation_factor", "step_factor"):
             v = getattr(self, name)
             if not (math.isfinite(float(v)) and v >= 0):
-                raise ValueError(f"{name} must be a finite number >= 0, got {v}")
+                raise SettingError(f"{{}} must be a finite number >= 0, got {v}", name)
         if not self.step_factor > 0:
-            raise ValueError("step_factor must be > 0")
-        if int(self.normal_k) < 3:
-            raise ValueError(f"normal_k must be >= 3, got {self.normal_k}")
-        if int(self.sd_k) < 1:
-            raise ValueError(f"sd_k must be >= 1, got {self.sd_k}")
-        if int(self.weight_k) < 0:
-            raise ValueError(f"weight_k must be >= 0, got {self.weight_k}")
+            raise SettingError(f"{{}} must be > 0, got {self.step_factor}", "step_factor")
+        for name, least in (("normal_k", 3), ("sd_k", 1), ("weight_k", 0)):
+            v = getattr(self, name)
+            if int(v) < least:
+                raise SettingError(f"{{}} must be >= {least}, got {v}", name)
 
 
 @dataclass(frozen=True)

@@ -33,6 +33,7 @@ import pandas as pd
 from kitti_io.boxes import Box
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
+from kitti_io.errors import SettingError
 
 from .box_metrics import box_errors
 from .box_sources import BoxSource
@@ -82,12 +83,20 @@ class PoseConfig:
     template_points: int = 1024
 
     def __post_init__(self) -> None:
+        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (``models`` is ``--model`` on
+        the command line; :class:`RefineParams` checks its own)."""
+        shown = SettingError.literal(",".join(str(m) for m in self.models))
         if not self.models:
-            raise ValueError("models is empty")
-        if len(set(self.models)) != len(self.models) or set(self.models) & set(BASE_ROWS):
-            raise ValueError(f"models must be distinct and none of {', '.join(BASE_ROWS)}")
-        if self.min_points < 1:
-            raise ValueError("min_points must be >= 1")
+            raise SettingError("{} is empty: name one or more models", "models=model")
+        if len(set(self.models)) != len(self.models):
+            raise SettingError(f"{{}} '{shown}': give each model once", "models=model")
+        if set(self.models) & set(BASE_ROWS):
+            raise SettingError(f"{{}} '{shown}': {' and '.join(BASE_ROWS)} are the run's own rows, not models",
+                               "models=model")
+        for name in ("min_points", "batch"):
+            v = getattr(self, name)
+            if v < 1:
+                raise SettingError(f"{{}} must be >= 1, got {v}", name)
 
     def to_dict(self) -> dict:
         d = asdict(self)

@@ -6,13 +6,12 @@
                [--free-space-margin 0.2] [--max-points 512] [--min-align-points 10] [--no-truth] --out DIR
 
 ``harness/cli.py`` wires it in: ``add_pose_parser(sub)`` in ``build_parser`` and
-``"pose": cmd_pose`` in ``main``. Bad input raises :class:`kitti_io.errors.DataError` (one line, exit 2).
+``"pose": cmd_pose`` in ``main``. Bad input raises :class:`kitti_io.errors.DataError`, a bad setting the
+configuration's :class:`kitti_io.errors.SettingError` (each one line naming the option, exit 2).
 """
 from __future__ import annotations
 
 import argparse
-
-from kitti_io.errors import DataError
 
 __all__ = ["add_pose_parser", "cmd_pose"]
 
@@ -59,7 +58,9 @@ def _pose_config(args):
     """The :class:`harness.pose.PoseConfig` of parsed ``args``.
 
     Raises:
-        DataError: a bad ``--model``, ``--yaw-offsets``, box or refinement option.
+        DataError: an unknown ``--model`` or ``--box-source``, ``--weights``, ``--yaw-offsets`` that are no numbers.
+        SettingError: a bad value of a setting (:class:`harness.pose.PoseConfig`, :class:`harness.pose.RefineParams`,
+            :class:`harness.detection.DetectionParams`), naming its option in :meth:`~SettingError.as_options`.
     """
     from kitti_io.crops import parse_classes
 
@@ -68,16 +69,13 @@ def _pose_config(args):
 
     models = model_list(args, DEFAULT_MODELS, "harness pose (it refines with the shipped weights of each --model)")
     offsets = floats(str(args.yaw_offsets), "--yaw-offsets")
-    try:
-        params = RefineParams(iterations=args.iterations, yaw_offsets_deg=offsets, flip=not args.no_flip,
-                              icp_iterations=args.icp_iterations, max_corr=args.max_corr, cap=args.cap,
-                              z_dof=args.z_dof, free_space_weight=args.free_space_weight,
-                              free_space_cell_deg=args.free_space_cell, free_space_margin=args.free_space_margin,
-                              max_points=args.max_points, min_align_points=args.min_align_points)
-        return PoseConfig(models=models, preset=args.preset, box_source=box_source_of(args),
-                          classes=parse_classes(args.classes), refine=params, truth=not args.no_truth, batch=args.batch)
-    except ValueError as e:
-        raise DataError(None, f"bad pose option: {e}") from None
+    params = RefineParams(iterations=args.iterations, yaw_offsets_deg=offsets, flip=not args.no_flip,
+                          icp_iterations=args.icp_iterations, max_corr=args.max_corr, cap=args.cap,
+                          z_dof=args.z_dof, free_space_weight=args.free_space_weight,
+                          free_space_cell_deg=args.free_space_cell, free_space_margin=args.free_space_margin,
+                          max_points=args.max_points, min_align_points=args.min_align_points)
+    return PoseConfig(models=models, preset=args.preset, box_source=box_source_of(args),
+                      classes=parse_classes(args.classes), refine=params, truth=not args.no_truth, batch=args.batch)
 
 
 def _run(names: list[str], ctx, cfg, frames):

@@ -34,6 +34,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from kitti_io.boxes import Box, yaw_matrix
+from kitti_io.errors import SettingError
 
 __all__ = ["RefineParams", "align_completion", "free_space_share", "refine_step", "refine_box"]
 
@@ -77,16 +78,26 @@ class RefineParams:
     tol: float = 1e-4
 
     def __post_init__(self) -> None:
-        if self.iterations < 1 or self.icp_iterations < 1:
-            raise ValueError("iterations and icp_iterations must be >= 1")
+        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting as ``harness pose`` spells it
+        (``--iterations``, ``--yaw-offsets``, ``--free-space-cell``, ...)."""
+        for name in ("iterations", "icp_iterations"):
+            v = getattr(self, name)
+            if v < 1:
+                raise SettingError(f"{{}} must be >= 1, got {v}", name)
         if not self.yaw_offsets_deg:
-            raise ValueError("yaw_offsets_deg is empty")
-        if not (self.max_corr > 0 and self.cap > 0 and self.free_space_cell_deg > 0):
-            raise ValueError("max_corr, cap and free_space_cell_deg must be > 0")
-        if self.free_space_weight < 0 or self.free_space_margin < 0:
-            raise ValueError("free_space_weight and free_space_margin must be >= 0")
-        if self.max_points < 3 or self.min_align_points < 3:
-            raise ValueError("max_points and min_align_points must be >= 3")
+            raise SettingError("{} is empty: give one or more starting offsets", "yaw_offsets_deg=yaw_offsets")
+        for name in ("max_corr", "cap", "free_space_cell_deg=free_space_cell"):
+            v = getattr(self, name.split("=")[0])
+            if not v > 0:
+                raise SettingError(f"{{}} must be > 0, got {v}", name)
+        for name in ("free_space_weight", "free_space_margin"):
+            v = getattr(self, name)
+            if not v >= 0:
+                raise SettingError(f"{{}} must be >= 0, got {v}", name)
+        for name in ("max_points", "min_align_points"):
+            v = getattr(self, name)
+            if v < 3:
+                raise SettingError(f"{{}} must be >= 3, got {v}", name)
 
     def starts_deg(self) -> np.ndarray:
         """(K,) the starting yaw offsets in degrees: the offsets, then (``flip``) each + 180."""

@@ -140,7 +140,8 @@ class RegistrationConfig:
             value = getattr(self, name)
             if value not in allowed:
                 shown = allowed if name != "icp_method" else [m.replace("_", "-") for m in allowed]
-                raise SettingError(f"unknown {{}} '{value}'; choose one of {', '.join(shown)}", name)
+                raise SettingError(f"unknown {{}} '{SettingError.literal(value)}'; choose one of {', '.join(shown)}",
+                                   name)
         if self.interval < 1:
             raise SettingError(f"{{}} must be >= 1, got {self.interval}", "interval")
         if self.pairs == "first" and self.interval != 1:

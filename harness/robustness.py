@@ -42,7 +42,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
-from kitti_io.errors import DataError
+from kitti_io.errors import DataError, SettingError
 from kitti_io.progress import progress as progress_bar
 
 from .run_context import RunContext
@@ -79,15 +79,25 @@ class RobustnessConfig:
     batch: int = 32
 
     def __post_init__(self) -> None:
-        if not self.ratios or any(not 0 < r <= 1 for r in self.ratios):
-            raise ValueError(f"visible ratios must lie in (0, 1], got {self.ratios}")
+        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting as ``harness robustness``
+        spells it (``--ratios``, ``--shapes``, ``--points``, ``--elevation``, ``--batch``)."""
+        if not self.ratios:
+            raise SettingError("{} is empty: give one or more visible ratios", "ratios")
+        if any(not 0 < r <= 1 for r in self.ratios):
+            shown = ",".join(f"{r:g}" for r in self.ratios)
+            raise SettingError(f"{{}} '{shown}': each visible ratio must lie in (0, 1]", "ratios")
         if self.shapes < 1:
-            raise ValueError(f"shapes must be >= 1, got {self.shapes}")
+            raise SettingError(f"{{}} must be >= 1, got {self.shapes}", "shapes")
         if self.n_points is not None and self.n_points < 1:
-            raise ValueError(f"n_points must be >= 1, got {self.n_points}")
+            raise SettingError(f"{{}} must be >= 1 (or none: every visible point), got {self.n_points}", "n_points=points")
+        if len(self.elevation_deg) != 2:
+            raise SettingError(f"{{}} takes two angles, lo and hi, got {len(self.elevation_deg)}",
+                               "elevation_deg=elevation")
         lo, hi = self.elevation_deg
         if not -90 <= lo <= hi <= 90:
-            raise ValueError(f"elevation range must satisfy -90 <= lo <= hi <= 90, got {self.elevation_deg}")
+            raise SettingError(f"{{}} '{lo:g},{hi:g}': need -90 <= lo <= hi <= 90", "elevation_deg=elevation")
+        if self.batch < 1:
+            raise SettingError(f"{{}} must be >= 1, got {self.batch}", "batch")
 
     def settings(self) -> dict:
         """What changes the numbers (not ``batch``)."""

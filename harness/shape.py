@@ -46,7 +46,7 @@ from scipy.spatial import cKDTree
 from kitti_io.canonical import to_canonical
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
-from kitti_io.errors import DataError
+from kitti_io.errors import DataError, SettingError
 
 from .box_sources import BoxSource, config_dict
 from .icp import MIN_POINTS
@@ -111,19 +111,39 @@ class ShapeConfig:
     template_points: int = 1024
 
     def __post_init__(self) -> None:
+        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (``models`` is ``--model`` on
+        the command line, the others their own options: ``--hidden-radius``, ``--taus``, ...)."""
         if not self.models:
-            raise ValueError("models is empty")
-        if not (self.hidden_radius > 0 and self.voxel > 0 and all(t > 0 for t in self.taus)):
-            raise ValueError("hidden_radius, voxel and taus must be > 0")
-        if self.min_points < 1 or self.min_hidden < 1:
-            raise ValueError("min_points and min_hidden must be >= 1")
-        if not set(self.mmd_forms) <= {"l1", "l2"}:
-            raise ValueError(f"mmd_forms must be 'l1' and/or 'l2', got {self.mmd_forms}")
+            raise SettingError("{} is empty: name one or more models", "models=model")
+        if len(set(self.models)) != len(self.models):
+            raise SettingError(f"{{}} '{_listed(self.models)}': give each model once", "models=model")
+        for name in ("hidden_radius", "voxel"):
+            v = getattr(self, name)
+            if not v > 0:
+                raise SettingError(f"{{}} must be > 0, got {v}", name)
+        if not self.taus:
+            raise SettingError("{} is empty: give one or more thresholds", "taus")
+        if not all(t > 0 for t in self.taus):
+            raise SettingError(f"{{}} must each be > 0, got {','.join(f'{t:g}' for t in self.taus)}", "taus")
+        for name in ("min_points", "min_hidden", "mmd_refs"):
+            v = getattr(self, name)
+            if v < 1:
+                raise SettingError(f"{{}} must be >= 1, got {v}", name)
+        forms = tuple(self.mmd_forms)
+        if not forms or not set(forms) <= {"l1", "l2"} or len(set(forms)) != len(forms):
+            raise SettingError(f"{{}} '{_listed(forms)}': give l1, l2 or l1,l2", "mmd_forms")
+        if self.batch < 1:
+            raise SettingError(f"{{}} must be >= 1, got {self.batch}", "batch")
 
     def to_dict(self) -> dict:
         d = config_dict(self)
         d["models"], d["taus"], d["mmd_forms"] = list(self.models), list(self.taus), list(self.mmd_forms)
         return d
+
+
+def _listed(values) -> str:
+    """``values`` as a comma list, for a :class:`kitti_io.errors.SettingError` text (braces kept literal)."""
+    return SettingError.literal(",".join(str(v) for v in values))
 
 
 def shape_columns(taus) -> list[str]:

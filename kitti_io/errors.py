@@ -41,6 +41,12 @@ class SettingError(ValueError):
     def as_options(self) -> str:
         return self.text.format(*self.options)
 
+    @staticmethod
+    def literal(value) -> str:
+        """``str(value)`` with its braces doubled, to put a user's value into a ``text`` (a value such as
+        ``'{}'`` must not be read as a placeholder)."""
+        return str(value).replace("{", "{{").replace("}", "}}")
+
 
 def run_command(command, args, interrupted: str) -> int:
     """Run a CLI command function with the project's error convention.

@@ -306,6 +306,8 @@ def test_completeness_cli_estimator_options(scanned_root, tmp_path, capsys):
     assert rows["tight"]["visible_share"] == pytest.approx(rows["default"]["visible_share"])
     assert main(["completeness", "--seq", "tracking_0005", "--kitti-root", str(scanned_root), "--model", "template",
                  "--out", str(tmp_path / "bad"), "--quiet", "--estimator", "points"]) == 2
-    assert "unknown --estimator" in capsys.readouterr().err
+    assert capsys.readouterr().err.strip().splitlines() == [
+        "error: unknown --estimator 'points'; choose one of visible, coverage"]
     assert main(["completeness", "--seq", "tracking_0005", "--kitti-root", str(scanned_root), "--model", "template",
                  "--out", str(tmp_path / "bad2"), "--quiet", "--normal-k", "2"]) == 2
+    assert capsys.readouterr().err.strip().splitlines() == ["error: --normal-k must be >= 3, got 2"]

@@ -162,7 +162,7 @@ def test_robustness_table_rejects_foreign_tables():
 
 def test_cli_errors(tmp_path, capsys):
     assert main(["robustness", "--ratios", "0.2,1.2", "--out", str(tmp_path / "r")]) == 2
-    assert "visible ratio must lie in (0, 1]" in capsys.readouterr().err
+    assert capsys.readouterr().err.strip().splitlines() == ["error: --ratios '0.2,1.2': each visible ratio must lie in (0, 1]"]
     assert main(["robustness", "--weights", str(tmp_path / "none.pt"), "--out", str(tmp_path / "r")]) == 2
     assert "weights file not found" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()

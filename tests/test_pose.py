@@ -13,7 +13,7 @@ from harness.pose import (PoseConfig, RefineParams, align_completion, free_space
 from harness.run_context import RunContext
 from harness.template import place_template, template_canonical
 from kitti_io.boxes import Box, yaw_matrix
-from kitti_io.errors import DataError
+from kitti_io.errors import DataError, SettingError
 
 TRUE_BOX = Box(10.0, 4.0, -1.7, 4.2, 1.8, 1.5, np.radians(30.0))
 
@@ -198,16 +198,31 @@ def _pose_args(argv):
 
 @pytest.mark.parametrize("extra, match", [
     (["--model", "bogus"], "unknown --model 'bogus'"),
-    (["--model", "pcn,pcn"], "give each model once"),
     (["--yaw-offsets", "a,b"], "expected comma-separated numbers"),
-    (["--iterations", "0"], "bad pose option"),
     (["--weights", "w.pt"], "does not apply"),
     (["--box-source", "nonsense"], "unknown --box-source")])
 def test_cmd_pose_refuses_bad_options(tmp_path, extra, match):
     from harness.pose_cli import cmd_pose
 
     args = _pose_args(["pose", "--seq", "sim_00", "--out", str(tmp_path / "o"), *extra])
-    assert args.box_source in ("estimated", "nonsense") and args.model in (None, "bogus", "pcn,pcn")
+    assert args.box_source in ("estimated", "nonsense") and args.model in (None, "bogus")
     with pytest.raises(DataError, match=match):
         cmd_pose(args, None)
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("extra, text", [
+    (["--model", "pcn,pcn"], "--model 'pcn,pcn': give each model once"),
+    (["--iterations", "0"], "--iterations must be >= 1, got 0"),
+    (["--free-space-cell", "0"], "--free-space-cell must be > 0, got 0.0"),
+    (["--min-align-points", "2"], "--min-align-points must be >= 3, got 2"),
+    (["--batch", "0"], "--batch must be >= 1, got 0"),
+    (["--box-source", "detected", "--detect-yaw", "-5"], "--detect-yaw must be >= 0, got -5.0")])
+def test_cmd_pose_leaves_the_values_to_the_configuration(tmp_path, extra, text):
+    from harness.pose_cli import cmd_pose
+
+    args = _pose_args(["pose", "--seq", "sim_00", "--out", str(tmp_path / "o"), *extra])
+    with pytest.raises(SettingError) as e:
+        cmd_pose(args, None)
+    assert e.value.as_options() == text  # what run_command prints after "error: "
     assert not (tmp_path / "o").exists()

@@ -1,4 +1,4 @@
-"""The run context, the settings errors and the pair plan of a registration run."""
+"""The run context, the settings errors (of every harness configuration) and the pair plan of a registration run."""
 from types import SimpleNamespace
 
 import numpy as np
@@ -64,6 +64,88 @@ def test_the_cli_reports_a_setting_error_as_one_line_naming_the_option(tmp_path,
     assert rc == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert err == ["error: --interval must be >= 1, got 0"]
+    assert not (tmp_path / "o").exists()
+
+
+def _configurations():
+    from harness.completeness import CompletenessConfig
+    from harness.detection import DetectionParams
+    from harness.overlap import VisibleParams
+    from harness.pose import PoseConfig, RefineParams
+    from harness.robustness import RobustnessConfig
+    from harness.shape import ShapeConfig
+
+    return {"CompletenessConfig": CompletenessConfig, "VisibleParams": VisibleParams, "ShapeConfig": ShapeConfig,
+            "PoseConfig": PoseConfig, "RefineParams": RefineParams, "RobustnessConfig": RobustnessConfig,
+            "DetectionParams": DetectionParams}
+
+
+@pytest.mark.parametrize("config, kwargs, field_text, option_text", [
+    ("CompletenessConfig", {"estimator": "points"}, "unknown estimator 'points'; choose one of visible, coverage",
+     "unknown --estimator 'points'; choose one of visible, coverage"),
+    ("CompletenessConfig", {"radius_factor": 0.0}, "radius_factor must be > 0, got 0.0",
+     "--radius-factor must be > 0, got 0.0"),
+    ("CompletenessConfig", {"weight_k": -1}, "weight_k must be >= 0, got -1", "--weight-k must be >= 0, got -1"),
+    ("VisibleParams", {"depth_factor": -0.1}, "depth_factor must be a finite number >= 0, got -0.1",
+     "--depth-factor must be a finite number >= 0, got -0.1"),
+    ("ShapeConfig", {"models": ("template", "template")}, "models 'template,template': give each model once",
+     "--model 'template,template': give each model once"),
+    ("ShapeConfig", {"taus": (0.0, 0.05)}, "taus must each be > 0, got 0,0.05", "--taus must each be > 0, got 0,0.05"),
+    ("ShapeConfig", {"mmd_refs": 0}, "mmd_refs must be >= 1, got 0", "--mmd-refs must be >= 1, got 0"),
+    ("ShapeConfig", {"mmd_forms": ("l3",)}, "mmd_forms 'l3': give l1, l2 or l1,l2",
+     "--mmd-forms 'l3': give l1, l2 or l1,l2"),
+    ("PoseConfig", {"models": ("template", "partial")},
+     "models 'template,partial': partial and truth are the run's own rows, not models",
+     "--model 'template,partial': partial and truth are the run's own rows, not models"),
+    ("PoseConfig", {"batch": 0}, "batch must be >= 1, got 0", "--batch must be >= 1, got 0"),
+    ("RefineParams", {"iterations": 0}, "iterations must be >= 1, got 0", "--iterations must be >= 1, got 0"),
+    ("RefineParams", {"yaw_offsets_deg": ()}, "yaw_offsets_deg is empty: give one or more starting offsets",
+     "--yaw-offsets is empty: give one or more starting offsets"),
+    ("RefineParams", {"free_space_cell_deg": 0.0}, "free_space_cell_deg must be > 0, got 0.0",
+     "--free-space-cell must be > 0, got 0.0"),
+    ("RobustnessConfig", {"ratios": (0.5, 1.5)}, "ratios '0.5,1.5': each visible ratio must lie in (0, 1]",
+     "--ratios '0.5,1.5': each visible ratio must lie in (0, 1]"),
+    ("RobustnessConfig", {"n_points": 0}, "n_points must be >= 1 (or none: every visible point), got 0",
+     "--points must be >= 1 (or none: every visible point), got 0"),
+    ("RobustnessConfig", {"elevation_deg": (10.0, 0.0)}, "elevation_deg '10,0': need -90 <= lo <= hi <= 90",
+     "--elevation '10,0': need -90 <= lo <= hi <= 90"),
+    ("DetectionParams", {"offset_m": -1.0}, "offset_m must be >= 0, got -1.0", "--detect-offset must be >= 0, got -1.0"),
+    ("DetectionParams", {"yaw_offset_deg": -5.0}, "yaw_offset_deg must be >= 0, got -5.0",
+     "--detect-yaw must be >= 0, got -5.0"),
+    ("DetectionParams", {"seed": -1}, "seed must be >= 0, got -1", "--detect-seed must be >= 0, got -1"),
+])
+def test_every_configuration_names_the_field_in_the_library_and_the_option_on_the_command_line(
+        config, kwargs, field_text, option_text):
+    with pytest.raises(SettingError) as e:
+        _configurations()[config](**kwargs)
+    assert str(e.value) == field_text
+    assert e.value.as_options() == option_text
+    assert isinstance(e.value, ValueError)
+
+
+@pytest.mark.parametrize("argv, line", [
+    (["completeness", "--seq", "sim_00", "--model", "template", "--estimator", "coverage", "--radius", "-1"],
+     "error: --radius must be > 0, got -1.0"),
+    (["completeness", "--seq", "sim_00", "--model", "template", "--closing-factor", "-2"],
+     "error: --closing-factor must be a finite number >= 0, got -2.0"),
+    (["completeness", "--seq", "sim_00", "--model", "template", "--box-source", "detected", "--detect-offset", "-1"],
+     "error: --detect-offset must be >= 0, got -1.0"),
+    (["shape", "--seq", "sim_00", "--model", "template", "--taus", "0,0.05"], "error: --taus must each be > 0, got 0,0.05"),
+    (["shape", "--seq", "sim_00", "--model", "template", "--mmd-forms", "l1,l3"],
+     "error: --mmd-forms 'l1,l3': give l1, l2 or l1,l2"),
+    (["shape", "--seq", "sim_00", "--model", "template,template"], "error: --model 'template,template': give each model once"),
+    (["pose", "--seq", "sim_00", "--model", "template", "--iterations", "0"], "error: --iterations must be >= 1, got 0"),
+    (["pose", "--seq", "sim_00", "--model", "template", "--max-corr", "0"], "error: --max-corr must be > 0, got 0.0"),
+    (["robustness", "--elevation", "0,100"], "error: --elevation '0,100': need -90 <= lo <= hi <= 90"),
+    (["robustness", "--points", "-1"], "error: --points must be >= 1 (or none: every visible point), got -1"),
+    (["robustness", "--shapes", "0"], "error: --shapes must be >= 1, got 0"),
+])
+def test_each_cli_reports_a_bad_setting_once_naming_the_option_before_any_output(tmp_path, capsys, argv, line):
+    rc = main([*argv, "--out", str(tmp_path / "o"), "--quiet"])
+    assert rc == 2
+    captured = capsys.readouterr()
+    assert captured.err.strip().splitlines() == [line]
+    assert captured.out == ""
     assert not (tmp_path / "o").exists()
 
 
