@@ -17,19 +17,41 @@ from kitti_io.errors import DataError
 __all__ = ["data_options", "box_source_of", "check_model", "floats", "model_list"]
 
 
-def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = None, box_source: str = "gt") -> None:
+def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = None, box_source: str = "gt",
+                 completion: bool = True) -> None:
     """The data, model, box and output options of the commands that read a sequence. ``models``: the
     default models of a command that takes a comma list of them (None: one ``--model``, default vpcnet);
-    ``box_source``: the default ``--box-source``."""
+    ``box_source``: the default ``--box-source``; ``completion``: False for a command that completes
+    nothing (``harness export``): no ``--model``, ``--weights``, ``--preset``, ``--batch``, ``--cache`` or
+    ``--no-figures``."""
     p.add_argument("--seq", required=True,
-                   help="tracking_NNNN, city_NN, sim_NN or a raw drive name; several as a comma list and/or "
-                        "ranges FIRST..LAST (sim_00..sim_03, city_00..05, tracking_0000..0003), each into DIR/<seq>/")
+                   help="tracking_NNNN, city_NN, sim_NN, a raw drive name, or object / object:A-B (KITTI object "
+                        "benchmark frames A-B: single frames, no pairs; not for registration); several as a comma "
+                        "list and/or ranges FIRST..LAST (sim_00..sim_03, city_00..05, tracking_0000..0003), each into "
+                        "DIR/<seq>/")
     p.add_argument("--kitti-root", default=None, help="KITTI root (default: $KITTI_ROOT)")
     p.add_argument("--frames", default=None,
                    help="inclusive frame range A-B, the same for every sequence (default: every frame with a scan)")
     p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
-    kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), or template (a fixed "
-             "car in the box, no network)")
+    if completion:
+        _model_options(p, models)
+    _box_options(p, box_source)
+    if completion:
+        p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
+    p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
+    if completion:
+        p.add_argument("--cache", default=None,
+                       help="completion cache folder, shareable between runs (default: DIR/completions)")
+        p.add_argument("--no-figures", action="store_true", help="skip the figures")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -> None:
+    """--model, --weights, --preset (:func:`data_options`)."""
+    kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), template (a fixed "
+             "car in the box, no network), files:DIR (an outside method's completions of the crops of "
+             "harness export) or package.module:factory (a Python plugin; or an installed plugin's name)")
     if models is None:
         p.add_argument("--model", default="vpcnet", help=f"completion model: {kinds} (default %(default)s)")
     else:
@@ -40,6 +62,10 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
                    help="weights file (default: vpcnet/weights/<model>_<preset>.pt)" if models is None else
                    "not taken by this command (default none): each --model uses its shipped weights of --preset")
     p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default %(default)s)")
+
+
+def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
+    """--box-source and the options of the noisy, estimated and detected sources (:func:`data_options`)."""
     p.add_argument("--box-source", default=box_source,
                    help="boxes the completions are made in: gt, noisy, estimated, or detected (crops and boxes from a "
                         "detector stand-in region, ground removal and DBSCAN, with class-mean sizes: no labelled box "
@@ -60,13 +86,6 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
     p.add_argument("--detect-margin", type=float, default=dp.margin_m,
                    help="detected: the region is enlarged by this on every side, metres (default %(default)g)")
     p.add_argument("--detect-seed", type=int, default=dp.seed, help="detected: seed of the region offsets (default %(default)s)")
-    p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
-    p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
-    p.add_argument("--cache", default=None,
-                   help="completion cache folder, shareable between runs (default: DIR/completions)")
-    p.add_argument("--no-figures", action="store_true", help="skip the figures")
-    p.add_argument("--quiet", action="store_true", help="no progress bars")
-    p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 
 def box_source_of(args):
@@ -83,13 +102,23 @@ def box_source_of(args):
     return BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior, det)
 
 
-def check_model(args) -> None:
+def _unknown_model(model: str, tail: str = "") -> DataError:
     from .completions import COMPLETION_MODELS
 
-    if args.model not in COMPLETION_MODELS:
-        raise DataError(None, f"unknown --model '{args.model}'; choose one of {', '.join(COMPLETION_MODELS)}")
+    return DataError(None, f"unknown --model '{model}'; choose one of {', '.join(COMPLETION_MODELS)}, files:DIR or "
+                           f"package.module:factory{tail}")
+
+
+def check_model(args) -> None:
+    """``--model``: a known name, ``files:DIR`` or a plugin; ``--weights`` only for a network."""
+    from .completions import COMPLETION_MODELS, is_known_model
+
+    if not is_known_model(args.model):
+        raise _unknown_model(args.model)
     if args.model == "template" and args.weights is not None:
         raise DataError(args.weights, "--weights does not apply to --model template (no network)")
+    if args.model not in COMPLETION_MODELS and args.weights is not None:
+        raise DataError(args.weights, f"--weights does not apply to --model {args.model} (not a network of vpcnet)")
 
 
 def floats(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
@@ -108,12 +137,12 @@ def model_list(args, default: tuple[str, ...], refusal: str) -> tuple[str, ...]:
     """The models of a multi-model command's ``--model a,b,...`` (default ``default``), each a known one,
     with its ``--weights`` refused (``refusal`` says why); an empty list or a model named twice is the
     configuration's to refuse."""
-    from .completions import COMPLETION_MODELS
+    from .completions import is_known_model
 
     models = default if args.model is None else tuple(m.strip() for m in args.model.split(",") if m.strip())
     for m in models:
-        if m not in COMPLETION_MODELS:
-            raise DataError(None, f"unknown --model '{m}'; choose from {', '.join(COMPLETION_MODELS)} (a comma list)")
+        if not is_known_model(m):
+            raise _unknown_model(m, " (a comma list)")
     if args.weights is not None:
         raise DataError(args.weights, f"--weights does not apply to {refusal}")
     return models

@@ -1,14 +1,15 @@
 """Completing crops once, batched, with an on-disk cache.
 
-A :class:`Completer` turns crops ``(points (N, >=3) velodyne frame, box)`` into completions
-``(M, 3)`` in the same velodyne frame: :class:`NetworkCompleter` runs a VPC-Net / PCN model
-(:func:`vpcnet.complete.complete_crops`: canonicalise by the box, complete, map back with the box),
-:class:`TemplateCompleter` places the fixed template car in the box (:mod:`harness.template`).
+A :class:`Completer` turns crops ``(points (N, >=3) velodyne frame, box)`` into completions ``(M, 3)`` in
+the same velodyne frame. It wraps one completion method of :mod:`harness.completion_methods` (a network of
+:mod:`vpcnet.zoo`, the template car, an outside method's files, a Python plugin), which works in the
+canonical frame of each box: the Completer maps each crop there (:func:`kitti_io.canonical.to_canonical`),
+calls the method, checks what it returns (one finite (M, 3) array per crop, M >= 1) and maps it back.
 
 :func:`complete_cached` keeps each completion as ``<cache_dir>/<key>.npy`` (float64, velodyne frame),
 where the key hashes the crop's xyz (float32 bytes), the box it is completed in (7 numbers), the box
-source's tag and the completer's fingerprint (the weights' sha256, or the template's), so a re-run, or
-another run that shares the folder, completes only what it has not seen.
+source's tag and the completer's fingerprint (the weights' sha256, the template's, the files' or the
+plugin's), so a re-run, or another run that shares the folder, completes only what it has not seen.
 """
 from __future__ import annotations
 
@@ -23,9 +24,12 @@ from kitti_io.boxes import Box
 from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 
-__all__ = ["Completer", "NetworkCompleter", "TemplateCompleter", "model_fingerprint", "completion_key",
-           "complete_cached", "make_completer", "completer_for", "completers_for", "check_config",
-           "COMPLETION_MODELS"]
+from .completion_methods import (FILES_PREFIX, FilesMethod, NetworkMethod, TemplateMethod, entry_point_names,
+                                 is_plugin_spec, method_fingerprint, plugin_method)
+
+__all__ = ["Completer", "model_fingerprint", "completion_key", "complete_cached", "make_completer",
+           "completer_for", "completers_for", "check_config", "COMPLETION_MODELS", "is_known_model"]
+
 
 def _completion_models() -> tuple[str, ...]:
     from vpcnet.zoo import model_names
@@ -33,19 +37,60 @@ def _completion_models() -> tuple[str, ...]:
     return (*model_names, "template")
 
 
-# Every network of vpcnet.zoo (shipped cpu weights: vpcnet, pcn, topnet, 3depn), and a fixed template car.
+# Every network of vpcnet.zoo (shipped cpu weights: vpcnet, pcn, topnet, 3depn), and a fixed template car;
+# besides these, --model takes files:DIR and plugins (is_known_model).
 COMPLETION_MODELS = _completion_models()
 
 
+def is_known_model(model: str) -> bool:
+    """True for a name of :data:`COMPLETION_MODELS`, ``files:DIR``, ``package.module:factory`` or an installed
+    plugin's entry point name (whether it loads is checked when its completer is made)."""
+    return model in COMPLETION_MODELS or model.startswith(FILES_PREFIX) or is_plugin_spec(model) \
+        or model in entry_point_names()
+
+
 class Completer:
-    """Interface: ``fingerprint`` (hex str), ``name`` and ``complete(crops) -> list[(M, 3)]``."""
+    """A completion method (:mod:`harness.completion_methods`) applied to crops in the velodyne frame.
 
-    name: str
-    fingerprint: str
-    info: dict
+    Attributes:
+        method: the method (``name``, ``complete(clouds, boxes)`` in the canonical frame).
+        name: the method's name; fingerprint: what identifies its results (cache key, manifests);
+        info: name, path and sha256 (and whatever else the summaries record of it).
+    """
 
-    def complete(self, crops: Sequence[tuple[np.ndarray, Box]]) -> list[np.ndarray]:  # pragma: no cover
-        raise NotImplementedError
+    def __init__(self, method, fingerprint: str, info: dict | None = None, label: str | None = None):
+        self.method = method
+        self.name = str(getattr(method, "name", label or "method"))
+        self.fingerprint = str(fingerprint)
+        self.info = {"name": self.name, "sha256": self.fingerprint, "path": None, **(info or {})}
+        self.label = label or self.name  # how errors name it (the --model given)
+
+    def complete(self, crops: Sequence[tuple[np.ndarray, Box]]) -> list[np.ndarray]:
+        """(M, 3) float64 velodyne-frame completions of ``crops`` (K pairs (points (N_i, >=3), box))."""
+        from kitti_io.canonical import from_canonical, to_canonical
+
+        crops = list(crops)
+        boxes = [b for _, b in crops]
+        try:
+            done = self.method.complete([to_canonical(p, b) for p, b in crops], boxes)
+        except DataError:
+            raise
+        except Exception as e:  # a plugin's own code: one line naming it
+            raise DataError(None, f"--model {self.label}: complete() raised {type(e).__name__}: {e} "
+                                  f"(on {len(crops)} crops)") from None
+        done = list(done) if done is not None else []
+        if len(done) != len(crops):
+            raise DataError(None, f"--model {self.label}: complete() returned {len(done)} completions for "
+                                  f"{len(crops)} crops")
+        out = []
+        for k, (q, b) in enumerate(zip(done, boxes)):
+            q = np.asarray(q, dtype=np.float64)
+            if q.ndim != 2 or q.shape[1] != 3 or len(q) < 1:
+                raise DataError(None, f"--model {self.label}: completion {k} has shape {q.shape}; need (M, 3), M >= 1")
+            if not np.isfinite(q).all():
+                raise DataError(None, f"--model {self.label}: completion {k} holds NaN or inf")
+            out.append(from_canonical(q, b))
+        return out
 
 
 def model_fingerprint(model) -> str:
@@ -59,54 +104,14 @@ def model_fingerprint(model) -> str:
     return h.hexdigest()
 
 
-class NetworkCompleter(Completer):
-    """A completion network (eval mode), run in batches of ``batch`` crops."""
-
-    def __init__(self, model, info: dict | None = None, batch: int = 32):
-        self.model = model.eval()
-        self.batch = int(batch)
-        info = dict(info or {})
-        info.setdefault("sha256", model_fingerprint(model))
-        info.setdefault("name", "in-memory model")
-        info.setdefault("path", None)
-        info.setdefault("model_config", model.config.to_dict())
-        self.info = info
-        self.name = str(info["name"])
-        self.fingerprint = str(info["sha256"])
-
-    def complete(self, crops):
-        from vpcnet.complete import complete_crops
-
-        return complete_crops(self.model, list(crops), batch=self.batch)
-
-
-class TemplateCompleter(Completer):
-    """The fixed template car (:mod:`harness.template`) stretched into each box."""
-
-    def __init__(self, n_points: int = 1024, cache_dir: str | Path | None = None):
-        from .template import TEMPLATE_VEHICLES, template_fingerprint
-
-        self.n_points = int(n_points)
-        self.cache_dir = cache_dir
-        self._template: np.ndarray | None = None
-        self.fingerprint = template_fingerprint(n_points)
-        self.name = "template"
-        self.info = {"name": "template", "sha256": self.fingerprint, "path": None, "n_points": int(n_points),
-                     "vehicles": [list(v) for v in TEMPLATE_VEHICLES]}
-
-    @property
-    def template(self) -> np.ndarray:
-        """(n_points, 3) the template (made, or read from ``cache_dir``, on first use)."""
-        if self._template is None:
-            from .template import template_canonical
-
-            self._template = template_canonical(self.n_points, self.cache_dir)
-        return self._template
-
-    def complete(self, crops):
-        from .template import place_template
-
-        return [place_template(box, self.template) for _, box in crops]
+def _network(model, info: dict | None, batch: int) -> Completer:
+    info = dict(info or {})
+    info.setdefault("sha256", model_fingerprint(model))
+    info.setdefault("name", "in-memory model")
+    info.setdefault("path", None)
+    info.setdefault("model_config", model.config.to_dict())
+    method = NetworkMethod(model, info, batch)
+    return Completer(method, method.fingerprint, info)
 
 
 def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: int = 32,
@@ -114,24 +119,38 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     """The completer for ``--model``.
 
     Args:
-        model_name: a network of :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn', ...) or 'template'.
+        model_name: a network of :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn', ...), 'template',
+            ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
+            or an installed plugin's name (:mod:`harness.completion_methods`).
         weights: a :class:`Completer` (returned as it is); for a network, a model object (used as
             given), a weights path, or None (the shipped weights ``vpcnet/weights/<model>_<preset>.pt``).
-            Ignored for the template.
+            Ignored for the template; refused for files and plugins.
         preset: the preset the weights must have ('cpu' or 'paper'); weights of another model or preset
             are refused (:func:`check_config`).
 
     Raises:
-        DataError: unknown model, missing or unreadable weights, weights of another model or preset.
+        DataError: unknown model, missing or unreadable weights, weights of another model or preset; a
+            files folder or plugin that cannot be used.
     """
-    if model_name not in COMPLETION_MODELS:
-        raise DataError(None, f"unknown model '{model_name}'; choose one of {', '.join(COMPLETION_MODELS)}")
     if isinstance(weights, Completer):
         return weights
     if model_name == "template":
-        return TemplateCompleter(template_points, cache_dir)
+        method = TemplateMethod(template_points, cache_dir)
+        return Completer(method, method.fingerprint, method.info)
+    if model_name not in COMPLETION_MODELS:
+        if not is_known_model(model_name):
+            raise DataError(None, f"unknown model '{model_name}'; choose one of {', '.join(COMPLETION_MODELS)}, "
+                                  "files:DIR or package.module:factory")
+        if weights is not None:
+            raise DataError(weights, f"--weights does not apply to --model {model_name}")
+        if model_name.startswith(FILES_PREFIX):
+            method = FilesMethod(model_name[len(FILES_PREFIX):])
+            return Completer(method, method.fingerprint, method.info, label=model_name)
+        method = plugin_method(model_name)
+        fp = method_fingerprint(method, model_name)
+        return Completer(method, fp, {"plugin": model_name}, label=model_name)
     if weights is not None and not isinstance(weights, (str, os.PathLike)):
-        return NetworkCompleter(weights, batch=batch)
+        return _network(weights, None, batch)
     from vpcnet.weights import load_model, shipped_path
     from vpcnet.zoo import preset_names
 
@@ -140,7 +159,7 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     path = Path(weights) if weights is not None else shipped_path(model_name, preset)
     model, info = load_model(path)
     check_config(model.config, model_name, preset, path)
-    return NetworkCompleter(model, info, batch=batch)
+    return _network(model, info, batch)
 
 
 def completer_for(config, model=None, cache_dir: str | Path | None = None, *, name: str | None = None) -> Completer:

@@ -4,6 +4,9 @@ With the ``detected`` box source (:mod:`harness.detection`) a crop is not the se
 labelled box: it is the cleaned cluster a pipeline would have found in a detector's region, and the
 box its completion is made in is fitted to that cluster. Every other source keeps the labelled crops.
 Either way ``Crop.box`` stays the labelled box: it gives the ground-truth motion and the errors.
+
+A drive of single annotated frames (the KITTI object benchmark, :class:`kitti_io.object_frames.ObjectFrames`)
+gives crops but no pairs; :func:`require_tracks` refuses it for the commands that need pairs.
 """
 from __future__ import annotations
 
@@ -17,7 +20,7 @@ from kitti_io.drive import Drive
 from kitti_io.extract import parse_frames
 from kitti_io.progress import progress as progress_bar
 
-__all__ = ["CropSet", "load_crops", "parse_frames"]
+__all__ = ["CropSet", "load_crops", "parse_frames", "require_tracks"]
 
 
 @dataclass
@@ -55,6 +58,22 @@ class CropSet:
                                  "pass box_source to load_crops")
             return self.detections[key].box
         return box_source.box_for(c.points, c.box, c.frame, c.track_id)
+
+
+def require_tracks(drive: Drive, command: str = "registration") -> None:
+    """Refuse, for ``command``, a drive without tracks: the KITTI object benchmark's single frames.
+
+    Raises:
+        kitti_io.errors.DataError: one line naming the drive's folder, saying that ``command`` needs
+            tracks (pairs of frames) and that the object benchmark has none.
+    """
+    from kitti_io.errors import DataError
+    from kitti_io.object_frames import ObjectFrames
+
+    if isinstance(drive, ObjectFrames):
+        raise DataError(drive.root, f"{command} needs tracks (pairs of frames of one vehicle), and {drive.name}, "
+                                    "the KITTI object benchmark, has none: its frames are single annotated scans; "
+                                    "run harness completeness or harness shape on it")
 
 
 def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str, ...] = DEFAULT_CLASSES,

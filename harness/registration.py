@@ -43,7 +43,7 @@ from .box_sources import BoxSource, config_dict
 from .completions import complete_cached, completer_for
 from .executor import InlineExecutor, as_executor, make_executor
 from .icp import BACKENDS, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
-from .inputs import load_crops
+from .inputs import load_crops, require_tracks
 from .pair_log import MANIFEST, PROGRESS, PairLog, prepare_registration_folder, registration_finished
 from .pair_task import S2M_COLUMNS, _pair_task, register_pair
 from .registration_stats import (INPUTS, LEVEL, METRICS, MIN_FITNESS, N_BOOT, ROT_THRESHOLDS_DEG,
@@ -251,6 +251,7 @@ def run_registration(drive: Drive, ctx: RunContext | str | Path, config: Registr
     Raises:
         DataError: bad output folder, weights, or input data.
     """
+    require_tracks(drive)  # the object benchmark's single frames have no pairs: refused before any work
     ctx = RunContext.of(ctx)
     config = config or RegistrationConfig()
     timer = ctx.timer

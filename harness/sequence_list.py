@@ -7,7 +7,8 @@
 - ranges ``FIRST..LAST`` over the numbered families ``city_NN``, ``tracking_NNNN`` and ``sim_NN``,
   both ends included; ``LAST`` is a name of the same family or just its number, written with the
   family's digits: ``sim_00..sim_03``, ``city_00..05``, ``tracking_0000..0003``;
-- both mixed: ``--seq city_00..02,sim_00``.
+- both mixed: ``--seq city_00..02,sim_00``;
+- the KITTI object benchmark, ``object`` or ``object:A-B`` (its ids take a dash, not ``..``).
 
 A range that runs backwards, mixes families, has a missing end, numbers of the wrong width or names
 past the family's last member, an empty item and a name given twice are refused with a one-line
@@ -42,6 +43,8 @@ def _expand_range(item: str) -> list[str]:
     if len(parts) != 2 or not parts[0] or not parts[1]:
         raise DataError(None, f"--seq '{item}': {_RANGE_HELP}")
     first, last = parts
+    if first == "object" or first.startswith("object:"):
+        raise DataError(None, f"--seq '{item}': object-benchmark ids are a range A-B: object:A-B (e.g. object:0-99)")
     m = _FAMILY_NAME.match(first)
     if not m:
         raise DataError(None, f"--seq '{item}': a range starts at a city_NN, tracking_NNNN or sim_NN name, "

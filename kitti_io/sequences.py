@@ -5,6 +5,9 @@ Names:
     (the table is ``kitti_io/data/city_drives.csv``);
   * ``tracking_0000`` .. ``tracking_0020``: KITTI tracking training sequences;
   * a full raw drive name such as ``2011_09_26_drive_0005`` (``_sync`` suffix allowed);
+  * ``object`` (every frame) or ``object:A-B`` / ``object:A`` (ids A to B, both included): the annotated
+    training frames of the KITTI 3D object benchmark (:class:`kitti_io.object_frames.ObjectFrames`),
+    single frames with no tracks, so no pairs;
   * ``sim_00`` .. ``sim_99``: simulated drives (:mod:`kitti_io.sim.drive`), stored as raw drive
     ``2099_01_01_drive_00NN`` and made with seed NN. With a root given they are read from it (write them
     there with ``kitti-io simulate --seq sim_NN --out ROOT``); without one, from the simulation cache
@@ -16,7 +19,8 @@ do it on first use); :func:`open_sequence` is handed that function as ``make_sim
 simulate, and otherwise refuses a missing drive with the command that makes it.
 
 The KITTI root comes from ``--kitti-root`` or the ``KITTI_ROOT`` environment variable and is laid out as
-``<root>/raw/<date>/<date>_drive_<nnnn>_sync/...`` and ``<root>/tracking/training/...``.
+``<root>/raw/<date>/<date>_drive_<nnnn>_sync/...``, ``<root>/tracking/training/...`` and
+``<root>/object/training/...``.
 """
 from __future__ import annotations
 
@@ -37,22 +41,28 @@ TRACKING_TRAINING_SEQUENCES = 21
 _DRIVE_RE = re.compile(r"^(\d{4}_\d{2}_\d{2})_drive_(\d{4})(_sync)?$")
 _TRACKING_RE = re.compile(r"^tracking_(\d{4})$")
 _SIM_RE = re.compile(r"^sim_(\d{2})$")
+_OBJECT_RE = re.compile(r"^object(?::(\d+)(?:-(\d+))?)?$")
+OBJECT_ID_MAX = 999_999  # object-benchmark files are named by 6-digit ids
+_OBJECT_FORMS = "object, object:A or object:A-B with object ids 0 <= A <= B (e.g. object:0-99)"
 SIM_DEFAULT_FRAMES = 100
 SIM_DATE = "2099_01_01"  # the raw-drive date of sim_NN (kitti_io.sim.drive writes it)
 SIM_MANIFEST = "sim.json"  # written last by the simulator; "complete": true once the drive is whole
 
-ROOT_LAYOUT = "<root>/raw/<date>/<date>_drive_<nnnn>_sync/ and <root>/tracking/training/{velodyne,label_02,calib}/"
+ROOT_LAYOUT = ("<root>/raw/<date>/<date>_drive_<nnnn>_sync/, <root>/tracking/training/{velodyne,label_02,calib}/ "
+               "and <root>/object/training/{velodyne,label_2,calib}/")
 
 
 @dataclass(frozen=True)
 class SequenceRef:
-    """A resolved sequence name: ``kind`` is 'raw' or 'sim' (date, drive set) or 'tracking' (tracking_seq set)."""
+    """A resolved sequence name: ``kind`` is 'raw' or 'sim' (date, drive set), 'tracking' (tracking_seq set)
+    or 'object' (object_ids: the first and last id, or None for every frame)."""
 
     name: str
     kind: str
     date: str | None = None
     drive: int | None = None
     tracking_seq: int | None = None
+    object_ids: tuple[int, int] | None = None
 
 
 @lru_cache(maxsize=1)
@@ -63,8 +73,8 @@ def city_drives() -> dict[str, tuple[str, int]]:
 
 
 def valid_names_hint() -> str:
-    return ("city_00..city_27, tracking_0000..tracking_0020, sim_00..sim_99, "
-            "or a raw drive name such as 2011_09_26_drive_0005")
+    return ("city_00..city_27, tracking_0000..tracking_0020, sim_00..sim_99, object or object:A-B "
+            "(KITTI object benchmark ids), or a raw drive name such as 2011_09_26_drive_0005")
 
 
 def sim_cache_root() -> Path:
@@ -90,7 +100,26 @@ def parse_sequence(name: str) -> SequenceRef:
     m = _DRIVE_RE.match(name)
     if m:
         return SequenceRef(f"{m.group(1)}_drive_{m.group(2)}", "raw", date=m.group(1), drive=int(m.group(2)))
+    if name == "object" or name.startswith("object:"):
+        return _object_ref(name)
     raise DataError(None, f"unknown sequence '{name}'; valid: {valid_names_hint()}")
+
+
+def _object_ref(name: str) -> SequenceRef:
+    """``object`` / ``object:A`` / ``object:A-B`` -> a SequenceRef named ``object``, ``object:A`` or
+    ``object:A-B`` (ids without leading zeros; ``object:A-A`` is ``object:A``)."""
+    m = _OBJECT_RE.match(name)
+    if not m:
+        raise DataError(None, f"sequence '{name}': expected {_OBJECT_FORMS}")
+    if m.group(1) is None:
+        return SequenceRef("object", "object")
+    lo = int(m.group(1))
+    hi = lo if m.group(2) is None else int(m.group(2))
+    if hi < lo:
+        raise DataError(None, f"sequence '{name}': the id range runs backwards ({lo} > {hi}); expected {_OBJECT_FORMS}")
+    if hi > OBJECT_ID_MAX:
+        raise DataError(None, f"sequence '{name}': object ids have at most 6 digits (<= {OBJECT_ID_MAX}), got {hi}")
+    return SequenceRef(f"object:{lo}" if lo == hi else f"object:{lo}-{hi}", "object", object_ids=(lo, hi))
 
 
 def kitti_root(explicit: str | Path | None = None) -> Path:
@@ -120,10 +149,12 @@ def open_sequence(name: str, root: str | Path | None = None, *,
             drive is refused.
 
     Raises:
-        DataError: an unknown name, no KITTI root, a missing or unreadable drive; for ``sim_NN`` without
+        DataError: an unknown name, no KITTI root, a missing or unreadable drive (for ``object``: no
+            ``<root>/object/training/velodyne``, or an id of ``object:A-B`` without its scan); for ``sim_NN`` without
             ``root`` and ``make_sim``, a drive not (completely) in the cache, naming the command that
             makes it (``kitti-io simulate --seq sim_NN``).
     """
+    from .object_frames import ObjectFrames
     from .raw import RawDrive
     from .tracking import TrackingSequence
 
@@ -133,6 +164,9 @@ def open_sequence(name: str, root: str | Path | None = None, *,
     base = kitti_root(root)
     if ref.kind == "tracking":
         return TrackingSequence(base / "tracking", ref.tracking_seq)
+    if ref.kind == "object":
+        first, last = ref.object_ids or (None, None)
+        return ObjectFrames(base / "object", first, last, name=ref.name)
     return RawDrive(base / "raw", ref.date, ref.drive, name=ref.name)
 
 

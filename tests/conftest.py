@@ -31,6 +31,15 @@ def kitti_sample() -> Path:
     return KITTI_SAMPLE
 
 
+@pytest.fixture(scope="session")
+def object_sample() -> Path:
+    """The KITTI root of the real object-benchmark sample (training ids 0-5, 1206, 1497, 1966, 4587)."""
+    if not (KITTI_SAMPLE / "object" / "training" / "velodyne").is_dir():
+        pytest.skip(f"real KITTI object sample not found at {KITTI_SAMPLE / 'object'} "
+                    "(set VPC_SHARED_DATA to its data folder)")
+    return KITTI_SAMPLE
+
+
 # Standard KITTI axes: camera x = -velodyne y, camera y = -velodyne z, camera z = velodyne x.
 VELO_TO_CAM_ROT = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 

@@ -1,0 +1,249 @@
+"""Completion methods through one protocol: the shipped network and template, files:DIR and Python plugins.
+
+The reference for the outside methods is the template car: a plugin, or files, that give the template's
+canonical shape must register exactly as ``--model template`` does, since every method goes through the
+same canonical-frame adapter (harness.completions.Completer).
+"""
+import json
+import sys
+import textwrap
+
+import numpy as np
+import pandas as pd
+import pytest
+import torch
+
+from harness.cli import main
+from harness.completions import make_completer
+from harness.template import place_template, template_canonical
+from kitti_io.boxes import Box
+from kitti_io.canonical import from_canonical
+
+SEQ = ["--seq", "tracking_0003"]
+
+
+def _template_canonical(box: Box) -> np.ndarray:
+    """The template car stretched to ``box``, canonical frame, computed here from the template's definition."""
+    return template_canonical(1024) * np.array([1.0, box.h / box.l, box.w / box.l])
+
+
+def _args(root, out, *more):
+    return ["registration", *SEQ, "--kitti-root", str(root), "--no-figures", "--quiet", "--out", str(out), *more]
+
+
+def _crops(root):
+    """The crops ``harness registration`` completes (>= 3 points): (frame, track_id, points, box)."""
+    from harness.inputs import load_crops
+    from kitti_io.sequences import open_sequence
+
+    cs = load_crops(open_sequence("tracking_0003", root), None, ("Car",), 1, False)
+    return [(f, t, c.points, c.box) for (f, t), c in sorted(cs.crops.items()) if len(c.points) >= 3]
+
+
+def _digest(points) -> str:
+    import hashlib
+
+    return hashlib.sha256(np.asarray(points)[:, :3].astype(np.float32).tobytes()).hexdigest()[:40]
+
+
+def _export_like(folder, crops, frame="canonical", drop=(), digest=True):
+    """What harness export leaves for an outside method, made by hand: crops.csv (id, n_points, box, the
+    digest of the points) and, as the outside method's output, the template's shape per crop as ``<id>.npy``."""
+    folder.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for f, t, pts, box in crops:
+        cid = f"frame_{f}_car_{t}"
+        rows.append({"id": cid, "seq": "tracking_0003", "frame": f, "track_id": t, "n_points": len(pts),
+                     **dict(zip("x y z l w h yaw".split(), box.as_array())),
+                     **({"crop_sha256": _digest(pts)} if digest else {})})
+        q = _template_canonical(box)
+        if cid not in drop:
+            np.save(folder / f"{cid}.npy", from_canonical(q, box) if frame == "sensor" else q)
+    pd.DataFrame(rows).to_csv(folder / "crops.csv", index=False)
+    if frame != "canonical":
+        (folder / "completions.json").write_text(json.dumps({"frame": frame}))
+    return folder
+
+
+def test_the_shipped_network_and_template_give_what_they_gave_before(tiny_tracking):
+    from vpcnet.complete import complete_crops
+    from vpcnet.zoo import build_model, config_for
+
+    torch.manual_seed(0)
+    model = build_model(config_for("pcn", "cpu")).eval()
+    crops = [(pts, box) for _, _, pts, box in _crops(tiny_tracking)]
+    net = make_completer("pcn", model).complete(crops)
+    ref = complete_crops(model, crops)
+    assert all(np.array_equal(a, b) for a, b in zip(net, ref))
+    tmpl = make_completer("template").complete(crops)
+    assert all(np.array_equal(a, place_template(box, template_canonical(1024))) for a, (_, box) in zip(tmpl, crops))
+
+
+def test_files_in_the_canonical_or_the_sensor_frame_register_as_the_template(tiny_tracking, tmp_path):
+    crops = _crops(tiny_tracking)
+    assert [(f, t, len(p)) for f, t, p, _ in crops] == [(0, 7, 5), (1, 7, 3)]
+    assert main(_args(tiny_tracking, tmp_path / "template", "--model", "template")) == 0
+    ref = pd.read_csv(tmp_path / "template" / "pairs.csv")
+    canon = _export_like(tmp_path / "canon", crops)
+    assert main(_args(tiny_tracking, tmp_path / "files", "--model", f"files:{canon}")) == 0
+    assert (tmp_path / "files" / "pairs.csv").read_bytes() == (tmp_path / "template" / "pairs.csv").read_bytes()
+    summary = json.loads((tmp_path / "files" / "summary.json").read_text())
+    assert summary["weights"]["name"] == "files:canon" and summary["weights"]["path"] == str(canon)
+    # Without the digest column the crops are told apart by box and point count (this car stands still:
+    # both frames have the same box).
+    by_box = _export_like(tmp_path / "by_box", crops, digest=False)
+    assert main(_args(tiny_tracking, tmp_path / "files_by_box", "--model", f"files:{by_box}")) == 0
+    assert (tmp_path / "files_by_box" / "pairs.csv").read_bytes() == (tmp_path / "template" / "pairs.csv").read_bytes()
+    sensor = _export_like(tmp_path / "sensor", crops, frame="sensor")
+    assert main(_args(tiny_tracking, tmp_path / "files_sensor", "--model", f"files:{sensor}")) == 0
+    got = pd.read_csv(tmp_path / "files_sensor" / "pairs.csv")
+    err = [c for c in ref.columns if c.startswith(("rot_err", "trans_err"))]
+    assert np.allclose(got[err].to_numpy(float), ref[err].to_numpy(float), atol=1e-9, equal_nan=True)
+
+
+def test_files_are_refused_with_one_line(tiny_tracking, tmp_path, capsys):
+    crops = _crops(tiny_tracking)
+
+    def run(folder, name):
+        rc = main(_args(tiny_tracking, tmp_path / name, "--model", f"files:{folder}"))
+        return rc, capsys.readouterr().err.strip().splitlines()
+
+    part = _export_like(tmp_path / "part", crops, drop=("frame_1_car_7",))
+    assert run(part, "o1") == (2, [f"error: {part}: 1 of 2 completions missing (frame_1_car_7); complete every "
+                                   "exported crop, or export only the frames that were completed"])
+    bad = _export_like(tmp_path / "nan", crops)
+    q = np.load(bad / "frame_0_car_7.npy")
+    q[3] = np.nan
+    np.save(bad / "frame_0_car_7.npy", q)
+    assert run(bad, "o2") == (2, [f"error: {bad / 'frame_0_car_7.npy'}: completion holds NaN or inf (1 points)"])
+    np.save(bad / "frame_0_car_7.npy", np.zeros((0, 3)))
+    assert run(bad, "o3") == (2, [f"error: {bad / 'frame_0_car_7.npy'}: empty completion"])
+    (tmp_path / "bare").mkdir()
+    rc, err = run(tmp_path / "bare", "o4")
+    assert rc == 2 and err == [f"error: {tmp_path / 'bare' / 'crops.csv'}: no crops table of harness export: put "
+                               "completions.json with {\"export\": \"<export folder>\"} into the completions folder"]
+    assert run(tmp_path / "nowhere", "o5") == (2, [f"error: {tmp_path / 'nowhere'}: no such folder of completions "
+                                                   "(--model files:DIR)"])
+    moved = _export_like(tmp_path / "moved", crops)
+    table = pd.read_csv(moved / "crops.csv")
+    table["x"] += 0.2  # completions made in other boxes (noisy ones, say)
+    table.to_csv(moved / "crops.csv", index=False)
+    assert run(moved, "o6") == (2, [f"error: {moved}: crop frame_0_car_7 was exported in another box than this "
+                                    "run completes it in: evaluate with the export's --box-source (and noise settings)"])
+    for name in ("o1", "o2", "o3", "o4", "o5", "o6"):
+        assert not (tmp_path / name / "pairs.csv").exists()
+
+
+PLUGIN = '''
+import numpy as np
+from harness.template import template_canonical
+
+
+class Stretched:
+    """The template car, as an outside method would give it: canonical frame in, canonical frame out."""
+
+    name = "stretched-template"
+    fingerprint = "stretched-template-v1"
+
+    def complete(self, clouds, boxes):
+        return [template_canonical(1024) * np.array([1.0, b.h / b.l, b.w / b.l]) for b in boxes]
+
+
+def factory():
+    return Stretched()
+
+
+def broken():
+    raise RuntimeError("no weights here")
+
+
+def not_a_method():
+    return 42
+
+
+class Bad:
+    name = "bad"
+
+    def __init__(self, what):
+        self.what = what
+
+    def complete(self, clouds, boxes):
+        if self.what == "raise":
+            raise ValueError("out of memory")
+        if self.what == "count":
+            return [np.zeros((10, 3))]
+        return [np.zeros((10, 2)) for _ in clouds]
+
+
+def raises():
+    return Bad("raise")
+
+
+def short():
+    return Bad("count")
+
+
+def flat():
+    return Bad("shape")
+'''
+
+
+@pytest.fixture
+def plugin(tmp_path, monkeypatch):
+    (tmp_path / "my_method.py").write_text(textwrap.dedent(PLUGIN))
+    monkeypatch.syspath_prepend(str(tmp_path))
+    yield "my_method"
+    sys.modules.pop("my_method", None)
+
+
+def test_a_plugin_registers_as_the_template(tiny_tracking, tmp_path, plugin):
+    assert main(_args(tiny_tracking, tmp_path / "template", "--model", "template")) == 0
+    assert main(_args(tiny_tracking, tmp_path / "plugin", "--model", f"{plugin}:factory")) == 0
+    assert (tmp_path / "plugin" / "pairs.csv").read_bytes() == (tmp_path / "template" / "pairs.csv").read_bytes()
+    summary = json.loads((tmp_path / "plugin" / "summary.json").read_text())
+    assert summary["weights"] == {"name": "stretched-template", "path": None, "sha256": "stretched-template-v1"}
+
+
+def test_an_installed_plugin_is_found_by_its_entry_point_name(tiny_tracking, tmp_path, plugin, monkeypatch):
+    import importlib
+
+    import harness.completion_methods as cm
+
+    class EntryPoint:
+        name, value = "stretched", f"{plugin}:factory"
+
+        def load(self):
+            return importlib.import_module(plugin).factory
+
+    monkeypatch.setattr(cm, "entry_point_names", lambda: {"stretched": EntryPoint()})
+    import harness.completions
+
+    monkeypatch.setattr(harness.completions, "entry_point_names", cm.entry_point_names)
+    assert main(_args(tiny_tracking, tmp_path / "template", "--model", "template")) == 0
+    assert main(_args(tiny_tracking, tmp_path / "ep", "--model", "stretched")) == 0
+    assert (tmp_path / "ep" / "pairs.csv").read_bytes() == (tmp_path / "template" / "pairs.csv").read_bytes()
+
+
+@pytest.mark.parametrize("spec, line", [
+    ("no_such_module_xyz:factory", "error: --model no_such_module_xyz:factory: cannot import no_such_module_xyz "
+                                   "(ModuleNotFoundError: No module named 'no_such_module_xyz')"),
+    ("my_method:nothing", "error: --model my_method:nothing: my_method has no nothing"),
+    ("my_method:broken", "error: --model my_method:broken: the factory raised RuntimeError: no weights here"),
+    ("my_method:not_a_method", "error: --model my_method:not_a_method: the factory returned int, which has no name "
+                               "and complete(clouds, boxes) (harness.completion_methods.CompletionMethod)"),
+    ("my_method:raises", "error: --model my_method:raises: complete() raised ValueError: out of memory (on 2 crops)"),
+    ("my_method:short", "error: --model my_method:short: complete() returned 1 completions for 2 crops"),
+    ("my_method:flat", "error: --model my_method:flat: completion 0 has shape (10, 2); need (M, 3), M >= 1"),
+])
+def test_a_plugin_that_fails_is_one_line_and_nothing_is_written(tiny_tracking, tmp_path, plugin, capsys, spec, line):
+    assert main(_args(tiny_tracking, tmp_path / "o", "--model", spec)) == 2
+    assert capsys.readouterr().err.strip().splitlines() == [line]
+    assert not (tmp_path / "o" / "pairs.csv").exists()
+
+
+def test_weights_are_refused_for_files_and_plugins(tiny_tracking, tmp_path, plugin, capsys):
+    assert main(_args(tiny_tracking, tmp_path / "o", "--model", f"{plugin}:factory", "--weights", "w.pt")) == 2
+    assert capsys.readouterr().err.strip() == (f"error: w.pt: --weights does not apply to --model {plugin}:factory "
+                                               "(not a network of vpcnet)")
+    assert main(_args(tiny_tracking, tmp_path / "o", "--model", "bogus")) == 2
+    assert "unknown --model 'bogus'; choose one of" in capsys.readouterr().err
