@@ -49,7 +49,7 @@ def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="harness", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
     for add in (_registration_parser, _completeness_parser, _shape_parser, _pose_parser, _robustness_parser,
-                _tables_parser):
+                _tables_parser, _export_parser):
         add(sub)
     return parser
 
@@ -172,6 +172,18 @@ def _tables_parser(sub) -> None:
                    help="output folder; its tables are regenerated, a folder of another run is refused "
                         "(default RESULTS/tables)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+def _export_parser(sub) -> None:
+    """The options of ``harness export`` (:mod:`harness.export_pcn`)."""
+    from .export_pcn import DEFAULT_MIN_POINTS
+
+    p = sub.add_parser("export", help="write the crops in PCN's KITTI layout (cars/, bboxes/, tracklets/, KITTI.json) "
+                                      "for other completion methods (PoinTr, GRNet)")
+    data_options(p, completion=False)
+    p.add_argument("--min-points", type=int, default=DEFAULT_MIN_POINTS,
+                   help="crops with fewer points are left out and counted in export.json (default %(default)s: only "
+                        "empty crops, as PCN)")
+
 
 def cmd_registration(args, argv) -> int:
     """``harness registration``: check the options, build the configuration and the run context, run."""
@@ -366,6 +378,29 @@ def cmd_tables(args, argv) -> int:
     return 2 if res.errors else 0
 
 
+def cmd_export(args, argv) -> int:
+    """``harness export``: the crops in PCN's KITTI layout; several sequences each into ``DIR/<seq>/``."""
+    from kitti_io.crops import parse_classes
+
+    from .export_pcn import ExportConfig, run_export, run_export_sequences
+    from .sequence_list import open_one, parse_sequences
+
+    names = parse_sequences(args.seq)
+    # the configuration checks its settings (a bad one: kitti_io.errors.SettingError, naming the option)
+    cfg = ExportConfig(classes=parse_classes(args.classes), box_source=box_source_of(args), min_points=args.min_points)
+    ctx = context_from_args(args, argv)
+    if len(names) > 1:
+        results = run_export_sequences(names, ctx, cfg, frames=args.frames)
+    else:
+        drive, frames = open_one(names[0], args.kitti_root, args.frames)
+        results = {names[0]: run_export(drive, ctx, cfg, frames=frames)}
+    for name, res in results.items():
+        s = res.summary
+        print(f"{name}: {s['exported']} crops exported, {s['left_out']} left out (fewer than {cfg.min_points} "
+              f"points), {s['tracks']} tracks, boxes: {args.box_source}; {len(res.written)} files written -> {res.out}")
+    return 0
+
+
 def _cmd_pose(args, argv) -> int:
     from .pose_cli import cmd_pose
 
@@ -400,7 +435,7 @@ def main(argv: list[str] | None = None) -> int:
     full_argv = None if argv is None else ["harness", *argv]
     command = {"registration": cmd_registration, "completeness": cmd_completeness, "shape": cmd_shape,
                "robustness": cmd_robustness, "pose": _cmd_pose,
-               "tables": cmd_tables}[args.command]
+               "tables": cmd_tables, "export": cmd_export}[args.command]
     return run_command(lambda: _guarded(command, args, full_argv), args,
                        "interrupted; finished pairs are kept, re-run the same command to continue")
 

@@ -37,7 +37,7 @@ __all__ = ["run_folder", "guarded", "check_run_folder", "found_run", "folder_ent
 #: manifest file -> the command whose run it marks (the first one present names a folder's run).
 MARKERS = {"compare.json": "registration --compare", "registration.json": "registration",
            "completeness_run.json": "completeness", "completeness.json": "completeness",  # the latter: older runs
-           "shape.json": "shape", "pose.json": "pose"}
+           "shape.json": "shape", "pose.json": "pose", "export_run.json": "export"}
 MULTI_MANIFEST = "sequences.json"
 SEVERAL = " (several sequences)"
 _HELD: set[Path] = set()  # folders this process holds the lock of

@@ -4,8 +4,8 @@
 # (give --out); this script is the one explicit step that rewrites results/.
 #
 #   bash scripts/regenerate_results.sh            # everything (about 30-40 min on 2 cores)
-#   bash scripts/regenerate_results.sh shape      # only some parts: registration, downstream, completeness,
-#                                                 # shape, pose, tables
+#   bash scripts/regenerate_results.sh shape      # only some parts: registration, downstream, outside,
+#                                                 # completeness, shape, pose, tables
 #   bash scripts/regenerate_results.sh vpcnet-eval tables   # opt-in: Tables 1-2 and the test metrics in the
 #                                                 # shipped weights' JSON (vpcnet eval --update-weights-json)
 #
@@ -16,7 +16,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${VPC_BIN:-.venv/bin}"  # another checkout may use this one's virtualenv, with PYTHONPATH set to it
 KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
-PARTS=("${@:-registration downstream completeness shape pose tables}")
+PARTS=("${@:-registration downstream outside completeness shape pose tables}")
 PARTS=(${PARTS[*]})
 
 if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
@@ -74,6 +74,21 @@ if want downstream; then
       $BIN/harness registration --seq sim_00 --frames 0-49 --model $m --box-source detected --protocol $p \
         --cache "$S/completions" --out "$S/$p-$m-detected" --quiet --workers 2 --no-figures
     done
+  done
+fi
+# An outside completion method through files (issue 14): the crops of tracking_0000 exported in PCN's layout
+# (runs/outside/, not committed), completed by scripts/mirror_completion.py (the car mirrored across its
+# plane of symmetry; it reads only the exported files), evaluated with --model files:DIR. Run after
+# `registration`, which clears these folders.
+if want outside; then
+  T=results/tracking_0000/registration
+  for b in gt estimated; do
+    E=runs/outside/export-$b
+    rm -rf "$E" "$T/files-mirror-$b"
+    $BIN/harness export --seq tracking_0000 --kitti-root "$KITTI" --box-source $b --quiet --out "$E"
+    $BIN/python scripts/mirror_completion.py "$E" "$E/mirror"
+    $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model "files:$E/mirror" --box-source $b \
+      --out "$T/files-mirror-$b" --quiet
   done
 fi
 if want pose; then

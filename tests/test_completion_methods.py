@@ -247,3 +247,31 @@ def test_weights_are_refused_for_files_and_plugins(tiny_tracking, tmp_path, plug
                                                "(not a network of vpcnet)")
     assert main(_args(tiny_tracking, tmp_path / "o", "--model", "bogus")) == 2
     assert "unknown --model 'bogus'; choose one of" in capsys.readouterr().err
+
+
+def test_the_mirror_method_as_files_of_an_export_and_as_a_plugin_gives_the_same_registration(tiny_tracking, tmp_path,
+                                                                                              monkeypatch):
+    """The README's worked example: export, complete outside (scripts/mirror_completion.py reads only the
+    exported files), evaluate the files; and the same method as a plugin."""
+    import importlib
+    from pathlib import Path
+
+    scripts = Path(__file__).resolve().parents[1] / "scripts"
+    monkeypatch.syspath_prepend(str(scripts))
+    mirror = importlib.import_module("mirror_completion")
+    export = tmp_path / "export"
+    assert main(["export", *SEQ, "--kitti-root", str(tiny_tracking), "--out", str(export)]) == 0
+    assert mirror.complete_export(export, export / "mirror") == 2
+    for f, t, pts, box in _crops(tiny_tracking):  # the file is the crop and its reflection, canonical frame
+        q = np.load(export / "mirror" / f"frame_{f}_car_{t}.npy")
+        from kitti_io.canonical import to_canonical
+
+        c = to_canonical(pts, box)
+        assert q.shape == (2 * len(pts), 3) and np.allclose(q, np.vstack([c, c * [1, 1, -1]]), atol=1e-6)
+    assert main(_args(tiny_tracking, tmp_path / "files", "--model", f"files:{export / 'mirror'}")) == 0
+    assert main(_args(tiny_tracking, tmp_path / "plugin", "--model", "mirror_completion:factory")) == 0
+    a, b = (pd.read_csv(tmp_path / n / "pairs.csv") for n in ("files", "plugin"))
+    err = [c for c in a.columns if c.startswith(("rot_err", "trans_err"))]
+    assert a[err].notna().any().any()
+    assert np.allclose(a[err].to_numpy(float), b[err].to_numpy(float), atol=1e-6, equal_nan=True)
+    sys.modules.pop("mirror_completion", None)
