@@ -112,7 +112,7 @@ def compare_cast(ref: Path, other: Path) -> dict:
 
 
 def _bins(root: Path) -> list[Path]:
-    return sorted(root.glob("*/*_sync/velodyne_points/data/*.bin"))
+    return sorted(root.glob("**/*_sync/velodyne_points/data/*.bin"))
 
 
 def compare_frames(ref: Path, other: Path) -> dict:
@@ -129,8 +129,8 @@ def compare_frames(ref: Path, other: Path) -> dict:
         row["nn_p99_m"], row["nn_max_m"] = float(np.percentile(d, 99)), float(d.max())
         row["points_nn_over_1cm"] = int(np.sum(d > 0.01))
         rows.append(row)
-    xa = sorted(ref.glob("*/*_sync/tracklet_labels.xml"))
-    xb = sorted(other.glob("*/*_sync/tracklet_labels.xml"))
+    xa = sorted(ref.glob("**/*_sync/tracklet_labels.xml"))
+    xb = sorted(other.glob("**/*_sync/tracklet_labels.xml"))
     if not (_bins(ref) and xa):
         raise SystemExit(f"no simulated frames under {ref}: the layout of kitti_io.sim changed")
     labels_equal = bool(xa and xb and xa[0].read_bytes() == xb[0].read_bytes())

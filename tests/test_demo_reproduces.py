@@ -5,8 +5,15 @@ sim_00 is made in the simulation cache on first use (about 2-3 min, ~220 MB), as
 test then registers frames 0-4 only. Tolerances: point counts exactly; the partial errors (ICP on the
 simulated crops, no network) to 1e-9; the completed errors to 1e-3 deg and 1e-4 m. The completions of a
 5-frame run are batched with other crops than in the whole run, and a padded float32 batch rounds a
-little differently (measured: at most 2.3e-6 deg against the committed run). Across CPUs Open3D's ray
-casting (Embree) may place returns differently; this test is where that would show.
+little differently (measured: at most 2.3e-6 deg against the committed run).
+
+Across CPUs the drive itself differs (results/bench/raycast_cpus.md: Embree's and numpy's kernels move
+each return by up to ~2e-5 m, with the same returns and the same labels), and ICP on partial crops is
+chaotic for some pairs: moving the points of sim_00's first 10 frames by +-1.6e-5 m changed 41 of 176
+pairs by more than 1e-3 deg or 1e-4 m, 4 of them by about 170 deg. So the errors are compared only when
+the cache's frames 0-4 are the committed results' frames (their sha256 below, of the drive the results
+were made from); on another CPU the point counts are checked and the error comparison is skipped with
+that reason.
 """
 from __future__ import annotations
 
@@ -18,6 +25,23 @@ from .conftest import REPO
 
 COMMITTED = REPO / "results" / "sim_00" / "registration"
 KEY = ["track_id", "frame_a", "frame_b"]
+# sha256 of frames 0-4 of the sim_00 drive the committed results were made from (x86-64 with AVX-512; the
+# numbers of results/bench/raycast_cpus.md say why another CPU's drive differs).
+REFERENCE_FRAMES = ("23d77f1b3cde49166a395b7c87a63b63391401635a81f2514e390e152a12341e",
+                    "95650f4be95ef67c58f51c89d98fdfbf0539d0c0fd4bd096fe7bdb8da4a97a2c",
+                    "7e31c3b3389853c27999cd0ce42001417804dbf90845865472f6f32d5971138f",
+                    "3f83a77616b7614316d4121101a8736233d413e2dd49320963830602ef21dad4",
+                    "add5191ffb007482d3679feb0d91d464352c56b07db00fef6a92d6bed8d1cc0c")
+
+
+def _same_drive() -> bool:
+    import hashlib
+
+    from kitti_io.sequences import open_sequence
+    from kitti_io.sim import ensure_sim_drive
+
+    drive = open_sequence("sim_00", None, make_sim=ensure_sim_drive)
+    return tuple(hashlib.sha256(drive.scan_path(f).read_bytes()).hexdigest() for f in range(5)) == REFERENCE_FRAMES
 
 
 def test_the_first_frames_of_the_demo_give_the_committed_pairs(tmp_path):
@@ -36,6 +60,9 @@ def test_the_first_frames_of_the_demo_give_the_committed_pairs(tmp_path):
     assert len(both) == len(mine)
     for c in ("n_points_a", "n_points_b"):
         assert (both[c] == both[f"{c}_committed"]).all(), c
+    if not _same_drive():
+        pytest.skip("this CPU's sim_00 differs from the committed results' drive (ray casting and numpy kernels, "
+                    "results/bench/raycast_cpus.md): point counts agree; per-pair errors are not comparable")
     for c, tol in (("rot_err_partial", 1e-9), ("trans_err_partial", 1e-9),
                    ("rot_err_complete", 1e-3), ("trans_err_complete", 1e-4)):
         a, b = both[c].to_numpy(float), both[f"{c}_committed"].to_numpy(float)
