@@ -137,6 +137,40 @@ def compare_frames(ref: Path, other: Path) -> dict:
     return {"frames": rows, "labels_equal": labels_equal}
 
 
+# ------------------------------------------------------------------------------------ what it does
+
+
+def sensitivity(amp: float, frames: int = 10, seed: int = 0) -> dict:
+    """What a difference of that size does to registration: the partial crops of sim_00's first ``frames``
+    frames moved by uniform noise in [-amp, amp] m per coordinate (then rounded to float32, as a scan is),
+    each adjacent pair registered before and after with the harness's ICP (harness.pair_task.register_pair);
+    the changes of the partial rotation and translation errors."""
+    from harness.inputs import load_crops
+    from harness.pair_task import register_pair
+    from harness.rotations import gt_motion
+    from kitti_io.sequences import open_sequence
+    from kitti_io.sim import ensure_sim_drive
+
+    cs = load_crops(open_sequence("sim_00", None, make_sim=ensure_sim_drive), list(range(frames)), ("Car",), 1, False)
+    rng = np.random.default_rng(seed)
+    d_rot, d_tr = [], []
+    for r in cs.pairs.itertuples():
+        a, b = cs.crops[(r.frame_a, r.track_id)], cs.crops[(r.frame_b, r.track_id)]
+        if min(len(a.points), len(b.points)) < 3:
+            continue
+        R, t = gt_motion(a.box, b.box)
+        pa, pb = a.points[:, :3].astype(np.float64), b.points[:, :3].astype(np.float64)
+        qa, qb = ((p + rng.uniform(-amp, amp, p.shape)).astype(np.float32).astype(np.float64) for p in (pa, pb))
+        base, moved = register_pair(pa, pb, pa, pb, R, t), register_pair(qa, qb, qa, qb, R, t)
+        d_rot.append(abs(base["rot_err_partial"] - moved["rot_err_partial"]))
+        d_tr.append(abs(base["trans_err_partial"] - moved["trans_err_partial"]))
+    d_rot, d_tr = np.array(d_rot), np.array(d_tr)
+    return {"amp_m": amp, "frames": frames, "pairs": int(len(d_rot)),
+            "changed": int(np.sum((d_rot > 1e-3) | (d_tr > 1e-4))), "flipped": int(np.sum(d_rot > 90)),
+            "rot_median": float(np.median(d_rot)), "rot_max": float(d_rot.max()),
+            "trans_median": float(np.median(d_tr)), "trans_max": float(d_tr.max())}
+
+
 # ------------------------------------------------------------------------------------------ driver
 
 
@@ -181,6 +215,8 @@ def measure(frames: int, models: list[str], work: Path) -> dict:
             seconds[m] = sec
             out["models"][m] = {"cast": compare_cast(work / "cast_native.npz", work / f"cast_{m}.npz"),
                                 "frame": compare_frames(work / "frame_native", work / f"frame_{m}")}
+    diffs = [f.get("max_point_diff_m", 0.0) for r in out["models"].values() for f in r["frame"]["frames"]]
+    out["sensitivity"] = sensitivity(max(diffs, default=0.0) or 1.6e-5)
     return out
 
 
@@ -209,6 +245,16 @@ def report(res: dict, argv: list[str]) -> str:
             lines.append(f"| {m} | {f['frame']} | {f['points']} / {f['points_other']} | {f['bytes_equal']} | {diff} | "
                          f"{f['nn_p99_m']:.3g} / {f['nn_max_m']:.3g} m | {f['points_nn_over_1cm']} |")
         lines.append(f"| {m} | labels | | tracklet_labels.xml identical: {r['frame']['labels_equal']} | | | |")
+    sv = res.get("sensitivity")
+    if sv:
+        lines += ["", "## What a difference of that size does to registration", "",
+                  f"The partial crops of sim_00's first {sv['frames']} frames moved by up to {sv['amp_m']:.3g} m per "
+                  "coordinate (the largest point difference above), each adjacent pair registered before and after "
+                  f"with the harness's ICP: {sv['changed']} of {sv['pairs']} pairs change by more than 1e-3 deg or "
+                  f"1e-4 m, {sv['flipped']} by more than 90 deg (largest {sv['rot_max']:.3g} deg, {sv['trans_max']:.3g} m; "
+                  f"median {sv['rot_median']:.2g} deg, {sv['trans_median']:.2g} m). ICP on partial crops is chaotic "
+                  "for some pairs, so per-pair numbers of a simulated drive reproduce on the same kind of CPU only; "
+                  "tests/test_demo_reproduces.py compares them only when the drive's frames are the committed ones."]
     lines += ["", "Seconds per run (emulation is slow; these are not timings of the simulator): "
               + "; ".join(f"{k}: cast {v['cast']:.1f}, frame {v['frame']:.1f}" for k, v in res["seconds"].items()), ""]
     lines += [provenance_markdown(provenance({"frames": res["frames"], "models": list(res["models"])}, argv))]
