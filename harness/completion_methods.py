@@ -9,7 +9,10 @@ length, y up, z across, car length 1, the box centre at the origin). It is any o
   methods need only the clouds, the template needs the box sizes), batched as the method likes; it
   returns one completion per cloud, canonical frame, any M_i >= 1;
 - optionally ``fingerprint`` (str): what identifies its results (e.g. the sha256 of its weights). The
-  completion cache and the run manifests key on it, so a method whose output changes must change it.
+  completion cache and the run manifests key on it, so a method whose output changes must change it;
+- optionally ``complete_crops(crops)``, used instead of ``complete`` when present: the crops as scanned
+  (K pairs (points (N_i, >=3) sensor frame, box)) in, canonical completions out, for a method that
+  needs the scanned points themselves (:class:`FilesMethod` finds its files by them).
 
 :class:`harness.completions.Completer` wraps a method: it maps each crop to its box's canonical frame,
 calls the method, checks what comes back (one finite (M, 3) array per crop, M >= 1) and maps it back to
@@ -109,7 +112,7 @@ class TemplateMethod:
 def crop_digest(points: np.ndarray) -> str:
     """The digest of a crop as scanned (``crops.csv`` ``crop_sha256``): sha256 of its xyz as float32 bytes
     (N, 3), first 40 hex digits."""
-    xyz = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float32)
+    xyz = np.ascontiguousarray(np.asarray(points)[:, :3], dtype=np.float32) + np.float32(0.0)  # -0.0 -> 0.0
     return hashlib.sha256(xyz.tobytes()).hexdigest()[:40]
 
 
@@ -216,12 +219,18 @@ class FilesMethod:
         return ids
 
     def complete(self, clouds, boxes):
-        from kitti_io.canonical import from_canonical, to_canonical
+        raise DataError(self.folder, "files of exported crops are found by the crops as scanned: complete them "
+                                     "through harness.completions.Completer (complete_crops)")
+
+    def complete_crops(self, crops) -> list[np.ndarray]:
+        """The completions of ``crops`` (K pairs (points (N_i, >=3) sensor frame, as scanned; box)),
+        canonical frame: the files need the crops as scanned to find them (:func:`crop_digest`)."""
+        from kitti_io.canonical import to_canonical
         from kitti_io.pointio import read_points
 
-        # The crops as scanned: the clouds back in the sensor frame, rounded to the float32 they were read as
-        # (the round trip errs by ~1e-15 m, far below half a float32 step, so the rounding restores them).
-        ids = self._ids([(from_canonical(c, b).astype(np.float32), b) for c, b in zip(clouds, boxes)])
+        crops = list(crops)
+        boxes = [b for _, b in crops]
+        ids = self._ids(crops)
         missing = [i for i in ids if i not in self.files]
         if missing:
             shown = ", ".join(missing[:3]) + (", ..." if len(missing) > 3 else "")

@@ -72,7 +72,10 @@ class Completer:
         crops = list(crops)
         boxes = [b for _, b in crops]
         try:
-            done = self.method.complete([to_canonical(p, b) for p, b in crops], boxes)
+            if hasattr(self.method, "complete_crops"):
+                done = self.method.complete_crops(crops)
+            else:
+                done = self.method.complete([to_canonical(p, b) for p, b in crops], boxes)
         except DataError:
             raise
         except Exception as e:  # a plugin's own code: one line naming it

@@ -43,7 +43,18 @@ def _crops(root):
 def _digest(points) -> str:
     import hashlib
 
-    return hashlib.sha256(np.asarray(points)[:, :3].astype(np.float32).tobytes()).hexdigest()[:40]
+    xyz = np.asarray(points)[:, :3].astype(np.float32)
+    xyz[xyz == 0] = 0.0  # a -0.0 of a scan is the same point
+    return hashlib.sha256(xyz.tobytes()).hexdigest()[:40]
+
+
+def test_the_crop_digest_is_of_the_float32_points_and_signless_zeros():
+    from harness.completion_methods import crop_digest
+
+    p = np.array([[1.5, -0.0, 2.0e-9], [3.0, 0.25, -7.0]])
+    assert crop_digest(p) == _digest(p) == crop_digest(np.abs(p) * np.sign(p + 1e-300))
+    assert crop_digest(p) == crop_digest(np.hstack([p, np.ones((2, 1))]))  # intensity left out
+    assert crop_digest(p) != crop_digest(p[::-1])
 
 
 def _export_like(folder, crops, frame="canonical", drop=(), digest=True):
@@ -274,4 +285,24 @@ def test_the_mirror_method_as_files_of_an_export_and_as_a_plugin_gives_the_same_
     err = [c for c in a.columns if c.startswith(("rot_err", "trans_err"))]
     assert a[err].notna().any().any()
     assert np.allclose(a[err].to_numpy(float), b[err].to_numpy(float), atol=1e-6, equal_nan=True)
+    sys.modules.pop("mirror_completion", None)
+
+
+def test_files_and_the_plugin_agree_on_real_crops(kitti_sample, tmp_path, monkeypatch):
+    """On the real sample (frame 113 holds a crop with a coordinate of -0.0 and ones near 0, where a
+    canonical round trip does not give the scanned float32 back): every crop is found by its digest."""
+    import importlib
+    from pathlib import Path
+
+    monkeypatch.syspath_prepend(str(Path(__file__).resolve().parents[1] / "scripts"))
+    mirror = importlib.import_module("mirror_completion")
+    seq = ["--seq", "tracking_0000", "--kitti-root", str(kitti_sample), "--frames", "112-116"]
+    assert main(["export", *seq, "--quiet", "--out", str(tmp_path / "x")]) == 0
+    assert mirror.complete_export(tmp_path / "x", tmp_path / "x" / "mirror") == len(pd.read_csv(tmp_path / "x" / "crops.csv"))
+    run = ["registration", *seq, "--quiet", "--no-figures"]
+    assert main([*run, "--model", f"files:{tmp_path / 'x' / 'mirror'}", "--out", str(tmp_path / "files")]) == 0
+    assert main([*run, "--model", "mirror_completion:factory", "--out", str(tmp_path / "plugin")]) == 0
+    a, b = (pd.read_csv(tmp_path / n / "pairs.csv") for n in ("files", "plugin"))
+    err = [c for c in a.columns if c.startswith(("rot_err", "trans_err"))]
+    assert len(a) > 5 and a[err].notna().all().all() and np.allclose(a[err].to_numpy(float), b[err].to_numpy(float), atol=1e-6, equal_nan=True)
     sys.modules.pop("mirror_completion", None)

@@ -254,7 +254,9 @@ def _check_layout(drive, out: Path, res, config: ExportConfig, frames=None) -> N
         np.testing.assert_array_equal([row[k] for k in ("cx", "cy", "cz", "scale")], [*box.center, box.l])
         import hashlib
 
-        assert row["crop_sha256"] == hashlib.sha256(c.points[:, :3].astype("<f4").tobytes()).hexdigest()[:40]
+        xyz = c.points[:, :3].astype("<f4")
+        xyz[xyz == 0] = 0.0  # the digest counts -0.0 as 0.0
+        assert row["crop_sha256"] == hashlib.sha256(xyz.tobytes()).hexdigest()[:40]
         pcd = out / "cars" / f"{row['id']}.pcd"
         np.testing.assert_array_equal(read_points(pcd), c.points[:, :3].astype(np.float64))  # float32 exact
         np.testing.assert_array_equal(read_pcd_open3d(pcd), c.points[:, :3].astype(np.float64))
@@ -342,7 +344,7 @@ def test_an_outside_method_s_normalised_output_comes_back_through_files_dir(driv
     keys = [k for k in sorted(cs.crops) if len(cs.crops[k].points)]
     boxes = [cs.completion_box(k, config.box_source) for k in keys]
     clouds = [to_canonical(cs.crops[k].points, b) for k, b in zip(keys, boxes)]
-    back = FilesMethod(tmp_path / "x" / "outside").complete(clouds, boxes)
+    back = FilesMethod(tmp_path / "x" / "outside").complete_crops([(cs.crops[k].points, b) for k, b in zip(keys, boxes)])
     assert len(back) == len(clouds) == 7
     for q, c in zip(back, clouds):
         np.testing.assert_allclose(q, c, rtol=0, atol=1e-12)
