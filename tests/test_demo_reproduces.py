@@ -9,8 +9,8 @@ little differently (measured: at most 2.3e-6 deg against the committed run).
 
 Across CPUs the drive itself differs (results/bench/raycast_cpus.md: Embree's and numpy's kernels move
 each return by up to ~2e-5 m, with the same returns and the same labels), and ICP on partial crops is
-chaotic for some pairs: moving the points of sim_00's first 10 frames by +-1.6e-5 m changed 41 of 176
-pairs by more than 1e-3 deg or 1e-4 m, 4 of them by about 170 deg. So the errors are compared only when
+chaotic for some pairs: moving the points of sim_00's first 10 frames by up to 1.55e-5 m changed 40 of 176
+pairs by more than 1e-3 deg or 1e-4 m, 3 of them by more than 90 deg (the same file). So the errors are compared only when
 the cache's frames 0-4 are the committed results' frames (their sha256 below, of the drive the results
 were made from); on another CPU the point counts are checked and the error comparison is skipped with
 that reason.
