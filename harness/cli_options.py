@@ -26,7 +26,8 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
     ``--no-figures``."""
     p.add_argument("--seq", required=True,
                    help="tracking_NNNN, city_NN, sim_NN, a raw drive name, or object / object:A-B (KITTI object "
-                        "benchmark frames A-B: single frames, no pairs; not for registration); several as a comma "
+                        "benchmark frames A-B: single frames, no pairs; not for registration), or pcn:DIR (a folder in "
+                        "PCN's KITTI car layout, as harness export writes it; run alone); several as a comma "
                         "list and/or ranges FIRST..LAST (sim_00..sim_03, city_00..05, tracking_0000..0003), each into "
                         "DIR/<seq>/")
     p.add_argument("--kitti-root", default=None, help="KITTI root (default: $KITTI_ROOT)")

@@ -64,9 +64,10 @@ from pathlib import Path
 import numpy as np
 
 from kitti_io.atomic import atomic_write_bytes
-from kitti_io.boxes import Box, yaw_matrix
+from kitti_io.boxes import Box
 from kitti_io.crops import DEFAULT_CLASSES
-from kitti_io.errors import DataError, SettingError
+from kitti_io.errors import SettingError
+from kitti_io.pcn_set import box_from_corners, pcn_corners, read_bbox  # the one corner reader; re-exported
 
 from .box_sources import BoxSource, config_dict
 from .run_context import RunContext
@@ -96,10 +97,6 @@ FOLDERS = ("cars", "bboxes", "tracklets")
 EXPORT_COLUMNS = ["id", "seq", "frame", "track_id", "class", "n_points", "x", "y", "z", "l", "w", "h", "yaw",
                   "cx", "cy", "cz", "scale", "crop_sha256"]
 
-# Box-local corner signs (x along l/2, y along w/2, z along h) in PCN's order: wentaoyuan/pcn
-# kitti_util/process_kitti_raw.py, load_tracklets_for_frames (trackletBox).
-_CORNER_SIGNS = np.array([[-1, 1, 0], [-1, -1, 0], [1, -1, 0], [1, 1, 0],
-                          [-1, 1, 1], [-1, -1, 1], [1, -1, 1], [1, 1, 1]], dtype=np.float64)
 _TMP = re.compile(r"^\..+\.\d+\.tmp$")  # kitti_io.atomic's temporary names
 
 
@@ -157,49 +154,10 @@ def crop_id(frame: int, track_id: int, cls: str = "Car") -> str:
     return f"frame_{int(frame)}_{name}_{int(track_id)}"
 
 
-def pcn_corners(box: Box) -> np.ndarray:
-    """(8, 3) float64: the corners of ``box`` in PCN's order (velodyne frame; module docstring)."""
-    local = _CORNER_SIGNS * np.array([box.l / 2.0, box.w / 2.0, box.h])
-    return local @ yaw_matrix(box.yaw).T + box.bottom
-
-
 def bbox_text(box: Box) -> str:
     """``bboxes/<id>.txt`` of ``box``: the corners as ``np.savetxt`` writes them by default (``%.18e``,
     space separated, one corner per line), as wentaoyuan/pcn process_kitti_raw.py does."""
     return "".join(" ".join(f"{v:.18e}" for v in row) + "\n" for row in pcn_corners(box))
-
-
-def box_from_corners(corners) -> Box:
-    """The box of 8 corners in PCN's order (the inverse of :func:`pcn_corners`): centre ``(min + max) / 2``
-    and heading ``atan2`` of corner 3 minus corner 0, as the readers take them; l, w and h the edge
-    lengths 0-3, 0-1 and 0-4.
-
-    Raises:
-        ValueError: not (8, 3) finite numbers.
-    """
-    c = np.asarray(corners, dtype=np.float64)
-    if c.shape != (8, 3) or not np.all(np.isfinite(c)):
-        raise ValueError(f"expected 8 corners of 3 finite numbers, got shape {c.shape}")
-    centre = (c.min(axis=0) + c.max(axis=0)) / 2.0
-    d = c[3] - c[0]
-    return Box.from_center(centre, float(np.linalg.norm(d)), float(np.linalg.norm(c[0] - c[1])),
-                           float(np.linalg.norm(c[4] - c[0])), float(np.arctan2(d[1], d[0])))
-
-
-def read_bbox(path: str | Path) -> Box:
-    """The box of a ``bboxes/<id>.txt`` file (any whitespace-separated numbers, as ``np.loadtxt`` reads them).
-
-    Raises:
-        DataError: missing, unreadable, or not 8 corners of 3 numbers.
-    """
-    path = Path(path)
-    try:
-        rows = [line.split() for line in path.read_text().splitlines() if line.strip()]
-        return box_from_corners(np.array([[float(v) for v in r] for r in rows]))
-    except OSError as e:
-        raise DataError(path, f"cannot read ({e.strerror or e})") from None
-    except ValueError as e:
-        raise DataError(path, f"not a box of 8 corners, one per line, 3 numbers each ({e})") from None
 
 
 # ------------------------------------------------------------------------------------- the run

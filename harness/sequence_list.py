@@ -8,7 +8,9 @@
   both ends included; ``LAST`` is a name of the same family or just its number, written with the
   family's digits: ``sim_00..sim_03``, ``city_00..05``, ``tracking_0000..0003``;
 - both mixed: ``--seq city_00..02,sim_00``;
-- the KITTI object benchmark, ``object`` or ``object:A-B`` (its ids take a dash, not ``..``).
+- the KITTI object benchmark, ``object`` or ``object:A-B`` (its ids take a dash, not ``..``);
+- a PCN KITTI car set, ``pcn:DIR`` (:class:`kitti_io.pcn_set.PcnCarSet`), alone: its name is a path, so it
+  takes no comma list (a run of several sequences writes ``OUT/<seq>/``) and ``..`` in DIR is part of the path.
 
 A range that runs backwards, mixes families, has a missing end, numbers of the wrong width or names
 past the family's last member, an empty item and a name given twice are refused with a one-line
@@ -85,13 +87,19 @@ def parse_sequences(text: str) -> list[str]:
     :func:`kitti_io.sequences.parse_sequence` (a raw drive's ``_sync`` suffix dropped), in the order given.
 
     Raises:
-        DataError: an empty value or item, a malformed or backwards range, an unknown name, or a name
-            given twice (two runs would share ``OUT/<seq>/``).
+        DataError: an empty value or item, a malformed or backwards range, an unknown name, a name
+            given twice (two runs would share ``OUT/<seq>/``), or a ``pcn:DIR`` in a comma list.
     """
-    from kitti_io.sequences import parse_sequence
+    from kitti_io.sequences import PCN_PREFIX, parse_sequence
 
     if text is None or not str(text).strip():
         raise DataError(None, "--seq is empty: give a sequence name, a comma list or a range such as sim_00..sim_03")
+    if str(text).strip().startswith(PCN_PREFIX) or f",{PCN_PREFIX}" in str(text).replace(" ", ""):
+        item = str(text).strip()
+        if "," in item:
+            raise DataError(None, f"--seq '{text}': a pcn:DIR set runs alone, not in a comma list (its name is a "
+                                  f"folder; a folder name with a comma is not supported)")
+        return [parse_sequence(item).name]
     names: list[str] = []
     for raw in str(text).split(","):
         item = raw.strip()

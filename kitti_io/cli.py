@@ -19,8 +19,10 @@ from .errors import DataError, run_command
 
 SEQ_HELP = ("tracking_NNNN (KITTI tracking training 0000-0020), city_NN (KITTI raw City drives 00-27), a raw "
             "drive name (2011_09_26_drive_0005, _sync allowed), object or object:A-B / object:A (KITTI object "
-            "benchmark training ids A to B: single frames, so no pairs) or sim_NN (simulated drive 00-99: read from "
-            "--kitti-root when given, else made in the simulation cache on first use)")
+            "benchmark training ids A to B: single frames, so no pairs), sim_NN (simulated drive 00-99: read from "
+            "--kitti-root when given, else made in the simulation cache on first use) or pcn:DIR (a folder in PCN's "
+            "KITTI car layout, cars/ bboxes/ tracklets/, as harness export writes it; DIR absolute or relative to "
+            "the current folder, no KITTI root needed)")
 FRAMES_HELP = ("frame range: A-B (inclusive), A- (A to the last scan), -B (first scan to B) or A "
                "(default: the first to the last frame with a scan; a missing scan inside it is an error)")
 

@@ -11,7 +11,10 @@ Names:
   * ``sim_00`` .. ``sim_99``: simulated drives (:mod:`kitti_io.sim.drive`), stored as raw drive
     ``2099_01_01_drive_00NN`` and made with seed NN. With a root given they are read from it (write them
     there with ``kitti-io simulate --seq sim_NN --out ROOT``); without one, from the simulation cache
-    (:func:`sim_cache_root`).
+    (:func:`sim_cache_root`);
+  * ``pcn:DIR``: a folder in PCN's KITTI car layout (``cars/``, ``bboxes/``, ``tracklets/``, as PCN's
+    ``process_kitti_raw.py`` and ``harness export`` write it; :class:`kitti_io.pcn_set.PcnCarSet`), DIR
+    absolute or relative to the current folder, not under the KITTI root (which it does not need).
 
 This module only reads: it never imports :mod:`kitti_io.sim`. A simulated drive missing from the cache is
 made by :func:`kitti_io.sim.ensure_sim_drive` (``kitti-io simulate --seq sim_NN``, or the commands that
@@ -43,6 +46,7 @@ _TRACKING_RE = re.compile(r"^tracking_(\d{4})$")
 _SIM_RE = re.compile(r"^sim_(\d{2})$")
 _OBJECT_RE = re.compile(r"^object(?::(\d+)(?:-(\d+))?)?$")
 OBJECT_ID_MAX = 999_999  # object-benchmark files are named by 6-digit ids
+PCN_PREFIX = "pcn:"
 _OBJECT_FORMS = "object, object:A or object:A-B with object ids 0 <= A <= B (e.g. object:0-99)"
 SIM_DEFAULT_FRAMES = 100
 SIM_DATE = "2099_01_01"  # the raw-drive date of sim_NN (kitti_io.sim.drive writes it)
@@ -54,8 +58,9 @@ ROOT_LAYOUT = ("<root>/raw/<date>/<date>_drive_<nnnn>_sync/, <root>/tracking/tra
 
 @dataclass(frozen=True)
 class SequenceRef:
-    """A resolved sequence name: ``kind`` is 'raw' or 'sim' (date, drive set), 'tracking' (tracking_seq set)
-    or 'object' (object_ids: the first and last id, or None for every frame)."""
+    """A resolved sequence name: ``kind`` is 'raw' or 'sim' (date, drive set), 'tracking' (tracking_seq set),
+    'object' (object_ids: the first and last id, or None for every frame) or 'pcn' (folder: DIR of ``pcn:DIR``,
+    as given)."""
 
     name: str
     kind: str
@@ -63,6 +68,7 @@ class SequenceRef:
     drive: int | None = None
     tracking_seq: int | None = None
     object_ids: tuple[int, int] | None = None
+    folder: str | None = None
 
 
 @lru_cache(maxsize=1)
@@ -74,7 +80,8 @@ def city_drives() -> dict[str, tuple[str, int]]:
 
 def valid_names_hint() -> str:
     return ("city_00..city_27, tracking_0000..tracking_0020, sim_00..sim_99, object or object:A-B "
-            "(KITTI object benchmark ids), or a raw drive name such as 2011_09_26_drive_0005")
+            "(KITTI object benchmark ids), a raw drive name such as 2011_09_26_drive_0005, or pcn:DIR (a folder in "
+            "PCN's KITTI car layout)")
 
 
 def sim_cache_root() -> Path:
@@ -102,6 +109,11 @@ def parse_sequence(name: str) -> SequenceRef:
         return SequenceRef(f"{m.group(1)}_drive_{m.group(2)}", "raw", date=m.group(1), drive=int(m.group(2)))
     if name == "object" or name.startswith("object:"):
         return _object_ref(name)
+    if name.startswith(PCN_PREFIX):
+        folder = name[len(PCN_PREFIX):]
+        if not folder.strip():
+            raise DataError(None, f"sequence '{name}': give the folder of a PCN KITTI car set, pcn:DIR")
+        return SequenceRef(name, "pcn", folder=folder)
     raise DataError(None, f"unknown sequence '{name}'; valid: {valid_names_hint()}")
 
 
@@ -138,7 +150,8 @@ def open_sequence(name: str, root: str | Path | None = None, *,
     """Open a sequence by name under the KITTI root (``root`` or ``KITTI_ROOT``); it only reads.
 
     A ``sim_NN`` name is read from ``root`` when one is given, else from the simulation cache
-    (:func:`sim_cache_root`, ``KITTI_ROOT`` is not used for it).
+    (:func:`sim_cache_root`, ``KITTI_ROOT`` is not used for it). A ``pcn:DIR`` name reads DIR (absolute
+    or relative to the current folder) and ignores ``root``.
 
     Args:
         name: a sequence name (:func:`parse_sequence`).
@@ -159,6 +172,10 @@ def open_sequence(name: str, root: str | Path | None = None, *,
     from .tracking import TrackingSequence
 
     ref = parse_sequence(name)
+    if ref.kind == "pcn":
+        from .pcn_set import PcnCarSet
+
+        return PcnCarSet(ref.folder, name=ref.name)
     if ref.kind == "sim":
         return RawDrive(_sim_root(ref, root, make_sim) / "raw", ref.date, ref.drive, name=ref.name)
     base = kitti_root(root)
