@@ -19,6 +19,8 @@
   harness robustness   [--weights A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]
                        [--elevation 0,30] [--threads N] [--out results/robustness]
   harness tables       [--results results] [--out RESULTS/tables]
+  harness export       --seq S [data and box options] [--min-points 1] --out DIR   (the crops in PCN's KITTI
+                       layout for other completion methods; their completions come back as --model files:DIR)
 
 ``--seq`` takes one name or several: a comma list (``city_00,sim_00``) and ranges ``FIRST..LAST`` over
 city_NN, tracking_NNNN and sim_NN (``sim_00..sim_03``, ``city_00..05``, ``tracking_0000..0003``); with more
