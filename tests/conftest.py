@@ -110,6 +110,7 @@ SLOW_TESTS = {
     "test_harness_multi.py::test_workers_are_one_pool_and_give_identical_pairs": "spawns an ICP pool (6 s)",
     "test_harness_multi.py::test_rerun_continues_and_skips_finished_sequences": _RUN + " twice (2 s)",
     "test_harness_multi.py::test_completeness_over_two_sequences_pooled": "two completeness runs (2 s)",
+    "test_export_pcn.py::test_the_layout_and_the_canonical_frame_on_a_simulated_drive": _SIM + " of two frames (7 s)",
     "test_executor.py::test_local_pool_and_dask_local_cluster_give_byte_identical_pairs":
         "an ICP pool and a dask LocalCluster of 2 processes each (16 s)",
     "test_harness_overlap.py::test_ratio_does_not_depend_on_the_number_of_returns": "dense ray casting (4 s)",
