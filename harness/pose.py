@@ -40,13 +40,12 @@ from .box_sources import BoxSource
 from .icp import MIN_POINTS
 from .pose_refine import RefineParams, align_completion, free_space_share, refine_box, refine_step
 from .run_context import RunContext
-from .run_folder import SEVERAL, claim_run_folder, guarded, write_csv
+from .run_folder import ROWS_DIR, SEVERAL, claim_run_folder, guarded, rows_stem, write_csv
 
 __all__ = ["RefineParams", "PoseConfig", "PoseResult", "align_completion", "free_space_share", "refine_step",
            "refine_box", "run_pose", "run_pose_sequences", "pose_columns", "DEFAULT_MODELS", "BASE_ROWS", "MANIFEST"]
 
 MANIFEST = "pose.json"
-ROWS_DIR = ".rows"
 #: the template and the shipped networks, refined by default.
 DEFAULT_MODELS = ("template", "vpcnet", "pcn", "topnet", "3depn")
 #: rows that are not completion models: the unrefined start box, and (simulated drives) the true shape.
@@ -171,10 +170,6 @@ def _truth_shapes(drive: Drive, track_ids, n_points: int) -> dict[int, np.ndarra
     return truths(drive, track_ids, n_points)
 
 
-def _row_file(model: str) -> str:
-    return model.replace(" ", "_")
-
-
 @dataclass
 class _PoseInputs:
     """What every row model of a run shares: the crops (a :class:`harness.inputs.CropSet`), the scored
@@ -252,7 +247,7 @@ def _model_rows(name: str, inp: _PoseInputs, starts: dict, config: PoseConfig, c
         res = _refine_all(inp.cs, inp.keys, starts, _complete_many(name, inp, config, ctx), config.refine)
     rows = [_row(inp.cs, k, name, res[k][0], starts[k], res[k][1]) for k in inp.keys]
     df = pd.DataFrame(rows, columns=pose_columns())
-    write_csv(df, ctx.out / ROWS_DIR / f"{_row_file(name)}.csv")
+    write_csv(df, ctx.out / ROWS_DIR / f"{rows_stem(name)}.csv")
     return df
 
 
@@ -302,9 +297,9 @@ def run_pose(drive: Drive, ctx: RunContext | str | Path, config: PoseConfig | No
     starts = {k: inp.cs.completion_box(k, config.box_source) for k in inp.keys}
     order = _row_order(config, inp.truths)
     for name in order:
-        if _row_file(name) not in done:
-            done[_row_file(name)] = _model_rows(name, inp, starts, config, ctx)
-    rows = pd.concat([done[_row_file(m)] for m in order], ignore_index=True)
+        if rows_stem(name) not in done:
+            done[rows_stem(name)] = _model_rows(name, inp, starts, config, ctx)
+    rows = pd.concat([done[rows_stem(m)] for m in order], ignore_index=True)
     rows["note"] = rows["note"].astype(object).fillna("").astype(str)
     write_csv(rows, ctx.out / "pose.csv")
     summary = _pose_summary(drive, ctx, config, inp, rows, order)

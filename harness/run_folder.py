@@ -32,13 +32,15 @@ from kitti_io.errors import DataError
 from kitti_io.runlock import LOCK_NAME, run_lock
 
 __all__ = ["run_folder", "guarded", "check_run_folder", "found_run", "folder_entries", "claim_run_folder",
-           "writing", "write_text", "write_json", "write_csv", "save_npy", "MARKERS", "MULTI_MANIFEST"]
+           "writing", "write_text", "write_json", "write_csv", "save_npy", "MARKERS", "MULTI_MANIFEST",
+           "ROWS_DIR", "rows_stem"]
 
 #: manifest file -> the command whose run it marks (the first one present names a folder's run).
 MARKERS = {"compare.json": "registration --compare", "registration.json": "registration",
            "completeness_run.json": "completeness", "completeness.json": "completeness",  # the latter: older runs
            "shape.json": "shape", "pose.json": "pose", "export_run.json": "export"}
 MULTI_MANIFEST = "sequences.json"
+ROWS_DIR = ".rows"  # finished models' rows of the multi-model runs (shape, pose): ROWS_DIR/<rows_stem(model)>.csv
 SEVERAL = " (several sequences)"
 _HELD: set[Path] = set()  # folders this process holds the lock of
 _TMP = re.compile(r"^\.(.+)\.\d+\.tmp$")  # kitti_io.atomic's temporary names
@@ -249,3 +251,16 @@ def save_npy(path: str | Path, array) -> Path:
     """:func:`kitti_io.atomic.atomic_save_npy`, failures as a DataError naming ``path``."""
     with writing(path):
         return atomic_save_npy(path, array)
+
+
+def rows_stem(model: str) -> str:
+    """The file stem of a model's rows under :data:`ROWS_DIR`: the name itself (spaces as ``_``) for a plain
+    name; for one with other characters (``files:DIR``, ``package.module:factory``) its safe characters
+    and 8 hex digits of its sha256, so a path never becomes folders and two names never share a file."""
+    import hashlib
+
+    plain = model.replace(" ", "_")
+    if re.fullmatch(r"[A-Za-z0-9_.-]+", plain):
+        return plain
+    safe = re.sub(r"[^A-Za-z0-9_.-]+", "_", plain).strip("_")[-48:]
+    return f"{safe}-{hashlib.sha256(model.encode()).hexdigest()[:8]}"

@@ -51,7 +51,7 @@ from kitti_io.errors import DataError, SettingError
 from .box_sources import BoxSource, config_dict
 from .icp import MIN_POINTS
 from .run_context import RunContext
-from .run_folder import SEVERAL, claim_run_folder, guarded, write_csv
+from .run_folder import ROWS_DIR, SEVERAL, claim_run_folder, guarded, rows_stem, write_csv
 from .shape_metrics import (aggregate_track, f_score, fidelity_from_distances, hidden_but_seen, recall_from_distances,
                             shares_within, surface_recall, voxel_thin)
 
@@ -59,7 +59,6 @@ __all__ = ["ShapeConfig", "ShapeResult", "run_shape", "run_shape_sequences", "DE
            "shape_columns", "MANIFEST"]
 
 MANIFEST = "shape.json"
-ROWS_DIR = ".rows"
 #: the networks (shipped cpu weights) and the template, scored by default.
 DEFAULT_MODELS = ("vpcnet", "pcn", "topnet", "3depn", "stn", "stn_pfe", "template")
 #: rows that are not models: the raw input, the reference's own floor, the true shape (simulated drives).
@@ -341,10 +340,6 @@ def _prepare_out(out: Path, settings: dict) -> dict[str, pd.DataFrame]:
     return done
 
 
-def _row_file(model: str) -> str:
-    return model.replace(" ", "_")
-
-
 # ------------------------------------------------------------------------------------ the run
 
 
@@ -413,16 +408,16 @@ def _score_models(cs, geo, truths: dict, config: ShapeConfig, completers: dict, 
 
     def finish(name: str, rows: list[dict]) -> None:
         df = pd.DataFrame(rows, columns=shape_columns(config.taus))
-        write_csv(df, ctx.out / ROWS_DIR / f"{_row_file(name)}.csv")
-        done[_row_file(name)] = df
+        write_csv(df, ctx.out / ROWS_DIR / f"{rows_stem(name)}.csv")
+        done[rows_stem(name)] = df
 
-    todo = [m for m in ("input", *config.models) if _row_file(m) not in done]
+    todo = [m for m in ("input", *config.models) if rows_stem(m) not in done]
     for name in todo:
         lab, box = _canonical_completions(cs, geo, keys, boxes, name, config, completers, ctx)
         finish(name, _model_rows(cs, geo, name, lab, box, config, mmd))
-    if _row_file("other half") not in done:
+    if rows_stem("other half") not in done:
         finish("other half", _floor_rows(cs, geo, config))
-    if truths and _row_file("truth") not in done:
+    if truths and rows_stem("truth") not in done:
         from vpcnet.fps import farthest_point_sampling
 
         lab = {}
@@ -451,7 +446,7 @@ def _canonical_completions(cs, geo, keys, boxes: dict, name: str, config: ShapeC
 
 def _write_rows(out: Path, done: dict, order: list[str]) -> pd.DataFrame:
     """``out/shape.csv``: the rows of every model of ``order``, in that order."""
-    rows = pd.concat([done[_row_file(m)] for m in order], ignore_index=True)
+    rows = pd.concat([done[rows_stem(m)] for m in order], ignore_index=True)
     rows["note"] = rows["note"].astype(object).fillna("").astype(str)
     write_csv(rows, out / "shape.csv")
     return rows

@@ -306,3 +306,22 @@ def test_files_and_the_plugin_agree_on_real_crops(kitti_sample, tmp_path, monkey
     err = [c for c in a.columns if c.startswith(("rot_err", "trans_err"))]
     assert len(a) > 5 and a[err].notna().all().all() and np.allclose(a[err].to_numpy(float), b[err].to_numpy(float), atol=1e-6, equal_nan=True)
     sys.modules.pop("mirror_completion", None)
+
+
+def test_files_and_plugins_work_in_the_multi_model_commands(tiny_tracking, tmp_path, plugin):
+    """shape and pose keep each model's finished rows in a file named after it: a files:DIR path or a
+    plugin spec must not become folders (harness.run_folder.rows_stem)."""
+    from harness.run_folder import rows_stem
+
+    canon = _export_like(tmp_path / "canon", _crops(tiny_tracking))
+    models = f"files:{canon},{plugin}:factory,template"
+    for command, more in (("shape", ["--no-mmd"]), ("pose", ["--box-source", "gt"])):
+        out = tmp_path / command
+        assert main([command, *SEQ, "--kitti-root", str(tiny_tracking), "--model", models, "--quiet",
+                     "--out", str(out), *more]) == 0, command
+        table = pd.read_csv(out / f"{command}.csv")
+        assert {f"files:{canon}", f"{plugin}:factory", "template"} <= set(table["model"]), command
+        stems = sorted(p.stem for p in (out / ".rows").glob("*.csv"))
+        assert rows_stem(f"files:{canon}") in stems and rows_stem(f"{plugin}:factory") in stems, stems
+    assert rows_stem("template") == "template" and rows_stem("other half") == "other_half"
+    assert "/" not in rows_stem(f"files:{canon}") and rows_stem("files:a/b") != rows_stem("files:a_b")
