@@ -151,6 +151,10 @@ def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, c
     with timer.stage("complete"):
         completer = completer_for(config, model)
     opened = open_sequences(names, ctx.kitti_root, frames)
+    from .inputs import require_tracks
+
+    for _, drive, _, _, _ in opened:  # every sequence checked before any runs
+        require_tracks(drive)
     _prepare_multi_out(ctx.out, "registration", names)
     owned = reg.make_executor(ctx.workers) if ctx.executor is None and ctx.workers > 1 else None
     if owned is not None:

@@ -356,3 +356,17 @@ def test_real_completeness_and_shape_run_and_registration_is_refused(object_samp
                    "vehicle), and object:1206, the KITTI object benchmark, has none: its frames are single annotated "
                    "scans; run harness completeness or harness shape on it")
     assert not reg.exists()
+
+
+def test_a_list_with_object_frames_is_refused_before_any_registration_runs(tiny_object, tiny_tracking, tmp_path,
+                                                                            capsys):
+    """--seq tracking_0003,object:7-8: the object frames are refused before the tracking sequence runs."""
+    from harness.cli import main
+
+    assert tiny_object == tiny_tracking  # both fixtures write the same KITTI root of tmp_path
+    out = tmp_path / "o"
+    rc = main(["registration", "--seq", "tracking_0003,object:7-8", "--kitti-root", str(tiny_tracking),
+               "--model", "template", "--quiet", "--out", str(out)])
+    err = capsys.readouterr().err.strip().splitlines()
+    assert rc == 2 and len(err) == 1 and "registration needs tracks" in err[0]
+    assert not (out / "tracking_0003").exists()
