@@ -10,7 +10,7 @@ length, y up, z across, car length 1, the box centre at the origin). It is any o
   returns one completion per cloud, canonical frame, any M_i >= 1;
 - optionally ``fingerprint`` (str): what identifies its results (e.g. the sha256 of its weights). The
   completion cache and the run manifests key on it, so a method whose output changes must change it;
-- optionally ``complete_crops(crops)``, used instead of ``complete`` when present: the crops as scanned
+- or, instead of ``complete``, ``complete_crops(crops)`` (used when present): the crops as scanned
   (K pairs (points (N_i, >=3) sensor frame, box)) in, canonical completions out, for a method that
   needs the scanned points themselves (:class:`FilesMethod` finds its files by them).
 
@@ -217,10 +217,6 @@ class FilesMethod:
                                              "frames, classes and --box-source")
             ids.append(str(self.table["id"].iloc[int(hit[0])]))
         return ids
-
-    def complete(self, clouds, boxes):
-        raise DataError(self.folder, "files of exported crops are found by the crops as scanned: complete them "
-                                     "through harness.completions.Completer (complete_crops)")
 
     def complete_crops(self, crops) -> list[np.ndarray]:
         """The completions of ``crops`` (K pairs (points (N_i, >=3) sensor frame, as scanned; box)),

@@ -109,7 +109,8 @@ def model_fingerprint(model) -> str:
 
 def _network(model, info: dict | None, batch: int) -> Completer:
     info = dict(info or {})
-    info.setdefault("sha256", model_fingerprint(model))
+    if "sha256" not in info:  # a model from a file comes with its file's hash
+        info["sha256"] = model_fingerprint(model)
     info.setdefault("name", "in-memory model")
     info.setdefault("path", None)
     info.setdefault("model_config", model.config.to_dict())

@@ -57,7 +57,6 @@ already right is left alone (an interrupted run is finished, temporaries of a ki
 from __future__ import annotations
 
 import json
-import re
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -68,10 +67,11 @@ from kitti_io.boxes import Box
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.errors import SettingError
 from kitti_io.pcn_set import box_from_corners, pcn_corners, read_bbox  # the one corner reader; re-exported
+from kitti_io.pointio import pcd_bytes
 
 from .box_sources import BoxSource, config_dict
 from .run_context import RunContext
-from .run_folder import MULTI_MANIFEST, SEVERAL, check_run_folder, claim_run_folder, guarded, writing
+from .run_folder import MULTI_MANIFEST, SEVERAL, TMP_NAME, check_run_folder, claim_run_folder, guarded, writing
 
 __all__ = ["ExportConfig", "ExportResult", "run_export", "run_export_sequences", "export_settings", "crop_id",
            "pcn_corners", "bbox_text", "box_from_corners", "read_bbox", "EXPORT_COLUMNS", "MANIFEST", "SUMMARY",
@@ -97,7 +97,6 @@ FOLDERS = ("cars", "bboxes", "tracklets")
 EXPORT_COLUMNS = ["id", "seq", "frame", "track_id", "class", "n_points", "x", "y", "z", "l", "w", "h", "yaw",
                   "cx", "cy", "cz", "scale", "crop_sha256"]
 
-_TMP = re.compile(r"^\..+\.\d+\.tmp$")  # kitti_io.atomic's temporary names
 
 
 @dataclass(frozen=True)
@@ -203,7 +202,7 @@ def run_export(drive, ctx: RunContext | str | Path, config: ExportConfig | None 
     written: list[str] = []
     for row, pts in zip(rows, points):
         box = Box(*(row[k] for k in ("x", "y", "z", "l", "w", "h", "yaw")))
-        _put(out, f"cars/{row['id']}.pcd", _pcd_bytes(pts), written)
+        _put(out, f"cars/{row['id']}.pcd", pcd_bytes(pts), written)
         _put(out, f"bboxes/{row['id']}.txt", bbox_text(box).encode(), written)
     tracks = _tracklets(table)
     for track_id, ids in tracks.items():
@@ -256,12 +255,6 @@ def _exported(cs, config: ExportConfig) -> tuple[list[dict], list[np.ndarray], d
                      "crop_sha256": crop_digest(c.points)})
         points.append(np.asarray(c.points)[:, :3])
     return rows, points, left_out
-
-
-def _pcd_bytes(points: np.ndarray) -> bytes:
-    from kitti_io.pointio import pcd_bytes
-
-    return pcd_bytes(points)
 
 
 def _tracklets(table) -> dict[int, list[str]]:
@@ -332,7 +325,7 @@ def _remove_temporaries(out: Path) -> None:
     """Remove the temporaries a killed writer left (the folder is locked: no live writer owns them)."""
     for folder in (out, *(out / f for f in FOLDERS)):
         for p in folder.iterdir() if folder.is_dir() else ():
-            if _TMP.match(p.name) and p.is_file():
+            if TMP_NAME.match(p.name) and p.is_file():
                 p.unlink(missing_ok=True)
 
 

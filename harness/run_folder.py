@@ -33,7 +33,7 @@ from kitti_io.runlock import LOCK_NAME, run_lock
 
 __all__ = ["run_folder", "guarded", "check_run_folder", "found_run", "folder_entries", "claim_run_folder",
            "writing", "write_text", "write_json", "write_csv", "save_npy", "MARKERS", "MULTI_MANIFEST",
-           "ROWS_DIR", "rows_stem"]
+           "ROWS_DIR", "rows_stem", "TMP_NAME"]
 
 #: manifest file -> the command whose run it marks (the first one present names a folder's run).
 MARKERS = {"compare.json": "registration --compare", "registration.json": "registration",
@@ -43,7 +43,7 @@ MULTI_MANIFEST = "sequences.json"
 ROWS_DIR = ".rows"  # finished models' rows of the multi-model runs (shape, pose): ROWS_DIR/<rows_stem(model)>.csv
 SEVERAL = " (several sequences)"
 _HELD: set[Path] = set()  # folders this process holds the lock of
-_TMP = re.compile(r"^\.(.+)\.\d+\.tmp$")  # kitti_io.atomic's temporary names
+TMP_NAME = re.compile(r"^\.(.+)\.\d+\.tmp$")  # kitti_io.atomic's temporary names (group 1: the target)
 _WRITE_ERRNOS = {errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS, errno.EACCES, errno.EPERM}
 
 
@@ -156,8 +156,8 @@ def run_folder(out: str | Path, kind: str):
                 if e.errno not in _WRITE_ERRNOS:
                     raise
                 name = Path(e.filename) if e.filename else None
-                if name is not None and _TMP.match(name.name):
-                    name = name.with_name(_TMP.match(name.name).group(1))
+                if name is not None and TMP_NAME.match(name.name):
+                    name = name.with_name(TMP_NAME.match(name.name).group(1))
                 raise DataError(name or out, f"cannot write ({e.strerror})") from None
             finally:
                 _HELD.discard(key)

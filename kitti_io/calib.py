@@ -47,6 +47,20 @@ class CameraCalib:
         T = self.T_rect_to_velo
         return p @ T[:3, :3].T + T[:3, 3]
 
+    def label_boxes(self, locations, sizes_hwl, rotations_y) -> list:
+        """KITTI label boxes in the velodyne frame: ``locations`` (N, 3) bottom centres in rectified camera
+        0, ``sizes_hwl`` (N, 3) height, width, length, ``rotations_y`` (N,) rotation_y about the camera's
+        y axis; yaw = -rotation_y - pi/2 (the label's heading, x forward in the velodyne frame).
+
+        Returns:
+            N :class:`kitti_io.boxes.Box`.
+        """
+        from .boxes import Box
+
+        velo = self.rect_to_velo(np.asarray(locations, dtype=np.float64).reshape(-1, 3))
+        return [Box(float(p[0]), float(p[1]), float(p[2]), float(l), float(w), float(h), float(-ry - np.pi / 2))
+                for p, (h, w, l), ry in zip(velo, sizes_hwl, rotations_y)]
+
 
 def read_tracking_calib(path: str | Path) -> CameraCalib:
     """Parse a KITTI tracking calibration file.

@@ -21,9 +21,6 @@ from __future__ import annotations
 import math
 from pathlib import Path
 
-import numpy as np
-
-from .boxes import Box
 from .calib import CameraCalib, read_tracking_calib
 from .drive import Drive, ObjectLabel, scan_files
 from .errors import DataError
@@ -81,10 +78,9 @@ def read_object_labels(path: str | Path, calib: CameraCalib, frame: int) -> list
         rects.append((x, y, z))
     if not rows:
         return []
-    velo = calib.rect_to_velo(np.array(rects))
-    return [ObjectLabel(frame, object_track_id(frame, k), typ,
-                        Box(float(p[0]), float(p[1]), float(p[2]), l, w, h, float(-ry - np.pi / 2)), occ, trunc)
-            for (k, typ, trunc, occ, h, w, l, ry), p in zip(rows, velo)]
+    boxes = calib.label_boxes(rects, [r[4:7] for r in rows], [r[7] for r in rows])
+    return [ObjectLabel(frame, object_track_id(frame, k), typ, box, occ, trunc)
+            for (k, typ, trunc, occ, *_), box in zip(rows, boxes)]
 
 
 def _ids(ids: list[int]) -> str:

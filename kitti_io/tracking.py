@@ -9,9 +9,6 @@ from __future__ import annotations
 
 from pathlib import Path
 
-import numpy as np
-
-from .boxes import Box
 from .calib import CameraCalib, read_tracking_calib
 from .drive import Drive, ObjectLabel, scan_files
 from .errors import DataError
@@ -57,9 +54,8 @@ def read_tracking_labels(path: str | Path, calib: CameraCalib) -> dict[int, list
     out: dict[int, list[ObjectLabel]] = {}
     if not rows:
         return out
-    velo = calib.rect_to_velo(np.array(rects))
-    for (frame, track_id, typ, trunc, occ, h, w, l, ry), p in zip(rows, velo):
-        box = Box(float(p[0]), float(p[1]), float(p[2]), l, w, h, float(-ry - np.pi / 2))
+    boxes = calib.label_boxes(rects, [r[5:8] for r in rows], [r[8] for r in rows])
+    for (frame, track_id, typ, trunc, occ, *_), box in zip(rows, boxes):
         out.setdefault(frame, []).append(ObjectLabel(frame, track_id, typ, box, occ, trunc))
     return out
 
