@@ -107,3 +107,42 @@ def test_batchnorm_recalibration_averages_batch_statistics():
     # Cumulative average of the three batch means (each batch has the same number of rows).
     torch.testing.assert_close(bn.running_mean, torch.stack([x.mean(0) for x in seen]).mean(0), rtol=1e-5, atol=1e-6)
     assert bn.momentum == 0.1  # restored
+
+
+def test_cosine_schedule_by_hand():
+    from vpcnet.schedules import alpha_at as alpha
+    cfg = TrainConfig(steps=1000, schedule="cosine", warmup=100, lr=1e-3, lr_floor=1e-5)
+    # Linear warm-up to the peak, then half a cosine: at the middle of the decay the mean of peak and floor.
+    assert lr_at(0, cfg) == pytest.approx(1e-5) and lr_at(99, cfg) == pytest.approx(1e-3)
+    assert lr_at(100, cfg) == pytest.approx(1e-3) and lr_at(550, cfg) == pytest.approx((1e-3 + 1e-5) / 2)
+    assert lr_at(1000, cfg) == pytest.approx(1e-5)
+    assert lr_at(500, replace(cfg, schedule="constant")) == 1e-3
+    assert [alpha(s, 1000, "fast") for s in (0, 24, 25, 50, 99, 100)] == [0.01, 0.01, 0.1, 0.5, 0.5, 1.0]
+    assert alpha(0, 1000, "one") == 1.0
+    with pytest.raises(ValueError, match="warmup"):
+        TrainConfig(steps=10, warmup=10, schedule="cosine")
+    with pytest.raises(ValueError, match="^ema"):
+        TrainConfig(ema=1.0)
+
+
+def test_old_run_configs_read_as_the_paper_recipe():
+    old = {k: v for k, v in TrainConfig().to_dict().items() if k not in ("schedule", "warmup", "ema", "alpha")}
+    assert TrainConfig.from_dict(old) == TrainConfig(schedule="step", warmup=0, ema=0.0, alpha="paper")
+
+
+def test_ema_run_resumes_exactly_and_its_average_is_the_loaded_model(tmp_path):
+    from vpcnet.weights import load_model
+    cfg = TrainConfig(model="pcn", preset="cpu", steps=4, val_every=2, ckpt_every=2, val_samples=2, data=TINY,
+                      threads=1, ema=0.5, schedule="cosine", warmup=1, lr=1e-3)
+    train(cfg, tmp_path / "straight", progress=False)
+    train(cfg, tmp_path / "resumed", progress=False, stop_at=2)
+    train(cfg, tmp_path / "resumed", progress=False)
+    a, b = load_checkpoint(tmp_path / "straight/checkpoint.pt"), load_checkpoint(tmp_path / "resumed/checkpoint.pt")
+    assert a["ema_count"] == b["ema_count"] == 4
+    for k in a["ema_model"]:
+        torch.testing.assert_close(a["ema_model"][k], b["ema_model"][k], rtol=0, atol=0)
+    # The average differs from the last weights, and loading the checkpoint gives the average.
+    w = next(k for k in a["model"] if a["model"][k].is_floating_point() and a["model"][k].numel() > 1)
+    assert not torch.equal(a["model"][w], a["ema_model"][w])
+    model, _ = load_model(tmp_path / "straight/checkpoint.pt")
+    torch.testing.assert_close(model.state_dict()[w], a["ema_model"][w], rtol=0, atol=0)

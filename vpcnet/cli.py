@@ -22,6 +22,8 @@ from pathlib import Path
 
 from kitti_io.errors import DataError, run_command
 
+from .schedules import ALPHA_SCHEDULES, DEFAULT_RECIPE, LR_SCHEDULES, RECIPE_FIELDS, RECIPES
+
 POINT_OUTPUTS = (".pcd", ".ply", ".npy")
 
 
@@ -43,6 +45,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--batch", type=int, default=8,
                    help="training samples per step and process, >= 1 (default %(default)s)")
     p.add_argument("--seed", type=int, default=0, help="seed of initialisation and batches, >= 0 (default %(default)s)")
+    p.add_argument("--recipe", default=DEFAULT_RECIPE,
+                   help=f"named optimiser recipe: {', '.join(RECIPES)} (default %(default)s; vpcnet.schedules); "
+                        "the options below override single fields of it")
+    p.add_argument("--lr", type=float, default=None, help="peak learning rate, > 0")
+    p.add_argument("--schedule", default=None, help=f"lr schedule: {', '.join(LR_SCHEDULES)}")
+    p.add_argument("--warmup", type=int, default=None, help="linear lr warm-up steps (cosine, constant), >= 0")
+    p.add_argument("--ema", type=float, default=None, help="EMA decay of the weights, in [0, 1) (0: off)")
+    p.add_argument("--alpha", default=None, help=f"Chamfer-weight schedule: {', '.join(ALPHA_SCHEDULES)}")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
     p.add_argument("--threads", type=int, default=0, help="torch threads, >= 0 (default %(default)s: torch's default)")
@@ -131,8 +141,17 @@ def cmd_train(args) -> int:
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise DataError(args.out, "--out exists and is not a folder")
     data = DataConfig() if args.shapes is None else replace(DataConfig(), n_train=args.shapes)
-    cfg = TrainConfig(model=args.model, preset=args.preset, steps=args.steps, batch=args.batch, seed=args.seed,
-                      threads=args.threads, val_every=args.val_every, ckpt_every=args.ckpt_every, data=data)
+    if args.recipe not in RECIPES:
+        raise DataError(None, f"unknown --recipe '{args.recipe}'; choose one of {', '.join(RECIPES)}")
+    recipe = {**RECIPES[args.recipe], **{k: getattr(args, k) for k in RECIPE_FIELDS
+                                          if getattr(args, k, None) is not None}}
+    try:
+        cfg = TrainConfig(model=args.model, preset=args.preset, steps=args.steps, batch=args.batch, seed=args.seed,
+                          threads=args.threads, val_every=args.val_every, ckpt_every=args.ckpt_every, data=data,
+                          **recipe)
+    except ValueError as e:
+        field_name, _, rest = str(e).partition(" ")
+        raise DataError(None, f"--{field_name.replace('_', '-')} {rest}") from None
     try:
         device = resolve_device(args.device)
         if device.type == "cuda" and not torch.cuda.is_available():

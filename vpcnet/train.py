@@ -3,11 +3,13 @@ the baselines TopNet and 3D-EPN, on the same data, batches and optimiser; each n
 loss (``model.loss``): VPC-Net's family the paper's loss below, TopNet the Chamfer distance of its leaves,
 3D-EPN an L1 loss on its log distance field.
 
-The paper's recipe, with its step boundaries scaled to the run's length S (the paper ran 100k steps):
-Adam at 1e-4, multiplied by 0.7 every S/2 steps (50k of 100k), floor 1e-6; batch 8; VPC-Net's loss
-EMD(coarse, gt_coarse) + alpha CD(dense, gt) + alpha CD(refined, gt) with alpha 0.01, 0.1, 0.5, 1.0
-from steps 0, S/10, S/5, S/2 (PCN's schedule at 10k, 20k and 50k of 100k steps, which the paper's
-"from 0.01 to 1 in the first 50k steps" follows).
+The paper's recipe (``--recipe paper``), with its step boundaries scaled to the run's length S (the paper
+ran 100k steps): Adam at 1e-4, multiplied by 0.7 every S/2 steps (50k of 100k), floor 1e-6; batch 8;
+VPC-Net's loss EMD(coarse, gt_coarse) + alpha CD(dense, gt) + alpha CD(refined, gt) with alpha 0.01,
+0.1, 0.5, 1.0 from steps 0, S/10, S/5, S/2 (PCN's schedule at 10k, 20k and 50k of 100k steps, which the
+paper's "from 0.01 to 1 in the first 50k steps" follows). Other schedules and the named recipes are in
+:mod:`vpcnet.schedules`. With ``ema`` > 0 the run also keeps an exponential moving average of the weights
+(``torch.optim.swa_utils.AveragedModel``, buffers included); validation and export then use the average.
 
 Reproducible and resumable: the batch of step k is drawn from a generator seeded by (seed, k, rank), so
 a run resumed from its checkpoint draws exactly the batches an uninterrupted run would; checkpoints
@@ -48,12 +50,11 @@ from kitti_io.runlock import run_lock
 from .data import DataConfig, SplitData, load_split
 from .losses import chamfer_l1, emd_assignment
 from .model import pad_batch
+from .schedules import RECIPES, alpha_at, check_schedule, lr_at  # noqa: F401 (alpha_at, lr_at: re-exported)
 from .weights import check_finite, load_state
 from .zoo import build_model, config_for
 
 PREV_CHECKPOINT = "checkpoint.prev.pt"
-
-ALPHA_STEPS = ((0.0, 0.01), (0.1, 0.1), (0.2, 0.5), (0.5, 1.0))  # (fraction of the run, alpha)
 
 
 @dataclass
@@ -74,7 +75,14 @@ class TrainConfig:
     threads: int = 0
     max_input: int = 1024
     emd: str = "assignment"
+    schedule: str = "step"
+    warmup: int = 0
+    ema: float = 0.0
+    alpha: str = "paper"
     data: DataConfig = field(default_factory=DataConfig)
+
+    def __post_init__(self):
+        check_schedule(self)
 
     def model_config(self):
         return config_for(self.model, self.preset)
@@ -84,25 +92,10 @@ class TrainConfig:
 
     @classmethod
     def from_dict(cls, d: dict) -> "TrainConfig":
-        d = dict(d)
+        d = {**RECIPES["paper"], **d}  # runs made before recipes existed used the paper's
         data = d.pop("data", {})
         data = {k: (tuple(v) if isinstance(v, list) else v) for k, v in data.items()}
         return cls(**d, data=DataConfig(**data))
-
-
-def alpha_at(step: int, total: int) -> float:
-    """The Chamfer weight of the paper's schedule at ``step`` of ``total``."""
-    a = ALPHA_STEPS[0][1]
-    for frac, value in ALPHA_STEPS:
-        if step >= frac * total:
-            a = value
-    return a
-
-
-def lr_at(step: int, cfg: TrainConfig) -> float:
-    """Learning rate: ``lr * decay^(step // (S/2))``, never below the floor."""
-    period = max(1, cfg.steps // 2)
-    return max(cfg.lr_floor, cfg.lr * cfg.lr_decay ** (step // period))
 
 
 def sample_batch(split: SplitData, idx: np.ndarray, n_out: int, n_coarse: int, rng: np.random.Generator,
@@ -162,7 +155,23 @@ def _first_line(e: Exception) -> str:
     return f"{type(e).__name__}: {text[:120]}" if text else type(e).__name__
 
 
-def _load_into(path: Path, cfg: TrainConfig, model, opt) -> tuple[int, float]:
+def make_ema(model, decay: float):
+    """The exponential moving average of ``model``'s weights and buffers, or None when ``decay`` is 0."""
+    if not decay:
+        return None
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
+    return AveragedModel(model, multi_avg_fn=get_ema_multi_avg_fn(decay), use_buffers=True)
+
+
+def ema_state(ema) -> dict:
+    """The checkpoint entries of an EMA: ``ema_model`` (a state dict of the network) and ``ema_count``."""
+    if ema is None:
+        return {}
+    return {"ema_model": ema.module.state_dict(), "ema_count": int(ema.n_averaged)}
+
+
+def _load_into(path: Path, cfg: TrainConfig, model, opt, ema=None) -> tuple[int, float]:
     """Load the checkpoint at ``path`` into ``model`` and ``opt``; returns (step, seconds so far).
 
     Raises:
@@ -183,10 +192,16 @@ def _load_into(path: Path, cfg: TrainConfig, model, opt) -> tuple[int, float]:
         opt.load_state_dict(state["optimizer"])
     except Exception as e:
         raise DataError(path, f"optimizer state does not load ({_first_line(e)})") from None
+    if ema is not None:
+        if "ema_model" not in state:
+            raise DataError(path, "has no ema_model although its configuration has ema > 0")
+        check_finite(dict(state["ema_model"]), path)
+        load_state(ema.module, dict(state["ema_model"]), path)
+        ema.n_averaged.fill_(int(state["ema_count"]))
     return step, seconds
 
 
-def _resume(out: Path, cfg: TrainConfig, model, opt, rank: int) -> tuple[int, float, bool]:
+def _resume(out: Path, cfg: TrainConfig, model, opt, rank: int, ema=None) -> tuple[int, float, bool]:
     """Resume from ``checkpoint.pt``, or from ``checkpoint.prev.pt`` when the newest does not load.
 
     Returns:
@@ -204,7 +219,7 @@ def _resume(out: Path, cfg: TrainConfig, model, opt, rank: int) -> tuple[int, fl
                 failed.append("missing")
             continue
         try:
-            step, seconds = _load_into(path, cfg, model, opt)
+            step, seconds = _load_into(path, cfg, model, opt, ema)
         except DataError as e:
             failed.append(e.reason)
             continue
@@ -286,7 +301,8 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
     device = resolve_device(device)
     model = build_model(mcfg).to(device)
     opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
-    start, elapsed, keep_previous = _resume(out, cfg, model, opt, rank)
+    ema = make_ema(model, cfg.ema)
+    start, elapsed, keep_previous = _resume(out, cfg, model, opt, rank, ema)
     net = model
     if world > 1:
         net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
@@ -309,13 +325,15 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
         idx = rng.integers(0, len(train_split), cfg.batch)
         pts, mask, gt, gtc = (t.to(device) for t in
                               sample_batch(train_split, idx, n_target, mcfg.num_coarse, rng, cfg.max_input))
-        lr, alpha = lr_at(step, cfg), alpha_at(step, cfg.steps)
+        lr, alpha = lr_at(step, cfg), alpha_at(step, cfg.steps, cfg.alpha)
         for g in opt.param_groups:
             g["lr"] = lr
         losses = model.loss(net(pts, mask), gt, gtc, weight=alpha, emd=cfg.emd)
         opt.zero_grad(set_to_none=True)
         losses["total"].backward()
         opt.step()
+        if ema is not None:
+            ema.update_parameters(model)
         done = step + 1
         stopping = done == stop_at or (max_seconds is not None and time.perf_counter() - t0 > max_seconds)
         if world > 1:  # rank 0's clock decides, so that every rank stops at the same step
@@ -329,11 +347,12 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
             bar.set_postfix({k: f"{row[k]:.4f}" for k in ("total", "emd_coarse", "cd_dense", "field_l1") if k in row})
             if done % cfg.val_every == 0 or done == cfg.steps:
                 _append_csv(out / "val_log.csv", ["step", "val_emd_coarse", "val_cd_dense"],
-                            {"step": done, **validate(model, val_split, mcfg, cfg.val_samples, cfg.max_input)})
+                            {"step": done, **validate(ema.module if ema is not None else model, val_split, mcfg,
+                                                      cfg.val_samples, cfg.max_input)})
             if done % cfg.ckpt_every == 0 or done == cfg.steps or stopping:
                 save_checkpoint({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": done,
                                  "seconds": elapsed + time.perf_counter() - t0, "train_config": json.dumps(cfg.to_dict()),
-                                 "model_config": json.dumps(mcfg.to_dict())}, ckpt_path, keep_previous)
+                                 "model_config": json.dumps(mcfg.to_dict()), **ema_state(ema)}, ckpt_path, keep_previous)
                 keep_previous = True
                 plot_learning_curve(out)
         if stopping:

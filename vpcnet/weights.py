@@ -99,7 +99,7 @@ def load_model(path: str | Path | None = None, expect=None) -> tuple[object, dic
     try:
         state = torch.load(path, map_location="cpu", weights_only=True)
         cfg = config_from_dict(json.loads(state["model_config"]))
-        tensors = dict(state["model"])
+        tensors = dict(state.get("ema_model") or state["model"])  # a checkpoint's EMA weights when it has them
     except Exception as e:  # torch raises several types for foreign or corrupt files
         raise DataError(path, f"not a vpcnet weights file or checkpoint ({e.__class__.__name__})") from None
     if expect is not None and cfg != expect:
