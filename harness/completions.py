@@ -196,7 +196,8 @@ def check_config(cfg, model_name: str, preset: str, path=None) -> None:
     """Refuse weights of another network (architecture, or STN / PFE / refiner flags) or another preset
     (layer sizes).
 
-    ``refine_with_input`` may differ (the paper's KITTI setting turns it off); everything else must equal
+    ``refine_with_input`` and ``merge`` may differ (how the refiner reads the input; the paper's KITTI setting turns
+    it off); everything else must equal
     :func:`vpcnet.zoo.config_for` ``(model_name, preset)``.
     """
     import dataclasses
@@ -206,7 +207,7 @@ def check_config(cfg, model_name: str, preset: str, path=None) -> None:
     have = name_of(cfg)
     if have != model_name:
         raise DataError(path, f"weights of another model ({have}), not {model_name}")
-    skip = {"refine_with_input", "num_output"}
+    skip = {"refine_with_input", "merge", "num_output"}
 
     def differs(p: str) -> list[str]:
         want = config_for(model_name, p)

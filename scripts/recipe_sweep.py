@@ -43,6 +43,8 @@ def variants(steps: int) -> dict[str, dict]:
         "ema_0.995": {"ema": 0.995},
         "batch_16": {"batch": 16, "steps": steps // 2},
         "batch_4": {"batch": 4, "steps": steps * 2},
+        "refiner_thin": {"refiner_input": "thin"},
+        "refiner_dense": {"refiner_input": "dense"},
     }
 
 
@@ -106,7 +108,7 @@ def run_variant(name: str, overrides: dict, cfg, runs: Path) -> Path:
 
 
 def options_of(overrides: dict) -> str:
-    return " ".join(f"--{k} {v}" for k, v in overrides.items()) or "--recipe paper"
+    return " ".join(f"--{k.replace('_', '-')} {v}" for k, v in overrides.items()) or "--recipe paper"
 
 
 def report(runs: Path, steps: int, argv: list[str]) -> None:

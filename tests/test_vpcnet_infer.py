@@ -56,14 +56,14 @@ def test_infer_equals_forward_with_fps_in_float64(n_points):
     assert_close(ref, model.infer(pts, mask), 1e-10)
 
 
-@pytest.mark.parametrize("refine_with_input", [True, False])
+@pytest.mark.parametrize("refine_with_input,merge", [(True, "fps"), (True, "thin"), (False, "fps")])
 @pytest.mark.parametrize("preset", ["cpu", "paper"])
-def test_infer_equals_forward_at_each_preset_on_padded_batches(preset, refine_with_input):
+def test_infer_equals_forward_at_each_preset_on_padded_batches(preset, refine_with_input, merge):
     """The presets' real sizes (the paper's 16,384 dense points run in 16 chunks per cloud, the refiner one
     cloud at a time; the cpu preset's 1024 in groups of two clouds), on small inputs of different lengths."""
     dtype = torch.float64 if refine_with_input else torch.float32
     torch.manual_seed(8)
-    model = build_model(config_for("vpcnet", preset, refine_with_input=refine_with_input)).to(dtype).eval()
+    model = build_model(config_for("vpcnet", preset, refine_with_input=refine_with_input, merge=merge)).to(dtype).eval()
     randomise_bn(model, seed=3)
     sizes = (40, 9) if preset == "paper" else (1, 40, 9, 120, 40)
     pts, mask = pad_batch([cloud(n, 30 + i) for i, n in enumerate(sizes)], dtype=dtype)

@@ -415,3 +415,34 @@ def test_refiner_starts_as_identity():
     with torch.no_grad():
         out = model(pts)
     assert torch.equal(out.refined, out.sampled)  # zero-initialised head: tanh(0) = 0
+
+
+def test_covered_dense_by_hand():
+    from vpcnet.model import covered_dense
+    dense = np.array([[x, 0, 0] for x in range(6)], float)  # spacing 1, radius 2
+    pts = np.array([[0.2, 0, 0], [5.0, 1.9, 0]], float)
+    # Input point 0 covers dense 0 (0.2), 1 (0.8), 2 (1.8); input point 1 covers dense 5 (1.9) and not
+    # 4 (sqrt(1 + 3.61) = 2.15); dense 3 is 2.8 from the nearest input point.
+    assert covered_dense(pts, dense).tolist() == [0, 1, 2, 5]
+    # Keeping at least 5 of the 2 + 6 points leaves 3 to drop: the three nearest (0.2, 0.8, 1.8).
+    assert covered_dense(pts, dense, keep_at_least=5).tolist() == [0, 1, 2]
+    assert covered_dense(pts[:0], dense).tolist() == []
+
+
+def test_thin_merge_samples_the_seen_half_like_the_unseen_one():
+    """Dense points on a 32 x 32 grid of a unit square (spacing 1/32); the input: a finer grid over its left
+    half, 0.05 above it (a second layer, farther off than the spacing). FPS over all of them spreads its picks
+    over both layers: two thirds on the left; with merge="thin" the input replaces the dense points it covers
+    and the picks follow the area: half."""
+    g = (np.arange(32) + 0.5) / 32
+    dense = np.array([[x, y, 0.0] for x in g for y in g])
+    f = (np.arange(48) + 0.5) / 96
+    seen = np.array([[x, y * 2, 0.05] for x in f for y in f])  # x in (0, 0.5), y in (0, 1)
+    share = {}
+    for merge in ("fps", "thin"):
+        model = build_model(config_for("vpcnet", "cpu", merge=merge))
+        pts, mask = pad_batch([seen.astype(np.float32)])
+        sampled = model.refiner_input(torch.from_numpy(dense[None].astype(np.float32)), pts, mask)[0].numpy()
+        share[merge] = float((sampled[:, 0] < 0.5).mean())
+    assert share["fps"] > 0.6
+    assert abs(share["thin"] - 0.5) < 0.05

@@ -53,6 +53,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=int, default=None, help="linear lr warm-up steps (cosine, constant), >= 0")
     p.add_argument("--ema", type=float, default=None, help="EMA decay of the weights, in [0, 1) (0: off)")
     p.add_argument("--alpha", default=None, help=f"Chamfer-weight schedule: {', '.join(ALPHA_SCHEDULES)}")
+    p.add_argument("--refiner-input", default="fps",
+                   help="what VPC-Net's refiner samples from: fps (FPS over input + dense points, the paper's "
+                        "ShapeNet model), thin (the same after the input replaces the dense points it covers) or "
+                        "dense (the dense points alone, the paper's KITTI setting) (default %(default)s)")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
     p.add_argument("--threads", type=int, default=0, help="torch threads, >= 0 (default %(default)s: torch's default)")
@@ -62,6 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
                    help="validate every this many steps, >= 1 (default %(default)s)")
     p.add_argument("--ckpt-every", type=int, default=250,
                    help="checkpoint every this many steps, >= 1 (default %(default)s; also at the end)")
+    p.add_argument("--max-seconds", type=float, default=None,
+                   help="stop (checkpointed) after this many seconds of this invocation; a re-run continues")
     p.add_argument("--out", required=True,
                    help="run folder: checkpoint, logs, learning curve (a re-run continues from its checkpoint)")
 
@@ -148,7 +154,7 @@ def cmd_train(args) -> int:
     try:
         cfg = TrainConfig(model=args.model, preset=args.preset, steps=args.steps, batch=args.batch, seed=args.seed,
                           threads=args.threads, val_every=args.val_every, ckpt_every=args.ckpt_every, data=data,
-                          **recipe)
+                          refiner_input=args.refiner_input, **recipe)
     except ValueError as e:
         field_name, _, rest = str(e).partition(" ")
         raise DataError(None, f"--{field_name.replace('_', '-')} {rest}") from None
@@ -160,7 +166,7 @@ def cmd_train(args) -> int:
         raise DataError(None, f"--device '{args.device}': not a usable device here (cpu, cuda, cuda:N or auto)") from None
     init_distributed()
     try:
-        ckpt = train(cfg, args.out, command=command_line(), device=device)
+        ckpt = train(cfg, args.out, command=command_line(), device=device, max_seconds=args.max_seconds)
     except ValueError as e:
         raise DataError(args.out, str(e)) from None
     except OSError as e:  # a full disk, a folder that went away: the checkpoint written last is whole

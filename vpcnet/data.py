@@ -13,7 +13,9 @@ For every shape:
   * ``lidar_views`` partials from the HDL-64E model: the car on a road at a random range in
     ``lidar_range`` metres, random azimuth and yaw, sometimes behind an occluding box, scanned, cropped by
     its box with :func:`kitti_io.boxes.points_in_boxes` exactly as real KITTI crops are, canonicalised.
-Real KITTI crops are LiDAR scans, so the default mixes both kinds. Partials with fewer than
+Real KITTI crops are LiDAR scans, so the default mixes both kinds. With ``sim_drives`` (``sim_val_drives``)
+> 0, the train (val) split also holds every crop of that many simulated drives, each vehicle track one
+shape with its true shape as ground truth (:mod:`vpcnet.drive_crops`); the test split never does. Partials with fewer than
 ``min_points`` points are dropped; larger ones are subsampled to ``max_points``.
 
 Splits are cached on disk as ``.npz`` chunks under :func:`cache_root` in a folder named by a hash of
@@ -52,10 +54,21 @@ class DataConfig:
     min_points: int = 16
     max_points: int = 2048
     shapenet_root: str | None = None
+    sim_drives: int = 0
+    sim_val_drives: int = 0
+    sim_frames: int = 100
 
     def key(self) -> str:
-        blob = json.dumps({**asdict(self), "version": DATA_VERSION}, sort_keys=True)
+        d = asdict(self)
+        if not (self.sim_drives or self.sim_val_drives):  # the key of every split made before drives existed
+            for k in ("sim_drives", "sim_val_drives", "sim_frames"):
+                d.pop(k)
+        blob = json.dumps({**d, "version": DATA_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+    def drives(self, split: str) -> int:
+        """Simulated drives whose crops join ``split`` (:mod:`vpcnet.drive_crops`; none in the test split)."""
+        return {"train": self.sim_drives, "val": self.sim_val_drives}.get(split, 0)
 
     def size(self, split: str) -> int:
         return {"train": self.n_train, "val": self.n_val, "test": self.n_test}[split]
@@ -222,10 +235,15 @@ def _pack(shapes: list[ShapeSamples], first_shape: int) -> dict[str, np.ndarray]
 
 
 def _merge(chunks: list[dict]) -> SplitData:
-    offsets, base = [np.zeros(1, np.int64)], 0
+    """One split from its chunks; a chunk with ``local_index`` numbers its shapes from 0 (drive chunks, whose
+    shape count is known only once built) and is moved after the shapes before it."""
+    offsets, base, shapes = [np.zeros(1, np.int64)], 0, 0
     for c in chunks:
         offsets.append(c["offsets"][1:] + base)
         base += int(c["offsets"][-1])
+        if "local_index" in c:
+            c["shape_index"] = c["shape_index"] + shapes
+        shapes += len(c["gt"])
     return SplitData(
         gt=np.concatenate([c["gt"] for c in chunks]), seeds=np.concatenate([c["seeds"] for c in chunks]),
         body_types=np.concatenate([c["body_types"] for c in chunks]),
@@ -238,6 +256,17 @@ def _build_chunk(cfg: DataConfig, split: str, lo: int, hi: int, path: str) -> st
     shapes = [make_shape(cfg, SPLIT_BASE[split] + i) for i in range(lo, hi)]
     with atomic_open(path, "wb") as f:  # the temporary name holds the pid: DDP ranks may build the same chunk
         np.savez(f, **_pack(shapes, lo))
+    return path
+
+
+def _build_drive_chunk(cfg: DataConfig, split: str, k: int, path: str, drives_root: str) -> str:
+    from .drive_crops import drive_samples, drive_seed, ensure_drive
+
+    drive = ensure_drive(drives_root, split, k, cfg.sim_frames)
+    shapes = drive_samples(drives_root, drive, cfg.gt_points, cfg.min_points, cfg.max_points,
+                           seed_base=drive_seed(split, k) * 10_000)
+    with atomic_open(path, "wb") as f:
+        np.savez(f, **_pack(shapes, 0), local_index=np.array(True))
     return path
 
 
@@ -272,8 +301,12 @@ def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, prog
             _build_chunk(cfg, split, lo, hi, str(p))
             bar.update(hi - lo)
     bar.close()
+    drive_paths = [folder / f"{split}_drive_{k:04d}.npz" for k in range(cfg.drives(split))]
+    for k, p in enumerate(progress_bar(drive_paths, desc=f"drives {split}", unit="drive", progress=progress)):
+        if not p.is_file():
+            _build_drive_chunk(cfg, split, k, str(p), str(Path(root or cache_root()) / "drives"))
     chunks = []
-    for _, _, p in spans:
+    for p in [sp[2] for sp in spans] + drive_paths:
         with np.load(p, allow_pickle=False) as z:
             chunks.append({k: z[k] for k in z.files})
     return _merge(chunks)

@@ -27,6 +27,11 @@ Structure (paper widths; `ModelConfig` holds every width, `PRESETS` the paper an
   - the valid input points are joined to the dense points and farthest point sampling picks u*u*Nc of
     them (P'_dense). With ``refine_with_input=False`` the refiner works on the dense points alone, the
     variant the paper uses on KITTI "since it would bring this noise into the final completed results".
+    ``merge="thin"`` (not the paper's; ``"fps"`` is) first drops the dense points that the input covers
+    (within two dense spacings of a valid input point, :func:`covered_dense`), so that where the surface
+    was seen the input replaces the prediction instead of lying beside it as a second layer. FPS spreads
+    its picks evenly over the support of what it samples, so a second layer a little off the seen surface
+    draws picks from the unseen side; after thinning the support is one layer and the picks follow area.
   - "It first encodes each point into multiple dimensions [64, 128, 1024]": a point-wise MLP
     3-64-128-1024. "We combine the feature with dimensions of 64 and the bottleneck layer with a size
     of 1024": the 1024-wide point features are max-pooled to one global feature per shape (the
@@ -99,6 +104,8 @@ class ModelConfig:
         stn, pfe, refiner: the three VPC-Net components; all False is PCN.
         refine_with_input: the refiner samples from input + dense points (True, the paper's ShapeNet
             model) or refines the dense points alone (False, the paper's KITTI setting).
+        merge: how input and dense points are merged before FPS: ``"fps"`` (all of both, the paper) or
+            ``"thin"`` (the input replaces the dense points it covers; see the module docstring).
         tnet_mlp, tnet_fc: T-Net shared MLP and FC widths (the 3x3 output layer comes after them).
         pointnet1: first PointNet layer; its last width is F1.
         pointnet2: second PointNet layer; its last width is F2.
@@ -118,6 +125,7 @@ class ModelConfig:
     pfe: bool = True
     refiner: bool = True
     refine_with_input: bool = True
+    merge: str = "fps"
     tnet_mlp: tuple[int, ...] = (64, 128, 1024)
     tnet_fc: tuple[int, ...] = (512, 256)
     pointnet1: tuple[int, ...] = (128, 256)
@@ -133,6 +141,8 @@ class ModelConfig:
             raise ValueError(f"num_coarse and grid_size must be >= 1, got {self.num_coarse}, {self.grid_size}")
         if not float(self.grid_scale) > 0:
             raise ValueError(f"grid_scale must be > 0, got {self.grid_scale}")
+        if self.merge not in ("fps", "thin"):
+            raise ValueError(f"merge must be 'fps' or 'thin', got {self.merge!r}")
         for name, min_len in [("tnet_mlp", 1), ("tnet_fc", 0), ("pointnet1", 1), ("pointnet2", 1),
                               ("coarse_fc", 0), ("folding", 0), ("refiner_encoder", 2),
                               ("refiner_decoder", 0)]:
@@ -216,6 +226,28 @@ class CompletionOutput:
 
 
 # ---------------------------------------------------------------------------------------------- model
+
+
+THIN_RADIUS = 2.0  # dense points within this many dense spacings of an input point are covered by it
+
+
+def covered_dense(points: np.ndarray, dense: np.ndarray, keep_at_least: int = 0) -> np.ndarray:
+    """Indices into ``dense`` (M, 3) of the points that the input ``points`` (N, 3) cover in the ``"thin"``
+    merge: those closer to an input point than `THIN_RADIUS` times the dense cloud's spacing (the median
+    distance of a dense point to its nearest dense neighbour). The radius spans a predicted surface a little
+    off the seen one, which would otherwise be a second layer. At most ``N + M - keep_at_least`` are
+    returned (the ones nearest to the input), so that at least ``keep_at_least`` points remain to sample.
+    Sorted ascending."""
+    from scipy.spatial import cKDTree
+
+    if len(points) == 0 or len(dense) < 2:
+        return np.empty(0, dtype=np.int64)
+    spacing = float(np.median(cKDTree(dense).query(dense, k=2)[0][:, 1]))
+    dist = cKDTree(points).query(dense, k=1)[0]
+    order = np.argsort(dist, kind="stable")
+    n_covered = int((dist < THIN_RADIUS * spacing).sum())
+    n_covered = max(0, min(n_covered, len(points) + len(dense) - keep_at_least))
+    return np.sort(order[:n_covered]).astype(np.int64)
 
 
 class VPCNet(nn.Module):
@@ -318,6 +350,8 @@ class VPCNet(nn.Module):
         index = np.empty((b, m), dtype=np.int64)
         for i in range(b):
             rows = np.flatnonzero(valid_np[i])
+            if self.config.merge == "thin":
+                rows = np.setdiff1d(rows, n + covered_dense(merged_np[i, :n][valid_np[i, :n]], merged_np[i, n:], m))
             index[i] = rows[farthest_point_sampling(merged_np[i, rows], m)]
         index_t = torch.from_numpy(index).to(merged.device)
         return torch.gather(merged, 1, index_t.unsqueeze(-1).expand(b, m, 3))

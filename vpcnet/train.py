@@ -49,12 +49,19 @@ from kitti_io.runlock import run_lock
 
 from .data import DataConfig, SplitData, load_split
 from .losses import chamfer_l1, emd_assignment
-from .model import pad_batch
+from .model import MODEL_FLAGS, pad_batch
 from .schedules import RECIPES, alpha_at, check_schedule, lr_at  # noqa: F401 (alpha_at, lr_at: re-exported)
 from .weights import check_finite, load_state
 from .zoo import build_model, config_for
 
 PREV_CHECKPOINT = "checkpoint.prev.pt"
+
+# What VPC-Net's refiner samples from (ModelConfig fields): FPS over input + dense points (the paper's
+# ShapeNet model), the same after the input replaces the dense points it covers, or the dense points alone
+# (the paper's KITTI setting).
+REFINER_INPUTS = {"fps": {"refine_with_input": True, "merge": "fps"},
+                  "thin": {"refine_with_input": True, "merge": "thin"},
+                  "dense": {"refine_with_input": False, "merge": "fps"}}
 
 
 @dataclass
@@ -79,12 +86,17 @@ class TrainConfig:
     warmup: int = 0
     ema: float = 0.0
     alpha: str = "paper"
+    refiner_input: str = "fps"
     data: DataConfig = field(default_factory=DataConfig)
 
     def __post_init__(self):
         check_schedule(self)
+        if self.refiner_input not in REFINER_INPUTS:
+            raise ValueError(f"refiner_input must be one of {', '.join(REFINER_INPUTS)}, got {self.refiner_input!r}")
 
     def model_config(self):
+        if self.model in MODEL_FLAGS and MODEL_FLAGS[self.model].get("refiner"):
+            return config_for(self.model, self.preset, **REFINER_INPUTS[self.refiner_input])
         return config_for(self.model, self.preset)
 
     def to_dict(self) -> dict:

@@ -13,12 +13,15 @@ import dataclasses
 import math
 from dataclasses import dataclass
 from functools import cached_property
-from typing import Sequence
+from typing import TYPE_CHECKING, Callable, Sequence
 
 import numpy as np
 
 from ..boxes import Box, yaw_matrix
-from .scene import Scene, as_generator
+from .scene import RayHits, Scene, as_generator
+
+if TYPE_CHECKING:
+    from .moving_scene import MovingScene
 
 __all__ = ["KITTI_VELODYNE_HEIGHT", "HDL64E_ELEVATIONS_DEG", "HDL64E", "LidarScan", "sensor_pose", "azimuth_window"]
 
@@ -75,6 +78,17 @@ def _check_pose(pose) -> np.ndarray:
     return T
 
 
+def _check_poses(poses, n: int) -> np.ndarray:
+    """(n, 4, 4) float64 rigid transforms, checked like :func:`_check_pose`."""
+    T = np.asarray(poses, dtype=np.float64)
+    if T.shape != (n, 4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"a pose function must return finite (K, 4, 4) transforms for K = {n} times, "
+                         f"got shape {T.shape}")
+    R = T[:, :3, :3]
+    if not np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-6) or np.any(np.linalg.det(R) < 0):
+        raise ValueError("pose rotations must be proper rotation matrices")
+    return T
+
 
 def azimuth_window(box: Box, margin_deg: float = 1.0) -> tuple[float, float] | None:
     """Azimuth interval (sensor frame) that covers a box as seen from the sensor origin.
@@ -111,9 +125,13 @@ class LidarScan:
         object_id: (N,) int32, object id of the mesh each return came from.
         mesh_id: (N,) int32, index of that mesh in the :class:`Scene`.
         primitive_id: (N,) int32, triangle index within that mesh (e.g. to look up part labels).
-        pose: (4, 4) float64, the ``world_from_sensor`` transform the sweep was taken at.
+        pose: (4, 4) float64, the ``world_from_sensor`` transform the sweep was taken at (for a
+            :meth:`HDL64E.scan_timed` sweep: the pose at the frame time ``t``, mid-sweep).
         n_rings: number of beams of the sensor (64).
         n_columns: firing columns per revolution.
+        times: (N,) float64 firing time of each return, seconds on the clock of
+            :meth:`HDL64E.scan_timed`'s ``t``; each point is in the sensor frame at its own time. ``None``
+            for :meth:`HDL64E.scan`, which has no clock (every ray at one instant).
     """
 
     points: np.ndarray
@@ -125,6 +143,7 @@ class LidarScan:
     pose: np.ndarray
     n_rings: int
     n_columns: int
+    times: np.ndarray | None = None
 
     def __len__(self) -> int:
         return int(self.points.shape[0])
@@ -144,9 +163,23 @@ class LidarScan:
         """(N,) float32, measured range (distance from the sensor origin, noise included)."""
         return np.linalg.norm(self.points[:, :3], axis=1)
 
-    def to_world(self) -> np.ndarray:
-        """(N, 3) float64, the returns in the world frame of the scene."""
-        return self.points[:, :3].astype(np.float64) @ self.pose[:3, :3].T + self.pose[:3, 3]
+    def to_world(self, sensor_pose_at: Callable[[np.ndarray], np.ndarray] | None = None) -> np.ndarray:
+        """(N, 3) float64, the returns in the world frame of the scene.
+
+        Args:
+            sensor_pose_at: ``None``: every point is mapped with :attr:`pose` (exact for :meth:`HDL64E.scan`;
+                for a skewed sweep this is what using KITTI raw with the frame's pose does). A function
+                ``(K,) times -> (K, 4, 4) world_from_sensor`` (the one given to :meth:`HDL64E.scan_timed`):
+                each point is mapped with the pose at its own firing time (de-skewing; needs :attr:`times`).
+        """
+        xyz = self.points[:, :3].astype(np.float64)
+        if sensor_pose_at is None:
+            return xyz @ self.pose[:3, :3].T + self.pose[:3, 3]
+        if self.times is None:
+            raise ValueError("this scan has no firing times; map it with its pose (sensor_pose_at=None)")
+        ut, inv = np.unique(self.times, return_inverse=True)
+        T = _check_poses(sensor_pose_at(ut), len(ut))[inv.reshape(-1)]
+        return np.einsum("nij,nj->ni", T[:, :3, :3], xyz) + T[:, :3, 3]
 
     def select(self, mask: np.ndarray) -> "LidarScan":
         """The subset of returns picked by a (N,) bool mask or an index array."""
@@ -158,6 +191,7 @@ class LidarScan:
             object_id=self.object_id[mask],
             mesh_id=self.mesh_id[mask],
             primitive_id=self.primitive_id[mask],
+            times=None if self.times is None else self.times[mask],
         )
 
     def range_image(self, fill: float = 0.0) -> np.ndarray:
@@ -186,11 +220,14 @@ class HDL64E:
     the square of the range r and with dark or slanted surfaces; weak echoes are missed). The reported range is the true range plus zero-mean Gaussian
     noise of ``range_noise_std`` metres along the beam; intensity is ``reflectivity[triangle] * |n . d|``.
 
-    Not modelled: the rolling shutter (one revolution takes 0.1 s at 10 Hz, so on a moving car the
-    columns are taken at different poses; KITTI raw data is not motion-compensated either, and
-    :meth:`column_times` gives each column's firing time should a caller want to simulate it by scanning
-    azimuth windows at interpolated poses), per-laser azimuth and origin offsets of the real unit,
-    multiple returns, beam divergence, and range-dependent intensity falloff.
+    Timing (rolling shutter): :meth:`scan` casts every ray at one instant. :meth:`scan_timed` fires
+    column ``c`` at its own time (:meth:`firing_times`) from the sensor pose at that time into a
+    :class:`~kitti_io.sim.moving_scene.MovingScene` whose movers are placed at that time, and reports each
+    point in the sensor frame at its firing time, as KITTI raw scans (not motion-compensated) are: a
+    sweep takes 0.1 s at 10 Hz, so moving cars appear stretched or compressed along their motion and
+    static geometry shows a seam behind the ego. Not modelled: per-laser azimuth and origin offsets and
+    per-laser firing delays within a column of the real unit (all 64 beams of a column fire at once
+    here), multiple returns, beam divergence, and range-dependent intensity falloff.
 
     Args:
         elevations_deg: beam elevations in degrees, highest first (default: the HDL-64E layout).
@@ -265,8 +302,24 @@ class HDL64E:
         return d
 
     def column_times(self, rate_hz: float = 10.0) -> np.ndarray:
-        """(n_columns,) float64, firing time of each column after the sweep start, seconds."""
+        """(n_columns,) float64, firing time of each column after the sweep start, seconds: column c fires
+        at the middle of its sector, (c + 0.5) / (n_columns * rate_hz)."""
         return (np.arange(self.n_columns) + 0.5) / (self.n_columns * rate_hz)
+
+    def firing_times(self, t: float, rate_hz: float = 10.0) -> np.ndarray:
+        """(n_columns,) float64, absolute firing time of each column of the sweep of the frame at time ``t``.
+
+        Convention (KITTI raw): the sweep runs from ``t - 0.5 / rate_hz`` to ``t + 0.5 / rate_hz``
+        (``timestamps_start`` / ``timestamps_end``; drive.py writes t -/+ 0.05 s at 10 Hz), so column c fires
+        at ``t - 0.5 / rate_hz + column_times(rate_hz)[c]``. With the default ``azimuth_start = pi`` column
+        0 fires first, just past the seam behind the car; the head turns clockwise seen from above (left
+        side, front, right side), faces forward (azimuth 0, where KITTI triggers the cameras and stamps
+        ``timestamps.txt``) at ``t``, and the last column fires just before the seam, behind the car.
+        """
+        rate = float(rate_hz)
+        if not (math.isfinite(rate) and rate > 0):
+            raise ValueError(f"rate_hz must be positive, got {rate_hz}")
+        return float(t) - 0.5 / rate + self.column_times(rate)
 
     def noiseless(self) -> "HDL64E":
         """The same sensor with range noise and random dropout turned off."""
@@ -297,7 +350,7 @@ class HDL64E:
         rng: np.random.Generator | int | None = None,
         azimuth_range: tuple[float, float] | None = None,
     ) -> LidarScan:
-        """Simulate one sweep.
+        """Simulate one sweep, every ray at one instant.
 
         Args:
             scene: the meshes, world frame.
@@ -311,22 +364,98 @@ class HDL64E:
                 noise, no dropout, no ``keep_prob`` below 1); otherwise the draws differ.
 
         Returns:
-            :class:`LidarScan`, sensor frame.
+            :class:`LidarScan`, sensor frame (``times`` None).
         """
         T = _check_pose(pose)
         gen = as_generator(rng)
         cols = self.columns_in(azimuth_range)
-        n_r, k = self.n_rings, len(cols)
-        if k == self.n_columns:
+        if len(cols) == self.n_columns:
             d_sensor = self.directions.reshape(-1, 3)  # ring-major, no copy
         else:
             d_sensor = self.directions[:, cols].reshape(-1, 3)
         d_world = d_sensor @ T[:3, :3].T
-        rays = np.empty((n_r * k, 6), dtype=np.float32)
+        rays = np.empty((len(d_sensor), 6), dtype=np.float32)
         rays[:, :3] = T[:3, 3]
         rays[:, 3:] = d_world
         hits = scene.cast_rays(rays)
+        return self._returns(hits, d_sensor, d_world, cols, T, gen)
 
+    def scan_timed(
+        self,
+        scene: "MovingScene",
+        sensor_pose_at: Callable[[np.ndarray], np.ndarray],
+        t: float,
+        rate_hz: float = 10.0,
+        rng: np.random.Generator | int | None = None,
+        skew: bool = True,
+        azimuth_range: tuple[float, float] | None = None,
+    ) -> LidarScan:
+        """Simulate the sweep of the frame at time ``t``, each column at its own firing time (rolling shutter).
+
+        Column c fires at ``firing_times(t, rate_hz)[c]`` (the sweep spans t -/+ 0.5 / rate_hz and faces
+        forward at t; see :meth:`firing_times`) from ``sensor_pose_at`` of that time, into the scene as it
+        is at that time (:meth:`MovingScene.cast_rays_at`), and each point is given in the sensor frame at
+        its own firing time, as in KITTI raw scans (not motion-compensated). Range noise, dropout and the
+        detection model are those of :meth:`scan` and draw from ``rng`` in the same way for the same hits.
+
+        Args:
+            scene: static meshes and rigid movers, world frame.
+            sensor_pose_at: ``(K,) float64 times -> (K, 4, 4) world_from_sensor`` (e.g.
+                :func:`kitti_io.sim.moving_scene.pose_series` of ``Street.ego_pose``).
+            t: the frame's time, seconds (KITTI ``timestamps.txt``), on the clock of the pose functions.
+            rate_hz: revolutions per second (10 for KITTI).
+            rng: generator or seed, as :meth:`scan`.
+            skew: False: no rolling shutter: every ray at ``t`` from the pose at ``t`` into the scene at
+                ``t``, i.e. exactly ``scan(scene.snapshot(t), sensor_pose_at([t])[0], rng, azimuth_range)``
+                (same points, same draws), with every firing time set to ``t``.
+            azimuth_range: only fire the columns in this window (see :meth:`columns_in`).
+
+        Returns:
+            :class:`LidarScan`: ``points`` in the sensor frame at each point's firing time, ``times`` those
+            times, ``pose`` the ``world_from_sensor`` at ``t``.
+        """
+        tc_all = self.firing_times(t, rate_hz)
+        T_mid = _check_poses(sensor_pose_at(np.array([float(t)])), 1)[0]
+        if not skew:
+            out = self.scan(scene.snapshot(float(t)), T_mid, rng, azimuth_range)
+            return dataclasses.replace(out, times=np.full(len(out), float(t)))
+        gen = as_generator(rng)
+        cols = self.columns_in(azimuth_range)
+        n_r, k = self.n_rings, len(cols)
+        tc = tc_all[cols]
+        P = _check_poses(sensor_pose_at(tc), k)  # (k, 4, 4), one pose per column
+        dirs = self.directions[:, cols]  # (n_r, k, 3)
+        d_sensor = dirs.reshape(-1, 3)
+        d_world = np.einsum("kij,rkj->rki", P[:, :3, :3], dirs).reshape(-1, 3)
+        rays = np.empty((n_r * k, 6), dtype=np.float32)
+        rays[:, :3] = np.broadcast_to(P[None, :, :3, 3], (n_r, k, 3)).reshape(-1, 3)
+        rays[:, 3:] = d_world
+        times = np.broadcast_to(tc, (n_r, k)).reshape(-1)
+        hits = scene.cast_rays_at(rays, times, max_t=self.max_range)
+        return self._returns(hits, d_sensor, d_world, cols, T_mid, gen, times)
+
+    def _returns(
+        self,
+        hits: RayHits,
+        d_sensor: np.ndarray,
+        d_world: np.ndarray,
+        cols: np.ndarray,
+        pose: np.ndarray,
+        gen: np.random.Generator,
+        times: np.ndarray | None = None,
+    ) -> LidarScan:
+        """The return model on the first hits of a sweep's rays (ring-major over the columns ``cols``).
+
+        Args:
+            hits: :class:`RayHits` of the (n_rings * K,) rays.
+            d_sensor: (n_rings * K, 3) unit ray directions, sensor frame at each ray's firing time.
+            d_world: (n_rings * K, 3) the same directions in the world frame.
+            cols: (K,) column indices.
+            pose: (4, 4) ``world_from_sensor`` stored in the scan.
+            gen: draws (first dropout, then range noise, each only when needed).
+            times: (n_rings * K,) firing times, or None.
+        """
+        k = len(cols)
         idx = np.flatnonzero(hits.hit & (hits.t >= self.min_range) & (hits.t <= self.max_range))
         cosi = np.abs(np.einsum("ij,ij->i", hits.normal[idx].astype(np.float64), d_world[idx]))
         if self.min_incidence_cos > 0:
@@ -352,8 +481,8 @@ class HDL64E:
             object_id=hits.object_id[idx],
             mesh_id=hits.mesh_id[idx],
             primitive_id=hits.primitive_id[idx],
-            pose=T.copy(),
-            n_rings=n_r,
+            pose=pose.copy(),
+            n_rings=self.n_rings,
             n_columns=self.n_columns,
+            times=None if times is None else times[idx].copy(),
         )
-

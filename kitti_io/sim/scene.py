@@ -145,6 +145,29 @@ class Scene:
         self._rc = None
         return len(self._vertices) - 1
 
+    def add_scene(self, other: "Scene", transform: np.ndarray | None = None) -> list[int]:
+        """Add every mesh of another scene, in its order, with the same object ids and attributes.
+
+        Args:
+            other: the scene to copy (left unchanged).
+            transform: (4, 4) ``this_from_other`` rigid transform applied to the vertices
+                (``v @ R.T + p``); ``None``: the vertices are copied as they are.
+
+        Returns:
+            The new mesh ids, one per mesh of ``other``.
+        """
+        ids = []
+        R = p = None
+        if transform is not None:
+            T = np.asarray(transform, dtype=np.float64)
+            if T.shape != (4, 4):
+                raise ValueError(f"transform must be (4, 4), got shape {T.shape}")
+            R, p = np.ascontiguousarray(T[:3, :3]), T[:3, 3].copy()
+        for v, f, oid, keep, refl in zip(other._vertices, other._triangles, other._object_ids, other._keep,
+                                         other._refl):
+            ids.append(self.add_mesh(v if R is None else v @ R.T + p, f, oid, keep_prob=keep, reflectivity=refl))
+        return ids
+
     def add_box(self, box: Box, object_id: int, **kwargs) -> int:
         """Add the closed 12-triangle mesh of ``box`` (see :func:`box_mesh`); kwargs as :meth:`add_mesh`."""
         return self.add_mesh(*box_mesh(box), object_id=object_id, **kwargs)

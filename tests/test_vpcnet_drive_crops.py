@@ -1,0 +1,41 @@
+"""Training pairs from simulated drives: crops of the drive's vehicles with their true shapes."""
+import numpy as np
+import pytest
+from scipy.spatial import cKDTree
+
+from vpcnet.data import DataConfig, load_split
+from vpcnet.drive_crops import KIND_DRIVE, drive_seed
+
+TINY = DataConfig(n_train=2, n_val=1, n_test=1, gt_points=2048, depth_views=1, lidar_views=1,
+                  sim_drives=1, sim_val_drives=0, sim_frames=2)
+
+
+@pytest.fixture(scope="module")
+def split(tmp_path_factory):
+    return load_split(TINY, "train", root=tmp_path_factory.mktemp("data"))
+
+
+def test_drive_crops_join_the_train_split_after_the_procedural_shapes(split):
+    drive = np.flatnonzero(split.kinds == KIND_DRIVE)
+    assert len(drive) > 0 and (split.shape_index[drive] >= TINY.n_train).all()
+    assert (split.shape_index[split.kinds != KIND_DRIVE] < TINY.n_train).all()
+    assert len(split.gt) == split.shape_index.max() + 1 and split.gt.shape[1:] == (2048, 3)
+    # Each drive sample's seed names its drive and track, far from every procedural seed.
+    assert (split.seeds[TINY.n_train:] // 10_000 == drive_seed("train", 0)).all()
+    assert TINY.key() != DataConfig().key() and DataConfig(sim_frames=7).key() == DataConfig().key()
+
+
+def test_drive_crops_lie_on_their_true_shape(split):
+    """The simulator knows each vehicle's surface: a crop's points (canonical frame) lie on its gt cloud,
+    up to the scanner's range noise and the gt sampling (2048 points: spacing ~0.03 car lengths)."""
+    for i in np.flatnonzero(split.kinds == KIND_DRIVE):
+        p = split.partial(i)
+        d = cKDTree(split.gt[split.shape_index[i]]).query(p)[0]
+        assert np.median(d) < 0.03, (i, np.median(d))
+        assert (np.abs(p[:, 0]) <= 0.5 + 1e-6).all()
+
+
+def test_no_drive_crops_in_the_test_split(tmp_path):
+    with pytest.raises(ValueError):
+        drive_seed("test", 0)
+    assert TINY.drives("test") == 0
