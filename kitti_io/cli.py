@@ -2,7 +2,7 @@
 
   kitti-io info    --seq S [--kitti-root DIR] [--frames A-B] [--classes Car,Van]
   kitti-io extract --seq S [--kitti-root DIR] [--frames A-B] [--classes Car] [--interval 1] --out DIR
-  kitti-io simulate --seq sim_NN [--out DIR] [--scans 100] [--seed S]
+  kitti-io simulate --seq sim_NN [--out DIR] [--scans 100] [--seed S] [--no-skew]
 
 ``--frames`` is a frame range wherever it appears (:func:`kitti_io.extract.parse_frames`); the number
 of scans a simulation makes is ``--scans``. Bad input prints one line (``error: <file>: <problem>``)
@@ -52,6 +52,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--scans", default="100", help="number of 10 Hz scans (default 100)")
     p.add_argument("--frames", default=None, help=argparse.SUPPRESS)  # refused: a range elsewhere
     p.add_argument("--seed", default=None, help="integer seed (default: NN of sim_NN)")
+    p.add_argument("--no-skew", action="store_true",
+                   help="scan every ray at the frame's time (default: each column at its own time of the 0.1 s "
+                        "sweep, as the HDL-64E; a drive of either setting is its own drive; needs --out)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
     return parser
 
@@ -93,14 +96,14 @@ def _simulate(args: argparse.Namespace) -> int:
     if scans < 1:
         raise DataError(None, f"--scans must be at least 1, got {scans}")
     seed = ref.drive if args.seed is None else _int_arg("--seed", args.seed)
-    if args.out is None and (scans, seed) != (SIM_DEFAULT_FRAMES, ref.drive):
+    if args.out is None and (scans, seed, args.no_skew) != (SIM_DEFAULT_FRAMES, ref.drive, False):
         # The cache holds sim_NN as every other command makes it on first use; another version there
         # would make `harness ... --seq sim_NN` refuse the cached drive.
         raise DataError(None, f"the simulation cache holds {args.seq} with {SIM_DEFAULT_FRAMES} scans and seed "
-                              f"{ref.drive}, as every command makes it; give --out ROOT for other --scans or --seed")
+                              f"{ref.drive}, as every command makes it; give --out ROOT for other --scans, --seed or --no-skew")
     out = simulate_drive(args.out or sim_cache_root(), ref.drive, frames=scans, seed=seed,
-                         replace_stale=args.out is None)
-    print(f"{args.seq}: {scans} scans, seed {seed} -> {out}")
+                         replace_stale=args.out is None, skew=not args.no_skew)
+    print(f"{args.seq}: {scans} scans, seed {seed}{', no skew' if args.no_skew else ''} -> {out}")
     return 0
 
 

@@ -97,6 +97,7 @@ SLOW_MODULES = {
     "test_vpcnet_train.py": "real training runs, resumed and uninterrupted (16 s)",
     "test_harness_shape.py": "module fixtures simulate a world and run harness shape with MMD (11 s)",
     "test_demo_reproduces.py": "makes sim_00 in the cache on first use (2-3 min) and registers 5 frames",
+    "test_vpcnet_drive_crops.py": "simulates a drive for the training split (15 s)",
 }
 _SIM = "simulates a drive (the LiDAR ray casting)"
 _TRAIN = "trains a tiny network for a few steps"
@@ -134,6 +135,10 @@ SLOW_TESTS = {
     "test_faults_sim.py::test_second_run_waits_for_the_first": "needs the simulated reference drive",
     "test_faults_sim.py::test_complete_drive_is_read_without_the_lock": "needs the simulated reference drive",
     "test_sim_split.py::test_simulation_is_an_explicit_step": _SIM + " (4 s)",
+    "test_sim_street.py::test_ego_turns_within_city_bounds": "five 300-frame streets (4-6 s)",
+    "test_sim_street.py::test_routes_have_turns_bends_intersections_and_lane_changes": "eight routes (3-5 s)",
+    "test_sim_street.py::test_no_two_vehicles_and_no_vehicle_and_the_ego_ever_touch": "overlap tests at every frame (1-2 s)",
+    "test_sim_street.py::test_vehicles_rotate_relative_to_the_ego_between_frames": "seven 100-frame streets (1.4 s)",
     "test_sim_vehicles.py::test_closed_two_manifold_outward": "mesh checks of 48 vehicles (8 s)",
     "test_sim_vehicles.py::test_winding_numbers_inside_one_outside_zero": "winding numbers on dense grids (2 s)",
     "test_cli_kitti_io.py::test_real_extract_all_45_frames": "extracts all 45 frames of the KITTI sample (3 s)",

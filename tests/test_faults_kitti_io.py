@@ -492,9 +492,11 @@ def test_simulate_into_the_cache_takes_only_the_settings_every_command_uses(tmp_
     monkeypatch.setenv("VPC_SIM_CACHE", str(cache))
     assert main(["simulate", "--seq", "sim_03", "--scans", "2"]) == 2
     assert _err_line(capsys) == ("error: the simulation cache holds sim_03 with 100 scans and seed 3, as every "
-                                 "command makes it; give --out ROOT for other --scans or --seed")
+                                 "command makes it; give --out ROOT for other --scans, --seed or --no-skew")
     assert main(["simulate", "--seq", "sim_03", "--seed", "4"]) == 2
     assert "give --out ROOT" in _err_line(capsys)
+    assert main(["simulate", "--seq", "sim_03", "--no-skew"]) == 2
+    assert "--no-skew" in _err_line(capsys)
     assert not cache.exists()
 
 

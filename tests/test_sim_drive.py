@@ -10,7 +10,8 @@ from kitti_io.canonical import to_canonical
 from kitti_io.cli import main
 from kitti_io.crops import frame_crops
 from kitti_io.sequences import open_sequence
-from kitti_io.sim.drive import SIM_DATE, drive_dir, simulate_drive
+from kitti_io.sim.drive import RATE_HZ, SIM_DATE, drive_dir, simulate_drive
+from kitti_io.sim.street import make_street
 from kitti_io.tracklets import read_tracklets
 
 FRAMES = 3
@@ -30,11 +31,20 @@ def test_layout_and_pykitti(sim_root):
     assert len(data) == FRAMES and len(data.velo_files) == FRAMES
     scan = data.get_velo(1)
     assert scan.shape[1] == 4 and len(scan) > 50_000
-    # The ego moves along +x at its speed: pykitti's oxts poses, in the velodyne frame, say so.
-    speed = json.loads((d / "sim.json").read_text())["street"]["ego_speed"]
+    # pykitti's oxts poses, in the velodyne frame and relative to the first, are the street's ego poses.
+    sim = json.loads((d / "sim.json").read_text())
+    street = make_street(sim["seed"], sim["frames"], RATE_HZ)
+    assert sim["street"] == street.params
     T = [o.T_w_imu @ np.linalg.inv(data.calib.T_velo_imu) for o in data.oxts]
-    step = (np.linalg.inv(T[0]) @ T[2])[:3, 3]
-    np.testing.assert_allclose(step, [2 * speed / 10, 0, 0], atol=5e-3)
+    for i in range(1, FRAMES):
+        want = np.linalg.inv(street.ego_pose(0.0)) @ street.ego_pose(i / RATE_HZ)
+        got = np.linalg.inv(T[0]) @ T[i]
+        np.testing.assert_allclose(got[:3, :3], want[:3, :3], atol=1e-6)
+        np.testing.assert_allclose(got[:3, 3], want[:3, 3], atol=5e-3)
+    # It moved (forwards) as far as its motion along its path says; over 0.2 s chord and arc agree to mm.
+    step = (np.linalg.inv(T[0]) @ T[FRAMES - 1])[:3, 3]
+    travelled = street.ego_motion.s_at((FRAMES - 1) / RATE_HZ) - street.ego_motion.s_at(0.0)
+    assert np.linalg.norm(step) == pytest.approx(travelled, abs=5e-3) and step[0] >= 0
 
 
 def test_ground_truth_matches_labels(sim_root):
@@ -52,6 +62,30 @@ def test_ground_truth_matches_labels(sim_root):
         np.testing.assert_allclose(ext[:2], [1.0, t.h / t.l], rtol=0.03)
         assert t.w / t.l * 0.99 <= ext[2] <= (t.w + 0.45) / t.l
         assert t.l == pytest.approx(vehicles.loc[tid, "l"])
+
+
+def test_a_vehicle_that_leaves_and_comes_back_gets_a_tracklet_per_run(tmp_path):
+    """Labelled in frames 0-2 and 5-6 (out of range in 3-4, as on a curving route): two tracklets, each with
+    its own id, ground truth and vehicles.csv row naming the same street vehicle."""
+    import pandas as pd
+    from kitti_io.sim import drive as sim
+
+    street = make_street(5, 8, RATE_HZ)
+    a, b = street.vehicles[0].track_id, street.vehicles[1].track_id
+    labels = {f: [] for f in range(8)}
+    for tid, frames in ((a, (0, 1, 2, 5, 6)), (b, (1, 2, 3))):
+        for f in frames:
+            labels[f].append({"track_id": tid, "box": [10.0 + f, 2.0, -1.73, 4.5, 1.8, 1.5, 0.1], "occlusion": 0,
+                              "amt_occlusion": 0.0, "truncation": 0, "labelled": True, "in_view": True})
+    fleet = sim._Fleet(street)
+    tracks = sim._tracklets(street, fleet, labels, 8)
+    assert [(tid, t.first_frame, len(t.poses)) for tid, t in tracks] == [(a, 0, 3), (b, 1, 3), (a, 5, 2)]
+    assert [p.tx for p in tracks[2][1].poses] == [15.0, 16.0]
+    sim._write_ground_truth(tmp_path / "gt", street, fleet, [tid for tid, _ in tracks])
+    rows = pd.read_csv(tmp_path / "gt" / "vehicles.csv")
+    assert list(rows["track_id"]) == [0, 1, 2] and list(rows["street_vehicle"]) == [a, b, a]
+    assert list(rows["kind"]) == [street.vehicles[i].kind for i in (a, b, a)]
+    assert filecmp.cmp(tmp_path / "gt" / "0.npy", tmp_path / "gt" / "2.npy", shallow=False)
 
 
 def test_points_lie_on_the_ground_truth_surface(sim_root):

@@ -6,17 +6,28 @@ HDL-64E model from the moving ego car (:mod:`kitti_io.sim.hdl64e`), and writes u
   raw/<date>/calib_*.txt                                    idealised calibration (kitti_layout)
   raw/<date>/<date>_drive_<nnnn>_sync/velodyne_points/      data/*.bin, timestamps*.txt
   raw/<date>/<date>_drive_<nnnn>_sync/oxts/                 data/*.txt, timestamps.txt, dataformat.txt
-  raw/<date>/<date>_drive_<nnnn>_sync/tracklet_labels.xml   vehicles within LABEL_RANGE of the sensor
+  raw/<date>/<date>_drive_<nnnn>_sync/tracklet_labels.xml   the vehicles LABEL_RULE labels
   raw/<date>/<date>_drive_<nnnn>_sync/gt/                   <track_id>.npy (16,384 canonical points),
                                                             <track_id>.ply (mesh, canonical frame),
-                                                            vehicles.csv (track_id, seed, body_type, l, w, h, ...)
+                                                            vehicles.csv (track_id, street_vehicle, seed,
+                                                            body_type, l, w, h, parked, speed, kind)
   raw/<date>/<date>_drive_<nnnn>_sync/sim.json              seed, frames and street parameters (written last)
   raw/<date>/<date>_drive_<nnnn>_sync/sim.partial.json      while unfinished: settings, finished frames
 
-Labels: a vehicle is labelled in every frame where its box centre lies within LABEL_RANGE of the
-sensor. ``occlusion`` (0 visible, 1 partly, 2 largely occluded) and ``amt_occlusion`` come from rays
-cast at points on its surface: the share of those whose first hit is another object. ``truncation``
-refers to the left colour camera's field of view as in KITTI (0 inside, 1 partly, 2 outside).
+Labels follow KITTI's annotators (:mod:`kitti_io.sim.labels`, ``LABEL_RULE``): a vehicle is labelled in a
+frame when it is within 80 m, at least partly in the left colour camera's image, less than 80% occluded as
+seen from that camera and hit by at least 8 points of the frame's scan; gaps of up to 2 frames inside a
+track are bridged as KITTI's interpolated poses (tracklet state 1). Each run of labelled frames of a
+vehicle is one tracklet (a vehicle that leaves and comes back, as on a curving route, has several;
+vehicles.csv maps each to its street vehicle). ``occlusion`` (0 visible, 1 partly, 2 largely occluded;
+KITTI's level 3, unknown, is written as 2 since raw tracklets know 0-2) and ``amt_occlusion`` come from
+rays cast from the camera at points on the vehicle's surface that face it; ``truncation`` is KITTI's level
+of the share of the projected box outside the image.
+
+Scans are skewed as the HDL-64E's (``skew=True``, the default): each column fires at its own time of the
+0.1 s sweep around the frame's time, from the ego's pose then, at the vehicles where they are then, and
+each point is in the sensor frame of its firing time (KITTI raw scans are not motion-compensated);
+labels and oxts poses are those of the frame's time. ``skew=False`` scans every ray at the frame's time.
 
 Each frame's scan uses its own generator, seeded by (seed, frame), and every file is written
 atomically (:mod:`kitti_io.atomic`); each finished frame's size and SHA-256 go into sim.partial.json,
@@ -41,7 +52,7 @@ from pathlib import Path
 import numpy as np
 
 from ..atomic import atomic_open, atomic_write_bytes, atomic_write_json, atomic_save_npy, file_record, verify_file
-from ..boxes import Box, yaw_matrix
+from ..boxes import Box, points_in_boxes, yaw_matrix
 from ..canonical import to_canonical
 from ..errors import DataError
 from ..progress import progress as progress_bar
@@ -49,16 +60,18 @@ from ..runlock import LOCK_NAME, run_lock
 from ..sequences import SIM_DATE, SIM_MANIFEST
 from ..tracklets import Tracklet, TrackletPose, write_tracklets
 from . import kitti_layout
+from . import labels as sim_labels
 from .lidar_model import kitti_hdl64e, paint_reflectivity, vehicle_keep_prob
 from .street import VEHICLE_ID_BASE, Street, VehiclePlan, make_street
 
 SIM_EPOCH = 4070952000.0  # 2099-01-01 12:00:00 UTC, the first scan's time
 RATE_HZ = 10.0
-LABEL_RANGE = 80.0  # metres from the sensor, horizontal
+LABEL_RULE = sim_labels.KITTI_RULE  # which vehicles are labelled (kitti_io.sim.labels.LabelRule)
+LABEL_RANGE = LABEL_RULE.max_range  # metres from the sensor, horizontal
+PROBES = 512  # surface points per vehicle for the occlusion rays
 SCENE_RANGE = 125.0  # vehicles farther than this are left out of a frame's scene (beyond 120 m range)
-CAMERA_HALF_FOV = np.arctan(1242.0 / 2 / kitti_layout.FOCAL)
 GT_POINTS = 16384
-SIM_VERSION = 2  # bump when the scene or sensor model changes: cached drives are then remade
+SIM_VERSION = 3  # bump when the scene or sensor model changes: cached drives are then remade
 SEED_MAX = 2**32 - 1  # numpy's legacy seed range, so that a seed suits every numpy generator
 MANIFEST = SIM_MANIFEST  # written last: the drive is complete (kitti_io.sequences reads it)
 PARTIAL = "sim.partial.json"  # written first: settings, then each finished frame's file record and labels
@@ -87,60 +100,62 @@ class _Fleet:
 
     def get(self, plan: VehiclePlan):
         if plan.track_id not in self._cache:
-            from .sampling import sample_surface
-
             mesh = _vehicle_mesh(plan.seed, plan.body_type)
             keep = vehicle_keep_prob(mesh)
             rng = np.random.default_rng(plan.seed)
-            probes = sample_surface(mesh.vertices, mesh.triangles, 192, seed=plan.seed)
-            probes = probes[probes[:, 2] > 0.08]  # the underside is hidden by the road itself
+            probes = sim_labels.surface_probes(mesh.vertices, mesh.triangles, PROBES, seed=plan.seed)
             reflectivity = paint_reflectivity(rng)
             self._cache[plan.track_id] = (mesh, keep, probes, reflectivity)
         return self._cache[plan.track_id]
 
 
 def _world_vertices(mesh, plan: VehiclePlan, t: float) -> np.ndarray:
-    x, y = plan.position(t)
-    return mesh.vertices @ yaw_matrix(plan.heading).T + [x, y, 0.0]
+    """(V, 3) the vehicle's mesh placed at its pose at time t (world frame)."""
+    x, y, yaw = plan.pose(t)
+    return mesh.vertices @ yaw_matrix(yaw).T + [x, y, 0.0]
 
 
 def _velo_box(mesh, plan: VehiclePlan, t: float, T_w_velo: np.ndarray) -> Box:
-    x, y = plan.position(t)
+    """The vehicle's box at time t in the velodyne frame of the pose ``T_w_velo`` (4, 4)."""
+    x, y, yaw = plan.pose(t)
     p = np.linalg.inv(T_w_velo) @ np.array([x, y, 0.0, 1.0])
     ego_yaw = np.arctan2(T_w_velo[1, 0], T_w_velo[0, 0])
-    yaw = float(np.angle(np.exp(1j * (plan.heading - ego_yaw))))
-    return Box(float(p[0]), float(p[1]), float(p[2]), mesh.length, mesh.width, mesh.height, yaw)
+    rel = float(np.angle(np.exp(1j * (yaw - ego_yaw))))
+    return Box(float(p[0]), float(p[1]), float(p[2]), mesh.length, mesh.width, mesh.height, rel)
 
 
-def _truncation(box: Box) -> int:
-    corners = box.corners()
-    inside = (corners[:, 0] > 0) & (np.abs(np.arctan2(corners[:, 1], corners[:, 0])) <= CAMERA_HALF_FOV)
-    return 0 if inside.all() else (2 if not inside.any() else 1)
-
-
-def _occlusions(scene, plans: list[VehiclePlan], probes_world: list[np.ndarray], origin) -> list[tuple[int, float]]:
-    """KITTI occlusion state and amount of each vehicle, from rays cast at points on its surface.
-
-    All vehicles' rays go into one ray-casting call (a call has a fixed cost of milliseconds). A probe
-    ray whose first hit is the vehicle itself is visible or self-occluded; one that first hits another
-    object before reaching the probe is occluded. The amount is occluded / (occluded + own).
-    """
-    if not plans:
+def _frame_labels(scene, plans: list[VehiclePlan], boxes: dict[int, Box], fleet: "_Fleet", t: float,
+                  T_w_velo: np.ndarray, points: np.ndarray) -> list[dict]:
+    """The label candidates of one frame: every vehicle of ``plans`` within LABEL_RULE.max_range, with its
+    box (velodyne frame), what LABEL_RULE decides from (camera truncation, occluded share seen from the
+    left colour camera, scan points in the box) and the decision; (N, 4) ``points`` is the frame's scan."""
+    cands = [p for p in plans if np.hypot(boxes[p.track_id].x, boxes[p.track_id].y) <= LABEL_RULE.max_range]
+    if not cands:
         return []
-    d = np.concatenate(probes_world) - origin
-    dist = np.linalg.norm(d, axis=1)
-    rays = np.hstack([np.broadcast_to(origin, d.shape), d / dist[:, None]]).astype(np.float32)
-    hits = scene.cast_rays(rays)
-    owner = np.concatenate([np.full(len(p), VEHICLE_ID_BASE + plan.track_id) for plan, p in zip(plans, probes_world)])
-    own = hits.hit & (hits.object_id == owner)
-    other = hits.hit & ~own & (hits.t < dist - 0.05)
-    out, lo = [], 0
-    for p in probes_world:
-        hi = lo + len(p)
-        n_own, n_other = int(own[lo:hi].sum()), int(other[lo:hi].sum())
-        amt = n_other / (n_own + n_other) if n_own + n_other else 1.0
-        out.append((0 if amt < 0.1 else 1 if amt < 0.5 else 2, float(amt)))
-        lo = hi
+    pts, nrm, own = [], [], []
+    for p in cands:
+        probes, normals = fleet.get(p)[2]
+        x, y, yaw = p.pose(t)
+        R = yaw_matrix(yaw)
+        pts.append(probes @ R.T + [x, y, 0.0])
+        nrm.append(normals @ R.T)
+        own.append(np.full(len(probes), VEHICLE_ID_BASE + p.track_id))
+    pts, nrm, own = np.concatenate(pts), np.concatenate(nrm), np.concatenate(own)
+    occ = sim_labels.occlusions(scene.cast_rays, pts, own, sim_labels.camera_origin(T_w_velo), nrm,
+                                sim_labels.in_image(pts, T_w_velo))
+    box_list = [boxes[p.track_id] for p in cands]
+    counts = points_in_boxes(points, box_list).sum(axis=1)
+    out = []
+    for p, b, n in zip(cands, box_list, counts):
+        level, amount = occ[VEHICLE_ID_BASE + p.track_id]
+        trunc = sim_labels.camera_truncation(b)
+        rng = float(np.hypot(b.x, b.y))
+        out.append({"track_id": p.track_id, "box": b.as_array().tolist(),
+                    "occlusion": min(level, 2),  # raw tracklets know 0 visible, 1 partly, 2 fully occluded
+                    "amt_occlusion": float(amount) if np.isfinite(amount) else -1.0,
+                    "truncation": sim_labels.truncation_level(trunc), "camera_truncation": trunc,
+                    "points": int(n), "in_view": LABEL_RULE.in_view(rng, trunc),
+                    "labelled": LABEL_RULE.decide(rng, trunc, amount, int(n))})
     return out
 
 
@@ -166,7 +181,8 @@ def frame_scene(street: Street, frame: int, fleet: "_Fleet | None" = None):
     scene = Scene()
     for part in street.static:
         scene.add_mesh(part.vertices, part.triangles, part.object_id, reflectivity=part.reflectivity)
-    near = [p for p in street.vehicles if np.hypot(*(np.array(p.position(t)) - origin[:2])) < SCENE_RANGE]
+    xy = street.vehicle_poses(t)[:, :2]
+    near = [p for p, d in zip(street.vehicles, np.hypot(*(xy - origin[:2]).T)) if d < SCENE_RANGE]
     for plan in near:
         mesh, keep, _, refl = fleet.get(plan)
         scene.add_mesh(_world_vertices(mesh, plan, t), mesh.triangles, VEHICLE_ID_BASE + plan.track_id,
@@ -300,16 +316,17 @@ def _write_frame(path: Path, points: np.ndarray) -> dict:
 
 
 def drive_is_made(root: str | Path, drive: int, frames: int = 100, seed: int = 0, date: str = SIM_DATE,
-                  replace_stale: bool = False) -> bool:
+                  replace_stale: bool = False, skew: bool = True) -> bool:
     """Whether ``root`` holds the complete drive of these settings, so that :func:`simulate_drive` with the
     same arguments returns at once; DataError when it holds a complete drive of other settings."""
     out = drive_dir(root, drive, date)
-    settings = {"version": SIM_VERSION, "seed": seed, "frames": frames, "date": date, "drive": drive}
+    settings = {"version": SIM_VERSION, "seed": seed, "frames": frames, "date": date, "drive": drive, "skew": skew}
     return _finished(out, settings, replace_stale) and not (out / PARTIAL).exists()
 
 
 def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 0, progress: bool | None = None,
-                   date: str = SIM_DATE, replace_stale: bool = False, wait_s: float = LOCK_WAIT_S) -> Path:
+                   date: str = SIM_DATE, replace_stale: bool = False, wait_s: float = LOCK_WAIT_S,
+                   skew: bool = True) -> Path:
     """Simulate one drive into the KITTI root ``root``; returns the drive folder.
 
     A run writes ``sim.partial.json`` (the settings, then each finished frame's file record and labels)
@@ -326,6 +343,8 @@ def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 
         replace_stale: remove a drive made by another simulator version instead of refusing (for the
             cache, whose drives are the project's own; never for a folder the user named).
         wait_s: how long to wait for another process simulating the same drive.
+        skew: scan each column at its own time of the sweep (True, as KITTI's HDL-64E) or every ray at the
+            frame's time (False); part of the settings (a drive of the other setting is another drive).
 
     Raises:
         DataError: a bad argument (before anything is written), a folder that is not a simulated drive,
@@ -335,7 +354,7 @@ def simulate_drive(root: str | Path, drive: int, frames: int = 100, seed: int = 
     root = Path(root)
     drive, frames, seed = _check_args(root, drive, frames, seed)
     out = drive_dir(root, drive, date)
-    settings = {"version": SIM_VERSION, "seed": seed, "frames": frames, "date": date, "drive": drive}
+    settings = {"version": SIM_VERSION, "seed": seed, "frames": frames, "date": date, "drive": drive, "skew": skew}
     if _finished(out, settings, replace_stale) and not (out / PARTIAL).exists():
         return out  # without the lock: a complete drive is only read (and may be read-only)
     _refuse_foreign(out)
@@ -367,7 +386,8 @@ def _simulate(out: Path, settings: dict, done: dict[int, dict], progress: bool |
     kitti_layout.write_calibration(out.parent)
 
     fleet = _Fleet(street)
-    lidar = kitti_hdl64e()
+    sweep = _Sweeper(street, fleet, seed) if settings.get("skew", True) else \
+        (lambda i: _still_sweep(street, fleet, seed, i))
     times = SIM_EPOCH + np.arange(frames) / RATE_HZ
     poses = np.stack([street.ego_pose(i / RATE_HZ) for i in range(frames)])
     kept: dict[int, dict] = {}
@@ -378,17 +398,10 @@ def _simulate(out: Path, settings: dict, done: dict[int, dict], progress: bool |
             continue
         t = i / RATE_HZ
         T = poses[i]
-        origin = T[:3, 3]
-        scene, near = frame_scene(street, i, fleet)
-        scan = lidar.scan(scene, T, rng=np.random.default_rng([seed, i]))
+        scene, near, scan = sweep(i)
         record = _write_frame(bin_path, scan.points)
         boxes = {p.track_id: _velo_box(fleet.get(p)[0], p, t, T) for p in near}
-        labelled = [p for p in near if np.hypot(boxes[p.track_id].x, boxes[p.track_id].y) <= LABEL_RANGE]
-        occ = _occlusions(scene, labelled, [_probe_world(fleet.get(p)[2], p, t) for p in labelled], origin)
-        frame_labels = [{"track_id": p.track_id, "box": boxes[p.track_id].as_array().tolist(), "occlusion": o,
-                         "amt_occlusion": a, "truncation": _truncation(boxes[p.track_id])}
-                        for p, (o, a) in zip(labelled, occ)]
-        kept[i] = {"bin": record, "labels": frame_labels}
+        kept[i] = {"bin": record, "labels": _frame_labels(scene, near, boxes, fleet, t, T, scan.points)}
         atomic_write_json(out / PARTIAL, {**partial, "done": {str(f): r for f, r in sorted(kept.items())}},
                           indent=None)
 
@@ -405,30 +418,97 @@ def _simulate(out: Path, settings: dict, done: dict[int, dict], progress: bool |
     (out / PARTIAL).unlink()
 
 
-def _probe_world(probes: np.ndarray, plan: VehiclePlan, t: float) -> np.ndarray:
-    x, y = plan.position(t)
-    return probes @ yaw_matrix(plan.heading).T + [x, y, 0.0]
+def _still_sweep(street: Street, fleet: _Fleet, seed: int, i: int):
+    """Frame i scanned without skew: every ray at t = i / RATE_HZ into :func:`frame_scene`.
+
+    Returns:
+        (the scene, whose ``cast_rays`` the labels use; the vehicles in it; the :class:`LidarScan`).
+    """
+    scene, near = frame_scene(street, i, fleet)
+    scan = kitti_hdl64e().scan(scene, street.ego_pose(i / RATE_HZ), rng=np.random.default_rng([seed, i]))
+    return scene, near, scan
+
+
+class _Sweeper:
+    """Frames scanned with skew, as the HDL-64E sweeps (:meth:`~kitti_io.sim.hdl64e.HDL64E.scan_timed`):
+    each column fires at its own time of the 0.1 s sweep around t = i / RATE_HZ, from the ego's pose at
+    that time, at the vehicles where they are then; each point is in the sensor frame of its firing time,
+    as in KITTI raw (not motion-compensated). The static scene is built once per drive and each vehicle's
+    mesh once, in its own frame (:class:`~kitti_io.sim.moving_scene.MovingScene`); vehicles that left the
+    scene are dropped from the cache.
+
+    Calling it with frame i returns (an object whose ``cast_rays`` casts into the scene at t, for the labels;
+    the vehicles within SCENE_RANGE at t; the :class:`LidarScan`).
+    """
+
+    def __init__(self, street: Street, fleet: _Fleet, seed: int):
+        from .moving_scene import pose_series
+        from .scene import Scene
+
+        self.street, self.fleet, self.seed = street, fleet, seed
+        self.lidar = kitti_hdl64e()
+        self.static = Scene()
+        for part in street.static:
+            self.static.add_mesh(part.vertices, part.triangles, part.object_id, reflectivity=part.reflectivity)
+        self.ego_at = pose_series(street.ego_pose)
+        self.local: dict[int, object] = {}
+
+    def _local(self, plan: VehiclePlan):
+        from .scene import Scene
+
+        if plan.track_id not in self.local:
+            mesh, keep, _, refl = self.fleet.get(plan)
+            scene = Scene()
+            scene.add_mesh(mesh.vertices, mesh.triangles, VEHICLE_ID_BASE + plan.track_id, keep_prob=keep,
+                           reflectivity=refl)
+            self.local[plan.track_id] = scene
+        return self.local[plan.track_id]
+
+    def __call__(self, i: int):
+        from types import SimpleNamespace
+
+        from .moving_scene import MovingScene, planar_pose
+
+        t = i / RATE_HZ
+        origin = self.street.ego_pose(t)[:3, 3]
+        xy = self.street.vehicle_poses(t)[:, :2]
+        near = [p for p, d in zip(self.street.vehicles, np.hypot(*(xy - origin[:2]).T)) if d < SCENE_RANGE]
+        ms = MovingScene(self.static)
+        for plan in near:
+            ms.add_mover(self._local(plan), planar_pose(plan.pose, vectorized=True))
+        for tid in set(self.local) - {p.track_id for p in near}:
+            del self.local[tid]
+        scan = self.lidar.scan_timed(ms, self.ego_at, t, RATE_HZ, rng=np.random.default_rng([self.seed, i]), skew=True)
+        at_t = SimpleNamespace(cast_rays=lambda rays: ms.cast_rays_at(rays, np.full(len(rays), t)))
+        return at_t, near, scan
 
 
 def _tracklets(street: Street, fleet: _Fleet, labels: dict[int, list], frames: int) -> list[tuple[int, Tracklet]]:
-    """Tracklets in the order of first appearance; the tracklet index in the file is the track id
-    kitti_io reads back, so vehicles are renumbered 0..K-1 in that order (vehicles.csv keeps both)."""
+    """One tracklet per run of consecutive labelled frames of a street vehicle (one that leaves the
+    labelled region and comes back gets a new tracklet each time, as objects may in KITTI raw), in the
+    order of first frame, then street vehicle id; the tracklet index in the file is the track id kitti_io
+    reads back. Returns (street vehicle id, tracklet) pairs (vehicles.csv maps one to the other)."""
     per_track: dict[int, list[tuple[int, dict]]] = {}
     for f in range(frames):
         for lab in labels[f]:
             per_track.setdefault(lab["track_id"], []).append((f, lab))
+    runs = []
+    for tid, entries in per_track.items():
+        by_frame = dict(entries)
+        for frames_of in LABEL_RULE.tracks([f for f, _ in entries], [lab["labelled"] for _, lab in entries],
+                                           [lab["in_view"] for _, lab in entries]):
+            runs.append((tid, [(f, by_frame[f]) for f in frames_of]))
     out = []
-    for tid, entries in sorted(per_track.items(), key=lambda kv: (kv[1][0][0], kv[0])):
-        frames_of = [f for f, _ in entries]
-        assert frames_of == list(range(frames_of[0], frames_of[-1] + 1)), "a track left and re-entered the range"
+    for tid, run in sorted(runs, key=lambda r: (r[1][0][0], r[0])):
         mesh = fleet.get(street.vehicles[tid])[0]
         poses = []
-        for _, lab in entries:
+        for _, lab in run:
             b = Box.from_array(lab["box"])
-            poses.append(TrackletPose(b.x, b.y, b.z, 0.0, 0.0, b.yaw, 2, lab["occlusion"], 0, lab["truncation"],
+            state = 2 if lab["labelled"] else 1  # KITTI: 2 labelled, 1 interpolated (a bridged gap)
+            poses.append(TrackletPose(b.x, b.y, b.z, 0.0, 0.0, b.yaw, state, lab["occlusion"], 0, lab["truncation"],
                                       lab["amt_occlusion"], 0, 0.0, 0.0, 0))
         out.append((tid, Tracklet(_class_of(street.vehicles[tid].body_type), mesh.height, mesh.width, mesh.length,
-                                  frames_of[0], tuple(poses))))
+                                  run[0][0], tuple(poses))))
     return out
 
 
@@ -445,7 +525,8 @@ def _mesh_ply(vertices: np.ndarray, triangles: np.ndarray) -> bytes:
 
 def _write_ground_truth(gt: Path, street: Street, fleet: _Fleet, track_ids: list[int]) -> None:
     """gt/<id>.npy ((GT_POINTS, 3) float32 canonical points), gt/<id>.ply (mesh, canonical frame) and
-    gt/vehicles.csv, for the tracklet ids 0..K-1 of ``track_ids`` (street vehicle ids)."""
+    gt/vehicles.csv, for the tracklet ids 0..K-1 of ``track_ids`` (each tracklet's street vehicle id; a
+    vehicle with several tracklets has the same files under each of their ids)."""
     from .sampling import sample_vehicle_canonical
 
     gt.mkdir(exist_ok=True)
@@ -457,7 +538,7 @@ def _write_ground_truth(gt: Path, street: Street, fleet: _Fleet, track_ids: list
         atomic_write_bytes(gt / f"{new_id}.ply", _mesh_ply(to_canonical(mesh.vertices, mesh.box()), mesh.triangles))
         rows.append({"track_id": new_id, "street_vehicle": tid, "seed": plan.seed, "body_type": plan.body_type,
                      "type": _class_of(plan.body_type), "l": mesh.length, "w": mesh.width, "h": mesh.height,
-                     "parked": int(plan.parked), "speed": plan.speed})
+                     "parked": int(plan.parked), "speed": plan.speed, "kind": plan.kind})
     with atomic_open(gt / "vehicles.csv", "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=list(rows[0]) if rows else ["track_id"])
         w.writeheader()
