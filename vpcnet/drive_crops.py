@@ -43,7 +43,7 @@ def drive_samples(root: str | Path, drive: int, gt_points: int, min_points: int,
     """
     from kitti_io.canonical import to_canonical
     from kitti_io.crops import frame_crops
-    from kitti_io.drive import RawDrive
+    from kitti_io.raw import RawDrive
     from kitti_io.sequences import SIM_DATE
     from kitti_io.sim.drive import drive_dir
 
