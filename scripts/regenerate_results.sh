@@ -8,6 +8,8 @@
 #                                                 # completeness, shape, pose, tables
 #   bash scripts/regenerate_results.sh vpcnet-eval tables   # opt-in: Tables 1-2 and the test metrics in the
 #                                                 # shipped weights' JSON (vpcnet eval --update-weights-json)
+#   ONLY=sim bash scripts/regenerate_results.sh   # only the sim_00 runs of the parts (after a simulator
+#                                                 # change); ONLY=real only the KITTI sample's
 #
 # Needs the real KITTI sample at ../shared/data/kitti (VPC_SHARED_DATA overrides the data folder) and makes
 # sim_00 in the simulation cache on first use. Training and robustness results are not remade here, and
@@ -24,9 +26,11 @@ if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')
   exit 2
 fi
 want() { [[ " ${PARTS[*]} " == *" $1 "* ]]; }
+real() { [ "${ONLY:-}" != sim ]; }  # the runs on the KITTI sample
+sim() { [ "${ONLY:-}" != real ]; }  # the runs on sim_00
 fresh() { rm -rf "$1"; }
 
-if want registration; then
+if want registration && real; then
   T=results/tracking_0000/registration
   fresh "$T"
   $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --compare --quiet --out "$T"
@@ -36,6 +40,8 @@ if want registration; then
         --cache "$T/completions" --out "$T/$m-$b" --quiet
     done
   done
+fi
+if want registration && sim; then
   fresh results/sim_00/registration
   $BIN/harness registration --seq sim_00 --quiet --out results/sim_00/registration
 fi
@@ -43,7 +49,7 @@ fi
 # model in estimated and detected boxes, the completed protocol with the yaw-only solver; the published
 # script's first-crop pairing and the small_gicp back-end beside the defaults. Run after `registration`,
 # which clears these folders. sim_00 runs on frames 0-49 (half the drive, to keep the time down).
-if want downstream; then
+if want downstream && real; then
   T=results/tracking_0000/registration
   for m in vpcnet pcn topnet 3depn template; do
     for b in estimated detected; do
@@ -67,6 +73,8 @@ if want downstream; then
     $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model $m --box-source detected \
       --icp small_gicp --cache "$T/completions" --out "$T/small_gicp-$m-detected" --quiet
   done
+fi
+if want downstream && sim; then
   S=results/sim_00/registration
   for m in vpcnet pcn topnet 3depn template; do
     for p in completed scan-to-model; do
@@ -80,7 +88,7 @@ fi
 # (runs/outside/, not committed), completed by scripts/mirror_completion.py (the car mirrored across its
 # plane of symmetry; it reads only the exported files), evaluated with --model files:DIR. Run after
 # `registration`, which clears these folders.
-if want outside; then
+if want outside && real; then
   T=results/tracking_0000/registration
   for b in gt estimated; do
     E=runs/outside/export-$b
@@ -91,23 +99,29 @@ if want outside; then
       --out "$T/files-mirror-$b" --quiet
   done
 fi
-if want pose; then
+if want pose && real; then
   for b in estimated detected; do
     fresh results/tracking_0000/pose/$b
     $BIN/harness pose --seq tracking_0000 --kitti-root "$KITTI" --box-source $b --quiet --out results/tracking_0000/pose/$b
   done
+fi
+if want pose && sim; then
   fresh results/sim_00/pose/detected
   $BIN/harness pose --seq sim_00 --frames 0-49 --box-source detected --quiet --out results/sim_00/pose/detected
 fi
-if want completeness; then
+if want completeness && real; then
   fresh results/tracking_0000/completeness
   $BIN/harness completeness --seq tracking_0000 --kitti-root "$KITTI" --quiet --out results/tracking_0000/completeness
+fi
+if want completeness && sim; then
   fresh results/sim_00/completeness
   $BIN/harness completeness --seq sim_00 --quiet --out results/sim_00/completeness
 fi
-if want shape; then
+if want shape && real; then
   fresh results/tracking_0000/shape
   $BIN/harness shape --seq tracking_0000 --kitti-root "$KITTI" --quiet --out results/tracking_0000/shape
+fi
+if want shape && sim; then
   fresh results/sim_00/shape
   $BIN/harness shape --seq sim_00 --quiet --out results/sim_00/shape
 fi
