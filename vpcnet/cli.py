@@ -22,7 +22,7 @@ from pathlib import Path
 
 from kitti_io.errors import DataError, run_command
 
-from .schedules import ALPHA_SCHEDULES, DEFAULT_RECIPE, LR_SCHEDULES, RECIPE_FIELDS, RECIPES
+from .schedules import ALPHA_SCHEDULES, DEFAULT_RECIPE, LR_SCHEDULES, RECIPE_FIELDS, RECIPES, recipe_fields
 
 POINT_OUTPUTS = (".pcd", ".ply", ".npy")
 
@@ -149,8 +149,8 @@ def cmd_train(args) -> int:
     data = DataConfig() if args.shapes is None else replace(DataConfig(), n_train=args.shapes)
     if args.recipe not in RECIPES:
         raise DataError(None, f"unknown --recipe '{args.recipe}'; choose one of {', '.join(RECIPES)}")
-    recipe = {**RECIPES[args.recipe], **{k: getattr(args, k) for k in RECIPE_FIELDS
-                                          if getattr(args, k, None) is not None}}
+    recipe = {**recipe_fields(args.recipe, args.steps), **{k: getattr(args, k) for k in RECIPE_FIELDS
+                                                            if getattr(args, k, None) is not None}}
     try:
         cfg = TrainConfig(model=args.model, preset=args.preset, steps=args.steps, batch=args.batch, seed=args.seed,
                           threads=args.threads, val_every=args.val_every, ckpt_every=args.ckpt_every, data=data,

@@ -33,9 +33,27 @@ LR_SCHEDULES = ("step", "cosine", "constant")
 RECIPES: dict[str, dict] = {
     "paper": {"schedule": "step", "lr": 1e-4, "lr_decay": 0.7, "lr_floor": 1e-6, "warmup": 0, "ema": 0.0,
               "alpha": "paper"},
+    # The short-budget recipe of results/training/recipe/ (1,000-step VPC-Net runs on the validation split):
+    # cosine decay from 1e-3 after a 5% warm-up, the dense loss at full weight from S/10.
+    "budget": {"schedule": "cosine", "lr": 1e-3, "lr_decay": 0.7, "lr_floor": 1e-6, "warmup": "5%", "ema": 0.0,
+               "alpha": "fast"},
 }
 RECIPE_FIELDS = tuple(RECIPES["paper"])
 DEFAULT_RECIPE = "paper"  # of vpcnet train
+
+
+def recipe_fields(name: str, steps: int) -> dict:
+    """The TrainConfig fields of recipe ``name`` for a run of ``steps`` steps (a warm-up given as a share
+    of the run, e.g. ``"5%"``, becomes a number of steps, at least 1).
+
+    Raises:
+        KeyError: an unknown recipe.
+    """
+    fields = dict(RECIPES[name])
+    w = fields.get("warmup")
+    if isinstance(w, str) and w.endswith("%"):
+        fields["warmup"] = max(1, round(steps * float(w[:-1]) / 100)) if float(w[:-1]) > 0 else 0
+    return fields
 
 
 def alpha_at(step: int, total: int, schedule: str = "paper") -> float:
