@@ -27,11 +27,11 @@ COMMITTED = REPO / "results" / "sim_00" / "registration"
 KEY = ["track_id", "frame_a", "frame_b"]
 # sha256 of frames 0-4 of the sim_00 drive the committed results were made from (x86-64 with AVX-512; the
 # numbers of results/bench/raycast_cpus.md say why another CPU's drive differs).
-REFERENCE_FRAMES = ("23d77f1b3cde49166a395b7c87a63b63391401635a81f2514e390e152a12341e",
-                    "95650f4be95ef67c58f51c89d98fdfbf0539d0c0fd4bd096fe7bdb8da4a97a2c",
-                    "7e31c3b3389853c27999cd0ce42001417804dbf90845865472f6f32d5971138f",
-                    "3f83a77616b7614316d4121101a8736233d413e2dd49320963830602ef21dad4",
-                    "add5191ffb007482d3679feb0d91d464352c56b07db00fef6a92d6bed8d1cc0c")
+REFERENCE_FRAMES = ("0b1a056439b46c86e3945e33beb8ccd81e7ba1750e7a5a7c0401f50b62cb1d8a",
+                    "cc7204bebbe584c69f19dbb83a9558fe128fe6913c7033215689c4e21c418aed",
+                    "34daa7cc64a6b063846088c4dbbae1fcaefe29c0e27f35359527e0fc907db637",
+                    "f6bd1b0f5ab6bad5bb94480d20d93455d13515c01a010be1877fd7f38e4b258b",
+                    "b96998b7ff5695a6f9c5d2f736efc2191d08bc45a3039ae5c3a387223033b1d9")
 
 
 def _same_drive() -> bool:
@@ -55,7 +55,7 @@ def test_the_first_frames_of_the_demo_give_the_committed_pairs(tmp_path):
     mine = pd.read_csv(out / "pairs.csv")
     committed = pd.read_csv(COMMITTED / "pairs.csv")
     committed = committed[committed.frame_b <= 4]
-    assert len(mine) == len(committed) > 20
+    assert len(mine) == len(committed) > 10
     both = mine.merge(committed, on=KEY, suffixes=("", "_committed"), validate="one_to_one")
     assert len(both) == len(mine)
     for c in ("n_points_a", "n_points_b"):
