@@ -4,6 +4,7 @@ recipe, compared on the validation split at equal steps and at equal wall time.
 
     python scripts/recipe_sweep.py [--steps 800] [--only A,B] [--runs runs/recipe] [--threads 1]
     python scripts/recipe_sweep.py --report        # the table and curves from the runs done so far
+    python scripts/recipe_sweep.py --report --final   # and the final output of each run on the val split
 
 Each variant trains with `vpcnet.train.train` in RUNS/<name> (a re-run continues), so the runs are the same
 as ``vpcnet train`` with the options in the table. Run several workers with disjoint ``--only`` lists to use
@@ -113,6 +114,43 @@ def options_of(overrides: dict) -> str:
     return " ".join(f"--{k.replace('_', '-')} {v}" for k, v in overrides.items()) or "--recipe paper"
 
 
+def final_metrics(runs: Path, steps: int, bn_batches: int = 200) -> Path:
+    """The final output of every finished run on the validation split, as `vpcnet eval` scores the test split:
+    CD-L1, CD-L2 (x10^3), EMD (x10^2) and Fidelity (x10^3) of the refined output (the dense one for networks
+    without a refiner) on 2 partials (LiDAR, depth) of each of the 64 validation shapes, after the precise-BN
+    recalibration that export applies (`bn_batches` training batches, seed 777). The validation curve of
+    `vpcnet train` scores only the dense output, before the refiner, so the refiner variants are compared
+    here. RUNS/final.csv, one row per run, continued on a re-run."""
+    import pandas as pd
+    import torch
+
+    from vpcnet.data import load_split
+    from vpcnet.evaluate import evaluate_model, pick_partials
+    from vpcnet.train import TrainConfig, load_checkpoint, recalibrate_batchnorm
+    from vpcnet.weights import load_model
+
+    out = runs / "final.csv"
+    done = pd.read_csv(out) if out.is_file() else pd.DataFrame(columns=["variant"])
+    rows = done.to_dict("records")
+    for name, ov in variants(steps).items():
+        ckpt = runs / name / "checkpoint.pt"
+        if name in set(done["variant"]) or not ckpt.is_file():
+            continue
+        state = load_checkpoint(ckpt)
+        cfg = TrainConfig.from_dict(json.loads(state["train_config"]))
+        if int(state["step"]) < cfg.steps:
+            continue
+        torch.manual_seed(0)
+        model, _ = load_model(ckpt)
+        recalibrate_batchnorm(model, load_split(cfg.data, "train"), cfg, bn_batches, seed=777)
+        val = load_split(cfg.data, "val")
+        per = evaluate_model(model, name, val, pick_partials(val, 64, 2))
+        rows.append({"variant": name, **{k: round(float(per[k].mean()), 4) for k in ("cd_l1", "cd_l2", "emd", "fidelity")},
+                     "partials": len(per)})
+        pd.DataFrame(rows).to_csv(out, index=False)
+    return out
+
+
 def report(runs: Path, steps: int, argv: list[str]) -> None:
     import matplotlib
     matplotlib.use("Agg")
@@ -154,6 +192,12 @@ def report(runs: Path, steps: int, argv: list[str]) -> None:
              "(x10^2) of the coarse one on the fixed 128-partial validation subset of `vpcnet train`.", ""]
     if len(table):
         lines += [table.to_markdown(index=False), ""]
+    if (runs / "final.csv").is_file():
+        fin = pd.read_csv(runs / "final.csv")
+        fin.to_csv(OUT / "final.csv", index=False)
+        lines += ["Final output on the validation split (refined output; `vpcnet eval`'s metrics on 128 validation "
+                  "partials after precise BN; CD x10^3, EMD x10^2, Fidelity x10^3):", "",
+                  fin.to_markdown(index=False), ""]
     if (runs / "lr_range.csv").is_file():
         lr = pd.read_csv(runs / "lr_range.csv")
         lr["smooth"] = lr["loss"].ewm(alpha=0.05).mean()
@@ -176,6 +220,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--runs", default=str(REPO / "runs" / "recipe"))
     ap.add_argument("--only", default=None, help="comma-separated variants (and lr_range) to train")
     ap.add_argument("--report", action="store_true", help="only write the report from the runs there")
+    ap.add_argument("--final", action="store_true",
+                    help="also score the final output of every finished run on the validation split (final.csv)")
     args = ap.parse_args(argv)
     runs = Path(args.runs)
     runs.mkdir(parents=True, exist_ok=True)
@@ -187,6 +233,8 @@ def main(argv: list[str] | None = None) -> int:
                 lr_range(cfg, runs / "lr_range.csv", args.range_steps)
             else:
                 run_variant(name, variants(args.steps)[name], cfg, runs)
+    if args.final:
+        final_metrics(runs, args.steps)
     report(runs, args.steps, sys.argv if argv is None else argv)
     return 0
 
