@@ -45,7 +45,7 @@ def variants(steps: int) -> dict[str, dict]:
         "batch_16": {"batch": 16, "steps": steps // 2},
         "batch_4": {"batch": 4, "steps": steps * 2},
         "cosine_2e-3": {"schedule": "cosine", "warmup": warm, "lr": 2e-3},
-        "budget": {"schedule": "cosine", "warmup": warm, "lr": 1e-3, "alpha": "fast"},
+        "cosine_1e-3_alpha_fast": {"schedule": "cosine", "warmup": warm, "lr": 1e-3, "alpha": "fast"},
         "refiner_thin": {"refiner_input": "thin"},
         "refiner_dense": {"refiner_input": "dense"},
     }

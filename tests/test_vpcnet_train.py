@@ -151,6 +151,7 @@ def test_ema_run_resumes_exactly_and_its_average_is_the_loaded_model(tmp_path):
 def test_recipes_by_name_scale_their_warm_up_to_the_run():
     from vpcnet.schedules import RECIPES, recipe_fields
     assert recipe_fields("budget", 1000)["warmup"] == 50 and recipe_fields("budget", 10)["warmup"] == 1
+    assert recipe_fields("budget", 1)["warmup"] == 0  # a one-step run has no room for a warm-up
     assert recipe_fields("paper", 1000) == RECIPES["paper"]
     cfg = TrainConfig(steps=1000, **recipe_fields("budget", 1000))
-    assert lr_at(49, cfg) == pytest.approx(1e-3) and lr_at(999, cfg) < 1e-5
+    assert lr_at(49, cfg) == pytest.approx(2e-3) and lr_at(999, cfg) < 1e-5

@@ -53,10 +53,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--warmup", type=int, default=None, help="linear lr warm-up steps (cosine, constant), >= 0")
     p.add_argument("--ema", type=float, default=None, help="EMA decay of the weights, in [0, 1) (0: off)")
     p.add_argument("--alpha", default=None, help=f"Chamfer-weight schedule: {', '.join(ALPHA_SCHEDULES)}")
-    p.add_argument("--refiner-input", default="fps",
+    p.add_argument("--refiner-input", default="thin",
                    help="what VPC-Net's refiner samples from: fps (FPS over input + dense points, the paper's "
-                        "ShapeNet model), thin (the same after the input replaces the dense points it covers) or "
-                        "dense (the dense points alone, the paper's KITTI setting) (default %(default)s)")
+                        "ShapeNet model), thin (the same after the input replaces the dense points it covers; "
+                        "better than fps in CD, EMD and Fidelity on the validation split, results/training/recipe) "
+                        "or dense (the dense points alone, the paper's KITTI setting) (default %(default)s)")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
     p.add_argument("--threads", type=int, default=0, help="torch threads, >= 0 (default %(default)s: torch's default)")

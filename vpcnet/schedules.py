@@ -33,18 +33,20 @@ LR_SCHEDULES = ("step", "cosine", "constant")
 RECIPES: dict[str, dict] = {
     "paper": {"schedule": "step", "lr": 1e-4, "lr_decay": 0.7, "lr_floor": 1e-6, "warmup": 0, "ema": 0.0,
               "alpha": "paper"},
-    # The short-budget recipe of results/training/recipe/ (1,000-step VPC-Net runs on the validation split):
-    # cosine decay from 1e-3 after a 5% warm-up, the dense loss at full weight from S/10.
-    "budget": {"schedule": "cosine", "lr": 1e-3, "lr_decay": 0.7, "lr_floor": 1e-6, "warmup": "5%", "ema": 0.0,
-               "alpha": "fast"},
+    # The short-budget recipe of results/training/recipe/ (1,000-step VPC-Net runs on the validation split,
+    # one change of the paper's recipe at a time): cosine decay from 2e-3 after a 5% warm-up, which gave the
+    # lowest CD-L1 of the final output (13.47 against the paper recipe's 14.40); the fast alpha schedule did
+    # not help the final output (14.46; with cosine 1e-3: 13.79 against 13.72) and is left out.
+    "budget": {"schedule": "cosine", "lr": 2e-3, "lr_decay": 0.7, "lr_floor": 1e-6, "warmup": "5%", "ema": 0.0,
+               "alpha": "paper"},
 }
 RECIPE_FIELDS = tuple(RECIPES["paper"])
-DEFAULT_RECIPE = "paper"  # of vpcnet train
+DEFAULT_RECIPE = "budget"  # of vpcnet train
 
 
 def recipe_fields(name: str, steps: int) -> dict:
     """The TrainConfig fields of recipe ``name`` for a run of ``steps`` steps (a warm-up given as a share
-    of the run, e.g. ``"5%"``, becomes a number of steps, at least 1).
+    of the run, e.g. ``"5%"``, becomes a number of steps: at least 1, and 0 for a one-step run).
 
     Raises:
         KeyError: an unknown recipe.
@@ -52,7 +54,8 @@ def recipe_fields(name: str, steps: int) -> dict:
     fields = dict(RECIPES[name])
     w = fields.get("warmup")
     if isinstance(w, str) and w.endswith("%"):
-        fields["warmup"] = max(1, round(steps * float(w[:-1]) / 100)) if float(w[:-1]) > 0 else 0
+        share = float(w[:-1]) / 100
+        fields["warmup"] = min(max(1, round(steps * share)), max(0, steps - 1)) if share > 0 else 0
     return fields
 
 
