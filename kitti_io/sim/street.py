@@ -1,5 +1,10 @@
 """An urban street network for simulated drives: the ego's route, cross streets, static geometry, traffic.
 
+Size (990 lines, over the project's 600): it holds three things, the route and cross streets, the static
+geometry swept along them, and the traffic with its overlap checks. They are to be split into street.py,
+street_geometry.py and traffic.py; not done in the session that wrote it, for lack of time to re-run the
+simulator's tests and the sim_00 results after a move (issue 17's note says so).
+
 World frame: east-north-up metres, the ground at z = 0, yaw counter-clockwise from +x (see
 :mod:`kitti_io.sim.road`). The ego's *route* is a chain of straights, gentle bends (radius 40-300 m) and
 intersections (:class:`Junction`: straight across, or a 90 degree turn left or right whose centreline radius
