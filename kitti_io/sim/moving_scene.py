@@ -56,14 +56,9 @@ AZIMUTH_BINS = 2048
 
 def _eval_poses(pose: PoseFn, times: np.ndarray) -> np.ndarray:
     """(K, 4, 4) float64 of ``pose`` at (K,) times, checked to be finite rigid transforms."""
-    T = np.asarray(pose(np.asarray(times, dtype=np.float64)), dtype=np.float64)
-    if T.shape != (len(times), 4, 4) or not np.all(np.isfinite(T)):
-        raise ValueError(f"a mover's pose function must return finite ({len(times)}, 4, 4) transforms, "
-                         f"got shape {T.shape}")
-    R = T[:, :3, :3]
-    if not np.allclose(R @ R.transpose(0, 2, 1), np.eye(3), atol=1e-6) or np.any(np.linalg.det(R) < 0):
-        raise ValueError("a mover's pose rotations must be proper rotation matrices")
-    return T
+    from .hdl64e import _check_poses  # the one check of pose functions (the sensor's and the movers')
+
+    return _check_poses(pose(np.asarray(times, dtype=np.float64)), len(times))
 
 
 @dataclass
