@@ -8,7 +8,7 @@ from functools import lru_cache
 import numpy as np
 import pytest
 
-from kitti_io.sim.road import Motion, Path, curvature_limits, s_curve, speed_profile, wrap_angle
+from kitti_io.sim.road import Motion, Path, Sway, curvature_limits, s_curve, speed_profile, wrap_angle
 from kitti_io.sim.street import (BUILDING_ID, CLUTTER_ID, EGO_LENGTH, EGO_WIDTH, KERB_ID, LATERAL_ACC, YAW_RATE,
                                  make_street)
 
@@ -93,6 +93,50 @@ def test_s_curve_shifts_sideways_and_ends_parallel():
     assert np.all(np.diff(lateral) >= -1e-12) and lateral.max() == pytest.approx(3.3)
 
 
+def test_sway_on_a_straight_is_the_hand_written_sine():
+    """Along the x axis a sway of one component puts the car at y = a sin(2 pi s / L + phi), heading
+    atan(a w cos(w s + phi)); no sway leaves the path's poses as they were."""
+    path = Path((0.0, 0.0, 0.0), [500.0], [0.0])
+    s = np.linspace(0.0, 400.0, 801)
+    a, L, phi = 0.12, 40.0, 0.3
+    x, y, yaw = Sway((a,), (L,), (phi,)).pose(path, s)
+    w = 2 * np.pi / L
+    np.testing.assert_allclose(x, s, atol=1e-12)
+    np.testing.assert_allclose(y, a * np.sin(w * s + phi), atol=1e-12)
+    np.testing.assert_allclose(yaw, np.arctan(a * w * np.cos(w * s + phi)), atol=1e-12)
+    for got, want in zip(Sway().pose(path, s), path.pose(s)):
+        np.testing.assert_array_equal(got, want)
+
+
+def test_sway_on_an_arc_points_along_its_own_curve():
+    """On a left arc of radius 20 m the swayed car is 20 - d(s) from the centre (left is inwards), and its
+    heading is the direction of the finite-difference tangent of its own positions."""
+    R = 20.0
+    path = Path((0.0, 0.0, 0.0), [R * np.pi], [1.0 / R])
+    sway = Sway((0.1, 0.05), (25.0, 31.0), (0.0, 1.0))
+    s = np.linspace(1.0, R * np.pi - 1.0, 20001)
+    x, y, yaw = sway.pose(path, s)
+    d = sway.offset(s)[0]
+    np.testing.assert_allclose(np.hypot(x, y - R), R - d, atol=1e-9)  # the arc's centre is (0, R)
+    tangent = np.arctan2(np.gradient(y, s), np.gradient(x, s))
+    np.testing.assert_allclose(wrap_angle(tangent - yaw)[1:-1], 0.0, atol=1e-6)
+
+
+def test_sway_draw_gives_the_asked_yaw_rate():
+    """On a straight at 10 m/s the sway's yaw rate (finite differences of the heading over 50 km, long
+    against the beat of the two components) has the RMS that Sway.draw was asked for, when no amplitude
+    reaches the cap."""
+    rng = np.random.default_rng(3)
+    path = Path((0.0, 0.0, 0.0), [60000.0], [0.0])
+    s = np.arange(0.0, 50000.0, 0.05)
+    for _ in range(5):
+        sway = Sway.draw(rng, np.radians(1.0), wavelengths=(25.0, 40.0))
+        assert max(sway.amplitude) < 0.15
+        yaw = sway.pose(path, s)[2]
+        rate = np.diff(yaw) / 0.05 * 10.0  # rad/m times 10 m/s
+        assert np.degrees(np.sqrt(np.mean(rate ** 2))) == pytest.approx(1.0, rel=0.03)
+
+
 def test_speed_profile_keeps_its_limits_and_stops():
     path = Path((0.0, 0.0, 0.0), [60.0, 15.0 * np.pi / 2, 80.0], [0.0, -1 / 15.0, 0.0])
     limits = curvature_limits(path, 12.0, 2.5, np.radians(30))
@@ -130,14 +174,19 @@ def _ego_kinematics(st, duration, dt=0.01):
 
 def test_ego_turns_within_city_bounds():
     """Over a 300-frame drive of several seeds, from finite differences of the ego's positions and yaws:
-    speed 0-15 m/s, lateral acceleration <= 2.5 m/s^2, yaw rate <= 30 deg/s, heading along the motion."""
+    speed 0-15 m/s, lateral acceleration <= 2.5 m/s^2 and yaw rate <= 30 deg/s from the path, plus at most
+    what the lane-keeping sway adds (v^2 sum a w^2 and v sum a w^2, w = 2 pi / wavelength, at v = 15 m/s),
+    heading along the motion."""
     peak_yaw_rate = []
     for seed in (0, 1, 3, 4, 7):
         st = street(seed, 300)
         speed, lateral, yaw_rate, slip, t = _ego_kinematics(st, 30.0)
+        sw = st.ego_sway
+        curv = sum(a * (2 * np.pi / w) ** 2 for a, w in zip(sw.amplitude, sw.wavelength))  # peak |d''|
+        assert 0 < curv < 0.01
         assert speed.max() <= 15.0 + 1e-3 and speed.min() >= 0.0
-        assert lateral.max() <= LATERAL_ACC * 1.02 + 0.02, seed  # finite differences: a few percent
-        assert yaw_rate.max() <= YAW_RATE * 1.001 + 1e-6, seed
+        assert lateral.max() <= (LATERAL_ACC + 15.0 ** 2 * curv) * 1.02 + 0.02, seed  # finite differences
+        assert yaw_rate.max() <= (YAW_RATE + 15.0 * curv) * 1.02 + 1e-6, seed
         moving = speed[1:-1] > 0.5  # (the ends have one-sided differences)
         assert np.abs(slip[1:-1][moving]).max() < 1e-3  # the car points where it goes
         p = st.params

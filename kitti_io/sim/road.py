@@ -22,7 +22,7 @@ from typing import Sequence
 
 import numpy as np
 
-__all__ = ["Path", "Motion", "speed_profile", "curvature_limits", "s_curve", "wrap_angle"]
+__all__ = ["Path", "Motion", "Sway", "speed_profile", "curvature_limits", "s_curve", "wrap_angle"]
 
 
 def wrap_angle(a):
@@ -374,3 +374,57 @@ def _knots(s: np.ndarray, v: np.ndarray, dwell: np.ndarray) -> Motion:
         if dwell[i + 1] > 0:
             ts.append(ts[-1] + dwell[i + 1]), ss.append(s[i + 1]), vs.append(0.0)
     return Motion(np.array(ts), np.array(ss), np.array(vs))
+
+
+@dataclass(frozen=True)
+class Sway:
+    """Lane-keeping sway: the small weaving of a driven car about its path, as a lateral offset
+    ``d(s) = sum_k a_k sin(2 pi s / lambda_k + phi_k)`` (metres, left positive) of arc length s.
+
+    Being a function of arc length, the sway stops with the car, and its yaw rate v (kappa + d'') grows
+    with speed. :meth:`pose` places the car on the offset curve with that curve's exact heading,
+    ``yaw + atan2(d', 1 - kappa d)``. No sway (the default) leaves a path's poses unchanged.
+
+    Attributes:
+        amplitude: (K,) a_k, metres.
+        wavelength: (K,) lambda_k, metres.
+        phase: (K,) phi_k, radians.
+    """
+
+    amplitude: tuple[float, ...] = ()
+    wavelength: tuple[float, ...] = ()
+    phase: tuple[float, ...] = ()
+
+    @staticmethod
+    def draw(rng: np.random.Generator, yaw_rate_rms: float, speed: float = 10.0, components: int = 2,
+             wavelengths: tuple[float, float] = (25.0, 60.0), max_amplitude: float = 0.15) -> "Sway":
+        """A sway whose sway-only yaw rate has RMS ``yaw_rate_rms`` (rad/s) at ``speed`` m/s, split evenly
+        over ``components`` sinusoids of wavelengths drawn uniformly from ``wavelengths`` (metres) with
+        uniform phases; each amplitude is capped at ``max_amplitude`` metres (which keeps the car in its
+        lane), so a long wavelength may give a little less than the asked RMS."""
+        lam = rng.uniform(*wavelengths, size=components)
+        phase = rng.uniform(0.0, 2.0 * np.pi, size=components)
+        # d'' of one component has amplitude a (2 pi / lambda)^2; the RMS of the sum is sqrt(sum / 2)
+        curv = np.sqrt(2.0 / components) * yaw_rate_rms / speed
+        amp = np.minimum(curv / (2.0 * np.pi / lam) ** 2, max_amplitude)
+        return Sway(tuple(float(a) for a in amp), tuple(float(x) for x in lam), tuple(float(x) for x in phase))
+
+    def offset(self, s):
+        """(d, d') at arc length(s) ``s``: the lateral offset (m) and its derivative along s; s's shape."""
+        s = np.asarray(s, dtype=np.float64)
+        d, dd = np.zeros(s.shape), np.zeros(s.shape)
+        for a, lam, ph in zip(self.amplitude, self.wavelength, self.phase):
+            w = 2.0 * np.pi / lam
+            d = d + a * np.sin(w * s + ph)
+            dd = dd + a * w * np.cos(w * s + ph)
+        return d, dd
+
+    def pose(self, path: Path, s):
+        """(x, y, yaw) on ``path`` at arc length(s) ``s``, moved sideways by the sway (yaw not wrapped)."""
+        x, y, yaw = path.pose(s)
+        if not self.amplitude:
+            return x, y, yaw
+        d, dd = self.offset(s)
+        k = path.curvature(s)
+        return x - d * np.sin(yaw), y + d * np.cos(yaw), yaw + np.arctan2(dd, 1.0 - k * d)
+

@@ -40,7 +40,7 @@ import numpy as np
 
 from ..boxes import Box
 from .hdl64e import KITTI_VELODYNE_HEIGHT, sensor_pose
-from .road import Motion, Path, curvature_limits, s_curve, speed_profile, wrap_angle
+from .road import Motion, Path, Sway, curvature_limits, s_curve, speed_profile, wrap_angle
 from .scene import box_mesh
 
 # Object ids in a scanned scene: 0 ground, 1 kerbs and pavements, 2 buildings, 3 poles and trees;
@@ -60,6 +60,11 @@ STUB_LENGTH = 200.0
 ARM_LENGTH = 150.0  # how far traffic is followed along an arm of a junction
 STUB_PARKING = 100.0  # cars park along the first metres of a stub (farther down, buildings hide them)
 STOP_BACK = 3.0  # a stopping vehicle's centre halts this far before the junction box
+# Lane-keeping sway (road.Sway) of the ego and of the lane traffic: RMS yaw rate from the sway alone at
+# 10 m/s. One degree per second is a steady driver's steering noise; it keeps a straight drive's
+# frame-to-frame relative yaw off exact zero (real labels have none there: bench/sim_realism.py).
+SWAY_YAW_RATE = np.radians(1.0)
+SWAY_SEED = 0x5A7  # the sways are drawn from their own generators, so the street's other draws stay as they were
 
 
 @dataclass(frozen=True)
@@ -138,7 +143,7 @@ class Junction:
 class VehiclePlan:
     """A vehicle of the street and how it moves.
 
-    Its bottom centre is at ``path.pose(motion.s_at(t - t_shift))`` (world frame) at time t; many
+    Its bottom centre is at ``sway.pose(path, motion.s_at(t - t_shift))`` (world frame) at time t; many
     vehicles of one lane share a path and a motion and differ in ``t_shift``.
 
     Attributes:
@@ -151,6 +156,8 @@ class VehiclePlan:
         kind: "parked", "lane" (a lane's traffic), "ego_lane" (traffic on the ego's own path), "cross"
             (through a junction off the route's lanes), "pull_out" or "park_in".
         length, width: its body box (``vehicle_params``; the mesh's box, mirrors left out), metres.
+        sway: its lane-keeping sway about the path (none for parked, crossing, pulling-out and parking-in
+            vehicles).
     """
 
     track_id: int
@@ -164,11 +171,12 @@ class VehiclePlan:
     kind: str = "parked"
     length: float = 0.0
     width: float = 0.0
+    sway: Sway = Sway()
 
     def pose(self, t):
         """(x, y, yaw) of its bottom centre at time(s) ``t`` seconds (world frame; yaw in (-pi, pi]):
         floats for a scalar t, arrays of t's shape otherwise."""
-        x, y, yaw = self.path.pose(self.motion.s_at(np.asarray(t, dtype=np.float64) - self.t_shift))
+        x, y, yaw = self.sway.pose(self.path, self.motion.s_at(np.asarray(t, dtype=np.float64) - self.t_shift))
         yaw = wrap_angle(yaw)
         if np.ndim(t) == 0:
             return float(x), float(y), float(yaw)
@@ -182,7 +190,8 @@ class Street:
     Attributes:
         static: merged static meshes (a few per object id).
         vehicles: ``vehicles[i].track_id == i``.
-        ego_path, ego_motion: the ego velodyne's position is ``ego_path.pose(ego_motion.s_at(t))``.
+        ego_path, ego_motion, ego_sway: the ego velodyne's position is
+            ``ego_sway.pose(ego_path, ego_motion.s_at(t))``.
         section: the roads' cross-section.
         roads: centrelines, the route's first, then the stubs.
         junctions: the route's junctions, in route order.
@@ -197,6 +206,7 @@ class Street:
     roads: list[Path]
     junctions: list[Junction]
     params: dict = field(default_factory=dict)
+    ego_sway: Sway = Sway()
 
     @property
     def lane_width(self) -> float:
@@ -208,7 +218,7 @@ class Street:
 
     def ego_state(self, t):
         """(x, y, yaw) of the ego velodyne at time(s) ``t`` (world frame, ground plane; yaw unwrapped)."""
-        return self.ego_path.pose(self.ego_motion.s_at(t))
+        return self.ego_sway.pose(self.ego_path, self.ego_motion.s_at(t))
 
     def ego_pose(self, t: float) -> np.ndarray:
         """(4, 4) world-from-velodyne pose of the ego sensor at time t."""
@@ -625,8 +635,11 @@ def _draw_body(rng: np.random.Generator, body_types: tuple[str, ...]) -> tuple[i
 
 def _plan(body, path: Path, motion: Motion, t_shift: float, kind: str, speed: float) -> VehiclePlan:
     seed, body_type, length, width = body
+    sway = Sway()
+    if kind in ("lane", "ego_lane"):
+        sway = Sway.draw(np.random.default_rng(np.random.SeedSequence([seed, SWAY_SEED])), SWAY_YAW_RATE)
     return VehiclePlan(-1, seed, body_type, kind == "parked", float(speed), path, motion, float(t_shift), kind,
-                       length, width)
+                       length, width, sway)
 
 
 def _parked_plan(body, x: float, y: float, yaw: float) -> VehiclePlan:
@@ -942,7 +955,8 @@ def make_street(seed: int, frames: int, rate_hz: float = 10.0, body_types: tuple
     lane, changes = _draw_lane_changes(rng, xs, centre, kinds, v_base)
     ego_path, s_map = _ego_path(centre, xs, lane, changes)
     ego_motion, stopped = _ego_motion(rng, ego_path, s_map, kinds, junctions, v_base)
-    ex, ey, eyaw = ego_path.pose(ego_motion.s_at(times))
+    ego_sway = Sway.draw(np.random.default_rng(np.random.SeedSequence([seed, SWAY_SEED])), SWAY_YAW_RATE)
+    ex, ey, eyaw = ego_sway.pose(ego_path, ego_motion.s_at(times))
     ego_poses = np.stack([ex, ey, eyaw], axis=-1)
     s_c = centre.project(ego_poses[:, :2])[0]
     window = (float(s_c.min() - STATIC_RANGE - 30.0), float(s_c.max() + STATIC_RANGE + 30.0))
@@ -951,7 +965,7 @@ def make_street(seed: int, frames: int, rate_hz: float = 10.0, body_types: tuple
     vehicles = _traffic(rng, body_types, xs, centre, junctions, stubs, window,
                         (ego_path, ego_motion, lane, ego_poses), times, duration)
     roads = [centre] + [p for ps in stubs.values() for p in ps]
-    street = Street(static, vehicles, ego_path, ego_motion, xs, roads, junctions)
+    street = Street(static, vehicles, ego_path, ego_motion, xs, roads, junctions, ego_sway=ego_sway)
     street.params = _params(street, kinds, s_map, changes, stopped, times)
     return street
 
@@ -959,7 +973,8 @@ def make_street(seed: int, frames: int, rate_hz: float = 10.0, body_types: tuple
 def _params(street: Street, kinds: list[str], s_map: np.ndarray, changes: dict, stopped: list[int],
             times: np.ndarray) -> dict:
     """JSON-able description: the cross-section, the route the ego drives during the drive (its pieces
-    and their counts), the ego's speeds and yaw rates, and the vehicles by kind."""
+    and their counts), the ego's speeds and yaw rates, and the vehicles by kind. The yaw rates are of
+    the ego's poses between frames (the sway included); the lateral acceleration is the path's."""
     xs, path, m = street.section, street.ego_path, street.ego_motion
     s0, s1 = float(m.s_at(times[0])), float(m.s_at(times[-1]))
     driven = [j for j in range(len(kinds)) if s_map[j] <= s1 and s_map[j + 1] >= s0]
@@ -974,6 +989,7 @@ def _params(street: Street, kinds: list[str], s_map: np.ndarray, changes: dict, 
     v = m.v_at(times)
     s_t = m.s_at(times)
     kappa = path.curvature(s_t)
+    yaw_rate = np.diff(np.unwrap(street.ego_state(times)[2])) / np.diff(times)  # sway included
     junction = [p for p in pieces if p["kind"] in ("straight across", "turn left", "turn right")]
     kinds_count: dict[str, int] = {}
     for p in street.vehicles:
@@ -984,8 +1000,11 @@ def _params(street: Street, kinds: list[str], s_map: np.ndarray, changes: dict, 
         "route_length": round(float(centre.length), 2), "ego_distance": round(s1 - s0, 2),
         "ego_speed_min": round(float(v.min()), 3), "ego_speed_max": round(float(v.max()), 3),
         "ego_speed_mean": round(float(v.mean()), 3),
-        "ego_max_yaw_rate_deg_s": round(float(np.degrees(np.max(np.abs(v * kappa)))), 3),
+        "ego_max_yaw_rate_deg_s": round(float(np.degrees(np.max(np.abs(yaw_rate)))), 3) if len(yaw_rate) else 0.0,
         "ego_max_lateral_acc": round(float(np.max(v * v * np.abs(kappa))), 3),
+        "ego_sway": {"amplitude": [round(a, 4) for a in street.ego_sway.amplitude],
+                     "wavelength": [round(w, 2) for w in street.ego_sway.wavelength]},
+        "ego_yaw_rate_rms_deg_s": round(float(np.degrees(np.sqrt(np.mean(yaw_rate ** 2)))), 3) if len(yaw_rate) else 0.0,
         "intersections": len(junction), "turns_left": sum(p["kind"] == "turn left" for p in pieces),
         "turns_right": sum(p["kind"] == "turn right" for p in pieces),
         "straight_across": sum(p["kind"] == "straight across" for p in pieces),
