@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
-__all__ = ["Interval", "bootstrap_ci", "paired_difference_ci", "wilcoxon_paired", "success_rates", "describe",
+__all__ = ["Interval", "bootstrap_ci", "paired_difference_ci", "ratio_of_means_ci", "wilcoxon_paired", "success_rates", "describe",
            "STATISTICS", "track_groups", "paired_comparison"]
 
 STATISTICS = ("mean", "median", "share")
@@ -159,6 +159,34 @@ def paired_difference_ci(a, b, groups, statistic: str = "mean", n_boot: int = 20
     if len(a) != len(b):
         raise ValueError(f"a and b differ in length ({len(a)} and {len(b)})")
     return bootstrap_ci(a - b, groups, statistic, n_boot, level, seed)  # NaN in either side -> NaN, dropped
+
+
+def ratio_of_means_ci(a, b, groups, n_boot: int = 2000, level: float = 0.95, seed: int = 0) -> Interval:
+    """mean(a) / mean(b) over the pairs (shapes (n,)) where both are finite, with its interval: each draw
+    resamples whole groups (:func:`bootstrap_ci`'s draws, the same for the same seed and number of groups),
+    keeps every pair together and takes the ratio of the two pooled means (e.g. one network's CD over
+    another's on the same test partials, grouped by test shape). ``b``'s mean must be positive."""
+    _check("mean", n_boot, level)
+    a = np.asarray(a, dtype=np.float64).ravel()
+    b = np.asarray(b, dtype=np.float64).ravel()
+    if len(a) != len(b):
+        raise ValueError(f"a and b differ in length ({len(a)} and {len(b)})")
+    ok = np.isfinite(a) & np.isfinite(b)
+    _, codes = _finite(np.where(ok, 0.0, np.nan), groups)
+    a, b = a[ok], b[ok]
+    if len(a) == 0:
+        return Interval(None, None, None, 0, 0, float(level))
+    if b.mean() <= 0:
+        raise ValueError(f"the mean of b must be positive, got {b.mean()}")
+    est = float(a.mean() / b.mean())
+    n_groups = int(codes.max()) + 1
+    if n_groups < 2:
+        return Interval(est, None, None, int(len(a)), n_groups, float(level))
+    counts = _draw_counts(n_groups, int(n_boot), seed)
+    sa = counts @ np.bincount(codes, weights=a, minlength=n_groups)
+    sb = counts @ np.bincount(codes, weights=b, minlength=n_groups)
+    lo, hi = np.quantile(sa / sb, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return Interval(est, float(lo), float(hi), int(len(a)), n_groups, float(level))
 
 
 def wilcoxon_paired(a, b) -> dict:

@@ -107,13 +107,51 @@ def completion_tables(per_shape: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFra
     return t1, t2
 
 
+def against_reference(per_shape: pd.DataFrame, reference: str = "pcn_cpu", metrics=("cd_l1", "cd_l2", "emd", "fidelity"),
+                      n_boot: int = 2000) -> list[str]:
+    """Markdown lines: each model's mean of each metric over all partials divided by ``reference``'s on the
+    same partials, with 95% intervals from resampling whole test shapes (``seed``;
+    :func:`harness.stats.ratio_of_means_ci`). No lines when the reference or the shape column is missing."""
+    from .stats import ratio_of_means_ci
+
+    need = {"model", "partial", "seed", *metrics}
+    if not need <= set(per_shape.columns) or reference not in set(per_shape["model"]):
+        return []
+    key = ["seed", "partial"]
+    ref = per_shape[per_shape["model"] == reference].set_index(key)
+    lines = ["", f"Each model's mean over all partials divided by {reference}'s on the same partials, with 95% "
+             "intervals over test shapes (bootstrap of whole shapes):", "",
+             "| model | " + " | ".join(f"{m} / {reference}" for m in metrics) + " |",
+             "|---|" + "---|" * len(metrics)]
+    for model in dict.fromkeys(per_shape["model"]):
+        if model == reference:
+            continue
+        mine = per_shape[per_shape["model"] == model].set_index(key)
+        both = mine.join(ref, suffixes=("", "_ref"), how="inner")
+        cells = []
+        for m in metrics:
+            iv = ratio_of_means_ci(both[m], both[f"{m}_ref"], both.index.get_level_values("seed"), n_boot=n_boot)
+            cells.append(f"{iv.estimate:.3f} [{iv.lo:.3f}, {iv.hi:.3f}]" if iv.lo is not None else
+                         (f"{iv.estimate:.3f}" if iv.estimate is not None else "-"))
+        lines.append(f"| {model} | " + " | ".join(cells) + " |")
+    return lines
+
+
 def _eval_tables(results: Path, out: Path) -> list[TableResult]:
+    from .report import markdown_table
+
     src = results / "vpcnet_eval" / "per_shape.csv"
     if not src.is_file():
         raise FileNotFoundError(src)
     per = _read_csv(src, ["model", "kind", *EVAL_METRICS])
-    cmd = _command(_read_json(results / "vpcnet_eval" / "provenance.json"))
+    prov = _read_json(results / "vpcnet_eval" / "provenance.json")
+    cmd = _command(prov)
     t1, t2 = completion_tables(per)
+    training = ((prov or {}).get("config") or {}).get("training") or {}
+    if training:  # older evaluations did not record it
+        from vpcnet.evaluate import budget_text
+
+        t1 = t1.assign(training=t1["model"].map(lambda m: budget_text(training.get(m))))
     n_shapes = per["seed"].nunique() if "seed" in per.columns else None
     intro = [f"{int((per['model'] == per['model'].iloc[0]).sum()) if len(per) else 0} partials per model"
              + (f" of {n_shapes} test shapes" if n_shapes is not None else "") +
@@ -126,7 +164,10 @@ def _eval_tables(results: Path, out: Path) -> list[TableResult]:
     res.append(TableResult("table1", "Table 1: completion on the test split", t1_out,
                            _write(t1_out, out, "table1_completion", "Table 1: completion on the held-out test split",
                                   intro + ["", "Rows: models, over all partials (kind `all`) and per kind of partial "
-                                           "(`lidar`: HDL-64E scans; `depth`: depth-camera views)."]), sources))
+                                           "(`lidar`: HDL-64E scans; `depth`: depth-camera views)."
+                                           + (" `training`: each network's own budget (steps x batch, recipe, "
+                                              "wall time on this CPU)." if "training" in t1.columns else "")],
+                                  body="\n".join([markdown_table(t1_out, 3), *against_reference(per)])), sources))
     t2_out = t2.rename(columns={k: v for k, v in EVAL_LABELS.items() if k in t2.columns})
     res.append(TableResult("table2", "Table 2: ablation of the modules", t2_out,
                            _write(t2_out, out, "table2_ablation", "Table 2: ablation (STN, PFE, refiner)",

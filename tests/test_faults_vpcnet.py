@@ -393,6 +393,14 @@ def test_eval_writes_runs_by_default_and_weights_json_only_when_asked(cache, tmp
     means = per.groupby("model")[["cd_l1", "emd"]].mean()
     alls = table[table["kind"] == "all"].set_index("model")
     np.testing.assert_allclose(alls.loc[means.index, ["cd_l1", "emd"]], means, rtol=1e-12)
+    # Each network's own budget, from the JSON shipped beside it, in the provenance and in table.md.
+    training = json.loads((out / "provenance.json").read_text())["config"]["training"]
+    for name, budget in training.items():
+        meta = json.loads((WEIGHTS_DIR / f"{name}.json").read_text())
+        assert budget["steps"] == meta["train_config"]["steps"] and budget["batch"] == meta["train_config"]["batch"]
+        assert budget["recipe"] in ("paper", "budget") and budget["seconds"] == meta["training_seconds"]
+        assert f"{budget['steps']:,} steps x batch {budget['batch']}, recipe {budget['recipe']}" in (
+            out / "table.md").read_text()
 
     # Copies of two shipped networks: their JSON changes with --update-weights-json only.
     for name in ("pcn_cpu", "topnet_cpu"):

@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from harness.stats import (Interval, bootstrap_ci, describe, paired_difference_ci, success_rates,
+from harness.stats import (Interval, bootstrap_ci, describe, paired_difference_ci, ratio_of_means_ci, success_rates,
                            wilcoxon_paired)
 from harness.stats import _boot_stats, _draw_counts
 
@@ -122,6 +122,30 @@ def test_paired_difference_keeps_finite_pairs_and_tracks():
     assert d == bootstrap_ci([1.0, 2.0, 6.0], [1, 1, 3])
     med = paired_difference_ci(a, b, g, "median")
     assert med.estimate == 2.0
+
+
+def test_ratio_of_means_against_explicit_resamples():
+    """The ratio's interval equals quantiles of mean(a*)/mean(b*) over explicit group resamples drawn the
+    way bootstrap_ci draws them (same seed: integers(0, G, (n_boot, G))); pairs with a NaN are dropped."""
+    rng = np.random.default_rng(5)
+    groups = np.repeat(np.arange(12), 3)
+    b = rng.uniform(1.0, 2.0, len(groups))
+    a = 0.8 * b + rng.normal(0, 0.1, len(groups))
+    a[4] = np.nan
+    iv = ratio_of_means_ci(a, b, groups, n_boot=300, seed=9)
+    ok = np.isfinite(a)
+    assert iv.estimate == pytest.approx(a[ok].mean() / b[ok].mean(), rel=1e-12)
+    assert iv.n == 35 and iv.groups == 12
+    picks = np.random.default_rng(9).integers(0, 12, size=(300, 12))
+    ratios = []
+    for row in picks:
+        idx = np.concatenate([np.nonzero((groups == g) & ok)[0] for g in row])
+        ratios.append(a[idx].mean() / b[idx].mean())
+    lo, hi = np.quantile(ratios, [0.025, 0.975])
+    assert iv.lo == pytest.approx(lo, rel=1e-12) and iv.hi == pytest.approx(hi, rel=1e-12)
+    assert ratio_of_means_ci(a[:3], b[:3], groups[:3]).lo is None  # one group: no interval
+    with pytest.raises(ValueError):
+        ratio_of_means_ci(a, -b, groups)
 
 
 def test_wilcoxon_by_hand_and_against_scipy():

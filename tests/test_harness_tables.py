@@ -7,7 +7,7 @@ import pytest
 
 from harness.cli import main
 from harness.registration import PAIR_COLUMNS
-from harness.tables import make_tables, model_flags
+from harness.tables import against_reference, make_tables, model_flags
 
 NAN = float("nan")
 
@@ -211,3 +211,37 @@ def test_table2_holds_only_the_vpcnet_family():
     t1, t2 = completion_tables(rows.reset_index(drop=True))
     assert {"topnet_cpu", "3depn_cpu"} <= set(t1["model"])
     assert list(t2["model"]) == ["pcn_cpu", "stn_pfe_cpu", "vpcnet_cpu"]
+
+
+def test_ratios_to_pcn_pair_the_same_partials_and_resample_shapes(tmp_path):
+    """Table 1's ratio lines: mean CD over the partials both models have, hand-computed, with an interval
+    that holds it; the model's budget column comes from the evaluation's provenance."""
+    rows = []
+    for shape in range(4):
+        for partial in range(2):
+            i = 2 * shape + partial
+            rows.append({"model": "pcn_cpu", "partial": i, "seed": 20_000_000 + shape, "kind": "lidar",
+                         "cd_l1": 10.0 + shape, "cd_l2": 1.0, "emd": 4.0, "fidelity": 2.0})
+            rows.append({"model": "vpcnet_cpu", "partial": i, "seed": 20_000_000 + shape, "kind": "lidar",
+                         "cd_l1": 7.0 + shape + partial, "cd_l2": 0.5, "emd": 5.0, "fidelity": 1.0})
+    per = pd.DataFrame(rows)
+    lines = against_reference(per, n_boot=200)
+    row = next(line for line in lines if line.startswith("| vpcnet_cpu"))
+    cells = [c.strip() for c in row.strip("|").split("|")][1:]
+    want = np.mean([7.0 + s + p for s in range(4) for p in range(2)]) / np.mean([10.0 + s for s in range(4)])
+    est, lo, hi = (float(x) for x in cells[0].replace("[", "").replace("]", "").replace(",", "").split())
+    assert est == pytest.approx(want, abs=5e-4) and lo <= est <= hi
+    assert cells[1].startswith("0.500 [0.500, 0.500]") and cells[2].startswith("1.250")
+    assert against_reference(per[per["model"] != "pcn_cpu"]) == []  # no reference, no lines
+
+    r = tmp_path / "results"
+    (r / "vpcnet_eval").mkdir(parents=True)
+    per.assign(body_type="sedan", n_points=100, range=10.0).to_csv(r / "vpcnet_eval" / "per_shape.csv", index=False)
+    budget = {"steps": 4000, "batch": 8, "recipe": "budget", "seconds": 1277.4}
+    (r / "vpcnet_eval" / "provenance.json").write_text(json.dumps(
+        {"command": "vpcnet eval", "config": {"training": {"pcn_cpu": budget, "vpcnet_cpu": None}}}))
+    make_tables(r)
+    t1 = pd.read_csv(r / "tables" / "table1_completion.csv")
+    got = dict(zip(t1["model"], t1["training"]))
+    assert got == {"pcn_cpu": "4,000 steps x batch 8, recipe budget, 1,277 s", "vpcnet_cpu": "unknown"}
+    assert "divided by pcn_cpu's" in (r / "tables" / "table1_completion.md").read_text()

@@ -155,3 +155,13 @@ def test_recipes_by_name_scale_their_warm_up_to_the_run():
     assert recipe_fields("paper", 1000) == RECIPES["paper"]
     cfg = TrainConfig(steps=1000, **recipe_fields("budget", 1000))
     assert lr_at(49, cfg) == pytest.approx(2e-3) and lr_at(999, cfg) < 1e-5
+
+
+def test_recipe_of_names_the_recipe_a_config_was_trained_with():
+    """A config made from a recipe reads back as that recipe; one without the schedule fields (older
+    weights) as the paper's; one changed by a single option as custom."""
+    from vpcnet.schedules import recipe_fields, recipe_of
+    for name in ("paper", "budget"):
+        assert recipe_of(TrainConfig(steps=4000, **recipe_fields(name, 4000)).to_dict()) == name
+    assert recipe_of({"steps": 3000, "lr": 1e-4, "lr_decay": 0.7, "lr_floor": 1e-6}) == "paper"
+    assert recipe_of(TrainConfig(steps=4000, **(recipe_fields("budget", 4000) | {"ema": 0.995})).to_dict()) == "custom"

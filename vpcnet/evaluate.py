@@ -29,6 +29,7 @@ from kitti_io.runlock import run_lock
 from .complete import complete_canonical
 from .data import DataConfig, SplitData, load_split
 from .metrics import chamfer, emd
+from .schedules import recipe_of
 from .weights import load_model, shipped_weights
 
 KIND_NAMES = {0: "depth", 1: "lidar"}
@@ -119,7 +120,8 @@ def run_eval(weights_paths: Sequence[str | Path] | None, out: str | Path, shapes
         per = pd.concat([evaluate_model(m, info["name"], test, idx) for m, info in models], ignore_index=True)
         table = summary_table(per)
         prov = provenance({"shapes": shapes, "per_shape": per_shape, "test_split_seeds": "20000000 + i",
-                           "weights": {i["name"]: i["sha256"] for i in infos}})
+                           "weights": {i["name"]: i["sha256"] for i in infos},
+                           "training": {i["name"]: training_budget(i) for i in infos}})
         md = eval_markdown(table, infos, len(idx), min(shapes, len(test.gt)))
         try:
             atomic_to_csv(per, out / "per_shape.csv")
@@ -141,7 +143,35 @@ def eval_markdown(table: pd.DataFrame, infos: list[dict], partials: int, shapes:
         "CD-L1 and CD-L2 x10^3 (against 16,384 ground-truth points), EMD x10^2 (exact assignment against the",
         "ground truth subsampled to the output size), Fidelity x10^3 (input to nearest output point).", "",
         table.round(3).to_markdown(index=False), "", "Weights:",
-        *[f"- {i['name']}: `{i['path']}` sha256 {i['sha256'][:16]}" for i in infos]])
+        *[f"- {i['name']}: `{i['path']}` sha256 {i['sha256'][:16]}; trained {budget_text(training_budget(i))}"
+          for i in infos]])
+
+
+def training_budget(info: dict) -> dict | None:
+    """What the JSON beside a weights file says of its training (``info``: :func:`vpcnet.weights.load_model`'s
+    info dict): ``{"steps", "batch", "recipe", "seconds"}`` (recipe: :func:`vpcnet.schedules.recipe_of`;
+    seconds: the run's wall time, None when not recorded), or None without a JSON that describes the file."""
+    meta_path = Path(info["path"]).with_suffix(".json")
+    if not meta_path.is_file():
+        return None
+    try:
+        meta = json.loads(meta_path.read_text())
+    except (OSError, ValueError):
+        return None
+    cfg = meta.get("train_config")
+    if meta.get("weights_sha256") != info["sha256"] or not isinstance(cfg, dict):
+        return None
+    seconds = meta.get("training_seconds")
+    return {"steps": int(cfg.get("steps", meta.get("steps", 0))), "batch": int(cfg.get("batch", 0)),
+            "recipe": recipe_of(cfg), "seconds": None if seconds is None else float(seconds)}
+
+
+def budget_text(budget: dict | None) -> str:
+    """``"4,000 steps x batch 8, recipe budget, 1,277 s"`` for a :func:`training_budget`; "unknown" for None."""
+    if not budget:
+        return "unknown"
+    wall = f", {budget['seconds']:,.0f} s" if budget.get("seconds") is not None else ""
+    return f"{budget['steps']:,} steps x batch {budget['batch']}, recipe {budget['recipe']}{wall}"
 
 
 def record_test_metrics(infos: list[dict], table: pd.DataFrame, prov: dict, out: Path) -> None:

@@ -59,6 +59,18 @@ def recipe_fields(name: str, steps: int) -> dict:
     return fields
 
 
+def recipe_of(train_config: dict) -> str:
+    """The name of the recipe whose fields a training config (``TrainConfig.to_dict()``, e.g. the
+    ``train_config`` of a weights file's JSON) has, or ``"custom"``. A field the config lacks counts as the
+    paper's: configs written before the recipes existed trained with the paper's recipe."""
+    steps = int(train_config.get("steps", 0))
+    for name in RECIPES:
+        want = recipe_fields(name, steps)
+        if all(train_config.get(k, RECIPES["paper"][k]) == v for k, v in want.items()):
+            return name
+    return "custom"
+
+
 def alpha_at(step: int, total: int, schedule: str = "paper") -> float:
     """The Chamfer weight at ``step`` of ``total`` steps under the named alpha schedule."""
     steps = ALPHA_SCHEDULES[schedule]
