@@ -122,12 +122,6 @@ def final_metrics(runs: Path, steps: int, bn_batches: int = 200) -> Path:
     `vpcnet train` scores only the dense output, before the refiner, so the refiner variants are compared
     here. RUNS/final.csv, one row per run, continued on a re-run."""
     import pandas as pd
-    import torch
-
-    from vpcnet.data import load_split
-    from vpcnet.evaluate import evaluate_model, pick_partials
-    from vpcnet.train import TrainConfig, load_checkpoint, recalibrate_batchnorm
-    from vpcnet.weights import load_model
 
     out = runs / "final.csv"
     done = pd.read_csv(out) if out.is_file() else pd.DataFrame(columns=["variant"])
@@ -136,19 +130,34 @@ def final_metrics(runs: Path, steps: int, bn_batches: int = 200) -> Path:
         ckpt = runs / name / "checkpoint.pt"
         if name in set(done["variant"]) or not ckpt.is_file():
             continue
-        state = load_checkpoint(ckpt)
-        cfg = TrainConfig.from_dict(json.loads(state["train_config"]))
-        if int(state["step"]) < cfg.steps:
+        scores = validation_scores(ckpt, name, bn_batches)
+        if scores is None:
             continue
-        torch.manual_seed(0)
-        model, _ = load_model(ckpt)
-        recalibrate_batchnorm(model, load_split(cfg.data, "train"), cfg, bn_batches, seed=777)
-        val = load_split(cfg.data, "val")
-        per = evaluate_model(model, name, val, pick_partials(val, 64, 2))
-        rows.append({"variant": name, **{k: round(float(per[k].mean()), 4) for k in ("cd_l1", "cd_l2", "emd", "fidelity")},
-                     "partials": len(per)})
+        rows.append({"variant": name, **scores})
         pd.DataFrame(rows).to_csv(out, index=False)
     return out
+
+
+def validation_scores(ckpt: Path, name: str, bn_batches: int = 200) -> dict | None:
+    """Mean CD-L1, CD-L2, EMD, Fidelity and the partial count of a finished run's final output on its
+    validation split (as :func:`final_metrics` describes), or None while the run is unfinished."""
+    import torch
+
+    from vpcnet.data import load_split
+    from vpcnet.evaluate import evaluate_model, pick_partials
+    from vpcnet.train import TrainConfig, load_checkpoint, recalibrate_batchnorm
+    from vpcnet.weights import load_model
+
+    state = load_checkpoint(ckpt)
+    cfg = TrainConfig.from_dict(json.loads(state["train_config"]))
+    if int(state["step"]) < cfg.steps:
+        return None
+    torch.manual_seed(0)
+    model, _ = load_model(ckpt)
+    recalibrate_batchnorm(model, load_split(cfg.data, "train"), cfg, bn_batches, seed=777)
+    val = load_split(cfg.data, "val")
+    per = evaluate_model(model, name, val, pick_partials(val, 64, 2))
+    return {**{k: round(float(per[k].mean()), 4) for k in ("cd_l1", "cd_l2", "emd", "fidelity")}, "partials": len(per)}
 
 
 def report(runs: Path, steps: int, argv: list[str]) -> None:
