@@ -91,6 +91,40 @@ def test_export_and_load(tmp_path, capsys):
         load_model(tmp_path / "junk.pt")
 
 
+def test_export_with_another_refiner_merge(tmp_path, capsys):
+    """A VPC-Net trained with refiner input thin, exported with --merge fps: the weights infer with fps (their
+    output is the trained network's with its merge switched to fps, on the same weights), the JSON keeps the
+    training's setting beside the shipped one, and --merge on a network without that merge exits 2."""
+    import dataclasses
+
+    from vpcnet.cli import main
+    from vpcnet.weights import load_model
+    cfg = TrainConfig(model="vpcnet", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY,
+                      threads=1, refiner_input="thin")
+    train(cfg, tmp_path / "run", progress=False)
+    assert main(["export", str(tmp_path / "run/checkpoint.pt"), str(tmp_path / "w.pt"), "--merge", "fps",
+                 "--bn-batches", "0"]) == 0
+    meta = json.loads((tmp_path / "w.json").read_text())
+    assert meta["train_config"]["refiner_input"] == "thin" and meta["model_config"]["merge"] == "fps"
+    model, _ = load_model(tmp_path / "w.pt")
+    ref, _ = load_model(tmp_path / "run/checkpoint.pt")
+    assert ref.config.merge == "thin" and model.config == dataclasses.replace(ref.config, merge="fps")
+    # The same (fp16-rounded) weights in the trained network: with fps it gives the export's output exactly,
+    # with its own thin merge another one (FPS picks are too sensitive to compare across fp16 rounding).
+    ref.load_state_dict(model.state_dict())
+    with torch.no_grad():  # an input on the predicted surface, which thin's cover test drops dense points for
+        x = ref(torch.rand(1, 300, 3) - 0.5).dense[:, ::4].contiguous()
+    thin = ref(x).output
+    ref.config = model.config
+    torch.testing.assert_close(model(x).output, ref(x).output, atol=0, rtol=0)
+    assert not torch.equal(thin, model(x).output)
+    pcn = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY, threads=1)
+    train(pcn, tmp_path / "pcn", progress=False)
+    capsys.readouterr()
+    assert main(["export", str(tmp_path / "pcn/checkpoint.pt"), str(tmp_path / "p.pt"), "--merge", "fps"]) == 2
+    assert "no such merge" in capsys.readouterr().err and not (tmp_path / "p.pt").exists()
+
+
 def test_batchnorm_recalibration_averages_batch_statistics():
     from vpcnet.zoo import build_model, config_for
     from vpcnet.train import recalibrate_batchnorm

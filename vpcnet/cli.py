@@ -79,6 +79,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bn-batches", type=int, default=200,
                    help="re-estimate batch-norm statistics over this many training batches, >= 0 "
                         "(default %(default)s; 0 keeps them)")
+    p.add_argument("--merge", choices=("fps", "thin"), default=None,
+                   help="VPC-Net: how the refiner merges input and dense points at inference (default: as "
+                        "trained; the shipped VPC-Net was trained with thin and infers with fps, chosen on the "
+                        "validation split)")
 
     p = add("eval", "test-split metrics of completion networks (the paper's Tables 1 and 2)")
     p.add_argument("--weights", default=None,
@@ -181,7 +185,7 @@ def cmd_export(args) -> int:
     from .export import export_weights
 
     _check_ints(args, {"bn_batches": 0})
-    out, _ = export_weights(args.checkpoint, args.out, args.name, args.bn_batches)
+    out, _ = export_weights(args.checkpoint, args.out, args.name, args.bn_batches, args.merge)
     print(f"{out} ({out.stat().st_size / 1e6:.1f} MB)")
     return 0
 

@@ -9,6 +9,7 @@ training seconds (``train_log.csv``) and the final validation (``val_log.csv``).
 """
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -27,13 +28,16 @@ BN_SEED = 777  # seed of the recalibration batches, recorded in the JSON
 
 
 def export_weights(checkpoint: str | Path, out: str | Path, name: str | None = None,
-                   bn_batches: int = 200) -> tuple[Path, dict]:
+                   bn_batches: int = 200, merge: str | None = None) -> tuple[Path, dict]:
     """Write the weights of a ``vpcnet train`` checkpoint to ``out`` and their JSON beside it.
 
     Args:
         checkpoint: ``RUN/checkpoint.pt``; its folder is read for ``run.json`` and the logs.
         name: stored in the weights (default ``<model>_<preset>``).
         bn_batches: training batches that re-estimate the batch-norm statistics; 0 keeps them.
+        merge: VPC-Net's refiner merge at inference, ``"fps"`` or ``"thin"`` (default None: as trained).
+            It has no weights of its own, so a network trained with one can be shipped with the other;
+            the JSON records both (``train_config.refiner_input``, ``model_config.merge``).
 
     Returns:
         (the weights path, the metadata written to its ``.json``).
@@ -51,6 +55,12 @@ def export_weights(checkpoint: str | Path, out: str | Path, name: str | None = N
                                     "export reads RUN/checkpoint.pt of vpcnet train")
     cfg = TrainConfig.from_dict(json.loads(state["train_config"]))
     name = name or f"{cfg.model}_{cfg.preset}"
+    if merge is not None:
+        if not hasattr(model.config, "merge") or not model.config.refiner or not model.config.refine_with_input:
+            raise DataError(checkpoint, "--merge applies to a VPC-Net whose refiner samples from input + dense "
+                                        "points; this network has no such merge")
+        model.config = dataclasses.replace(model.config, merge=merge)
+        info = {**info, "model_config": model.config.to_dict()}
     recalibrate = bn_batches > 0 and any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm)
                                          for m in model.modules())
     if recalibrate:
