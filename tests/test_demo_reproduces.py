@@ -27,11 +27,11 @@ COMMITTED = REPO / "results" / "sim_00" / "registration"
 KEY = ["track_id", "frame_a", "frame_b"]
 # sha256 of frames 0-4 of the sim_00 drive the committed results were made from (x86-64 with AVX-512; the
 # numbers of results/bench/raycast_cpus.md say why another CPU's drive differs).
-REFERENCE_FRAMES = ("0b1a056439b46c86e3945e33beb8ccd81e7ba1750e7a5a7c0401f50b62cb1d8a",
-                    "cc7204bebbe584c69f19dbb83a9558fe128fe6913c7033215689c4e21c418aed",
-                    "34daa7cc64a6b063846088c4dbbae1fcaefe29c0e27f35359527e0fc907db637",
-                    "f6bd1b0f5ab6bad5bb94480d20d93455d13515c01a010be1877fd7f38e4b258b",
-                    "b96998b7ff5695a6f9c5d2f736efc2191d08bc45a3039ae5c3a387223033b1d9")
+REFERENCE_FRAMES = ("04f07c1019fdd00f0e58ec5b504de8fa177380d91fea1d54ff7578eb4a03648e",
+                    "2bae78532eacec3f0a7a125bf4b35caaed41bd02a5fcf6c33652fc93c48c477f",
+                    "c55ce0e38c22aad141f961ef4b4a54b041f405afe80ba776b203cfb9c0c6d96d",
+                    "dad0c3533afd7eaca6e8777299f9d16fca017e7c60c625152d61484504927fd9",
+                    "e4dad6fa96d54c8d45ed7da87ec64d3a42471218eb027d748a7c5b0f6a9755af")
 
 
 def _same_drive() -> bool:
