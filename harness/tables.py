@@ -152,6 +152,7 @@ def _eval_tables(results: Path, out: Path) -> list[TableResult]:
         from vpcnet.evaluate import budget_text
 
         t1 = t1.assign(training=t1["model"].map(lambda m: budget_text(training.get(m))))
+        t2 = t2.assign(training=t2["model"].map(lambda m: budget_text(training.get(m))))
     n_shapes = per["seed"].nunique() if "seed" in per.columns else None
     intro = [f"{int((per['model'] == per['model'].iloc[0]).sum()) if len(per) else 0} partials per model"
              + (f" of {n_shapes} test shapes" if n_shapes is not None else "") +
@@ -172,7 +173,9 @@ def _eval_tables(results: Path, out: Path) -> list[TableResult]:
     res.append(TableResult("table2", "Table 2: ablation of the modules", t2_out,
                            _write(t2_out, out, "table2_ablation", "Table 2: ablation (STN, PFE, refiner)",
                                   intro + ["", "All partials; module flags from the model name of the weights "
-                                           "(PCN: none; VPC-Net: all three)."]), sources))
+                                           "(PCN: none; VPC-Net: all three)."
+                                           + (" Rows of different `training` budgets are not an ablation at equal "
+                                              "training." if "training" in t2.columns else "")]), sources))
     return res
 
 

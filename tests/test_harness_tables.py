@@ -244,4 +244,6 @@ def test_ratios_to_pcn_pair_the_same_partials_and_resample_shapes(tmp_path):
     t1 = pd.read_csv(r / "tables" / "table1_completion.csv")
     got = dict(zip(t1["model"], t1["training"]))
     assert got == {"pcn_cpu": "4,000 steps x batch 8, recipe budget, 1,277 s", "vpcnet_cpu": "unknown"}
+    t2 = pd.read_csv(r / "tables" / "table2_ablation.csv")
+    assert dict(zip(t2["model"], t2["training"])) == got
     assert "divided by pcn_cpu's" in (r / "tables" / "table1_completion.md").read_text()
