@@ -30,9 +30,15 @@ def _metrics(taus) -> dict[str, bool]:
     return out
 
 
+#: (model, baseline) pairs compared crop by crop beside the template and the input: VPC-Net against PCN, the
+#: network it extends (issue 13's target on real crops).
+HEADLINE_PAIRS = (("vpcnet", "pcn"),)
+
+
 def summarize_shape(rows: pd.DataFrame, config, order: list[str]) -> dict:
     """Per model: every score's mean and median with 95% track-resampled intervals; paired tests of each
-    model against the template and the input on the hidden-surface scores; the rank agreement of the
+    model against the template and the input, and of the :data:`HEADLINE_PAIRS`, on the hidden-surface
+    scores; the rank agreement of the
     aggregated reference with the truth where the truth is known.
 
     Args:
@@ -64,6 +70,9 @@ def summarize_shape(rows: pd.DataFrame, config, order: list[str]) -> dict:
         for m in order:
             if m in (base, "other half") or (base == "template" and m == "input"):
                 continue
+            paired.setdefault(f"vs {base}", {})[m] = paired_comparison(rows, m, base, hidden_cols, finite_only=True)
+    for m, base in HEADLINE_PAIRS:  # the paper's own comparison, on the same crops
+        if m in order and base in order:
             paired.setdefault(f"vs {base}", {})[m] = paired_comparison(rows, m, base, hidden_cols, finite_only=True)
     out = {"models": models, "paired": paired, "taus": list(config.taus),
            "settings": {"hidden_radius": config.hidden_radius, "voxel": config.voxel,
@@ -220,7 +229,7 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
     for t in taus:
         pt = _paired_table(summary, f"hidden_recall_{t:g}")
         if len(pt):
-            md += [f"### Paired: hidden recall @{t:g} against the template and the input", "",
+            md += [f"### Paired: hidden recall @{t:g} against the template and the input (and VPC-Net against PCN)", "",
                    "Per crop, model minus baseline; the interval resamples tracks; the Wilcoxon signed-rank p-value "
                    "treats crops as independent and is optimistic.", "", markdown_table(pt), ""]
     if truth and summary.get("rank_agreement"):

@@ -272,3 +272,36 @@ def test_mmd_column_is_the_chamfer_distance_to_the_nearest_reference(world, tmp_
         assert row["mmd_l2"] == pytest.approx(min(want_l2), rel=1e-9)
     assert res.rows[res.rows["model"] == "input"]["mmd_l2"].isna().all()  # no MMD of partial inputs
     assert res.summary["mmd_references"] == "three test references"
+
+
+def test_vpcnet_is_paired_with_pcn_crop_by_crop():
+    """summarize_shape pairs VPC-Net with PCN on the same crops: the mean difference is the hand-computed
+    mean of the per-crop differences, over the crops both scored; the markdown table shows it."""
+    import numpy as np
+    import pandas as pd
+
+    from harness.shape import ShapeConfig, shape_columns
+    from harness.shape_report import _paired_table, summarize_shape
+
+    cfg = ShapeConfig()
+    cols = shape_columns(cfg.taus)
+    rng = np.random.default_rng(0)
+    rows = []
+    for track in range(4):
+        for frame in range(3):
+            for model, shift in (("input", -0.5), ("vpcnet", 0.1), ("pcn", 0.0), ("template", -0.1)):
+                r = {c: np.nan for c in cols}
+                r.update(seq="s", frame=frame, track_id=track, model=model, num_points=100, range=10.0, n_hidden=50,
+                         note="")
+                for c in [c for c in cols if c.startswith("hidden_")]:
+                    r[c] = 0.5 + shift + 0.01 * track + rng.normal(0, 0.01)
+                rows.append(r)
+    df = pd.DataFrame(rows, columns=cols)
+    s = summarize_shape(df, cfg, ["input", "vpcnet", "pcn", "template"])
+    col = f"hidden_recall_{cfg.taus[0]:g}"
+    got = s["paired"]["vs pcn"]["vpcnet"][col]["difference_mean"]["estimate"]
+    want = (df[df.model == "vpcnet"][col].to_numpy() - df[df.model == "pcn"][col].to_numpy()).mean()
+    assert got == pytest.approx(want, rel=1e-12) and got == pytest.approx(0.1, abs=0.02)
+    assert set(s["paired"]["vs pcn"]) == {"vpcnet"}
+    t = _paired_table(s, col)
+    assert ((t["model"] == "vpcnet") & (t["against"] == "pcn")).sum() == 1
