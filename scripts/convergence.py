@@ -14,7 +14,6 @@ only new runs (keyed by the checkpoint's sha256).
 from __future__ import annotations
 
 import argparse
-import hashlib
 import json
 import sys
 from pathlib import Path
@@ -27,18 +26,11 @@ OUT = REPO / "results" / "training" / "convergence"
 FLAT = 0.02  # a doubling of the steps that improves CD-L1 by less than this share: flattened
 
 
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
-
-
 def score_runs(runs: list[Path], out: Path):
     """final.csv rows for ``runs`` (scored or read back), as a DataFrame."""
     import pandas as pd
 
+    from kitti_io.provenance import file_sha256
     from recipe_sweep import validation_scores
     from vpcnet.schedules import recipe_of
     from vpcnet.train import TrainConfig, load_checkpoint
@@ -48,7 +40,7 @@ def score_runs(runs: list[Path], out: Path):
     rows = done.to_dict("records")
     for run in runs:
         ckpt = run / "checkpoint.pt"
-        sha = _sha256(ckpt)
+        sha = file_sha256(ckpt)
         if sha in set(done["checkpoint_sha256"]):
             continue
         state = load_checkpoint(ckpt)
@@ -63,7 +55,7 @@ def score_runs(runs: list[Path], out: Path):
                      **scores, "seconds": round(seconds, 1), "checkpoint_sha256": sha})
         out.mkdir(parents=True, exist_ok=True)
         pd.DataFrame(rows).to_csv(path, index=False)
-    keep = {_sha256(r / "checkpoint.pt") for r in runs}
+    keep = {file_sha256(r / "checkpoint.pt") for r in runs}
     return pd.DataFrame([r for r in rows if r["checkpoint_sha256"] in keep])
 
 

@@ -45,7 +45,7 @@ def main(argv: list[str] | None = None) -> int:
     from kitti_io.errors import DataError
     from kitti_io.provenance import provenance, provenance_markdown
     from vpcnet.data import DataConfig, load_split
-    from vpcnet.evaluate import evaluate_model, pick_partials
+    from vpcnet.evaluate import evaluate_model, pick_partials, weights_meta
     from vpcnet.weights import load_model
 
     torch.set_num_threads(1)
@@ -87,9 +87,7 @@ def main(argv: list[str] | None = None) -> int:
     per.to_csv(out / "per_shape.csv", index=False)
     prov = provenance({"weights": {info["name"]: info["sha256"], ref_info["name"]: ref_info["sha256"]},
                        "split": args.split, "shapes": args.shapes, "per_shape": 2, "shipped_setting": shipped_label})
-    meta_path = Path(args.weights).with_suffix(".json")
-    meta = json.loads(meta_path.read_text()) if meta_path.is_file() else {}
-    trained = meta.get("train_config", {}).get("refiner_input", "unknown")
+    trained = ((weights_meta(info) or {}).get("train_config") or {}).get("refiner_input", "unknown")
     md = [f"# VPC-Net's refiner input at inference ({args.split} split)", "",
           f"The same weights ({info['name']}, sha256 {info['sha256'][:16]}; trained with refiner input {trained}, "
           f"shipped with {shipped_label}) under each setting, and the reference {ref_info['name']}, on "

@@ -147,10 +147,9 @@ def eval_markdown(table: pd.DataFrame, infos: list[dict], partials: int, shapes:
           for i in infos]])
 
 
-def training_budget(info: dict) -> dict | None:
-    """What the JSON beside a weights file says of its training (``info``: :func:`vpcnet.weights.load_model`'s
-    info dict): ``{"steps", "batch", "recipe", "seconds"}`` (recipe: :func:`vpcnet.schedules.recipe_of`;
-    seconds: the run's wall time, None when not recorded), or None without a JSON that describes the file."""
+def weights_meta(info: dict) -> dict | None:
+    """The JSON beside a weights file (``info``: :func:`vpcnet.weights.load_model`'s info dict), or None
+    when there is none, it does not parse, or it describes another file (another ``weights_sha256``)."""
     meta_path = Path(info["path"]).with_suffix(".json")
     if not meta_path.is_file():
         return None
@@ -158,8 +157,16 @@ def training_budget(info: dict) -> dict | None:
         meta = json.loads(meta_path.read_text())
     except (OSError, ValueError):
         return None
-    cfg = meta.get("train_config")
-    if meta.get("weights_sha256") != info["sha256"] or not isinstance(cfg, dict):
+    return meta if isinstance(meta, dict) and meta.get("weights_sha256") == info["sha256"] else None
+
+
+def training_budget(info: dict) -> dict | None:
+    """What the JSON beside a weights file says of its training (``info``: :func:`vpcnet.weights.load_model`'s
+    info dict): ``{"steps", "batch", "recipe", "seconds"}`` (recipe: :func:`vpcnet.schedules.recipe_of`;
+    seconds: the run's wall time, None when not recorded), or None without a JSON that describes the file."""
+    meta = weights_meta(info)
+    cfg = None if meta is None else meta.get("train_config")
+    if not isinstance(cfg, dict):
         return None
     seconds = meta.get("training_seconds")
     return {"steps": int(cfg.get("steps", meta.get("steps", 0))), "batch": int(cfg.get("batch", 0)),
@@ -178,12 +185,10 @@ def record_test_metrics(infos: list[dict], table: pd.DataFrame, prov: dict, out:
     """Write each model's rows of ``table`` into the JSON beside its weights file (``infos``: the info
     dicts of :func:`vpcnet.weights.load_model`), when there is one and it describes that file."""
     for info in infos:
-        meta_path = Path(info["path"]).with_suffix(".json")
-        if not meta_path.is_file():
+        meta = weights_meta(info)
+        if meta is None:
             continue
-        meta = json.loads(meta_path.read_text())
-        if meta.get("weights_sha256") != info["sha256"]:
-            continue  # the JSON describes another file
+        meta_path = Path(info["path"]).with_suffix(".json")
         rows = table[table["model"] == info["name"]]
         meta["test_metrics"] = {r["kind"]: {k: float(r[k]) for k in ("cd_l1", "cd_l2", "emd", "fidelity")} | {
             "partials": int(r["partials"])} for _, r in rows.iterrows()}
