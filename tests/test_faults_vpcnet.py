@@ -360,6 +360,8 @@ def test_cut_off_log_rows_are_dropped_on_resume(tmp_path):
     (["train", "--steps", "0"], "--steps must be >= 1, got 0"),
     (["train", "--batch", "0"], "--batch must be >= 1, got 0"),
     (["train", "--shapes", "0"], "--shapes must be >= 1, got 0"),
+    (["train", "--sim-drives", "-1"], "--sim-drives must be >= 0, got -1"),
+    (["train", "--sim-val-drives", "-3"], "--sim-val-drives must be >= 0, got -3"),
     (["train", "--seed", "-1"], "--seed must be >= 0, got -1"),
     (["train", "--threads", "-2"], "--threads must be >= 0, got -2"),
     (["train", "--val-every", "0"], "--val-every must be >= 1, got 0"),
@@ -471,3 +473,21 @@ def test_full_disk_during_eval_keeps_whole_files_and_a_rerun_matches(cache, tmp_
     assert main([*args, "--out", str(out)]) == 0
     for name in ("per_shape.csv", "table.csv"):
         assert (out / name).read_bytes() == (tmp_path / "clean" / name).read_bytes()
+
+
+def test_train_passes_the_drive_options_into_the_data_config(tmp_path, monkeypatch):
+    import vpcnet.train as train_module
+
+    seen = {}
+
+    def fake_train(cfg, out, **kw):
+        seen["cfg"] = cfg
+        return Path(out) / "checkpoint.pt"
+
+    monkeypatch.setattr(train_module, "train", fake_train)
+    monkeypatch.setattr(train_module, "init_distributed", lambda: None)
+    assert main(["train", "--sim-drives", "3", "--sim-val-drives", "1", "--shapes", "5",
+                 "--out", str(tmp_path / "run")]) == 0
+    data = seen["cfg"].data
+    assert (data.sim_drives, data.sim_val_drives, data.n_train) == (3, 1, 5)
+    assert data.drives("train") == 3 and data.drives("test") == 0

@@ -39,3 +39,20 @@ def test_no_drive_crops_in_the_test_split(tmp_path):
     with pytest.raises(ValueError):
         drive_seed("test", 0)
     assert TINY.drives("test") == 0
+
+
+def test_a_mix_with_drives_reuses_the_procedural_chunks(tmp_path):
+    """Adding drives to a config keeps its shapes' cache folder: the shape chunks built without drives are the
+    ones the mix loads (not rebuilt), and the drive chunks live apart, under the whole config's key."""
+    plain = DataConfig(n_train=2, n_val=1, n_test=1, gt_points=2048, depth_views=1, lidar_views=1)
+    first = load_split(plain, "train", root=tmp_path)
+    shape_chunks = sorted((tmp_path / plain.shape_key()).glob("train_*.npz"))
+    stamps = [p.stat().st_mtime_ns for p in shape_chunks]
+    mixed = load_split(TINY, "train", root=tmp_path)
+    assert TINY.shape_key() == plain.shape_key() == plain.key() and TINY.key() != plain.key()
+    assert [p.stat().st_mtime_ns for p in shape_chunks] == stamps
+    assert sorted((tmp_path / plain.shape_key()).glob("train_*.npz")) == shape_chunks
+    assert [p.name for p in (tmp_path / TINY.key()).glob("*.npz")] == ["train_drive_0000.npz"]
+    proc = mixed.kinds != KIND_DRIVE
+    np.testing.assert_array_equal(mixed.points[:first.offsets[-1]], first.points)
+    assert proc.sum() == len(first) and (mixed.shape_index[proc] == first.shape_index).all()

@@ -60,6 +60,13 @@ def build_parser() -> argparse.ArgumentParser:
                         "or dense (the dense points alone, the paper's KITTI setting) (default %(default)s)")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
+    p.add_argument("--sim-drives", type=int, default=0,
+                   help="simulated drives whose crops join the training split, each track one shape with its true "
+                        "shape (vpcnet.drive_crops; seeds 1,000,000+k, disjoint from sim_NN and the test split), "
+                        ">= 0 (default %(default)s)")
+    p.add_argument("--sim-val-drives", type=int, default=0,
+                   help="simulated drives whose crops join the validation split (seeds 1,500,000+k), >= 0 "
+                        "(default %(default)s)")
     p.add_argument("--threads", type=int, default=0, help="torch threads, >= 0 (default %(default)s: torch's default)")
     p.add_argument("--device", default="auto",
                    help="cpu, cuda or cuda:N (default auto: the GPU of torchrun's LOCAL_RANK when CUDA is there)")
@@ -148,10 +155,13 @@ def cmd_train(args) -> int:
         raise DataError(None, f"unknown --model '{args.model}'; choose one of {', '.join(model_names)}")
     if args.preset not in preset_names:
         raise DataError(None, f"unknown --preset '{args.preset}'; choose one of {', '.join(preset_names)}")
-    _check_ints(args, {"steps": 1, "batch": 1, "seed": 0, "shapes": 1, "threads": 0, "val_every": 1, "ckpt_every": 1})
+    _check_ints(args, {"steps": 1, "batch": 1, "seed": 0, "shapes": 1, "sim_drives": 0, "sim_val_drives": 0,
+                        "threads": 0, "val_every": 1, "ckpt_every": 1})
     if Path(args.out).exists() and not Path(args.out).is_dir():
         raise DataError(args.out, "--out exists and is not a folder")
-    data = DataConfig() if args.shapes is None else replace(DataConfig(), n_train=args.shapes)
+    data = replace(DataConfig(), sim_drives=args.sim_drives, sim_val_drives=args.sim_val_drives)
+    if args.shapes is not None:
+        data = replace(data, n_train=args.shapes)
     if args.recipe not in RECIPES:
         raise DataError(None, f"unknown --recipe '{args.recipe}'; choose one of {', '.join(RECIPES)}")
     recipe = {**recipe_fields(args.recipe, args.steps), **{k: getattr(args, k) for k in RECIPE_FIELDS

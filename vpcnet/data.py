@@ -18,15 +18,17 @@ Real KITTI crops are LiDAR scans, so the default mixes both kinds. With ``sim_dr
 shape with its true shape as ground truth (:mod:`vpcnet.drive_crops`); the test split never does. Partials with fewer than
 ``min_points`` points are dropped; larger ones are subsampled to ``max_points``.
 
-Splits are cached on disk as ``.npz`` chunks under :func:`cache_root` in a folder named by a hash of
-the :class:`DataConfig`, written atomically chunk by chunk so that an interrupted build continues.
+Splits are cached on disk as ``.npz`` chunks under :func:`cache_root`, written atomically chunk by chunk so
+that an interrupted build continues: the shapes' chunks in a folder named by a hash of the
+:class:`DataConfig` without its drive fields (:meth:`DataConfig.shape_key`), the drives' chunks in one named by
+the hash of the whole config (:meth:`DataConfig.key`).
 """
 from __future__ import annotations
 
 import hashlib
 import json
 import os
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 
 import numpy as np
@@ -59,10 +61,18 @@ class DataConfig:
     sim_frames: int = 100
 
     def key(self) -> str:
-        d = asdict(self)
+        """The cache folder of the whole config (its drive chunks); without drives, that of :meth:`shape_key`."""
         if not (self.sim_drives or self.sim_val_drives):  # the key of every split made before drives existed
-            for k in ("sim_drives", "sim_val_drives", "sim_frames"):
-                d.pop(k)
+            return self.shape_key()
+        blob = json.dumps({**asdict(self), "version": DATA_VERSION}, sort_keys=True)
+        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+    def shape_key(self) -> str:
+        """The cache folder of the procedural (or ShapeNet) chunks: configs that differ only in their drives share
+        them, so adding drives to a mix does not rebuild the 1,600 training shapes."""
+        d = asdict(self)
+        for k in ("sim_drives", "sim_val_drives", "sim_frames"):
+            d.pop(k)
         blob = json.dumps({**d, "version": DATA_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
 
@@ -277,11 +287,13 @@ def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, prog
     Args:
         workers: processes that build missing chunks in parallel (each chunk is CHUNK shapes).
     """
-    folder = Path(root or cache_root()) / cfg.key()
-    folder.mkdir(parents=True, exist_ok=True)
-    config = json.dumps({**asdict(cfg), "version": DATA_VERSION}, indent=1)
-    if not (folder / "config.json").is_file() or (folder / "config.json").read_text() != config:
-        atomic_write_text(folder / "config.json", config)
+    base = Path(root or cache_root())
+    folder, drive_folder = base / cfg.shape_key(), base / cfg.key()
+    for f, c in ((folder, replace(cfg, sim_drives=0, sim_val_drives=0, sim_frames=DataConfig.sim_frames)), (drive_folder, cfg)):
+        f.mkdir(parents=True, exist_ok=True)
+        config = json.dumps({**asdict(c), "version": DATA_VERSION}, indent=1)
+        if not (f / "config.json").is_file() or (f / "config.json").read_text() != config:
+            atomic_write_text(f / "config.json", config)
     n = cfg.size(split)
     spans = [(k, min(k + CHUNK, n), folder / f"{split}_{k:07d}_{min(k + CHUNK, n):07d}.npz") for k in range(0, n, CHUNK)]
     missing = [sp for sp in spans if not sp[2].is_file()]
@@ -301,10 +313,10 @@ def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, prog
             _build_chunk(cfg, split, lo, hi, str(p))
             bar.update(hi - lo)
     bar.close()
-    drive_paths = [folder / f"{split}_drive_{k:04d}.npz" for k in range(cfg.drives(split))]
+    drive_paths = [drive_folder / f"{split}_drive_{k:04d}.npz" for k in range(cfg.drives(split))]
     for k, p in enumerate(progress_bar(drive_paths, desc=f"drives {split}", unit="drive", progress=progress)):
         if not p.is_file():
-            _build_drive_chunk(cfg, split, k, str(p), str(Path(root or cache_root()) / "drives"))
+            _build_drive_chunk(cfg, split, k, str(p), str(base / "drives"))
     chunks = []
     for p in [sp[2] for sp in spans] + drive_paths:
         with np.load(p, allow_pickle=False) as z:
