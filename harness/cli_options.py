@@ -51,7 +51,8 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
 def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -> None:
     """--model, --weights, --preset (:func:`data_options`)."""
     kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), template (a fixed "
-             "car in the box, no network), files:DIR (an outside method's completions of the crops of "
+             "car in the box, no network), NAME@WEIGHTS (network NAME with a weights file of one's own), "
+             "files:DIR (an outside method's completions of the crops of "
              "harness export) or package.module:factory (a Python plugin; or an installed plugin's name)")
     if models is None:
         p.add_argument("--model", default="vpcnet", help=f"completion model: {kinds} (default %(default)s)")
@@ -106,8 +107,8 @@ def box_source_of(args):
 def _unknown_model(model: str, tail: str = "") -> DataError:
     from .completions import COMPLETION_MODELS
 
-    return DataError(None, f"unknown --model '{model}'; choose one of {', '.join(COMPLETION_MODELS)}, files:DIR or "
-                           f"package.module:factory{tail}")
+    return DataError(None, f"unknown --model '{model}'; choose one of {', '.join(COMPLETION_MODELS)}, NAME@WEIGHTS, "
+                           f"files:DIR or package.module:factory{tail}")
 
 
 def check_model(args) -> None:

@@ -28,7 +28,7 @@ from .completion_methods import (FILES_PREFIX, FilesMethod, NetworkMethod, Templ
                                  is_plugin_spec, method_fingerprint, plugin_method)
 
 __all__ = ["Completer", "model_fingerprint", "completion_key", "complete_cached", "make_completer",
-           "completer_for", "completers_for", "check_config", "COMPLETION_MODELS", "is_known_model"]
+           "completer_for", "completers_for", "check_config", "COMPLETION_MODELS", "is_known_model", "weights_spec"]
 
 
 def _completion_models() -> tuple[str, ...]:
@@ -38,15 +38,24 @@ def _completion_models() -> tuple[str, ...]:
 
 
 # Every network of vpcnet.zoo (shipped cpu weights: vpcnet, pcn, topnet, 3depn), and a fixed template car;
-# besides these, --model takes files:DIR and plugins (is_known_model).
+# besides these, --model takes NAME@WEIGHTS, files:DIR and plugins (is_known_model).
 COMPLETION_MODELS = _completion_models()
 
 
+def weights_spec(model: str) -> tuple[str, str] | None:
+    """``NAME@WEIGHTS`` (a network of :mod:`vpcnet.zoo` with a weights file of one's own, e.g. a run just
+    exported, beside the shipped ``NAME`` in one run) -> (NAME, WEIGHTS); None for any other model string."""
+    name, sep, path = model.partition("@")
+    if sep and path and name in COMPLETION_MODELS and name != "template":
+        return name, path
+    return None
+
+
 def is_known_model(model: str) -> bool:
-    """True for a name of :data:`COMPLETION_MODELS`, ``files:DIR``, ``package.module:factory`` or an installed
-    plugin's entry point name (whether it loads is checked when its completer is made)."""
-    return model in COMPLETION_MODELS or model.startswith(FILES_PREFIX) or is_plugin_spec(model) \
-        or model in entry_point_names()
+    """True for a name of :data:`COMPLETION_MODELS`, ``NAME@WEIGHTS``, ``files:DIR``, ``package.module:factory``
+    or an installed plugin's entry point name (whether it loads is checked when its completer is made)."""
+    return model in COMPLETION_MODELS or weights_spec(model) is not None or model.startswith(FILES_PREFIX) \
+        or is_plugin_spec(model) or model in entry_point_names()
 
 
 class Completer:
@@ -124,7 +133,7 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
 
     Args:
         model_name: a network of :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn', ...), 'template',
-            ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
+            ``NAME@WEIGHTS`` (network NAME with that weights file, :func:`weights_spec`), ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
             or an installed plugin's name (:mod:`harness.completion_methods`).
         weights: a :class:`Completer` (returned as it is); for a network, a model object (used as
             given), a weights path, or None (the shipped weights ``vpcnet/weights/<model>_<preset>.pt``).
@@ -141,6 +150,11 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     if model_name == "template":
         method = TemplateMethod(template_points, cache_dir)
         return Completer(method, method.fingerprint, method.info)
+    own = weights_spec(model_name)
+    if own is not None:
+        if weights is not None:
+            raise DataError(weights, f"--weights does not apply to --model {model_name} (it names its weights)")
+        model_name, weights = own
     if model_name not in COMPLETION_MODELS:
         if not is_known_model(model_name):
             raise DataError(None, f"unknown model '{model_name}'; choose one of {', '.join(COMPLETION_MODELS)}, "

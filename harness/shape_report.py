@@ -37,7 +37,8 @@ HEADLINE_PAIRS = (("vpcnet", "pcn"),)
 
 def summarize_shape(rows: pd.DataFrame, config, order: list[str]) -> dict:
     """Per model: every score's mean and median with 95% track-resampled intervals; paired tests of each
-    model against the template and the input, and of the :data:`HEADLINE_PAIRS`, on the hidden-surface
+    model against the template and the input, of the :data:`HEADLINE_PAIRS` and of each ``NAME@WEIGHTS`` against
+    the shipped ``NAME`` (:func:`harness.completions.weights_spec`), on the hidden-surface
     scores; the rank agreement of the
     aggregated reference with the truth where the truth is known.
 
@@ -71,7 +72,10 @@ def summarize_shape(rows: pd.DataFrame, config, order: list[str]) -> dict:
             if m in (base, "other half") or (base == "template" and m == "input"):
                 continue
             paired.setdefault(f"vs {base}", {})[m] = paired_comparison(rows, m, base, hidden_cols, finite_only=True)
-    for m, base in HEADLINE_PAIRS:  # the paper's own comparison, on the same crops
+    from .completions import weights_spec
+
+    own = [(m, weights_spec(m)[0]) for m in order if weights_spec(m) is not None]
+    for m, base in [*HEADLINE_PAIRS, *own]:  # the paper's own comparison; own weights against the shipped ones
         if m in order and base in order:
             paired.setdefault(f"vs {base}", {})[m] = paired_comparison(rows, m, base, hidden_cols, finite_only=True)
     out = {"models": models, "paired": paired, "taus": list(config.taus),

@@ -325,3 +325,28 @@ def test_files_and_plugins_work_in_the_multi_model_commands(tiny_tracking, tmp_p
         assert rows_stem(f"files:{canon}") in stems and rows_stem(f"{plugin}:factory") in stems, stems
     assert rows_stem("template") == "template" and rows_stem("other half") == "other_half"
     assert "/" not in rows_stem(f"files:{canon}") and rows_stem("files:a/b") != rows_stem("files:a_b")
+
+
+def test_own_weights_complete_as_the_same_network_loaded_by_hand(tiny_tracking, tmp_path):
+    """NAME@WEIGHTS is network NAME with that file: its completions are those of the model the file holds."""
+    from vpcnet.complete import complete_crops
+    from vpcnet.weights import load_model, save_weights
+    from vpcnet.zoo import build_model, config_for
+
+    torch.manual_seed(3)
+    path = save_weights(build_model(config_for("pcn", "cpu")).eval(), tmp_path / "mine.pt", "pcn_mine")
+    crops = [(pts, box) for _, _, pts, box in _crops(tiny_tracking)]
+    own = make_completer(f"pcn@{path}")
+    assert own.info["sha256"] == load_model(path)[1]["sha256"] != make_completer("pcn").info["sha256"]
+    ref = complete_crops(load_model(path)[0].eval(), crops)
+    assert all(np.array_equal(a, b) for a, b in zip(own.complete(crops), ref))
+
+
+@pytest.mark.parametrize("spec, line", [
+    ("pcn@{tmp}/none.pt", "error: {tmp}/none.pt: "),
+    ("template@w.pt", "error: unknown --model 'template@w.pt'; choose one of"),
+])
+def test_bad_own_weights_are_one_line(tiny_tracking, tmp_path, capsys, spec, line):
+    assert main(_args(tiny_tracking, tmp_path / "o", "--model", spec.format(tmp=tmp_path))) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert len(err) == 1 and err[0].startswith(line.format(tmp=tmp_path)), err

@@ -305,3 +305,24 @@ def test_vpcnet_is_paired_with_pcn_crop_by_crop():
     assert set(s["paired"]["vs pcn"]) == {"vpcnet"}
     t = _paired_table(s, col)
     assert ((t["model"] == "vpcnet") & (t["against"] == "pcn")).sum() == 1
+
+
+def test_own_weights_are_paired_with_the_shipped_network(world, tmp_path):
+    """A copy of the shipped PCN given as pcn@COPY completes every crop as PCN does: its paired difference
+    against the shipped pcn is exactly zero on every hidden-surface score, and it is scored like any model."""
+    import shutil
+
+    from vpcnet.weights import shipped_path
+
+    copy = tmp_path / "copy.pt"
+    shutil.copy(shipped_path("pcn", "cpu"), copy)
+    out = tmp_path / "own"
+    assert main(["shape", "--seq", SEQ, "--kitti-root", str(world["root"]), "--model", f"pcn,pcn@{copy},template",
+                 "--no-mmd", "--no-figures", "--quiet", "--out", str(out)]) == 0
+    summary = json.loads((out / "summary.json").read_text())
+    res = summary["paired"]["vs pcn"][f"pcn@{copy}"]
+    assert "hidden_recall_0.05" in res
+    assert all(v["difference_mean"]["estimate"] == 0.0 for v in res.values())
+    mine, shipped = summary["models"][f"pcn@{copy}"], summary["models"]["pcn"]
+    assert mine["hidden_scored"] == shipped["hidden_scored"] > 0
+    assert mine["hidden_recall_0.05"]["mean"] == shipped["hidden_recall_0.05"]["mean"]

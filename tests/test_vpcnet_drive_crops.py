@@ -56,3 +56,18 @@ def test_a_mix_with_drives_reuses_the_procedural_chunks(tmp_path):
     proc = mixed.kinds != KIND_DRIVE
     np.testing.assert_array_equal(mixed.points[:first.offsets[-1]], first.points)
     assert proc.sum() == len(first) and (mixed.shape_index[proc] == first.shape_index).all()
+
+
+def test_picked_drive_crops_span_each_track(split):
+    """Up to k crops per drive track, the first and the last of the track among them, no procedural partial;
+    with k at least the track's crop count, every crop."""
+    from vpcnet.evaluate import pick_drive_crops
+
+    drive = np.flatnonzero(split.kinds == KIND_DRIVE)
+    tracks = {s: drive[split.shape_index[drive] == s] for s in np.unique(split.shape_index[drive])}
+    np.testing.assert_array_equal(np.sort(pick_drive_crops(split, 10_000)), drive)
+    two = pick_drive_crops(split, 2)
+    assert (split.kinds[two] == KIND_DRIVE).all()
+    for s, idx in tracks.items():
+        mine = two[split.shape_index[two] == s]
+        assert list(mine) == ([idx[0], idx[-1]] if len(idx) > 1 else [idx[0]])

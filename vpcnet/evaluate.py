@@ -32,7 +32,7 @@ from .metrics import chamfer, emd
 from .schedules import recipe_of
 from .weights import load_model, shipped_weights
 
-KIND_NAMES = {0: "depth", 1: "lidar"}
+KIND_NAMES = {0: "depth", 1: "lidar", 2: "drive"}  # 2: a crop of a simulated drive (vpcnet.drive_crops)
 
 
 def pick_partials(split: SplitData, shapes: int, per_shape: int) -> np.ndarray:
@@ -43,6 +43,19 @@ def pick_partials(split: SplitData, shapes: int, per_shape: int) -> np.ndarray:
         by_kind = [idx[split.kinds[idx] == k] for k in (1, 0)]
         order = [i for pair in zip(*[list(b) + [None] * per_shape for b in by_kind]) for i in pair if i is not None]
         chosen += order[:per_shape]
+    return np.array(chosen, dtype=np.int64)
+
+
+def pick_drive_crops(split: SplitData, per_track: int) -> np.ndarray:
+    """Indices of up to ``per_track`` crops of each simulated-drive track (kind 2) of a split, evenly spaced
+    along the track's frames (a track's adjacent crops are near copies of each other)."""
+    from .drive_crops import KIND_DRIVE
+
+    chosen = []
+    for s in np.unique(split.shape_index[split.kinds == KIND_DRIVE]):
+        idx = np.flatnonzero((split.shape_index == s) & (split.kinds == KIND_DRIVE))
+        take = np.unique(np.round(np.linspace(0, len(idx) - 1, min(per_track, len(idx)))).astype(int))
+        chosen += list(idx[take])
     return np.array(chosen, dtype=np.int64)
 
 

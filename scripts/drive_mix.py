@@ -1,0 +1,139 @@
+"""Do crops of simulated drives in the training mix help? Weights trained with and without them, scored on
+the same partials (issue 13, part 3): results/training/drive_mix/.
+
+    python scripts/drive_mix.py WEIGHTS... [--splits val,drives,test] [--val-drives 2] [--per-track 8]
+                                [--out results/training/drive_mix]
+
+Each weights file is scored on
+  * ``val``: the procedural validation split, 2 partials (LiDAR, depth) of each of its 64 shapes;
+  * ``drives``: crops of the validation drives (``DataConfig.sim_val_drives``; seeds 1,500,000+k, trained on by
+    no run), up to ``--per-track`` crops of each vehicle track evenly spaced along it, scored against the
+    vehicle's true shape; the crops a network will see on a street (occlusion, parked rows, every range);
+  * ``test``: the procedural test split as ``vpcnet eval`` scores it (reporting only: no choice is made on it).
+CD-L1, CD-L2 (x10^3), EMD (x10^2), Fidelity (x10^3) as :mod:`vpcnet.evaluate` computes them. Each file is
+compared with the shipped weights of its network (``vpcnet/weights/<model>_cpu.pt``, listed or not): the ratio
+of means with a 95% interval over shapes (a drive track is one shape; :func:`harness.stats.ratio_of_means_ci`).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from dataclasses import replace
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(REPO))
+
+METRICS = ("cd_l1", "cd_l2", "emd", "fidelity")
+SPLITS = ("val", "drives", "test")
+
+
+def label_of(info: dict, path: Path) -> str:
+    """How a weights file is named in the tables: its stored name, and the file when it is not the shipped one."""
+    from vpcnet.evaluate import weights_meta
+    from vpcnet.weights import shipped_path
+
+    model = (weights_meta(info) or {}).get("model") or info["name"].rsplit("_", 1)[0]
+    try:
+        shipped = path.resolve() == shipped_path(model, "cpu").resolve()
+    except Exception:  # an unknown model name: never the shipped file
+        shipped = False
+    return f"{model} (shipped)" if shipped else f"{model} ({path.stem})"
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("weights", nargs="+", help="weights files (.pt with their JSON)")
+    ap.add_argument("--splits", default="val,drives,test")
+    ap.add_argument("--val-drives", type=int, default=2)
+    ap.add_argument("--per-track", type=int, default=8)
+    ap.add_argument("--out", default=str(REPO / "results/training/drive_mix"))
+    args = ap.parse_args(argv)
+    splits = [s for s in args.splits.split(",") if s]
+    if not splits or set(splits) - set(SPLITS) or args.val_drives < 1 or args.per_track < 1:
+        print(f"error: --splits takes {', '.join(SPLITS)}; --val-drives and --per-track must be >= 1", file=sys.stderr)
+        return 2
+
+    import pandas as pd
+    import torch
+
+    from harness.stats import ratio_of_means_ci
+    from kitti_io.errors import DataError
+    from kitti_io.provenance import provenance, provenance_markdown
+    from vpcnet.data import DataConfig, load_split
+    from vpcnet.evaluate import evaluate_model, pick_drive_crops, pick_partials, weights_meta
+    from vpcnet.weights import load_model, shipped_path
+
+    torch.set_num_threads(1)
+    paths = [Path(p) for p in args.weights]
+    models = {}
+    try:
+        for p in paths:
+            model, info = load_model(p)
+            models[label_of(info, p)] = (model, info, p)
+        for lab, (_, info, _) in list(models.items()):
+            base = lab.rsplit(" (", 1)[0]
+            if f"{base} (shipped)" not in models:
+                sp = shipped_path(base, "cpu")
+                model, sinfo = load_model(sp)
+                models[f"{base} (shipped)"] = (model, sinfo, sp)
+    except DataError as e:
+        print(f"error: {e}", file=sys.stderr)
+        return 2
+
+    per = []
+    for split_name in splits:
+        if split_name == "drives":
+            split = load_split(replace(DataConfig(), sim_val_drives=args.val_drives), "val")
+            idx = pick_drive_crops(split, args.per_track)
+        else:
+            split = load_split(DataConfig(), split_name)
+            idx = pick_partials(split, len(split.gt), 2)
+        for lab, (model, _, _) in models.items():
+            df = evaluate_model(model, lab, split, idx, progress=False).assign(split=split_name)
+            per.append(df)
+            print(split_name, lab, {m: round(float(df[m].mean()), 3) for m in METRICS}, flush=True)
+    per = pd.concat(per, ignore_index=True)
+
+    rows = []
+    for split_name in splits:
+        sub = per[per["split"] == split_name]
+        for lab, (_, info, p) in models.items():
+            mine = sub[sub["model"] == lab].set_index(["seed", "partial"])
+            meta = weights_meta(info) or {}
+            data = (meta.get("train_config") or {}).get("data") or {}
+            row = {"split": split_name, "weights": lab, "steps": meta.get("steps"),
+                   "sim_drives": data.get("sim_drives", 0), "partials": len(mine), "shapes": mine.index.get_level_values(
+                       "seed").nunique(), **{m: round(float(mine[m].mean()), 3) for m in METRICS}}
+            base = f"{lab.rsplit(' (', 1)[0]} (shipped)"
+            if lab != base:
+                both = mine.join(sub[sub["model"] == base].set_index(["seed", "partial"]), suffixes=("", "_ref"),
+                                 how="inner")
+                for m in METRICS:
+                    iv = ratio_of_means_ci(both[m], both[f"{m}_ref"], both.index.get_level_values("seed"))
+                    row[f"{m} / shipped"] = f"{iv.estimate:.3f} [{iv.lo:.3f}, {iv.hi:.3f}]"
+            rows.append(row)
+    table = pd.DataFrame(rows)
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "table.csv", index=False)
+    per.to_csv(out / "per_partial.csv", index=False)
+    prov = provenance({"weights": {lab: {"path": str(p), "sha256": info["sha256"]} for lab, (_, info, p) in models.items()},
+                       "splits": splits, "val_drives": args.val_drives, "per_track": args.per_track})
+    md = ["# Crops of simulated drives in the training mix (issue 13, part 3)", "",
+          "Each network trained with and without the crops of simulated drives (`vpcnet train --sim-drives N`, "
+          "seeds 1,000,000+k) at equal steps and batch, scored on the same partials: `val`, the procedural "
+          "validation split (2 partials per shape); `drives`, crops of the validation drives (seeds 1,500,000+k, "
+          f"up to {args.per_track} per vehicle track) against each vehicle's true shape; `test`, the procedural "
+          "test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; each file's ratio to the "
+          "shipped weights of its network, with 95% intervals over shapes (a drive track is one shape).", "",
+          table.to_markdown(index=False), "", provenance_markdown(prov)]
+    (out / "table.md").write_text("\n".join(md) + "\n")
+    (out / "provenance.json").write_text(json.dumps(prov, indent=1) + "\n")
+    print(table.to_string(index=False))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
