@@ -3,6 +3,7 @@ the same partials (issue 13, part 3): results/training/drive_mix/.
 
     python scripts/drive_mix.py WEIGHTS... [--splits val,drives,test] [--val-drives 2] [--per-track 8]
                                 [--out results/training/drive_mix]
+    python scripts/drive_mix.py --registration DIR [--out ...]   # only the downstream comparison
 
 Each weights file is scored on
   * ``val``: the procedural validation split, 2 partials (LiDAR, depth) of each of its 64 shapes;
@@ -13,6 +14,11 @@ Each weights file is scored on
 CD-L1, CD-L2 (x10^3), EMD (x10^2), Fidelity (x10^3) as :mod:`vpcnet.evaluate` computes them. Each file is
 compared with the shipped weights of its network (``vpcnet/weights/<model>_cpu.pt``, listed or not): the ratio
 of means with a 95% interval over shapes (a drive track is one shape; :func:`harness.stats.ratio_of_means_ci`).
+
+``--registration DIR``: DIR holds ``harness registration`` runs named ``<model>-<boxes>`` (shipped) and
+``<model>_drives<anything>-<boxes>`` (weights of that model trained with drives, ``--model NAME@WEIGHTS``); each new run's completed
+errors against the shipped run's on the same pairs (:func:`harness.compare.compare_completed`: paired
+differences with intervals over tracks), beside the still baseline (no registration), into registration.md.
 """
 from __future__ import annotations
 
@@ -42,14 +48,63 @@ def label_of(info: dict, path: Path) -> str:
     return f"{model} (shipped)" if shipped else f"{model} ({path.stem})"
 
 
+def registration_report(folder: Path, out: Path) -> int:
+    """registration.md / registration.json of ``--registration`` (module docstring)."""
+    import pandas as pd
+
+    from harness.compare import compare_completed
+    from kitti_io.provenance import provenance, provenance_markdown
+
+    def ci(d: dict, nd: int = 3) -> str:
+        return f"{d['estimate']:+.{nd}f} [{d['lo']:+.{nd}f}, {d['hi']:+.{nd}f}]"
+
+    runs = {p.name: p for p in sorted(folder.iterdir()) if (p / "pairs.csv").is_file()}
+    rows, detail = [], {}
+    for name, p in runs.items():
+        stem, _, boxes = name.rpartition("-")
+        model = stem.rsplit("_drives", 1)[0] if "_drives" in stem else None
+        if model is None or f"{model}-{boxes}" not in runs:
+            continue
+        new, ref = pd.read_csv(p / "pairs.csv"), pd.read_csv(runs[f"{model}-{boxes}"] / "pairs.csv")
+        res = compare_completed(new, ref)
+        detail[name] = res
+        rows.append({"run": name, "against": f"{model}-{boxes}", "pairs": res["pairs"], "tracks": res["tracks"],
+                     "still E_R mean": round(float(ref["rot_err_still"].mean()), 3),
+                     "shipped E_R mean": round(float(ref["rot_err_complete"].mean()), 3),
+                     "new E_R mean": round(float(new["rot_err_complete"].mean()), 3),
+                     "E_R mean difference [95% CI]": ci(res["rot_err"]["mean"]),
+                     "E_R median difference": ci(res["rot_err"]["median"]),
+                     "E_T mean difference (m)": ci(res["trans_err"]["mean"])})
+    if not rows:
+        print(f"error: {folder}: no <stem>_drives*-<boxes> run beside a <model>-<boxes> run", file=sys.stderr)
+        return 2
+    out.mkdir(parents=True, exist_ok=True)
+    prov = provenance({"folder": str(folder), "runs": sorted(runs)})
+    md = ["# Downstream: registration with the drive-mix networks against the shipped ones", "",
+          "Completed protocol (partial crop against completed crop of the adjacent frame), each new network's "
+          "errors minus the shipped network's on the same pairs, 95% intervals over tracks "
+          "(harness.compare.compare_completed); `still` is no registration at all (identity rotation). Rotation "
+          "errors in degrees.", "", pd.DataFrame(rows).to_markdown(index=False), "", provenance_markdown(prov)]
+    (out / "registration.md").write_text("\n".join(md) + "\n")
+    (out / "registration.json").write_text(json.dumps({"comparisons": detail, "provenance": prov}, indent=1) + "\n")
+    print(pd.DataFrame(rows).to_string(index=False))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("weights", nargs="+", help="weights files (.pt with their JSON)")
+    ap.add_argument("weights", nargs="*", help="weights files (.pt with their JSON)")
+    ap.add_argument("--registration", default=None, help="folder of registration runs to compare (see above)")
     ap.add_argument("--splits", default="val,drives,test")
     ap.add_argument("--val-drives", type=int, default=2)
     ap.add_argument("--per-track", type=int, default=8)
     ap.add_argument("--out", default=str(REPO / "results/training/drive_mix"))
     args = ap.parse_args(argv)
+    if args.registration:
+        return registration_report(Path(args.registration), Path(args.out))
+    if not args.weights:
+        print("error: give weights files, or --registration DIR", file=sys.stderr)
+        return 2
     splits = [s for s in args.splits.split(",") if s]
     if not splits or set(splits) - set(SPLITS) or args.val_drives < 1 or args.per_track < 1:
         print(f"error: --splits takes {', '.join(SPLITS)}; --val-drives and --per-track must be >= 1", file=sys.stderr)

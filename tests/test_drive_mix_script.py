@@ -3,6 +3,8 @@ import shutil
 import sys
 from pathlib import Path
 
+import pytest
+
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from drive_mix import label_of, main  # noqa: E402
 
@@ -25,3 +27,29 @@ def test_bad_options_are_one_line(capsys):
     assert main(["/no/such.pt", "--splits", "val"]) == 2
     err = capsys.readouterr().err.strip().splitlines()
     assert len(err) == 3 and all(e.startswith("error:") for e in err)
+
+
+def test_registration_report_pairs_each_drive_run_with_its_shipped_run(tmp_path):
+    import json
+
+    import numpy as np
+    import pandas as pd
+
+    rng = np.random.default_rng(0)
+    n = 12
+    base = pd.DataFrame({"track_id": np.repeat([1, 2, 3], 4), "frame_a": np.tile(np.arange(4), 3),
+                         "frame_b": np.tile(np.arange(4), 3) + 1, "rot_err_still": rng.uniform(0, 1, n),
+                         "rot_err_complete": rng.uniform(0, 2, n), "trans_err_complete": rng.uniform(0, 1, n)})
+    new = base.assign(rot_err_complete=base["rot_err_complete"] - 0.25, trans_err_complete=base["trans_err_complete"])
+    for name, df in (("vpcnet-detected", base), ("vpcnet_drives_4k-detected", new), ("pcn-detected", base),
+                     ("topnet_drives_4k-detected", new)):  # no topnet-detected: not compared
+        (tmp_path / "reg" / name).mkdir(parents=True)
+        df.to_csv(tmp_path / "reg" / name / "pairs.csv", index=False)
+    assert main(["--registration", str(tmp_path / "reg"), "--out", str(tmp_path / "out")]) == 0
+    got = json.loads((tmp_path / "out" / "registration.json").read_text())["comparisons"]
+    assert list(got) == ["vpcnet_drives_4k-detected"]
+    d = got["vpcnet_drives_4k-detected"]
+    assert d["pairs"] == n and d["tracks"] == 3
+    assert d["rot_err"]["mean"]["estimate"] == pytest.approx(-0.25)
+    assert d["rot_err"]["mean"]["lo"] == pytest.approx(-0.25) and d["trans_err"]["mean"]["estimate"] == 0
+    assert "| vpcnet_drives_4k-detected | vpcnet-detected |" in (tmp_path / "out" / "registration.md").read_text()

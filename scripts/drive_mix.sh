@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# Issue 13, part 3: do crops of simulated drives in the training mix help? From two finished runs trained with
+# `--sim-drives N` (same steps, batch and seed as the shipped VPC-Net and PCN), make results/training/drive_mix/:
+#
+#   bash scripts/drive_mix.sh RUNS_DIR      # RUNS_DIR/vpcnet_drives_4k and RUNS_DIR/pcn_drives_4k, finished
+#
+# 1. export each run as the shipped weights were exported (VPC-Net with --merge fps), into RUNS_DIR/export;
+# 2. scripts/drive_mix.py: procedural validation split, crops of the validation drives, test split, each
+#    against the shipped weights of its network;
+# 3. the real sample, tracking_0000: harness shape in labelled boxes (hidden-surface recall, the same box for
+#    every model, so differences are shape) and harness registration with detected boxes (no labelled box
+#    reaches the crop or the completion), each new network beside the shipped one.
+# The training runs' records (run.json, logs, curves) and the weights' JSON are copied beside the tables.
+set -euo pipefail
+cd "$(dirname "$0")/.."
+BIN="${VPC_BIN:-.venv/bin}"
+KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
+RUNS="${1:?usage: bash scripts/drive_mix.sh RUNS_DIR}"
+OUT=results/training/drive_mix
+if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
+  echo "error: the checkout has uncommitted changes; results must be made from a clean tree (ALLOW_DIRTY=1 overrides)" >&2
+  exit 2
+fi
+E="$RUNS/export"
+mkdir -p "$E" "$OUT"
+$BIN/vpcnet export "$RUNS/vpcnet_drives_4k/checkpoint.pt" "$E/vpcnet_drives_4k.pt" --merge fps
+$BIN/vpcnet export "$RUNS/pcn_drives_4k/checkpoint.pt" "$E/pcn_drives_4k.pt"
+for r in vpcnet_drives_4k pcn_drives_4k; do
+  mkdir -p "$OUT/$r"
+  cp "$RUNS/$r/run.json" "$RUNS/$r/train_log.csv" "$RUNS/$r/val_log.csv" "$OUT/$r/"
+  [ -f "$RUNS/$r/learning_curve.png" ] && cp "$RUNS/$r/learning_curve.png" "$OUT/$r/"
+  cp "$E/$r.json" "$OUT/$r/weights.json"
+done
+$BIN/python scripts/drive_mix.py "$E/vpcnet_drives_4k.pt" "$E/pcn_drives_4k.pt" --out "$OUT"
+rm -rf "$OUT/shape_tracking_0000" "$OUT/registration_tracking_0000"
+$BIN/harness shape --seq tracking_0000 --kitti-root "$KITTI" --quiet --no-mmd \
+  --model "vpcnet,vpcnet@$E/vpcnet_drives_4k.pt,pcn,pcn@$E/pcn_drives_4k.pt,template" --out "$OUT/shape_tracking_0000"
+for m in vpcnet "vpcnet@$E/vpcnet_drives_4k.pt" pcn "pcn@$E/pcn_drives_4k.pt"; do
+  tag=$(basename "${m#*@}" .pt)
+  $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model "$m" --box-source detected \
+    --cache "$OUT/registration_tracking_0000/completions" --out "$OUT/registration_tracking_0000/$tag-detected" \
+    --quiet --no-figures
+done
+$BIN/python scripts/drive_mix.py --registration "$OUT/registration_tracking_0000" --out "$OUT"
