@@ -28,7 +28,7 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import asdict, dataclass, field, replace
+from dataclasses import asdict, dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
@@ -39,6 +39,7 @@ from kitti_io.progress import progress as progress_bar
 SPLIT_BASE = {"train": 0, "val": 10_000_000, "test": 20_000_000}
 CHUNK = 50  # shapes per cache file
 DATA_VERSION = 1
+DRIVE_FIELDS = ("sim_drives", "sim_val_drives", "sim_frames")  # what DataConfig.shape_key leaves out
 
 
 @dataclass(frozen=True)
@@ -62,19 +63,21 @@ class DataConfig:
 
     def key(self) -> str:
         """The cache folder of the whole config (its drive chunks); without drives, that of :meth:`shape_key`."""
+        d = asdict(self)
         if not (self.sim_drives or self.sim_val_drives):  # the key of every split made before drives existed
-            return self.shape_key()
-        blob = json.dumps({**asdict(self), "version": DATA_VERSION}, sort_keys=True)
+            for k in DRIVE_FIELDS:
+                d.pop(k)
+        blob = json.dumps({**d, "version": DATA_VERSION}, sort_keys=True)
         return hashlib.sha256(blob.encode()).hexdigest()[:12]
+
+    def without_drives(self) -> "DataConfig":
+        """The same shapes with no simulated drives (the drive fields at their defaults)."""
+        return replace(self, **{f.name: f.default for f in fields(self) if f.name in DRIVE_FIELDS})
 
     def shape_key(self) -> str:
         """The cache folder of the procedural (or ShapeNet) chunks: configs that differ only in their drives share
         them, so adding drives to a mix does not rebuild the 1,600 training shapes."""
-        d = asdict(self)
-        for k in ("sim_drives", "sim_val_drives", "sim_frames"):
-            d.pop(k)
-        blob = json.dumps({**d, "version": DATA_VERSION}, sort_keys=True)
-        return hashlib.sha256(blob.encode()).hexdigest()[:12]
+        return self.without_drives().key()
 
     def drives(self, split: str) -> int:
         """Simulated drives whose crops join ``split`` (:mod:`vpcnet.drive_crops`; none in the test split)."""
@@ -289,7 +292,7 @@ def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, prog
     """
     base = Path(root or cache_root())
     folder, drive_folder = base / cfg.shape_key(), base / cfg.key()
-    for f, c in ((folder, replace(cfg, sim_drives=0, sim_val_drives=0, sim_frames=DataConfig.sim_frames)), (drive_folder, cfg)):
+    for f, c in ((folder, cfg.without_drives()), (drive_folder, cfg)):
         f.mkdir(parents=True, exist_ok=True)
         config = json.dumps({**asdict(c), "version": DATA_VERSION}, indent=1)
         if not (f / "config.json").is_file() or (f / "config.json").read_text() != config:
