@@ -106,8 +106,14 @@ def test_icp_recovers_a_known_motion_of_a_synthetic_car(car):
     src = _surface(car, 8000, seed=0)
     tgt = _surface(car, 8000, seed=1) @ R.T + t  # an independent sample of the moved car
     res = register_icp(src, tgt)
-    assert rotation_error_deg(res.R, R) < 0.5
-    assert translation_error(res.t, t) < 0.03
+    theta = np.radians(rotation_error_deg(res.R, R))
+    assert theta < np.radians(0.5)
+    c = src.mean(axis=0)  # about 10.6 m from the sensor
+    assert np.linalg.norm(res.R @ c + res.t - (R @ c + t)) < 0.01  # the car itself lands within 1 cm
+    # The transform's translation also carries the rotation error's lever arm about the sensor origin:
+    # t_est - t = (R_est c + t_est) - (R c + t) - (R_est - R) c, and |(R_est - R) c| <= 2 sin(theta / 2) |c|.
+    # (0.17 deg gives 3.1 cm on one CPU and 2.9 cm on another: a fixed 3 cm bound depended on the machine.)
+    assert translation_error(res.t, t) < 0.01 + 2 * np.sin(theta / 2) * np.linalg.norm(c)
     assert res.fitness > 0.8 and 0 < res.inlier_rmse < 0.05
     # Exact copies: the centring and the return to sensor coordinates are exact.
     res = register_icp(src, src @ R.T + t)
