@@ -3,6 +3,7 @@
 # `--sim-drives N` (same steps, batch and seed as the shipped VPC-Net and PCN), make results/training/drive_mix/:
 #
 #   bash scripts/drive_mix.sh RUNS_DIR      # RUNS_DIR/vpcnet_drives_4k and RUNS_DIR/pcn_drives_4k, finished
+#   MODELS=vpcnet bash scripts/drive_mix.sh RUNS_DIR   # only some of the networks
 #
 # 1. export each run as the shipped weights were exported (VPC-Net with --merge fps), into RUNS_DIR/export;
 # 2. scripts/drive_mix.py: procedural validation split, crops of the validation drives, test split, each
@@ -21,21 +22,25 @@ if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')
   echo "error: the checkout has uncommitted changes; results must be made from a clean tree (ALLOW_DIRTY=1 overrides)" >&2
   exit 2
 fi
+MODELS=(${MODELS:-vpcnet pcn})
 E="$RUNS/export"
 mkdir -p "$E" "$OUT"
-$BIN/vpcnet export "$RUNS/vpcnet_drives_4k/checkpoint.pt" "$E/vpcnet_drives_4k.pt" --merge fps
-$BIN/vpcnet export "$RUNS/pcn_drives_4k/checkpoint.pt" "$E/pcn_drives_4k.pt"
-for r in vpcnet_drives_4k pcn_drives_4k; do
+weights=() shape_models=() reg_models=()
+for m in "${MODELS[@]}"; do
+  r=${m}_drives_4k
+  merge=(); [ "$m" = vpcnet ] && merge=(--merge fps)  # as the shipped VPC-Net is exported
+  $BIN/vpcnet export "$RUNS/$r/checkpoint.pt" "$E/$r.pt" "${merge[@]}"
   mkdir -p "$OUT/$r"
   cp "$RUNS/$r/run.json" "$RUNS/$r/train_log.csv" "$RUNS/$r/val_log.csv" "$OUT/$r/"
   [ -f "$RUNS/$r/learning_curve.png" ] && cp "$RUNS/$r/learning_curve.png" "$OUT/$r/"
   cp "$E/$r.json" "$OUT/$r/weights.json"
+  weights+=("$E/$r.pt") shape_models+=("$m" "$m@$E/$r.pt") reg_models+=("$m" "$m@$E/$r.pt")
 done
-$BIN/python scripts/drive_mix.py "$E/vpcnet_drives_4k.pt" "$E/pcn_drives_4k.pt" --out "$OUT"
+$BIN/python scripts/drive_mix.py "${weights[@]}" --out "$OUT"
 rm -rf "$OUT/shape_tracking_0000" "$OUT/registration_tracking_0000"
-$BIN/harness shape --seq tracking_0000 --kitti-root "$KITTI" --quiet --no-mmd \
-  --model "vpcnet,vpcnet@$E/vpcnet_drives_4k.pt,pcn,pcn@$E/pcn_drives_4k.pt,template" --out "$OUT/shape_tracking_0000"
-for m in vpcnet "vpcnet@$E/vpcnet_drives_4k.pt" pcn "pcn@$E/pcn_drives_4k.pt"; do
+list=$(IFS=,; echo "${shape_models[*]},template")
+$BIN/harness shape --seq tracking_0000 --kitti-root "$KITTI" --quiet --no-mmd --model "$list" --out "$OUT/shape_tracking_0000"
+for m in "${reg_models[@]}"; do
   tag=$(basename "${m#*@}" .pt)
   $BIN/harness registration --seq tracking_0000 --kitti-root "$KITTI" --model "$m" --box-source detected \
     --cache "$OUT/registration_tracking_0000/completions" --out "$OUT/registration_tracking_0000/$tag-detected" \
