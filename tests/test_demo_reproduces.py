@@ -25,13 +25,14 @@ from .conftest import REPO
 
 COMMITTED = REPO / "results" / "sim_00" / "registration"
 KEY = ["track_id", "frame_a", "frame_b"]
-# sha256 of frames 0-4 of the sim_00 drive the committed results were made from (x86-64 with AVX-512; the
-# numbers of results/bench/raycast_cpus.md say why another CPU's drive differs).
-REFERENCE_FRAMES = ("04f07c1019fdd00f0e58ec5b504de8fa177380d91fea1d54ff7578eb4a03648e",
-                    "2bae78532eacec3f0a7a125bf4b35caaed41bd02a5fcf6c33652fc93c48c477f",
-                    "c55ce0e38c22aad141f961ef4b4a54b041f405afe80ba776b203cfb9c0c6d96d",
-                    "dad0c3533afd7eaca6e8777299f9d16fca017e7c60c625152d61484504927fd9",
-                    "e4dad6fa96d54c8d45ed7da87ec64d3a42471218eb027d748a7c5b0f6a9755af")
+# sha256 of frames 0-4 of the sim_00 drive the committed results were made from (x86-64, AMD EPYC with AVX2 and
+# no AVX-512, since 2026-12-23; before, an Intel Xeon with AVX-512; results/bench/raycast_cpus.md says why
+# another CPU's drive differs).
+REFERENCE_FRAMES = ("c7a4af3f6cdebcf7791d4bb1e7ad87fbec0b62dbae2a2f15082d334591d50f2b",
+                    "37e90c5a4686476e9bcc3df2c68e820cf1c2b2410bbf784d82104df4d7cf49f1",
+                    "7e4ecc6c174e076fc868b7675f5feaf89d5f25601ab85d85c05aed2fc47b107f",
+                    "faac8aa0ba28674d74a4060052f3cd07ed7b0f0058e652d59a539fd502ebf5ed",
+                    "ba3ceaa764f3000b69aa665bdf4b154d911aad55a6ec95df432d0713eba58d08")
 
 
 def _same_drive() -> bool:
