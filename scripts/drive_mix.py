@@ -113,9 +113,9 @@ def main(argv: list[str] | None = None) -> int:
     import pandas as pd
     import torch
 
-    from harness.stats import ratio_of_means_ci
     from kitti_io.errors import DataError
-    from kitti_io.provenance import provenance, provenance_markdown
+    from kitti_io.provenance import provenance
+    from refiner_merge import ratio_cells, write_report
     from vpcnet.data import DataConfig, load_split
     from vpcnet.evaluate import evaluate_model, pick_drive_crops, pick_partials, weights_meta
     from vpcnet.weights import load_model, shipped_path
@@ -163,17 +163,10 @@ def main(argv: list[str] | None = None) -> int:
                        "seed").nunique(), **{m: round(float(mine[m].mean()), 3) for m in METRICS}}
             base = f"{lab.rsplit(' (', 1)[0]} (shipped)"
             if lab != base:
-                both = mine.join(sub[sub["model"] == base].set_index(["seed", "partial"]), suffixes=("", "_ref"),
-                                 how="inner")
-                for m in METRICS:
-                    iv = ratio_of_means_ci(both[m], both[f"{m}_ref"], both.index.get_level_values("seed"))
-                    row[f"{m} / shipped"] = f"{iv.estimate:.3f} [{iv.lo:.3f}, {iv.hi:.3f}]"
+                row.update(ratio_cells(mine, sub[sub["model"] == base].set_index(["seed", "partial"]), METRICS,
+                                       "/ shipped"))
             rows.append(row)
     table = pd.DataFrame(rows)
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / "table.csv", index=False)
-    per.to_csv(out / "per_partial.csv", index=False)
     prov = provenance({"weights": {lab: {"path": str(p), "sha256": info["sha256"]} for lab, (_, info, p) in models.items()},
                        "splits": splits, "val_drives": args.val_drives, "per_track": args.per_track})
     md = ["# Crops of simulated drives in the training mix (issue 13, part 3)", "",
@@ -182,11 +175,8 @@ def main(argv: list[str] | None = None) -> int:
           "validation split (2 partials per shape); `drives`, crops of the validation drives (seeds 1,500,000+k, "
           f"up to {args.per_track} per vehicle track) against each vehicle's true shape; `test`, the procedural "
           "test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; each file's ratio to the "
-          "shipped weights of its network, with 95% intervals over shapes (a drive track is one shape).", "",
-          table.to_markdown(index=False), "", provenance_markdown(prov)]
-    (out / "table.md").write_text("\n".join(md) + "\n")
-    (out / "provenance.json").write_text(json.dumps(prov, indent=1) + "\n")
-    print(table.to_string(index=False))
+          "shipped weights of its network, with 95% intervals over shapes (a drive track is one shape)."]
+    write_report(Path(args.out), table, per, "per_partial.csv", md, prov)
     return 0
 
 

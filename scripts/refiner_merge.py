@@ -29,6 +29,34 @@ SETTINGS = {"fps": {"refine_with_input": True, "merge": "fps"},
 METRICS = ("cd_l1", "cd_l2", "emd", "fidelity")
 
 
+def ratio_cells(mine, ref, metrics, suffix: str) -> dict:
+    """``"{m} {suffix}"`` -> "ratio [lo, hi]" of mean(mine[m]) / mean(ref[m]) over the partials both hold (frames
+    indexed by (seed, partial)), 95% intervals over shapes (:func:`harness.stats.ratio_of_means_ci`)."""
+    from harness.stats import ratio_of_means_ci
+
+    both = mine.join(ref, suffixes=("", "_ref"), how="inner")
+    cells = {}
+    for m in metrics:
+        iv = ratio_of_means_ci(both[m], both[f"{m}_ref"], both.index.get_level_values("seed"))
+        cells[f"{m} {suffix}"] = f"{iv.estimate:.3f} [{iv.lo:.3f}, {iv.hi:.3f}]"
+    return cells
+
+
+def write_report(out: Path, table, per, per_name: str, head: list[str], prov: dict) -> None:
+    """table.csv, ``per_name`` (the per-partial rows), table.md (``head``, the table, the provenance) and
+    provenance.json into ``out``, each written atomically; the table printed."""
+    from kitti_io.atomic import atomic_to_csv, atomic_write_text
+    from kitti_io.provenance import provenance_markdown
+
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_to_csv(table, out / "table.csv")
+    atomic_to_csv(per, out / per_name)
+    md = [*head, "", table.to_markdown(index=False), "", provenance_markdown(prov)]
+    atomic_write_text(out / "table.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "provenance.json", json.dumps(prov, indent=1) + "\n")
+    print(table.to_string(index=False))
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--weights", default=str(REPO / "vpcnet/weights/vpcnet_cpu.pt"))
@@ -41,9 +69,8 @@ def main(argv: list[str] | None = None) -> int:
     import pandas as pd
     import torch
 
-    from harness.stats import ratio_of_means_ci
     from kitti_io.errors import DataError
-    from kitti_io.provenance import provenance, provenance_markdown
+    from kitti_io.provenance import provenance
     from vpcnet.data import DataConfig, load_split
     from vpcnet.evaluate import evaluate_model, pick_partials, weights_meta
     from vpcnet.weights import load_model
@@ -72,19 +99,12 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for label in [ref_info["name"], *SETTINGS]:
         mine = per[per["model"] == label].set_index(["seed", "partial"])
-        both = mine.join(base, suffixes=("", "_ref"), how="inner")
         row = {"setting": label, "partials": len(mine), **{m: round(float(mine[m].mean()), 3) for m in METRICS}}
         if label != ref_info["name"]:
-            for m in ("cd_l1", "emd"):
-                iv = ratio_of_means_ci(both[m], both[f"{m}_ref"], both.index.get_level_values("seed"))
-                row[f"{m} / reference"] = f"{iv.estimate:.3f} [{iv.lo:.3f}, {iv.hi:.3f}]"
+            row.update(ratio_cells(mine, base, ("cd_l1", "emd"), "/ reference"))
         rows.append(row)
     table = pd.DataFrame(rows)
     shipped_label = "dense (no input)" if not shipped.refine_with_input else shipped.merge
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    table.to_csv(out / "table.csv", index=False)
-    per.to_csv(out / "per_shape.csv", index=False)
     prov = provenance({"weights": {info["name"]: info["sha256"], ref_info["name"]: ref_info["sha256"]},
                        "split": args.split, "shapes": args.shapes, "per_shape": 2, "shipped_setting": shipped_label})
     trained = ((weights_meta(info) or {}).get("train_config") or {}).get("refiner_input", "unknown")
@@ -92,11 +112,8 @@ def main(argv: list[str] | None = None) -> int:
           f"The same weights ({info['name']}, sha256 {info['sha256'][:16]}; trained with refiner input {trained}, "
           f"shipped with {shipped_label}) under each setting, and the reference {ref_info['name']}, on "
           f"{len(idx)} partials of {min(args.shapes, len(split.gt))} {args.split} shapes. CD-L1 and CD-L2 x10^3, EMD "
-          "x10^2, Fidelity x10^3; ratios to the reference with 95% intervals over shapes.", "",
-          table.to_markdown(index=False), "", provenance_markdown(prov)]
-    (out / "table.md").write_text("\n".join(md) + "\n")
-    (out / "provenance.json").write_text(json.dumps(prov, indent=1) + "\n")
-    print(table.to_string(index=False))
+          "x10^2, Fidelity x10^3; ratios to the reference with 95% intervals over shapes."]
+    write_report(Path(args.out), table, per, "per_shape.csv", md, prov)
     return 0
 
 
