@@ -16,7 +16,8 @@ compared with the shipped weights of its network (``vpcnet/weights/<model>_cpu.p
 of means with a 95% interval over shapes (a drive track is one shape; :func:`harness.stats.ratio_of_means_ci`).
 
 ``--registration DIR``: DIR holds ``harness registration`` runs named ``<model>-<boxes>`` (shipped) and
-``<model>_drives<anything>-<boxes>`` (weights of that model trained with drives, ``--model NAME@WEIGHTS``); each new run's completed
+``<model>_<anything>-<boxes>`` (other weights of that model, ``--model NAME@WEIGHTS``: trained with drives, or a
+seed replicate of the shipped recipe, whose difference is the spread retraining alone gives); each new run's completed
 errors against the shipped run's on the same pairs (:func:`harness.compare.compare_completed`: paired
 differences with intervals over tracks), beside the still baseline (no registration), into registration.md.
 """
@@ -48,6 +49,15 @@ def label_of(info: dict, path: Path) -> str:
     return f"{model} (shipped)" if shipped else f"{model} ({path.stem})"
 
 
+def base_model(stem: str) -> str | None:
+    """The network a run of other weights belongs to: ``pcn_seed1_4k`` -> ``pcn``, ``stn_pfe_drives_4k`` ->
+    ``stn_pfe`` (the longest network name followed by ``_``); None for a shipped network's own name."""
+    from vpcnet.zoo import model_names
+
+    hits = [m for m in model_names if stem.startswith(m + "_")]
+    return max(hits, key=len) if hits and stem not in model_names else None
+
+
 def registration_report(folder: Path, out: Path) -> int:
     """registration.md / registration.json of ``--registration`` (module docstring)."""
     import pandas as pd
@@ -62,7 +72,7 @@ def registration_report(folder: Path, out: Path) -> int:
     rows, detail = [], {}
     for name, p in runs.items():
         stem, _, boxes = name.rpartition("-")
-        model = stem.rsplit("_drives", 1)[0] if "_drives" in stem else None
+        model = base_model(stem)
         if model is None or f"{model}-{boxes}" not in runs:
             continue
         new, ref = pd.read_csv(p / "pairs.csv"), pd.read_csv(runs[f"{model}-{boxes}"] / "pairs.csv")
@@ -76,11 +86,11 @@ def registration_report(folder: Path, out: Path) -> int:
                      "E_R median difference": ci(res["rot_err"]["median"]),
                      "E_T mean difference (m)": ci(res["trans_err"]["mean"])})
     if not rows:
-        print(f"error: {folder}: no <stem>_drives*-<boxes> run beside a <model>-<boxes> run", file=sys.stderr)
+        print(f"error: {folder}: no <model>_*-<boxes> run beside a <model>-<boxes> run", file=sys.stderr)
         return 2
     out.mkdir(parents=True, exist_ok=True)
     prov = provenance({"folder": str(folder), "runs": sorted(runs)})
-    md = ["# Downstream: registration with the drive-mix networks against the shipped ones", "",
+    md = ["# Downstream: registration with other weights of a network against the shipped ones", "",
           "Completed protocol (partial crop against completed crop of the adjacent frame), each new network's "
           "errors minus the shipped network's on the same pairs, 95% intervals over tracks "
           "(harness.compare.compare_completed); `still` is no registration at all (identity rotation). Rotation "
@@ -159,8 +169,9 @@ def main(argv: list[str] | None = None) -> int:
             meta = weights_meta(info) or {}
             data = (meta.get("train_config") or {}).get("data") or {}
             row = {"split": split_name, "weights": lab, "steps": meta.get("steps"),
-                   "sim_drives": data.get("sim_drives", 0), "partials": len(mine), "shapes": mine.index.get_level_values(
-                       "seed").nunique(), **{m: round(float(mine[m].mean()), 3) for m in METRICS}}
+                   "seed": (meta.get("train_config") or {}).get("seed"), "sim_drives": data.get("sim_drives", 0),
+                   "partials": len(mine), "shapes": mine.index.get_level_values("seed").nunique(),
+                   **{m: round(float(mine[m].mean()), 3) for m in METRICS}}
             base = f"{lab.rsplit(' (', 1)[0]} (shipped)"
             if lab != base:
                 row.update(ratio_cells(mine, sub[sub["model"] == base].set_index(["seed", "partial"]), METRICS,
@@ -175,7 +186,9 @@ def main(argv: list[str] | None = None) -> int:
           "validation split (2 partials per shape); `drives`, crops of the validation drives (seeds 1,500,000+k, "
           f"up to {args.per_track} per vehicle track) against each vehicle's true shape; `test`, the procedural "
           "test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; each file's ratio to the "
-          "shipped weights of its network, with 95% intervals over shapes (a drive track is one shape)."]
+          "shipped weights of its network, with 95% intervals over shapes (a drive track is one shape). A row with "
+          "`sim_drives` 0 and another `seed` is the shipped recipe and data retrained from another seed: its ratio "
+          "is the spread retraining alone gives, against which a drive-mix ratio is read."]
     write_report(Path(args.out), table, per, "per_partial.csv", md, prov)
     return 0
 

@@ -1,10 +1,13 @@
 #!/usr/bin/env bash
 # Issue 13, part 3: do crops of simulated drives in the training mix help? From two finished runs trained with
-# `--sim-drives N` (same steps, batch and seed as the shipped VPC-Net and PCN), make results/training/drive_mix/:
+# `--sim-drives N` (same steps, batch and seed as the shipped VPC-Net and PCN), and seed replicates of the shipped
+# recipe (the spread retraining alone gives), make results/training/drive_mix/:
 #
 #   bash scripts/drive_mix.sh RUNS_DIR      # RUNS_DIR/vpcnet_drives_4k and RUNS_DIR/pcn_drives_4k, finished
-#   MODELS=vpcnet bash scripts/drive_mix.sh RUNS_DIR   # only some of the networks
+#   bash scripts/drive_mix.sh RUNS_DIR vpcnet_drives_4k pcn_drives_4k pcn_seed1_4k   # the runs to score
 #
+# Each run's network is read from its run.json; a run's name must start with it (`harness shape` and
+# drive_mix.py --registration pair `<model>_*` with the shipped `<model>`).
 # 1. export each run as the shipped weights were exported (VPC-Net with --merge fps), into RUNS_DIR/export;
 # 2. scripts/drive_mix.py: procedural validation split, crops of the validation drives, test split, each
 #    against the shipped weights of its network;
@@ -22,20 +25,25 @@ if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')
   echo "error: the checkout has uncommitted changes; results must be made from a clean tree (ALLOW_DIRTY=1 overrides)" >&2
   exit 2
 fi
-MODELS=(${MODELS:-vpcnet pcn})
+shift
+NAMES=("$@"); [ ${#NAMES[@]} -gt 0 ] || NAMES=(vpcnet_drives_4k pcn_drives_4k)
 E="$RUNS/export"
 mkdir -p "$E" "$OUT"
-weights=() shape_models=() reg_models=()
-for m in "${MODELS[@]}"; do
-  r=${m}_drives_4k
+weights=() shape_models=() reg_models=() shipped=()
+for r in "${NAMES[@]}"; do
+  [ -f "$RUNS/$r/checkpoint.pt" ] || { echo "error: $RUNS/$r: no checkpoint.pt (not a finished training run)" >&2; exit 2; }
+  m=$($BIN/python -c 'import json,sys; print(json.load(open(sys.argv[1]))["config"]["model"])' "$RUNS/$r/run.json")
+  case "$r" in "${m}_"*) ;; *) echo "error: $RUNS/$r: a run of $m must be named ${m}_*" >&2; exit 2;; esac
   merge=(); [ "$m" = vpcnet ] && merge=(--merge fps)  # as the shipped VPC-Net is exported
   $BIN/vpcnet export "$RUNS/$r/checkpoint.pt" "$E/$r.pt" "${merge[@]}"
   mkdir -p "$OUT/$r"
   cp "$RUNS/$r/run.json" "$RUNS/$r/train_log.csv" "$RUNS/$r/val_log.csv" "$OUT/$r/"
   [ -f "$RUNS/$r/learning_curve.png" ] && cp "$RUNS/$r/learning_curve.png" "$OUT/$r/"
   cp "$E/$r.json" "$OUT/$r/weights.json"
-  weights+=("$E/$r.pt") shape_models+=("$m" "$m@$E/$r.pt") reg_models+=("$m" "$m@$E/$r.pt")
+  weights+=("$E/$r.pt") shape_models+=("$m@$E/$r.pt") reg_models+=("$m@$E/$r.pt")
+  case " ${shipped[*]} " in *" $m "*) ;; *) shipped+=("$m");; esac
 done
+shape_models=("${shipped[@]}" "${shape_models[@]}") reg_models=("${shipped[@]}" "${reg_models[@]}")
 $BIN/python scripts/drive_mix.py "${weights[@]}" --out "$OUT"
 rm -rf "$OUT/shape_tracking_0000" "$OUT/registration_tracking_0000"
 list=$(IFS=,; echo "${shape_models[*]},template")
