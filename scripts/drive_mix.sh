@@ -14,7 +14,7 @@
 # 3. the real sample, tracking_0000: harness shape in labelled boxes (hidden-surface recall, the same box for
 #    every model, so differences are shape) and harness registration with detected boxes (no labelled box
 #    reaches the crop or the completion), each new network beside the shipped one.
-# The training runs' records (run.json, logs, curves) and the weights' JSON are copied beside the tables.
+# The training runs' records (run.json, logs, curves) and the exported weights with their JSON are copied beside the tables.
 set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${VPC_BIN:-.venv/bin}"
@@ -39,7 +39,7 @@ for r in "${NAMES[@]}"; do
   mkdir -p "$OUT/$r"
   cp "$RUNS/$r/run.json" "$RUNS/$r/train_log.csv" "$RUNS/$r/val_log.csv" "$OUT/$r/"
   [ -f "$RUNS/$r/learning_curve.png" ] && cp "$RUNS/$r/learning_curve.png" "$OUT/$r/"
-  cp "$E/$r.json" "$OUT/$r/weights.json"
+  cp "$E/$r.json" "$OUT/$r/weights.json"; cp "$E/$r.pt" "$OUT/$r/weights.pt"  # usable as --model NAME@weights.pt
   weights+=("$E/$r.pt") shape_models+=("$m@$E/$r.pt") reg_models+=("$m@$E/$r.pt")
   case " ${shipped[*]} " in *" $m "*) ;; *) shipped+=("$m");; esac
 done
