@@ -167,7 +167,8 @@ def _eval_tables(results: Path, out: Path) -> list[TableResult]:
                                   intro + ["", "Rows: models, over all partials (kind `all`) and per kind of partial "
                                            "(`lidar`: HDL-64E scans; `depth`: depth-camera views)."
                                            + (" `training`: each network's own budget (steps x batch, recipe, "
-                                              "wall time on this CPU)." if "training" in t1.columns else "")],
+                                              "wall time on the machine that trained it, with whatever ran beside "
+                                              "it: not a speed comparison)." if "training" in t1.columns else "")],
                                   body="\n".join([markdown_table(t1_out, 3), *against_reference(per)])), sources))
     t2_out = t2.rename(columns={k: v for k, v in EVAL_LABELS.items() if k in t2.columns})
     res.append(TableResult("table2", "Table 2: ablation of the modules", t2_out,
