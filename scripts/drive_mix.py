@@ -37,11 +37,11 @@ SPLITS = ("val", "drives", "test")
 
 
 def label_of(info: dict, path: Path) -> str:
-    """How a weights file is named in the tables: its stored name, and the file when it is not the shipped one."""
-    from vpcnet.evaluate import weights_meta
+    """How a weights file is named in the tables: its network, and the file when it is not the shipped one."""
     from vpcnet.weights import shipped_path
+    from vpcnet.zoo import config_from_dict, name_of
 
-    model = (weights_meta(info) or {}).get("model") or info["name"].rsplit("_", 1)[0]
+    model = name_of(config_from_dict(info["model_config"]))
     try:
         shipped = path.resolve() == shipped_path(model, "cpu").resolve()
     except Exception:  # an unknown model name: never the shipped file

@@ -30,6 +30,13 @@ METRICS = ("cd_l1", "cd_l2", "emd", "fidelity")
 SPLITS = ("val", "test")
 
 
+def train_seed(info: dict) -> int:
+    """The training seed in a weights file's JSON (0, the shipped seed, when the JSON does not say)."""
+    from vpcnet.evaluate import weights_meta
+
+    return int(((weights_meta(info) or {}).get("train_config") or {}).get("seed", 0))
+
+
 def spread_rows(per, metrics=METRICS) -> list[dict]:
     """Per (split, model): mean of each metric over seeds and (max - min) / mean over the seeds' means.
 
@@ -85,6 +92,7 @@ def main(argv: list[str] | None = None) -> int:
     from vpcnet.data import DataConfig, load_split
     from vpcnet.evaluate import evaluate_model, pick_partials, weights_meta
     from vpcnet.weights import load_model, shipped_path
+    from vpcnet.zoo import name_of
 
     torch.set_num_threads(1)
     models: dict[tuple[str, int], tuple] = {}
@@ -92,9 +100,7 @@ def main(argv: list[str] | None = None) -> int:
         paths = [Path(p) for p in args.weights]
         for p in paths:
             model, info = load_model(p)
-            meta = weights_meta(info) or {}
-            name = meta.get("model") or info["name"].rsplit("_", 1)[0]
-            seed = int((meta.get("train_config") or {}).get("seed", 0))
+            name, seed = name_of(model.config), train_seed(info)
             if (name, seed) in models:
                 print(f"error: {p}: a second weights file of {name} with seed {seed} "
                       f"(the first: {models[name, seed][2]})", file=sys.stderr)
@@ -104,7 +110,7 @@ def main(argv: list[str] | None = None) -> int:
             sp = shipped_path(name, "cpu")
             if not any(q.resolve() == sp.resolve() for *_, q in models.values()):
                 model, info = load_model(sp)
-                seed = int(((weights_meta(info) or {}).get("train_config") or {}).get("seed", 0))
+                seed = train_seed(info)
                 if (name, seed) in models:
                     print(f"error: {models[name, seed][2]}: seed {seed} of {name}, as the shipped weights",
                           file=sys.stderr)
