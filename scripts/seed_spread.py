@@ -13,7 +13,8 @@ shipped weights of every network named are added. A file is known by its network
 table.md: each (split, network, seed), with its ratio to the same network's seed-0 weights (95% interval
 over shapes: the spread the data gives, not the seed's), and each network's spread over seeds, (max - min) /
 mean. pairs.md: for ``--pair A,B``, the ratio A / B for every pairing of an A seed with a B seed, each with
-its interval over shapes; the range over pairings is what a claim "A beats B" has to survive.
+its interval over shapes; the range over pairings is what a claim "A beats B" has to survive; and A against B
+with the seed as the unit (over_seeds.csv: means over seeds, Welch's interval on their difference).
 """
 from __future__ import annotations
 
@@ -66,6 +67,37 @@ def pairing_rows(per, a: str, b: str, metrics=METRICS) -> list[dict]:
             ref = sub[(sub["model"] == b) & (sub["train_seed"] == sb)].set_index(["seed", "partial"])
             rows.append({"split": split, f"{a} seed": int(sa), f"{b} seed": int(sb),
                          **ratio_cells(mine, ref, metrics, f"{a} / {b}")})
+    return rows
+
+
+def over_seed_rows(per, a: str, b: str, metrics=METRICS, level: float = 0.95) -> list[dict]:
+    """Model ``a`` against model ``b`` with the seed as the unit, per split and metric: the mean over each
+    network's seeds (each seed's mean over its partials), their ratio, and Welch's ``level`` interval on the
+    difference of the two means over seeds (scipy's t quantile at Welch's degrees of freedom; NaN where a
+    network has fewer than two seeds). This interval is the one that holds the training seed; with two or
+    three seeds a side it is wide."""
+    import numpy as np
+    from scipy import stats
+
+    rows = []
+    for split, sub in per.groupby("split", sort=False):
+        means = {m: sub[sub["model"] == m].groupby("train_seed")[list(metrics)].mean() for m in (a, b)}
+        for metric in metrics:
+            va, vb = means[a][metric].to_numpy(float), means[b][metric].to_numpy(float)
+            row = {"split": split, "metric": metric, f"{a} seeds": len(va), f"{b} seeds": len(vb),
+                   f"{a} mean": round(float(va.mean()), 3), f"{b} mean": round(float(vb.mean()), 3),
+                   f"{a} / {b}": round(float(va.mean() / vb.mean()), 3)}
+            lo = hi = float("nan")
+            if len(va) >= 2 and len(vb) >= 2:
+                qa, qb = va.var(ddof=1) / len(va), vb.var(ddof=1) / len(vb)
+                se = float(np.sqrt(qa + qb))
+                df = (qa + qb) ** 2 / (qa ** 2 / (len(va) - 1) + qb ** 2 / (len(vb) - 1)) if se > 0 else np.inf
+                half = float(stats.t.ppf(0.5 + level / 2, df)) * se
+                diff = float(va.mean() - vb.mean())
+                lo, hi = diff - half, diff + half
+            row[f"{a} - {b} [{level:.0%} over seeds]"] = (
+                f"{va.mean() - vb.mean():.3f} [{lo:.3f}, {hi:.3f}]")
+            rows.append(row)
     return rows
 
 
@@ -145,6 +177,7 @@ def main(argv: list[str] | None = None) -> int:
     table = pd.DataFrame(rows)
     spread = pd.DataFrame(spread_rows(per))
     pairs = pd.DataFrame(pairing_rows(per, *pair))
+    over = pd.DataFrame(over_seed_rows(per, *pair))
     prov = provenance({"weights": {f"{n} seed {s}": {"path": str(p), "sha256": info["sha256"]}
                                    for (n, s), (_, info, p) in sorted(models.items())},
                        "splits": splits, "pair": pair})
@@ -161,10 +194,17 @@ def main(argv: list[str] | None = None) -> int:
           f"Ratio of means over the same partials with a 95% interval over shapes, for every seed of {pair[0]} "
           f"against every seed of {pair[1]}; the range over the pairings is what a claim that one beats the "
           "other has to survive (scripts/seed_spread.py, the per-partial rows in per_partial.csv).", "",
-          pairs.to_markdown(index=False), "", provenance_markdown(prov)]
+          pairs.to_markdown(index=False), "",
+          "## With the seed as the unit", "",
+          f"The mean over each network's seeds (each seed's mean over the same partials), their ratio, and "
+          f"Welch's 95% interval on the difference of the two means over seeds: the interval that holds the "
+          f"training seed, where the intervals above hold only the choice of shapes.", "",
+          over.to_markdown(index=False), "", provenance_markdown(prov)]
     atomic_write_text(Path(args.out) / "pairs.md", "\n".join(md) + "\n")
     atomic_to_csv(pairs, Path(args.out) / "pairs.csv")
+    atomic_to_csv(over, Path(args.out) / "over_seeds.csv")
     print(pairs.to_string(index=False))
+    print(over.to_string(index=False))
     return 0
 
 

@@ -8,7 +8,7 @@ import pandas as pd
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from seed_spread import main, pairing_rows, spread_rows  # noqa: E402
+from seed_spread import main, over_seed_rows, pairing_rows, spread_rows  # noqa: E402
 
 from vpcnet.weights import shipped_path  # noqa: E402
 
@@ -41,6 +41,36 @@ def test_every_seed_of_a_is_paired_with_every_seed_of_b():
     for r, want in zip(rows, (0.5, 0.75)):
         est, lo, hi = (float(x) for x in r["cd_l1 a / b"].replace("[", "").replace("]", "").replace(",", "").split())
         assert est == pytest.approx(want) and lo == pytest.approx(want) and hi == pytest.approx(want)
+
+
+def test_over_seeds_is_welchs_interval_on_the_seed_means():
+    from scipy import stats
+
+    # a: seeds whose means are 1, 2, 3 (2 partials of 2 shapes each, the mean of 0.5x and 1.5x the value);
+    # b: seeds with means 2 and 4
+    want = {"a": (1.0, 2.0, 3.0), "b": (2.0, 4.0)}
+    rows = []
+    for model, values in want.items():
+        for seed, v in enumerate(values):
+            for shape in (10, 11):
+                for partial, f in ((0, 0.5), (1, 1.5)):
+                    rows.append({"split": "test", "model": model, "train_seed": seed, "seed": shape,
+                                 "partial": shape * 10 + partial, "cd_l1": f * v})
+    (row,) = over_seed_rows(pd.DataFrame(rows), "a", "b", ("cd_l1",))
+    assert (row["a seeds"], row["b seeds"], row["a mean"], row["b mean"]) == (3, 2, 2.0, 3.0)
+    assert row["a / b"] == pytest.approx(2 / 3, abs=1e-3)
+    ci = stats.ttest_ind(want["a"], want["b"], equal_var=False).confidence_interval(0.95)
+    est, lo, hi = (float(x) for x in row["a - b [95% over seeds]"].replace("[", "").replace("]", "")
+                   .replace(",", "").split())
+    assert est == pytest.approx(-1.0)
+    assert lo == pytest.approx(ci.low, abs=1e-3) and hi == pytest.approx(ci.high, abs=1e-3)
+    assert lo < -1.0 < hi
+
+
+def test_over_seeds_has_no_interval_with_one_seed():
+    (row,) = over_seed_rows(_per(), "a", "b", ("cd_l1",))
+    assert row["b seeds"] == 1 and "nan" in row["a - b [95% over seeds]"]
+    assert row["a / b"] == pytest.approx(3.125 / 5.0, abs=1e-3)
 
 
 def test_bad_input_is_one_line(tmp_path, capsys):
