@@ -9,7 +9,8 @@ the procedural validation split after the precise-BN recalibration that export a
 split. Runs are grouped by model, recipe and batch and ordered by steps; the criterion: **training has
 flattened when doubling the steps improves the final validation CD-L1 by less than 2%**. The validation
 curves (dense output, every 250 steps) go into curves.png. Scores are kept in final.csv and a re-run scores
-only new runs (keyed by the checkpoint's sha256).
+only new runs (keyed by the checkpoint's sha256); ``--all-scored`` lists every run final.csv holds beside the
+named ones, so a longer run can be judged against a shorter one whose folder is gone.
 """
 from __future__ import annotations
 
@@ -26,8 +27,9 @@ OUT = REPO / "results" / "training" / "convergence"
 FLAT = 0.02  # a doubling of the steps that improves CD-L1 by less than this share: flattened
 
 
-def score_runs(runs: list[Path], out: Path):
-    """final.csv rows for ``runs`` (scored or read back), as a DataFrame."""
+def score_runs(runs: list[Path], out: Path, all_scored: bool = False):
+    """final.csv rows for ``runs`` (scored or read back), as a DataFrame; with ``all_scored``, every row of
+    final.csv too, so that a run scored before can be compared after its folder is gone."""
     import pandas as pd
 
     from kitti_io.provenance import file_sha256
@@ -56,7 +58,7 @@ def score_runs(runs: list[Path], out: Path):
         out.mkdir(parents=True, exist_ok=True)
         pd.DataFrame(rows).to_csv(path, index=False)
     keep = {file_sha256(r / "checkpoint.pt") for r in runs}
-    return pd.DataFrame([r for r in rows if r["checkpoint_sha256"] in keep])
+    return pd.DataFrame([r for r in rows if all_scored or r["checkpoint_sha256"] in keep])
 
 
 def doubling_table(final):
@@ -102,6 +104,9 @@ def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("runs", nargs="+", help="finished vpcnet train folders")
     ap.add_argument("--out", default=str(OUT))
+    ap.add_argument("--all-scored", action="store_true",
+                    help="also list every run already in OUT/final.csv (its folder need not exist any more); "
+                         "the curves show the named runs only")
     args = ap.parse_args(argv)
     runs = [Path(r) for r in args.runs]
     for r in runs:
@@ -113,9 +118,9 @@ def main(argv: list[str] | None = None) -> int:
 
     from kitti_io.provenance import provenance, provenance_markdown
 
-    table = doubling_table(score_runs(runs, out))
+    table = doubling_table(score_runs(runs, out, args.all_scored))
     curves(runs, out / "curves.png")
-    prov = provenance({"runs": [str(r) for r in runs], "criterion": f"doubling the steps improves the final "
+    prov = provenance({"runs": [str(r) for r in runs], "all_scored": args.all_scored, "criterion": f"doubling the steps improves the final "
                        f"validation CD-L1 by less than {FLAT:.0%}", "split": "procedural validation, 64 shapes x 2"})
     cols = ["model", "recipe", "batch", "refiner_input", "steps", "cd_l1", "cd_l2", "emd", "fidelity", "partials",
             "seconds", "gain_over_half", "flattened"]

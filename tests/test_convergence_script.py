@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from convergence import FLAT, doubling_table  # noqa: E402
+from convergence import FLAT, doubling_table, score_runs  # noqa: E402
 
 
 def test_doubling_gains_and_verdicts_by_hand():
@@ -27,3 +27,16 @@ def test_doubling_gains_and_verdicts_by_hand():
     other = pd.concat([final, final.iloc[[1]].assign(batch=16, steps=2000)])
     t2 = doubling_table(other)
     assert t2[(t2["batch"] == 16)]["flattened"].tolist() == [""]
+
+
+def test_all_scored_keeps_the_rows_of_runs_whose_folders_are_gone(tmp_path):
+    rows = [{"run": "vpcnet_2k", "model": "vpcnet", "recipe": "budget", "batch": 8, "refiner_input": "thin",
+             "steps": 2000, "cd_l1": 13.0, "checkpoint_sha256": "a" * 64},
+            {"run": "vpcnet_4k", "model": "vpcnet", "recipe": "budget", "batch": 8, "refiner_input": "thin",
+             "steps": 4000, "cd_l1": 12.9, "checkpoint_sha256": "b" * 64}]
+    pd.DataFrame(rows).to_csv(tmp_path / "final.csv", index=False)
+    assert score_runs([], tmp_path).empty  # only the named runs
+    kept = score_runs([], tmp_path, all_scored=True)
+    assert kept["run"].tolist() == ["vpcnet_2k", "vpcnet_4k"]
+    t = doubling_table(kept).set_index("steps")
+    assert t.loc[4000, "gain_over_half"] == pytest.approx(1 - 12.9 / 13.0, abs=1e-4)
