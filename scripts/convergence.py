@@ -120,8 +120,9 @@ def main(argv: list[str] | None = None) -> int:
 
     table = doubling_table(score_runs(runs, out, args.all_scored))
     curves(runs, out / "curves.png")
-    prov = provenance({"runs": [str(r) for r in runs], "all_scored": args.all_scored, "criterion": f"doubling the steps improves the final "
-                       f"validation CD-L1 by less than {FLAT:.0%}", "split": "procedural validation, 64 shapes x 2"})
+    prov = provenance({"runs": [str(r) for r in runs], "all_scored": args.all_scored,
+                       "criterion": f"doubling the steps improves the final validation CD-L1 by less than {FLAT:.0%}",
+                       "split": "procedural validation, 64 shapes x 2"})
     cols = ["model", "recipe", "batch", "refiner_input", "steps", "cd_l1", "cd_l2", "emd", "fidelity", "partials",
             "seconds", "gain_over_half", "flattened"]
     md = ["# Has training flattened? (issue 13)", "",

@@ -21,10 +21,7 @@ BIN="${VPC_BIN:-.venv/bin}"
 KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
 RUNS="${1:?usage: bash scripts/drive_mix.sh RUNS_DIR}"
 OUT=results/training/drive_mix
-if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
-  echo "error: the checkout has uncommitted changes; results must be made from a clean tree (ALLOW_DIRTY=1 overrides)" >&2
-  exit 2
-fi
+source scripts/require_clean_tree.sh
 shift
 NAMES=("$@"); [ ${#NAMES[@]} -gt 0 ] || NAMES=(vpcnet_drives_4k pcn_drives_4k)
 E="$RUNS/export"

@@ -21,10 +21,7 @@ KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
 PARTS=("${@:-registration downstream outside completeness shape pose tables}")
 PARTS=(${PARTS[*]})
 
-if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
-  echo "error: the checkout has uncommitted changes; results must be made from a clean tree (ALLOW_DIRTY=1 overrides)" >&2
-  exit 2
-fi
+source scripts/require_clean_tree.sh
 want() { [[ " ${PARTS[*]} " == *" $1 "* ]]; }
 real() { [ "${ONLY:-}" != sim ]; }  # the runs on the KITTI sample
 sim() { [ "${ONLY:-}" != real ]; }  # the runs on sim_00

@@ -16,10 +16,7 @@ KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
 E="${1:?usage: bash scripts/seed_downstream.sh EXPORT_DIR NAME...}"
 shift
 [ $# -gt 0 ] || { echo "error: name at least one exported weights file of EXPORT_DIR" >&2; exit 2; }
-if [ -n "$(git status --porcelain --untracked-files=no -- . ':(exclude)results')" ] && [ -z "${ALLOW_DIRTY:-}" ]; then
-  echo "error: the checkout has uncommitted changes; results must be made from a clean tree (ALLOW_DIRTY=1 overrides)" >&2
-  exit 2
-fi
+source scripts/require_clean_tree.sh
 OUT=results/training/seeds
 T="$OUT/registration_tracking_0000"
 models=() shipped=()

@@ -73,10 +73,9 @@ def pairing_rows(per, a: str, b: str, metrics=METRICS) -> list[dict]:
 def over_seed_rows(per, a: str, b: str, metrics=METRICS, level: float = 0.95) -> list[dict]:
     """Model ``a`` against model ``b`` with the seed as the unit, per split and metric: the mean over each
     network's seeds (each seed's mean over its partials), their ratio, and Welch's ``level`` interval on the
-    difference of the two means over seeds (scipy's t quantile at Welch's degrees of freedom; NaN where a
-    network has fewer than two seeds). This interval is the one that holds the training seed; with two or
-    three seeds a side it is wide."""
-    import numpy as np
+    difference of the two means over seeds (``scipy.stats.ttest_ind(equal_var=False)``; NaN where a network
+    has fewer than two seeds). This interval is the one that holds the training seed; with two or three seeds a
+    side it is wide."""
     from scipy import stats
 
     rows = []
@@ -89,12 +88,8 @@ def over_seed_rows(per, a: str, b: str, metrics=METRICS, level: float = 0.95) ->
                    f"{a} / {b}": round(float(va.mean() / vb.mean()), 3)}
             lo = hi = float("nan")
             if len(va) >= 2 and len(vb) >= 2:
-                qa, qb = va.var(ddof=1) / len(va), vb.var(ddof=1) / len(vb)
-                se = float(np.sqrt(qa + qb))
-                df = (qa + qb) ** 2 / (qa ** 2 / (len(va) - 1) + qb ** 2 / (len(vb) - 1)) if se > 0 else np.inf
-                half = float(stats.t.ppf(0.5 + level / 2, df)) * se
-                diff = float(va.mean() - vb.mean())
-                lo, hi = diff - half, diff + half
+                ci = stats.ttest_ind(va, vb, equal_var=False).confidence_interval(level)
+                lo, hi = float(ci.low), float(ci.high)
             row[f"{a} - {b} [{level:.0%} over seeds]"] = (
                 f"{va.mean() - vb.mean():.3f} [{lo:.3f}, {hi:.3f}]")
             rows.append(row)
@@ -196,9 +191,9 @@ def main(argv: list[str] | None = None) -> int:
           "other has to survive (scripts/seed_spread.py, the per-partial rows in per_partial.csv).", "",
           pairs.to_markdown(index=False), "",
           "## With the seed as the unit", "",
-          f"The mean over each network's seeds (each seed's mean over the same partials), their ratio, and "
-          f"Welch's 95% interval on the difference of the two means over seeds: the interval that holds the "
-          f"training seed, where the intervals above hold only the choice of shapes.", "",
+          "The mean over each network's seeds (each seed's mean over the same partials), their ratio, and "
+          "Welch's 95% interval on the difference of the two means over seeds: the interval that holds the "
+          "training seed, where the intervals above hold only the choice of shapes.", "",
           over.to_markdown(index=False), "", provenance_markdown(prov)]
     atomic_write_text(Path(args.out) / "pairs.md", "\n".join(md) + "\n")
     atomic_to_csv(pairs, Path(args.out) / "pairs.csv")
