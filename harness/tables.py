@@ -17,6 +17,8 @@ file                      content (paper)                                 made f
                           partial against completed, per run (Table 4)    ``summary.json`` (``harness registration``)
 ``table5_registration_``  the example pairs per run, easiest to hardest   the same files
 ``examples``              (Table 5)
+``against_template``      each completion's run minus the template's in   the same files + ``registration.json``
+                          the same boxes, on the same pairs
 ``completeness``          overlap-ratio quantiles per sequence (the       ``<seq>/completeness/completeness.csv``
                           paper's completeness figure, as a table)        (``harness completeness``)
 ========================  ==============================================  ==========================================
@@ -234,7 +236,7 @@ def _agreement(results: Path, out: Path) -> list[TableResult]:
 BUILDERS: list[tuple[str, Callable[[Path, Path], list[TableResult]], tuple[str, ...]]] = [
     ("Tables 1 and 2 (completion, ablation)", _eval_tables, ("table1", "table2")),
     ("Table 3 (robustness)", _robustness, ("table3",)),
-    ("Tables 4 and 5 (registration)", _registration, ("table4", "table5")),
+    ("Tables 4 and 5 (registration)", _registration, ("table4", "table5", "against_template")),
     ("Completeness (overlap ratio)", _completeness, ("completeness",)),
     ("Shape quality", _shape, ("shape",)),
     ("Pose by box refinement", _pose, ("pose",)),
@@ -243,6 +245,7 @@ BUILDERS: list[tuple[str, Callable[[Path, Path], list[TableResult]], tuple[str, 
 SOURCE_COMMANDS = {"table1": "vpcnet eval --update-weights-json", "table2": "vpcnet eval --update-weights-json", "table3": "harness robustness",
                    "table4": "harness registration --seq SEQ --out results/SEQ/registration",
                    "table5": "harness registration --seq SEQ --out results/SEQ/registration",
+                   "against_template": "harness registration --seq SEQ --out results/SEQ/registration",
                    "completeness": "harness completeness --seq SEQ --out results/SEQ/completeness",
                    "shape": "harness shape --seq SEQ --out results/SEQ/shape",
                    "pose": "harness pose --seq SEQ --out results/SEQ/pose/BOXES",

@@ -80,6 +80,47 @@ def registration_tables(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> tu
     return t4, t5
 
 
+RUN_KEY = ("seq", "box_source", "protocol", "icp", "pairs")  # what a network run shares with its template run
+
+
+def against_template_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> pd.DataFrame:
+    """Each completion's run minus the template's run with the same sequence, box source, protocol, ICP and
+    pairs mode, on the pairs both registered (:func:`harness.compare.compare_completed`: mean and median
+    differences of the completed errors with track-resampled 95% intervals): what the shape adds beyond the box.
+
+    ``runs``: (label, pairs, config) with ``config`` a run's registration.json (``model``, ``box_source`` as a
+    name or a dict with ``name``, and the other fields of :data:`RUN_KEY`); runs without one are left out.
+    """
+    from .compare import compare_completed
+
+    def key(cfg):
+        box = cfg.get("box_source")
+        return tuple(str((box or {}).get("name") if isinstance(box, dict) else box) if k == "box_source"
+                     else str(cfg.get(k)) for k in RUN_KEY)
+
+    def cell(d):
+        return f"{d['estimate']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}]"
+
+    known = [(label, pairs, cfg) for label, pairs, cfg in runs if cfg and cfg.get("model")]
+    templates = {}
+    for label, pairs, cfg in known:
+        if cfg["model"] == "template":
+            templates.setdefault(key(cfg), (label, pairs))
+    rows = []
+    for label, pairs, cfg in known:
+        ref = templates.get(key(cfg))
+        if cfg["model"] == "template" or ref is None:
+            continue
+        c = compare_completed(pairs, ref[1])
+        rows.append({**dict(zip(("seq", "box source", "protocol", "icp", "pairs mode"), key(cfg))),
+                     "model": cfg["model"], "run": label, "template run": ref[0],
+                     "pairs": c["pairs"], "tracks": c["tracks"],
+                     "E_R mean difference (deg) [95% CI]": cell(c["rot_err"]["mean"]),
+                     "E_R median difference (deg) [95% CI]": cell(c["rot_err"]["median"]),
+                     "E_T mean difference (m) [95% CI]": cell(c["trans_err"]["mean"])})
+    return pd.DataFrame(rows)
+
+
 def _registration(results: Path, out: Path) -> list[TableResult]:
     saved, sources = saved_runs(results, find_registration_runs, "registration", "pairs.csv", REG_COLUMNS)
     runs = [(label, pairs, summary) for label, _, pairs, summary in saved]
@@ -114,5 +155,18 @@ def _registration(results: Path, out: Path) -> list[TableResult]:
               "as each run chose them; rotation error in degrees, translation error in metres."]
     t5_files = _write(t5, out, "table5_registration_examples", "Table 5: registration examples", intro5,
                       body="\n".join(body) if body else "(no registered pairs)")
+    from .tables_io import _read_json
+
+    at = against_template_table([(label, pairs, _read_json(folder / "registration.json"))
+                                 for label, folder, pairs, _ in saved])
+    intro_at = ["Each completion's completed errors minus the template's, run by run, on the pairs both registered "
+                "(matched by track and frames) with the same sequence, box source, protocol, ICP and pairs mode "
+                "(`harness.compare.compare_completed`; 95% intervals resample whole tracks). Negative: the "
+                "completion's shape did less damage than the fixed template car in the same boxes. In labelled "
+                "(`gt`) boxes both carry the ground-truth pose, so only the other box sources say what the shape "
+                "adds."]
+    at_files = _write(at, out, "against_template", "Each completion against the template in the same boxes",
+                      intro_at)
     return [TableResult("table4", "Table 4: average registration errors", t4, t4_files, sources),
-            TableResult("table5", "Table 5: registration examples", t5, t5_files, sources)]
+            TableResult("table5", "Table 5: registration examples", t5, t5_files, sources),
+            TableResult("against_template", "Each completion against the template", at, at_files, sources)]

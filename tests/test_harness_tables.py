@@ -94,7 +94,7 @@ def _csv(results, name):
 
 def test_every_table_holds_the_numbers_of_its_runs(results):
     res = make_tables(results, log=None)
-    assert set(res.tables) == {"table1", "table2", "table3", "table4", "table5", "completeness"}
+    assert set(res.tables) == {"table1", "table2", "table3", "table4", "table5", "against_template", "completeness"}
     # No shape or pose run in this fixture and a single registered model: those tables are skipped here (tested in
     # test_harness_shape.py, test_pose.py and test_agreement.py).
     assert set(res.skipped) == {"shape", "pose", "agreement"} and not res.errors
@@ -247,3 +247,28 @@ def test_ratios_to_pcn_pair_the_same_partials_and_resample_shapes(tmp_path):
     t2 = pd.read_csv(r / "tables" / "table2_ablation.csv")
     assert dict(zip(t2["model"], t2["training"])) == got
     assert "divided by pcn_cpu's" in (r / "tables" / "table1_completion.md").read_text()
+
+
+def test_each_completion_against_the_template_of_the_same_boxes():
+    from harness.tables_registration import against_template_table
+
+    def pairs(rot, trans):
+        return pd.DataFrame({"track_id": [1, 1, 2, 2], "frame_a": [0, 1, 0, 1], "frame_b": [1, 2, 1, 2],
+                             "rot_err_complete": rot, "trans_err_complete": trans})
+
+    def cfg(model, box):
+        return {"model": model, "seq": "s", "box_source": {"name": box}, "protocol": "completed", "icp": "open3d",
+                "pairs": "adjacent"}
+
+    template = pairs([2.0, 3.0, 1.0, 4.0], [0.5, 0.5, 0.5, 0.5])
+    net = pairs([1.5, 2.5, 0.5, 3.5], [0.4, 0.4, 0.4, 0.4])  # 0.5 deg and 0.1 m better on every pair
+    t = against_template_table([("s/template-detected", template, cfg("template", "detected")),
+                                ("s/pcn-detected", net, cfg("pcn", "detected")),
+                                ("s/pcn-noisy", net, cfg("pcn", "noisy")),  # no template run in noisy boxes
+                                ("s/old", net, None)])
+    assert t["run"].tolist() == ["s/pcn-detected"]
+    row = t.iloc[0]
+    assert (row["template run"], row["box source"], row["pairs mode"], row["pairs"], row["tracks"]) == \
+        ("s/template-detected", "detected", "adjacent", 4, 2)
+    assert row["E_R mean difference (deg) [95% CI]"] == "-0.500 [-0.500, -0.500]"
+    assert row["E_T mean difference (m) [95% CI]"] == "-0.100 [-0.100, -0.100]"
