@@ -1,7 +1,7 @@
 """Which refiner input should VPC-Net infer with? One set of weights scored with each setting on the validation
 split (issue 13, part 5): results/training/refiner_merge/.
 
-    python scripts/refiner_merge.py [--weights vpcnet/weights/vpcnet_cpu.pt] [--reference vpcnet/weights/pcn_cpu.pt]
+    python scripts/refiner_merge.py [--weights vpcnet/weights/vpcnet_cpu.pt ...] [--reference vpcnet/weights/pcn_cpu.pt]
                                     [--split val] [--shapes 64] [--out results/training/refiner_merge]
 
 The refiner's input is chosen by the model configuration, not by weights: ``merge="fps"`` (FPS over input +
@@ -11,6 +11,10 @@ same weights and scored on the same partials (2 per shape, LiDAR and depth) as `
 test split: CD-L1, CD-L2 (x10^3), EMD (x10^2), Fidelity (x10^3), with the ratio of each setting's mean to
 the reference network's (95% intervals over shapes, :func:`harness.stats.ratio_of_means_ci`). The choice is
 made on the validation split; the test split is for reporting only.
+
+Several ``--weights`` (e.g. one VPC-Net trained with ``--refiner-input thin`` and one with ``fps``) are scored
+on the same partials; each row is then ``<name>: <setting>``, and every weights after the first also get their
+ratio to the first weights under the same setting (the effect of training, at equal inference).
 """
 from __future__ import annotations
 
@@ -57,9 +61,42 @@ def write_report(out: Path, table, per, per_name: str, head: list[str], prov: di
     print(table.to_string(index=False))
 
 
+def setting_label(config) -> str:
+    """The SETTINGS key of a VPC-Net configuration's refiner input."""
+    return "dense (no input)" if not config.refine_with_input else config.merge
+
+
+def trained_setting(info: dict) -> str:
+    """The refiner input the weights were trained with, from their JSON (``"unknown"`` without one)."""
+    from vpcnet.evaluate import weights_meta
+
+    return ((weights_meta(info) or {}).get("train_config") or {}).get("refiner_input", "unknown")
+
+
+def merge_table(per, reference: str, labels: dict, first: str):
+    """One row per scored model (the reference, then ``labels``' values in order): partials, mean of each
+    metric, the ratio of CD-L1 and EMD to the reference, and for weights other than ``first`` the ratio to
+    ``first`` under the same setting. ``per``: per-partial rows with columns model, seed, partial and the
+    METRICS; ``labels``: (weights name, setting) -> the model label in ``per``."""
+    import pandas as pd
+
+    rows_of = lambda label: per[per["model"] == label].set_index(["seed", "partial"])  # noqa: E731
+    base = rows_of(reference)
+    rows = []
+    for key, label in [(None, reference), *labels.items()]:
+        mine = rows_of(label)
+        row = {"setting": label, "partials": len(mine), **{m: round(float(mine[m].mean()), 3) for m in METRICS}}
+        if key is not None:
+            row.update(ratio_cells(mine, base, ("cd_l1", "emd"), "/ reference"))
+            if key[0] != first:
+                row.update(ratio_cells(mine, rows_of(labels[first, key[1]]), ("cd_l1", "emd"), f"/ {first}"))
+        rows.append(row)
+    return pd.DataFrame(rows)
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--weights", default=str(REPO / "vpcnet/weights/vpcnet_cpu.pt"))
+    ap.add_argument("--weights", nargs="+", default=[str(REPO / "vpcnet/weights/vpcnet_cpu.pt")])
     ap.add_argument("--reference", default=str(REPO / "vpcnet/weights/pcn_cpu.pt"))
     ap.add_argument("--split", default="val", choices=("val", "test"))
     ap.add_argument("--shapes", type=int, default=64)
@@ -72,47 +109,50 @@ def main(argv: list[str] | None = None) -> int:
     from kitti_io.errors import DataError
     from kitti_io.provenance import provenance
     from vpcnet.data import DataConfig, load_split
-    from vpcnet.evaluate import evaluate_model, pick_partials, weights_meta
+    from vpcnet.evaluate import evaluate_model, pick_partials
     from vpcnet.weights import load_model
 
     torch.set_num_threads(1)
     try:
-        model, info = load_model(args.weights)
+        models = [load_model(w) for w in args.weights]
         ref, ref_info = load_model(args.reference)
     except DataError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
-    if not getattr(model.config, "refiner", False):
-        print(f"error: {args.weights}: not a VPC-Net with a refiner", file=sys.stderr)
+    for w, (model, _) in zip(args.weights, models):
+        if not getattr(model.config, "refiner", False):
+            print(f"error: {w}: not a VPC-Net with a refiner", file=sys.stderr)
+            return 2
+    names = [info["name"] for _, info in models]
+    if len(set(names)) < len(names) or ref_info["name"] in names:
+        print(f"error: {', '.join(args.weights)}: weights need distinct names, and none the reference's", file=sys.stderr)
         return 2
     split = load_split(DataConfig(), args.split)
     idx = pick_partials(split, args.shapes, 2)
-    shipped = model.config
     per = [evaluate_model(ref, ref_info["name"], split, idx, progress=False)]
-    for label, change in SETTINGS.items():
-        model.config = dataclasses.replace(shipped, **change)
-        per.append(evaluate_model(model, label, split, idx, progress=False))
-        print(label, {m: round(float(per[-1][m].mean()), 3) for m in METRICS}, flush=True)
-    model.config = shipped
+    many = len(models) > 1
+    labels = {}  # (weights name, setting) -> row label
+    for model, info in models:
+        shipped = model.config
+        for setting, change in SETTINGS.items():
+            label = labels[info["name"], setting] = f"{info['name']}: {setting}" if many else setting
+            model.config = dataclasses.replace(shipped, **change)
+            per.append(evaluate_model(model, label, split, idx, progress=False))
+            print(label, {m: round(float(per[-1][m].mean()), 3) for m in METRICS}, flush=True)
+        model.config = shipped
     per = pd.concat(per, ignore_index=True)
-    base = per[per["model"] == ref_info["name"]].set_index(["seed", "partial"])
-    rows = []
-    for label in [ref_info["name"], *SETTINGS]:
-        mine = per[per["model"] == label].set_index(["seed", "partial"])
-        row = {"setting": label, "partials": len(mine), **{m: round(float(mine[m].mean()), 3) for m in METRICS}}
-        if label != ref_info["name"]:
-            row.update(ratio_cells(mine, base, ("cd_l1", "emd"), "/ reference"))
-        rows.append(row)
-    table = pd.DataFrame(rows)
-    shipped_label = "dense (no input)" if not shipped.refine_with_input else shipped.merge
-    prov = provenance({"weights": {info["name"]: info["sha256"], ref_info["name"]: ref_info["sha256"]},
-                       "split": args.split, "shapes": args.shapes, "per_shape": 2, "shipped_setting": shipped_label})
-    trained = ((weights_meta(info) or {}).get("train_config") or {}).get("refiner_input", "unknown")
+    table = merge_table(per, ref_info["name"], labels, names[0])
+    prov = provenance({"weights": {**{info["name"]: info["sha256"] for _, info in models},
+                                   ref_info["name"]: ref_info["sha256"]},
+                       "split": args.split, "shapes": args.shapes, "per_shape": 2,
+                       "shipped_setting": {info["name"]: setting_label(m.config) for m, info in models}})
+    described = "; ".join(f"{info['name']}, sha256 {info['sha256'][:16]}; trained with refiner input "
+                          f"{trained_setting(info)}, shipped with {setting_label(m.config)}" for m, info in models)
     md = [f"# VPC-Net's refiner input at inference ({args.split} split)", "",
-          f"The same weights ({info['name']}, sha256 {info['sha256'][:16]}; trained with refiner input {trained}, "
-          f"shipped with {shipped_label}) under each setting, and the reference {ref_info['name']}, on "
-          f"{len(idx)} partials of {min(args.shapes, len(split.gt))} {args.split} shapes. CD-L1 and CD-L2 x10^3, EMD "
-          "x10^2, Fidelity x10^3; ratios to the reference with 95% intervals over shapes."]
+          f"{'Each of the' if many else 'The same'} weights ({described}) under each setting, and the reference "
+          f"{ref_info['name']}, on {len(idx)} partials of {min(args.shapes, len(split.gt))} {args.split} shapes. "
+          "CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; ratios to the reference with 95% intervals over "
+          "shapes" + (f", and of each later weights to {names[0]} under the same setting." if many else ".")]
     write_report(Path(args.out), table, per, "per_shape.csv", md, prov)
     return 0
 
