@@ -29,6 +29,7 @@ sys.path.insert(0, str(REPO))
 
 SETTINGS = {"fps": {"refine_with_input": True, "merge": "fps"},
             "thin": {"refine_with_input": True, "merge": "thin"},
+            "swap": {"refine_with_input": True, "merge": "swap"},
             "dense (no input)": {"refine_with_input": False}}
 METRICS = ("cd_l1", "cd_l2", "emd", "fidelity")
 

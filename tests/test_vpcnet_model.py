@@ -446,3 +446,34 @@ def test_thin_merge_samples_the_seen_half_like_the_unseen_one():
         share[merge] = float((sampled[:, 0] < 0.5).mean())
     assert share["fps"] > 0.6
     assert abs(share["thin"] - 0.5) < 0.05
+
+
+def test_swap_merge_keeps_the_dense_density_and_swaps_covered_points_one_for_one():
+    """The geometry of the thin test. The input covers the dense points within 2 spacings (2/32) of it: by
+    brute force, the 17 columns of x < 0.532 (the 17th, x = 0.516, is 0.054 from the input's last column at
+    x = 0.495, z = 0.05). With merge="swap" those 544 become 544 input points and the other 480 stay."""
+    from vpcnet.model import swap_indices
+
+    g = (np.arange(32) + 0.5) / 32
+    dense = np.array([[x, y, 0.0] for x in g for y in g])
+    f = (np.arange(48) + 0.5) / 96
+    seen = np.array([[x, y * 2, 0.05] for x in f for y in f])
+    nearest = np.sqrt(((dense[:, None, :] - seen[None, :, :]) ** 2).sum(-1)).min(axis=1)
+    covered = nearest < 2 / 32
+    assert covered.sum() == 17 * 32
+    picked, kept = swap_indices(seen, dense)
+    assert len(picked) == 544 and len(set(picked.tolist())) == 544
+    assert sorted(kept.tolist()) == np.flatnonzero(~covered).tolist()
+    model = build_model(config_for("vpcnet", "cpu", merge="swap"))
+    pts, mask = pad_batch([seen.astype(np.float32), seen[:3].astype(np.float32)])
+    both = torch.from_numpy(np.stack([dense, dense]).astype(np.float32))
+    sampled = model.refiner_input(both, pts, mask).numpy()
+    assert sampled.shape == (2, 1024, 3)
+    assert np.isclose(sampled[0][:, 2], 0.05).sum() == 544  # the input points, each once
+    assert len(np.unique(sampled[0], axis=0)) == 1024
+    # Three input points cover more dense points than they can replace: all three are used, and FPS of the
+    # covered dense points fills the rest; padding rows (the second cloud has 3 of 2304) are never picked.
+    s1 = sampled[1]
+    assert sum(np.isclose(s1, p, atol=1e-6).all(axis=1).any() for p in seen[:3]) == 3
+    assert np.isclose(s1[:, 2], 0.05).sum() == 3
+    assert len(np.unique(s1, axis=0)) == 1024

@@ -56,7 +56,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refiner-input", default="thin",
                    help="what VPC-Net's refiner samples from: fps (FPS over input + dense points, the paper's "
                         "ShapeNet model), thin (the same after the input replaces the dense points it covers; "
-                        "better than fps in CD, EMD and Fidelity on the validation split, results/training/recipe) "
+                        "better than fps in CD, EMD and Fidelity on the validation split, results/training/recipe), "
+                        "swap (each dense point the input covers swapped for an input point, no FPS over the merge) "
                         "or dense (the dense points alone, the paper's KITTI setting) (default %(default)s)")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
@@ -86,7 +87,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bn-batches", type=int, default=200,
                    help="re-estimate batch-norm statistics over this many training batches, >= 0 "
                         "(default %(default)s; 0 keeps them)")
-    p.add_argument("--merge", choices=("fps", "thin"), default=None,
+    p.add_argument("--merge", choices=("fps", "thin", "swap"), default=None,
                    help="VPC-Net: how the refiner merges input and dense points at inference (default: as "
                         "trained; the shipped VPC-Net was trained with thin and infers with fps, chosen on the "
                         "validation split)")

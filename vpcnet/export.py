@@ -35,7 +35,8 @@ def export_weights(checkpoint: str | Path, out: str | Path, name: str | None = N
         checkpoint: ``RUN/checkpoint.pt``; its folder is read for ``run.json`` and the logs.
         name: stored in the weights (default ``<model>_<preset>``).
         bn_batches: training batches that re-estimate the batch-norm statistics; 0 keeps them.
-        merge: VPC-Net's refiner merge at inference, ``"fps"`` or ``"thin"`` (default None: as trained).
+        merge: VPC-Net's refiner merge at inference, ``"fps"``, ``"thin"`` or ``"swap"`` (default None: as
+            trained).
             It has no weights of its own, so a network trained with one can be shipped with the other;
             the JSON records both (``train_config.refiner_input``, ``model_config.merge``).
 

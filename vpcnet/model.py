@@ -32,6 +32,10 @@ Structure (paper widths; `ModelConfig` holds every width, `PRESETS` the paper an
     was seen the input replaces the prediction instead of lying beside it as a second layer. FPS spreads
     its picks evenly over the support of what it samples, so a second layer a little off the seen surface
     draws picks from the unseen side; after thinning the support is one layer and the picks follow area.
+    ``merge="swap"`` (not the paper's either) keeps the dense cloud's density instead of FPS's: the dense
+    points the input covers are swapped one for one for input points (FPS of the input to that count,
+    :func:`swap_indices`), and every other dense point is kept, so each part of the car keeps as many
+    points as the network predicted there and the seen side does not draw picks from the rest.
   - "It first encodes each point into multiple dimensions [64, 128, 1024]": a point-wise MLP
     3-64-128-1024. "We combine the feature with dimensions of 64 and the bottleneck layer with a size
     of 1024": the 1024-wide point features are max-pooled to one global feature per shape (the
@@ -93,6 +97,9 @@ __all__ = [
 ]
 
 
+MERGES = ("fps", "thin", "swap")  # ModelConfig.merge: how the refiner merges input and dense points
+
+
 @dataclass(frozen=True)
 class ModelConfig:
     """Sizes and switches of one VPC-Net / PCN variant. Widths are output sizes of successive layers.
@@ -104,8 +111,9 @@ class ModelConfig:
         stn, pfe, refiner: the three VPC-Net components; all False is PCN.
         refine_with_input: the refiner samples from input + dense points (True, the paper's ShapeNet
             model) or refines the dense points alone (False, the paper's KITTI setting).
-        merge: how input and dense points are merged before FPS: ``"fps"`` (all of both, the paper) or
-            ``"thin"`` (the input replaces the dense points it covers; see the module docstring).
+        merge: how input and dense points are merged before FPS: ``"fps"`` (all of both, the paper),
+            ``"thin"`` (the input replaces the dense points it covers) or ``"swap"`` (no FPS over the
+            merge: each covered dense point is swapped for an input point); see the module docstring.
         tnet_mlp, tnet_fc: T-Net shared MLP and FC widths (the 3x3 output layer comes after them).
         pointnet1: first PointNet layer; its last width is F1.
         pointnet2: second PointNet layer; its last width is F2.
@@ -141,8 +149,8 @@ class ModelConfig:
             raise ValueError(f"num_coarse and grid_size must be >= 1, got {self.num_coarse}, {self.grid_size}")
         if not float(self.grid_scale) > 0:
             raise ValueError(f"grid_scale must be > 0, got {self.grid_scale}")
-        if self.merge not in ("fps", "thin"):
-            raise ValueError(f"merge must be 'fps' or 'thin', got {self.merge!r}")
+        if self.merge not in MERGES:
+            raise ValueError(f"merge must be one of {', '.join(MERGES)}, got {self.merge!r}")
         for name, min_len in [("tnet_mlp", 1), ("tnet_fc", 0), ("pointnet1", 1), ("pointnet2", 1),
                               ("coarse_fc", 0), ("folding", 0), ("refiner_encoder", 2),
                               ("refiner_decoder", 0)]:
@@ -250,6 +258,27 @@ def covered_dense(points: np.ndarray, dense: np.ndarray, keep_at_least: int = 0)
     return np.sort(order[:n_covered]).astype(np.int64)
 
 
+def swap_indices(points: np.ndarray, dense: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The ``"swap"`` merge: which input and dense points make the refiner's M = len(dense) points.
+
+    Args:
+        points: (N, 3) valid input points; dense: (M, 3) dense points, the same frame.
+
+    Returns:
+        (input indices (k,), dense indices (M - k,)), int64: the n_c dense points the input covers
+        (:func:`covered_dense`) are dropped and k = min(n_c, N) input points picked by FPS take their
+        place; when the input has fewer points than that, FPS of the covered dense points fills the rest.
+    """
+    m = len(dense)
+    covered = covered_dense(points, dense)
+    kept = np.setdiff1d(np.arange(m), covered)
+    k = min(len(covered), len(points))
+    picked = farthest_point_sampling(points, k) if k else np.empty(0, dtype=np.int64)
+    rest = len(covered) - k
+    refill = covered[farthest_point_sampling(dense[covered], rest)] if rest else np.empty(0, dtype=np.int64)
+    return picked.astype(np.int64), np.concatenate([kept, refill]).astype(np.int64)
+
+
 class VPCNet(nn.Module):
     """VPC-Net with switchable STN / PFE / refiner (all off: PCN). See the module docstring."""
 
@@ -350,6 +379,11 @@ class VPCNet(nn.Module):
         index = np.empty((b, m), dtype=np.int64)
         for i in range(b):
             rows = np.flatnonzero(valid_np[i])
+            if self.config.merge == "swap":
+                seen = rows[rows < n]
+                picked, kept = swap_indices(merged_np[i, seen], merged_np[i, n:])
+                index[i] = np.concatenate([seen[picked], n + kept])
+                continue
             if self.config.merge == "thin":
                 rows = np.setdiff1d(rows, n + covered_dense(merged_np[i, :n][valid_np[i, :n]], merged_np[i, n:], m))
             index[i] = rows[farthest_point_sampling(merged_np[i, rows], m)]

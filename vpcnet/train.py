@@ -61,6 +61,7 @@ PREV_CHECKPOINT = "checkpoint.prev.pt"
 # (the paper's KITTI setting).
 REFINER_INPUTS = {"fps": {"refine_with_input": True, "merge": "fps"},
                   "thin": {"refine_with_input": True, "merge": "thin"},
+                  "swap": {"refine_with_input": True, "merge": "swap"},
                   "dense": {"refine_with_input": False, "merge": "fps"}}
 
 
