@@ -56,7 +56,7 @@ def test_infer_equals_forward_with_fps_in_float64(n_points):
     assert_close(ref, model.infer(pts, mask), 1e-10)
 
 
-@pytest.mark.parametrize("refine_with_input,merge", [(True, "fps"), (True, "thin"), (False, "fps")])
+@pytest.mark.parametrize("refine_with_input,merge", [(True, "fps"), (True, "thin"), (True, "swap"), (False, "fps")])
 @pytest.mark.parametrize("preset", ["cpu", "paper"])
 def test_infer_equals_forward_at_each_preset_on_padded_batches(preset, refine_with_input, merge):
     """The presets' real sizes (the paper's 16,384 dense points run in 16 chunks per cloud, the refiner one
