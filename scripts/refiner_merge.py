@@ -2,7 +2,7 @@
 split (issue 13, part 5): results/training/refiner_merge/.
 
     python scripts/refiner_merge.py [--weights vpcnet/weights/vpcnet_cpu.pt ...] [--reference vpcnet/weights/pcn_cpu.pt]
-                                    [--split val] [--shapes 64] [--out results/training/refiner_merge]
+                                    [--split val] [--shapes 64] [--settings fps ...] [--out results/training/refiner_merge]
 
 The refiner's input is chosen by the model configuration, not by weights: ``merge="fps"`` (FPS over input +
 dense points, the paper's ShapeNet model), ``merge="thin"`` (dense points that the input covers dropped
@@ -101,6 +101,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--reference", default=str(REPO / "vpcnet/weights/pcn_cpu.pt"))
     ap.add_argument("--split", default="val", choices=("val", "test"))
     ap.add_argument("--shapes", type=int, default=64)
+    ap.add_argument("--settings", nargs="+", choices=list(SETTINGS), default=list(SETTINGS),
+                    help="the refiner inputs to score (default: all)")
     ap.add_argument("--out", default=str(REPO / "results/training/refiner_merge"))
     args = ap.parse_args(argv)
 
@@ -135,7 +137,8 @@ def main(argv: list[str] | None = None) -> int:
     labels = {}  # (weights name, setting) -> row label
     for model, info in models:
         shipped = model.config
-        for setting, change in SETTINGS.items():
+        for setting in args.settings:
+            change = SETTINGS[setting]
             label = labels[info["name"], setting] = f"{info['name']}: {setting}" if many else setting
             model.config = dataclasses.replace(shipped, **change)
             per.append(evaluate_model(model, label, split, idx, progress=False))
