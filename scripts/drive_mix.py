@@ -109,6 +109,9 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--val-drives", type=int, default=2)
     ap.add_argument("--per-track", type=int, default=8)
     ap.add_argument("--out", default=str(REPO / "results/training/drive_mix"))
+    ap.add_argument("--heading", default=None,
+                    help="the report's first paragraph, for weights that differ from the shipped ones in something "
+                         "other than drive crops (default: the drive-mix text)")
     args = ap.parse_args(argv)
     if args.registration:
         return registration_report(Path(args.registration), Path(args.out))
@@ -189,6 +192,13 @@ def main(argv: list[str] | None = None) -> int:
           "shipped weights of its network, with 95% intervals over shapes (a drive track is one shape). A row with "
           "`sim_drives` 0 and another `seed` is the shipped recipe and data retrained from another seed: its ratio "
           "is the spread retraining alone gives, against which a drive-mix ratio is read."]
+    if args.heading:
+        md = ["# Other weights of a network against the shipped ones (issue 13)", "", args.heading,
+              "Scored on the same partials: `val`, the procedural validation split (2 partials per shape); `drives`, "
+              "crops of the validation drives (seeds 1,500,000+k) against each vehicle's true shape; `test`, the "
+              "procedural test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; each "
+              "file's ratio to the shipped weights of its network, with 95% intervals over shapes (a drive track "
+              "is one shape)."]
     write_report(Path(args.out), table, per, "per_partial.csv", md, prov)
     return 0
 

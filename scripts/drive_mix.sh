@@ -20,7 +20,7 @@ cd "$(dirname "$0")/.."
 BIN="${VPC_BIN:-.venv/bin}"
 KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
 RUNS="${1:?usage: bash scripts/drive_mix.sh RUNS_DIR}"
-OUT=results/training/drive_mix
+OUT="${OUT:-results/training/drive_mix}"  # OUT=results/training/X and HEADING="..." for other comparisons
 source scripts/require_clean_tree.sh
 shift
 NAMES=("$@"); [ ${#NAMES[@]} -gt 0 ] || NAMES=(vpcnet_drives_4k pcn_drives_4k)
@@ -41,7 +41,7 @@ for r in "${NAMES[@]}"; do
   case " ${shipped[*]} " in *" $m "*) ;; *) shipped+=("$m");; esac
 done
 shape_models=("${shipped[@]}" "${shape_models[@]}") reg_models=("${shipped[@]}" "${reg_models[@]}")
-$BIN/python scripts/drive_mix.py "${weights[@]}" --out "$OUT"
+$BIN/python scripts/drive_mix.py "${weights[@]}" --out "$OUT" ${HEADING:+--heading "$HEADING"}
 rm -rf "$OUT/shape_tracking_0000" "$OUT/registration_tracking_0000"
 list=$(IFS=,; echo "${shape_models[*]},template")
 $BIN/harness shape --seq tracking_0000 --kitti-root "$KITTI" --quiet --no-mmd --model "$list" --out "$OUT/shape_tracking_0000"
