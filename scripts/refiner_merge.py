@@ -62,6 +62,13 @@ def write_report(out: Path, table, per, per_name: str, head: list[str], prov: di
     print(table.to_string(index=False))
 
 
+def file_label(path: str) -> str:
+    """A weights file's label when the names stored in the files clash: its stem, or its folder's name for a
+    ``RUN/weights.pt`` (results/training/candidates/vpcnet_fps_4k/weights.pt -> vpcnet_fps_4k)."""
+    p = Path(path)
+    return p.parent.name if p.stem == "weights" else p.stem
+
+
 def setting_label(config) -> str:
     """The SETTINGS key of a VPC-Net configuration's refiner input."""
     return "dense (no input)" if not config.refine_with_input else config.merge
@@ -127,8 +134,13 @@ def main(argv: list[str] | None = None) -> int:
             print(f"error: {w}: not a VPC-Net with a refiner", file=sys.stderr)
             return 2
     names = [info["name"] for _, info in models]
+    if len(set(names)) < len(names) or ref_info["name"] in names:  # retrained weights keep the network's name
+        names = [file_label(w) for w in args.weights]
+        for (_, info), name in zip(models, names):
+            info["name"] = name
     if len(set(names)) < len(names) or ref_info["name"] in names:
-        print(f"error: {', '.join(args.weights)}: weights need distinct names, and none the reference's", file=sys.stderr)
+        print(f"error: {', '.join(args.weights)}: weights need distinct names or files, and none the reference's",
+              file=sys.stderr)
         return 2
     split = load_split(DataConfig(), args.split)
     idx = pick_partials(split, args.shapes, 2)

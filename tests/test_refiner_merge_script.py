@@ -6,7 +6,7 @@ import pandas as pd
 import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from refiner_merge import METRICS, SETTINGS, merge_table  # noqa: E402
+from refiner_merge import METRICS, SETTINGS, file_label, merge_table  # noqa: E402
 
 
 def _rows(model, values):
@@ -34,3 +34,8 @@ def test_two_weights_get_ratios_to_the_reference_and_to_the_first_at_equal_setti
     # the first weights get no ratio to themselves
     assert pd.isna(t.loc["thin_trained: fps", "cd_l1 / thin_trained"])
     assert float(t.loc["thin_trained: fps", "cd_l1 / reference"].split(" ")[0]) == pytest.approx(1.0, abs=1e-3)
+
+
+def test_file_label_names_a_run_folder_for_weights_pt():
+    assert file_label("results/training/candidates/vpcnet_fps_4k/weights.pt") == "vpcnet_fps_4k"
+    assert file_label("vpcnet/weights/vpcnet_cpu.pt") == "vpcnet_cpu"
