@@ -183,22 +183,20 @@ def main(argv: list[str] | None = None) -> int:
     table = pd.DataFrame(rows)
     prov = provenance({"weights": {lab: {"path": str(p), "sha256": info["sha256"]} for lab, (_, info, p) in models.items()},
                        "splits": splits, "val_drives": args.val_drives, "per_track": args.per_track})
-    md = ["# Crops of simulated drives in the training mix (issue 13, part 3)", "",
-          "Each network trained with and without the crops of simulated drives (`vpcnet train --sim-drives N`, "
-          "seeds 1,000,000+k) at equal steps and batch, scored on the same partials: `val`, the procedural "
-          "validation split (2 partials per shape); `drives`, crops of the validation drives (seeds 1,500,000+k, "
-          f"up to {args.per_track} per vehicle track) against each vehicle's true shape; `test`, the procedural "
-          "test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; each file's ratio to the "
-          "shipped weights of its network, with 95% intervals over shapes (a drive track is one shape). A row with "
-          "`sim_drives` 0 and another `seed` is the shipped recipe and data retrained from another seed: its ratio "
-          "is the spread retraining alone gives, against which a drive-mix ratio is read."]
+    scored = ("`val`, the procedural validation split (2 partials per shape); `drives`, crops of the validation "
+              f"drives (seeds 1,500,000+k, up to {args.per_track} per vehicle track) against each vehicle's true shape; "
+              "`test`, the procedural test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; "
+              "each file's ratio to the shipped weights of its network, with 95% intervals over shapes (a drive track "
+              "is one shape).")
     if args.heading:
-        md = ["# Other weights of a network against the shipped ones (issue 13)", "", args.heading,
-              "Scored on the same partials: `val`, the procedural validation split (2 partials per shape); `drives`, "
-              "crops of the validation drives (seeds 1,500,000+k) against each vehicle's true shape; `test`, the "
-              "procedural test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; each "
-              "file's ratio to the shipped weights of its network, with 95% intervals over shapes (a drive track "
-              "is one shape)."]
+        md = ["# Other weights of a network against the shipped ones (issue 13)", "",
+              f"{args.heading} Scored on the same partials: {scored}"]
+    else:
+        md = ["# Crops of simulated drives in the training mix (issue 13, part 3)", "",
+              "Each network trained with and without the crops of simulated drives (`vpcnet train --sim-drives N`, "
+              f"seeds 1,000,000+k) at equal steps and batch, scored on the same partials: {scored} A row with "
+              "`sim_drives` 0 and another `seed` is the shipped recipe and data retrained from another seed: its "
+              "ratio is the spread retraining alone gives, against which a drive-mix ratio is read."]
     write_report(Path(args.out), table, per, "per_partial.csv", md, prov)
     return 0
 

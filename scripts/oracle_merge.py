@@ -15,6 +15,7 @@ good the predicted shape.
 from __future__ import annotations
 
 import argparse
+import functools
 import sys
 from pathlib import Path
 
@@ -31,7 +32,6 @@ def oracle_outputs(partial, truth):
     import torch
 
     from vpcnet.layers import pad_batch
-    from vpcnet.zoo import build_model, config_for
 
     outs = {}
     pts, mask = pad_batch([np.asarray(partial, dtype=np.float32)])
@@ -40,9 +40,16 @@ def oracle_outputs(partial, truth):
         if merge is None:
             outs[label] = np.asarray(truth, dtype=np.float64)
             continue
-        model = build_model(config_for("vpcnet", "cpu", merge=merge))
-        outs[label] = model.refiner_input(dense, pts, mask)[0].numpy().astype(np.float64)
+        outs[label] = _merger(merge).refiner_input(dense, pts, mask)[0].numpy().astype(np.float64)
     return outs
+
+
+@functools.cache
+def _merger(merge: str):
+    """A VPC-Net whose only use is its ``refiner_input`` with this merge (it needs the configuration, no weights)."""
+    from vpcnet.zoo import build_model, config_for
+
+    return build_model(config_for("vpcnet", "cpu", merge=merge))
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -55,13 +62,11 @@ def main(argv: list[str] | None = None) -> int:
     import numpy as np
     import pandas as pd
     import torch
-    from scipy.spatial import cKDTree
 
     from kitti_io.provenance import provenance
     from refiner_merge import METRICS, ratio_cells, write_report
     from vpcnet.data import DataConfig, load_split
-    from vpcnet.evaluate import KIND_NAMES, pick_partials
-    from vpcnet.metrics import chamfer, emd
+    from vpcnet.evaluate import KIND_NAMES, completion_scores, pick_partials
 
     torch.set_num_threads(1)
     split = load_split(DataConfig(), args.split)
@@ -74,11 +79,8 @@ def main(argv: list[str] | None = None) -> int:
         gt_sub = gt[rng.choice(len(gt), 1024, replace=False)]
         part = split.partial(i).astype(np.float64)
         for label, out in oracle_outputs(part, truth).items():
-            cd = chamfer(out, gt)
             rows.append({"model": label, "partial": int(i), "seed": int(split.seeds[split.shape_index[i]]),
-                         "kind": KIND_NAMES[int(split.kinds[i])],
-                         "cd_l1": cd.l1 * 1e3, "cd_l2": cd.l2 * 1e3, "emd": emd(out, gt_sub) * 1e2,
-                         "fidelity": float(cKDTree(out).query(part)[0].mean() * 1e3)})
+                         "kind": KIND_NAMES[int(split.kinds[i])], **completion_scores(out, gt, gt_sub, part)})
     per = pd.DataFrame(rows)
     base = per[per["model"] == "truth"].set_index(["seed", "partial"])
     table = []

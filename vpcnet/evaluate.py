@@ -68,15 +68,21 @@ def evaluate_model(model, name: str, split: SplitData, idx: np.ndarray, progress
     rows = []
     for i, out in progress_bar(list(zip(idx, outs)), desc=f"metrics {name}", unit="shape", progress=progress):
         gt = split.gt[split.shape_index[i]].astype(np.float64)
-        cd = chamfer(out, gt)
         gt_sub = gt[rng.choice(len(gt), len(out), replace=len(out) > len(gt))]
         part = split.partial(i).astype(np.float64)
         rows.append({"model": name, "partial": int(i), "seed": int(split.seeds[split.shape_index[i]]),
                      "body_type": str(split.body_types[split.shape_index[i]]), "kind": KIND_NAMES[int(split.kinds[i])],
-                     "n_points": len(part), "range": float(split.ranges[i]),
-                     "cd_l1": cd.l1 * 1e3, "cd_l2": cd.l2 * 1e3, "emd": emd(out, gt_sub) * 1e2,
-                     "fidelity": float(cKDTree(out).query(part)[0].mean() * 1e3)})
+                     "n_points": len(part), "range": float(split.ranges[i]), **completion_scores(out, gt, gt_sub, part)})
     return pd.DataFrame(rows)
+
+
+def completion_scores(out: np.ndarray, gt: np.ndarray, gt_sub: np.ndarray, partial: np.ndarray) -> dict:
+    """Table 1's scores of one completion ``out`` (M, 3) against its true shape ``gt`` (G, 3), canonical frame:
+    CD-L1 and CD-L2 x10^3 (against all of ``gt``), EMD x10^2 (against ``gt_sub`` (M, 3), points of ``gt``) and
+    Fidelity x10^3 (mean distance from each point of ``partial`` (N, 3) to its nearest completion point)."""
+    cd = chamfer(out, gt)
+    return {"cd_l1": cd.l1 * 1e3, "cd_l2": cd.l2 * 1e3, "emd": emd(out, gt_sub) * 1e2,
+            "fidelity": float(cKDTree(out).query(partial)[0].mean() * 1e3)}
 
 
 def summary_table(per_shape: pd.DataFrame) -> pd.DataFrame:
