@@ -118,6 +118,16 @@ def test_export_with_another_refiner_merge(tmp_path, capsys):
     ref.config = model.config
     torch.testing.assert_close(model(x).output, ref(x).output, atol=0, rtol=0)
     assert not torch.equal(thin, model(x).output)
+    # --merge dense: the same weights with the refiner on the dense points alone, so no input point can be
+    # in the output; the JSON records the switch.
+    assert main(["export", str(tmp_path / "run/checkpoint.pt"), str(tmp_path / "d.pt"), "--merge", "dense",
+                 "--bn-batches", "0"]) == 0
+    assert json.loads((tmp_path / "d.json").read_text())["model_config"]["refine_with_input"] is False
+    dense, _ = load_model(tmp_path / "d.pt")
+    assert dense.config == dataclasses.replace(ref.config, merge="thin", refine_with_input=False)
+    ref.config = dense.config
+    torch.testing.assert_close(dense(x).output, ref(x).output, atol=0, rtol=0)
+    assert dense(x).output.shape == ref(x).dense.shape
     pcn = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY, threads=1)
     train(pcn, tmp_path / "pcn", progress=False)
     capsys.readouterr()

@@ -87,10 +87,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--bn-batches", type=int, default=200,
                    help="re-estimate batch-norm statistics over this many training batches, >= 0 "
                         "(default %(default)s; 0 keeps them)")
-    p.add_argument("--merge", choices=("fps", "thin", "swap"), default=None,
-                   help="VPC-Net: how the refiner merges input and dense points at inference (default: as "
-                        "trained; the shipped VPC-Net was trained with thin and infers with fps, chosen on the "
-                        "validation split)")
+    p.add_argument("--merge", choices=("fps", "thin", "swap", "dense"), default=None,
+                   help="VPC-Net: how the refiner merges input and dense points at inference, or dense: the "
+                        "dense points alone, no input point in the output (the paper's KITTI setting) "
+                        "(default: as trained; the shipped VPC-Net is trained with and infers with fps, chosen "
+                        "on the validation split)")
 
     p = add("eval", "test-split metrics of completion networks (the paper's Tables 1 and 2)")
     p.add_argument("--weights", default=None,

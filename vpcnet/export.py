@@ -35,8 +35,9 @@ def export_weights(checkpoint: str | Path, out: str | Path, name: str | None = N
         checkpoint: ``RUN/checkpoint.pt``; its folder is read for ``run.json`` and the logs.
         name: stored in the weights (default ``<model>_<preset>``).
         bn_batches: training batches that re-estimate the batch-norm statistics; 0 keeps them.
-        merge: VPC-Net's refiner merge at inference, ``"fps"``, ``"thin"`` or ``"swap"`` (default None: as
-            trained).
+        merge: VPC-Net's refiner merge at inference, ``"fps"``, ``"thin"`` or ``"swap"``, or ``"dense"``: the
+            dense points alone, no input point in the output (``refine_with_input=False``, the paper's KITTI
+            setting) (default None: as trained).
             It has no weights of its own, so a network trained with one can be shipped with the other;
             the JSON records both (``train_config.refiner_input``, ``model_config.merge``).
 
@@ -60,7 +61,8 @@ def export_weights(checkpoint: str | Path, out: str | Path, name: str | None = N
         if not hasattr(model.config, "merge") or not model.config.refiner or not model.config.refine_with_input:
             raise DataError(checkpoint, "--merge applies to a VPC-Net whose refiner samples from input + dense "
                                         "points; this network has no such merge")
-        model.config = dataclasses.replace(model.config, merge=merge)
+        model.config = (dataclasses.replace(model.config, refine_with_input=False) if merge == "dense"
+                        else dataclasses.replace(model.config, merge=merge))
         info = {**info, "model_config": model.config.to_dict()}
     recalibrate = bn_batches > 0 and any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm)
                                          for m in model.modules())
