@@ -55,10 +55,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--alpha", default=None, help=f"Chamfer-weight schedule: {', '.join(ALPHA_SCHEDULES)}")
     p.add_argument("--refiner-input", default="thin",
                    help="what VPC-Net's refiner samples from: fps (FPS over input + dense points, the paper's "
-                        "ShapeNet model), thin (the same after the input replaces the dense points it covers; "
-                        "better than fps in CD, EMD and Fidelity on the validation split, results/training/recipe), "
-                        "swap (each dense point the input covers swapped for an input point, no FPS over the merge) "
-                        "or dense (the dense points alone, the paper's KITTI setting) (default %(default)s)")
+                        "ShapeNet model; the shipped VPC-Net is trained with it: inferring with fps, fps-trained "
+                        "weights have 1.7-2.0%% lower validation CD-L1 than thin-trained ones at 4,000 and 8,000 steps, "
+                        "results/training/refiner_merge), thin (the same after the input replaces the dense points "
+                        "it covers; ahead of fps, each inferring with its own, in 1,000-step runs, "
+                        "results/training/recipe), swap (each dense point the input covers swapped for an input "
+                        "point, no FPS over the merge) or dense (the dense points alone, the paper's KITTI setting) "
+                        "(default %(default)s, which the documented seed and drive-mix runs used)")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
     p.add_argument("--sim-drives", type=int, default=0,
