@@ -135,6 +135,27 @@ def test_export_with_another_refiner_merge(tmp_path, capsys):
     assert "no such merge" in capsys.readouterr().err and not (tmp_path / "p.pt").exists()
 
 
+def test_export_recalibrates_batchnorm_under_the_trained_merge(tmp_path):
+    """--merge changes only the configuration: the batch-norm statistics are re-estimated under the refiner
+    input the network trained with, so an fps-trained VPC-Net exported with --merge dense has exactly the
+    tensors of its plain export, and only model_config differs."""
+    from vpcnet.export import export_weights
+    from vpcnet.weights import load_model
+    cfg = TrainConfig(model="vpcnet", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY,
+                      threads=1, batch=2, refiner_input="fps")
+    train(cfg, tmp_path / "run", progress=False)
+    export_weights(tmp_path / "run/checkpoint.pt", tmp_path / "plain.pt", bn_batches=3)
+    export_weights(tmp_path / "run/checkpoint.pt", tmp_path / "dense.pt", bn_batches=3, merge="dense")
+    plain, _ = load_model(tmp_path / "plain.pt")
+    dense, _ = load_model(tmp_path / "dense.pt")
+    assert plain.config.refine_with_input and not dense.config.refine_with_input
+    a, b = plain.state_dict(), dense.state_dict()
+    assert a.keys() == b.keys()
+    assert any(k.endswith("running_var") and not torch.all(a[k] == 1) for k in a)  # statistics were re-estimated
+    for k in a:
+        torch.testing.assert_close(a[k], b[k], atol=0, rtol=0)
+
+
 def test_batchnorm_recalibration_averages_batch_statistics():
     from vpcnet.zoo import build_model, config_for
     from vpcnet.train import recalibrate_batchnorm

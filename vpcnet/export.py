@@ -34,7 +34,8 @@ def export_weights(checkpoint: str | Path, out: str | Path, name: str | None = N
     Args:
         checkpoint: ``RUN/checkpoint.pt``; its folder is read for ``run.json`` and the logs.
         name: stored in the weights (default ``<model>_<preset>``).
-        bn_batches: training batches that re-estimate the batch-norm statistics; 0 keeps them.
+        bn_batches: training batches that re-estimate the batch-norm statistics, under the refiner input the
+            network trained with (before ``merge`` switches it); 0 keeps them.
         merge: VPC-Net's refiner merge at inference, ``"fps"``, ``"thin"`` or ``"swap"``, or ``"dense"``: the
             dense points alone, no input point in the output (``refine_with_input=False``, the paper's KITTI
             setting) (default None: as trained).
@@ -57,17 +58,22 @@ def export_weights(checkpoint: str | Path, out: str | Path, name: str | None = N
                                     "export reads RUN/checkpoint.pt of vpcnet train")
     cfg = TrainConfig.from_dict(json.loads(state["train_config"]))
     name = name or f"{cfg.model}_{cfg.preset}"
-    if merge is not None:
-        if not hasattr(model.config, "merge") or not model.config.refiner or not model.config.refine_with_input:
-            raise DataError(checkpoint, "--merge applies to a VPC-Net whose refiner samples from input + dense "
-                                        "points; this network has no such merge")
-        model.config = (dataclasses.replace(model.config, refine_with_input=False) if merge == "dense"
-                        else dataclasses.replace(model.config, merge=merge))
-        info = {**info, "model_config": model.config.to_dict()}
+    if merge is not None and (not hasattr(model.config, "merge") or not model.config.refiner
+                              or not model.config.refine_with_input):
+        raise DataError(checkpoint, "--merge applies to a VPC-Net whose refiner samples from input + dense "
+                                    "points; this network has no such merge")
     recalibrate = bn_batches > 0 and any(isinstance(m, torch.nn.modules.batchnorm._BatchNorm)
                                          for m in model.modules())
     if recalibrate:
+        # Under the refiner input the network trained with, before --merge switches it: the layers after each
+        # BN learned that input's statistics. Re-estimated under the new merge instead, the fps-trained
+        # weights lost 2.7-2.9% of validation CD-L1 with the dense points alone (12.59 against 12.24 at
+        # 8,000 steps, 13.17 against 12.82 at 4,000; results/training/refiner_merge/dense_4k).
         recalibrate_batchnorm(model, load_split(cfg.data, "train"), cfg, bn_batches, seed=BN_SEED)
+    if merge is not None:
+        model.config = (dataclasses.replace(model.config, refine_with_input=False) if merge == "dense"
+                        else dataclasses.replace(model.config, merge=merge))
+        info = {**info, "model_config": model.config.to_dict()}
     try:
         path = save_weights(model, out, name)
     except OSError as e:
