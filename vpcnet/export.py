@@ -68,7 +68,8 @@ def export_weights(checkpoint: str | Path, out: str | Path, name: str | None = N
         # Under the refiner input the network trained with, before --merge switches it: the layers after each
         # BN learned that input's statistics. Re-estimated under the new merge instead, the fps-trained
         # weights lost 2.7-2.9% of validation CD-L1 with the dense points alone (12.59 against 12.24 at
-        # 8,000 steps, 13.17 against 12.82 at 4,000; results/training/refiner_merge/dense_4k).
+        # 8,000 steps, 13.17 against 12.82 at 4,000; results/training/refiner_merge/dense_4k_bn_under_dense,
+        # made at 7c15ae8 with the weights exported so, against refiner_merge/table.md).
         recalibrate_batchnorm(model, load_split(cfg.data, "train"), cfg, bn_batches, seed=BN_SEED)
     if merge is not None:
         model.config = (dataclasses.replace(model.config, refine_with_input=False) if merge == "dense"
