@@ -4,7 +4,7 @@ registration, B minus A per crop or pair, 95% intervals resampling whole tracks 
     python scripts/merge_downstream.py --pose RUN/pose.csv --a vpcnet --b vpcnet@W.pt \
         --registration PROTOCOL=DIR_A,DIR_B ... --out DIR
 
-Writes DIR/table.md and DIR/table.json (with the command and git commit). The runs themselves are made by
+Writes DIR/table.md and DIR/table.json, each with the project's provenance (command, commit, versions). The runs themselves are made by
 `harness pose` and `harness registration` (one model per registration run); this script only pairs them.
 Used to choose which refiner setting (`vpcnet export --merge`) each protocol gets, on a validation drive.
 """
@@ -12,13 +12,13 @@ from __future__ import annotations
 
 import argparse
 import json
-import subprocess
 import sys
 from pathlib import Path
 
 import pandas as pd
 
 from harness.stats import paired_comparison
+from kitti_io.provenance import provenance, provenance_markdown
 
 POSE_COLUMNS = {"heading_err_360": "heading mod 360 (deg)", "heading_err_180": "heading mod 180 (deg)",
                 "centre_err_xy": "centre xy (m)", "bev_iou": "BEV IoU"}
@@ -29,9 +29,10 @@ def _fmt(d: dict) -> str:
     return f"{d['estimate']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}]"
 
 
-def _rows(table: dict, label: str, names: dict) -> list[str]:
-    return [f"| {label} | {names[c]} | {_fmt(v['difference_mean'])} | {v['wilcoxon']['p_value']:.2g} |"
-            for c, v in table.items()]
+def _rows(table: dict, unit: str, protocol: str, names: dict) -> list[str]:
+    """One Markdown row per column of a :func:`harness.stats.paired_comparison` result."""
+    return [f"| {protocol} ({v['difference_mean']['n']} {unit}) | {names[c]} | {_fmt(v['difference_mean'])} | "
+            f"{v['wilcoxon']['p_value']:.2g} |" for c, v in table.items()]
 
 
 def main(argv=None) -> int:
@@ -48,14 +49,13 @@ def main(argv=None) -> int:
     out.mkdir(parents=True, exist_ok=True)
     pose = pd.read_csv(args.pose)
     pose["seq"] = pose["seq"].astype(str)
-    n_pose = int(((pose["model"] == args.a) | (pose["model"] == args.b)).sum() // 2)
     result = {"pose": paired_comparison(pose, args.b, args.a, list(POSE_COLUMNS))}
     lines = [f"# Refiner setting B minus A: `{args.b}` minus `{args.a}`", "",
              "Per crop (pose) or pair (registration), B minus A; 95% intervals resample whole tracks; the "
              "Wilcoxon p treats crops as independent and is optimistic. Negative errors and positive IoUs "
-             "favour B.", "", f"Command: `python {' '.join(sys.argv)}`", "",
+             "favour B.", "",
              "| protocol | quantity | mean difference B - A [95% CI] | Wilcoxon p |", "|---|---|---|---|"]
-    lines += _rows(result["pose"], f"pose ({n_pose} crops)", POSE_COLUMNS)
+    lines += _rows(result["pose"], "crops", "pose", POSE_COLUMNS)
     for spec in args.registration:
         protocol, _, dirs = spec.partition("=")
         da, db = dirs.split(",")
@@ -65,15 +65,12 @@ def main(argv=None) -> int:
             frames.append(df.assign(model=label, seq="0", frame=df["frame_a"]))
         both = pd.concat(frames, ignore_index=True)
         result[protocol] = paired_comparison(both, "B", "A", list(REG_COLUMNS), finite_only=True)
-        lines += _rows(result[protocol], f"{protocol} ({len(frames[0])} pairs)", REG_COLUMNS)
-    commit = subprocess.run(["git", "rev-parse", "HEAD"], capture_output=True, text=True).stdout.strip()
-    dirty = bool(subprocess.run(["git", "status", "--porcelain", "--untracked-files=no"], capture_output=True,
-                                text=True).stdout.strip())
-    lines += ["", f"git commit {commit}{' (dirty tree)' if dirty else ''}"]
-    (out / "table.md").write_text("\n".join(lines) + "\n")
-    (out / "table.json").write_text(json.dumps({"command": sys.argv, "git_commit": commit, "dirty": dirty,
-                                                "a": args.a, "b": args.b, "result": result}, indent=1) + "\n")
-    print("\n".join(lines))
+        lines += _rows(result[protocol], "pairs", protocol, REG_COLUMNS)
+    prov = provenance({"a": args.a, "b": args.b, "pose": args.pose, "registration": args.registration})
+    text = "\n".join(lines) + "\n" + provenance_markdown(prov)
+    (out / "table.md").write_text(text)
+    (out / "table.json").write_text(json.dumps({**prov, "result": result}, indent=1) + "\n")
+    print(text)
     return 0
 
 
