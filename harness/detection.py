@@ -4,13 +4,17 @@ The ``estimated`` source fits a box to the points of the labelled box and takes 
 its boxes sit almost where the labels are. This module is what a real pipeline could have instead
 (docs/design.md, Box sources):
 
-1. **Region of interest** (a stand-in for a detector's box): the labelled box shifted by a seeded
-   offset of fixed size, ``offset_m`` metres in a uniformly drawn xy direction, and turned by a yaw
-   drawn uniformly in ``[-yaw_offset_deg, +yaw_offset_deg]``; both drawn from
-   ``numpy.random.default_rng([seed, frame, track_id])``. The points are cut with that region enlarged
-   by ``margin_m`` on every side (length, width, and above and below).
+1. **Region of interest** (a stand-in for a detector's box): of the label it keeps only the centre and
+   the axis, each through a stated, seeded draw: the centre shifted by ``offset_m`` metres in a
+   uniformly drawn xy direction, the axis turned by a yaw drawn uniformly in
+   ``[-yaw_offset_deg, +yaw_offset_deg]``, both from ``numpy.random.default_rng([seed, frame, track_id])``.
+   The axis carries no heading direction (the yaw is taken in [-pi/2, pi/2)) unless ``heading_prior``.
+   The region's length, width and height are the class means (:data:`CLASS_MEAN_SIZES`), and its bottom
+   is the ground plane of step 2 under its centre: no size, height or bottom of the label reaches it.
+   The points are cut with that region enlarged by ``margin_m`` on every side (length, width, and above
+   and below).
 2. **Ground removal**: a plane ``z = a x + b y + c`` fitted to the lowest point of each
-   ``ground_cell_m`` grid cell within ``ground_radius_m`` of the region (iteratively refitted to the
+   ``ground_cell_m`` grid cell within ``ground_radius_m`` of the region's centre, at any height (iteratively refitted to the
    cells within ``ground_inlier_m`` of it, so the cells under and on the car drop out); points less than
    ``ground_clearance_m`` above it are ground.
 3. **Clustering**: DBSCAN (Open3D ``cluster_dbscan``, ``eps_m``, ``min_points``) of the remaining points;
@@ -128,12 +132,25 @@ class Detection:
     n_kept: int
 
 
-def detection_region(label: Box, frame: int, track_id: int, params: DetectionParams) -> Box:
-    """The detector stand-in region of one labelled box (same sizes; shifted and turned, seeded per crop)."""
+def detection_region(label: Box, frame: int, track_id: int, params: DetectionParams, obj_type: str = "Car",
+                     ground_z: float = 0.0, heading_prior: bool = False) -> Box:
+    """The detector stand-in region of one labelled object (module docstring, step 1).
+
+    Args:
+        label: the labelled box: only its centre and yaw are read, through the seeded shift and turn.
+        obj_type: the class, whose mean sizes the region takes (:data:`CLASS_MEAN_SIZES`).
+        ground_z: the region's bottom (the fitted ground under its centre), velodyne z.
+        heading_prior: keep the label's heading direction; otherwise the yaw is an axis in [-pi/2, pi/2).
+    """
     rng = np.random.default_rng([int(params.seed), int(frame), int(track_id)])
     direction, turn = rng.uniform(0.0, 2 * np.pi), rng.uniform(-1.0, 1.0)
-    return Box(label.x + params.offset_m * np.cos(direction), label.y + params.offset_m * np.sin(direction),
-               label.z, label.l, label.w, label.h, label.yaw + np.radians(params.yaw_offset_deg) * turn)
+    cx, cy = label.x, label.y
+    yaw = label.yaw + np.radians(params.yaw_offset_deg) * turn
+    if not heading_prior and not -np.pi / 2 <= yaw < np.pi / 2:  # an axis: no direction (exact when inside)
+        yaw = float((yaw + np.pi / 2) % np.pi - np.pi / 2)
+    L, W, H = CLASS_MEAN_SIZES[obj_type]
+    return Box(float(cx + params.offset_m * np.cos(direction)), float(cy + params.offset_m * np.sin(direction)),
+               float(ground_z), L, W, H, float(yaw))
 
 
 def fit_ground_plane(points: np.ndarray, cell: float = 0.5, inlier: float = 0.15,
@@ -205,19 +222,22 @@ def detect_object(scan: np.ndarray, label: Box, obj_type: str, frame: int, track
         raise ValueError(f"no class-mean size for class {obj_type!r}; known: {', '.join(CLASS_MEAN_SIZES)}")
     from .box_sources import estimate_box
 
-    L, W, H = CLASS_MEAN_SIZES[obj_type]
-    region = detection_region(label, frame, track_id, params)
-    m = params.margin_m
-    big = Box(region.x, region.y, region.z - m, region.l + 2 * m, region.w + 2 * m, region.h + 2 * m, region.yaw)
     pts = np.asarray(scan)
-    inside = points_in_boxes(pts, [big])[0]
-    cand = pts[inside]
-    near = np.hypot(pts[:, 0] - region.x, pts[:, 1] - region.y) <= params.ground_radius_m
-    plane = fit_ground_plane(pts[near & (pts[:, 2] <= big.z + big.h)], params.ground_cell_m, params.ground_inlier_m)
+    # The region's xy centre does not depend on its bottom, so the ground is fitted around it first.
+    centre = detection_region(label, frame, track_id, params, obj_type, 0.0, heading_prior)
+    near = np.hypot(pts[:, 0] - centre.x, pts[:, 1] - centre.y) <= params.ground_radius_m
+    plane = fit_ground_plane(pts[near], params.ground_cell_m, params.ground_inlier_m)
     if plane is None:  # no ground seen: a flat plane at the patch's 5th height percentile
-        z0 = float(np.quantile(pts[near, 2], 0.05)) if near.any() else region.z
+        # (with no point near at all, the road under a KITTI roof-mounted sensor, 1.73 m down)
+        z0 = float(np.quantile(pts[near, 2], 0.05)) if near.any() else -1.73
         plane = (0.0, 0.0, z0)
     a, b, c = plane
+    region = detection_region(label, frame, track_id, params, obj_type, a * centre.x + b * centre.y + c,
+                              heading_prior)
+    m = params.margin_m
+    big = Box(region.x, region.y, region.z - m, region.l + 2 * m, region.w + 2 * m, region.h + 2 * m, region.yaw)
+    inside = points_in_boxes(pts, [big])[0]
+    cand = pts[inside]
     above = cand[:, 2] > a * cand[:, 0] + b * cand[:, 1] + c + params.ground_clearance_m
     rest = cand[above]
     labels = _dbscan(rest, params.eps_m, params.min_points)
@@ -233,7 +253,7 @@ def detect_object(scan: np.ndarray, label: Box, obj_type: str, frame: int, track
         if not keep.any():  # the cluster with most points in the region, or else the largest (first on ties)
             keep[int(np.argmax(score)) if score.max() > 0 else int(np.argmax(size))] = True
         kept = rest[keep[np.maximum(labels, 0)] & (labels >= 0)]
-    prior = Box(region.x, region.y, region.z, L, W, H, region.yaw)
+    prior = region
     if len(kept):
         box = estimate_box(kept, prior, heading_prior=heading_prior, orientation="lshape")
     else:

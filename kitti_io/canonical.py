@@ -40,3 +40,41 @@ def from_canonical(q: np.ndarray, box: Box) -> np.ndarray:
     """
     q = np.asarray(q, dtype=np.float64)[:, :3]
     return (q @ SWAP_YZ) * box.l @ box.rotation.T + box.center
+
+
+def yaw_matrix_canonical(dyaw: float) -> np.ndarray:
+    """(3, 3) the turn by ``dyaw`` about +z of the velodyne frame, written in the canonical frame (a turn
+    about the canonical y axis): ``S @ yaw_matrix(dyaw) @ S``."""
+    from .boxes import yaw_matrix
+
+    return SWAP_YZ @ yaw_matrix(dyaw) @ SWAP_YZ
+
+
+def box_change(label: Box, box: Box) -> tuple[float, float, np.ndarray]:
+    """How a vehicle sits in the canonical frame of ``box`` when it sits at the origin of ``label``'s.
+
+    For every point, ``to_canonical(p, box) == apply_box_change(to_canonical(p, label), *box_change(label, box))``.
+
+    Returns:
+        ``(dyaw, scale, shift)``: the turn ``label.yaw - box.yaw`` in (-pi, pi], the length ratio
+        ``label.l / box.l``, and the (3,) canonical-frame position of the label's centre in ``box``'s frame
+        (in ``box`` lengths; x along the length, y up, z across).
+    """
+    dyaw = float(np.mod(label.yaw - box.yaw + np.pi, 2 * np.pi) - np.pi)
+    if dyaw == -np.pi:
+        dyaw = np.pi
+    return dyaw, float(label.l / box.l), to_canonical(label.center[None], box)[0]
+
+
+def apply_box_change(q: np.ndarray, dyaw: float, scale: float, shift: np.ndarray) -> np.ndarray:
+    """Canonical-frame points moved as :func:`box_change` says: ``scale * R q + shift``, R the turn by
+    ``dyaw`` about the canonical y axis.
+
+    Args:
+        q: (N, 3) canonical frame of the label's box.
+
+    Returns:
+        (N, 3) float64, canonical frame of the other box.
+    """
+    q = np.asarray(q, dtype=np.float64)[:, :3]
+    return scale * q @ yaw_matrix_canonical(dyaw).T + np.asarray(shift, dtype=np.float64)

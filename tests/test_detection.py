@@ -46,14 +46,23 @@ def _car_box(x=15.0, y=3.0, yaw=0.3, l=4.2, w=1.8, h=1.5) -> Box:
 def test_region_is_shifted_by_exactly_the_offset_and_turned_within_bounds():
     label = _car_box()
     p = DetectionParams(offset_m=0.3, yaw_offset_deg=10.0, seed=4)
-    regions = [detection_region(label, f, 7, p) for f in range(200)]
+    regions = [detection_region(label, f, 7, p, "Van", ground_z=-1.6) for f in range(200)]
     shifts = np.array([np.hypot(r.x - label.x, r.y - label.y) for r in regions])
-    turns = np.degrees([r.yaw - label.yaw for r in regions])
+    turns = np.degrees([r.yaw - label.yaw for r in regions])  # the label's yaw 0.3 is in [-pi/2, pi/2)
     np.testing.assert_allclose(shifts, 0.3, atol=1e-9)
     assert np.abs(turns).max() <= 10.0 and np.abs(turns).max() > 8.0  # uniform over the whole range
-    assert all((r.l, r.w, r.h, r.z) == (label.l, label.w, label.h, label.z) for r in regions)
-    assert detection_region(label, 3, 7, p) == regions[3]  # seeded per crop
-    assert detection_region(label, 3, 8, p) != regions[3]
+    # Sizes are the class means and the bottom is the given ground, whatever the label says.
+    assert all((r.l, r.w, r.h, r.z) == (*CLASS_MEAN_SIZES["Van"], -1.6) for r in regions)
+    assert detection_region(label, 3, 7, p, "Van", -1.6) == regions[3]  # seeded per crop
+    assert detection_region(label, 3, 8, p, "Van", -1.6) != regions[3]
+    # No heading direction from the label: the turned-around label gives the same axis.
+    back = Box(label.x, label.y, label.z, label.l, label.w, label.h, label.yaw + np.pi)
+    for f in range(20):
+        r, rb = detection_region(label, f, 7, p, "Van", -1.6), detection_region(back, f, 7, p, "Van", -1.6)
+        assert -np.pi / 2 <= rb.yaw < np.pi / 2 and rb.yaw == pytest.approx(r.yaw, abs=1e-12)
+    # With the heading prior the direction is kept.
+    rh = detection_region(back, 5, 7, p, "Van", -1.6, heading_prior=True)
+    assert np.cos(rh.yaw - back.yaw) > np.cos(np.radians(10.0)) - 1e-12
 
 
 def test_ground_plane_is_recovered_under_a_car():
@@ -114,12 +123,37 @@ def test_detect_object_keeps_the_car_and_drops_ground_and_a_wall():
     assert np.hypot(b.x - box.x, b.y - box.y) < 0.3
 
 
+@pytest.mark.parametrize("change", ["sizes", "heights", "heading"])
+def test_detect_object_owes_nothing_to_the_labels_size_height_or_heading(change):
+    """A copy of the label with other sizes (x1.2), another height (1.8 m) or the heading turned by 180 deg,
+    its centre kept: the kept points, the region and the box are exactly those of the label (issue 31, 4)."""
+    box = _car_box()
+    scan = _with_reflectance(np.vstack([_ground(15.0, 3.0), _faces(box, ("rear", "right"))]))
+    c = box.center
+    if change == "sizes":
+        other = Box(box.x, box.y, c[2] - 1.2 * box.h / 2, 1.2 * box.l, 1.2 * box.w, 1.2 * box.h, box.yaw)
+    elif change == "heights":
+        other = Box(box.x, box.y, c[2] - 0.9, box.l, box.w, 1.8, box.yaw)
+    else:
+        other = Box(box.x, box.y, box.z, box.l, box.w, box.h, box.yaw + np.pi)
+    np.testing.assert_allclose(other.center, c, atol=1e-12)
+    params = DetectionParams(offset_m=0.3, yaw_offset_deg=10.0, eps_m=0.3)
+    for frame in range(6):
+        kept, det = detect_object(scan, box, "Car", frame, 1, params)
+        kept2, det2 = detect_object(scan, other, "Car", frame, 1, params)
+        assert len(kept) > 100
+        np.testing.assert_array_equal(kept2, kept)
+        np.testing.assert_allclose(det2.box.as_array(), det.box.as_array(), atol=1e-9)
+        np.testing.assert_allclose(det2.region.as_array(), det.region.as_array(), atol=1e-9)
+
+
 def test_detect_object_with_nothing_in_the_region_gives_the_region_box():
     box = _car_box()
     scan = _with_reflectance(_ground(15.0, 3.0))
     kept, det = detect_object(scan, box, "Car", 0, 1, DetectionParams(offset_m=0.0, yaw_offset_deg=0.0))
     assert len(kept) == 0 and det.n_kept == 0 and det.n_clusters == 0
-    assert (det.box.x, det.box.y, det.box.yaw) == (box.x, box.y, box.yaw)
+    assert (det.box.x, det.box.y, det.box.yaw) == (box.x, box.y, box.yaw)  # yaw 0.3: an axis already
+    assert (det.box.l, det.box.w, det.box.h) == CLASS_MEAN_SIZES["Car"]
     with pytest.raises(ValueError, match="class-mean size"):
         detect_object(scan, box, "Spaceship", 0, 1, DetectionParams())
 

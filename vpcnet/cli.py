@@ -22,6 +22,7 @@ from pathlib import Path
 
 from kitti_io.errors import DataError, run_command
 
+from .box_error import BOX_ERRORS
 from .schedules import ALPHA_SCHEDULES, DEFAULT_RECIPE, LR_SCHEDULES, RECIPE_FIELDS, RECIPES, recipe_fields
 
 POINT_OUTPUTS = (".pcd", ".ply", ".npy")
@@ -62,6 +63,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "results/training/recipe), swap (each dense point the input covers swapped for an input "
                         "point, no FPS over the merge) or dense (the dense points alone, the paper's KITTI setting) "
                         "(default %(default)s, which the documented seed and drive-mix runs used)")
+    p.add_argument("--box-error", default="none", choices=BOX_ERRORS,
+                   help="box-error training: none (perfect boxes) or detected (partial and truth moved alike by the "
+                        "errors of the detected box source measured on simulated validation drives, wider tail, "
+                        "180-deg turns; vpcnet/box_error.py) (default %(default)s)")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
     p.add_argument("--sim-drives", type=int, default=0,
@@ -174,7 +179,7 @@ def cmd_train(args) -> int:
     try:
         cfg = TrainConfig(model=args.model, preset=args.preset, steps=args.steps, batch=args.batch, seed=args.seed,
                           threads=args.threads, val_every=args.val_every, ckpt_every=args.ckpt_every, data=data,
-                          refiner_input=args.refiner_input, **recipe)
+                          refiner_input=args.refiner_input, box_error=args.box_error, **recipe)
     except ValueError as e:
         field_name, _, rest = str(e).partition(" ")
         raise DataError(None, f"--{field_name.replace('_', '-')} {rest}") from None

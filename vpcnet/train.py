@@ -47,6 +47,7 @@ from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 from kitti_io.runlock import run_lock
 
+from .box_error import BOX_ERRORS, TABLE_OF, TABLES_DIR, BoxErrorDraw, apply_box_errors, draw_box_errors
 from .data import DataConfig, SplitData, load_split
 from .losses import chamfer_l1, emd_assignment
 from .model import MODEL_FLAGS, pad_batch
@@ -88,12 +89,19 @@ class TrainConfig:
     ema: float = 0.0
     alpha: str = "paper"
     refiner_input: str = "fps"
+    box_error: str = "none"
     data: DataConfig = field(default_factory=DataConfig)
 
     def __post_init__(self):
         check_schedule(self)
         if self.refiner_input not in REFINER_INPUTS:
             raise ValueError(f"refiner_input must be one of {', '.join(REFINER_INPUTS)}, got {self.refiner_input!r}")
+        if self.box_error not in BOX_ERRORS:
+            raise ValueError(f"box_error must be one of {', '.join(BOX_ERRORS)}, got {self.box_error!r}")
+
+    def box_error_draw(self) -> BoxErrorDraw | None:
+        """The draw of box error applied to the training samples (vpcnet/box_error.py); None: perfect boxes."""
+        return None if self.box_error == "none" else BoxErrorDraw(str(TABLES_DIR / TABLE_OF[self.box_error]))
 
     def model_config(self):
         if self.model in MODEL_FLAGS and MODEL_FLAGS[self.model].get("refiner"):
@@ -112,10 +120,12 @@ class TrainConfig:
 
 
 def sample_batch(split: SplitData, idx: np.ndarray, n_out: int, n_coarse: int, rng: np.random.Generator,
-                 max_input: int | None = None):
+                 max_input: int | None = None, box_error: BoxErrorDraw | None = None):
     """Padded partials (randomly subsampled to at most ``max_input`` points) and ground truth
     subsampled to the output and coarse sizes. Real KITTI crops have a median of a few hundred points, so
     capping the largest simulated partials costs little and keeps the encoder's padded batch small.
+    With ``box_error``, each sample's partial and truth are moved by one draw of box error
+    (:mod:`vpcnet.box_error`), drawn from ``rng`` after everything else.
 
     Returns:
         points (B, Nmax, 3), mask (B, Nmax), gt (B, n_out, 3), gt_coarse (B, n_coarse, 3); float32 tensors.
@@ -123,11 +133,15 @@ def sample_batch(split: SplitData, idx: np.ndarray, n_out: int, n_coarse: int, r
     parts = [split.partial(i) for i in idx]
     if max_input:
         parts = [p if len(p) <= max_input else p[np.sort(rng.choice(len(p), max_input, replace=False))] for p in parts]
-    points, mask = pad_batch(parts)
     G = split.gt.shape[1]
     gts = split.gt[split.shape_index[idx]]
     gt = np.stack([g[rng.choice(G, n_out, replace=n_out > G)] for g in gts])
     gtc = np.stack([g[rng.choice(G, n_coarse, replace=n_coarse > G)] for g in gts])
+    if box_error is not None:
+        err = draw_box_errors(rng, len(parts), box_error)
+        parts = apply_box_errors(parts, *err)
+        gt, gtc = np.stack(apply_box_errors(list(gt), *err)), np.stack(apply_box_errors(list(gtc), *err))
+    points, mask = pad_batch(parts)
     return points, mask, torch.from_numpy(gt.astype(np.float32)), torch.from_numpy(gtc.astype(np.float32))
 
 
@@ -337,7 +351,8 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
         rng = np.random.default_rng([cfg.seed, step, rank])
         idx = rng.integers(0, len(train_split), cfg.batch)
         pts, mask, gt, gtc = (t.to(device) for t in
-                              sample_batch(train_split, idx, n_target, mcfg.num_coarse, rng, cfg.max_input))
+                              sample_batch(train_split, idx, n_target, mcfg.num_coarse, rng, cfg.max_input,
+                                           cfg.box_error_draw()))
         lr, alpha = lr_at(step, cfg), alpha_at(step, cfg.steps, cfg.alpha)
         for g in opt.param_groups:
             g["lr"] = lr

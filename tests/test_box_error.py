@@ -1,0 +1,78 @@
+"""Box-error training (vpcnet.box_error) and the canonical-frame change of a wrong box (kitti_io.canonical)."""
+from __future__ import annotations
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from kitti_io.boxes import Box
+from kitti_io.canonical import apply_box_change, box_change, to_canonical
+from vpcnet.box_error import BoxErrorDraw, apply_box_errors, draw_box_errors
+
+
+def test_box_change_maps_the_labels_canonical_frame_onto_the_wrong_boxes():
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        label = Box(*rng.uniform([-30, -30, -2], [30, 30, -1]), *rng.uniform([3, 1.5, 1.3], [5, 2, 1.8]),
+                    rng.uniform(-np.pi, np.pi))
+        wrong = Box(label.x + rng.normal(0, 0.3), label.y + rng.normal(0, 0.3), label.z + rng.normal(0, 0.1),
+                    3.88, 1.63, 1.53, rng.uniform(-np.pi, np.pi))
+        p = rng.normal(size=(40, 3)) * 2 + label.center
+        np.testing.assert_allclose(apply_box_change(to_canonical(p, label), *box_change(label, wrong)),
+                                   to_canonical(p, wrong), atol=1e-12)
+
+
+def test_box_change_of_a_hand_worked_box():
+    # The wrong box is turned +90 deg, 2 m ahead along velodyne x and half as long: the label's nose,
+    # 2 m ahead of its centre, sits at the wrong box's centre.
+    label = Box(0.0, 0.0, 0.0, 4.0, 2.0, 1.0, 0.0)
+    wrong = Box(2.0, 0.0, 0.0, 2.0, 2.0, 1.0, np.pi / 2)
+    dyaw, scale, shift = box_change(label, wrong)
+    assert dyaw == pytest.approx(-np.pi / 2) and scale == 2.0
+    # The label's centre (0, 0, 0.5) is 2 m behind the wrong box's centre along velodyne x = the wrong
+    # box's -y axis, i.e. +1 wrong-box length along its y: canonical z = +1 (y and z swapped).
+    np.testing.assert_allclose(shift, [0.0, 0.0, 1.0], atol=1e-12)
+    nose = np.array([[0.5, 0.0, 0.0]])  # the label's front, canonical
+    np.testing.assert_allclose(apply_box_change(nose, dyaw, scale, shift), [[0.0, 0.0, 0.0]], atol=1e-12)
+
+
+def _table(tmp_path, rows):
+    t = pd.DataFrame(rows, columns=["dyaw", "scale", "shift_x", "shift_y", "shift_z"])
+    path = tmp_path / "errors.csv"
+    t.to_csv(path, index=False)
+    return str(path)
+
+
+def test_draw_resamples_the_centred_table_with_its_flipped_share(tmp_path):
+    # Two measured crops: a turn of +0.1 rad and a flipped box turned by pi - 0.1 (-0.1 mod pi); scales e^0.1, e^-0.1.
+    path = _table(tmp_path, [[0.1, np.exp(0.1), 0.02, 0.0, 0.01], [np.pi - 0.1, np.exp(-0.1), -0.02, 0.0, -0.01]])
+    dyaw, scale, shift = draw_box_errors(np.random.default_rng(0), 20000, BoxErrorDraw(path, tail=1.0, clean=0.0))
+    turn = np.mod(dyaw + np.pi / 2, np.pi) - np.pi / 2
+    np.testing.assert_allclose(np.abs(turn), 0.1, atol=1e-12)  # median 0: the table is already centred
+    assert abs((np.abs(dyaw) > np.pi / 2).mean() - 0.5) < 0.02  # the table's flipped share
+    np.testing.assert_allclose(np.abs(np.log(scale)), 0.1, atol=1e-12)
+    np.testing.assert_allclose(np.abs(shift[:, 0]), 0.02, atol=1e-12)
+    assert abs((turn > 0).mean() - 0.5) < 0.02 and abs(np.mean(shift[:, 2] > 0) - 0.5) < 0.02  # mirrored
+
+
+def test_draw_tail_clean_and_flip_settings(tmp_path):
+    path = _table(tmp_path, [[0.1, 1.0, 0.0, 0.0, 0.0], [-0.1, 1.0, 0.0, 0.0, 0.0]])
+    dyaw, scale, shift = draw_box_errors(np.random.default_rng(1), 20000, BoxErrorDraw(path, tail=1.5, flip=0.0,
+                                                                                        clean=0.25))
+    clean = (dyaw == 0) & (scale == 1) & (shift == 0).all(axis=1)
+    assert abs(clean.mean() - 0.25) < 0.02
+    a = np.abs(dyaw[~clean])
+    assert a.min() >= 0.1 - 1e-12 and a.max() <= 0.15 + 1e-12 and a.max() > 0.149  # factor in [1, 1.5]
+    with pytest.raises(ValueError):
+        BoxErrorDraw(path, tail=0.5)
+
+
+def test_apply_moves_partial_and_truth_alike():
+    rng = np.random.default_rng(2)
+    part, truth = rng.normal(size=(30, 3)), rng.normal(size=(50, 3))
+    dyaw, scale, shift = np.array([0.4]), np.array([1.1]), np.array([[0.05, 0.0, -0.02]])
+    (p2,), (t2,) = apply_box_errors([part], dyaw, scale, shift), apply_box_errors([truth], dyaw, scale, shift)
+    c, s = np.cos(0.4), np.sin(0.4)
+    turn = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])  # a +z velodyne turn, in canonical (x, y up, z) axes
+    np.testing.assert_allclose(p2, 1.1 * part @ turn.T + shift[0], atol=1e-6)
+    np.testing.assert_allclose(t2, 1.1 * truth @ turn.T + shift[0], atol=1e-6)

@@ -1,0 +1,94 @@
+"""Box-error training: the same draw of box error applied to a training partial and its complete shape.
+
+A completion is made in the canonical frame of a box (kitti_io/canonical.py). Trained only in perfect boxes,
+a network learns to put the car on the box's axes whatever its points say, and so carries the box's error
+into every downstream task (issue 31). Here a training sample is moved as it would sit in a wrong box:
+partial and truth alike, ``q' = scale * R(dyaw) q + shift`` (:func:`kitti_io.canonical.apply_box_change`), so
+that the network learns to complete the car where its points are.
+
+The draw (``vpcnet train --box-error detected``) resamples the errors the ``detected`` box source makes on
+simulated validation drives, where the truth is known (``box_errors/detected_sim.csv``, made by
+``scripts/box_error_distribution.py``; never from the real samples), with a wider tail:
+
+* a measured crop is drawn uniformly; its turn modulo 180 deg, its shift and its log length ratio, each
+  taken about the table's median (the median length ratio, 1.18 on the procedural vehicles against KITTI's
+  class-mean car, is a property of the simulator's fleet, not of a detector, and is left out), are
+  multiplied by a factor drawn uniformly in ``[1, tail]``;
+* it is mirrored left-right with probability 1/2 (turn and cross shift change sign) and front-back with
+  probability 1/2 (the shift along the length changes sign);
+* it is turned by 180 deg with probability ``flip`` (default: the table's share of flipped boxes);
+* with probability ``clean`` the sample keeps its perfect box.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+from pathlib import Path
+
+import numpy as np
+
+from kitti_io.canonical import apply_box_change
+
+TABLES_DIR = Path(__file__).parent / "box_errors"
+BOX_ERRORS = ("none", "detected")  # TrainConfig.box_error
+TABLE_OF = {"detected": "detected_sim.csv"}
+
+
+@dataclass(frozen=True)
+class BoxErrorDraw:
+    """Settings of the draw (module docstring). ``table``: a CSV of scripts/box_error_distribution.py."""
+
+    table: str = str(TABLES_DIR / "detected_sim.csv")
+    tail: float = 1.5
+    flip: float | None = None
+    clean: float = 0.1
+
+    def __post_init__(self) -> None:
+        if not self.tail >= 1.0:
+            raise ValueError(f"tail must be >= 1, got {self.tail}")
+        for k in ("flip", "clean"):
+            v = getattr(self, k)
+            if v is not None and not 0.0 <= v <= 1.0:
+                raise ValueError(f"{k} must be in [0, 1], got {v}")
+
+
+@lru_cache(maxsize=4)
+def _table(path: str) -> dict[str, np.ndarray]:
+    """The measured errors, centred: turn mod 180 deg (rad), shift (3,), log length ratio; and the flipped share."""
+    import pandas as pd
+
+    t = pd.read_csv(path)
+    dyaw = t["dyaw"].to_numpy(np.float64)
+    flipped = np.abs(dyaw) > np.pi / 2
+    turn = np.mod(dyaw + np.pi / 2, np.pi) - np.pi / 2
+    shift = t[["shift_x", "shift_y", "shift_z"]].to_numpy(np.float64)
+    log_scale = np.log(t["scale"].to_numpy(np.float64))
+    return {"turn": turn - np.median(turn), "shift": shift - np.median(shift, axis=0),
+            "log_scale": log_scale - np.median(log_scale), "flipped_share": np.array(flipped.mean())}
+
+
+def draw_box_errors(rng: np.random.Generator, n: int, draw: BoxErrorDraw = BoxErrorDraw()):
+    """``n`` box errors.
+
+    Returns:
+        ``(dyaw (n,), scale (n,), shift (n, 3))``, canonical frame, for :func:`apply_box_errors`.
+    """
+    t = _table(draw.table)
+    rows = rng.integers(0, len(t["turn"]), n)
+    f = rng.uniform(1.0, draw.tail, n)
+    lr = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    fb = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+    p_flip = float(t["flipped_share"]) if draw.flip is None else draw.flip
+    flip = rng.random(n) < p_flip
+    clean = rng.random(n) < draw.clean
+    dyaw = t["turn"][rows] * f * lr + np.where(flip, np.pi, 0.0)
+    shift = t["shift"][rows] * f[:, None] * np.stack([fb, np.ones(n), lr], axis=1)
+    scale = np.exp(t["log_scale"][rows] * f)
+    dyaw[clean], scale[clean], shift[clean] = 0.0, 1.0, 0.0
+    return dyaw, scale, shift
+
+
+def apply_box_errors(clouds: list[np.ndarray], dyaw: np.ndarray, scale: np.ndarray,
+                     shift: np.ndarray) -> list[np.ndarray]:
+    """Each (N_i, 3) canonical cloud moved by its error (float32 out)."""
+    return [apply_box_change(q, a, s, t).astype(np.float32) for q, a, s, t in zip(clouds, dyaw, scale, shift)]
