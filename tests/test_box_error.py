@@ -76,3 +76,28 @@ def test_apply_moves_partial_and_truth_alike():
     turn = np.array([[c, 0, -s], [0, 1, 0], [s, 0, c]])  # a +z velodyne turn, in canonical (x, y up, z) axes
     np.testing.assert_allclose(p2, 1.1 * part @ turn.T + shift[0], atol=1e-6)
     np.testing.assert_allclose(t2, 1.1 * truth @ turn.T + shift[0], atol=1e-6)
+
+
+def test_sample_batch_moves_each_partial_with_its_truth(tmp_path):
+    from vpcnet.data import SplitData
+    from vpcnet.train import sample_batch
+
+    rng = np.random.default_rng(4)
+    gt = rng.normal(size=(2, 64, 3)).astype(np.float32)
+    parts = [gt[0, :10], gt[1, :7]]  # each partial is a subset of its truth
+    split = SplitData(gt=gt, seeds=np.arange(2), body_types=np.array(["a", "b"]), points=np.concatenate(parts),
+                      offsets=np.array([0, 10, 17]), shape_index=np.arange(2), kinds=np.zeros(2, np.int8),
+                      ranges=np.full(2, np.nan, np.float32))
+    path = _table(tmp_path, [[0.3, 1.2, 0.05, 0.0, 0.02], [0.3 + np.pi, 1.2, 0.05, 0.0, 0.02]])
+    plain = sample_batch(split, np.array([0, 1]), 64, 16, np.random.default_rng(9))
+    moved = sample_batch(split, np.array([0, 1]), 64, 16, np.random.default_rng(9), box_error=BoxErrorDraw(path))
+    for b, n in enumerate((10, 7)):
+        # The same points are drawn; one rigid-plus-scale map takes the plain batch to the moved one, for the
+        # partial and both truths alike (least squares on the partial, checked on the truths).
+        src, dst = plain[0][b, :n].numpy().astype(np.float64), moved[0][b, :n].numpy().astype(np.float64)
+        A = np.column_stack([src, np.ones(n)])
+        M = np.linalg.lstsq(A, dst, rcond=None)[0]
+        for k in (2, 3):
+            g0, g1 = plain[k][b].numpy().astype(np.float64), moved[k][b].numpy().astype(np.float64)
+            np.testing.assert_allclose(np.column_stack([g0, np.ones(len(g0))]) @ M, g1, atol=1e-4)
+    assert not np.allclose(plain[2].numpy(), moved[2].numpy())

@@ -337,7 +337,8 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
     val_split = load_split(cfg.data, "val", progress=progress if rank == 0 else False)
     if rank == 0:
         atomic_write_json(out / "run.json", {**provenance(cfg.to_dict()), **({"command": command} if command else {}),
-                                             "model_config": mcfg.to_dict(), "world_size": world})
+                                             "model_config": mcfg.to_dict(), "world_size": world,
+                                             **_box_error_record(cfg)})
     log_fields = ["step", "lr", "alpha", "total", "emd_coarse", "cd_dense", "cd_refined", "field_l1", "seconds"]
     _truncate_log(out / "train_log.csv", start) if rank == 0 else None
     _truncate_log(out / "val_log.csv", start) if rank == 0 else None
@@ -388,6 +389,16 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
     if rank == 0 and start >= cfg.steps:
         plot_learning_curve(out)
     return ckpt_path
+
+
+def _box_error_record(cfg: TrainConfig) -> dict:
+    """The draw of box-error training, its settings and the SHA-256 of its table, for run.json."""
+    from kitti_io.provenance import file_sha256
+
+    draw = cfg.box_error_draw()
+    if draw is None:
+        return {}
+    return {"box_error_draw": {**asdict(draw), "table_sha256": file_sha256(draw.table)}}
 
 
 def _append_csv(path: Path, fields: list[str], row: dict) -> None:
