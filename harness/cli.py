@@ -16,6 +16,8 @@
                        --mmd-folder DIR] [--mmd-forms l1,l2] --out DIR
   harness pose         --seq S [data and box options, default --box-source estimated] [--model vpcnet,pcn,...,template]
                        --out DIR   (refine each box fitted to the partial points with the completion)
+  harness follow       --seq S [--model vpcnet,...,template,template_fit] [--min-points 100] --out DIR
+                       (move each crop's points inside its box, complete again: does the completion follow?)
   harness robustness   [--weights A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]
                        [--elevation 0,30] [--threads N] [--out results/robustness]
   harness tables       [--results results] [--out RESULTS/tables]
@@ -50,8 +52,8 @@ from .run_context import context_from_args
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="harness", description=__doc__.split("\n")[0])
     sub = parser.add_subparsers(dest="command", required=True)
-    for add in (_registration_parser, _completeness_parser, _shape_parser, _pose_parser, _robustness_parser,
-                _tables_parser, _export_parser):
+    for add in (_registration_parser, _completeness_parser, _shape_parser, _pose_parser, _follow_parser,
+                _robustness_parser, _tables_parser, _export_parser):
         add(sub)
     return parser
 
@@ -137,6 +139,54 @@ def _shape_parser(sub) -> None:
                         "procedural shapes)")
     p.add_argument("--mmd-forms", default="l1,l2",
                    help="Chamfer forms of MMD: l1 (PCN), l2 (PoinTr), or both (default l1,l2)")
+
+
+def _follow_parser(sub) -> None:
+    """The options of ``harness follow`` (labelled boxes only: the points move inside them)."""
+    from .follow import DEFAULT_MODELS, FollowConfig
+
+    p = sub.add_parser("follow", help="follow score: move each crop's points inside its box (yaw, shift, scale, "
+                                      "180-deg turn), complete again, and measure how far the completion moves")
+    p.add_argument("--seq", required=True, help="one sequence: tracking_NNNN, city_NN, sim_NN, a raw drive name, "
+                                                "object / object:A-B or pcn:DIR")
+    p.add_argument("--kitti-root", default=None, help="KITTI root (default: $KITTI_ROOT)")
+    p.add_argument("--frames", default=None, help="inclusive frame range A-B (default: every frame with a scan)")
+    p.add_argument("--classes", default=None, help="comma-separated classes (default: Car)")
+    p.add_argument("--model", default=None,
+                   help="comma list of completion models: networks, NAME@WEIGHTS, template, template_fit, "
+                        "package.module:factory (not files:DIR, whose completions cannot be made for moved crops) "
+                        f"(default {','.join(DEFAULT_MODELS)}); the input itself is always scored")
+    p.add_argument("--weights", default=None, help=argparse.SUPPRESS)
+    p.add_argument("--preset", default="cpu", help="preset the shipped weights must have: cpu or paper (default %(default)s)")
+    p.add_argument("--min-points", type=int, default=FollowConfig.min_points,
+                   help="fewest points of a crop to be moved and scored (default %(default)s)")
+    p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
+    p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
+    p.add_argument("--cache", default=None, help="completion cache folder, shareable between runs (default: DIR/completions)")
+    p.add_argument("--quiet", action="store_true", help="no progress bars")
+    p.add_argument("--debug", action="store_true", help="show tracebacks")
+
+
+def cmd_follow(args, argv) -> int:
+    from kitti_io.crops import parse_classes
+
+    from .follow import DEFAULT_MODELS, FollowConfig, run_follow
+    from .sequence_list import open_one, parse_sequences
+
+    models = model_list(args, DEFAULT_MODELS, "harness follow (NAME@WEIGHTS names a network's own weights)")
+    cfg = FollowConfig(models=models, preset=args.preset, classes=parse_classes(args.classes),
+                       min_points=args.min_points, batch=args.batch)
+    names = parse_sequences(args.seq)
+    if len(names) > 1:
+        raise DataError(None, f"harness follow takes one sequence, got {len(names)}; run it once per sequence")
+    drive, frames = open_one(names[0], args.kitti_root, args.frames)
+    res = run_follow(drive, context_from_args(args, argv), cfg, frames=frames)
+    for m, e in res.summary["models"].items():
+        vals = ", ".join(f"{f} {e[f]['estimate']:.2f}" for f in res.summary["families"] if e[f]["estimate"] is not None)
+        t = e["turned"]["estimate"]
+        print(f"{m}: follow ratio {vals}; turned {100 * t:.0f}%" if t is not None else f"{m}: {vals}")
+    print(f"-> {res.out}/follow.csv, {res.out}/summary.md")
+    return 0
 
 
 def _pose_parser(sub) -> None:
@@ -436,6 +486,7 @@ def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
     full_argv = None if argv is None else ["harness", *argv]
     command = {"registration": cmd_registration, "completeness": cmd_completeness, "shape": cmd_shape,
+               "follow": cmd_follow,
                "robustness": cmd_robustness, "pose": _cmd_pose,
                "tables": cmd_tables, "export": cmd_export}[args.command]
     return run_command(lambda: _guarded(command, args, full_argv), args,

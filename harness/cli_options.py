@@ -113,12 +113,12 @@ def _unknown_model(model: str, tail: str = "") -> DataError:
 
 def check_model(args) -> None:
     """``--model``: a known name, ``files:DIR`` or a plugin; ``--weights`` only for a network."""
-    from .completions import COMPLETION_MODELS, is_known_model
+    from .completions import COMPLETION_MODELS, TEMPLATES, is_known_model
 
     if not is_known_model(args.model):
         raise _unknown_model(args.model)
-    if args.model == "template" and args.weights is not None:
-        raise DataError(args.weights, "--weights does not apply to --model template (no network)")
+    if args.model in TEMPLATES and args.weights is not None:
+        raise DataError(args.weights, f"--weights does not apply to --model {args.model} (no network)")
     if args.model not in COMPLETION_MODELS and args.weights is not None:
         raise DataError(args.weights, f"--weights does not apply to --model {args.model} (not a network of vpcnet)")
 

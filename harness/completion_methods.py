@@ -20,6 +20,9 @@ the velodyne frame. Every ``--model`` goes through that one path:
 
 - a network of :mod:`vpcnet.zoo` (``vpcnet``, ``pcn``, ...): :class:`NetworkMethod`;
 - ``template``: :class:`TemplateMethod`, the fixed template car stretched to each box;
+- ``template_fit``: :class:`FittedTemplateMethod`, the same car fitted to the crop's points inside the box
+  (yaw, shift, scale, and the better of the two headings by a criterion that uses no label): what
+  following the vehicle costs with no learning at all;
 - ``files:DIR``: :class:`FilesMethod`, completions an outside method wrote for the crops of ``harness export``;
 - ``package.module:factory``: a Python plugin, ``factory()`` returns a method (:func:`plugin_method`); an
   installed package can also register ``factory`` under the entry point group :data:`ENTRY_POINT_GROUP`,
@@ -37,7 +40,7 @@ import numpy as np
 from kitti_io.boxes import Box
 from kitti_io.errors import DataError
 
-__all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FilesMethod", "plugin_method",
+__all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FittedTemplateMethod", "FilesMethod", "plugin_method",
            "ENTRY_POINT_GROUP", "FILES_PREFIX", "FILE_FRAMES", "is_plugin_spec", "entry_point_names",
            "crop_digest"]
 
@@ -104,6 +107,56 @@ class TemplateMethod:
     def complete(self, clouds, boxes):
         t = np.asarray(self.template, dtype=np.float64)
         return [t * np.array([1.0, b.h / b.l, b.w / b.l]) for b in boxes]
+
+
+class FittedTemplateMethod(TemplateMethod):
+    """The fixed template car fitted to the crop's points inside its box (``--model template_fit``).
+
+    For each scale of :attr:`scales` (about the box centre), the stretched template is aligned to the
+    crop's points by :func:`harness.pose_refine.align_completion` (yaw starts of
+    :class:`harness.pose_refine.RefineParams`, each also turned by 180 deg; 4-DoF point-to-point ICP; scored by
+    the capped partial-to-template distance plus the share of template points in observed free space: no
+    label is used); the scale and start with the lowest criterion win. Crops with fewer than
+    ``RefineParams.min_align_points`` points get the fixed template. Works on the crops as scanned
+    (``complete_crops``), since the free-space test needs the sensor at the origin.
+    """
+
+    scales = (0.9, 0.95, 1.0, 1.05, 1.1)
+
+    def __init__(self, n_points: int = 1024, cache_dir: str | Path | None = None):
+        from .pose_refine import RefineParams
+
+        super().__init__(n_points, cache_dir)
+        self.params = RefineParams()
+        self.name = "template_fit"
+        blob = json.dumps({"template": self.fingerprint, "scales": self.scales, "params": repr(self.params)})
+        self.fingerprint = hashlib.sha256(blob.encode()).hexdigest()
+        self.info = {**self.info, "name": "template_fit", "sha256": self.fingerprint, "scales": list(self.scales)}
+
+    def fit(self, points: np.ndarray, box: Box) -> tuple[np.ndarray, dict]:
+        """(M, 3) the fitted template, velodyne frame, and ``{"scale", "theta", "t", "criterion"}``."""
+        from .pose_refine import _move, align_completion
+        from .template import place_template
+
+        p = np.asarray(points, dtype=np.float64)[:, :3]
+        placed = place_template(box, self.template)
+        if len(p) < self.params.min_align_points:
+            return placed, {"scale": 1.0, "theta": 0.0, "t": [0.0, 0.0, 0.0], "criterion": float("nan")}
+        centre = box.center
+        best = None
+        for s in self.scales:
+            body = (placed - centre) * s + centre
+            res = align_completion(p, body, centre, self.params)
+            if best is None or res["criterion"] < best[1]["criterion"]:
+                best = (body, res, s)
+        body, res, s = best
+        return _move(body, centre, res["theta"], res["t"]), {"scale": s, "theta": res["theta"],
+                                                            "t": res["t"].tolist(), "criterion": res["criterion"]}
+
+    def complete_crops(self, crops):
+        from kitti_io.canonical import to_canonical
+
+        return [to_canonical(self.fit(p, b)[0], b) for p, b in crops]
 
 
 # ------------------------------------------------------------------------------------------- files

@@ -24,7 +24,8 @@ from kitti_io.boxes import Box
 from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 
-from .completion_methods import (FILES_PREFIX, FilesMethod, NetworkMethod, TemplateMethod, entry_point_names,
+from .completion_methods import (FILES_PREFIX, FilesMethod, FittedTemplateMethod, NetworkMethod, TemplateMethod,
+                                 entry_point_names,
                                  is_plugin_spec, method_fingerprint, plugin_method)
 
 __all__ = ["Completer", "model_fingerprint", "completion_key", "complete_cached", "make_completer",
@@ -34,19 +35,21 @@ __all__ = ["Completer", "model_fingerprint", "completion_key", "complete_cached"
 def _completion_models() -> tuple[str, ...]:
     from vpcnet.zoo import model_names
 
-    return (*model_names, "template")
+    return (*model_names, "template", "template_fit")
 
 
-# Every network of vpcnet.zoo (shipped cpu weights: vpcnet, pcn, topnet, 3depn), and a fixed template car;
+# Every network of vpcnet.zoo (shipped cpu weights: vpcnet, pcn, topnet, 3depn), a fixed template car and the
+# same car fitted to each crop's points (template_fit);
 # besides these, --model takes NAME@WEIGHTS, files:DIR and plugins (is_known_model).
 COMPLETION_MODELS = _completion_models()
+TEMPLATES = ("template", "template_fit")  # completion models without weights
 
 
 def weights_spec(model: str) -> tuple[str, str] | None:
     """``NAME@WEIGHTS`` (a network of :mod:`vpcnet.zoo` with a weights file of one's own, e.g. a run just
     exported, beside the shipped ``NAME`` in one run) -> (NAME, WEIGHTS); None for any other model string."""
     name, sep, path = model.partition("@")
-    if sep and path and name in COMPLETION_MODELS and name != "template":
+    if sep and path and name in COMPLETION_MODELS and name not in TEMPLATES:
         return name, path
     return None
 
@@ -147,8 +150,8 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     """
     if isinstance(weights, Completer):
         return weights
-    if model_name == "template":
-        method = TemplateMethod(template_points, cache_dir)
+    if model_name in TEMPLATES:
+        method = (TemplateMethod if model_name == "template" else FittedTemplateMethod)(template_points, cache_dir)
         return Completer(method, method.fingerprint, method.info)
     own = weights_spec(model_name)
     if own is not None:

@@ -28,6 +28,7 @@ import pandas as pd
 
 from kitti_io.errors import DataError
 
+from .completions import TEMPLATES
 from .run_context import RunContext
 from .sequence_list import open_sequences
 from .run_folder import MULTI_MANIFEST, SEVERAL, check_run_folder, guarded, write_json, write_text
@@ -183,7 +184,7 @@ def _register_each(opened, ctx: RunContext, config, completer) -> tuple[dict[str
     skipped as finished."""
     from . import registration as reg
 
-    network = completer if config.model != "template" else None
+    network = completer if config.model not in TEMPLATES else None
     per_timings: dict[str, dict] = {}
     skipped: list[str] = []
     for name, drive, fr, open_s, open_mb in opened:
@@ -355,7 +356,7 @@ def _complete_each(opened, ctx: RunContext, config, completer) -> list[str]:
     that no earlier run finished with the same settings; returns the names skipped as finished."""
     from .completeness import completeness_settings, run_completeness
 
-    network = completer if config.model != "template" else None
+    network = completer if config.model not in TEMPLATES else None
     skipped = []
     for name, drive, fr, _, _ in opened:
         seq_out = ctx.out / name

@@ -40,7 +40,7 @@ from kitti_io.progress import progress as progress_bar
 
 from .box_metrics import summarize_box_errors
 from .box_sources import BoxSource, config_dict
-from .completions import complete_cached, completer_for
+from .completions import TEMPLATES, complete_cached, completer_for
 from .executor import InlineExecutor, as_executor, make_executor
 from .icp import BACKENDS, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
 from .inputs import load_crops, require_tracks
@@ -356,7 +356,7 @@ def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, co
                 "completer": completer.name, "completer_sha256": completer.fingerprint, **config.to_dict()}
     for k in ("n_examples", "n_figure_examples", "batch"):
         settings.pop(k)  # presentation and speed only
-    if config.model != "template":
+    if config.model not in TEMPLATES:
         settings.pop("template_points")
     return settings
 

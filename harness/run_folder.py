@@ -38,7 +38,7 @@ __all__ = ["run_folder", "guarded", "check_run_folder", "found_run", "folder_ent
 #: manifest file -> the command whose run it marks (the first one present names a folder's run).
 MARKERS = {"compare.json": "registration --compare", "registration.json": "registration",
            "completeness_run.json": "completeness", "completeness.json": "completeness",  # the latter: older runs
-           "shape.json": "shape", "pose.json": "pose", "export_run.json": "export"}
+           "shape.json": "shape", "pose.json": "pose", "follow.json": "follow", "export_run.json": "export"}
 MULTI_MANIFEST = "sequences.json"
 ROWS_DIR = ".rows"  # finished models' rows of the multi-model runs (shape, pose): ROWS_DIR/<rows_stem(model)>.csv
 SEVERAL = " (several sequences)"
