@@ -4,9 +4,9 @@
                        [--model vpcnet|pcn|topnet|3depn|stn|stn_pfe|template] [--weights W] [--preset cpu]
                        [--box-source gt|noisy|estimated|detected] [--noise-xy 0.2] [--noise-yaw 5] [--noise-seed 0]
                        [--heading-prior] [--detect-offset 0.3 --detect-yaw 10 --detect-margin 0.5 --detect-seed 0]
-                       [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp|yaw]
+                       [--icp-max-dist 0.05] [--icp-max-iter 100] [--icp open3d|small_gicp|yaw|global]
                        [--icp-method point-to-point|point-to-plane] [--pairs adjacent|first]
-                       [--protocol completed|scan-to-model] [--workers N | --scheduler tcp://HOST:8786|local:N]
+                       [--protocol completed|scan-to-model|two-stage] [--workers N | --scheduler tcp://HOST:8786|local:N]
                        [--compare] [--cache DIR] --out DIR
   harness completeness --seq S [same data, model and box options] [--estimator visible|coverage]
                        [--depth-factor F --normal-k K --closing-factor F --dilation-factor F --weight-k K]
@@ -68,8 +68,9 @@ def _registration_parser(sub) -> None:
     p.add_argument("--icp-max-dist", type=float, default=0.05, help="max correspondence distance, m (default 0.05)")
     p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
     p.add_argument("--icp", default="open3d",
-                   help="ICP back-end: open3d (default, the published protocol), small_gicp, or yaw (the yaw-only solver of "
-                        "the scan-to-model protocol, for partial and completed inputs alike)")
+                   help="ICP back-end: open3d (default, the published protocol), small_gicp, yaw (the yaw-only solver of "
+                        "the scan-to-model protocol, for partial and completed inputs alike) or global (the same solver "
+                        "from start yaws of up to +-15 deg, coarse to fine, the lowest truncated cost kept)")
     p.add_argument("--icp-method", default="point-to-point",
                    help="point-to-point (default, the published protocol) or point-to-plane (target normals from "
                         f"{NORMAL_NEIGHBORS} nearest neighbours)")
@@ -77,8 +78,9 @@ def _registration_parser(sub) -> None:
                    help="adjacent (default, the paper's protocol: frame f onto f + interval) or first (the published "
                         "script's pairing: each track's first crop with every later one; no --interval)")
     p.add_argument("--protocol", default="completed",
-                   help="completed (default, the paper's: completion onto completion) or scan-to-model (each partial "
-                        "crop onto the other frame's completion; the partial side carries no box)")
+                   help="completed (default, the paper's: completion onto completion), scan-to-model (each partial "
+                        "crop onto the other frame's completion; the partial side carries no box) or two-stage (the "
+                        "completions for the coarse alignment with the global solver, the partial crops for the fine one)")
     p.add_argument("--workers", type=int, default=1,
                    help="processes for ICP, one pool for every sequence; results do not depend on it (default 1)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",

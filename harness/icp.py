@@ -19,6 +19,12 @@ Back-ends (``backend``) and methods (``method``):
   centred clouds from the identity, through the correspondence gates 0.5 / 0.2 / 0.1 m down to
   ``max_dist`` (those above it), at most ``max_iter`` iterations each, translation only below 100 source
   points: the scan-to-model protocol's solver, offered to the partial and completed inputs alike.
+- ``global``: the same yaw-only solver from several start yaws (:data:`GLOBAL_YAWS_DEG`, a turn of up to 15 deg
+  either way about the vertical axis through the source's centroid), through the gates 0.5 / 0.2 / 0.1 m down
+  to ``max_dist``, the start whose final truncated cost ``mean(min(d, max_dist)^2)`` against the whole target
+  is lowest kept (no label used): a coarse-to-fine, multi-start solver that a turn of 5-15 deg between the
+  clouds does not trap. No start turns the source by 180 deg: a vehicle does not turn round between the frames of a
+  pair, so a flipped box shows as a shape that does not fit, not as a motion to look for.
 
 Point-to-plane needs target normals: each back-end estimates them on the centred target from its
 :data:`NORMAL_NEIGHBORS` nearest neighbours (Open3D ``estimate_normals`` with
@@ -48,7 +54,8 @@ from kitti_io.crops import MIN_POINTS  # fewer points than this and a rigid moti
 __all__ = ["IcpResult", "register_icp", "fitness_rmse", "MIN_POINTS", "BACKENDS", "METHODS", "NORMAL_NEIGHBORS",
            "describe_icp"]
 
-BACKENDS = ("open3d", "small_gicp", "yaw")
+BACKENDS = ("open3d", "small_gicp", "yaw", "global")
+GLOBAL_YAWS_DEG = (0.0, -5.0, 5.0, -10.0, 10.0, -15.0, 15.0)  # the starts of the global back-end
 METHODS = ("point_to_point", "point_to_plane")
 NORMAL_NEIGHBORS = 20  # k of the k-nearest-neighbour normal estimate on the target (point-to-plane only)
 
@@ -85,6 +92,10 @@ def describe_icp(backend: str = "open3d", method: str = "point_to_point") -> str
     if backend == "yaw":
         return (f"centred yaw-only {method.replace('_', '-')} ICP (harness.scan_to_model's solver, gates 0.5/0.2/0.1 m "
                 "down to the max correspondence distance)")
+    if backend == "global":
+        return (f"centred yaw-only {method.replace('_', '-')} ICP from start yaws "
+                f"{'/'.join(f'{y:+g}' for y in GLOBAL_YAWS_DEG)} deg, gates 0.5/0.2/0.1 m down to the max "
+                "correspondence distance, the start with the lowest truncated cost kept (no label)")
     lib = {"open3d": "Open3D", "small_gicp": "small_gicp"}[backend]
     if method == "point_to_point":
         return f"centred point-to-point ICP ({lib})"
@@ -198,6 +209,18 @@ def _yaw_solver(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int
     return res.matrix, res.fitness, res.inlier_rmse
 
 
+def _global_solver(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int, method: str):
+    """The yaw-only solver from the starts :data:`GLOBAL_YAWS_DEG`, lowest truncated cost kept:
+    (T (4, 4), fitness, inlier RMSE)."""
+    from .scan_to_model import ScanToModelParams, register_scan_to_model
+
+    gates = tuple(g for g in (0.5, 0.2, 0.1) if g > max_dist) + (float(max_dist),)
+    params = ScanToModelParams(start="centroid", icp_target="full", method=method, gates=gates,
+                               max_iter=int(max_iter), yaw_hypotheses_deg=GLOBAL_YAWS_DEG, criterion="cost")
+    res = register_scan_to_model(src, tgt, params)
+    return res.matrix, res.fitness, res.inlier_rmse
+
+
 def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05, max_iter: int = 100,
                  backend: str = "open3d", method: str = "point_to_point") -> IcpResult:
     """Register ``source`` onto ``target`` with centred ICP from the identity.
@@ -207,7 +230,7 @@ def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05,
         target: (M, >=3) points in the target frame's sensor coordinates.
         max_dist: maximum correspondence distance, metres.
         max_iter: maximum number of ICP iterations.
-        backend: 'open3d' (the published protocol), 'small_gicp' or 'yaw' (:data:`BACKENDS`).
+        backend: 'open3d' (the published protocol), 'small_gicp', 'yaw' or 'global' (:data:`BACKENDS`).
         method: 'point_to_point' or 'point_to_plane' (:data:`METHODS`; normals on the target from
             :data:`NORMAL_NEIGHBORS` neighbours).
 
@@ -226,7 +249,7 @@ def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05,
     if not (np.isfinite(src).all() and np.isfinite(tgt).all()):
         raise ValueError("ICP input holds NaN or infinite coordinates")
     mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
-    run = {"open3d": _open3d, "small_gicp": _small_gicp, "yaw": _yaw_solver}[backend]
+    run = {"open3d": _open3d, "small_gicp": _small_gicp, "yaw": _yaw_solver, "global": _global_solver}[backend]
     T, fitness, rmse = run(src - mu_s, tgt - mu_t, max_dist, max_iter, method)
     R = T[:3, :3].copy()
     t = T[:3, 3] + mu_t - R @ mu_s

@@ -12,7 +12,7 @@ from .icp import register_icp
 from .rotations import rotation_error_deg, rotation_error_paper_form_deg, translation_error
 from .timing import peak_rss_mb
 
-__all__ = ["register_pair", "S2M_COLUMNS"]
+__all__ = ["register_pair", "S2M_COLUMNS", "TWO_STAGE_COLUMNS", "FINE_GATES"]
 
 
 def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
@@ -22,6 +22,11 @@ def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
 # Extra pairs.csv columns of the scan-to-model protocol (after harness.registration.PAIR_COLUMNS).
 S2M_COLUMNS = ["rot_err_partial_4dof", "trans_err_partial_4dof", "rot_err_s2m_ab", "trans_err_s2m_ab",
                "rot_err_s2m_ba", "trans_err_s2m_ba", "direction_s2m_best"]
+
+
+# Extra pairs.csv columns of the two-stage protocol: its coarse stage (completion onto completion, global solver).
+TWO_STAGE_COLUMNS = ["rot_err_coarse", "trans_err_coarse", "fitness_coarse"]
+FINE_GATES = (0.1,)  # the two-stage protocol's fine stage: these gates (m), then the run's max distance
 
 
 def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.ndarray, complete_b: np.ndarray,
@@ -36,9 +41,12 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
         R_gt, t_gt: (3, 3), (3,) ground-truth motion frame_a -> frame_b (:func:`gt_motion`).
         max_dist, max_iter: ICP maximum correspondence distance (m) and iterations.
         icp, icp_method: the ICP back-end and method (:func:`harness.icp.register_icp`), the same for both inputs.
-        protocol: 'completed' (completion a onto completion b with the same ICP, the paper's protocol) or
+        protocol: 'completed' (completion a onto completion b with the same ICP, the paper's protocol),
             'scan-to-model' (:func:`harness.scan_to_model.register_pair_scan_to_model` with its default
-            parameters: each partial onto the other frame's completion, the better-fitting direction kept).
+            parameters: each partial onto the other frame's completion, the better-fitting direction kept) or
+            'two-stage' (coarse: completion a onto completion b with the ``global`` back-end; fine: partial a
+            onto partial b with the yaw-only solver from the coarse estimate, gates :data:`FINE_GATES` then
+            ``max_dist``; the ``complete`` keys hold the fine estimate, :data:`TWO_STAGE_COLUMNS` the coarse one).
 
     Returns:
         dict with, for ``x`` in partial / complete: ``rot_err_x`` (deg), ``trans_err_x`` (m),
@@ -51,12 +59,23 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
     row: dict = {}
     notes = []
     inputs = [("partial", (partial_a, partial_b))]
-    if protocol == "completed":
+    if protocol in ("completed", "two-stage"):
         inputs.append(("complete", (complete_a, complete_b)))
     elif protocol != "scan-to-model":
         raise ValueError(f"unknown protocol {protocol!r}")
     for name, (src, tgt) in inputs:
-        est = register_icp(src, tgt, max_dist, max_iter, backend=icp, method=icp_method)
+        if name == "complete" and protocol == "two-stage":
+            from .scan_to_model import refine_from
+
+            coarse = register_icp(src, tgt, max_dist, max_iter, backend="global", method=icp_method)
+            row["rot_err_coarse"] = rotation_error_deg(coarse.R, R_gt)
+            row["trans_err_coarse"] = translation_error(coarse.t, t_gt)
+            row["fitness_coarse"] = coarse.fitness
+            row["est_coarse"] = _transform_list(coarse.R, coarse.t)
+            gates = tuple(g for g in FINE_GATES if g > max_dist) + (float(max_dist),)
+            est = refine_from(partial_a, partial_b, coarse.matrix, gates, max_iter, icp_method)
+        else:
+            est = register_icp(src, tgt, max_dist, max_iter, backend=icp, method=icp_method)
         row[f"rot_err_{name}"] = rotation_error_deg(est.R, R_gt)
         row[f"trans_err_{name}"] = translation_error(est.t, t_gt)
         row[f"rot_err_paper_form_{name}"] = rotation_error_paper_form_deg(est.R, R_gt)

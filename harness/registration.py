@@ -45,7 +45,7 @@ from .executor import InlineExecutor, as_executor, make_executor
 from .icp import BACKENDS, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
 from .inputs import load_crops, require_tracks
 from .pair_log import MANIFEST, PROGRESS, PairLog, prepare_registration_folder, registration_finished
-from .pair_task import S2M_COLUMNS, _pair_task, register_pair
+from .pair_task import S2M_COLUMNS, TWO_STAGE_COLUMNS, _pair_task, register_pair
 from .registration_stats import (INPUTS, LEVEL, METRICS, MIN_FITNESS, N_BOOT, ROT_THRESHOLDS_DEG,
                                  STILL_COLUMNS, TRANS_THRESHOLDS_M, add_still_baseline, registration_statistics,
                                  scan_to_model_statistics, still_statistics, summarize)
@@ -75,7 +75,7 @@ PAIRING_LABELS = {
               "adjacent-frame protocol (as in the script, the first crop, frame_a, is the source and each later "
               "crop, frame_b, the target)"),
 }
-PROTOCOLS = ("completed", "scan-to-model")
+PROTOCOLS = ("completed", "scan-to-model", "two-stage")
 PROTOCOL_LABELS = {
     "completed": "completed-to-completed (the paper's protocol): the completion at frame_a onto the completion at "
                  "frame_b, the same ICP as the partial crops",
@@ -85,6 +85,11 @@ PROTOCOL_LABELS = {
                      "0.5/0.2/0.1/0.05 m, translation only below 100 points, the direction with the higher fitness "
                      "kept (harness/scan_to_model.py, parameters chosen on sim_00); the partial crops are "
                      "registered with the same solver too (`*_partial_4dof`), the like-for-like baseline",
+    "two-stage": "two-stage: the completions give the coarse alignment (completion at frame_a onto completion at "
+                 "frame_b, yaw-only ICP from start yaws of up to +-15 deg, gates 0.5/0.2/0.1 m down to the max "
+                 "correspondence distance, the lowest truncated cost kept), the partial crops the fine one (partial "
+                 "a onto partial b, yaw-only ICP from the coarse estimate, gates 0.1 m and the max correspondence "
+                 "distance); the complete rows are the fine estimate, `*_coarse` the coarse one",
 }
 
 
@@ -289,7 +294,8 @@ def _pair_table(plan: PairPlan, done: dict, cs, config: RegistrationConfig) -> p
     """The table of ``pairs.csv``: every pair of ``plan`` (a logged or a skipped row), with the
     standing-still baseline, sorted by track_id, frame_a, frame_b."""
     rows = [{**plan.skipped[k]} if k in plan.skipped else done[k] for k in plan.keys]
-    pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS + (S2M_COLUMNS if config.protocol == "scan-to-model" else []))
+    extra = {"scan-to-model": S2M_COLUMNS, "two-stage": TWO_STAGE_COLUMNS}.get(config.protocol, [])
+    pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS + extra)
     pairs["note"] = pairs["note"].fillna("")
     pairs = add_still_baseline(pairs, cs)
     return pairs.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)

@@ -67,7 +67,7 @@ import numpy as np
 from .icp import MIN_POINTS, IcpResult
 from .rotations import rotation_error_deg, rotation_error_paper_form_deg, translation_error
 
-__all__ = ["ScanToModelParams", "NAIVE_PARAMS", "register_scan_to_model", "register_pair_scan_to_model",
+__all__ = ["ScanToModelParams", "NAIVE_PARAMS", "register_scan_to_model", "refine_from", "register_pair_scan_to_model",
            "visible_part", "invert", "DIRECTIONS"]
 
 DIRECTIONS = ("ab", "ba")
@@ -247,6 +247,30 @@ def register_scan_to_model(partial_src: np.ndarray, model_tgt: np.ndarray,
     finally:
         utility.set_max_threads(threads)
     _, _, _, T, fit, rmse = min(cands, key=_order)
+    return IcpResult(T[:3, :3].copy(), T[:3, 3].copy(), fit, rmse)
+
+
+def refine_from(src_points: np.ndarray, tgt_points: np.ndarray, T0: np.ndarray, gates: tuple[float, ...],
+                max_iter: int = 100, method: str = "point_to_point") -> IcpResult:
+    """Yaw-only ICP of ``src_points`` onto ``tgt_points`` from the (4, 4) start ``T0``, one stage per gate
+    (coarse to fine, metres), translation only below ``ScanToModelParams.min_points_rotation`` source points;
+    fitness and inlier RMSE at the last gate (the fine stage of the two-stage protocol)."""
+    from open3d import utility
+    from open3d.pipelines import registration as reg
+    from scipy.spatial import cKDTree
+
+    src, tgt = _check(src_points, "source"), _check(tgt_points, "target")
+    p = ScanToModelParams(start="centroid", icp_target="full", method=method, gates=tuple(gates), max_iter=int(max_iter))
+    threads = utility.get_max_threads()
+    utility.set_max_threads(1)
+    try:
+        normals = _model_normals(tgt, p)
+        T = _icp_stages(src, _cloud(src), tgt, normals, np.arange(len(tgt)), np.asarray(T0, dtype=np.float64), p,
+                        reg.ICPConvergenceCriteria(max_iteration=int(max_iter)))
+    finally:
+        utility.set_max_threads(threads)
+    tree = cKDTree(tgt)
+    fit, rmse, _ = _score(src, lambda x: tree.query(x, k=1)[0], T, p.gates[-1])
     return IcpResult(T[:3, :3].copy(), T[:3, 3].copy(), fit, rmse)
 
 

@@ -313,3 +313,38 @@ def test_yaw_backend_recovers_a_yaw_motion_and_cannot_tilt(method):
     # R_TRUE turns about a tilted axis: a yaw-only estimate keeps a rotation about the vertical axis only.
     est = register_icp(src, src @ R_TRUE.T + T_TRUE, 0.05, 100, backend="yaw", method=method)
     assert np.allclose(est.R[2], [0.0, 0.0, 1.0]) and np.allclose(est.R[:, 2], [0.0, 0.0, 1.0])
+
+
+@pytest.mark.parametrize("method", ["point_to_point", "point_to_plane"])
+def test_global_backend_recovers_a_12_degree_turn_that_traps_the_published_protocol(method):
+    src = blob(2000)
+    c = src.mean(axis=0)
+    R = yaw_matrix(np.radians(12.0))
+    t = np.array([0.4, -0.2, 0.0])
+    tgt = (src - c) @ R.T + c + t
+    est = register_icp(src, tgt, 0.05, 100, backend="global", method=method)
+    assert rotation_error_deg(est.R, R) < 1e-4 and translation_error(est.t, c + t - R @ c) < 1e-4
+    # The published protocol (one 0.05 m gate from the identity) stays trapped near the start.
+    published = register_icp(src, tgt, 0.05, 100, backend="open3d", method=method)
+    assert rotation_error_deg(published.R, R) > 5.0
+
+
+def test_two_stage_protocol_takes_the_fine_motion_from_the_partial_crops():
+    from harness.pair_task import register_pair
+
+    # Completions a and b each off their true pose by a different small turn (a box error), partials exact.
+    full = blob(3000)
+    c = full.mean(axis=0)
+    R = yaw_matrix(np.radians(8.0))
+    t = np.array([1.0, 0.3, 0.0])
+    seen = full[full[:, 0] < c[0] + 0.5]  # the sensor-facing part both frames see
+    pa, pb = seen, (seen - c) @ R.T + c + t
+    ca = (full - c) @ yaw_matrix(np.radians(1.5)).T + c
+    cb = (((full - c) @ yaw_matrix(np.radians(-1.0)).T + c) - c) @ R.T + c + t
+    t_gt = c + t - R @ c
+    row = register_pair(pa, pb, ca, cb, R, t_gt, 0.05, 100, icp="global", protocol="two-stage")
+    # The coarse stage measures the difference of the two completions' errors (about 8 - 2.5 deg off the
+    # truth's 8 deg: 2.5 deg); the fine stage on the exact partials removes it.
+    assert row["rot_err_coarse"] == pytest.approx(2.5, abs=0.3)
+    assert row["rot_err_complete"] < 1e-4 and row["trans_err_complete"] < 1e-4
+    assert row["rot_err_partial"] < 1e-4  # the global solver on the partial crops alone finds it too here
