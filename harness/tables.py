@@ -21,6 +21,8 @@ file                      content (paper)                                 made f
                           the same boxes, on the same pairs
 ``completeness``          overlap-ratio quantiles per sequence (the       ``<seq>/completeness/completeness.csv``
                           paper's completeness figure, as a table)        (``harness completeness``)
+``follow``                follow ratio per model and transformation       ``<seq>/follow/follow.csv``
+                          family, turned share (not in the paper)         (``harness follow``)
 ========================  ==============================================  ==========================================
 
 Registration runs are found as ``<results>/*/registration/pairs.csv`` and, for ``--compare`` runs,
@@ -48,8 +50,8 @@ from kitti_io.errors import DataError
 
 from .tables_io import TableResult, _command, _read_csv, _read_json, _rel, _write
 from .tables_registration import _registration, find_registration_runs, registration_tables
-from .tables_shape import (_completeness, _shape, completeness_table, find_completeness_runs, find_shape_runs,
-                           shape_table)
+from .tables_shape import (_completeness, _follow, _shape, completeness_table, find_completeness_runs,
+                           find_shape_runs, shape_table)
 
 __all__ = ["TableResult", "TablesResult", "make_tables", "completion_tables", "robustness_tables",
            "registration_tables", "completeness_table", "model_flags", "find_registration_runs",
@@ -239,6 +241,7 @@ BUILDERS: list[tuple[str, Callable[[Path, Path], list[TableResult]], tuple[str, 
     ("Tables 4 and 5 (registration)", _registration, ("table4", "table5", "against_template")),
     ("Completeness (overlap ratio)", _completeness, ("completeness",)),
     ("Shape quality", _shape, ("shape",)),
+    ("Follow", _follow, ("follow",)),
     ("Pose by box refinement", _pose, ("pose",)),
     ("Protocol agreement", _agreement, ("agreement",)),
 ]
@@ -248,6 +251,7 @@ SOURCE_COMMANDS = {"table1": "vpcnet eval --update-weights-json", "table2": "vpc
                    "against_template": "harness registration --seq SEQ --out results/SEQ/registration",
                    "completeness": "harness completeness --seq SEQ --out results/SEQ/completeness",
                    "shape": "harness shape --seq SEQ --out results/SEQ/shape",
+                   "follow": "harness follow --seq SEQ --out results/SEQ/follow",
                    "pose": "harness pose --seq SEQ --out results/SEQ/pose/BOXES",
                    "agreement": "harness registration / harness pose runs under results/SEQ"}
 

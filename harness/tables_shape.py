@@ -9,7 +9,8 @@ import pandas as pd
 
 from .tables_io import TableResult, _read_json, _write, saved_runs
 
-__all__ = ["find_completeness_runs", "completeness_table", "COMPLETENESS_STATS", "find_shape_runs", "shape_table"]
+__all__ = ["find_completeness_runs", "completeness_table", "COMPLETENESS_STATS", "find_shape_runs", "shape_table",
+           "find_follow_runs", "follow_table"]
 
 
 # ------------------------------------------------------------------------------------ completeness
@@ -128,3 +129,50 @@ def _shape(results: Path, out: Path) -> list[TableResult]:
                    intro, body=md)
     return [TableResult("shape", "Shape quality (hidden-surface recall, Fidelity, MMD, Consistency)", t, files,
                         sources)]
+
+
+# ------------------------------------------------------------------------------------ follow
+
+
+def find_follow_runs(results: Path) -> list[tuple[str, Path]]:
+    """(label, folder) of every ``<results>/<seq>/follow`` run with a follow.csv."""
+    return [(p.parent.parent.name, p.parent) for p in sorted(Path(results).glob("*/follow/follow.csv"))]
+
+
+def follow_table(runs: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
+    """Per run and model: the mean follow ratio of each family and the turned shares, recomputed from
+    follow.csv with their track intervals (:func:`harness.follow.summarize_follow`)."""
+    from .follow import summarize_follow
+
+    rows = []
+    for label, table in runs:
+        summary = summarize_follow(table, list(dict.fromkeys(table["model"])))
+        for m, e in summary["models"].items():
+            row = {"run": label, "model": m, "crops": e["crops"]}
+            for key, name, scale in ([(f, f"{f} ratio", 1.0) for f in summary["families"]]
+                                     + [("turned", "turned %", 100.0),
+                                        ("turned_big", f"turned % (>= {summary['turn_min_points']} pts)", 100.0)]):
+                iv = e[key]
+                row[name] = None if iv.get("estimate") is None else iv["estimate"] * scale
+                row[f"{name} CI lo"] = None if iv.get("lo") is None else iv["lo"] * scale
+                row[f"{name} CI hi"] = None if iv.get("hi") is None else iv["hi"] * scale
+            rows.append(row)
+    return pd.DataFrame(rows)
+
+
+def _follow(results: Path, out: Path) -> list[TableResult]:
+    saved, sources = saved_runs(results, find_follow_runs, "follow", "follow.csv",
+                                ["seq", "track_id", "model", "family", "ratio", "turned", "num_points", "range"])
+    t = follow_table([(label, table) for label, _, table, _ in saved])
+    intro = ["Does a completion follow its vehicle or its box (`harness follow`)? Each crop's points are moved "
+             "inside its labelled box (yaw +-5 and +-10 deg, shift +-0.05 car lengths along and across, scale "
+             "x0.9 / x1.1, a 180-deg turn) and completed again in the same box; the follow ratio is the "
+             "completion's own motion over the points' (1: it follows the points, 0: it stays on the box; "
+             "`input` 1 and `template` 0 by construction), turned the share of completions that turn with the "
+             "points. Means over crops with 95% intervals that resample whole tracks, recomputed from each run's "
+             "follow.csv."]
+    from .report import markdown_table, merge_interval_columns
+
+    files = _write(t, out, "follow", "Follow: do completions move with their points?", intro,
+                   body=markdown_table(merge_interval_columns(t, 2), 2))
+    return [TableResult("follow", "Follow (completions that move with their points)", t, files, sources)]

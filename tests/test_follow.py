@@ -102,3 +102,17 @@ def test_follow_refuses_files_completions_and_an_empty_range(tiny_tracking, tmp_
     assert "cannot be made again for moved crops" in capsys.readouterr().err
     assert main([*base, "--model", "template", "--out", str(tmp_path / "b")]) == 2  # no crop >= 100 points
     assert ">= 100 points" in capsys.readouterr().err
+
+
+def test_tables_recompute_the_follow_table(tiny_tracking, tmp_path, half_plugin):
+    from harness.cli import main
+    from harness.tables import make_tables
+
+    out = tmp_path / "results" / "tracking_0003" / "follow"
+    assert main(["follow", "--seq", "tracking_0003", "--kitti-root", str(tiny_tracking), "--min-points", "5",
+                 "--model", f"template,{half_plugin}", "--out", str(out), "--quiet"]) == 0
+    res = make_tables(tmp_path / "results", tmp_path / "tables", log=None)
+    t = res.tables["follow"].table.set_index("model")
+    assert t.loc["input", "yaw ratio"] == pytest.approx(1.0) and t.loc["template", "yaw ratio"] == pytest.approx(0.0)
+    assert t.loc[half_plugin, "shift_length ratio"] == pytest.approx(0.5, abs=1e-9)
+    assert "Follow" in (tmp_path / "tables" / "follow.md").read_text()
