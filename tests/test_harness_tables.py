@@ -95,9 +95,9 @@ def _csv(results, name):
 def test_every_table_holds_the_numbers_of_its_runs(results):
     res = make_tables(results, log=None)
     assert set(res.tables) == {"table1", "table2", "table3", "table4", "table5", "against_template", "completeness"}
-    # No shape or pose run in this fixture and a single registered model: those tables are skipped here (tested in
-    # test_harness_shape.py, test_pose.py and test_agreement.py).
-    assert set(res.skipped) == {"shape", "pose", "agreement"} and not res.errors
+    # No shape, follow or pose run in this fixture and a single registered model: those tables are skipped here (tested in
+    # test_harness_shape.py, test_follow.py, test_pose.py and test_agreement.py).
+    assert set(res.skipped) == {"shape", "follow", "pose", "agreement"} and not res.errors
     rows = _eval_rows().to_dict(orient="records")
 
     t1 = _csv(results, "table1_completion")

@@ -1,0 +1,121 @@
+"""Downstream registration of several completions against the baselines no completion may lose to, on the
+same pairs: the still baseline (identity rotation, centroid shift), the partial crops with the same solver,
+and each other run's completions (the fixed and the fitted template among them).
+
+    python scripts/follow_downstream.py --run NAME=DIR ... [--base template=DIR ...] --out DIR
+
+Each DIR is a ``harness registration`` run (pairs.csv) of one drive, box source, interval and protocol; all
+runs must hold the same pairs. For every run: mean and median rotation error of its completed protocol, of
+its partial crops and of the still baseline, and the paired differences (run minus still, minus partial,
+minus every other run), mean and median, 95% intervals resampling whole tracks (harness.stats). Writes
+DIR/table.md and DIR/table.json with the project's provenance.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+import numpy as np
+
+from harness.registration import read_pairs
+from harness.stats import bootstrap_ci, paired_difference_ci
+from kitti_io.atomic import atomic_write_json, atomic_write_text
+from kitti_io.errors import DataError
+from kitti_io.provenance import provenance, provenance_markdown
+
+KEY = ["track_id", "frame_a", "frame_b"]
+
+
+def _fmt(d: dict) -> str:
+    if d.get("estimate") is None:
+        return "n/a"
+    if d.get("lo") is None:
+        return f"{d['estimate']:.2f} (one track)"
+    return f"{d['estimate']:.2f} [{d['lo']:.2f}, {d['hi']:.2f}]"
+
+
+def _fmt_diff(d: dict) -> str:
+    if d.get("estimate") is None:
+        return "n/a"
+    mark = " **<0**" if d.get("hi") is not None and d["hi"] < 0 else ""
+    return f"{d['estimate']:+.2f} [{d['lo']:+.2f}, {d['hi']:+.2f}]{mark}" if d.get("lo") is not None else \
+        f"{d['estimate']:+.2f}"
+
+
+def compare(runs: dict[str, Path]) -> dict:
+    """The statistics of each run on the pairs all runs registered (module docstring)."""
+    tables = {}
+    for name, folder in runs.items():
+        p = read_pairs(Path(folder) / "pairs.csv")
+        tables[name] = p[np.isfinite(p["rot_err_complete"])].set_index(KEY)
+    common = sorted(set.intersection(*(set(t.index) for t in tables.values())))
+    if not common:
+        raise DataError(None, "the runs share no registered pair")
+    groups = np.array([k[0] for k in common])
+    out = {"pairs": len(common), "tracks": int(len(set(groups))), "runs": {}}
+    first = tables[next(iter(tables))].loc[common]
+    still = first["rot_err_still"].to_numpy(float)
+    for name, t in tables.items():
+        t = t.loc[common]
+        comp, part = t["rot_err_complete"].to_numpy(float), t["rot_err_partial"].to_numpy(float)
+        e = {s: {"complete": bootstrap_ci(comp, groups, s).to_dict(), "partial": bootstrap_ci(part, groups, s).to_dict(),
+                 "still": bootstrap_ci(still, groups, s).to_dict(),
+                 "minus_still": paired_difference_ci(comp, still, groups, s).to_dict(),
+                 "minus_partial": paired_difference_ci(comp, part, groups, s).to_dict()}
+             for s in ("mean", "median")}
+        for other, u in tables.items():
+            if other != name:
+                oc = u.loc[common]["rot_err_complete"].to_numpy(float)
+                for s in ("mean", "median"):
+                    e[s][f"minus_{other}"] = paired_difference_ci(comp, oc, groups, s).to_dict()
+        out["runs"][name] = e
+    return out
+
+
+def report(result: dict, runs: dict[str, Path]) -> list[str]:
+    names = list(result["runs"])
+    lines = [f"{result['pairs']} pairs of {result['tracks']} tracks registered by every run. Rotation errors in "
+             "degrees; 95% intervals resample whole tracks; a paired difference marked **<0** has its whole "
+             "interval below 0 (the run beats that baseline).", ""]
+    for s in ("mean", "median"):
+        lines += [f"## {s.capitalize()} rotation error", "",
+                  "| run | completed | partial (same solver) | still | run - still | run - partial | "
+                  + " | ".join(f"run - {o}" for o in names) + " |",
+                  "|---|---|---|---|---|---|" + "---|" * len(names)]
+        for n in names:
+            e = result["runs"][n][s]
+            lines.append(f"| {n} | {_fmt(e['complete'])} | {_fmt(e['partial'])} | {_fmt(e['still'])} | "
+                         f"{_fmt_diff(e['minus_still'])} | {_fmt_diff(e['minus_partial'])} | "
+                         + " | ".join("" if o == n else _fmt_diff(e[f"minus_{o}"]) for o in names) + " |")
+        lines.append("")
+    lines += ["Runs:", ""] + [f"- {n}: `{p}`" for n, p in runs.items()]
+    return lines
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--run", action="append", required=True, help="NAME=DIR of a harness registration run")
+    ap.add_argument("--title", default="Downstream registration against the baselines")
+    ap.add_argument("--out", required=True)
+    args = ap.parse_args(argv)
+    runs = {}
+    for spec in args.run:
+        name, _, folder = spec.partition("=")
+        if not folder or not (Path(folder) / "pairs.csv").is_file():
+            raise SystemExit(f"error: {spec}: give NAME=DIR of a registration run with a pairs.csv")
+        runs[name] = Path(folder)
+    result = compare(runs)
+    prov = provenance({"runs": {k: str(v) for k, v in runs.items()}})
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    atomic_write_json(out / "table.json", {**result, "provenance": prov})
+    atomic_write_text(out / "table.md", "\n".join([f"# {args.title}", "", *report(result, runs), "",
+                                                   provenance_markdown(prov)]) + "\n")
+    print(f"-> {out}/table.md")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
