@@ -158,7 +158,6 @@ def _follow_parser(sub) -> None:
                    help="comma list of completion models: networks, NAME@WEIGHTS, template, template_fit, "
                         "package.module:factory (not files:DIR, whose completions cannot be made for moved crops) "
                         f"(default {','.join(DEFAULT_MODELS)}); the input itself is always scored")
-    p.add_argument("--weights", default=None, help=argparse.SUPPRESS)
     p.add_argument("--preset", default="cpu", help="preset the shipped weights must have: cpu or paper (default %(default)s)")
     p.add_argument("--min-points", type=int, default=FollowConfig.min_points,
                    help="fewest points of a crop to be moved and scored (default %(default)s)")
@@ -175,7 +174,8 @@ def cmd_follow(args, argv) -> int:
     from .follow import DEFAULT_MODELS, FollowConfig, run_follow
     from .sequence_list import open_one, parse_sequences
 
-    models = model_list(args, DEFAULT_MODELS, "harness follow (NAME@WEIGHTS names a network's own weights)")
+    args.weights = None  # follow has no --weights: NAME@WEIGHTS names a network's own weights
+    models = model_list(args, DEFAULT_MODELS, "harness follow")
     cfg = FollowConfig(models=models, preset=args.preset, classes=parse_classes(args.classes),
                        min_points=args.min_points, batch=args.batch)
     names = parse_sequences(args.seq)

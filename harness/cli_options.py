@@ -51,7 +51,8 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
 def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -> None:
     """--model, --weights, --preset (:func:`data_options`)."""
     kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), template (a fixed "
-             "car in the box, no network), NAME@WEIGHTS (network NAME with a weights file of one's own), "
+             "car in the box, no network), template_fit (the same car fitted to the crop's points in the box: "
+             "yaw, shift, scale, heading), NAME@WEIGHTS (network NAME with a weights file of one's own), "
              "files:DIR (an outside method's completions of the crops of "
              "harness export) or package.module:factory (a Python plugin; or an installed plugin's name)")
     if models is None:

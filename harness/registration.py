@@ -100,7 +100,8 @@ class RegistrationConfig:
     Attributes:
         model: a completion model of :data:`harness.completions.COMPLETION_MODELS`: a network of
             :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn' with shipped cpu weights; 'stn', 'stn_pfe'
-            with weights given) or 'template' (a fixed car placed in the box, no network).
+            with weights given), 'template' (a fixed car placed in the box, no network) or 'template_fit' (the same
+            car fitted to the crop's points inside the box).
         preset: preset the network weights must have ('cpu' or 'paper').
         box_source: the boxes completions are made in (:class:`harness.box_sources.BoxSource`).
         classes: object classes to crop.
