@@ -113,6 +113,7 @@ SHORT = {  # short variants: a few frames (and no MMD) so the whole walk-through
     ("harness", "completeness"): ["--frames", "109-112"],
     ("harness", "shape"): ["--frames", "109-111", "--no-mmd"],
     ("harness", "pose"): ["--frames", "109-111"],
+    ("harness", "follow"): ["--frames", "109-110", "--model", "pcn,template_fit"],
 }
 
 
