@@ -23,7 +23,10 @@ Back-ends (``backend``) and methods (``method``):
   either way about the vertical axis through the source's centroid), through the gates 0.5 / 0.2 / 0.1 m down
   to ``max_dist``, the start whose final truncated cost ``mean(min(d, max_dist)^2)`` against the whole target
   is lowest kept (no label used): a coarse-to-fine, multi-start solver that a turn of 5-15 deg between the
-  clouds does not trap. No start turns the source by 180 deg: a vehicle does not turn round between the frames of a
+  clouds does not trap. An estimate that turns by more than :data:`GLOBAL_MAX_TURN_DEG` is dropped (two
+  completions whose boxes disagree about the vehicle's axis fit each other at any turn, and a vehicle does not
+  turn that far between the frames of a pair, 1 s apart at ``--interval 10``); with none left the estimate is
+  the centroid shift without rotation (the still baseline). No start turns the source by 180 deg: a vehicle does not turn round between the frames of a
   pair, so a flipped box shows as a shape that does not fit, not as a motion to look for.
 
 Point-to-plane needs target normals: each back-end estimates them on the centred target from its
@@ -56,6 +59,7 @@ __all__ = ["IcpResult", "register_icp", "fitness_rmse", "MIN_POINTS", "BACKENDS"
 
 BACKENDS = ("open3d", "small_gicp", "yaw", "global")
 GLOBAL_YAWS_DEG = (0.0, -5.0, 5.0, -10.0, 10.0, -15.0, 15.0)  # the starts of the global back-end
+GLOBAL_MAX_TURN_DEG = 30.0  # the global back-end drops estimates that turn further (ScanToModelParams.max_turn_deg)
 METHODS = ("point_to_point", "point_to_plane")
 NORMAL_NEIGHBORS = 20  # k of the k-nearest-neighbour normal estimate on the target (point-to-plane only)
 
@@ -216,7 +220,8 @@ def _global_solver(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: 
 
     gates = tuple(g for g in (0.5, 0.2, 0.1) if g > max_dist) + (float(max_dist),)
     params = ScanToModelParams(start="centroid", icp_target="full", method=method, gates=gates,
-                               max_iter=int(max_iter), yaw_hypotheses_deg=GLOBAL_YAWS_DEG, criterion="cost")
+                               max_iter=int(max_iter), yaw_hypotheses_deg=GLOBAL_YAWS_DEG, criterion="cost",
+                               max_turn_deg=GLOBAL_MAX_TURN_DEG)
     res = register_scan_to_model(src, tgt, params)
     return res.matrix, res.fitness, res.inlier_rmse
 

@@ -106,6 +106,10 @@ class ScanToModelParams:
         gates: maximum correspondence distances of the coarse-to-fine stages, metres, coarse first.
         max_iter: maximum iterations per stage.
         criterion: 'fitness' (highest fitness, then lowest RMSE) or 'cost' (lowest truncated cost).
+        max_turn_deg: hypotheses whose final estimate turns the source by more than this about the vertical
+            axis are dropped (a vehicle does not turn that far between the frames of a pair: two completions
+            whose boxes disagree about the vehicle's axis fit each other at any turn); with none left, the
+            start of the first hypothesis, without ICP, is the estimate. None: no bound.
     """
 
     dof: str = "4"
@@ -123,6 +127,7 @@ class ScanToModelParams:
     gates: tuple[float, ...] = (0.5, 0.2, 0.1, 0.05)
     max_iter: int = 100
     criterion: str = "fitness"
+    max_turn_deg: float | None = None
 
     def __post_init__(self) -> None:
         choices = {"dof": ("6", "4"), "start": ("visible", "centroid"), "icp_target": ("visible", "full"),
@@ -246,8 +251,37 @@ def register_scan_to_model(partial_src: np.ndarray, model_tgt: np.ndarray,
         cands = _hypotheses(src, model, params)
     finally:
         utility.set_max_threads(threads)
+    if params.max_turn_deg is not None:
+        kept = [c for c in cands if abs(np.degrees(np.arctan2(c[3][1, 0], c[3][0, 0]))) <= params.max_turn_deg]
+        if not kept:
+            from scipy.spatial import cKDTree
+
+            T = _start(src.mean(axis=0), _start_centre(model, params), params.yaw_hypotheses_deg[0])
+            tree = cKDTree(model)
+            fit, rmse, _ = _score(src, lambda x: tree.query(x, k=1)[0], T, params.gates[-1])
+            return IcpResult(T[:3, :3].copy(), T[:3, 3].copy(), fit, rmse)
+        cands = kept
     _, _, _, T, fit, rmse = min(cands, key=_order)
     return IcpResult(T[:3, :3].copy(), T[:3, 3].copy(), fit, rmse)
+
+
+def _start_centre(model: np.ndarray, p: ScanToModelParams, vis0: np.ndarray | None = None) -> np.ndarray:
+    """(3,) where the starts put the source centroid: the centroid of the model's visible part
+    (``start='visible'``; ``vis0``: its indices when known) or of the whole model."""
+    if p.start != "visible":
+        return model.mean(axis=0)
+    vis0 = visible_part(model, (0.0, 0.0, 0.0), p.hpr_radius_factor) if vis0 is None else vis0
+    return model[vis0].mean(axis=0)
+
+
+def _start(c_s: np.ndarray, c_v: np.ndarray, yaw: float) -> np.ndarray:
+    """(4, 4) the start of the hypothesis ``yaw`` (step 2): a turn by ``yaw`` about the source centroid
+    ``c_s`` that puts it on ``c_v``."""
+    R0 = _yaw(yaw)
+    T = np.eye(4)
+    T[:3, :3] = R0
+    T[:3, 3] = c_v - R0 @ c_s
+    return T
 
 
 def refine_from(src_points: np.ndarray, tgt_points: np.ndarray, T0: np.ndarray, gates: tuple[float, ...],
@@ -288,17 +322,12 @@ def _hypotheses(src: np.ndarray, model: np.ndarray, p: ScanToModelParams) -> lis
         return tree.query(x, k=1)[0]
 
     vis0 = visible_part(model, (0.0, 0.0, 0.0), p.hpr_radius_factor)
-    c_s = src.mean(axis=0)
-    c_v = model[vis0].mean(axis=0) if p.start == "visible" else model.mean(axis=0)
+    c_s, c_v = src.mean(axis=0), _start_centre(model, p, vis0)
     src_cloud = _cloud(src)
     crit = reg.ICPConvergenceCriteria(max_iteration=int(p.max_iter))
     cands = []
     for yaw in p.yaw_hypotheses_deg:
-        R0 = _yaw(yaw)
-        T = np.eye(4)
-        T[:3, :3] = R0
-        T[:3, 3] = c_v - R0 @ c_s
-        T = _icp_stages(src, src_cloud, model, normals, vis0, T, p, crit)
+        T = _icp_stages(src, src_cloud, model, normals, vis0, _start(c_s, c_v, yaw), p, crit)
         fit, rmse, cost = _score(src, dists, T, p.gates[-1])
         key = (-fit, rmse) if p.criterion == "fitness" else (cost,)
         cands.append((key, abs(yaw), yaw, T, fit, rmse))

@@ -19,7 +19,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.registration import read_pairs
+import pandas as pd
 from harness.stats import bootstrap_ci, paired_difference_ci
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.errors import DataError
@@ -48,7 +48,7 @@ def compare(runs: dict[str, Path]) -> dict:
     """The statistics of each run on the pairs all runs registered (module docstring)."""
     tables = {}
     for name, folder in runs.items():
-        p = read_pairs(Path(folder) / "pairs.csv")
+        p = pd.read_csv(Path(folder) / "pairs.csv")
         tables[name] = p[np.isfinite(p["rot_err_complete"])].set_index(KEY)
     common = sorted(set.intersection(*(set(t.index) for t in tables.values())))
     if not common:
