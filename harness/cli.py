@@ -60,7 +60,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _registration_parser(sub) -> None:
     """The options of ``harness registration``."""
-    from .icp import NORMAL_NEIGHBORS
+    from .icp import GLOBAL_MAX_TURN_DEG, NORMAL_NEIGHBORS
 
     p = sub.add_parser("registration", help="ICP between frames of a track on partial and completed crops")
     data_options(p)
@@ -71,6 +71,9 @@ def _registration_parser(sub) -> None:
                    help="ICP back-end: open3d (default, the published protocol), small_gicp, yaw (the yaw-only solver of "
                         "the scan-to-model protocol, for partial and completed inputs alike) or global (the same solver "
                         "from start yaws of up to +-15 deg, coarse to fine, the lowest truncated cost kept)")
+    p.add_argument("--icp-max-turn", type=float, default=GLOBAL_MAX_TURN_DEG,
+                   help="global back-end and two-stage coarse stage: drop estimates that turn the vehicle by more than "
+                        "this many degrees (default %(default)g)")
     p.add_argument("--icp-method", default="point-to-point",
                    help="point-to-point (default, the published protocol) or point-to-plane (target normals from "
                         f"{NORMAL_NEIGHBORS} nearest neighbours)")
@@ -286,7 +289,8 @@ def _registration_config(args):
                               classes=parse_classes(args.classes), interval=args.interval,
                               icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
                               n_examples=max(args.examples, 0), batch=args.batch, icp=args.icp,
-                              icp_method=args.icp_method.replace("-", "_"), pairs=args.pairs, protocol=args.protocol)
+                              icp_method=args.icp_method.replace("-", "_"), pairs=args.pairs, protocol=args.protocol,
+                              icp_max_turn=args.icp_max_turn)
 
 
 def _registration(args, names, cfg, ctx) -> int:

@@ -25,7 +25,7 @@ Back-ends (``backend``) and methods (``method``):
   is lowest kept (no label used): a coarse-to-fine, multi-start solver that a turn of 5-15 deg between the
   clouds does not trap. An estimate that turns by more than :data:`GLOBAL_MAX_TURN_DEG` is dropped (two
   completions whose boxes disagree about the vehicle's axis fit each other at any turn, and a vehicle does not
-  turn that far between the frames of a pair, 1 s apart at ``--interval 10``); with none left the estimate is
+  turn that far between the frames of a pair, 1 s apart at ``--interval 10``; ``--icp-max-turn``); with none left the estimate is
   the centroid shift without rotation (the still baseline). No start turns the source by 180 deg: a vehicle does not turn round between the frames of a
   pair, so a flipped box shows as a shape that does not fit, not as a motion to look for.
 
@@ -213,7 +213,8 @@ def _yaw_solver(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int
     return res.matrix, res.fitness, res.inlier_rmse
 
 
-def _global_solver(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int, method: str):
+def _global_solver(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: int, method: str,
+                   max_turn_deg: float = GLOBAL_MAX_TURN_DEG):
     """The yaw-only solver from the starts :data:`GLOBAL_YAWS_DEG`, lowest truncated cost kept:
     (T (4, 4), fitness, inlier RMSE)."""
     from .scan_to_model import ScanToModelParams, register_scan_to_model
@@ -221,13 +222,14 @@ def _global_solver(src: np.ndarray, tgt: np.ndarray, max_dist: float, max_iter: 
     gates = tuple(g for g in (0.5, 0.2, 0.1) if g > max_dist) + (float(max_dist),)
     params = ScanToModelParams(start="centroid", icp_target="full", method=method, gates=gates,
                                max_iter=int(max_iter), yaw_hypotheses_deg=GLOBAL_YAWS_DEG, criterion="cost",
-                               max_turn_deg=GLOBAL_MAX_TURN_DEG)
+                               max_turn_deg=float(max_turn_deg))
     res = register_scan_to_model(src, tgt, params)
     return res.matrix, res.fitness, res.inlier_rmse
 
 
 def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05, max_iter: int = 100,
-                 backend: str = "open3d", method: str = "point_to_point") -> IcpResult:
+                 backend: str = "open3d", method: str = "point_to_point",
+                 max_turn_deg: float = GLOBAL_MAX_TURN_DEG) -> IcpResult:
     """Register ``source`` onto ``target`` with centred ICP from the identity.
 
     Args:
@@ -238,6 +240,7 @@ def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05,
         backend: 'open3d' (the published protocol), 'small_gicp', 'yaw' or 'global' (:data:`BACKENDS`).
         method: 'point_to_point' or 'point_to_plane' (:data:`METHODS`; normals on the target from
             :data:`NORMAL_NEIGHBORS` neighbours).
+        max_turn_deg: ``global`` only: estimates that turn further are dropped.
 
     Returns:
         :class:`IcpResult` with the motion source -> target in sensor coordinates.
@@ -254,8 +257,11 @@ def register_icp(source: np.ndarray, target: np.ndarray, max_dist: float = 0.05,
     if not (np.isfinite(src).all() and np.isfinite(tgt).all()):
         raise ValueError("ICP input holds NaN or infinite coordinates")
     mu_s, mu_t = src.mean(axis=0), tgt.mean(axis=0)
-    run = {"open3d": _open3d, "small_gicp": _small_gicp, "yaw": _yaw_solver, "global": _global_solver}[backend]
-    T, fitness, rmse = run(src - mu_s, tgt - mu_t, max_dist, max_iter, method)
+    if backend == "global":
+        T, fitness, rmse = _global_solver(src - mu_s, tgt - mu_t, max_dist, max_iter, method, max_turn_deg)
+    else:
+        run = {"open3d": _open3d, "small_gicp": _small_gicp, "yaw": _yaw_solver}[backend]
+        T, fitness, rmse = run(src - mu_s, tgt - mu_t, max_dist, max_iter, method)
     R = T[:3, :3].copy()
     t = T[:3, 3] + mu_t - R @ mu_s
     return IcpResult(R, t, fitness, rmse)

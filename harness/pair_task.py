@@ -8,7 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .icp import register_icp
+from .icp import GLOBAL_MAX_TURN_DEG, register_icp
 from .rotations import rotation_error_deg, rotation_error_paper_form_deg, translation_error
 from .timing import peak_rss_mb
 
@@ -31,7 +31,8 @@ FINE_GATES = (0.1,)  # the two-stage protocol's fine stage: these gates (m), the
 
 def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.ndarray, complete_b: np.ndarray,
                   R_gt: np.ndarray, t_gt: np.ndarray, max_dist: float = 0.05, max_iter: int = 100,
-                  icp: str = "open3d", icp_method: str = "point_to_point", protocol: str = "completed") -> dict:
+                  icp: str = "open3d", icp_method: str = "point_to_point", protocol: str = "completed",
+                  max_turn_deg: float = GLOBAL_MAX_TURN_DEG) -> dict:
     """Register one pair on both inputs and measure both against the ground truth.
 
     Args:
@@ -41,6 +42,7 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
         R_gt, t_gt: (3, 3), (3,) ground-truth motion frame_a -> frame_b (:func:`gt_motion`).
         max_dist, max_iter: ICP maximum correspondence distance (m) and iterations.
         icp, icp_method: the ICP back-end and method (:func:`harness.icp.register_icp`), the same for both inputs.
+        max_turn_deg: the global back-end's bound on the turn (:data:`harness.icp.GLOBAL_MAX_TURN_DEG`).
         protocol: 'completed' (completion a onto completion b with the same ICP, the paper's protocol),
             'scan-to-model' (:func:`harness.scan_to_model.register_pair_scan_to_model` with its default
             parameters: each partial onto the other frame's completion, the better-fitting direction kept) or
@@ -67,7 +69,8 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
         if name == "complete" and protocol == "two-stage":
             from .scan_to_model import refine_from
 
-            coarse = register_icp(src, tgt, max_dist, max_iter, backend="global", method=icp_method)
+            coarse = register_icp(src, tgt, max_dist, max_iter, backend="global", method=icp_method,
+                                  max_turn_deg=max_turn_deg)
             row["rot_err_coarse"] = rotation_error_deg(coarse.R, R_gt)
             row["trans_err_coarse"] = translation_error(coarse.t, t_gt)
             row["fitness_coarse"] = coarse.fitness
@@ -75,7 +78,8 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
             gates = tuple(g for g in FINE_GATES if g > max_dist) + (float(max_dist),)
             est = refine_from(partial_a, partial_b, coarse.matrix, gates, max_iter, icp_method)
         else:
-            est = register_icp(src, tgt, max_dist, max_iter, backend=icp, method=icp_method)
+            est = register_icp(src, tgt, max_dist, max_iter, backend=icp, method=icp_method,
+                               max_turn_deg=max_turn_deg)
         row[f"rot_err_{name}"] = rotation_error_deg(est.R, R_gt)
         row[f"trans_err_{name}"] = translation_error(est.t, t_gt)
         row[f"rot_err_paper_form_{name}"] = rotation_error_paper_form_deg(est.R, R_gt)
@@ -102,7 +106,8 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
 
 
 def _pair_task(key: tuple[int, int, int], pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp: str = "open3d",
-               icp_method: str = "point_to_point", protocol: str = "completed") -> tuple[tuple, dict, float]:
+               icp_method: str = "point_to_point", protocol: str = "completed",
+               max_turn_deg: float = GLOBAL_MAX_TURN_DEG) -> tuple[tuple, dict, float]:
     """Worker entry point (top level, so that it pickles): (key, row, the process's peak RSS in MiB)."""
-    row = register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol)
+    row = register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol, max_turn_deg)
     return key, row, peak_rss_mb()

@@ -42,7 +42,7 @@ from .box_metrics import summarize_box_errors
 from .box_sources import BoxSource, config_dict
 from .completions import TEMPLATES, complete_cached, completer_for
 from .executor import InlineExecutor, as_executor, make_executor
-from .icp import BACKENDS, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
+from .icp import BACKENDS, GLOBAL_MAX_TURN_DEG, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
 from .inputs import load_crops, require_tracks
 from .pair_log import MANIFEST, PROGRESS, PairLog, prepare_registration_folder, registration_finished
 from .pair_task import S2M_COLUMNS, TWO_STAGE_COLUMNS, _pair_task, register_pair
@@ -111,6 +111,8 @@ class RegistrationConfig:
         icp: ICP back-end, 'open3d' (the published protocol), 'small_gicp' or 'yaw' (the yaw-only solver of
             the scan-to-model protocol) (:data:`harness.icp.BACKENDS`).
         icp_method: 'point_to_point' (the published protocol) or 'point_to_plane'.
+        icp_max_turn: the global back-end (and the two-stage protocol's coarse stage) drops estimates that
+            turn by more than this many degrees (:data:`harness.icp.GLOBAL_MAX_TURN_DEG`).
         pairs: 'adjacent' (the paper's protocol) or 'first' (the published script's pairing,
             :func:`kitti_io.crops.make_pairs`).
         protocol: 'completed' (completion onto completion, the paper's) or 'scan-to-model' (partial onto
@@ -139,6 +141,7 @@ class RegistrationConfig:
     icp_method: str = "point_to_point"
     pairs: str = "adjacent"
     protocol: str = "completed"
+    icp_max_turn: float = GLOBAL_MAX_TURN_DEG
 
     def __post_init__(self) -> None:
         choices = {"protocol": PROTOCOLS, "icp": BACKENDS, "icp_method": METHODS, "pairs": PAIR_MODES}
@@ -159,9 +162,15 @@ class RegistrationConfig:
             raise SettingError("{} must be > 0 and {} >= 1", "icp_max_dist", "icp_max_iter")
         if self.batch < 1:
             raise SettingError(f"{{}} must be >= 1, got {self.batch}", "batch")
+        if not 0 < self.icp_max_turn <= 180:
+            raise SettingError(f"{{}} must be in (0, 180] degrees, got {self.icp_max_turn}", "icp_max_turn")
 
     def to_dict(self) -> dict:
         return config_dict(self)
+
+    def uses_max_turn(self) -> bool:
+        """Whether ``icp_max_turn`` applies: the global back-end, or the two-stage protocol's coarse stage."""
+        return self.icp == "global" or self.protocol == "two-stage"
 
 
 @dataclass
@@ -365,6 +374,8 @@ def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, co
         settings.pop(k)  # presentation and speed only
     if config.model not in TEMPLATES:
         settings.pop("template_points")
+    if not config.uses_max_turn():
+        settings.pop("icp_max_turn")  # runs made before it existed keep their settings
     return settings
 
 
@@ -402,7 +413,8 @@ def _run_pairs(cs, pending, completions, config: RegistrationConfig, ctx: RunCon
         a, b = cs.crops[(fa, tid)], cs.crops[(fb, tid)]
         R_gt, t_gt = gt_motion(a.box, b.box)
         return (key, a.points[:, :3], b.points[:, :3], completions[(fa, tid)], completions[(fb, tid)], R_gt, t_gt,
-                config.icp_max_dist, config.icp_max_iter, config.icp, config.icp_method, config.protocol)
+                config.icp_max_dist, config.icp_max_iter, config.icp, config.icp_method, config.protocol,
+                config.icp_max_turn)
 
     peak: float | None = None
     bar = progress_bar(total=len(pending), desc="register pairs", unit="pair", progress=ctx.progress)
