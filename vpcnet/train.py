@@ -475,7 +475,8 @@ def recalibrate_batchnorm(model, split: SplitData, cfg: TrainConfig, batches: in
     The running statistics of a short CPU run lag behind its last weight updates (momentum 0.1), and in
     the refiner, whose BN layers see a per-shape global feature tiled onto every point, that lag made the
     eval-mode output much worse than the train-mode one. Re-estimating the statistics with the final
-    weights, in training mode and without gradients, removes the lag. The model is left in eval mode.
+    weights, in training mode and without gradients, removes the lag. The batches are drawn as in training,
+    box error included (``cfg.box_error``). The model is left in eval mode.
     """
     mcfg = model.config
     norms = [m for m in model.modules() if isinstance(m, torch.nn.modules.batchnorm._BatchNorm)]
@@ -490,7 +491,8 @@ def recalibrate_batchnorm(model, split: SplitData, cfg: TrainConfig, batches: in
     rng = np.random.default_rng(seed)
     for _ in range(batches):
         idx = rng.integers(0, len(split), cfg.batch)
-        pts, mask, _, _ = sample_batch(split, idx, mcfg.num_output, mcfg.num_coarse, rng, cfg.max_input)
+        pts, mask, _, _ = sample_batch(split, idx, mcfg.num_output, mcfg.num_coarse, rng, cfg.max_input,
+                                       cfg.box_error_draw())  # the inputs the network trained on
         model(pts, mask)
     for m, mom in zip(norms, saved):
         m.momentum = mom
