@@ -348,3 +348,18 @@ def test_two_stage_protocol_takes_the_fine_motion_from_the_partial_crops():
     assert row["rot_err_coarse"] == pytest.approx(2.5, abs=0.3)
     assert row["rot_err_complete"] < 1e-4 and row["trans_err_complete"] < 1e-4
     assert row["rot_err_partial"] < 1e-4  # the global solver on the partial crops alone finds it too here
+
+
+def test_global_backend_drops_turns_beyond_the_bound_and_falls_back_to_the_centroid_shift():
+    # Two copies of one cloud 60 deg apart (two completions whose boxes disagree about the axis): unbounded,
+    # the global solver follows the fit to the 60-deg turn; bounded at 30 deg, every start that ends beyond
+    # the bound is dropped, and with none left the estimate is the centroid shift without rotation.
+    src = blob(1500)
+    c = src.mean(axis=0)
+    R = yaw_matrix(np.radians(60.0))
+    tgt = (src - c) @ R.T + c + np.array([0.5, 0.0, 0.0])
+    free = register_icp(src, tgt, 0.05, 100, backend="global", max_turn_deg=180.0)
+    assert rotation_error_deg(free.R, R) < 1e-3
+    bounded = register_icp(src, tgt, 0.05, 100, backend="global", max_turn_deg=30.0)
+    np.testing.assert_allclose(bounded.R, np.eye(3), atol=1e-12)
+    np.testing.assert_allclose(bounded.t, tgt.mean(axis=0) - src.mean(axis=0), atol=1e-9)
