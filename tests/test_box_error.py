@@ -101,3 +101,17 @@ def test_sample_batch_moves_each_partial_with_its_truth(tmp_path):
             g0, g1 = plain[k][b].numpy().astype(np.float64), moved[k][b].numpy().astype(np.float64)
             np.testing.assert_allclose(np.column_stack([g0, np.ones(len(g0))]) @ M, g1, atol=1e-4)
     assert not np.allclose(plain[2].numpy(), moved[2].numpy())
+
+
+def test_named_draws_of_the_training_config():
+    from vpcnet.train import TrainConfig
+
+    assert TrainConfig().box_error_draw() is None
+    be, nf = TrainConfig(box_error="detected").box_error_draw(), TrainConfig(box_error="detected_noflip").box_error_draw()
+    assert be.table == nf.table and be.flip is None and nf.flip == 0.0
+    dyaw, _, _ = draw_box_errors(np.random.default_rng(0), 5000, nf)
+    assert np.abs(dyaw).max() <= np.pi / 2 + 1e-12  # no 180-deg turn, and the stretched turns clipped at 90 deg
+    dyaw, _, _ = draw_box_errors(np.random.default_rng(0), 5000, be)
+    assert 0.45 < (np.abs(dyaw) > np.pi / 2).mean() < 0.6  # the table's flipped share, 0.52
+    with pytest.raises(ValueError):
+        TrainConfig(box_error="sometimes")

@@ -16,7 +16,10 @@ simulated validation drives, where the truth is known (``box_errors/detected_sim
   multiplied by a factor drawn uniformly in ``[1, tail]``;
 * it is mirrored left-right with probability 1/2 (turn and cross shift change sign) and front-back with
   probability 1/2 (the shift along the length changes sign);
-* it is turned by 180 deg with probability ``flip`` (default: the table's share of flipped boxes);
+* it is turned by 180 deg with probability ``flip`` (default: the table's share of flipped boxes;
+  ``--box-error detected_noflip``: never, so that the network keeps the box's heading and follows the rest,
+  and the stretched turn is clipped to +-90 deg (``max_turn_deg``), so that no stretched axis swap becomes a
+  turn round; with ``detected`` a turn near 90 deg can be stretched up to 135 deg);
 * with probability ``clean`` the sample keeps its perfect box.
 """
 from __future__ import annotations
@@ -30,8 +33,10 @@ import numpy as np
 from kitti_io.canonical import apply_box_change
 
 TABLES_DIR = Path(__file__).parent / "box_errors"
-BOX_ERRORS = ("none", "detected")  # TrainConfig.box_error
-TABLE_OF = {"detected": "detected_sim.csv"}
+BOX_ERRORS = ("none", "detected", "detected_noflip")  # TrainConfig.box_error
+TABLE_OF = {"detected": "detected_sim.csv", "detected_noflip": "detected_sim.csv"}
+#: the draw's settings per name beyond its table (``detected_noflip``: the same errors, never turned by 180 deg)
+DRAW_OF = {"detected": {}, "detected_noflip": {"flip": 0.0, "max_turn_deg": 90.0}}
 
 
 @dataclass(frozen=True)
@@ -42,6 +47,7 @@ class BoxErrorDraw:
     tail: float = 1.5
     flip: float | None = None
     clean: float = 0.1
+    max_turn_deg: float | None = None
 
     def __post_init__(self) -> None:
         if not self.tail >= 1.0:
@@ -81,7 +87,10 @@ def draw_box_errors(rng: np.random.Generator, n: int, draw: BoxErrorDraw = BoxEr
     p_flip = float(t["flipped_share"]) if draw.flip is None else draw.flip
     flip = rng.random(n) < p_flip
     clean = rng.random(n) < draw.clean
-    dyaw = t["turn"][rows] * f * lr + np.where(flip, np.pi, 0.0)
+    turn = t["turn"][rows] * f * lr
+    if draw.max_turn_deg is not None:
+        turn = np.clip(turn, -np.radians(draw.max_turn_deg), np.radians(draw.max_turn_deg))
+    dyaw = turn + np.where(flip, np.pi, 0.0)
     shift = t["shift"][rows] * f[:, None] * np.stack([fb, np.ones(n), lr], axis=1)
     scale = np.exp(t["log_scale"][rows] * f)
     dyaw[clean], scale[clean], shift[clean] = 0.0, 1.0, 0.0

@@ -64,9 +64,10 @@ def build_parser() -> argparse.ArgumentParser:
                         "point, no FPS over the merge) or dense (the dense points alone, the paper's KITTI setting) "
                         "(default %(default)s, which the documented seed and drive-mix runs used)")
     p.add_argument("--box-error", default="none", choices=BOX_ERRORS,
-                   help="box-error training: none (perfect boxes) or detected (partial and truth moved alike by the "
+                   help="box-error training: none (perfect boxes), detected (partial and truth moved alike by the "
                         "errors of the detected box source measured on simulated validation drives, wider tail, "
-                        "180-deg turns; vpcnet/box_error.py) (default %(default)s)")
+                        "180-deg turns; vpcnet/box_error.py) or detected_noflip (the same without the 180-deg turns) "
+                        "(default %(default)s)")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
     p.add_argument("--sim-drives", type=int, default=0,

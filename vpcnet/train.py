@@ -47,7 +47,7 @@ from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 from kitti_io.runlock import run_lock
 
-from .box_error import BOX_ERRORS, TABLE_OF, TABLES_DIR, BoxErrorDraw, apply_box_errors, draw_box_errors
+from .box_error import BOX_ERRORS, DRAW_OF, TABLE_OF, TABLES_DIR, BoxErrorDraw, apply_box_errors, draw_box_errors
 from .data import DataConfig, SplitData, load_split
 from .losses import chamfer_l1, emd_assignment
 from .model import MODEL_FLAGS, pad_batch
@@ -101,7 +101,9 @@ class TrainConfig:
 
     def box_error_draw(self) -> BoxErrorDraw | None:
         """The draw of box error applied to the training samples (vpcnet/box_error.py); None: perfect boxes."""
-        return None if self.box_error == "none" else BoxErrorDraw(str(TABLES_DIR / TABLE_OF[self.box_error]))
+        if self.box_error == "none":
+            return None
+        return BoxErrorDraw(str(TABLES_DIR / TABLE_OF[self.box_error]), **DRAW_OF[self.box_error])
 
     def model_config(self):
         if self.model in MODEL_FLAGS and MODEL_FLAGS[self.model].get("refiner"):
