@@ -43,7 +43,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from kitti_io.errors import DataError, run_command
+from kitti_io.errors import DataError, FiniteFloat, run_command
 
 from .cli_options import box_source_of, check_model, data_options, floats, model_list
 from .run_context import context_from_args
@@ -65,13 +65,13 @@ def _registration_parser(sub) -> None:
     p = sub.add_parser("registration", help="ICP between frames of a track on partial and completed crops")
     data_options(p)
     p.add_argument("--interval", type=int, default=1, help="frame gap of a pair, frames (default 1)")
-    p.add_argument("--icp-max-dist", type=float, default=0.05, help="max correspondence distance, m (default 0.05)")
+    p.add_argument("--icp-max-dist", action=FiniteFloat, default=0.05, help="max correspondence distance, m (default 0.05)")
     p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
     p.add_argument("--icp", default="open3d",
                    help="ICP back-end: open3d (default, the published protocol), small_gicp, yaw (the yaw-only solver of "
                         "the scan-to-model protocol, for partial and completed inputs alike) or global (the same solver "
                         "from start yaws of up to +-15 deg, coarse to fine, the lowest truncated cost kept)")
-    p.add_argument("--icp-max-turn", type=float, default=GLOBAL_MAX_TURN_DEG,
+    p.add_argument("--icp-max-turn", action=FiniteFloat, default=GLOBAL_MAX_TURN_DEG,
                    help="global back-end and two-stage coarse stage: drop estimates that turn the vehicle by more than "
                         "this many degrees (default %(default)g)")
     p.add_argument("--icp-method", default="point-to-point",
@@ -104,21 +104,21 @@ def _completeness_parser(sub) -> None:
                    help="visible (default: area share of the completion visible from the sensor and inside the "
                         "returns' angular footprint) or coverage (share of completion points near an input point; "
                         "grows with the number of input points)")
-    p.add_argument("--radius", type=float, default=None,
+    p.add_argument("--radius", action=FiniteFloat, default=None,
                    help="coverage: radius in metres (default: relative, see --radius-factor)")
-    p.add_argument("--radius-factor", type=float, default=2.0,
+    p.add_argument("--radius-factor", action=FiniteFloat, default=2.0,
                    help="coverage: radius as a multiple of the completion's median point spacing (default 2)")
     from .overlap import VisibleParams
 
     vp = VisibleParams()
-    p.add_argument("--depth-factor", type=float, default=vp.depth_factor,
+    p.add_argument("--depth-factor", action=FiniteFloat, default=vp.depth_factor,
                    help="visible: a ray deeper than this many completion spacings inside the completed solid hides "
                         f"its point (default {vp.depth_factor:g})")
     p.add_argument("--normal-k", type=int, default=vp.normal_k,
                    help=f"visible: neighbours of the normal fit (default {vp.normal_k})")
-    p.add_argument("--closing-factor", type=float, default=vp.closing_factor,
+    p.add_argument("--closing-factor", action=FiniteFloat, default=vp.closing_factor,
                    help=f"visible: footprint closing radius in return spacings (default {vp.closing_factor:g})")
-    p.add_argument("--dilation-factor", type=float, default=vp.dilation_factor,
+    p.add_argument("--dilation-factor", action=FiniteFloat, default=vp.dilation_factor,
                    help=f"visible: footprint dilation radius in return spacings (default {vp.dilation_factor:g})")
     p.add_argument("--weight-k", type=int, default=vp.weight_k,
                    help=f"visible: neighbours of the area weights, 0 for equal weights (default {vp.weight_k})")
@@ -131,9 +131,9 @@ def _shape_parser(sub) -> None:
     from .shape import DEFAULT_MODELS
 
     data_options(p, models=DEFAULT_MODELS)
-    p.add_argument("--hidden-radius", type=float, default=0.05,
+    p.add_argument("--hidden-radius", action=FiniteFloat, default=0.05,
                    help="aggregated points within this many car lengths of the frame's input count as seen (default 0.05)")
-    p.add_argument("--voxel", type=float, default=0.02, help="grid that thins the hidden set, car lengths (default 0.02)")
+    p.add_argument("--voxel", action=FiniteFloat, default=0.02, help="grid that thins the hidden set, car lengths (default 0.02)")
     p.add_argument("--taus", default="0.02,0.05", help="recall thresholds, car lengths (default 0.02,0.05)")
     p.add_argument("--min-hidden", type=int, default=20, help="fewest hidden points for a hidden score (default 20)")
     p.add_argument("--no-mmd", action="store_true", help="skip MMD (default: MMD is computed)")
@@ -288,7 +288,7 @@ def _registration_config(args):
     return RegistrationConfig(model=args.model, preset=args.preset, box_source=box_source_of(args),
                               classes=parse_classes(args.classes), interval=args.interval,
                               icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
-                              n_examples=max(args.examples, 0), batch=args.batch, icp=args.icp,
+                              n_examples=args.examples, batch=args.batch, icp=args.icp,
                               icp_method=args.icp_method.replace("-", "_"), pairs=args.pairs, protocol=args.protocol,
                               icp_max_turn=args.icp_max_turn)
 

@@ -4,15 +4,17 @@
 sequence (``harness/cli.py`` and ``harness/pose_cli.py``); :func:`box_source_of`, :func:`check_model`,
 :func:`floats` and :func:`model_list` read them back, each refusing what only the command line can get
 wrong (text that is no list of numbers, an unknown model name, ``--weights`` where none applies) with one
-line naming its option (:class:`kitti_io.errors.DataError`). The values themselves are checked once, by
+line naming its option (:class:`kitti_io.errors.DataError`); every float option is a finite number
+(:class:`kitti_io.errors.FiniteFloat`, refused as the command line is parsed). The values themselves are checked once, by
 the configuration they go into (:class:`harness.detection.DetectionParams`, the commands' ``*Config``):
 a :class:`kitti_io.errors.SettingError`, which :func:`kitti_io.errors.run_command` reports naming the option.
 """
 from __future__ import annotations
 
 import argparse
+import math
 
-from kitti_io.errors import DataError
+from kitti_io.errors import DataError, FiniteFloat
 
 __all__ = ["data_options", "box_source_of", "check_model", "floats", "model_list"]
 
@@ -73,8 +75,8 @@ def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
                    help="boxes the completions are made in: gt, noisy, estimated, or detected (crops and boxes from a "
                         "detector stand-in region, ground removal and DBSCAN, with class-mean sizes: no labelled box "
                         "reaches the crop or the completion) (default %(default)s)")
-    p.add_argument("--noise-xy", type=float, default=0.2, help="noisy boxes: sigma of x and y, metres (default %(default)g)")
-    p.add_argument("--noise-yaw", type=float, default=5.0, help="noisy boxes: sigma of yaw, degrees (default %(default)g)")
+    p.add_argument("--noise-xy", action=FiniteFloat, default=0.2, help="noisy boxes: sigma of x and y, metres (default %(default)g)")
+    p.add_argument("--noise-yaw", action=FiniteFloat, default=5.0, help="noisy boxes: sigma of yaw, degrees (default %(default)g)")
     p.add_argument("--noise-seed", type=int, default=0, help="noisy boxes: base seed, drawn per crop (default %(default)s)")
     p.add_argument("--heading-prior", action="store_true",
                    help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading; "
@@ -82,11 +84,11 @@ def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
     from .detection import DetectionParams
 
     dp = DetectionParams()
-    p.add_argument("--detect-offset", type=float, default=dp.offset_m,
+    p.add_argument("--detect-offset", action=FiniteFloat, default=dp.offset_m,
                    help="detected: shift of the detector stand-in region from the labelled box, metres (default %(default)g)")
-    p.add_argument("--detect-yaw", type=float, default=dp.yaw_offset_deg,
+    p.add_argument("--detect-yaw", action=FiniteFloat, default=dp.yaw_offset_deg,
                    help="detected: the region turns by up to this many degrees (default %(default)g)")
-    p.add_argument("--detect-margin", type=float, default=dp.margin_m,
+    p.add_argument("--detect-margin", action=FiniteFloat, default=dp.margin_m,
                    help="detected: the region is enlarged by this on every side, metres (default %(default)g)")
     p.add_argument("--detect-seed", type=int, default=dp.seed, help="detected: seed of the region offsets (default %(default)s)")
 
@@ -125,14 +127,16 @@ def check_model(args) -> None:
 
 
 def floats(text: str, option: str, count: int | None = None) -> tuple[float, ...]:
-    """The numbers of a comma list ``text`` of ``option`` (``count`` of them, else one or more); whether
-    they are good values is the configuration's to say."""
+    """The numbers of a comma list ``text`` of ``option`` (``count`` of them, else one or more), each
+    finite; whether they are good values is the configuration's to say."""
     try:
         v = tuple(float(x) for x in text.split(",") if x.strip())
     except ValueError:
         raise DataError(None, f"{option} '{text}': expected comma-separated numbers") from None
     if not v or (count is not None and len(v) != count):
         raise DataError(None, f"{option} '{text}': expected {count or 'one or more'} comma-separated numbers")
+    if not all(math.isfinite(x) for x in v):
+        raise DataError(None, f"{option} '{text}': every number must be finite (no nan or inf)")
     return v
 
 

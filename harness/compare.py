@@ -27,7 +27,7 @@ from kitti_io.drive import Drive
 from .box_sources import BOX_SOURCES
 from .completions import completer_for
 from .executor import make_executor
-from .inputs import load_crops
+from .inputs import load_crops, require_pairs
 from .registration import RegistrationConfig, RegistrationResult, run_registration
 from .run_context import RunContext
 from .run_folder import guarded, write_json
@@ -113,6 +113,7 @@ def run_compare(drive: Drive, ctx: RunContext | str | Path, config: Registration
             network = completer_for(config, model)
     with timer.stage("load"):
         crops, detected = _load_variant_crops(drive, frames, config, variants, ctx.progress)
+    require_pairs(crops, config.interval, drive)  # none (one frame, --interval past the range): one line, no variant run
     write_json(ctx.out / MANIFEST, {"variants": [v for v, _ in variants], "config": config.to_dict()})
     owned = make_executor(ctx.workers) if ctx.executor is None and ctx.workers > 1 else None
     if owned is not None:
@@ -149,5 +150,5 @@ def _load_variant_crops(drive: Drive, frames, config: RegistrationConfig, varian
     if any(cfg.box_source.name == "detected" for _, cfg in variants):
         bs = next(cfg.box_source for _, cfg in variants if cfg.box_source.name == "detected")
         detected = load_crops(drive, frames, config.classes, config.interval, progress, box_source=bs,
-                              pairs=config.pairs)
+                              pairs=config.pairs, notes=False)  # the NaN/inf note was said by the first read
     return crops, detected

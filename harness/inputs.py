@@ -10,6 +10,7 @@ gives crops but no pairs; :func:`require_tracks` refuses it for the commands tha
 """
 from __future__ import annotations
 
+import sys
 from dataclasses import dataclass, field
 
 import pandas as pd
@@ -20,7 +21,7 @@ from kitti_io.drive import Drive
 from kitti_io.extract import parse_frames
 from kitti_io.progress import progress as progress_bar
 
-__all__ = ["CropSet", "load_crops", "parse_frames", "require_tracks"]
+__all__ = ["CropSet", "load_crops", "parse_frames", "require_pairs", "require_tracks"]
 
 
 @dataclass
@@ -76,8 +77,55 @@ def require_tracks(drive: Drive, command: str = "registration") -> None:
                                     "run harness completeness or harness shape on it")
 
 
+def _frames_text(frames: list[int]) -> str:
+    """'frames 3-9 (7 frames)', 'frame 4 (1 frame)'; 'frames 0-5, 1206 (7 frames)' where there are gaps."""
+    from kitti_io.extract import _runs
+
+    if not frames:
+        return "no frames"
+    if len(frames) == 1:
+        return f"frame {frames[0]} (1 frame)"
+    return f"frames {_runs(sorted(frames))} ({len(frames)} frames)"
+
+
+def _tracks_text(types: dict[str, set[int]]) -> str:
+    """{'Car': {1, 2}, 'Van': {3}} -> 'Car (2 tracks), Van (1 track)'."""
+    return ", ".join(f"{k} ({len(v)} track{'' if len(v) == 1 else 's'})" for k, v in sorted(types.items()))
+
+
+def require_pairs(crop_set: CropSet, interval: int, drive: Drive) -> None:
+    """Refuse a crop set without pairs, for the commands that register pairs: a one-frame range, an
+    ``interval`` longer than the range, or tracks that are never in two frames ``interval`` apart.
+
+    Raises:
+        kitti_io.errors.DataError: one line naming the drive's folder and what the range holds (its
+            frames, and its classes with their track counts).
+    """
+    from kitti_io.errors import DataError
+
+    if len(crop_set.pairs):
+        return
+    frames = sorted(crop_set.frames)
+    types: dict[str, set[int]] = {}
+    for c in crop_set.crops.values():
+        types.setdefault(c.type, set()).add(c.track_id)
+    held = _tracks_text(types) or "no object of the classes asked for"
+    if len(frames) < 2:
+        why = "a pair needs two frames; pass --frames A-B with B > A"
+    elif interval > frames[-1] - frames[0]:
+        why = f"--interval {interval} is longer than the range; give at most {frames[-1] - frames[0]}"
+    else:
+        hints = (["a smaller --interval"] if interval > 1 else []) + \
+            (["a wider --frames range"] if frames != drive.frames else [])
+        why = (f"no track is in two frames {interval} apart" if interval > 1 else "no track is in two frames in a row") + \
+            (f"; {' or '.join(hints)} may give pairs" if hints else "")
+    raise DataError(drive.root, f"no pairs to register in {_frames_text(frames)} of {drive.name}, which hold {held}: "
+                                f"{why}")
+
+
 def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str, ...] = DEFAULT_CLASSES,
-               interval: int = 1, progress: bool | None = None, box_source=None, pairs: str = "adjacent") -> CropSet:
+               interval: int = 1, progress: bool | None = None, box_source=None, pairs: str = "adjacent",
+               notes: bool = True) -> CropSet:
     """Cut the crops of ``frames`` (default: every frame with a scan) and pair them.
 
     Args:
@@ -85,10 +133,13 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
             clusters of :func:`harness.detection.detect_frame` (other sources, or None: labelled crops).
         pairs: 'adjacent' (frame_b = frame_a + interval) or 'first' (every crop of a track against the
             track's first crop, the published script's pairing; :func:`kitti_io.crops.make_pairs`).
+        notes: say on stderr how many points with NaN/inf coordinates were dropped from the scans
+            (:func:`kitti_io.extract.nonfinite_note`; False for a second read of the same frames).
 
     Raises:
         kitti_io.errors.DataError: from the readers (missing scans, bad labels), or when the drive has
-            labelled objects but none of ``classes`` (the message lists the classes it has).
+            labelled objects but ``frames`` hold none of ``classes`` (the message lists the classes,
+            with their track counts, that the frames and the drive hold).
         ValueError: interval < 1.
     """
     from kitti_io.crops import CROP_COLUMNS
@@ -108,14 +159,36 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
         else:
             for c in frame_crops(drive, f, classes):
                 crops[(c.frame, c.track_id)] = c
-    if not crops:
-        present = drive.object_types()
-        if present and not set(classes) & set(present):
-            from kitti_io.errors import DataError
+    if notes:
+        from kitti_io.extract import nonfinite_note
 
-            have = ", ".join(f"{k} ({v} tracks)" for k, v in present.items())
-            raise DataError(drive.root, f"no object of class {', '.join(classes)} in {drive.name}; its classes: {have}")
+        note = nonfinite_note(drive, {f: drive.nonfinite_points[f] for f in frames if f in drive.nonfinite_points})
+        if note:
+            print(note, file=sys.stderr)
+    if not crops:
+        _require_classes(drive, frames, classes)
     table = pd.DataFrame([c.row() for c in crops.values()], columns=CROP_COLUMNS)
     table = table.sort_values(["frame", "track_id"]).reset_index(drop=True)
     pair_table = make_pairs(table, interval, mode=pairs)
     return CropSet(crops, table, pair_table, frames, detections, box_source if detected else None)
+
+
+def _require_classes(drive: Drive, frames: list[int], classes: tuple[str, ...]) -> None:
+    """Refuse frames that hold no labelled object of ``classes`` in a drive that has labelled objects
+    (a drive without labels is left to the caller)."""
+    present = drive.object_types()
+    if not present:
+        return
+    from kitti_io.errors import DataError
+
+    have = ", ".join(f"{k} ({v} track{'' if v == 1 else 's'})" for k, v in present.items())  # object_types: sorted
+    if not set(classes) & set(present):
+        raise DataError(drive.root, f"no object of class {', '.join(classes)} in {drive.name}; its classes: {have}")
+    held: dict[str, set[int]] = {}
+    for f in frames:
+        for o in drive.labels(f):
+            held.setdefault(o.type, set()).add(o.track_id)
+    if not set(classes) & set(held):
+        raise DataError(drive.root, f"no object of class {', '.join(classes)} in {_frames_text(frames)} of "
+                                    f"{drive.name}, which hold {_tracks_text(held) or 'no labelled object'}; "
+                                    f"the whole drive: {have}")

@@ -19,6 +19,8 @@ __all__ = ["add_pose_parser", "cmd_pose"]
 def add_pose_parser(subparsers) -> argparse.ArgumentParser:
     """Add the ``pose`` subcommand to ``subparsers``, with the shared data, model and box options
     (:func:`harness.cli_options.data_options`). Returns the subparser."""
+    from kitti_io.errors import FiniteFloat
+
     from .cli_options import data_options
     from .pose import DEFAULT_MODELS, RefineParams
 
@@ -34,17 +36,17 @@ def add_pose_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--no-flip", action="store_true", help="do not also start from each offset + 180 deg")
     p.add_argument("--icp-iterations", type=int, default=d.icp_iterations,
                    help=f"most ICP steps per start (default {d.icp_iterations})")
-    p.add_argument("--max-corr", type=float, default=d.max_corr,
+    p.add_argument("--max-corr", action=FiniteFloat, default=d.max_corr,
                    help=f"ICP matches longer than this are ignored, metres (default {d.max_corr:g})")
-    p.add_argument("--cap", type=float, default=d.cap,
+    p.add_argument("--cap", action=FiniteFloat, default=d.cap,
                    help=f"criterion: each partial point's distance capped at this, metres (default {d.cap:g})")
     p.add_argument("--z-dof", action="store_true", help="let the alignment move the box vertically too")
-    p.add_argument("--free-space-weight", type=float, default=d.free_space_weight,
+    p.add_argument("--free-space-weight", action=FiniteFloat, default=d.free_space_weight,
                    help=f"criterion: metres per unit share of completion points in observed free space "
                         f"(default {d.free_space_weight:g})")
-    p.add_argument("--free-space-cell", type=float, default=d.free_space_cell_deg,
+    p.add_argument("--free-space-cell", action=FiniteFloat, default=d.free_space_cell_deg,
                    help=f"free-space test: angular cell, degrees (default {d.free_space_cell_deg:g})")
-    p.add_argument("--free-space-margin", type=float, default=d.free_space_margin,
+    p.add_argument("--free-space-margin", action=FiniteFloat, default=d.free_space_margin,
                    help=f"free-space test: margin, metres (default {d.free_space_margin:g})")
     p.add_argument("--max-points", type=int, default=d.max_points,
                    help=f"partial points used in the ICP fit (default {d.max_points})")

@@ -43,7 +43,7 @@ from .box_sources import BoxSource, config_dict
 from .completions import TEMPLATES, complete_cached, completer_for
 from .executor import InlineExecutor, as_executor, make_executor
 from .icp import BACKENDS, GLOBAL_MAX_TURN_DEG, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
-from .inputs import load_crops, require_tracks
+from .inputs import load_crops, require_pairs, require_tracks
 from .pair_log import MANIFEST, PROGRESS, PairLog, prepare_registration_folder, registration_finished
 from .pair_task import S2M_COLUMNS, TWO_STAGE_COLUMNS, _pair_task, register_pair
 from .registration_stats import (INPUTS, LEVEL, METRICS, MIN_FITNESS, N_BOOT, ROT_THRESHOLDS_DEG,
@@ -162,6 +162,8 @@ class RegistrationConfig:
             raise SettingError("{} must be > 0 and {} >= 1", "icp_max_dist", "icp_max_iter")
         if self.batch < 1:
             raise SettingError(f"{{}} must be >= 1, got {self.batch}", "batch")
+        if self.n_examples < 0:
+            raise SettingError(f"{{}} must be >= 0, got {self.n_examples}", "n_examples=examples")
         if not 0 < self.icp_max_turn <= 180:
             raise SettingError(f"{{}} must be in (0, 180] degrees, got {self.icp_max_turn}", "icp_max_turn")
 
@@ -275,6 +277,7 @@ def run_registration(drive: Drive, ctx: RunContext | str | Path, config: Registr
     with timer.stage("load"):
         cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, ctx.progress,
                                                         box_source=config.box_source, pairs=config.pairs)
+    require_pairs(cs, config.interval, drive)
     if (config.box_source.name == "detected") != (cs.box_source is not None):
         raise ValueError("crops were cut for another box source: the detected source needs its own crops")
     settings = run_settings(drive, cs.frames, config, completer)

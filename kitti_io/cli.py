@@ -124,7 +124,7 @@ def run(args: argparse.Namespace) -> int:
     frames = [] if args.command == "info" and args.frames is None and not drive.frames else \
         parse_frames(args.frames, drive)
     if args.command == "info":
-        classes = parse_classes(args.classes) if args.classes else None
+        classes = parse_classes(args.classes) if args.classes is not None else None
         res = info(drive, classes, frames=frames)
         print(json.dumps(res, indent=1)) if args.json else _print_info(res)
         nonfinite = res["nonfinite_points"]

@@ -69,15 +69,25 @@ KITTI_CLASSES = ("Car", "Van", "Truck", "Pedestrian", "Person_sitting", "Cyclist
 
 
 def parse_classes(text: str | None) -> tuple[str, ...]:
-    """'Car,Van' -> ('Car', 'Van'); None or '' -> the default ('Car',).
+    """The ``--classes`` option of every command: 'Car,Van' -> ('Car', 'Van'); None (not given) -> the
+    default ('Car',).
 
     KITTI class names match case-insensitively ('car' -> 'Car', 'person_sitting' -> 'Person_sitting');
     other names are kept as given (a dataset of one's own may have other classes).
+
+    Raises:
+        DataError: an empty name (``''``, ``'Car,,Van'``, ``'Car,'``), one line naming ``--classes``.
     """
-    if not text:
+    if text is None:
         return DEFAULT_CLASSES
+    names = [s.strip() for s in text.split(",")]
+    if not all(names):
+        from .errors import DataError
+
+        raise DataError(None, f"--classes '{text}': an empty class name; give comma-separated names such as Car,Van "
+                              f"(KITTI's: {', '.join(KITTI_CLASSES)})")
     canon = {c.lower(): c for c in KITTI_CLASSES}
-    return tuple(canon.get(s.strip().lower(), s.strip()) for s in text.split(",") if s.strip())
+    return tuple(canon.get(s.lower(), s) for s in names)
 
 
 def frame_crops(drive: Drive, frame: int, classes: tuple[str, ...] = DEFAULT_CLASSES,

@@ -43,8 +43,13 @@ class Drive(ABC):
 
     Subclasses fill ``name``, ``root`` (the folder it was read from), ``_scan_paths`` (frame -> .bin
     path for the scans that exist) and ``_labels`` (frame -> list of ObjectLabel).
+
+    ``sequential``: the frames are the scans of one drive in time order, so a frame between two scans
+    that has no scan is a missing scan (an error, :func:`kitti_io.extract.parse_frames`). False for
+    independent frames (the KITTI object benchmark), whose ids may be any subset.
     """
 
+    sequential: bool = True
     name: str
     root: Path
     _scan_paths: dict[int, Path]
@@ -90,6 +95,11 @@ class Drive(ABC):
             self._nonfinite: dict[int, int] = {}
         return self._nonfinite
 
+    def nonfinite_source(self, frames: list[int]) -> Path:
+        """What a note on the NaN/inf points dropped from ``frames`` names: the scan of one frame, else the
+        folder of the scans."""
+        return self.scan_path(frames[0]) if len(frames) == 1 else self.scan_path(frames[0]).parent
+
     @abstractmethod
     def timestamp(self, frame: int) -> float:
         """Scan time in seconds (POSIX time for raw drives; frame / 10 Hz where the source has none)."""
@@ -108,6 +118,12 @@ class Drive(ABC):
             for o in labels:
                 seen.setdefault(o.type, set()).add(o.track_id)
         return {k: len(v) for k, v in sorted(seen.items())}
+
+
+def frame_span(frames: list[int]) -> str:
+    """[3] -> 'frame 3'; [0, 1, 2] -> 'frames 0-2' (the first to the last, for a reader's messages)."""
+    lo, hi = min(frames), max(frames)
+    return f"frame {lo}" if lo == hi else f"frames {lo}-{hi}"
 
 
 def scan_files(folder: Path, digits: int | None = None) -> dict[int, Path]:

@@ -2,9 +2,13 @@
 
 Every reader raises :class:`DataError` with the offending path and a short reason, so that the CLIs
 can print one line (``error: <path>: <reason>``) and exit with code 2 instead of a traceback.
+:class:`FiniteFloat` is the argparse action of every float option: ``nan``, ``inf`` or no number at all is
+refused in the same one line while the command line is parsed.
 """
 from __future__ import annotations
 
+import argparse
+import math
 from pathlib import Path
 
 
@@ -46,6 +50,37 @@ class SettingError(ValueError):
         """``str(value)`` with its braces doubled, to put a user's value into a ``text`` (a value such as
         ``'{}'`` must not be read as a placeholder)."""
         return str(value).replace("{", "{{").replace("}", "}}")
+
+
+class FiniteFloat(argparse.Action):
+    """The argparse action of every float option: ``add_argument("--noise-xy", action=FiniteFloat, ...)``
+    in place of ``type=float`` (the action converts the text, so text that is no number gets the same line).
+
+    A value that is no number or not finite (``nan``, ``inf``, which ``float()`` accepts and which would
+    reach ICP or a box as NaN) is refused while the command line is parsed, before any work, as argparse
+    refuses a bad option, exit code 2, but in the project's one line, naming the option:
+    ``error: --noise-xy must be a finite number, got 'nan'`` (no usage text). Whether a finite value is a
+    good one stays the configuration's to say (:class:`SettingError`).
+    """
+
+    def __call__(self, parser, namespace, values, option_string=None):
+        setattr(namespace, self.dest, finite_float(values, option_string or self.dest, parser))
+
+
+def finite_float(text, option: str, parser: argparse.ArgumentParser | None = None) -> float:
+    """``text`` (a string, or a number argparse made of it) as a finite float; otherwise one line
+    ``error: <option> must be a finite number, got '<text>'`` on stderr and exit code 2 (``parser.exit``),
+    or, without ``parser``, a :class:`DataError` of that line."""
+    try:
+        value = float(text)
+    except (TypeError, ValueError):
+        value = math.nan
+    if math.isfinite(value):
+        return value
+    reason = f"{option} must be a finite number, got '{text}'"
+    if parser is None:
+        raise DataError(None, reason)
+    parser.exit(2, f"error: {reason}\n")
 
 
 def run_command(command, args, interrupted: str) -> int:

@@ -75,16 +75,21 @@ def parse_frames(text: str | None, drive: Drive) -> list[int]:
 
     ``'A-B'``: A to B inclusive; ``'A-'``: A to the drive's last scan; ``'-B'``: its first scan to B;
     ``'A'``: frame A alone. None: the default range, the first to the last frame with a scan (labels
-    past the scans, as in a partial download, are not part of it).
+    past the scans, as in a partial download, are not part of it). A drive of independent frames (not
+    ``drive.sequential``: the KITTI object benchmark) has no gaps: a range is the frames of it that
+    have a scan, and the default every frame with a scan.
 
     Raises:
         DataError: anything else (a malformed or empty range, B < A), no scans at all, or a frame of
-            the range whose scan is missing, inside an asked or the default range (names the file).
+            the range whose scan is missing, inside an asked or the default range (names the file); for
+            independent frames, a range without a scan.
     """
     have = drive.frames
     if text is None:
         if not have:
             raise DataError(drive.scan_path(0).parent, "no velodyne scans found for this drive")
+        if not drive.sequential:
+            return list(have)
         return check_frames(drive, list(range(have[0], have[-1] + 1)), default=True)
     m = _RANGE.fullmatch(text.strip())
     if not m or text.strip() == "-":
@@ -99,6 +104,12 @@ def parse_frames(text: str | None, drive: Drive) -> list[int]:
         hi = int(m.group(2)) if m.group(2) else have[-1]
         if hi < lo:
             raise DataError(None, f"--frames '{text}': empty range {lo}-{hi} (scans: {_runs(have) or 'none'})")
+    if not drive.sequential:
+        inside = [f for f in have if lo <= f <= hi]
+        if not inside:
+            raise DataError(drive.scan_path(lo), f"--frames '{text}': no frame of {drive.name} in {lo}-{hi} has a "
+                                                 f"scan; scans present: {_runs(have) or 'none'}")
+        return inside
     return check_frames(drive, list(range(lo, hi + 1)))
 
 
@@ -107,11 +118,10 @@ def nonfinite_note(drive: Drive, counts: dict[int, int]) -> str | None:
     if not counts:
         return None
     total = sum(counts.values())
-    if len(counts) == 1:
-        (frame,) = counts
-        return f"note: {drive.scan_path(frame)}: {total} points with NaN/inf coordinates dropped"
     frames = sorted(counts)
-    return (f"note: {drive.scan_path(frames[0]).parent}: {total} points with NaN/inf coordinates dropped "
+    if len(frames) == 1:
+        return f"note: {drive.nonfinite_source(frames)}: {total} points with NaN/inf coordinates dropped"
+    return (f"note: {drive.nonfinite_source(frames)}: {total} points with NaN/inf coordinates dropped "
             f"from {len(frames)} scans (frames {_runs(frames)})")
 
 

@@ -30,7 +30,6 @@ ID_DIGITS = 6
 TRACK_ID_STRIDE = 1000
 LABEL_COLUMNS = "type truncated occluded alpha bbox_left bbox_top bbox_right bbox_bottom h w l x y z rotation_y".split()
 LAYOUT = "<KITTI_ROOT>/object/training/{velodyne/NNNNNN.bin,label_2/NNNNNN.txt,calib/NNNNNN.txt}"
-_LISTED = 5  # ids named in an error
 
 
 def object_track_id(frame: int, index: int) -> int:
@@ -83,16 +82,13 @@ def read_object_labels(path: str | Path, calib: CameraCalib, frame: int) -> list
             for (k, typ, trunc, occ, *_), box in zip(rows, boxes)]
 
 
-def _ids(ids: list[int]) -> str:
-    return ", ".join(map(str, ids[:_LISTED])) + (f", ... ({len(ids)} in all)" if len(ids) > _LISTED else "")
-
-
 class ObjectFrames(Drive):
     """The KITTI object benchmark's annotated frames under ``<object_root>/<split>/``, as one drive.
 
     Args:
         object_root: the folder holding ``training/`` (``$KITTI_ROOT/object``).
-        first, last: the ids to open, both included, each with its scan (both None: every scan).
+        first, last: the ids to open, both included: those of them that have a scan (both None: every
+            scan). The frames are independent, so an id without a scan is no gap (:attr:`sequential`).
         name: the drive's name (default ``object``, or ``object:A-B`` / ``object:A`` for a range).
         split: 'training' (labels present).
 
@@ -100,9 +96,11 @@ class ObjectFrames(Drive):
         calibs: frame -> :class:`~kitti_io.calib.CameraCalib` (each frame has its own calibration).
 
     Raises:
-        DataError: no ``velodyne`` folder, no scan in the range, an id of the range without its scan, a
-            scan without its label or calibration file, or a malformed label or calibration file.
+        DataError: no ``velodyne`` folder, no scan in the range, a scan without its label or
+            calibration file, or a malformed label or calibration file.
     """
+
+    sequential = False  # unrelated single scans: any subset of ids is a whole drive
 
     def __init__(self, object_root: str | Path, first: int | None = None, last: int | None = None,
                  name: str | None = None, split: str = "training"):
@@ -121,13 +119,6 @@ class ObjectFrames(Drive):
         if not self._scan_paths:
             have = f"its scans are ids {min(every)}-{max(every)} ({len(every)} scans)" if every else "it holds no NNNNNN.bin"
             raise DataError(self._velo_dir, f"{self.name}: no object scan in this range; {have}")
-        if first is not None:
-            missing = [f for f in range(first, last + 1) if f not in self._scan_paths]
-            if missing:
-                raise DataError(self._expected_scan_path(missing[0]),
-                                f"{self.name}: {'id' if len(missing) == 1 else 'ids'} {_ids(missing)} "
-                                f"{'has no scan' if len(missing) == 1 else 'have no scans'}; "
-                                f"{len(self._scan_paths)} of the {last - first + 1} ids in the range do")
         self.calibs: dict[int, CameraCalib] = {}
         self._labels = {}
         for f in sorted(self._scan_paths):

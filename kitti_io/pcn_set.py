@@ -20,7 +20,9 @@ As a drive:
 - the scan of frame ``f`` is the union of the points of that frame's crops, in id order (frame, class,
   index); a point that two crops share (their boxes overlap) is kept once: exact duplicates across
   crops are dropped, keeping the first occurrence (a point a crop holds k times, because the source scan
-  held it k times, is kept k times). The intensity is 0: PCN's files hold xyz only;
+  held it k times, is kept k times). The intensity is 0: PCN's files hold xyz only. Points with a NaN or
+  infinite coordinate are dropped from each crop before the union and counted, as a scan's are
+  (:attr:`~kitti_io.drive.Drive.nonfinite_points`; the note names the PCD they came from);
 - the labels: one :class:`~kitti_io.drive.ObjectLabel` per id, its box read back from its corners
   (:func:`read_bbox`), its track the number ``n`` of the tracklet file that lists it. An id in no
   tracklet file is a track of its own, numbered on from the largest ``n`` (ids in frame, class, index
@@ -30,9 +32,10 @@ As a drive:
 
 Reading is strict: a folder without ``cars/`` and ``bboxes/``, an id that is not ``frame_<f>_<class>_<i>``,
 a car without its box, a box file that is not 8 corners of 3 numbers or whose corners are not a box
-(:func:`box_from_corners`), a tracklet file that names an id twice, an id of another track or an id
-without its car, or a PCD that is not a cloud: a one-line :class:`~kitti_io.errors.DataError` naming the
-file. A box without a car is ignored. Without ``tracklets/`` every car is a track of its own.
+(:func:`box_from_corners`), a tracklet file that names an id twice, an id of another track, an id
+without its car, two ids of one frame or ids of two classes, or a PCD that is not a cloud: a one-line
+:class:`~kitti_io.errors.DataError` naming the file. A box without a car is ignored. Without
+``tracklets/`` every car is a track of its own.
 """
 from __future__ import annotations
 
@@ -42,7 +45,7 @@ from pathlib import Path
 import numpy as np
 
 from .boxes import Box, yaw_matrix
-from .drive import Drive, ObjectLabel
+from .drive import Drive, ObjectLabel, frame_span
 from .errors import DataError
 
 __all__ = ["PcnCarSet", "CORNER_SIGNS", "CORNER_TOLERANCE", "pcn_corners", "box_from_corners", "read_bbox",
@@ -182,6 +185,7 @@ class PcnCarSet(Drive):
         nxt = max(tracks.values(), default=-1) + 1
         self.ids: dict[int, list[str]] = {}
         self._pcd: dict[str, Path] = {}
+        self._nonfinite_files: dict[int, list[Path]] = {}  # frame -> the PCDs of its NaN/inf points (points())
         self._labels = {}
         for i in order:
             frame, cls, _ = parsed[i]
@@ -212,6 +216,7 @@ class PcnCarSet(Drive):
             except (OSError, UnicodeDecodeError) as e:
                 raise DataError(p, f"cannot read as text ({getattr(e, 'strerror', None) or e})") from None
             frames: dict[int, str] = {}
+            classes: dict[str, list[int]] = {}  # class -> frames of this track
             for i in ids:
                 if i not in parsed:
                     raise DataError(p, f"names '{i}', which has no cars/{i}.pcd")
@@ -223,6 +228,10 @@ class PcnCarSet(Drive):
                     raise DataError(p, f"names two ids of frame {f} ({frames[f]}, {i}): a track has one box a frame")
                 frames[f] = i
                 out[i] = n
+                classes.setdefault(parsed[i][1], []).append(f)
+            if len(classes) > 1:
+                spans = ", ".join(f"{c} in {frame_span(fs)}" for c, fs in classes.items())
+                raise DataError(p, f"track {n} changes class ({spans}); a track is one object of one class")
         return out
 
     def points(self, frame: int) -> np.ndarray:
@@ -234,16 +243,27 @@ class PcnCarSet(Drive):
         if frame not in self._scan_paths:
             raise DataError(self._expected_scan_path(frame), f"{self.name}: no frame {frame} (frames "
                                                              f"{min(self._scan_paths)}-{max(self._scan_paths)})")
-        clouds = [read_points(self._pcd[i]).astype(np.float32) for i in self.ids.get(frame, [])]
-        xyz = _union(clouds)
-        finite = np.isfinite(xyz).all(axis=1)
-        bad = int(len(xyz) - np.count_nonzero(finite))
+        clouds, bad = [], {}
+        for i in self.ids.get(frame, []):
+            xyz = read_points(self._pcd[i]).astype(np.float32)
+            finite = np.isfinite(xyz).all(axis=1)
+            if not finite.all():  # dropped from each crop before the union, which would merge equal NaN rows
+                bad[self._pcd[i]] = int(len(xyz) - np.count_nonzero(finite))
+                xyz = xyz[finite]
+            clouds.append(xyz)
         if bad:
-            self.nonfinite_points[frame] = bad
-            xyz = xyz[finite]
+            self.nonfinite_points[frame] = sum(bad.values())
+            self._nonfinite_files[frame] = list(bad)
         else:
             self.nonfinite_points.pop(frame, None)
+            self._nonfinite_files.pop(frame, None)
+        xyz = _union(clouds)
         return np.hstack([xyz, np.zeros((len(xyz), 1), dtype=np.float32)])
+
+    def nonfinite_source(self, frames: list[int]) -> Path:
+        """The one PCD the NaN/inf points dropped from ``frames`` came from, else the ``cars/`` folder."""
+        files = {p for f in frames for p in self._nonfinite_files.get(f, [])}
+        return files.pop() if len(files) == 1 else self.root / "cars"
 
     def _expected_scan_path(self, frame: int) -> Path:
         return self.root / "cars" / f"frame_{frame}_*.pcd"

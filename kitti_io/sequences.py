@@ -5,9 +5,10 @@ Names:
     (the table is ``kitti_io/data/city_drives.csv``);
   * ``tracking_0000`` .. ``tracking_0020``: KITTI tracking training sequences;
   * a full raw drive name such as ``2011_09_26_drive_0005`` (``_sync`` suffix allowed);
-  * ``object`` (every frame) or ``object:A-B`` / ``object:A`` (ids A to B, both included): the annotated
-    training frames of the KITTI 3D object benchmark (:class:`kitti_io.object_frames.ObjectFrames`),
-    single frames with no tracks, so no pairs;
+  * ``object`` (every frame) or ``object:A-B`` / ``object:A`` (the ids from A to B, both included, that
+    have a scan): the annotated training frames of the KITTI 3D object benchmark
+    (:class:`kitti_io.object_frames.ObjectFrames`), single frames with no tracks, so no pairs; they are
+    independent, so the ids may be any subset (no gap is a missing scan);
   * ``sim_00`` .. ``sim_99``: simulated drives (:mod:`kitti_io.sim.drive`), stored as raw drive
     ``2099_01_01_drive_00NN`` and made with seed NN. With a root given they are read from it (write them
     there with ``kitti-io simulate --seq sim_NN --out ROOT``); without one, from the simulation cache
@@ -84,13 +85,32 @@ def valid_names_hint() -> str:
             "PCN's KITTI car layout)")
 
 
+def cache_home(own_variable: str, what: str) -> Path:
+    """The folder the project's caches go under when their own variable (``own_variable``, e.g.
+    ``VPC_SIM_CACHE``) is not set: ``$XDG_CACHE_HOME``, else ``~/.cache``.
+
+    Raises:
+        DataError: ``HOME`` set but empty and no ``XDG_CACHE_HOME`` (``~`` would be ``/``, the cache
+            ``/.cache``): one line naming ``what`` (e.g. 'the simulation cache') and the variables to set.
+    """
+    if os.environ.get("XDG_CACHE_HOME"):
+        return Path(os.environ["XDG_CACHE_HOME"])
+    if "HOME" in os.environ and not os.environ["HOME"].strip():
+        raise DataError(None, f"HOME is empty, so {what} would go to /.cache; set HOME, XDG_CACHE_HOME or "
+                              f"{own_variable} (the folder of {what})")
+    return Path.home() / ".cache"
+
+
 def sim_cache_root() -> Path:
     """Where ``sim_NN`` drives are made when no KITTI root is given: ``$VPC_SIM_CACHE``, else
-    ``$XDG_CACHE_HOME/vpc-harness/sim`` (default ``~/.cache/vpc-harness/sim``). It is a KITTI root."""
+    ``$XDG_CACHE_HOME/vpc-harness/sim`` (default ``~/.cache/vpc-harness/sim``). It is a KITTI root.
+
+    Raises:
+        DataError: none of these is set and ``HOME`` is empty (:func:`cache_home`).
+    """
     if os.environ.get("VPC_SIM_CACHE"):
         return Path(os.environ["VPC_SIM_CACHE"]).expanduser()
-    base = Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
-    return base / "vpc-harness" / "sim"
+    return cache_home("VPC_SIM_CACHE", "the simulation cache") / "vpc-harness" / "sim"
 
 
 def parse_sequence(name: str) -> SequenceRef:
@@ -163,7 +183,7 @@ def open_sequence(name: str, root: str | Path | None = None, *,
 
     Raises:
         DataError: an unknown name, no KITTI root, a missing or unreadable drive (for ``object``: no
-            ``<root>/object/training/velodyne``, or an id of ``object:A-B`` without its scan); for ``sim_NN`` without
+            ``<root>/object/training/velodyne``, or no scan in the ids of ``object:A-B``); for ``sim_NN`` without
             ``root`` and ``make_sim``, a drive not (completely) in the cache, naming the command that
             makes it (``kitti-io simulate --seq sim_NN``).
     """

@@ -10,7 +10,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from .calib import CameraCalib, read_tracking_calib
-from .drive import Drive, ObjectLabel, scan_files
+from .drive import Drive, ObjectLabel, frame_span, scan_files
 from .errors import DataError
 
 LABEL_COLUMNS = (
@@ -24,10 +24,13 @@ SCAN_RATE_HZ = 10.0
 def read_tracking_labels(path: str | Path, calib: CameraCalib) -> dict[int, list[ObjectLabel]]:
     """Parse ``label_02/SSSS.txt`` into velodyne-frame labels per frame, DontCare skipped.
 
-    Each line has 17 columns (an 18th, a detection score, is tolerated).
+    Each line has 17 columns (an 18th, a detection score, is tolerated). A track is one object of one
+    class with one box a frame: a track labelled twice in one frame, or labelled with two classes, is
+    refused (its crops would be paired with another object's).
 
     Raises:
-        DataError: missing file, or a line with the wrong number of columns or a bad number.
+        DataError: missing file, a line with the wrong number of columns or a bad number, a track id
+            on two lines of one frame, or a track whose class changes (naming the frames of each class).
     """
     path = Path(path)
     try:
@@ -35,6 +38,8 @@ def read_tracking_labels(path: str | Path, calib: CameraCalib) -> dict[int, list
     except OSError:
         raise DataError(path, "label file not found") from None
     rows, rects = [], []
+    line_of: dict[tuple[int, int], int] = {}  # (frame, track_id) -> its line
+    classes: dict[int, dict[str, list[int]]] = {}  # track_id -> class -> frames, in order of appearance
     for lineno, line in enumerate(lines, 1):
         parts = line.split()
         if not parts:
@@ -49,8 +54,17 @@ def read_tracking_labels(path: str | Path, calib: CameraCalib) -> dict[int, list
             h, w, l, x, y, z, ry = (float(v) for v in parts[10:17])
         except ValueError:
             raise DataError(path, f"line {lineno}: bad number") from None
+        if (frame, track_id) in line_of:
+            raise DataError(path, f"frame {frame}: track {track_id} is labelled twice (lines {line_of[frame, track_id]} "
+                                  f"and {lineno}); a track has one box a frame")
+        line_of[frame, track_id] = lineno
+        classes.setdefault(track_id, {}).setdefault(parts[2], []).append(frame)
         rows.append((frame, track_id, parts[2], trunc, occ, h, w, l, ry))
         rects.append((x, y, z))
+    for track_id, seen in classes.items():
+        if len(seen) > 1:
+            spans = ", ".join(f"{c} in {frame_span(f)}" for c, f in seen.items())
+            raise DataError(path, f"track {track_id} changes class ({spans}); a track is one object of one class")
     out: dict[int, list[ObjectLabel]] = {}
     if not rows:
         return out

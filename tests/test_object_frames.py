@@ -121,8 +121,8 @@ def test_synthetic_ranges(tiny_object):
     assert open_sequence("object:7-8", tiny_object).frames == [7, 8]
     d = open_sequence("object:000008", tiny_object)
     assert (d.name, d.frames, [o.track_id for o in d.labels(8)]) == ("object:8", [8], [8001, 8002])
-    with pytest.raises(DataError, match=r"000006\.bin: object:6-8: id 6 has no scan; 2 of the 3 ids in the range do"):
-        open_sequence("object:6-8", tiny_object)
+    # Object frames are independent: an id range is the ids of it that have a scan (issue 33).
+    assert open_sequence("object:6-8", tiny_object).frames == [7, 8]
     with pytest.raises(DataError, match=r"object:9-20: no object scan in this range; its scans are ids 7-8 \(2 scans\)"):
         open_sequence("object:9-20", tiny_object)
     with pytest.raises(DataError, match=r"object/training/velodyne: KITTI object benchmark not found \(expected "):
@@ -271,9 +271,7 @@ def test_real_class_counts_and_frames(object_sample):
     urban = [o.type for f in (1206, 1497, 1966, 4587) for o in drive.labels(f, VEHICLES)]
     assert {c: urban.count(c) for c in VEHICLES} == {"Car": 15, "Van": 12, "Truck": 4}
     assert open_sequence("object:0-5", object_sample).frames == [0, 1, 2, 3, 4, 5]
-    with pytest.raises(DataError, match=r"000006\.bin: object:0-1206: ids 6, 7, 8, 9, 10, \.\.\. \(1200 in all\) "
-                                        r"have no scans; 7 of the 1207 ids in the range do"):
-        open_sequence("object:0-1206", object_sample)
+    assert open_sequence("object:0-1206", object_sample).frames == [0, 1, 2, 3, 4, 5, 1206]  # ids, not a sequence
 
 
 def test_real_crops_against_an_independent_points_in_box_count(object_sample):
@@ -318,13 +316,15 @@ def test_real_extract(object_sample, tmp_path, capsys):
     assert crops["track_id"].tolist() == list(range(1206000, 1206008))
     assert crops["num_points"].tolist() == [952, 5016, 13647, 2365, 181, 144, 104, 95]
     assert len(pd.read_csv(out / "pairs.csv")) == 0
-    # --frames picks ids of `object` too; the sample's ids have gaps, which the default range refuses.
+    # --frames picks ids of `object` too; the sample's ids have gaps, which are no missing scans: the frames
+    # are independent, so the default is every id with a scan (issue 33).
     out2 = tmp_path / "y"
     assert main(["extract", "--seq", "object", "--kitti-root", str(object_sample), "--frames", "0-5", "--out", str(out2)]) == 0
     assert pd.read_csv(out2 / "crops.csv")[["frame", "track_id", "num_points"]].values.tolist() == \
         [[1, 1001, 9], [2, 2001, 67], [3, 3000, 674], [4, 4000, 78], [4, 4001, 26]]
-    assert main(["extract", "--seq", "object", "--kitti-root", str(object_sample), "--out", str(tmp_path / "z")]) == 2
-    _one_line_error(capsys, "frames 6, 7, 8, 9, 10, ... (4578 in all) have no scans but lie inside the default range 0-4587")
+    capsys.readouterr()
+    assert main(["extract", "--seq", "object", "--kitti-root", str(object_sample), "--out", str(tmp_path / "z")]) == 0
+    assert "20 crops (0 empty) in 10 frames, 0 pairs" in capsys.readouterr().out
 
 
 def test_real_completeness_and_shape_run_and_registration_is_refused(object_sample, tmp_path, capsys):

@@ -20,7 +20,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from kitti_io.errors import DataError, run_command
+from kitti_io.errors import DataError, FiniteFloat, run_command
 
 from .box_error import BOX_ERRORS
 from .schedules import ALPHA_SCHEDULES, DEFAULT_RECIPE, LR_SCHEDULES, RECIPE_FIELDS, RECIPES, recipe_fields
@@ -49,10 +49,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--recipe", default=DEFAULT_RECIPE,
                    help=f"named optimiser recipe: {', '.join(RECIPES)} (default %(default)s; vpcnet.schedules); "
                         "the options below override single fields of it")
-    p.add_argument("--lr", type=float, default=None, help="peak learning rate, > 0")
+    p.add_argument("--lr", action=FiniteFloat, default=None, help="peak learning rate, > 0")
     p.add_argument("--schedule", default=None, help=f"lr schedule: {', '.join(LR_SCHEDULES)}")
     p.add_argument("--warmup", type=int, default=None, help="linear lr warm-up steps (cosine, constant), >= 0")
-    p.add_argument("--ema", type=float, default=None, help="EMA decay of the weights, in [0, 1) (0: off)")
+    p.add_argument("--ema", action=FiniteFloat, default=None, help="EMA decay of the weights, in [0, 1) (0: off)")
     p.add_argument("--alpha", default=None, help=f"Chamfer-weight schedule: {', '.join(ALPHA_SCHEDULES)}")
     p.add_argument("--refiner-input", default="thin",
                    help="what VPC-Net's refiner samples from: fps (FPS over input + dense points, the paper's "
@@ -84,7 +84,7 @@ def build_parser() -> argparse.ArgumentParser:
                    help="validate every this many steps, >= 1 (default %(default)s)")
     p.add_argument("--ckpt-every", type=int, default=250,
                    help="checkpoint every this many steps, >= 1 (default %(default)s; also at the end)")
-    p.add_argument("--max-seconds", type=float, default=None,
+    p.add_argument("--max-seconds", action=FiniteFloat, default=None,
                    help="stop (checkpointed) after this many seconds of this invocation; a re-run continues")
     p.add_argument("--out", required=True,
                    help="run folder: checkpoint, logs, learning curve (a re-run continues from its checkpoint)")

@@ -89,9 +89,11 @@ class DataConfig:
 
 def cache_root() -> Path:
     """``$VPC_DATA_CACHE``, else ``$XDG_CACHE_HOME/vpc-harness/data`` (default ``~/.cache/...``)."""
+    from kitti_io.sequences import cache_home
+
     if os.environ.get("VPC_DATA_CACHE"):
         return Path(os.environ["VPC_DATA_CACHE"]).expanduser()
-    return Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache") / "vpc-harness" / "data"
+    return cache_home("VPC_DATA_CACHE", "the training data cache") / "vpc-harness" / "data"
 
 
 @dataclass
