@@ -18,7 +18,7 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
-__all__ = ["Interval", "bootstrap_ci", "paired_difference_ci", "ratio_of_means_ci", "wilcoxon_paired", "success_rates", "describe",
+__all__ = ["Interval", "bootstrap_ci", "paired_difference_ci", "difference_of_statistics_ci", "ratio_of_means_ci", "wilcoxon_paired", "success_rates", "describe",
            "STATISTICS", "track_groups", "paired_comparison"]
 
 STATISTICS = ("mean", "median", "share")
@@ -159,6 +159,33 @@ def paired_difference_ci(a, b, groups, statistic: str = "mean", n_boot: int = 20
     if len(a) != len(b):
         raise ValueError(f"a and b differ in length ({len(a)} and {len(b)})")
     return bootstrap_ci(a - b, groups, statistic, n_boot, level, seed)  # NaN in either side -> NaN, dropped
+
+
+def difference_of_statistics_ci(a, b, groups, statistic: str = "median", n_boot: int = 2000, level: float = 0.95,
+                                seed: int = 0) -> Interval:
+    """``statistic(a) - statistic(b)`` over the pairs (shapes (n,)) where both are finite, with its interval:
+    each draw resamples whole groups once and takes the statistic of each side on the same draw. For the
+    median this is the difference of medians, not :func:`paired_difference_ci`'s median of differences
+    (which is 0 whenever most pairs give both sides the same value)."""
+    a = np.asarray(a, dtype=np.float64).ravel()
+    b = np.asarray(b, dtype=np.float64).ravel()
+    if len(a) != len(b):
+        raise ValueError(f"a and b differ in length ({len(a)} and {len(b)})")
+    _check(statistic, n_boot, level)
+    ok = np.isfinite(a) & np.isfinite(b)
+    a, b = a[ok], b[ok]
+    codes, _ = pd.factorize(pd.Series(np.asarray(groups, dtype=object).ravel()[ok], dtype=object), use_na_sentinel=False)
+    codes = np.asarray(codes, dtype=np.int64)
+    n_groups = int(codes.max()) + 1 if len(codes) else 0
+    if len(a) == 0:
+        return Interval(None, None, None, 0, 0, float(level))
+    est = _statistic(a, statistic) - _statistic(b, statistic)
+    if n_groups < 2:
+        return Interval(est, None, None, int(len(a)), n_groups, float(level))
+    counts = _draw_counts(n_groups, int(n_boot), seed)
+    boot = _boot_stats(a, codes, counts, statistic) - _boot_stats(b, codes, counts, statistic)
+    lo, hi = np.quantile(boot, [(1.0 - level) / 2.0, (1.0 + level) / 2.0])
+    return Interval(est, float(lo), float(hi), int(len(a)), n_groups, float(level))
 
 
 def ratio_of_means_ci(a, b, groups, n_boot: int = 2000, level: float = 0.95, seed: int = 0) -> Interval:

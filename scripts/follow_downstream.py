@@ -6,8 +6,10 @@ and each other run's completions (the fixed and the fitted template among them).
 
 Each DIR is a ``harness registration`` run (pairs.csv) of one drive, box source, interval and protocol; all
 runs must hold the same pairs. For every run: mean and median rotation error of its completed protocol, of
-its partial crops and of the still baseline, and the paired differences (run minus still, minus partial,
-minus every other run), mean and median, 95% intervals resampling whole tracks (harness.stats). Writes
+its partial crops and of the still baseline, and the differences (run minus still, minus partial, minus every
+other run) of the means and of the medians on the same pairs, 95% intervals resampling whole tracks, both sides
+on the same draw (harness.stats.difference_of_statistics_ci; the difference of medians, not the median of the
+per-pair differences, which is 0 wherever most pairs fall back to the same estimate). Writes
 DIR/table.md and DIR/table.json with the project's provenance.
 """
 from __future__ import annotations
@@ -20,7 +22,7 @@ from pathlib import Path
 import numpy as np
 
 import pandas as pd
-from harness.stats import bootstrap_ci, paired_difference_ci
+from harness.stats import bootstrap_ci, difference_of_statistics_ci
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.errors import DataError
 from kitti_io.provenance import provenance, provenance_markdown
@@ -62,14 +64,14 @@ def compare(runs: dict[str, Path]) -> dict:
         comp, part = t["rot_err_complete"].to_numpy(float), t["rot_err_partial"].to_numpy(float)
         e = {s: {"complete": bootstrap_ci(comp, groups, s).to_dict(), "partial": bootstrap_ci(part, groups, s).to_dict(),
                  "still": bootstrap_ci(still, groups, s).to_dict(),
-                 "minus_still": paired_difference_ci(comp, still, groups, s).to_dict(),
-                 "minus_partial": paired_difference_ci(comp, part, groups, s).to_dict()}
+                 "minus_still": difference_of_statistics_ci(comp, still, groups, s).to_dict(),
+                 "minus_partial": difference_of_statistics_ci(comp, part, groups, s).to_dict()}
              for s in ("mean", "median")}
         for other, u in tables.items():
             if other != name:
                 oc = u.loc[common]["rot_err_complete"].to_numpy(float)
                 for s in ("mean", "median"):
-                    e[s][f"minus_{other}"] = paired_difference_ci(comp, oc, groups, s).to_dict()
+                    e[s][f"minus_{other}"] = difference_of_statistics_ci(comp, oc, groups, s).to_dict()
         out["runs"][name] = e
     return out
 
@@ -78,7 +80,8 @@ def report(result: dict, runs: dict[str, Path]) -> list[str]:
     names = list(result["runs"])
     lines = [f"{result['pairs']} pairs of {result['tracks']} tracks registered by every run. Rotation errors in "
              "degrees; 95% intervals resample whole tracks; a paired difference marked **<0** has its whole "
-             "interval below 0 (the run beats that baseline).", ""]
+             "interval below 0 (the run beats that baseline). Differences are of the means (of the medians) over the same pairs; "
+             "each draw resamples whole tracks for both sides alike.", ""]
     for s in ("mean", "median"):
         lines += [f"## {s.capitalize()} rotation error", "",
                   "| run | completed | partial (same solver) | still | run - still | run - partial | "

@@ -393,3 +393,23 @@ def test_table4_holds_the_track_intervals(tmp_path):
     md = (tmp_path / "tables" / "table4_registration.md").read_text()
     ci = bootstrap_ci([p[2] for p in reg], g)
     assert f"| {ci.estimate:.4f} [{ci.lo:.4f}, {ci.hi:.4f}] |" in md and "CI lo" not in md.split("\n| run")[1]
+
+
+def test_difference_of_medians_against_a_brute_force_bootstrap():
+    from harness.stats import difference_of_statistics_ci, draw_group_counts
+
+    rng = np.random.default_rng(5)
+    groups = np.repeat(np.arange(6), 5)
+    a = rng.normal(2.0, 1.0, 30)
+    b = a.copy()
+    b[::3] += 1.5  # a third of the pairs differ: the median of the differences is 0, the medians are not
+    iv = difference_of_statistics_ci(a, b, groups, "median", n_boot=300, seed=2)
+    assert iv.estimate == pytest.approx(np.median(a) - np.median(b))
+    counts = draw_group_counts(6, 300, 2)
+    boot = []
+    for c in counts:  # each draw: the picked tracks' pairs, as often as picked, on both sides alike
+        idx = np.concatenate([np.flatnonzero(groups == g) for g in range(6) for _ in range(c[g])])
+        boot.append(np.median(a[idx]) - np.median(b[idx]))
+    lo, hi = np.quantile(boot, [0.025, 0.975])
+    assert (iv.lo, iv.hi) == pytest.approx((lo, hi))
+    assert np.median(a - b) == 0.0 and iv.estimate < 0
