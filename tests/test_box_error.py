@@ -115,3 +115,11 @@ def test_named_draws_of_the_training_config():
     assert 0.45 < (np.abs(dyaw) > np.pi / 2).mean() < 0.6  # the table's flipped share, 0.52
     with pytest.raises(ValueError):
         TrainConfig(box_error="sometimes")
+
+
+def test_the_wide_draw_adds_a_uniform_turn(tmp_path):
+    path = _table(tmp_path, [[0.0, 1.0, 0.0, 0.0, 0.0]])  # one measured crop: no error at all
+    dyaw, _, _ = draw_box_errors(np.random.default_rng(3), 20000, BoxErrorDraw(path, flip=0.0, clean=0.0,
+                                                                              yaw_spread_deg=15.0))
+    assert np.abs(dyaw).max() <= np.radians(15.0) and np.abs(dyaw).max() > np.radians(14.9)
+    assert abs(np.mean(np.abs(dyaw)) - np.radians(7.5)) < np.radians(0.2)  # uniform in +-15 deg

@@ -20,6 +20,9 @@ simulated validation drives, where the truth is known (``box_errors/detected_sim
   ``--box-error detected_noflip``: never, so that the network keeps the box's heading and follows the rest,
   and the stretched turn is clipped to +-90 deg (``max_turn_deg``), so that no stretched axis swap becomes a
   turn round; with ``detected`` a turn near 90 deg can be stretched up to 135 deg);
+* ``detected_wide`` adds to every turn a uniform one in +-``yaw_spread_deg`` = 15 deg: the measured turns are
+  mostly tiny (median 2.2 deg), and a network trained on them alone hardly follows a turn of 5-10 deg
+  (PCN trained with ``detected``: follow ratio 0.10 for yaw against 0.73 for shifts on real crops);
 * with probability ``clean`` the sample keeps its perfect box.
 """
 from __future__ import annotations
@@ -33,10 +36,11 @@ import numpy as np
 from kitti_io.canonical import apply_box_change
 
 TABLES_DIR = Path(__file__).parent / "box_errors"
-BOX_ERRORS = ("none", "detected", "detected_noflip")  # TrainConfig.box_error
-TABLE_OF = {"detected": "detected_sim.csv", "detected_noflip": "detected_sim.csv"}
+BOX_ERRORS = ("none", "detected", "detected_noflip", "detected_wide")  # TrainConfig.box_error
+TABLE_OF = {"detected": "detected_sim.csv", "detected_noflip": "detected_sim.csv", "detected_wide": "detected_sim.csv"}
 #: the draw's settings per name beyond its table (``detected_noflip``: the same errors, never turned by 180 deg)
-DRAW_OF = {"detected": {}, "detected_noflip": {"flip": 0.0, "max_turn_deg": 90.0}}
+DRAW_OF = {"detected": {}, "detected_noflip": {"flip": 0.0, "max_turn_deg": 90.0},
+           "detected_wide": {"yaw_spread_deg": 15.0}}
 
 
 @dataclass(frozen=True)
@@ -48,6 +52,7 @@ class BoxErrorDraw:
     flip: float | None = None
     clean: float = 0.1
     max_turn_deg: float | None = None
+    yaw_spread_deg: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.tail >= 1.0:
@@ -88,6 +93,8 @@ def draw_box_errors(rng: np.random.Generator, n: int, draw: BoxErrorDraw = BoxEr
     flip = rng.random(n) < p_flip
     clean = rng.random(n) < draw.clean
     turn = t["turn"][rows] * f * lr
+    if draw.yaw_spread_deg:
+        turn = turn + np.radians(draw.yaw_spread_deg) * rng.uniform(-1.0, 1.0, n)
     if draw.max_turn_deg is not None:
         turn = np.clip(turn, -np.radians(draw.max_turn_deg), np.radians(draw.max_turn_deg))
     dyaw = turn + np.where(flip, np.pi, 0.0)
