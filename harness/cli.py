@@ -18,9 +18,9 @@
                        --out DIR   (refine each box fitted to the partial points with the completion)
   harness follow       --seq S [--model vpcnet,...,template,template_fit] [--min-points 100] --out DIR
                        (move each crop's points inside its box, complete again: does the completion follow?)
-  harness robustness   [--weights A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]
-                       [--elevation 0,30] [--threads N] [--out results/robustness]
-  harness tables       [--results results] [--out RESULTS/tables]
+  harness robustness   [--weights vpcnet,pcn@A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]
+                       [--elevation 0,30] [--threads N] --out DIR
+  harness tables       [--results results] --out DIR
   harness export       --seq S [data and box options] [--min-points 1] --out DIR   (the crops in PCN's KITTI
                        layout for other completion methods; their completions come back as --model files:DIR)
 
@@ -43,9 +43,9 @@ import argparse
 import sys
 from pathlib import Path
 
-from kitti_io.errors import DataError, FiniteFloat, run_command
+from kitti_io.errors import DataError, FiniteFloat, run_command, sigterm_as_interrupt
 
-from .cli_options import box_source_of, check_model, data_options, floats, model_list
+from .cli_options import PRESET_HELP, box_source_of, check_model, data_options, floats, model_list
 from .run_context import context_from_args
 
 
@@ -161,7 +161,7 @@ def _follow_parser(sub) -> None:
                    help="comma list of completion models: networks, NAME@WEIGHTS, template, template_fit, "
                         "package.module:factory (not files:DIR, whose completions cannot be made for moved crops) "
                         f"(default {','.join(DEFAULT_MODELS)}); the input itself is always scored")
-    p.add_argument("--preset", default="cpu", help="preset the shipped weights must have: cpu or paper (default %(default)s)")
+    p.add_argument("--preset", default="cpu", help=PRESET_HELP + "NAME@WEIGHTS")
     p.add_argument("--min-points", type=int, default=FollowConfig.min_points,
                    help="fewest points of a crop to be moved and scored (default %(default)s)")
     p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
@@ -205,7 +205,9 @@ def _robustness_parser(sub) -> None:
     """The options of ``harness robustness``."""
     p = sub.add_parser("robustness", help="CD by visible ratio on the test shapes (the paper's Table 3)")
     p.add_argument("--weights", default=None,
-                   help="comma-separated weights (default: every shipped network, cpu preset)")
+                   help="comma list of the networks to score, each a network name (its shipped cpu weights, as "
+                        "--model of the other commands), NAME@WEIGHTS (network NAME with a weights file of one's own) "
+                        "or a weights file (default: every shipped network, cpu preset)")
     p.add_argument("--shapes", type=int, default=50, help="test shapes, the first of the test split (default 50)")
     p.add_argument("--points", type=int, default=1024,
                    help="input points after the cut, subsampled (default 1024; 0: keep every visible point)")
@@ -214,8 +216,9 @@ def _robustness_parser(sub) -> None:
                    help="range of the viewing direction's elevation above the horizon, degrees (default 0,30)")
     p.add_argument("--batch", type=int, default=32, help="partials per network forward pass (default 32)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default 0: torch's default)")
-    p.add_argument("--out", default="results/robustness",
-                   help="output folder, locked while the run works (default results/robustness)")
+    p.add_argument("--out", required=True,
+                   help="output folder, locked while the run works: a folder of one's own, e.g. runs/robustness "
+                        "(the committed results/robustness is remade only on purpose, with --out results/robustness)")
     p.add_argument("--no-figures", action="store_true", help="skip the figure")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
@@ -225,9 +228,9 @@ def _tables_parser(sub) -> None:
     """The options of ``harness tables``."""
     p = sub.add_parser("tables", help="regenerate every results table from the saved runs")
     p.add_argument("--results", default="results", help="results folder (default results)")
-    p.add_argument("--out", default=None,
-                   help="output folder; its tables are regenerated, a folder of another run is refused "
-                        "(default RESULTS/tables)")
+    p.add_argument("--out", required=True,
+                   help="output folder, e.g. runs/tables; its tables are regenerated, a folder of another run is "
+                        "refused (results/tables is remade only by scripts/regenerate_results.sh)")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 def _export_parser(sub) -> None:
@@ -390,13 +393,14 @@ def cmd_shape(args, argv) -> int:
     else:
         drive, frames = open_one(names[0], args.kitti_root, args.frames)
         res = run_shape(drive, ctx, cfg, frames=frames)
-    t = f"hidden_recall_{cfg.taus[-1]:g}"
+    tau = cfg.taus[0]  # the smallest threshold (0.02 by default): the hidden recall to read (README)
+    t = f"hidden_recall_{tau:g}"
     for m, e in res.summary["models"].items():
         ci = e.get(t, {}).get("mean", {})
         if ci.get("estimate") is None:
             continue
         iv = "" if ci.get("lo") is None else f" [{ci['lo']:.3f}, {ci['hi']:.3f}]"
-        print(f"{m}: hidden recall @{cfg.taus[-1]:g} {ci['estimate']:.3f}{iv} over {e['hidden_scored']} crops")
+        print(f"{m}: hidden recall @{tau:g} {ci['estimate']:.3f}{iv} over {e['hidden_scored']} crops")
     print(f"-> {res.out}/shape.csv, {res.out}/summary.md")
     return 0
 
@@ -415,15 +419,47 @@ def cmd_robustness(args, argv) -> int:
 
         torch.set_num_threads(args.threads)
     if args.weights:
-        paths = [w for w in args.weights.split(",") if w]
+        models = [_robustness_model(w.strip()) for w in args.weights.split(",") if w.strip()]
     else:
         from vpcnet.weights import shipped_weights
 
-        paths = [str(p) for p in shipped_weights()]
-    res = run_robustness(paths, context_from_args(args, argv), cfg)
+        models = [str(p) for p in shipped_weights()]
+    res = run_robustness(models, context_from_args(args, argv), cfg)
     print(table_markdown(res.table))
     print(f"-> {res.out}/table.md, table.csv, per_shape.csv")
     return 0
+
+
+def _robustness_model(text: str):
+    """One entry of ``harness robustness --weights``: a network name (its shipped cpu weights' path),
+    ``NAME@WEIGHTS`` (the file loaded and checked to hold network NAME: a ``(model, info)`` pair) or a
+    weights path (as given).
+
+    Raises:
+        DataError: a template (no network to score), weights of another network than NAME.
+    """
+    from .completions import COMPLETION_MODELS, TEMPLATES, weights_spec
+
+    if text in TEMPLATES:
+        raise DataError(None, f"--weights '{text}': the template has no network to score; give networks "
+                              f"({', '.join(m for m in COMPLETION_MODELS if m not in TEMPLATES)}), NAME@WEIGHTS "
+                              "or weights files")
+    if text in COMPLETION_MODELS:
+        from vpcnet.weights import shipped_path
+
+        return str(shipped_path(text, "cpu"))
+    own = weights_spec(text)
+    if own is None:
+        return text
+    from vpcnet.weights import load_model
+    from vpcnet.zoo import name_of
+
+    name, path = own
+    model, info = load_model(path)
+    have = name_of(model.config)
+    if have != name:
+        raise DataError(path, f"weights of another model ({have}), not {name} (--weights {text})")
+    return model, info
 
 
 def cmd_tables(args, argv) -> int:
@@ -468,9 +504,9 @@ def _cmd_pose(args, argv) -> int:
 def _out_folder(args) -> tuple[Path, str]:
     """The ``--out`` of a command and the kind of run it holds (:func:`harness.run_folder.run_folder`)."""
     if args.command == "tables":
-        if not Path(args.results).is_dir():  # before the guard makes RESULTS/tables
+        if not Path(args.results).is_dir():  # before the guard makes --out
             raise DataError(args.results, "results folder not found")
-        return (Path(args.out) if args.out is not None else Path(args.results) / "tables"), "tables"
+        return Path(args.out), "tables"
     if args.command == "robustness":
         return Path(args.out), "robustness"
     from .sequence_list import parse_sequences
@@ -482,9 +518,10 @@ def _out_folder(args) -> tuple[Path, str]:
 
 
 def _guarded(command, args, argv) -> int:
-    from .run_folder import run_folder
+    from .run_folder import check_cache_folder, run_folder
 
     with run_folder(*_out_folder(args)):  # before any work; the lock is held until the command ends
+        check_cache_folder(getattr(args, "cache", None))  # a --cache that cannot be written: before any work too
         return command(args, argv)
 
 
@@ -495,8 +532,9 @@ def main(argv: list[str] | None = None) -> int:
                "follow": cmd_follow,
                "robustness": cmd_robustness, "pose": _cmd_pose,
                "tables": cmd_tables, "export": cmd_export}[args.command]
-    return run_command(lambda: _guarded(command, args, full_argv), args,
-                       "interrupted; finished pairs are kept, re-run the same command to continue")
+    with sigterm_as_interrupt():  # SIGTERM ends the run as Ctrl-C does: workers ended, lock released
+        return run_command(lambda: _guarded(command, args, full_argv), args,
+                           "interrupted; finished pairs are kept, re-run the same command to continue")
 
 
 if __name__ == "__main__":

@@ -50,6 +50,11 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
     p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 
+#: the help of ``--preset``, completed by how weights of one's own are given to the command.
+PRESET_HELP = ("the preset the weights must have, checked against them: cpu or paper (default %(default)s). A check, "
+               "not a choice of weights: only cpu weights ship, so --preset paper needs paper-preset weights given as ")
+
+
 def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -> None:
     """--model, --weights, --preset (:func:`data_options`)."""
     kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), template (a fixed "
@@ -64,9 +69,12 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
                        help=f"completion models, a comma list of {kinds} "
                             f"(default {','.join(models)})")
     p.add_argument("--weights", default=None,
-                   help="weights file (default: vpcnet/weights/<model>_<preset>.pt)" if models is None else
-                   "not taken by this command (default none): each --model uses its shipped weights of --preset")
-    p.add_argument("--preset", default="cpu", help="preset the weights must have: cpu or paper (default %(default)s)")
+                   help="weights file of the --model network (default: vpcnet/weights/<model>_<preset>.pt)"
+                   if models is None else
+                   "not taken: use NAME@WEIGHTS in --model to give a network weights of one's own; given, it is "
+                   "refused (default none: each --model name uses its shipped weights)")
+    p.add_argument("--preset", default="cpu",
+                   help=PRESET_HELP + ("--weights (or --model NAME@WEIGHTS)" if models is None else "NAME@WEIGHTS"))
 
 
 def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
@@ -151,5 +159,6 @@ def model_list(args, default: tuple[str, ...], refusal: str) -> tuple[str, ...]:
         if not is_known_model(m):
             raise _unknown_model(m, " (a comma list)")
     if args.weights is not None:
-        raise DataError(args.weights, f"--weights does not apply to {refusal}")
+        raise DataError(args.weights, f"--weights does not apply to {refusal}; give a network weights of one's own "
+                                      "as --model NAME@WEIGHTS")
     return models

@@ -209,7 +209,10 @@ def completeness_settings(drive: Drive, frames: list[int], config: CompletenessC
                                   "completer": completer.name, "completer_sha256": completer.fingerprint}))
 
 
-#: the bins of completeness.md's "By points per crop" and "By range" tables.
+#: the Markdown summary of a run, ``summary.md`` as every other command's (runs before issue 33 wrote
+#: ``completeness.md``; nothing reads either back: the tables read ``completeness.csv`` / ``.json``).
+SUMMARY_MD = "summary.md"
+#: the bins of summary.md's "By points per crop" and "By range" tables.
 POINT_BINS = [1, 10, 30, 100, 300, 1000, np.inf]
 RANGE_BINS = [0, 10, 20, 30, 50, np.inf]
 
@@ -220,7 +223,7 @@ def run_completeness(drive: Drive, ctx: RunContext | str | Path, config: Complet
     """Overlap ratio of every crop of ``drive`` with its completion.
 
     Writes ``completeness.csv`` (one row per crop; an empty crop keeps its row with an empty ratio and a
-    note), ``completeness.json``, ``completeness.md`` (quantiles, R_o by points and by range, settings,
+    note), ``completeness.json``, ``summary.md`` (quantiles, R_o by points and by range, settings,
     provenance), ``completeness_hist.png`` and ``completeness_vs_points_range.png`` into ``ctx.out``, and
     the settings as :data:`MANIFEST` first. Completions are cached in ``ctx.cache`` (default
     ``out/completions``), as in registration, so an interrupted run continues with the crops not yet
@@ -250,20 +253,26 @@ def run_completeness(drive: Drive, ctx: RunContext | str | Path, config: Complet
     summary = _summary(drive, table, config, completer, prov)
     summary["figures"] = _figures(table, summary["measured"], ctx)
     write_json(ctx.out / "completeness.json", summary)
-    write_text(ctx.out / "completeness.md", _markdown(drive, table, summary, config, completer))
+    write_text(ctx.out / SUMMARY_MD, _markdown(drive, table, summary, config, completer))
     return CompletenessResult(table, summary, ctx.out)
 
 
 def _complete(cs, config: CompletenessConfig, completer, ctx: RunContext) -> dict:
     """{(frame, track_id): (M, 3) completion in the velodyne frame} of every crop with points (cached in
     ``ctx.cache``)."""
+    from .completion_checks import checked_completer
     from .completions import complete_cached
 
     bs = config.box_source
     keys = [k for k in sorted(cs.crops) if len(cs.crops[k].points) >= 1]
     items = [(cs.crops[k].points[:, :3], cs.completion_box(k, bs)) for k in keys]
-    done = complete_cached(completer, items, ctx.cache, json.dumps(bs.settings(), sort_keys=True),
+    # what the estimator needs of a completion (fewer points, or a refusal of the method: one line, the
+    # folder left as it was, harness.completion_checks)
+    least, need = (4, "the visible estimator") if config.estimator == "visible" else (2, "the coverage estimator")
+    checked = checked_completer(completer, items, keys, least, need)
+    done = complete_cached(checked, items, ctx.cache, json.dumps(bs.settings(), sort_keys=True),
                            progress=ctx.progress)
+    checked.check_all(keys, done)
     return dict(zip(keys, done))
 
 
@@ -333,7 +342,7 @@ def _figures(table: pd.DataFrame, measured: int, ctx: RunContext) -> dict:
 
 
 def _markdown(drive: Drive, table: pd.DataFrame, summary: dict, config: CompletenessConfig, completer) -> str:
-    """completeness.md."""
+    """summary.md of a run (:data:`SUMMARY_MD`)."""
     from kitti_io.provenance import provenance_markdown
 
     from .report import markdown_table

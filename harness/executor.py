@@ -4,8 +4,9 @@
 and the multi-sequence runs of :mod:`harness.multi`) hands its ICP tasks to:
 
 - ``map_unordered(fn, items)``: run ``fn(*args)`` for every argument tuple of ``items`` and yield the
-  results as they finish, in whatever order that is; closing the iterator early (an error or Ctrl-C
-  while the results are consumed) cancels the tasks not yet started;
+  results as they finish, in whatever order that is; closing the iterator early (an error, Ctrl-C or
+  SIGTERM while the results are consumed) cancels the tasks not yet started (a local pool also ends its
+  worker processes at once: no process of the run outlives it);
 - ``close()``: release the workers (the executor's owner calls it; a run given an executor leaves it open);
 - ``description``: one phrase for the provenance and ``timings.json``.
 
@@ -52,7 +53,11 @@ correctness, see above, but avoids oversubscribing cores).
 """
 from __future__ import annotations
 
+import contextlib
+import os
 import re
+import signal
+import sys
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from multiprocessing import get_context
 from typing import Any, Callable, Iterable, Iterator, Protocol, runtime_checkable
@@ -126,12 +131,61 @@ class FuturesExecutor:
 
 class LocalPool(FuturesExecutor):
     """A process pool of ``workers`` processes on this machine ('spawn' start: no fork of a process that has
-    run torch / OpenMP)."""
+    run torch / OpenMP).
+
+    No worker outlives the run: results consumed to the end leave the pool for :meth:`close`; an early
+    end (an error, Ctrl-C, SIGTERM of the parent through :func:`kitti_io.errors.sigterm_as_interrupt`)
+    terminates the workers at once instead of waiting for their running tasks (:meth:`terminate`), and
+    every worker asks the kernel to end it when the parent dies however it dies, kill -9 included
+    (:func:`_die_with_parent`). With the workers gone, multiprocessing's resource tracker, which they
+    keep a pipe to, ends too.
+    """
 
     def __init__(self, workers: int):
         self.workers = int(workers)
-        super().__init__(ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn")),
+        super().__init__(ProcessPoolExecutor(max_workers=self.workers, mp_context=get_context("spawn"),
+                                             initializer=_die_with_parent, initargs=(os.getpid(),)),
                          f"local pool of {self.workers} processes (spawn)", owned=True)
+
+    def map_unordered(self, fn, items):
+        finished = False
+        try:
+            yield from super().map_unordered(fn, items)
+            finished = True
+        finally:
+            if not finished:  # closed early: the run is ending, its running tasks are not waited for
+                self.terminate()
+
+    def terminate(self) -> None:
+        """End the worker processes now (running tasks are lost; their pairs were not logged, so a re-run
+        registers them) and shut the pool down."""
+        procs = list((getattr(self.pool, "_processes", None) or {}).values())
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.terminate()
+        for p in procs:
+            with contextlib.suppress(Exception):
+                p.join(5)
+        with contextlib.suppress(Exception):
+            self.pool.shutdown(wait=True, cancel_futures=True)
+
+
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def _die_with_parent(parent_pid: int) -> None:
+    """Initializer of every :class:`LocalPool` worker: on Linux, have the kernel send it SIGTERM when its
+    parent process ends (``prctl(PR_SET_PDEATHSIG)``), so no worker is left behind by a parent that was
+    killed; a parent already gone by now ends it at once. Elsewhere nothing (the pool's own shutdown)."""
+    if sys.platform.startswith("linux"):
+        try:
+            import ctypes
+
+            ctypes.CDLL(None, use_errno=True).prctl(_PR_SET_PDEATHSIG, signal.SIGTERM, 0, 0, 0)
+        except (OSError, AttributeError):
+            return
+    if os.getppid() != parent_pid:
+        os._exit(1)
 
 
 def parse_scheduler(address: str) -> tuple[str, int | str]:

@@ -395,7 +395,7 @@ def _write_completeness_md(out: Path, summary: dict, config, completer) -> None:
 
     names, skipped, prov = summary["sequences"], summary["skipped"], summary["provenance"]
     md = [f"# Completeness (overlap ratio) over {len(names)} sequences: {', '.join(names)}", "",
-          f"R_o = S_p / S_c of every crop, per sequence in `<seq>/completeness.md`; completions: {config.model} "
+          f"R_o = S_p / S_c of every crop, per sequence in `<seq>/summary.md`; completions: {config.model} "
           f"({completer.info.get('name')}) in {config.box_source.describe()}; frames "
           f"`{prov['config']['frames'] or 'all'}` of every sequence. The last row pools the crops of every sequence "
           "(counts summed, statistics over all measured crops together, not means of the per-sequence numbers).", "",

@@ -34,6 +34,7 @@ from kitti_io.boxes import Box
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
 from kitti_io.errors import SettingError
+from kitti_io.progress import progress as progress_bar
 
 from .box_metrics import box_errors
 from .box_sources import BoxSource
@@ -140,10 +141,12 @@ def _row(cs, key, model: str, box: Box, start: Box, diag: dict) -> dict:
     return row
 
 
-def _refine_all(cs, keys, starts: dict, complete_many: Callable, params: RefineParams) -> dict:
+def _refine_all(cs, keys, starts: dict, complete_many: Callable, params: RefineParams, name: str = "",
+                progress: bool | None = None) -> dict:
     """:func:`refine_box` for every crop of ``keys`` at once, round by round, so that each round's
     completions are made in one batched, cached call: ``complete_many(keys, [(points, box)]) -> [(M, 3)]``.
-    Returns {key: (box, diagnostics)}."""
+    Returns {key: (box, diagnostics)}. ``progress``: :func:`kitti_io.progress.progress` of the refinement
+    (``name``: the model it names; one line every 30 s when not on a terminal)."""
     pts = {k: np.asarray(cs.crops[k].points, dtype=np.float64)[:, :3] for k in keys}
     out = {}
     todo = []
@@ -154,12 +157,16 @@ def _refine_all(cs, keys, starts: dict, complete_many: Callable, params: RefineP
             todo.append(k)
     boxes = {k: starts[k] for k in todo}
     diags = {k: {"iterations": 0, "note": ""} for k in todo}
+    bar = progress_bar(total=params.iterations * len(todo), desc=f"refine boxes ({name})" if name else "refine boxes",
+                       unit="crop", progress=progress if todo else False)
     for _ in range(params.iterations):
         comps = complete_many(todo, [(cs.crops[k].points[:, :3], boxes[k]) for k in todo])
         for k, comp in zip(todo, comps):
             boxes[k], res = refine_step(pts[k], comp, boxes[k], params)
             diags[k] = {"iterations": diags[k]["iterations"] + 1, "criterion": res["criterion"], "fit": res["fit"],
                         "free_space": res["free_space"], "start_deg": res["start_deg"], "note": ""}
+            bar.update()
+    bar.close()
     out.update({k: (boxes[k], diags[k]) for k in todo})
     return out
 
@@ -244,7 +251,8 @@ def _model_rows(name: str, inp: _PoseInputs, starts: dict, config: PoseConfig, c
     if name == "partial":
         res = {k: (starts[k], {"iterations": 0, "note": ""}) for k in inp.keys}
     else:
-        res = _refine_all(inp.cs, inp.keys, starts, _complete_many(name, inp, config, ctx), config.refine)
+        res = _refine_all(inp.cs, inp.keys, starts, _complete_many(name, inp, config, ctx), config.refine, name,
+                          ctx.progress)
     rows = [_row(inp.cs, k, name, res[k][0], starts[k], res[k][1]) for k in inp.keys]
     df = pd.DataFrame(rows, columns=pose_columns())
     write_csv(df, ctx.out / ROWS_DIR / f"{rows_stem(name)}.csv")

@@ -396,13 +396,21 @@ def read_pairs(path: str | Path) -> pd.DataFrame:
 
 
 def _complete(cs, need, config: RegistrationConfig, completer, cache: Path, progress) -> dict[tuple[int, int], np.ndarray]:
+    """The completions of the crops ``need`` (cached in ``cache``), each one ICP can register: a completion
+    of fewer than :data:`harness.icp.MIN_POINTS` points, or any refusal of the completion method, voids the
+    run (:mod:`harness.completion_checks`: one line naming the model and the crop; the run folder is left
+    as it was before the command), checked before a chunk is cached and again on those read from the cache."""
+    from .completion_checks import checked_completer
+
     bs = config.box_source
     items = []
     for key in need:
         c = cs.crops[key]
         items.append((c.points[:, :3], cs.completion_box(key, bs)))
     tag = json.dumps(bs.settings(), sort_keys=True)
-    done = complete_cached(completer, items, cache, tag, chunk=max(config.batch, 1) * 2, progress=progress)
+    checked = checked_completer(completer, items, need, MIN_POINTS, "registration (ICP)")
+    done = complete_cached(checked, items, cache, tag, chunk=max(config.batch, 1) * 2, progress=progress)
+    checked.check_all(need, done)
     return dict(zip(need, done))
 
 

@@ -10,7 +10,10 @@ robustness, tables) enters :func:`run_folder` with its ``--out`` before any work
 - the folder is locked (:func:`kitti_io.runlock.run_lock`, ``<out>/.lock``) while the run works, so a
   second run on the same folder is refused naming the holder's pid; the lock goes at the end, also
   on an error or Ctrl-C. Sub-runs (``--compare`` variants, the sequences of a multi-sequence run) run
-  inside the folder their parent locked and take no lock of their own.
+  inside the folder their parent locked and take no lock of their own. The lock file records the
+  command (``harness registration run``), and a refusal names the holder's command;
+- a refusal that voids the run (:class:`VoidRun`, e.g. a completion method whose completions cannot be
+  registered) removes what the command added, so the folder is left as it was before it.
 
 The resumable commands then write their settings (those that change results) as a JSON manifest with
 :func:`claim_run_folder`: a later run with equal settings continues, one with other settings is refused
@@ -24,6 +27,7 @@ import errno
 import functools
 import inspect
 import json
+import os
 import re
 from pathlib import Path
 
@@ -31,7 +35,8 @@ from kitti_io.atomic import atomic_save_npy, atomic_to_csv, atomic_write_json, a
 from kitti_io.errors import DataError
 from kitti_io.runlock import LOCK_NAME, run_lock
 
-__all__ = ["run_folder", "guarded", "check_run_folder", "found_run", "folder_entries", "claim_run_folder",
+__all__ = ["run_folder", "guarded", "check_run_folder", "check_cache_folder", "found_run", "folder_entries",
+           "claim_run_folder", "VoidRun",
            "writing", "write_text", "write_json", "write_csv", "save_npy", "MARKERS", "MULTI_MANIFEST",
            "ROWS_DIR", "rows_stem", "TMP_NAME"]
 
@@ -150,8 +155,12 @@ def run_folder(out: str | Path, kind: str):
         with run_lock(out, f"harness {kind} run"):
             key = out.resolve()
             _HELD.add(key)
+            before = _snapshot(out)
             try:
                 yield out
+            except VoidRun:
+                _restore(out, before)  # what the void run added goes; the folder is as it was
+                raise
             except OSError as e:
                 if e.errno not in _WRITE_ERRNOS:
                     raise
@@ -165,6 +174,65 @@ def run_folder(out: str | Path, kind: str):
         for p in made:  # leaf first
             with contextlib.suppress(OSError):
                 p.rmdir()  # only when empty
+
+
+class VoidRun(DataError):
+    """A refusal that voids the run that raised it: found after the run began writing its folder, but about
+    settings that can never give a result (a completion method whose completions cannot be registered,
+    :func:`harness.registration.run_registration`). :func:`run_folder` removes every file and folder the
+    command added to ``out`` (those that were there before stay), so the folder is left as it was before
+    the command, and re-raises it: one line, exit code 2. A plain :class:`DataError` keeps what the run
+    finished, for a re-run to continue."""
+
+
+def _snapshot(out: Path) -> set[str]:
+    """The relative paths of every file and folder under ``out`` (symlinks not followed)."""
+    names: set[str] = set()
+    for dirpath, dirnames, filenames in os.walk(out):
+        rel = os.path.relpath(dirpath, out)
+        names.update(os.path.normpath(os.path.join(rel, n)) for n in (*dirnames, *filenames))
+    return names
+
+
+def _restore(out: Path, before: set[str]) -> None:
+    """Remove what was added under ``out`` since :func:`_snapshot` gave ``before`` (files, then the folders
+    left empty), deepest first; the lock file is in ``before``."""
+    for dirpath, dirnames, filenames in os.walk(out, topdown=False):
+        rel = os.path.relpath(dirpath, out)
+        for n in filenames:
+            if os.path.normpath(os.path.join(rel, n)) not in before:
+                with contextlib.suppress(OSError):
+                    os.unlink(os.path.join(dirpath, n))
+        for n in dirnames:
+            if os.path.normpath(os.path.join(rel, n)) not in before:
+                with contextlib.suppress(OSError):
+                    os.rmdir(os.path.join(dirpath, n))  # only when empty (a symlink is left alone)
+
+
+def check_cache_folder(cache: str | Path | None) -> Path | None:
+    """Refuse a completion cache folder (``--cache``) that cannot be written, before any work: it is a
+    file, lies under a file, or it (or, when it does not exist yet, the folder it would be made in) is
+    not writable. Nothing is created. Returns it as a Path (None for None: the run folder's own
+    ``completions/``, checked with the run folder).
+
+    Raises:
+        DataError: one line naming the folder.
+    """
+    if cache is None:
+        return None
+    cache = Path(cache)
+    if cache.exists() and not cache.is_dir():
+        raise DataError(cache, "the completion cache (--cache) exists and is not a folder")
+    probe = cache
+    if not cache.exists():
+        probe = next((p for p in cache.parents if p.exists()), Path("."))
+        if not probe.is_dir():
+            raise DataError(cache, f"cannot create the completion cache folder (--cache): {probe} is a file")
+    if not os.access(probe, os.W_OK | os.X_OK):
+        what = "cannot write the completion cache folder (--cache)" if probe == cache else \
+            f"cannot create the completion cache folder (--cache) in {probe}"
+        raise DataError(cache, f"{what} (Permission denied)")
+    return cache
 
 
 def guarded(kind: str):

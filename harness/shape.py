@@ -47,6 +47,7 @@ from kitti_io.canonical import to_canonical
 from kitti_io.crops import DEFAULT_CLASSES
 from kitti_io.drive import Drive
 from kitti_io.errors import DataError, SettingError
+from kitti_io.progress import progress as progress_bar
 
 from .box_sources import BoxSource, config_dict
 from .icp import MIN_POINTS
@@ -198,7 +199,8 @@ def _truth_shapes(drive: Drive, track_ids, n_points: int) -> dict[int, np.ndarra
     return out
 
 
-def _geometry(cs, config: ShapeConfig, truths: dict[int, np.ndarray]) -> dict[tuple[int, int], _CropGeometry]:
+def _geometry(cs, config: ShapeConfig, truths: dict[int, np.ndarray],
+              progress: bool | None = None) -> dict[tuple[int, int], _CropGeometry]:
     from vpcnet.fps import farthest_point_sampling
 
     r, v = config.hidden_radius, config.voxel
@@ -207,11 +209,14 @@ def _geometry(cs, config: ShapeConfig, truths: dict[int, np.ndarray]) -> dict[tu
         if len(c.points):
             by_track.setdefault(tid, {})[frame] = to_canonical(c.points, c.box)
     geo = {}
+    bar = progress_bar(total=sum(len(c) for c in by_track.values()), desc="hidden sets", unit="crop",
+                       progress=progress)
     for tid, canon in by_track.items():
         agg = aggregate_track(canon)
         frames = sorted(canon)
         for f in frames:
             if len(canon[f]) < config.min_points:
+                bar.update()
                 continue
             own = canon[f]
             others = [g for g in frames if g != f]
@@ -226,6 +231,8 @@ def _geometry(cs, config: ShapeConfig, truths: dict[int, np.ndarray]) -> dict[tu
             truth = truths.get(tid)
             th = hidden_but_seen(truth, own, r, v) if truth is not None else None
             geo[(f, tid)] = _CropGeometry(own, hidden_but_seen(agg.without([f]), own, r, v), halves, truth, th)
+            bar.update()
+    bar.close()
     return geo
 
 
@@ -274,14 +281,16 @@ def _base_row(cs, key, model: str, n_points: int) -> dict:
             "range": float(np.hypot(c.box.x, c.box.y)), "note": ""}
 
 
-def _model_rows(cs, geo, model: str, comps_lab: dict, comps_box: dict, config: ShapeConfig, mmd) -> list[dict]:
+def _model_rows(cs, geo, model: str, comps_lab: dict, comps_box: dict, config: ShapeConfig, mmd,
+                progress: bool | None = None) -> list[dict]:
     """Rows of one model: ``comps_lab`` / ``comps_box`` {key: (M, 3)} in the labelled box's and in the
-    completion box's canonical frame."""
+    completion box's canonical frame. ``progress``: :func:`kitti_io.progress.progress` of the scoring
+    (one line every 30 s when not on a terminal)."""
     from vpcnet.metrics import chamfer
 
     rows = {}
     truth_trees: dict[int, cKDTree] = {}
-    for key, g in geo.items():
+    for key, g in progress_bar(geo.items(), total=len(geo), desc=f"score ({model})", unit="crop", progress=progress):
         comp = np.asarray(comps_lab[key], dtype=np.float64)
         tree = cKDTree(comp)
         row = _base_row(cs, key, model, len(g.own))
@@ -298,17 +307,18 @@ def _model_rows(cs, geo, model: str, comps_lab: dict, comps_box: dict, config: S
             row["consistency_l1"], row["consistency_l2"] = cd.l1, cd.l2
     if mmd is not None and rows and model != "input":  # a partial is no car shape: PCN reports no MMD of inputs
         keys = list(rows)
-        for form in config.mmd_forms:
+        for form in progress_bar(config.mmd_forms, desc=f"MMD ({model})", unit="form", progress=progress):
             res = mmd([comps_box[k] for k in keys], form)
             for k, v in zip(keys, res):
                 rows[k][f"mmd_{form}"] = float(v)
     return list(rows.values())
 
 
-def _floor_rows(cs, geo, config: ShapeConfig) -> list[dict]:
+def _floor_rows(cs, geo, config: ShapeConfig, progress: bool | None = None) -> list[dict]:
     """The 'other half' floor: H_t of one half of the other frames against this input plus the other half."""
     rows = []
-    for key, g in geo.items():
+    for key, g in progress_bar(geo.items(), total=len(geo), desc="score (other half)", unit="crop",
+                               progress=progress):
         row = _base_row(cs, key, "other half", len(g.own))
         if not g.halves:
             row["note"] = "track too short for two halves"
@@ -373,7 +383,7 @@ def run_shape(drive: Drive, ctx: RunContext | str | Path, config: ShapeConfig | 
     settings = _settings(drive, cs.frames, config, completers)
     done = _prepare_out(ctx.out, settings)
     truths = _truth_shapes(drive, [tid for _, tid in cs.crops], config.truth_points)
-    geo = _geometry(cs, config, truths)
+    geo = _geometry(cs, config, truths, ctx.progress)
     mmd = (references if references is not None else _references(config)) if config.mmd and geo else None
     _score_models(cs, geo, truths, config, completers, mmd, done, ctx)
     order = ["input", *config.models, "other half", *(["truth"] if truths else [])]
@@ -414,9 +424,9 @@ def _score_models(cs, geo, truths: dict, config: ShapeConfig, completers: dict, 
     todo = [m for m in ("input", *config.models) if rows_stem(m) not in done]
     for name in todo:
         lab, box = _canonical_completions(cs, geo, keys, boxes, name, config, completers, ctx)
-        finish(name, _model_rows(cs, geo, name, lab, box, config, mmd))
+        finish(name, _model_rows(cs, geo, name, lab, box, config, mmd, ctx.progress))
     if rows_stem("other half") not in done:
-        finish("other half", _floor_rows(cs, geo, config))
+        finish("other half", _floor_rows(cs, geo, config, ctx.progress))
     if truths and rows_stem("truth") not in done:
         from vpcnet.fps import farthest_point_sampling
 
@@ -424,7 +434,7 @@ def _score_models(cs, geo, truths: dict, config: ShapeConfig, completers: dict, 
         for k in keys:
             t = truths[k[1]]
             lab[k] = t[farthest_point_sampling(t, min(config.template_points, len(t)))]
-        finish("truth", _model_rows(cs, geo, "truth", lab, lab, config, mmd))
+        finish("truth", _model_rows(cs, geo, "truth", lab, lab, config, mmd, ctx.progress))
 
 
 def _canonical_completions(cs, geo, keys, boxes: dict, name: str, config: ShapeConfig, completers: dict,

@@ -274,7 +274,7 @@ def _figures(out: Path, rows: pd.DataFrame, summary: dict, taus) -> dict:
     from .figures import _pyplot
 
     plt = _pyplot()
-    tmid = f"{taus[-1]:g}"
+    tmid = f"{taus[0]:g}"  # the smallest threshold (0.02 by default), the hidden recall to read, as printed
     models = [m for m, e in summary["models"].items() if f"hidden_recall_{tmid}" in e]
     figs = {}
     if models:

@@ -3,11 +3,13 @@
 Every reader raises :class:`DataError` with the offending path and a short reason, so that the CLIs
 can print one line (``error: <path>: <reason>``) and exit with code 2 instead of a traceback.
 :class:`FiniteFloat` is the argparse action of every float option: ``nan``, ``inf`` or no number at all is
-refused in the same one line while the command line is parsed.
+refused in the same one line while the command line is parsed. :func:`sigterm_as_interrupt` turns SIGTERM
+into :class:`Terminated` (a ``KeyboardInterrupt``), which :func:`run_command` reports like Ctrl-C, exit code 143.
 """
 from __future__ import annotations
 
 import argparse
+import contextlib
 import math
 from pathlib import Path
 
@@ -83,12 +85,47 @@ def finite_float(text, option: str, parser: argparse.ArgumentParser | None = Non
     parser.exit(2, f"error: {reason}\n")
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised in the main thread by the handler of :func:`sigterm_as_interrupt`. A
+    ``KeyboardInterrupt``, so every clean-up that runs on Ctrl-C runs on it too (a worker pool's
+    termination, the run lock's release, the partial folder's removal)."""
+
+
+@contextlib.contextmanager
+def sigterm_as_interrupt():
+    """For the block, SIGTERM raises :class:`Terminated` in the main thread instead of ending the process
+    at once (Python's default, which skips every ``finally``: a pool's worker processes and
+    multiprocessing's resource tracker outlived the parent, the lock stayed). It raises once; a second
+    SIGTERM while the first one's clean-up runs is ignored. The previous handler is restored after.
+    Outside the main thread (where no handler can be set) it does nothing."""
+    import signal
+    import threading
+
+    if threading.current_thread() is not threading.main_thread():
+        yield
+        return
+
+    raised = []
+
+    def handler(signum, frame):
+        if not raised:  # once: a second SIGTERM must not cut the clean-up of the first short
+            raised.append(signum)
+            raise Terminated(f"signal {signum}")
+
+    previous = signal.signal(signal.SIGTERM, handler)
+    try:
+        yield
+    finally:
+        signal.signal(signal.SIGTERM, previous)
+
+
 def run_command(command, args, interrupted: str) -> int:
     """Run a CLI command function with the project's error convention.
 
     ``DataError`` -> one line ``error: <path>: <reason>`` on stderr and exit code 2 (the traceback
     instead when ``args.debug``); a :class:`SettingError` the same, naming the command-line options;
-    Ctrl-C -> ``interrupted`` on stderr and exit code 130.
+    Ctrl-C -> ``interrupted`` on stderr and exit code 130; SIGTERM (:class:`Terminated`, where the CLI
+    runs its command in :func:`sigterm_as_interrupt`) -> the same line and exit code 143 (128 + 15).
     """
     import sys
 
@@ -99,6 +136,6 @@ def run_command(command, args, interrupted: str) -> int:
             raise
         print(f"error: {e.as_options() if isinstance(e, SettingError) else e}", file=sys.stderr)
         return 2
-    except KeyboardInterrupt:
+    except KeyboardInterrupt as e:
         print(interrupted, file=sys.stderr)
-        return 130
+        return 143 if isinstance(e, Terminated) else 130

@@ -129,5 +129,5 @@ if want vpcnet-eval; then
   $BIN/vpcnet eval --out results/vpcnet_eval --update-weights-json
 fi
 if want tables; then
-  $BIN/harness tables
+  $BIN/harness tables --out results/tables
 fi

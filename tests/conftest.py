@@ -122,6 +122,12 @@ SLOW_TESTS = {
     "test_faults_harness.py::test_a_full_disk_during_completeness_names_the_file_and_a_rerun_ends_as_a_clean_run":
         "three completeness runs, each cut and resumed (4 s)",
     "test_faults_harness.py::test_sub_runs_take_no_lock_of_their_own": "a --compare run (2 s)",
+    "test_faults_runs.py::test_a_killed_run_with_workers_leaves_no_process_alive":
+        "a CLI subprocess with an ICP pool of 2, killed (5 s each)",
+    "test_faults_runs.py::test_shape_and_pose_scoring_say_their_progress_when_piped": "a shape and a pose run (4 s)",
+    "test_faults_runs.py::test_completeness_writes_summary_md_and_older_runs_still_read": "a completeness run (4 s)",
+    "test_faults_runs.py::test_a_plugin_whose_completions_have_2_points_is_one_line_and_leaves_the_folder_as_it_was":
+        "six refused runs and a completeness run (2 s)",
     "test_icp_backends.py::test_yaw_backend_recovers_a_yaw_motion_and_cannot_tilt": "the yaw solver's gates (3 s)",
     "test_pose.py::test_run_pose_on_sim_00": _SIM + " and runs harness pose (10 s)",
     "test_readme_commands.py::test_the_tables_command_runs_as_written_on_the_committed_results":

@@ -215,10 +215,10 @@ def test_found_run_ignores_the_lock_file(tmp_path):
 def test_a_second_run_on_a_locked_folder_is_refused_naming_the_holder(root, tmp_path, capsys):
     out = tmp_path / "o"
     out.mkdir()
-    with run_lock(out, "test"):
+    with run_lock(out, "harness completeness run"):  # the refusal names the holder's command, not its own
         assert main(_args("registration", root, out)) == 2
         line = _one_error(capsys)
-        assert line == (f"error: {out}: another harness registration run (pid {os.getpid()} on "
+        assert line == (f"error: {out}: another harness completeness run (pid {os.getpid()} on "
                         f"{socket.gethostname()}) is writing this folder; wait for it to finish or choose another --out")
         assert [p.name for p in out.iterdir()] == [LOCK_NAME]  # no work done
         with pytest.raises(DataError, match=f"pid {os.getpid()}"):

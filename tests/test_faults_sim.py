@@ -190,10 +190,10 @@ def test_complete_drive_of_other_settings_is_refused_and_kept(tmp_path, capsys):
 
 def _held_by_a_live_run(out):
     """``out`` as another live simulation leaves it mid-way: its manifest, its lock. This process's pid
-    stands for that run: alive, on this host."""
+    stands for that run: alive, on this host; its lock records its command, as kitti_io.runlock writes it."""
     out.mkdir(parents=True, exist_ok=True)
     (out / PARTIAL).write_text(json.dumps({**SETTINGS, "complete": False, "done": {}}))
-    (out / LOCK_NAME).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname()}))
+    (out / LOCK_NAME).write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(), "what": "simulation"}))
 
 
 def test_second_run_waits_for_the_first(reference, tmp_path, monkeypatch, capsys):

@@ -426,10 +426,10 @@ def test_eval_writes_runs_by_default_and_weights_json_only_when_asked(cache, tmp
 def test_eval_and_train_take_the_folder_lock(cache, tmp_path, monkeypatch, capsys):
     import socket
 
-    held = json.dumps({"pid": os.getpid(), "host": socket.gethostname()})
-    for sub in ("ev", "tr"):
+    for sub, what in (("ev", "vpcnet eval"), ("tr", "vpcnet train")):  # a live holder's lock, as run_lock writes it
         (tmp_path / sub).mkdir()
-        (tmp_path / sub / ".lock").write_text(held)
+        (tmp_path / sub / ".lock").write_text(json.dumps({"pid": os.getpid(), "host": socket.gethostname(),
+                                                          "what": what}))
     assert main(["eval", "--weights", str(shipped_path("pcn")), "--out", str(tmp_path / "ev")]) == 2
     assert "another vpcnet eval" in _one_error_line(capsys.readouterr().err)
     with pytest.raises(DataError, match="another vpcnet train"):

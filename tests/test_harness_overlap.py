@@ -277,7 +277,7 @@ def test_completeness_uses_the_visible_estimator_and_keeps_coverage(scanned_root
     s = json.loads((tmp_path / "c" / "completeness.json").read_text())
     assert s["estimator"] == "visible" and s["estimator_params"]["closing_factor"] == VisibleParams().closing_factor
     assert s["provenance"]["config"]["estimator"] == "visible"
-    md = (tmp_path / "c" / "completeness.md").read_text()
+    md = (tmp_path / "c" / "summary.md").read_text()
     assert "`visible`" in md and "`coverage`" in md
     if s.get("overlap_ratio_intervals"):  # harness.stats present: mean and median with track intervals
         assert s["overlap_ratio_intervals"]["median"]["estimate"] == pytest.approx(row["overlap_ratio"])

@@ -321,7 +321,7 @@ def test_completeness_table_and_an_independent_recomputation(drive, tmp_path):
     assert 0.05 < expect < 0.8  # a partial scan of one side of the car
     assert row["range"] == pytest.approx(np.hypot(*crop.box.center[:2]))
     assert overlap_ratio(crop.points, comp).ratio == pytest.approx(expect)
-    for name in ("completeness.json", "completeness.md", "completeness_hist.png", "completeness_vs_points_range.png"):
+    for name in ("completeness.json", "summary.md", "completeness_hist.png", "completeness_vs_points_range.png"):
         assert (tmp_path / "c" / name).is_file()
     assert res.summary["measured"] == 5 and res.summary["empty"] == 1
 

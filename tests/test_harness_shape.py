@@ -218,7 +218,7 @@ def test_cli_writes_every_output_and_refuses_bad_options(world, tmp_path, capsys
         assert (out / name).is_file(), name
     summary = json.loads((out / "summary.json").read_text())
     assert set(summary["models"]) == {"input", "template", "other half", "truth"}
-    assert "hidden recall @0.05" in capsys.readouterr().out
+    assert "hidden recall @0.02" in capsys.readouterr().out  # the first tau, the number to read
     for bad in (["--taus", "0,0.05"], ["--model", "nope"], ["--model", "template,template"], ["--weights", "x.pt"]):
         rc = main(["shape", "--seq", SEQ, "--kitti-root", str(world["root"]), "--no-mmd", "--out",
                    str(tmp_path / "bad"), *(["--model", "template"] if "--model" not in bad else []), *bad])

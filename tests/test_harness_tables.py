@@ -175,7 +175,7 @@ def test_missing_inputs_skip_their_tables_with_a_note(results, capsys):
 
     for d in ("vpcnet_eval", "seq_a", "seq_b"):
         shutil.rmtree(results / d)
-    assert main(["tables", "--results", str(results)]) == 0
+    assert main(["tables", "--results", str(results), "--out", str(results / "tables")]) == 0
     out = capsys.readouterr().out
     assert "skip Tables 1 and 2" in out and "vpcnet_eval/per_shape.csv" in out and "vpcnet eval" in out
     assert "skip Tables 4 and 5" in out and "skip Completeness" in out
@@ -193,7 +193,7 @@ def test_an_unreadable_input_is_reported_and_the_others_still_made(results, caps
     assert (results / "t2" / "table3_robustness.csv").is_file() and (results / "t2" / "completeness.csv").is_file()
     assert not (results / "t2" / "table4_registration.csv").exists()
     assert "unreadable input" in (results / "t2" / "README.md").read_text()
-    assert main(["tables", "--results", str(results / "nowhere")]) == 2
+    assert main(["tables", "--results", str(results / "nowhere"), "--out", str(results / "t3")]) == 2
 
 
 def test_model_flags_from_weight_names():
