@@ -177,7 +177,6 @@ def cmd_follow(args, argv) -> int:
     from .follow import DEFAULT_MODELS, FollowConfig, run_follow
     from .sequence_list import open_one, parse_sequences
 
-    args.weights = None  # follow has no --weights: NAME@WEIGHTS names a network's own weights
     models = model_list(args, DEFAULT_MODELS, "harness follow")
     cfg = FollowConfig(models=models, preset=args.preset, classes=parse_classes(args.classes),
                        min_points=args.min_points, batch=args.batch)

@@ -158,7 +158,7 @@ def model_list(args, default: tuple[str, ...], refusal: str) -> tuple[str, ...]:
     for m in models:
         if not is_known_model(m):
             raise _unknown_model(m, " (a comma list)")
-    if args.weights is not None:
+    if getattr(args, "weights", None) is not None:  # harness follow has no --weights at all
         raise DataError(args.weights, f"--weights does not apply to {refusal}; give a network weights of one's own "
                                       "as --model NAME@WEIGHTS")
     return models

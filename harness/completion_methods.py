@@ -135,7 +135,7 @@ class FittedTemplateMethod(TemplateMethod):
 
     def fit(self, points: np.ndarray, box: Box) -> tuple[np.ndarray, dict]:
         """(M, 3) the fitted template, velodyne frame, and ``{"scale", "theta", "t", "criterion"}``."""
-        from .pose_refine import _move, align_completion
+        from .pose_refine import align_completion, move_about
         from .template import place_template
 
         p = np.asarray(points, dtype=np.float64)[:, :3]
@@ -150,7 +150,7 @@ class FittedTemplateMethod(TemplateMethod):
             if best is None or res["criterion"] < best[1]["criterion"]:
                 best = (body, res, s)
         body, res, s = best
-        return _move(body, centre, res["theta"], res["t"]), {"scale": s, "theta": res["theta"],
+        return move_about(body, centre, res["theta"], res["t"]), {"scale": s, "theta": res["theta"],
                                                             "t": res["t"].tolist(), "criterion": res["criterion"]}
 
     def complete_crops(self, crops):

@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import SettingError
 
-__all__ = ["RefineParams", "align_completion", "free_space_share", "refine_step", "refine_box"]
+__all__ = ["RefineParams", "align_completion", "move_about", "free_space_share", "refine_step", "refine_box"]
 
 
 @dataclass(frozen=True)
@@ -180,7 +180,7 @@ def _subset(p: np.ndarray, n: int) -> np.ndarray:
     return p[idx]
 
 
-def _move(c: np.ndarray, pivot: np.ndarray, theta: float, t: np.ndarray) -> np.ndarray:
+def move_about(c: np.ndarray, pivot: np.ndarray, theta: float, t: np.ndarray) -> np.ndarray:
     """``R(theta) (c - pivot) + pivot + t`` for points ``c`` (M, 3)."""
     return (c - pivot) @ yaw_matrix(theta).T + pivot + t
 
@@ -247,7 +247,7 @@ def align_completion(points: np.ndarray, completion: np.ndarray, pivot: np.ndarr
     fit = np.empty(K)
     free = np.empty(K)
     for k in range(K):
-        moved = _move(comp, pivot, theta[k], t[k])
+        moved = move_about(comp, pivot, theta[k], t[k])
         fit[k] = float(np.minimum(cKDTree(moved).query(p_all, k=1)[0], params.cap).mean())
         free[k] = fs.share(moved, params.free_space_margin)
     crit = fit + params.free_space_weight * free

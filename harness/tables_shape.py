@@ -70,6 +70,12 @@ def _completeness(results: Path, out: Path) -> list[TableResult]:
 # ------------------------------------------------------------------------------------ shape
 
 
+def _interval_columns(row: dict, name: str, iv: dict | None, scale: float) -> None:
+    """``row[name]``, ``row[name CI lo]``, ``row[name CI hi]`` from an interval dict (None where absent), scaled."""
+    for col, key in ((name, "estimate"), (f"{name} CI lo", "lo"), (f"{name} CI hi", "hi")):
+        row[col] = None if not iv or iv.get(key) is None else iv[key] * scale
+
+
 def find_shape_runs(results: Path) -> list[tuple[str, Path]]:
     """(label, folder) of every ``<results>/<seq>/shape`` run with a shape.csv and its shape.json."""
     return [(p.parent.parent.name, p.parent) for p in sorted(Path(results).glob("*/shape/shape.csv"))
@@ -99,10 +105,7 @@ def shape_table(runs: list[tuple[str, pd.DataFrame, dict]]) -> pd.DataFrame:
                                         ("consistency_l1", "Consistency L1 x10^3", 1e3)]
                                      + [(f"truth_hidden_recall_{t:g}", f"true hidden recall @{t:g}", 1.0) for t in cfg.taus]
                                      + [("truth_cd_l1", "true CD-L1 x10^3", 1e3)]):
-                iv = e.get(col, {}).get("mean")
-                row[name] = None if not iv or iv.get("estimate") is None else iv["estimate"] * scale
-                row[f"{name} CI lo"] = None if not iv or iv.get("lo") is None else iv["lo"] * scale
-                row[f"{name} CI hi"] = None if not iv or iv.get("hi") is None else iv["hi"] * scale
+                _interval_columns(row, name, e.get(col, {}).get("mean"), scale)
             rows.append(row)
     return pd.DataFrame(rows)
 
@@ -152,10 +155,7 @@ def follow_table(runs: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
             for key, name, scale in ([(f, f"{f} ratio", 1.0) for f in summary["families"]]
                                      + [("turned", "turned %", 100.0),
                                         ("turned_big", f"turned % (>= {summary['turn_min_points']} pts)", 100.0)]):
-                iv = e[key]
-                row[name] = None if iv.get("estimate") is None else iv["estimate"] * scale
-                row[f"{name} CI lo"] = None if iv.get("lo") is None else iv["lo"] * scale
-                row[f"{name} CI hi"] = None if iv.get("hi") is None else iv["hi"] * scale
+                _interval_columns(row, name, e[key], scale)
             rows.append(row)
     return pd.DataFrame(rows)
 
