@@ -22,7 +22,8 @@ simulated validation drives, where the truth is known (``box_errors/detected_sim
   turn round; with ``detected`` a turn near 90 deg can be stretched up to 135 deg);
 * ``detected_wide`` adds to every turn a uniform one in +-``yaw_spread_deg`` = 15 deg: the measured turns are
   mostly tiny (median 2.2 deg), and a network trained on them alone hardly follows a turn of 5-10 deg
-  (PCN trained with ``detected``: follow ratio 0.10 for yaw against 0.73 for shifts on real crops);
+  (PCN trained with ``detected``: follow ratio 0.01 for yaw against 0.76 and 0.85 for shifts on the real
+  sample, results/tracking_0000/follow);
 * with probability ``clean`` the sample keeps its perfect box.
 """
 from __future__ import annotations
