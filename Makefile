@@ -41,14 +41,24 @@ bench: $(BENCH_STAMP)
 	$(PY) bench/sim_realism.py
 	$(PY) bench/scan_to_model.py --pairs 200
 
-# Registration and completeness on the simulated drive sim_00 (made in the simulation cache on first use,
-# no dataset needed) with the shipped weights, then the registration summary. Into runs/demo/, a folder
-# of the user's own: the committed results/sim_00 is remade only by scripts/regenerate_results.sh.
+# Registration (labelled boxes, then the label-free detector stand-in) and completeness on the simulated
+# drive sim_00 (made in the simulation cache on first use, no dataset needed) with the shipped weights; then
+# the two verdict sentences (line 3 of each summary.md) and where the rest is. Into runs/demo/, a folder of
+# the user's own: the committed results/sim_00 is remade only by scripts/regenerate_results.sh.
 DEMO ?= runs/demo
 demo: setup
-	$(VENV)/bin/harness registration --seq sim_00 --out $(DEMO)/sim_00/registration
-	$(VENV)/bin/harness completeness --seq sim_00 --out $(DEMO)/sim_00/completeness
-	cat $(DEMO)/sim_00/registration/summary.md
+	$(VENV)/bin/harness registration --seq sim_00 --quiet --out $(DEMO)/sim_00/registration
+	$(VENV)/bin/harness registration --seq sim_00 --box-source detected --quiet --out $(DEMO)/sim_00/registration-detected
+	$(VENV)/bin/harness completeness --seq sim_00 --quiet --out $(DEMO)/sim_00/completeness
+	@echo
+	@echo "== In labelled boxes (the paper's protocol; the label carries the pose):"
+	@sed -n 3p $(DEMO)/sim_00/registration/summary.md
+	@echo
+	@echo "== In detected boxes (label-free):"
+	@sed -n 3p $(DEMO)/sim_00/registration-detected/summary.md
+	@echo
+	@echo "The rest: $(DEMO)/sim_00/registration/summary.md, $(DEMO)/sim_00/registration-detected/summary.md,"
+	@echo "$(DEMO)/sim_00/completeness/summary.md (pairs.csv beside each)."
 
 clean-venv:
 	rm -rf $(VENV)

@@ -22,6 +22,8 @@ import numpy as np
 
 from kitti_io.boxes import Box
 
+from .stats import N_BOOT
+
 __all__ = ["heading_error_deg", "centre_errors", "footprint", "bev_iou", "iou_3d", "bev_iou_many", "iou_3d_many",
            "box_errors", "ERROR_COLUMNS"]
 
@@ -115,7 +117,7 @@ def iou_3d_many(a: Sequence[Box], b: Sequence[Box]) -> np.ndarray:
     return np.array([iou_3d(x, y) for x, y in zip(a, b)], dtype=np.float64)
 
 
-def summarize_box_errors(est: Sequence[Box], gt: Sequence[Box], groups, n_boot: int = 2000,
+def summarize_box_errors(est: Sequence[Box], gt: Sequence[Box], groups, n_boot: int = N_BOOT,
                          level: float = 0.95) -> dict:
     """How far a box source's boxes are from the labels: the numbers a summary states beside its results.
 

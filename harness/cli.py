@@ -84,6 +84,11 @@ def _registration_parser(sub) -> None:
                    help="completed (default, the paper's: completion onto completion), scan-to-model (each partial "
                         "crop onto the other frame's completion; the partial side carries no box) or two-stage (the "
                         "completions for the coarse alignment with the global solver, the partial crops for the fine one)")
+    p.add_argument("--no-stability", dest="stability", action="store_false",
+                   help="skip the stability rerun (each registered pair registered again with its frame_a points "
+                        "moved by a seeded 1e-6 m, to mark the pairs whose error flips: pairs.csv rot_err_*_perturbed, "
+                        "unstable_*); it adds about 15%% of CPU time to a default run and 65%% to a scan-to-model run "
+                        "(default: on)")
     p.add_argument("--workers", type=int, default=1,
                    help="processes for ICP, one pool for every sequence; results do not depend on it (default 1)")
     p.add_argument("--scheduler", default=None, metavar="ADDRESS",
@@ -292,7 +297,7 @@ def _registration_config(args):
                               icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
                               n_examples=args.examples, batch=args.batch, icp=args.icp,
                               icp_method=args.icp_method.replace("-", "_"), pairs=args.pairs, protocol=args.protocol,
-                              icp_max_turn=args.icp_max_turn)
+                              icp_max_turn=args.icp_max_turn, stability=args.stability)
 
 
 def _registration(args, names, cfg, ctx) -> int:
@@ -308,7 +313,8 @@ def _registration(args, names, cfg, ctx) -> int:
         for name in names:
             _print_summary(f"{label} {name}" + (" (finished earlier)" if name in res.skipped else ""),
                            res.summary["per_sequence"][name])
-        _print_summary(f"{label} all {len(names)} sequences, pooled", res.summary["overall"])
+        _print_summary(f"{label} all {len(names)} sequences, pooled",
+                       {**res.summary["overall"], "verdict": res.summary.get("verdict")})
         print(f"-> {res.out}/<seq>/pairs.csv, {res.out}/summary.md, timings.json")
         return 0
     with ctx.timer.stage("load"):
@@ -336,6 +342,8 @@ def _print_summary(label: str, s: dict) -> None:
     print(f"[{label}] {s['pairs']} pairs ({s['registered']} registered, {s['not_registered']} not): "
           f"rotation partial {f(e['partial']['rot_err']['mean'], 'deg')} / complete {f(e['complete']['rot_err']['mean'], 'deg')}, "
           f"translation partial {f(e['partial']['trans_err']['mean'], 'm')} / complete {f(e['complete']['trans_err']['mean'], 'm')} (means)")
+    if s.get("verdict"):
+        print(f"[{label}] " + s["verdict"]["sentence"].replace("**", ""))
 
 
 def cmd_completeness(args, argv) -> int:
@@ -392,14 +400,15 @@ def cmd_shape(args, argv) -> int:
     else:
         drive, frames = open_one(names[0], args.kitti_root, args.frames)
         res = run_shape(drive, ctx, cfg, frames=frames)
+    from .report_baselines import interval_text
+
     tau = cfg.taus[0]  # the smallest threshold (0.02 by default): the hidden recall to read (README)
     t = f"hidden_recall_{tau:g}"
     for m, e in res.summary["models"].items():
         ci = e.get(t, {}).get("mean", {})
         if ci.get("estimate") is None:
             continue
-        iv = "" if ci.get("lo") is None else f" [{ci['lo']:.3f}, {ci['hi']:.3f}]"
-        print(f"{m}: hidden recall @{tau:g} {ci['estimate']:.3f}{iv} over {e['hidden_scored']} crops")
+        print(f"{m}: hidden recall @{tau:g} {interval_text(ci)} over {e['hidden_scored']} crops")
     print(f"-> {res.out}/shape.csv, {res.out}/summary.md")
     return 0
 

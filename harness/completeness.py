@@ -240,6 +240,7 @@ def run_completeness(drive: Drive, ctx: RunContext | str | Path, config: Complet
     """
     from .completions import completer_for
     from .inputs import load_crops
+    from .summary_verdicts import completeness_verdict
 
     ctx = RunContext.of(ctx)
     config = config or CompletenessConfig()
@@ -251,6 +252,7 @@ def run_completeness(drive: Drive, ctx: RunContext | str | Path, config: Complet
     write_csv(table, ctx.out / "completeness.csv")
     prov = ctx.provenance(_run_config(drive, cs.frames, config, completer, ctx))
     summary = _summary(drive, table, config, completer, prov)
+    summary["verdict"] = completeness_verdict(summary["overlap_ratio_intervals"], config.model, summary["box_source"])
     summary["figures"] = _figures(table, summary["measured"], ctx)
     write_json(ctx.out / "completeness.json", summary)
     write_text(ctx.out / SUMMARY_MD, _markdown(drive, table, summary, config, completer))
@@ -352,7 +354,7 @@ def _markdown(drive: Drive, table: pd.DataFrame, summary: dict, config: Complete
                                                "share_below_0.5")}])
     qt.columns = ["crops", "mean", "min", "q10", "q25", "median", "q75", "q90", "max", "share < 0.5"]
     cov, figs = summary["coverage_ratio"], summary["figures"]
-    md = [f"# Completeness (overlap ratio) of the crops of {drive.name}", "",
+    md = [f"# Completeness (overlap ratio) of the crops of {drive.name}", "", summary["verdict"]["sentence"], "",
           f"R_o = S_p / S_c: the share of the completed surface that the input observes. Estimator: "
           f"{summary['estimator_description']} "
           f"Completions: {config.model} ({completer.info.get('name')}, sha256 `{completer.fingerprint}`) in "
@@ -404,15 +406,22 @@ def _intervals(table: pd.DataFrame) -> dict | None:
 
 
 def _interval_text(iv: dict | None) -> str:
+    """The mean and median R_o with their track intervals; below :data:`harness.verdict.MIN_TRACKS` tracks
+    the estimates only, with "too few tracks for an interval"."""
+    from .verdict import enough_tracks, too_few_text
+
     if not iv:
         return ""
 
     def one(d):
-        if d["estimate"] is None:
-            return "n/a"
-        ci = "" if d["lo"] is None else f" [{d['lo']:.3f}, {d['hi']:.3f}]"
-        return f"{d['estimate']:.3f}{ci}"
+        from .report_baselines import interval_text
+
+        return interval_text(d, empty="n/a")
 
     m, q = iv["mean"], iv["median"]
+    if not enough_tracks(m["groups"]):
+        return (f"Mean R_o {m['estimate'] if m['estimate'] is None else format(m['estimate'], '.3f')}, median "
+                f"{q['estimate'] if q['estimate'] is None else format(q['estimate'], '.3f')} over {m['groups']} "
+                f"tracks: {too_few_text(m['groups'])}.")
     return (f"Mean R_o {one(m)}, median {one(q)} ({int(m['level'] * 100)}% intervals, bootstrap over the "
             f"{m['groups']} tracks: whole tracks resampled, harness.stats).")

@@ -153,6 +153,7 @@ def run_follow(drive: Drive, ctx: RunContext | str | Path, config: FollowConfig 
     """
     from .completions import make_completer
     from .inputs import load_crops
+    from .summary_verdicts import follow_verdicts
 
     ctx = RunContext.of(ctx)
     config = config or FollowConfig()
@@ -185,6 +186,7 @@ def run_follow(drive: Drive, ctx: RunContext | str | Path, config: FollowConfig 
     summary.update({"seq": drive.name, "crops": len(crops), "min_points": config.min_points,
                     "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint} for m, c in completers.items()},
                     "provenance": ctx.provenance(settings)})
+    summary["verdicts"] = follow_verdicts(summary)  # the opening of summary.md
     write_json(ctx.out / "summary.json", summary)
     write_text(ctx.out / "summary.md", "\n".join(follow_report(summary)) + "\n")
     return FollowResult(rows, summary, ctx.out)
@@ -230,27 +232,40 @@ def summarize_follow(rows: pd.DataFrame, order: list[str]) -> dict:
 
 
 def _fmt(ci: dict, pct: bool = False) -> str:
+    """``0.08 [0.06, 0.10]`` (``pct``: ``9% [0, 20]``); the estimate alone, marked, below
+    :data:`harness.verdict.MIN_TRACKS` tracks."""
+    from .verdict import enough_tracks, too_few_text
+
     if ci.get("estimate") is None:
         return "n/a"
     k = 100.0 if pct else 1.0
     v = f"{k * ci['estimate']:.{0 if pct else 2}f}{'%' if pct else ''}"
     if ci.get("lo") is None:
         return v + " (one track)"
+    if not enough_tracks(ci.get("groups")):
+        return v + f" ({too_few_text(ci.get('groups'))})"
     return v + f" [{k * ci['lo']:.{0 if pct else 2}f}, {k * ci['hi']:.{0 if pct else 2}f}]"
 
 
 def follow_report(summary: dict) -> list[str]:
-    """summary.md: the headline table (mean ratio per family, turned shares), then the bins."""
+    """summary.md: the verdicts (:func:`harness.summary_verdicts.follow_verdicts`), the headline table (mean
+    ratio per family, turned shares), then the bins."""
+    from .summary_verdicts import follow_verdict_lines, follow_verdicts
+    from .verdict import MIN_TRACKS
+
     fams = summary["families"]
     big = summary["turn_min_points"]
+    verdicts = summary.get("verdicts") or follow_verdicts(summary)
     lines = [f"# Follow: do completions move with their points? {summary.get('seq', '')}", "",
+             *follow_verdict_lines({**summary, "verdicts": verdicts}),
              f"{summary.get('crops', '?')} crops with >= {summary.get('min_points', '?')} points of "
              f"{summary['tracks']} tracks, labelled boxes. Each crop's points are moved inside its box (yaw "
              "+-5 and +-10 deg, shift +-0.05 car lengths along the length and across, scale x0.9 and x1.1, a "
              "180-deg turn) and completed again in the same box. Follow ratio: the completion's own motion over "
              "the points' (1: it follows the points, 0: it stays on the box; `input` is 1 and `template` 0 by "
              "construction). Turned: share of crops whose completion turns with a 180-deg turn of the points "
-             f"(all crops, and crops with >= {big} points). 95% intervals resample whole tracks.", "",
+             f"(all crops, and crops with >= {big} points). 95% intervals resample whole tracks (none is given over "
+             f"fewer than {MIN_TRACKS} tracks).", "",
              "| model | crops | " + " | ".join(f"{f} ratio" for f in fams) + f" | turned | turned (>= {big} pts) |",
              "|---|---|" + "---|" * (len(fams) + 2)]
     for m, e in summary["models"].items():

@@ -101,8 +101,11 @@ def combine_registration(tables: dict[str, pd.DataFrame]) -> dict:
     per = {seq: summarize(p) for seq, p in tables.items()}
     pooled = pd.concat([p.assign(seq=seq) for seq, p in tables.items()], ignore_index=True) if tables else \
         pd.DataFrame(columns=[*PAIR_COLUMNS, "seq"])
+    from .registration_stats import still_statistics
+
     overall = summarize(pooled, groups=list(track_groups(pooled)))
     overall["statistics"]["groups"] = "seq/track_id"
+    overall["still"] = still_statistics(pooled, groups=list(track_groups(pooled)))
     rows = [_reg_row(seq, s) for seq, s in per.items()] + [_reg_row("all (pooled)", overall)]
     return {"per_sequence": per, "overall": overall, "table": rows}
 
@@ -170,6 +173,7 @@ def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, c
         tables = {name: reg.read_pairs(ctx.out / name / "pairs.csv") for name in names}
         combined = combine_registration(tables)
         summary = _registration_summary(names, frames, skipped, combined, config, completer, ctx)
+        summary["verdict"] = _pooled_verdict(summary)
         write_json(ctx.out / "summary.json", summary)
         _write_registration_md(ctx.out, summary, timer.result(), per_timings)
     timings = {**timer.result(), "sequences": per_timings, "workers": ctx.workers,
@@ -224,6 +228,13 @@ def _icp_words(cfg: dict) -> str:
     return describe_icp(cfg.get("icp", "open3d"), cfg.get("icp_method", "point_to_point"))
 
 
+def _pooled_verdict(summary: dict) -> dict:
+    """The verdict of the pooled pairs (:func:`harness.report_baselines.registration_verdict`)."""
+    from .report_baselines import registration_verdict
+
+    return registration_verdict({**summary["overall"], "model": summary["model"], "box_source": summary["box_source"]})
+
+
 def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings: dict) -> None:
     from kitti_io.provenance import provenance_markdown
 
@@ -231,9 +242,11 @@ def _write_registration_md(out: Path, summary: dict, timings: dict, per_timings:
     from .timing import STAGES, timings_markdown
 
     names = summary["sequences"]
+    pooled_verdict = summary.get("verdict") or _pooled_verdict(summary)
     cfg = summary["provenance"]["config"]
     w = summary["weights"]
     md = [f"# Registration over {len(names)} sequences: {', '.join(names)}", "",
+          pooled_verdict["sentence"], "",
           f"Each sequence ran into its own folder (`<seq>/summary.md`, `<seq>/pairs.csv`) with the same settings: "
           f"interval {cfg['interval']}, {cfg.get('pairs', 'adjacent')} pairs, protocol "
           f"{cfg.get('protocol', 'completed')}, {_icp_words(cfg)} from the identity, max correspondence distance "
@@ -334,6 +347,7 @@ def run_completeness_sequences(names: list[str], ctx: RunContext | str | Path, c
     """
     from .completeness import CompletenessConfig
     from .completions import completer_for
+    from .summary_verdicts import completeness_intervals, completeness_verdict
 
     ctx = RunContext.of(ctx)
     config = config or CompletenessConfig()
@@ -346,6 +360,8 @@ def run_completeness_sequences(names: list[str], ctx: RunContext | str | Path, c
     tables = {name: _read_completeness(ctx.out / name / "completeness.csv") for name in names}
     combined = combine_completeness(tables)
     summary = _completeness_summary(names, frames, skipped, combined, config, completer, ctx)
+    summary["overall_intervals"] = completeness_intervals(tables)  # resampling seq/track
+    summary["verdict"] = completeness_verdict(summary["overall_intervals"], config.model, summary["box_source"])
     write_json(ctx.out / "summary.json", summary)
     _write_completeness_md(ctx.out, summary, config, completer)
     return MultiResult(names, tables, summary, skipped, ctx.out)
@@ -395,6 +411,7 @@ def _write_completeness_md(out: Path, summary: dict, config, completer) -> None:
 
     names, skipped, prov = summary["sequences"], summary["skipped"], summary["provenance"]
     md = [f"# Completeness (overlap ratio) over {len(names)} sequences: {', '.join(names)}", "",
+          summary["verdict"]["sentence"], "",
           f"R_o = S_p / S_c of every crop, per sequence in `<seq>/summary.md`; completions: {config.model} "
           f"({completer.info.get('name')}) in {config.box_source.describe()}; frames "
           f"`{prov['config']['frames'] or 'all'}` of every sequence. The last row pools the crops of every sequence "

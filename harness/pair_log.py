@@ -23,7 +23,8 @@ MANIFEST = "registration.json"
 PROGRESS = ".progress.jsonl"
 
 # Manifests written before these settings existed were made with these values.
-_LEGACY_SETTINGS = {"icp": "open3d", "icp_method": "point_to_point", "pairs": "adjacent", "protocol": "completed"}
+_LEGACY_SETTINGS = {"icp": "open3d", "icp_method": "point_to_point", "pairs": "adjacent", "protocol": "completed",
+                    "stability": False}  # no stability rerun: continued by --no-stability only
 
 PairKey = tuple[int, int, int]  # (track_id, frame_a, frame_b)
 

@@ -3,6 +3,13 @@
 Kept apart from :mod:`harness.registration` so that a spawned ICP worker imports only what ICP needs
 (numpy, scipy, Open3D or small_gicp and :mod:`harness.icp` / :mod:`harness.rotations`), not the
 completion code and the network behind it: a worker starts faster and holds less memory.
+
+Unless ``stability=False`` (``--no-stability``), every registered pair is registered a second time per input with
+the frame_a clouds (the source crop and, where the protocol uses it, its completion; velodyne frame of frame_a)
+moved by a seeded micrometre (:func:`perturbation`, :data:`STABILITY_PERTURBATION_M`): the same solver, the same
+frame_b clouds. The rotation error of that rerun is the pair's stability figure (:data:`STABILITY_COLUMNS`); a
+pair whose rotation error moves by more than :data:`UNSTABLE_DEG` under it is *unstable* (chaotic: an equivalent
+input, e.g. a completion that differs by 7e-15 m, can give a very different error).
 """
 from __future__ import annotations
 
@@ -12,7 +19,9 @@ from .icp import GLOBAL_MAX_TURN_DEG, register_icp
 from .rotations import rotation_error_deg, rotation_error_paper_form_deg, translation_error
 from .timing import peak_rss_mb
 
-__all__ = ["register_pair", "S2M_COLUMNS", "TWO_STAGE_COLUMNS", "FINE_GATES"]
+__all__ = ["register_pair", "S2M_COLUMNS", "TWO_STAGE_COLUMNS", "FINE_GATES", "STABILITY_COLUMNS",
+           "STABILITY_PERTURBATION_M", "UNSTABLE_DEG", "STABILITY_SEED", "STABILITY_SETTINGS", "perturbation",
+           "EXTRA_ESTIMATES"]
 
 
 def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
@@ -28,11 +37,52 @@ S2M_COLUMNS = ["rot_err_partial_4dof", "trans_err_partial_4dof", "rot_err_s2m_ab
 TWO_STAGE_COLUMNS = ["rot_err_coarse", "trans_err_coarse", "fitness_coarse"]
 FINE_GATES = (0.1,)  # the two-stage protocol's fine stage: these gates (m), then the run's max distance
 
+# The stability rerun: every frame_a point moved by a seeded unit vector times this many metres (a micrometre,
+# far below a scanner's precision, so the two inputs are equivalent), and a pair is unstable on an input when its
+# rotation error moves by more than UNSTABLE_DEG under it.
+STABILITY_PERTURBATION_M = 1e-6
+UNSTABLE_DEG = 1.0
+STABILITY_SEED = 0
+# As registration.json records them (harness.registration.run_settings).
+STABILITY_SETTINGS = {"perturbation_m": STABILITY_PERTURBATION_M, "threshold_deg": UNSTABLE_DEG,
+                      "seed": STABILITY_SEED}
+# pairs.csv columns of the stability rerun (every protocol), after the protocol's own columns: the rotation error
+# (deg) with the frame_a inputs perturbed, and 1 when |rot_err_x - rot_err_x_perturbed| > UNSTABLE_DEG, else 0.
+STABILITY_COLUMNS = ["rot_err_partial_perturbed", "rot_err_complete_perturbed", "unstable_partial",
+                     "unstable_complete"]
+# Estimates (12 numbers, R row-major then t, frame_a -> frame_b) a protocol logs beside est_partial / est_complete;
+# pairs.csv holds each as the 4x4 column T_<name>.
+EXTRA_ESTIMATES = {"completed": (), "scan-to-model": ("partial_4dof", "s2m_ab", "s2m_ba"), "two-stage": ("coarse",)}
+
+
+def perturbation(xyz: np.ndarray, seed: int = STABILITY_SEED, size: float = STABILITY_PERTURBATION_M) -> np.ndarray:
+    """(N, 3) float64 offsets of length exactly ``size`` metres (up to rounding) for the points ``xyz`` (N, 3).
+
+    Each point's direction is a function of the point itself (a hash of its coordinates: the fractional parts
+    of scaled sines of fixed random projections drawn from ``np.random.default_rng(seed)``), so the same points get
+    the same offsets in any order (a crop re-cut from another layout of the same scan keeps its rerun) and in
+    every worker; the directions spread over the sphere, so centred ICP cannot remove them as one shift.
+    """
+    p = np.asarray(xyz, dtype=np.float64)[:, :3]
+    proj = np.random.default_rng(seed).uniform(-1.0, 1.0, (3, 3)) * 1.0e4
+    # hashed on a 0.1 mm grid, so a point moved by rounding (a float32 round trip, another batch) keeps its offset
+    h = np.sin(np.round(p * 1.0e4) @ proj * 1.0e-4) * 43758.5453
+    v = h - np.floor(h) - 0.5  # uniform in the cube (-0.5, 0.5)^3, point by point
+    v = np.where(np.linalg.norm(v, axis=1, keepdims=True) > 1e-9, v, np.array([1.0, 0.0, 0.0]))
+    return v / np.linalg.norm(v, axis=1, keepdims=True) * float(size)
+
+
+def _perturbed(points: np.ndarray) -> np.ndarray:
+    """(N, 3) float64: the xyz of ``points`` (N, >=3) plus :func:`perturbation` (in float64: a float32 crop 10 m
+    away cannot hold a micrometre)."""
+    xyz = np.asarray(points, dtype=np.float64)[:, :3]
+    return xyz + perturbation(xyz)
+
 
 def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.ndarray, complete_b: np.ndarray,
                   R_gt: np.ndarray, t_gt: np.ndarray, max_dist: float = 0.05, max_iter: int = 100,
                   icp: str = "open3d", icp_method: str = "point_to_point", protocol: str = "completed",
-                  max_turn_deg: float = GLOBAL_MAX_TURN_DEG) -> dict:
+                  max_turn_deg: float = GLOBAL_MAX_TURN_DEG, stability: bool = True) -> dict:
     """Register one pair on both inputs and measure both against the ground truth.
 
     Args:
@@ -49,37 +99,30 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
             'two-stage' (coarse: completion a onto completion b with the ``global`` back-end; fine: partial a
             onto partial b with the yaw-only solver from the coarse estimate, gates :data:`FINE_GATES` then
             ``max_dist``; the ``complete`` keys hold the fine estimate, :data:`TWO_STAGE_COLUMNS` the coarse one).
+        stability: also run each input's registration again with the frame_a clouds (``partial_a`` and
+            ``complete_a``, velodyne frame of frame_a) moved by :func:`perturbation` and add
+            :data:`STABILITY_COLUMNS` (False: those keys are left out).
 
     Returns:
         dict with, for ``x`` in partial / complete: ``rot_err_x`` (deg), ``trans_err_x`` (m),
         ``rot_err_paper_form_x`` (deg), ``fitness_x``, ``inlier_rmse_x``, ``est_x`` (the estimate as 12
-        numbers: R row-major then t), and ``note`` ('' or warnings). With 'scan-to-model' the ``complete``
-        keys hold its chosen direction, and the row adds :data:`S2M_COLUMNS`: both directions' errors, the
-        chosen direction, and ``*_partial_4dof``, the partial crops registered with the same yaw-only
-        solver and start (partial a onto partial b as the "model"), the like-for-like baseline.
+        numbers: R row-major then t, mapping frame_a's velodyne coordinates onto frame_b's), and ``note``
+        ('' or warnings). With 'scan-to-model' the ``complete`` keys hold its chosen direction, and the row adds
+        :data:`S2M_COLUMNS`: both directions' errors, the chosen direction, and ``*_partial_4dof``, the partial
+        crops registered with the same yaw-only solver and start (partial a onto partial b as the "model"), the
+        like-for-like baseline; and the estimates ``est_partial_4dof``, ``est_s2m_ab``, ``est_s2m_ba``
+        (:data:`EXTRA_ESTIMATES`; with 'two-stage': ``est_coarse``). With ``stability``: ``rot_err_x_perturbed``
+        (deg) and ``unstable_x`` (1 when ``|rot_err_x - rot_err_x_perturbed| >`` :data:`UNSTABLE_DEG`, else 0).
     """
+    if protocol not in ("completed", "scan-to-model", "two-stage"):
+        raise ValueError(f"unknown protocol {protocol!r}")
+    solve = _Solver(partial_b, complete_b, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol, max_turn_deg)
     row: dict = {}
     notes = []
-    inputs = [("partial", (partial_a, partial_b))]
-    if protocol in ("completed", "two-stage"):
-        inputs.append(("complete", (complete_a, complete_b)))
-    elif protocol != "scan-to-model":
-        raise ValueError(f"unknown protocol {protocol!r}")
-    for name, (src, tgt) in inputs:
-        if name == "complete" and protocol == "two-stage":
-            from .scan_to_model import refine_from
-
-            coarse = register_icp(src, tgt, max_dist, max_iter, backend="global", method=icp_method,
-                                  max_turn_deg=max_turn_deg)
-            row["rot_err_coarse"] = rotation_error_deg(coarse.R, R_gt)
-            row["trans_err_coarse"] = translation_error(coarse.t, t_gt)
-            row["fitness_coarse"] = coarse.fitness
-            row["est_coarse"] = _transform_list(coarse.R, coarse.t)
-            gates = tuple(g for g in FINE_GATES if g > max_dist) + (float(max_dist),)
-            est = refine_from(partial_a, partial_b, coarse.matrix, gates, max_iter, icp_method)
-        else:
-            est = register_icp(src, tgt, max_dist, max_iter, backend=icp, method=icp_method,
-                               max_turn_deg=max_turn_deg)
+    inputs = ["partial"] if protocol == "scan-to-model" else ["partial", "complete"]
+    for name in inputs:
+        est, extra = solve(name, partial_a, complete_a)
+        row.update(extra)
         row[f"rot_err_{name}"] = rotation_error_deg(est.R, R_gt)
         row[f"trans_err_{name}"] = translation_error(est.t, t_gt)
         row[f"rot_err_paper_form_{name}"] = rotation_error_paper_form_deg(est.R, R_gt)
@@ -89,25 +132,73 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
         if est.fitness == 0.0:
             notes.append(f"{name}: no ICP correspondence within {max_dist:g} m (estimate = centroid alignment)")
     if protocol == "scan-to-model":
-        from .scan_to_model import ScanToModelParams, register_pair_scan_to_model, register_scan_to_model
+        from .scan_to_model import ScanToModelParams, register_scan_to_model
 
-        s = register_pair_scan_to_model(partial_a[:, :3], partial_b[:, :3], complete_a, complete_b, R_gt, t_gt)
+        _, s = solve("complete", partial_a, complete_a)
         for k in ("rot_err", "trans_err", "rot_err_paper_form", "fitness", "inlier_rmse", "est"):
             row[f"{k}_complete"] = s[f"{k}_s2m_best"]
         for k in S2M_COLUMNS[2:]:
             row[k] = s[k]
+        row["est_s2m_ab"], row["est_s2m_ba"] = s["est_s2m_ab"], s["est_s2m_ba"]
         p4 = register_scan_to_model(partial_a[:, :3], partial_b[:, :3], ScanToModelParams())
         row["rot_err_partial_4dof"] = rotation_error_deg(p4.R, R_gt)
         row["trans_err_partial_4dof"] = translation_error(p4.t, t_gt)
+        row["est_partial_4dof"] = _transform_list(p4.R, p4.t)
         if s["note"]:
             notes.append(s["note"])
     row["note"] = "; ".join(notes)
+    if stability:
+        pa, ca = _perturbed(partial_a), _perturbed(complete_a)
+        for name in ("partial", "complete"):
+            est, _ = solve(name, pa, ca)
+            row[f"rot_err_{name}_perturbed"] = rotation_error_deg(est.R, R_gt)
+        for name in ("partial", "complete"):
+            row[f"unstable_{name}"] = int(abs(row[f"rot_err_{name}"] - row[f"rot_err_{name}_perturbed"]) > UNSTABLE_DEG)
     return row
+
+
+class _Solver:
+    """One input's registration of a pair, the frame_b clouds fixed (``partial_b`` (N_b, >=3), ``complete_b`` (M, 3),
+    velodyne frame of frame_b) and the frame_a clouds given per call: ``solver(name, partial_a (N_a, >=3),
+    complete_a (M, 3), both in frame_a's velodyne frame) -> (estimate frame_a -> frame_b with R (3, 3), t (3,),
+    fitness, inlier_rmse; the row keys the protocol adds)``, ``name`` 'partial' or 'complete'."""
+
+    def __init__(self, partial_b, complete_b, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol, max_turn_deg):
+        self.partial_b, self.complete_b, self.R_gt, self.t_gt = partial_b, complete_b, R_gt, t_gt
+        self.max_dist, self.max_iter, self.icp, self.icp_method = max_dist, max_iter, icp, icp_method
+        self.protocol, self.max_turn_deg = protocol, max_turn_deg
+
+    def __call__(self, name: str, partial_a: np.ndarray, complete_a: np.ndarray):
+        if name == "partial":
+            return self._icp(partial_a, self.partial_b, self.icp), {}
+        if self.protocol == "completed":
+            return self._icp(complete_a, self.complete_b, self.icp), {}
+        if self.protocol == "two-stage":
+            from .scan_to_model import refine_from
+
+            coarse = self._icp(complete_a, self.complete_b, "global")
+            extra = {"rot_err_coarse": rotation_error_deg(coarse.R, self.R_gt),
+                     "trans_err_coarse": translation_error(coarse.t, self.t_gt), "fitness_coarse": coarse.fitness,
+                     "est_coarse": _transform_list(coarse.R, coarse.t)}
+            gates = tuple(g for g in FINE_GATES if g > self.max_dist) + (float(self.max_dist),)
+            return refine_from(partial_a, self.partial_b, coarse.matrix, gates, self.max_iter, self.icp_method), extra
+        from .icp import IcpResult
+        from .scan_to_model import register_pair_scan_to_model
+
+        s = register_pair_scan_to_model(partial_a[:, :3], self.partial_b[:, :3], complete_a, self.complete_b,
+                                        self.R_gt, self.t_gt)
+        est = np.asarray(s["est_s2m_best"], dtype=np.float64)
+        return IcpResult(est[:9].reshape(3, 3), est[9:12], s["fitness_s2m_best"], s["inlier_rmse_s2m_best"]), s
+
+    def _icp(self, src: np.ndarray, tgt: np.ndarray, backend: str):
+        return register_icp(src, tgt, self.max_dist, self.max_iter, backend=backend, method=self.icp_method,
+                            max_turn_deg=self.max_turn_deg)
 
 
 def _pair_task(key: tuple[int, int, int], pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp: str = "open3d",
                icp_method: str = "point_to_point", protocol: str = "completed",
-               max_turn_deg: float = GLOBAL_MAX_TURN_DEG) -> tuple[tuple, dict, float]:
+               max_turn_deg: float = GLOBAL_MAX_TURN_DEG, stability: bool = True) -> tuple[tuple, dict, float]:
     """Worker entry point (top level, so that it pickles): (key, row, the process's peak RSS in MiB)."""
-    row = register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol, max_turn_deg)
+    row = register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol, max_turn_deg,
+                        stability)
     return key, row, peak_rss_mb()

@@ -93,7 +93,8 @@ def _run(names: list[str], ctx, cfg, frames):
 
 
 def _print_headline(res) -> None:
-    """Each row model's headline errors, the verdict and where the results are."""
+    """Each row model's headline errors, the verdicts (harness.summary_verdicts, then whether a better shape
+    gives a better box) and where the results are."""
     for m in res.summary["order"]:
         e = res.summary["models"][m]
 
@@ -104,6 +105,8 @@ def _print_headline(res) -> None:
         print(f"{m}: {e['crops']} crops: heading mod 180 median {est('heading_err_180', 'median')} deg, "
               f"mod 360 mean {est('heading_err_360', 'mean')} deg, centre xy median {est('centre_err_xy', 'median')} m, "
               f"BEV IoU mean {est('bev_iou', 'mean')}")
+    for v in res.summary.get("verdicts", {}).values():
+        print(v["sentence"].replace("**", ""))
     print(res.summary["verdict"]["sentence"])
     print(f"-> {res.out}/pose.csv, {res.out}/summary.md")
 

@@ -89,8 +89,21 @@ def _direction(ci: dict, col: str) -> str:
 
 def _verdict(paired: dict, order: list[str]) -> dict:
     """Per model against the template (the same procedure with an average car's shape): the direction of the
-    BEV IoU, centre xy and heading-mod-180 mean differences, and one sentence."""
+    BEV IoU, centre xy and heading-mod-180 mean differences, and one sentence; none when the intervals rest
+    on fewer than :data:`harness.verdict.MIN_TRACKS` tracks (the estimates instead)."""
+    from .verdict import enough_tracks, too_few_text
+
     vs = paired.get("vs template", {})
+    groups = [res["bev_iou"]["difference_mean"].get("groups") for res in vs.values()]
+    tracks = min((g for g in groups if g is not None), default=None)
+    if vs and not enough_tracks(tracks):
+        diffs = "; ".join(f"{m} {res['bev_iou']['difference_mean']['estimate']:+.3f}" for m, res in vs.items()
+                          if res["bev_iou"]["difference_mean"].get("estimate") is not None)
+        return {"per_model": {m: {col: "too few tracks" for col in ("bev_iou", "centre_err_xy", "heading_err_180",
+                                                                     "heading_err_360")} for m in vs},
+                "tracks": tracks,
+                "sentence": f"No verdict: {too_few_text(tracks)}. BEV IoU mean difference against the template's "
+                            f"average car: {diffs or 'n/a'}."}
     per = {}
     for m, res in vs.items():
         per[m] = {col: _direction(res[col]["difference_mean"], col)
@@ -120,7 +133,7 @@ def _verdict(paired: dict, order: list[str]) -> dict:
                                 "this procedure).",
                       "worse": "Even the true shape gives a worse box than the template.",
                       }.get(t, "Even the true shape's box does not differ clearly from the template's."))
-    return {"per_model": per, "sentence": " ".join(parts)}
+    return {"per_model": per, "tracks": tracks, "sentence": " ".join(parts)}
 
 
 # ------------------------------------------------------------------------------------ report
@@ -174,10 +187,13 @@ def _by_points(summary: dict) -> pd.DataFrame:
 
 def write_pose_report(out: Path, rows: pd.DataFrame, summary: dict) -> None:
     """``out/summary.json`` and ``out/summary.md`` (headline first)."""
+    from .summary_verdicts import pose_verdict_lines, pose_verdicts
+
     out = Path(out)
+    summary["verdicts"] = pose_verdicts(summary, rows)  # the opening of summary.md
     atomic_write_json(out / "summary.json", summary)
     rows_txt = ", ".join(f"`{m}`" for m in summary["order"])
-    lines = [f"# Pose by box refinement: {summary.get('seq', '')}", "",
+    lines = [f"# Pose by box refinement: {summary.get('seq', '')}", "", *pose_verdict_lines(summary),
              f"Rows: {rows_txt}. `partial` is the starting box fitted to the partial points alone (no "
              "refinement); `template` refines it with the fixed template car; each network refines it with its "
              "completion" + ("; `truth` refines it with the vehicle's true shape (simulated drive): the best "

@@ -4,19 +4,45 @@ Every set is a list of reference clouds in the canonical vehicle frame of docs/d
 (kitti_io/canonical.py): centre of the tight box at the origin, x along the length, y up, z across,
 divided by the box length (a car spans x in [-0.5, 0.5]).
 
-- :func:`procedural_references`: the complete shapes of the procedural test split, made exactly as
-  :func:`vpcnet.data.make_shape` makes a shape's ground truth (``make_vehicle(seed)``, then
+- :func:`procedural_references`: the complete shapes of the procedural test split, made by the code path of
+  :func:`vpcnet.data.make_shape`'s ground truth (``make_vehicle(seed)``, then
   ``sample_vehicle_canonical(mesh, DataConfig().gt_points, seed=seed)`` as float32), thinned to
-  ``points`` with the project's FPS (:func:`vpcnet.fps.farthest_point_sampling`). Cached as one ``.npy``
-  under ``vpcnet.data.cache_root() / "references"``, named by a hash of its settings, written atomically.
+  ``points`` with the project's FPS (:func:`vpcnet.fps.farthest_point_sampling`), built in a child process
+  on numpy's baseline code (below). Cached as one ``.npy`` under ``vpcnet.data.cache_root() / "references"``,
+  named by a hash of its settings, written atomically.
 - :func:`folder_references`: a user's folder of car point clouds or meshes (e.g. ShapeNet cars), each
   rotated from ShapeNet axes into the vehicle frame and normalised by its tight box, as
   :mod:`kitti_io.sim.shapenet` does for models, then into the canonical frame.
+
+Every set is recorded by a checksum, :func:`references_sha256` (SHA-256 of the clouds in order, each its
+shape as two little-endian int64 then its coordinates as little-endian float32, C order), kept by
+:class:`MMDReferences` (``sha256``, ``record``) and written into a shape run's summary with whether it is
+the set the committed results used (:data:`COMMITTED_REFERENCES`, :func:`reference_sentence`).
+
+Why a child process (issue 33: MMD recomputed on another machine differed in 69 of 242 crops, by up to
+1.6% L1 and 2.2% L2). The vehicle meshes use numpy's float64 ``power`` (``x ** p`` of the superellipse
+sections) and ``arctan2``, and numpy dispatches those at run time by CPU: on an AVX-512 processor it runs
+SIMD (SVML) code whose results differ from the libm code other processors run by an ulp or so (measured
+here with numpy 2.4: 16 of 22 float64 operations tried, among them ``power``, ``arctan2``, ``exp`` and
+``log``, give other bits when numpy's X86_V4 / AVX-512 targets are switched off, ``tanh`` also without
+X86_V3; ``sin``, ``cos``, ``sqrt``, ``hypot`` and a 3x3 matmul do not). An ulp moves a boolean seam of
+``manifold3d``, the mesh gets other triangles, and area sampling and FPS then pick other points: with the
+same code and seeds, 53 of the 200 default references differ between numpy's AVX-512 and baseline paths on
+one machine. :func:`procedural_references` therefore builds in a child Python with
+``NPY_DISABLE_CPU_FEATURES`` naming every target numpy dispatches to (and one thread for OpenMP and the
+BLAS), so that every x86-64 machine runs the same baseline code. This removes the difference measured; it
+does not prove bit-identity everywhere: libm (glibc picks FMA variants of ``pow``/``exp`` by CPU, others
+differ), another numpy, manifold3d or fpsample version (without fpsample FPS falls back to torch and picks
+other points), or an Arm processor may still change bits. The checksum says when they did.
 """
 from __future__ import annotations
 
 import hashlib
 import json
+import os
+import subprocess
+import sys
+import tempfile
 from pathlib import Path
 
 import numpy as np
@@ -24,10 +50,15 @@ import numpy as np
 from kitti_io.errors import DataError
 
 __all__ = ["REFERENCES_VERSION", "procedural_references", "procedural_reference", "folder_references",
-           "MMDReferences", "mmd_references",
-           "MESH_SUFFIXES", "POINT_SUFFIXES"]
+           "MMDReferences", "mmd_references", "references_sha256", "reference_sentence",
+           "COMMITTED_REFERENCES", "MESH_SUFFIXES", "POINT_SUFFIXES"]
 
-REFERENCES_VERSION = 1
+#: 2: built on numpy's baseline code in a child process (module docstring); 1 was built in-process.
+REFERENCES_VERSION = 2
+#: The default set (``ShapeConfig``'s ``mmd_refs`` x ``mmd_points``) that the committed results under
+#: results/ were scored against: the set :func:`procedural_references` builds with these settings.
+COMMITTED_REFERENCES = {"refs": 200, "points": 2048, "seed_base": 20_000_000,
+                        "sha256": "d798e94da1b7a560d3713be1ed4a76b895a82dd324871838075027abffd17f6c"}
 MESH_SUFFIXES = (".obj", ".off")
 POINT_SUFFIXES = (".ply", ".pcd", ".npy")  # .ply: a mesh when it has faces, else a point cloud
 
@@ -56,14 +87,60 @@ def procedural_reference(seed: int, points: int = 2048, gt_points: int | None = 
     return _thin(gt, points)
 
 
+def _build_procedural(n: int, points: int, seed_base: int, gt_points: int) -> np.ndarray:
+    """(n, points, 3) float32: procedural shapes ``seed_base ..`` built in this process, on whatever code
+    numpy dispatches to here (:func:`procedural_references` runs it in a child on numpy's baseline)."""
+    return np.stack([procedural_reference(seed_base + i, points, gt_points) for i in range(n)])
+
+
+def _numpy_targets() -> tuple[list[str], dict]:
+    """The CPU targets numpy dispatches to at run time (``__cpu_dispatch__``) and its feature table."""
+    try:
+        from numpy._core import _multiarray_umath as um
+    except ImportError:  # numpy < 2
+        from numpy.core import _multiarray_umath as um
+    return list(getattr(um, "__cpu_dispatch__", [])), dict(getattr(um, "__cpu_features__", {}))
+
+
+def _baseline_child(n: int, points: int, seed_base: int, gt_points: int, out: str) -> None:
+    """The child of :func:`_build_portable`: refuse unless numpy runs no dispatched target, then build."""
+    targets, features = _numpy_targets()
+    on = [t for t in targets if features.get(t)]
+    if on:
+        raise SystemExit(f"numpy still dispatches to {on} (NPY_DISABLE_CPU_FEATURES not honoured)")
+    np.save(out, _build_procedural(n, points, seed_base, gt_points), allow_pickle=False)
+
+
+def _build_portable(n: int, points: int, seed_base: int, gt_points: int) -> np.ndarray:
+    """:func:`_build_procedural` in a child Python whose numpy runs its baseline code only (every dispatched
+    target disabled) and whose OpenMP and BLAS use one thread (module docstring)."""
+    targets, _ = _numpy_targets()
+    env = {k: v for k, v in os.environ.items() if k != "NPY_ENABLE_CPU_FEATURES"}
+    env.update({"NPY_DISABLE_CPU_FEATURES": " ".join(targets), "OMP_NUM_THREADS": "1",
+                "OPENBLAS_NUM_THREADS": "1", "MKL_NUM_THREADS": "1"})
+    root = str(Path(__file__).resolve().parent.parent)  # this checkout first, whatever the child's path
+    env["PYTHONPATH"] = os.pathsep.join([root] + ([env["PYTHONPATH"]] if env.get("PYTHONPATH") else []))
+    with tempfile.TemporaryDirectory(prefix="mmd_refs_") as tmp:
+        out = os.path.join(tmp, "refs.npy")
+        code = ("import sys; from harness.references import _baseline_child; "
+                "_baseline_child(*map(int, sys.argv[1:5]), sys.argv[5])")
+        proc = subprocess.run([sys.executable, "-c", code, str(n), str(points), str(seed_base), str(gt_points), out],
+                              env=env, capture_output=True, text=True)
+        if proc.returncode != 0 or not os.path.isfile(out):
+            tail = (proc.stderr or proc.stdout or "").strip().splitlines()[-5:]
+            raise RuntimeError("building the MMD reference set in a child process failed "
+                               f"(exit {proc.returncode}): " + " | ".join(tail))
+        return np.load(out, allow_pickle=False)
+
+
 def procedural_references(n: int = 200, points: int = 2048, seed_base: int = 20_000_000,
                           gt_points: int | None = None, root: str | Path | None = None,
-                          cache: bool = True) -> np.ndarray:
+                          cache: bool = True, portable: bool = True) -> np.ndarray:
     """The complete shapes of procedural seeds ``seed_base .. seed_base + n - 1``, one array.
 
     Defaults: the procedural test split (``vpcnet.data.SPLIT_BASE['test']`` = 20,000,000; its default
     size is 200 shapes), 2,048 points per car (PCN's and PoinTr's KITTI reference size). Building takes
-    ~0.14 s per car here; the result is cached.
+    ~0.14 s per car here (plus a few seconds to start the child); the result is cached.
 
     Args:
         n: number of shapes.
@@ -72,6 +149,9 @@ def procedural_references(n: int = 200, points: int = 2048, seed_base: int = 20_
         gt_points: surface samples before FPS (default ``DataConfig().gt_points``, 16,384).
         root: cache folder (default ``vpcnet.data.cache_root() / "references"``).
         cache: read and write the cache (False: build in memory only).
+        portable: build in a child process on numpy's baseline code, the same on every x86-64 machine
+            (module docstring); False: in this process, on the code numpy picks for this CPU (not cached,
+            since it may differ from the portable set of the same name).
 
     Returns:
         (n, points, 3) float32, canonical frame (car length 1, y up).
@@ -81,6 +161,8 @@ def procedural_references(n: int = 200, points: int = 2048, seed_base: int = 20_
     if n < 1 or points < 1:
         raise ValueError(f"need n >= 1 and points >= 1, got n={n}, points={points}")
     g = DataConfig().gt_points if gt_points is None else int(gt_points)
+    if not portable:
+        return _build_procedural(n, points, seed_base, g)
     settings = {"kind": "procedural", "n": int(n), "points": int(points), "seed_base": int(seed_base),
                 "gt_points": g, "data_version": DATA_VERSION, "references_version": REFERENCES_VERSION}
     key = hashlib.sha256(json.dumps(settings, sort_keys=True).encode()).hexdigest()[:12]
@@ -90,7 +172,7 @@ def procedural_references(n: int = 200, points: int = 2048, seed_base: int = 20_
         arr = np.load(path, allow_pickle=False)
         if arr.shape == (n, points, 3) and arr.dtype == np.float32:
             return arr
-    arr = np.stack([procedural_reference(seed_base + i, points, g) for i in range(n)])
+    arr = _build_portable(n, points, seed_base, g)
     if cache:
         from .run_folder import save_npy, writing
 
@@ -183,12 +265,60 @@ def folder_references(path: str | Path, points: int = 2048, version: int | None 
     return [_read_one(f, points, version, seed=i) for i, f in enumerate(files)]
 
 
+def references_sha256(references) -> str:
+    """SHA-256 (hex) of a reference set: for each cloud in order, its shape as two little-endian int64 and
+    then its coordinates as little-endian float32 in C order. The sets of this module are float32, so the
+    digest fixes every value MMD computes with (:class:`harness.mmd.ReferenceIndex` widens them to
+    float64 exactly)."""
+    h = hashlib.sha256()
+    for c in (list(references) if not isinstance(references, np.ndarray) or references.ndim == 3 else [references]):
+        a = np.ascontiguousarray(c, dtype="<f4")
+        h.update(np.asarray(a.shape, dtype="<i8").tobytes())
+        h.update(a.tobytes())
+    return h.hexdigest()
+
+
+def reference_sentence(record: dict | None, describe: str | None = None) -> str:
+    """The words of a summary about its MMD reference set: ``describe``, its checksum, and whether it is the
+    set the committed results used (``record``: :attr:`MMDReferences.record`; None: the description
+    alone, as summaries made before checksums were recorded)."""
+    what = (record or {}).get("description") or describe
+    if not record:
+        return what or "not computed"
+    sha, want = record.get("sha256"), record.get("committed_sha256")
+    if sha and sha == want:
+        return (f"{what}; the reference set matches the one the committed results used "
+                f"(sha256 {sha[:16]})")
+    return (f"{what}; it **differs** from the committed results' reference set (sha256 {str(sha)[:16]}, "
+            f"expected {str(want)[:16]}): MMD values are not comparable with results/")
+
+
 class MMDReferences:
     """``mmd(completions, form) -> (n,) values`` against one reference index (:class:`harness.mmd.ReferenceIndex`),
-    with the words that describe the set in the summaries (``describe``)."""
+    with the words that describe the set in the summaries (``describe``), its checksum (``sha256``,
+    :func:`references_sha256` of the clouds the index holds) and ``record``, the dict a summary keeps."""
 
-    def __init__(self, index, describe: str):
+    def __init__(self, index, describe: str, sha256: str | None = None):
         self.index, self.describe = index, describe
+        self.sha256 = sha256 or references_sha256(index.refs)
+
+    @property
+    def matches_committed(self) -> bool:
+        """Whether this is the default set the committed results used (:data:`COMMITTED_REFERENCES`)."""
+        return self.sha256 == COMMITTED_REFERENCES["sha256"]
+
+    @property
+    def record(self) -> dict:
+        """The set as a summary records it: description, size, checksum, the committed set's checksum and
+        whether the two are equal."""
+        sizes = [len(r) for r in self.index.refs]
+        return {"description": self.describe, "refs": len(sizes), "points": [min(sizes), max(sizes)],
+                "sha256": self.sha256, "committed_sha256": COMMITTED_REFERENCES["sha256"],
+                "matches_committed": self.matches_committed}
+
+    def sentence(self) -> str:
+        """:func:`reference_sentence` of :attr:`record`."""
+        return reference_sentence(self.record)
 
     def __call__(self, completions, form):
         from .mmd import mmd
@@ -208,4 +338,4 @@ def mmd_references(folder: str | Path | None, n: int, points: int) -> MMDReferen
         refs = procedural_references(n=n, points=points)
         what = (f"the first {n} procedural test-split shapes (seeds from 20,000,000), "
                 f"{points} points each (FPS)")
-    return MMDReferences(ReferenceIndex(refs), what)
+    return MMDReferences(ReferenceIndex(refs), what, references_sha256(refs))

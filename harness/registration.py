@@ -10,8 +10,11 @@ the labelled boxes (:func:`harness.rotations.gt_motion`).
 
 Outputs under ``out`` (see :func:`run_registration`):
 
-- ``pairs.csv``: one row per pair (:data:`PAIR_COLUMNS`); a pair with fewer than ``min_points`` (3)
-  points in a crop keeps its row with empty errors and a ``note`` saying why;
+- ``pairs.csv``: one row per pair (:data:`PAIR_COLUMNS`, the protocol's own columns, the stability rerun's
+  :data:`STABILITY_COLUMNS`, the still baseline's, then the transforms :data:`TRANSFORM_COLUMNS` and the
+  protocol's extra estimates as ``T_<name>``: 4x4 row-major, 16 numbers, :func:`transform_text`); a pair with
+  fewer than ``min_points`` (3) points in a crop keeps its row with empty errors and transforms and a ``note``
+  saying why;
 - ``summary.json``, ``summary.md``: means and medians per input, improvement in %, counts, the
   per-example table in the form of the paper's Table 5, configuration and provenance;
 - ``examples.csv`` (the Table 5 rows), ``registration_examples.png``, ``error_distributions.png``;
@@ -45,7 +48,8 @@ from .executor import InlineExecutor, as_executor, make_executor
 from .icp import BACKENDS, GLOBAL_MAX_TURN_DEG, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
 from .inputs import load_crops, require_pairs, require_tracks
 from .pair_log import MANIFEST, PROGRESS, PairLog, prepare_registration_folder, registration_finished
-from .pair_task import S2M_COLUMNS, TWO_STAGE_COLUMNS, _pair_task, register_pair
+from .pair_task import (EXTRA_ESTIMATES, S2M_COLUMNS, STABILITY_COLUMNS, STABILITY_SETTINGS, TWO_STAGE_COLUMNS,
+                        _pair_task, register_pair)
 from .registration_stats import (INPUTS, LEVEL, METRICS, MIN_FITNESS, N_BOOT, ROT_THRESHOLDS_DEG,
                                  STILL_COLUMNS, TRANS_THRESHOLDS_M, add_still_baseline, registration_statistics,
                                  scan_to_model_statistics, still_statistics, summarize)
@@ -59,7 +63,8 @@ __all__ = ["RegistrationConfig", "RegistrationResult", "PAIR_COLUMNS", "register
            "summarize", "pick_examples", "make_executor", "transform_from_list", "MANIFEST", "PROGRESS",
            "run_settings", "registration_finished", "read_pairs", "registration_statistics", "MIN_FITNESS",
            "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "INPUTS", "METRICS", "STILL_COLUMNS", "PAIRING_LABELS",
-           "registration_protocol", "plan_pairs", "PairPlan"]
+           "registration_protocol", "plan_pairs", "PairPlan", "TRANSFORM_COLUMNS", "STABILITY_COLUMNS",
+           "transform_text", "transform_from_text", "transform_columns"]
 
 PAIR_COLUMNS = [
     "track_id", "frame_a", "frame_b", "n_points_a", "n_points_b",
@@ -67,6 +72,23 @@ PAIR_COLUMNS = [
     "fitness_partial", "inlier_rmse_partial", "fitness_complete", "inlier_rmse_complete",
     "rot_err_paper_form_partial", "rot_err_paper_form_complete", "note",
 ]
+"""The columns every ``pairs.csv`` has (those :func:`read_pairs` requires). A run's table adds, in this order: the
+protocol's own (:data:`harness.pair_task.S2M_COLUMNS`, :data:`harness.pair_task.TWO_STAGE_COLUMNS`), the stability
+rerun's :data:`STABILITY_COLUMNS` (``rot_err_{partial,complete}_perturbed`` in degrees, ``unstable_*`` 1 / 0),
+the still baseline's :data:`STILL_COLUMNS`, then :data:`TRANSFORM_COLUMNS` and the protocol's extra estimates
+(:func:`transform_columns`).
+
+The transform columns ``T_gt`` (the labelled motion, :func:`harness.rotations.gt_motion`), ``T_partial``,
+``T_complete`` (the two inputs' estimates; scan-to-model adds ``T_partial_4dof``, ``T_s2m_ab``, ``T_s2m_ba``,
+two-stage ``T_coarse``) each hold one 4x4 homogeneous matrix ``[[R, t], [0, 0, 0, 1]]`` written row-major as 16
+numbers joined by single spaces, each ``repr(float)`` (exact: it reads back to the same float64). Every one maps
+a point ``p`` of the source crop, in the velodyne coordinates of frame_a as the crops are stored (the crop at
+frame_a, not moved or centred), onto ``T @ [p, 1]`` in the velodyne coordinates of frame_b, the target crop's
+frame; ``rot_err_x = rotation_error_deg(T_x[:3, :3], T_gt[:3, :3])`` and
+``trans_err_x = translation_error(T_x[:3, 3], T_gt[:3, 3])`` (:mod:`harness.rotations`) recompute the errors.
+Read one back with :func:`transform_from_text`. A pair not registered keeps these cells empty.
+"""
+TRANSFORM_COLUMNS = ["T_gt", "T_partial", "T_complete"]
 
 # How the summaries name each pairing mode (kitti_io.crops.make_pairs).
 PAIRING_LABELS = {
@@ -123,6 +145,10 @@ class RegistrationConfig:
         n_figure_examples: example pairs drawn in ``registration_examples.png``.
         template_points: points of the template car (``model='template'``).
         batch: crops per network forward pass.
+        stability: register every pair a second time per input with the frame_a clouds moved by a seeded
+            micrometre (:func:`harness.pair_task.perturbation`) and record ``rot_err_*_perturbed`` and
+            ``unstable_*`` (:data:`STABILITY_COLUMNS`); ``False`` (``--no-stability``) leaves those cells empty.
+            About 15% more CPU time on a default run, 65% with ``scan-to-model`` (tracking_0000, template).
     """
 
     model: str = "vpcnet"
@@ -142,6 +168,7 @@ class RegistrationConfig:
     pairs: str = "adjacent"
     protocol: str = "completed"
     icp_max_turn: float = GLOBAL_MAX_TURN_DEG
+    stability: bool = True
 
     def __post_init__(self) -> None:
         choices = {"protocol": PROTOCOLS, "icp": BACKENDS, "icp_method": METHODS, "pairs": PAIR_MODES}
@@ -198,9 +225,38 @@ class RegistrationResult:
 
 
 def transform_from_list(v) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of the 12-number (R row-major, t) form stored in the progress file."""
+    """Inverse of the 12-number (R row-major, t) form stored in the progress file: (R (3, 3), t (3,))."""
     a = np.asarray(v, dtype=np.float64)
     return a[:9].reshape(3, 3), a[9:12]
+
+
+def transform_text(R, t) -> str:
+    """The 4x4 homogeneous matrix of ``R`` (3, 3) and ``t`` (3,) as a ``pairs.csv`` transform cell: 16 numbers,
+    row-major (the last row ``0.0 0.0 0.0 1.0``), each ``repr(float)``, joined by single spaces
+    (:data:`PAIR_COLUMNS`; :func:`transform_from_text` reads it back exactly)."""
+    T = np.eye(4)
+    T[:3, :3] = np.asarray(R, dtype=np.float64).reshape(3, 3)
+    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
+    return " ".join(repr(float(v)) for v in T.ravel())
+
+
+def transform_from_text(text: str) -> np.ndarray:
+    """The (4, 4) float64 matrix of a ``pairs.csv`` transform cell (:func:`transform_text`): it maps frame_a's
+    velodyne coordinates onto frame_b's (``T @ [p, 1]``).
+
+    Raises:
+        ValueError: not 16 numbers separated by spaces (an empty cell, a pair not registered, included).
+    """
+    parts = str(text).split() if isinstance(text, str) else []
+    if len(parts) != 16:
+        raise ValueError(f"a transform cell holds 16 numbers separated by spaces, got {text!r}")
+    return np.array([float(v) for v in parts], dtype=np.float64).reshape(4, 4)
+
+
+def transform_columns(protocol: str) -> list[str]:
+    """The transform columns of a ``pairs.csv`` of ``protocol``: :data:`TRANSFORM_COLUMNS`, then ``T_<name>`` of
+    the protocol's extra estimates (:data:`harness.pair_task.EXTRA_ESTIMATES`)."""
+    return TRANSFORM_COLUMNS + [f"T_{name}" for name in EXTRA_ESTIMATES[protocol]]
 
 
 # -------------------------------------------------------------------------------------- the run
@@ -308,10 +364,30 @@ def _pair_table(plan: PairPlan, done: dict, cs, config: RegistrationConfig) -> p
     standing-still baseline, sorted by track_id, frame_a, frame_b."""
     rows = [{**plan.skipped[k]} if k in plan.skipped else done[k] for k in plan.keys]
     extra = {"scan-to-model": S2M_COLUMNS, "two-stage": TWO_STAGE_COLUMNS}.get(config.protocol, [])
-    pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS + extra)
+    pairs = pd.DataFrame(rows, columns=PAIR_COLUMNS + extra + STABILITY_COLUMNS)
     pairs["note"] = pairs["note"].fillna("")
+    for c in STABILITY_COLUMNS[2:]:
+        pairs[c] = pairs[c].astype("Int64")  # 1 / 0, empty where not measured
     pairs = add_still_baseline(pairs, cs)
+    cells = [_transforms(k, plan, done, cs, config.protocol) for k in plan.keys]
+    for i, col in enumerate(transform_columns(config.protocol)):
+        pairs[col] = [c[i] for c in cells]
     return pairs.sort_values(["track_id", "frame_a", "frame_b"]).reset_index(drop=True)
+
+
+def _transforms(key: tuple, plan: PairPlan, done: dict, cs, protocol: str) -> list[str | None]:
+    """The transform cells of one pair, as :func:`transform_columns` orders them: None where the pair was not
+    registered or its logged row lacks that estimate (a log from before the estimate was kept)."""
+    names = transform_columns(protocol)
+    if key in plan.skipped:
+        return [None] * len(names)
+    tid, fa, fb = key
+    row = done[key]
+    out = [transform_text(*gt_motion(cs.crops[(fa, tid)].box, cs.crops[(fb, tid)].box))]
+    for col in names[1:]:
+        est = row.get("est_" + col[2:])
+        out.append(None if est is None else transform_text(*transform_from_list(est)))
+    return out
 
 
 def _summary(drive: Drive, pairs: pd.DataFrame, cs, plan: PairPlan, config: RegistrationConfig, completer,
@@ -379,11 +455,16 @@ def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, co
         settings.pop("template_points")
     if not config.uses_max_turn():
         settings.pop("icp_max_turn")  # runs made before it existed keep their settings
+    # The stability rerun's perturbation, threshold and seed (harness.pair_task), or False when it is off; a
+    # manifest from before it existed is read as False (harness.pair_log), so its folder is not continued by a run
+    # that measures it.
+    settings["stability"] = dict(STABILITY_SETTINGS) if config.stability else False
     return settings
 
 
 def read_pairs(path: str | Path) -> pd.DataFrame:
-    """A ``pairs.csv`` read back (:data:`PAIR_COLUMNS`; empty notes as '', empty errors as NaN)."""
+    """A ``pairs.csv`` read back: :data:`PAIR_COLUMNS`, then :data:`STABILITY_COLUMNS` when the table has them (runs
+    from before the stability rerun do not); empty notes as '', empty errors as NaN."""
     try:
         pairs = pd.read_csv(path)
     except (OSError, pd.errors.ParserError, pd.errors.EmptyDataError) as e:
@@ -392,7 +473,7 @@ def read_pairs(path: str | Path) -> pd.DataFrame:
     if missing:
         raise DataError(path, f"not a pairs table: missing columns {', '.join(missing)}")
     pairs["note"] = pairs["note"].astype(object).fillna("").astype(str)
-    return pairs[PAIR_COLUMNS]
+    return pairs[PAIR_COLUMNS + (STABILITY_COLUMNS if all(c in pairs.columns for c in STABILITY_COLUMNS) else [])]
 
 
 def _complete(cs, need, config: RegistrationConfig, completer, cache: Path, progress) -> dict[tuple[int, int], np.ndarray]:
@@ -425,7 +506,7 @@ def _run_pairs(cs, pending, completions, config: RegistrationConfig, ctx: RunCon
         R_gt, t_gt = gt_motion(a.box, b.box)
         return (key, a.points[:, :3], b.points[:, :3], completions[(fa, tid)], completions[(fb, tid)], R_gt, t_gt,
                 config.icp_max_dist, config.icp_max_iter, config.icp, config.icp_method, config.protocol,
-                config.icp_max_turn)
+                config.icp_max_turn, config.stability)
 
     peak: float | None = None
     bar = progress_bar(total=len(pending), desc="register pairs", unit="pair", progress=ctx.progress)

@@ -25,7 +25,7 @@ METRICS = ("rot_err", "trans_err")
 MIN_FITNESS = 0.2
 ROT_THRESHOLDS_DEG = (1.0, 2.0, 5.0)  # success rates: E_R strictly below these
 TRANS_THRESHOLDS_M = (0.1, 0.2, 0.5)  # and E_T strictly below these
-N_BOOT = 2000
+from .stats import N_BOOT  # noqa: E402  the one default of every interval
 LEVEL = 0.95
 
 
@@ -57,16 +57,17 @@ def add_still_baseline(pairs: pd.DataFrame, cs) -> pd.DataFrame:
     return out
 
 
-def still_statistics(pairs: pd.DataFrame) -> dict:
+def still_statistics(pairs: pd.DataFrame, groups=None) -> dict:
     """Track intervals of the still baseline (:func:`add_still_baseline`) and the paired differences
     complete - still and partial - still: {rot_err, trans_err} -> {"still": describe(), "complete_minus_still",
-    "partial_minus_still": mean / median intervals}."""
+    "partial_minus_still": mean / median intervals}. ``groups``: (len(pairs),) labels (default track_id)."""
     from .stats import describe, paired_difference_ci
 
     if "rot_err_still" not in pairs:
         return {}
-    reg = pairs[pairs["rot_err_partial"].notna() & pairs["rot_err_still"].notna()]
-    g = reg["track_id"].to_numpy()
+    labels = pairs["track_id"].to_numpy(dtype=object) if groups is None else np.asarray(groups, dtype=object)
+    keep = (pairs["rot_err_partial"].notna() & pairs["rot_err_still"].notna()).to_numpy()
+    reg, g = pairs[keep], labels[keep]
     out: dict = {}
     for m in METRICS:
         still = reg[f"{m}_still"].to_numpy(dtype=float)
@@ -242,8 +243,13 @@ def registration_statistics(pairs: pd.DataFrame, groups=None, min_fitness: float
         ``with_correspondences``: the same over the pairs whose ICP found a correspondence on both inputs
         (``fitness_partial > 0`` and ``fitness_complete > 0``): ``errors``, ``success``, ``paired`` as above,
         ``zero_rotation_kept`` (exact 0 deg errors among the kept pairs, per input), and the counts of
-        :func:`correspondence_counts` of all registered pairs.
+        :func:`correspondence_counts` of all registered pairs; ``without_flips``: each input's means and medians
+        without its pairs with ``rot_err`` above :data:`harness.registration_robust.FLIP_DEG`, and their counts;
+        ``stability``: the counts of the stability rerun (:func:`harness.registration_robust.stability_counts`;
+        None for a table without its columns).
     """
+    from .registration_robust import stability_counts, without_flips
+
     labels = pairs["track_id"].to_numpy(dtype=object) if groups is None else np.asarray(groups, dtype=object)
     if len(labels) != len(pairs):
         raise ValueError(f"groups has {len(labels)} labels for {len(pairs)} pairs")
@@ -267,7 +273,8 @@ def registration_statistics(pairs: pd.DataFrame, groups=None, min_fitness: float
                                      "success": _success(reg[corr], g[corr]), "paired": _paired(reg[corr], g[corr]),
                                      "zero_rotation_kept": {inp: int((reg[corr][f"rot_err_{inp}"] == 0).sum())
                                                             for inp in INPUTS},
-                                     **correspondence_counts(reg)}}
+                                     **correspondence_counts(reg)},
+            "without_flips": without_flips(reg, g, N_BOOT, LEVEL), "stability": stability_counts(reg)}
 
 
 def _paired(reg: pd.DataFrame, g: np.ndarray) -> dict:

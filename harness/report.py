@@ -10,7 +10,9 @@ import pandas as pd
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.provenance import provenance_markdown
 
-from .report_baselines import box_caveat, box_error_lines, interval_text, scan_to_model_lines, still_lines
+from .report_baselines import (box_caveat, box_error_lines, interval_text, registration_verdict, scan_to_model_lines,
+                               still_lines)
+from .verdict import MIN_TRACKS
 
 __all__ = ["write_registration_report", "reason_counts", "box_caveat", "write_compare_report", "markdown_table", "error_columns",
            "interval_text", "merge_interval_columns", "statistics_section", "correspondence_columns",
@@ -92,19 +94,23 @@ def correspondence_columns(summary: dict, intervals: bool = False, counts: bool 
     return cols
 
 
-def merge_interval_columns(df: pd.DataFrame, digits: int = 3) -> pd.DataFrame:
+def merge_interval_columns(df: pd.DataFrame, digits: int = 3, tracks: str = "tracks") -> pd.DataFrame:
     """``df`` with every column ``X`` that has ``"X CI lo"`` / ``"X CI hi"`` beside it replaced by the text
-    ``"v [lo, hi]"`` in a column ``"X [95% CI]"`` (for Markdown; the CSV keeps the numbers)."""
+    ``"v [lo, hi]"`` in a column ``"X [95% CI]"`` (for Markdown; the CSV keeps the numbers). Where ``df`` has
+    a column ``tracks``, a row over fewer than :data:`harness.verdict.MIN_TRACKS` tracks shows the estimate
+    and why there is no interval (:func:`interval_text`)."""
     def num(x):
         return None if x is None or pd.isna(x) else float(x)
 
+    groups = [None if pd.isna(n) else int(n) for n in df[tracks]] if tracks in df.columns else [None] * len(df)
     out = {}
     for c in df.columns:
         if c.endswith(" CI lo") or c.endswith(" CI hi"):
             continue
         if f"{c} CI lo" in df.columns and f"{c} CI hi" in df.columns:
-            out[f"{c} [95% CI]"] = [interval_text({"estimate": num(v), "lo": num(lo), "hi": num(hi)}, digits)
-                                    for v, lo, hi in zip(df[c], df[f"{c} CI lo"], df[f"{c} CI hi"])]
+            out[f"{c} [95% CI]"] = [interval_text({"estimate": num(v), "lo": num(lo), "hi": num(hi), "groups": n},
+                                                  digits)
+                                    for v, lo, hi, n in zip(df[c], df[f"{c} CI lo"], df[f"{c} CI hi"], groups)]
         else:
             out[c] = df[c]
     return pd.DataFrame(out, index=df.index)
@@ -116,8 +122,9 @@ def _p_text(w: dict) -> str:
 
 def statistics_section(summary: dict, title: str = "## Headline numbers with 95% intervals") -> list[str]:
     """Markdown lines of ``summary["statistics"]`` (:func:`harness.registration.registration_statistics`):
-    means and medians with track-resampled intervals, the fitness-filtered ones, success rates and the paired
-    test; ``[]`` when the summary has no statistics or no registered pair."""
+    means and medians with track-resampled intervals, the fitness-filtered ones, those without the pairs that
+    flipped (``without_flips``, rows after the others), success rates, the paired test and one sentence on the
+    stability rerun (``stability``); ``[]`` when the summary has no statistics or no registered pair."""
     st = summary.get("statistics")
     if not st or not st.get("pairs"):
         return []
@@ -135,6 +142,13 @@ def statistics_section(summary: dict, title: str = "## Headline numbers with 95%
             rows.append([label + tag, n, tracks, interval_text(e["rot_err"]["mean"]),
                          interval_text(e["rot_err"]["median"]), interval_text(e["trans_err"]["mean"]),
                          interval_text(e["trans_err"]["median"])])
+    nf = st.get("without_flips")
+    for inp, label in (("partial", "Partial"), ("complete", "Complete")) if nf else ():
+        e, k = nf["errors"][inp], nf["dropped"][inp]
+        rows.append([f"{label}, without flips ({k} pair{'' if k == 1 else 's'} > {nf['threshold_deg']:g} deg dropped)",
+                     nf["pairs"][inp], nf["tracks"][inp], interval_text(e["rot_err"]["mean"]),
+                     interval_text(e["rot_err"]["median"]), interval_text(e["trans_err"]["mean"]),
+                     interval_text(e["trans_err"]["median"])])
     errors = pd.DataFrame(rows, dtype=object,
                           columns=["Inputs", "pairs", "tracks", "E_R mean (deg)", "E_R median (deg)",
                                    "E_T mean (m)", "E_T median (m)"])
@@ -167,6 +181,8 @@ def statistics_section(summary: dict, title: str = "## Headline numbers with 95%
             f"{ff['min_fitness']:g} (or unknown), from both inputs alike: on tracking_0000 a handful of pairs with "
             "fitness under 0.15, which Open3D's ICP flips by up to 180 deg, make most of the partial mean rotation "
             "error (results/bench/icp_outliers.md).", "",
+            *([_flips_text(nf), ""] if nf else []),
+            *([_stability_text(st["stability"]), ""] if st.get("stability") else []),
             "Success rates (share of pairs with the error strictly below the threshold):", "",
             markdown_table(rates), "",
             "Paired test, partial against complete on the same pairs:", "",
@@ -174,6 +190,30 @@ def statistics_section(summary: dict, title: str = "## Headline numbers with 95%
             "The Wilcoxon signed-rank p-value (two-sided, zero differences dropped) treats every pair as independent, "
             "which the pairs of one track are not, so it is optimistic; the track-resampled interval of the "
             "difference is the number to trust.", ""]
+
+
+def _flips_text(nf: dict) -> str:
+    """The sentence under the headline table on its *without flips* rows (``statistics.without_flips``)."""
+    d = nf["dropped"]
+    return (f"The *without flips* rows leave out, on each input alone, the pairs whose rotation error exceeds "
+            f"{nf['threshold_deg']:g} deg (ICP turned the car round): {d['partial']} partial and {d['complete']} "
+            "complete; a few such pairs can carry a mean, so read the mean beside these rows and the median.")
+
+
+def _stability_text(stab: dict) -> str:
+    """One sentence on the stability rerun (``statistics.stability``,
+    :func:`harness.registration_robust.stability_counts`)."""
+    if not stab["pairs"]:
+        return (f"Stability: not measured (--no-stability) on the {stab['not_measured']} registered pairs, so "
+                "chaotic pairs are not marked.")
+    u = stab["unstable"]
+    return (f"Stability: with every frame_a point moved by {stab['perturbation_m']:g} m (seeded directions), "
+            f"{u['partial']} of {stab['pairs']} pairs change their partial rotation error by more than "
+            f"{stab['threshold_deg']:g} deg and {u['complete']} their complete one (`unstable_*` = 1 in pairs.csv; "
+            f"largest changes {_fmt(stab['max_change_deg']['partial'], 3)} and "
+            f"{_fmt(stab['max_change_deg']['complete'], 3)} deg)"
+            + (f"; {stab['not_measured']} registered pairs were not measured" if stab["not_measured"] else "")
+            + ": such pairs are chaotic, equivalent inputs can give them any error.")
 
 
 def _knows_fitness(wc: dict | None) -> bool:
@@ -330,6 +370,7 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
     table in ``summary.md`` (``timings.json`` holds the final numbers).
     """
     out = Path(out)
+    summary["verdict"] = registration_verdict(summary)
     atomic_write_json(out / "summary.json", summary)
     prov = summary["provenance"]
     cfg = prov["config"]
@@ -343,6 +384,7 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
     else:
         which = "the crop at frame_b of the same track"
     md = [f"# Registration of partial and completed vehicles: {summary['seq']}", "",
+          summary["verdict"]["sentence"], "",
           f"Source crop at frame_a registered onto {which}, {icp} from the identity, max correspondence distance "
           f"{cfg['icp_max_dist']:g} m, at most {cfg['icp_max_iter']} iterations; ground truth from the labelled boxes.",
           "",
@@ -424,6 +466,25 @@ def _comparisons_table(comparisons: dict) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
+def compare_verdicts(variants: list[tuple[str, dict]], comparisons: dict | None) -> dict[str, dict]:
+    """Variant label -> its verdict (:func:`registration_verdict`) against the still baseline, the partial
+    crops and the template variant in the same boxes (matched pairs of ``comparisons``)."""
+    from .report_baselines import Against
+
+    by_label = dict(variants)
+    out = {}
+    for label, s in variants:
+        c = (comparisons or {}).get(label)
+        template = None
+        if c:
+            partner = by_label.get(c.get("against"), {})
+            est = (((partner.get("statistics") or {}).get("errors") or {}).get("complete") or {})
+            template = Against("the template in these boxes",
+                               (est.get("rot_err") or {}).get("mean", {}).get("estimate"), c["rot_err"]["mean"])
+        out[label] = registration_verdict(s, template)
+    return out
+
+
 def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict,
                          comparisons: dict | None = None) -> pd.DataFrame:
     """``summary.md`` / ``summary.json`` of ``--compare``: one row per (label, summary) of a sub-run.
@@ -439,19 +500,22 @@ def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict
         rows.append({"variant": label, "model": s["model"], "box source": s["box_source"]["name"],
                      "registered": s["registered"], "not registered": s["not_registered"],
                      "box centre err median (m)": centre, "boxes flipped": be.get("flipped_share"),
-                     **error_columns(s, intervals=True)})
+                     **error_columns(s, intervals=True), "tracks": (s.get("statistics") or {}).get("tracks")})
     table = pd.DataFrame(rows)
     out = Path(out)
     seq = variants[0][1]["seq"] if variants else ""
     tracks = sorted({s.get("statistics", {}).get("tracks") for _, s in variants} - {None})
+    verdicts = compare_verdicts(variants, comparisons)
     md = [f"# Registration: where the gain comes from ({seq})", "",
+          *[line for label, v in verdicts.items() for line in (f"- **{label}**: {v['sentence']}", "")],
           "The same pairs registered on partial crops and on completions made in different boxes. The partial "
           "columns are the same ICP on the same crops in every row of labelled crops; only the completions change. "
           "The `detected` rows cut their own crops (the pipeline's clusters), so their partial columns differ. "
           "`box centre err` and `boxes flipped` say how far the completion boxes lie from the labels (median xy "
           "distance; share with the heading off by more than 90 deg). Improvement: "
           "(partial - complete) / partial of the means. Brackets: 95% percentile-bootstrap intervals that "
-          f"resample whole tracks ({', '.join(map(str, tracks)) or 'no'} tracks), not single pairs. `no "
+          f"resample whole tracks ({', '.join(map(str, tracks)) or 'no'} tracks), not single pairs, and are not "
+          f"given below {MIN_TRACKS} tracks. `no "
           "correspondence`: registered pairs whose ICP found no point within the maximum correspondence distance "
           "(fitness 0), per input; `E_R exactly 0`: those with a rotation error of exactly 0 deg (next section).", "",
           markdown_table(merge_interval_columns(table)), ""]
@@ -470,5 +534,6 @@ def write_compare_report(out: Path, variants: list[tuple[str, dict]], prov: dict
     atomic_write_text(out / "summary.md", "\n".join(md) + "\n")
     atomic_write_json(out / "summary.json", {"variants": {l: {k: v for k, v in s.items() if k != "provenance"}
                                                           for l, s in variants},
-                                             "table": rows, "comparisons": comparisons or {}, "provenance": prov})
+                                             "table": rows, "comparisons": comparisons or {}, "verdicts": verdicts,
+                                             "provenance": prov})
     return table

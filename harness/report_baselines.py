@@ -7,19 +7,33 @@ writer module stays under 600 lines; these functions only turn summary dicts int
 """
 from __future__ import annotations
 
-__all__ = ["box_caveat", "still_lines", "scan_to_model_lines", "box_error_lines", "interval_text"]
+from .verdict import Against, enough_tracks, too_few_text, verdict
+
+__all__ = ["box_caveat", "still_lines", "scan_to_model_lines", "box_error_lines", "interval_text",
+           "registration_verdict", "LABEL_CAVEAT"]
+
+#: appended to a verdict made in labelled boxes
+LABEL_CAVEAT = ("The boxes are the labels, which carry the ground-truth pose into every completion: this measures "
+                "what the label gives, not what completion buys (`--box-source detected` is label-free).")
 
 
-def interval_text(ci: dict | None, digits: int = 3, percent: bool = False) -> str:
+def interval_text(ci: dict | None, digits: int = 3, percent: bool = False, scale: float = 1.0,
+                  signed: bool = False, empty: str = "") -> str:
     """``"4.659 [2.389, 7.270]"`` of an :meth:`harness.stats.Interval.to_dict`; just the estimate when the
-    interval has no ends (one track), ``""`` when there is no estimate. ``percent``: shares as %."""
+    interval has no ends (one track), ``empty`` when there is no estimate. ``percent``: shares as %;
+    ``scale``: multiplies every number (e.g. 1e3); ``signed``: ``+`` on positive numbers. An interval over
+    fewer than :data:`harness.verdict.MIN_TRACKS` groups (its ``groups``) is not printed: the estimate and
+    ``"(too few tracks for an interval (2 < 8))"`` instead. The one formatter of intervals in every report."""
     if not ci or ci.get("estimate") is None:
-        return ""
-    k = 100.0 if percent else 1.0
+        return empty
+    k = (100.0 if percent else 1.0) * scale
     unit = "%" if percent else ""
-    text = f"{k * ci['estimate']:.{digits}f}{unit}"
+    fmt = f"{{:{'+' if signed else ''}.{digits}f}}"
+    text = fmt.format(k * ci["estimate"]) + unit
+    if ci.get("groups") is not None and ci.get("lo") is not None and not enough_tracks(ci["groups"]):
+        return f"{text} ({too_few_text(ci['groups'])})"
     if ci.get("lo") is not None and ci.get("hi") is not None:
-        text += f" [{k * ci['lo']:.{digits}f}, {k * ci['hi']:.{digits}f}]"
+        text += f" [{fmt.format(k * ci['lo'])}, {fmt.format(k * ci['hi'])}]"
     return text
 
 
@@ -88,10 +102,7 @@ def scan_to_model_lines(st: dict | None) -> list[str]:
         return []
 
     def iv(d: dict, digits: int = 3) -> str:
-        if not d or d.get("estimate") is None:
-            return "-"
-        ci = f" [{d['lo']:.{digits}f}, {d['hi']:.{digits}f}]" if d.get("lo") is not None else ""
-        return f"{d['estimate']:.{digits}f}{ci}"
+        return interval_text(d, digits, empty="-")
 
     rows = ["## Scan-to-model: the like-for-like baseline and both directions", "",
             "The scan-to-model solver estimates x, y, z and yaw only, the partial and completed ICP all six degrees "
@@ -130,13 +141,52 @@ def box_error_lines(be: dict | None) -> list[str]:
         return []
 
     def iv(key: str, stat: str = "median", digits: int = 3) -> str:
-        d = (be.get(key) or {}).get(stat) or {}
-        if d.get("estimate") is None:
-            return "-"
-        ci = f" [{d['lo']:.{digits}f}, {d['hi']:.{digits}f}]" if d.get("lo") is not None else ""
-        return f"{d['estimate']:.{digits}f}{ci}"
+        return interval_text((be.get(key) or {}).get(stat), digits, empty="-")
 
     return [f"The {be['boxes']} boxes the completions were made in, against the labels (median, 95% interval over "
             f"{be['tracks']} tracks): centre {iv('centre_err_xy')} m in xy, heading {iv('heading_err_180', digits=2)} "
             f"deg with the 180-deg ambiguity removed, {100 * be['flipped_share']:.1f}% flipped by more than 90 deg, "
             f"BEV IoU {iv('bev_iou')} (mean {iv('bev_iou', 'mean')}), length error {iv('size_err_l')} m.", ""]
+
+
+def _get(d: dict | None, *keys):
+    for k in keys:
+        if not isinstance(d, dict):
+            return None
+        d = d.get(k)
+    return d
+
+
+def registration_verdict(summary: dict, template: Against | None = None) -> dict:
+    """The verdict of one registration run (:func:`harness.verdict.verdict`): its completed (protocol) E_R
+    mean against the still baseline, the partial crops with the default ICP and, for scan-to-model, the
+    partial crops with the same solver, as paired differences over tracks; ``template``: the template's
+    registration on the same pairs (``--compare``), else the template is named as missing unless the run is
+    a template's; the label caveat in labelled boxes."""
+    from .completions import TEMPLATES
+
+    st = summary.get("statistics") or {}
+    model = summary.get("model", "?")
+    protocol = (summary.get("protocol") or {}).get("name", "completed")
+    value = _get(st, "errors", "complete", "rot_err", "mean", "estimate")
+    against = []
+    still = _get(summary, "still", "rot_err")
+    if still:
+        against.append(Against("the still baseline", _get(still, "still", "mean", "estimate"),
+                               still.get("complete_minus_still", {}).get("mean")))
+    against.append(Against("the partial crops", _get(st, "errors", "partial", "rot_err", "mean", "estimate"),
+                           _get(st, "paired", "rot_err", "mean")))
+    s2m = summary.get("scan_to_model")
+    if s2m:
+        against.append(Against("the partial crops with the same solver",
+                               _get(s2m, "partial_4dof", "rot_err", "mean", "estimate"),
+                               _get(s2m, "paired_vs_partial_4dof", "rot_err", "mean")))
+    if template is not None:
+        against.append(template)
+    missing = () if model in TEMPLATES or template is not None else (
+        "the template on these pairs (`--compare` registers `template` beside the network, or run `--model "
+        "template` and `--model template_fit` with the same settings)",)
+    subject = f"{model} completions" + ("" if protocol == "completed" else f" ({protocol} protocol)")
+    labelled = (summary.get("box_source") or {}).get("name") == "gt"
+    return verdict(subject, "E_R mean", value, against, st.get("tracks"), unit="deg", missing=missing,
+                   caveat=LABEL_CAVEAT if labelled else None, qualifier="in labelled boxes" if labelled else None)

@@ -395,7 +395,8 @@ def run_shape(drive: Drive, ctx: RunContext | str | Path, config: ShapeConfig | 
                     "skipped_small": int(sum(1 for c in cs.crops.values() if len(c.points) < config.min_points)),
                     "box_source": config.box_source.settings(), "box_source_description": config.box_source.describe(),
                     "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint} for m, c in completers.items()},
-                    "mmd_references": None if mmd is None else mmd.describe, "has_truth": bool(truths),
+                    "mmd_references": None if mmd is None else mmd.describe,
+                    "mmd_reference_set": None if mmd is None else mmd.record, "has_truth": bool(truths),
                     "provenance": prov})
     write_shape_report(ctx.out, rows, summary, config, ctx.figures)
     return ShapeResult(rows, summary, ctx.out)
@@ -500,6 +501,7 @@ def run_shape_sequences(names: list[str], ctx: RunContext | str | Path, config: 
     summary.update({"sequences": names, "seq": ",".join(names), "box_source": config.box_source.settings(),
                     "box_source_description": config.box_source.describe(),
                     "mmd_references": None if refs is None else refs.describe,
+                    "mmd_reference_set": None if refs is None else refs.record,
                     "has_truth": any(s["has_truth"] for s in per_seq.values()),
                     "crops": int(sum(s["crops"] for s in per_seq.values())),
                     "scored_crops": int(sum(s["scored_crops"] for s in per_seq.values())),

@@ -10,6 +10,7 @@ from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.provenance import provenance_markdown
 
 from .report import markdown_table
+from .summary_verdicts import shape_verdict_lines, shape_verdicts
 
 __all__ = ["summarize_shape", "write_shape_report", "rank_agreement", "METRICS"]
 
@@ -143,12 +144,9 @@ def rank_agreement(rows: pd.DataFrame, models: list[str], taus, n_boot: int = 10
 
 
 def _ci(d: dict | None, digits: int = 3, scale: float = 1.0) -> str:
-    if not d or d.get("estimate") is None:
-        return ""
-    est = d["estimate"] * scale
-    if d.get("lo") is None:
-        return f"{est:.{digits}f}"
-    return f"{est:.{digits}f} [{d['lo'] * scale:.{digits}f}, {d['hi'] * scale:.{digits}f}]"
+    from .report_baselines import interval_text
+
+    return interval_text(d, digits, scale=scale)
 
 
 def _headline(summary: dict, taus, truth: bool) -> pd.DataFrame:
@@ -204,9 +202,10 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
     if figures:
         figs = _figures(out, rows, summary, taus)
     summary["figures"] = figs
+    summary["verdicts"] = shape_verdicts(summary, rows)  # the opening of summary.md
     atomic_write_json(out / "summary.json", summary)
     n_tracks = summary["models"].get("input", {}).get("tracks")
-    md = [f"# Shape quality of completions: {summary['seq']}", "",
+    md = [f"# Shape quality of completions: {summary['seq']}", "", *shape_verdict_lines(summary),
           f"{summary['crops']} crops, {summary['scored_crops']} scored (at least {config.min_points} points; "
           f"{summary['skipped_small']} smaller ones left out), {n_tracks} tracks. Completions made in "
           f"{summary['box_source_description']}; every score in the canonical frame of the crop's labelled box "
@@ -247,10 +246,13 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
                "true shape (rho over models, interval from resampled tracks), and pooled over every crop and model "
                "(`truth_cd_l1` is lower-better, so a good reference gives a negative rho with recall).", "",
                markdown_table(t), ""]
+    from .references import reference_sentence  # the MMD set, its sha256, and whether results/ used it
+
+    refs_words = reference_sentence(summary.get("mmd_reference_set"), summary.get("mmd_references"))
     md += ["## PCN's KITTI metrics", "",
            "- Fidelity: mean distance from each input point to its nearest completion point (L1, PCN) and the mean "
            "squared distance (L2, PoinTr's `ChamferDistanceL2_split` first term); labelled box frame.",
-           f"- MMD: Chamfer distance to the nearest car of the reference set ({summary.get('mmd_references') or 'not computed'}); "
+           f"- MMD: Chamfer distance to the nearest car of the reference set ({refs_words}); "
            "L1 = PCN's form (mean_x d + mean_y d) / 2, L2 = PoinTr's `ChamferDistanceL2` (mean_x d^2 + mean_y d^2); "
            "each completion in its own box's frame.",
            "- Consistency: Chamfer distance (same two forms) between the completions of one track in adjacent frames, "

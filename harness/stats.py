@@ -19,9 +19,12 @@ import numpy as np
 import pandas as pd
 
 __all__ = ["Interval", "bootstrap_ci", "paired_difference_ci", "difference_of_statistics_ci", "ratio_of_means_ci", "wilcoxon_paired", "success_rates", "describe",
-           "STATISTICS", "track_groups", "paired_comparison"]
+           "STATISTICS", "N_BOOT", "track_groups", "paired_comparison"]
 
 STATISTICS = ("mean", "median", "share")
+#: bootstrap draws of every interval by default: at 2,000 the upper end of a partial-crop E_R mean interval moved
+#: by about 0.2 deg between seeds on tracking_0000; at 10,000 the Monte-Carlo error is under half that
+N_BOOT = 10_000
 #: bootstrap draws x values held in memory at once by the median (int64 weights: 8 bytes each)
 _MEDIAN_CHUNK_CELLS = 4_000_000
 
@@ -126,7 +129,7 @@ def _interval(v: np.ndarray, codes: np.ndarray, statistic: str, n_boot: int, lev
     return Interval(est, float(lo), float(hi), int(len(v)), n_groups, float(level))
 
 
-def bootstrap_ci(values, groups, statistic: str = "mean", n_boot: int = 2000, level: float = 0.95,
+def bootstrap_ci(values, groups, statistic: str = "mean", n_boot: int = N_BOOT, level: float = 0.95,
                  seed: int = 0) -> Interval:
     """The statistic of ``values`` and its percentile-bootstrap interval, resampling whole groups.
 
@@ -150,7 +153,7 @@ def bootstrap_ci(values, groups, statistic: str = "mean", n_boot: int = 2000, le
     return _interval(v, codes, statistic, n_boot, level, seed)
 
 
-def paired_difference_ci(a, b, groups, statistic: str = "mean", n_boot: int = 2000, level: float = 0.95,
+def paired_difference_ci(a, b, groups, statistic: str = "mean", n_boot: int = N_BOOT, level: float = 0.95,
                          seed: int = 0) -> Interval:
     """:func:`bootstrap_ci` of the per-pair differences ``a - b`` (shape (n,)), over the pairs where both
     ``a`` and ``b`` are finite; the groups (n,) are resampled whole, each keeping its pairs together."""
@@ -161,7 +164,7 @@ def paired_difference_ci(a, b, groups, statistic: str = "mean", n_boot: int = 20
     return bootstrap_ci(a - b, groups, statistic, n_boot, level, seed)  # NaN in either side -> NaN, dropped
 
 
-def difference_of_statistics_ci(a, b, groups, statistic: str = "median", n_boot: int = 2000, level: float = 0.95,
+def difference_of_statistics_ci(a, b, groups, statistic: str = "median", n_boot: int = N_BOOT, level: float = 0.95,
                                 seed: int = 0) -> Interval:
     """``statistic(a) - statistic(b)`` over the pairs (shapes (n,)) where both are finite, with its interval:
     each draw resamples whole groups once and takes the statistic of each side on the same draw. For the
@@ -188,7 +191,7 @@ def difference_of_statistics_ci(a, b, groups, statistic: str = "median", n_boot:
     return Interval(est, float(lo), float(hi), int(len(a)), n_groups, float(level))
 
 
-def ratio_of_means_ci(a, b, groups, n_boot: int = 2000, level: float = 0.95, seed: int = 0) -> Interval:
+def ratio_of_means_ci(a, b, groups, n_boot: int = N_BOOT, level: float = 0.95, seed: int = 0) -> Interval:
     """mean(a) / mean(b) over the pairs (shapes (n,)) where both are finite, with its interval: each draw
     resamples whole groups (:func:`bootstrap_ci`'s draws, the same for the same seed and number of groups),
     keeps every pair together and takes the ratio of the two pooled means (e.g. one network's CD over
@@ -248,7 +251,7 @@ def wilcoxon_paired(a, b) -> dict:
             "test": "Wilcoxon signed-rank, two-sided, zero differences dropped"}
 
 
-def success_rates(values, thresholds, groups, n_boot: int = 2000, level: float = 0.95,
+def success_rates(values, thresholds, groups, n_boot: int = N_BOOT, level: float = 0.95,
                   seed: int = 0) -> dict[str, Interval]:
     """Share of the finite ``values`` (n,) strictly below each threshold, with group-bootstrap intervals.
 
@@ -262,7 +265,7 @@ def success_rates(values, thresholds, groups, n_boot: int = 2000, level: float =
             for t in thresholds}
 
 
-def describe(values, groups, n_boot: int = 2000, level: float = 0.95, seed: int = 0) -> dict:
+def describe(values, groups, n_boot: int = N_BOOT, level: float = 0.95, seed: int = 0) -> dict:
     """``{"mean": Interval.to_dict(), "median": Interval.to_dict()}`` of ``values`` (n,) by :func:`bootstrap_ci`."""
     return {stat: bootstrap_ci(values, groups, stat, n_boot, level, seed).to_dict() for stat in ("mean", "median")}
 

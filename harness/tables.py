@@ -48,6 +48,7 @@ import pandas as pd
 from kitti_io.atomic import atomic_write_text
 from kitti_io.errors import DataError
 
+from .stats import N_BOOT
 from .tables_io import TableResult, _command, _read_csv, _read_json, _rel, _write
 from .tables_registration import _registration, find_registration_runs, registration_tables
 from .tables_shape import (_completeness, _follow, _shape, completeness_table, find_completeness_runs,
@@ -112,7 +113,7 @@ def completion_tables(per_shape: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFra
 
 
 def against_reference(per_shape: pd.DataFrame, reference: str = "pcn_cpu", metrics=("cd_l1", "cd_l2", "emd", "fidelity"),
-                      n_boot: int = 2000) -> list[str]:
+                      n_boot: int = N_BOOT) -> list[str]:
     """Markdown lines: each model's mean of each metric over all partials divided by ``reference``'s on the
     same partials, with 95% intervals from resampling whole test shapes (``seed``;
     :func:`harness.stats.ratio_of_means_ci`). No lines when the reference or the shape column is missing."""

@@ -9,6 +9,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from .stats import N_BOOT
 from .tables import TableResult, _command, _read_csv, _read_json, _rel, _write
 
 __all__ = ["pose_tables", "agreement_tables"]
@@ -36,7 +37,7 @@ def pose_tables(results: Path, out: Path) -> list[TableResult]:
                                     ("heading_err_360", "mean", "heading mod 360 mean (deg)"),
                                     ("centre_err_xy", "median", "centre xy median (m)"),
                                     ("bev_iou", "mean", "BEV IoU mean")):
-                d = describe(t[col].to_numpy(dtype=float), g, 2000, 0.95)[stat]
+                d = describe(t[col].to_numpy(dtype=float), g, N_BOOT, 0.95)[stat]
                 row[name], row[f"{name} CI lo"], row[f"{name} CI hi"] = d["estimate"], d["lo"], d["hi"]
             row["flipped"] = float((t["heading_err_360"] > 90).mean())
             rows.append(row)

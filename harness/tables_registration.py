@@ -99,7 +99,9 @@ def against_template_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) ->
                      else str(cfg.get(k)) for k in RUN_KEY)
 
     def cell(d):
-        return f"{d['estimate']:+.3f} [{d['lo']:+.3f}, {d['hi']:+.3f}]"
+        from .report_baselines import interval_text
+
+        return interval_text(d, signed=True)
 
     known = [(label, pairs, cfg) for label, pairs, cfg in runs if cfg and cfg.get("model")]
     templates = {}

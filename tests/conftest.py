@@ -130,6 +130,14 @@ SLOW_TESTS = {
         "six refused runs and a completeness run (2 s)",
     "test_icp_backends.py::test_yaw_backend_recovers_a_yaw_motion_and_cannot_tilt": "the yaw solver's gates (3 s)",
     "test_pose.py::test_run_pose_on_sim_00": _SIM + " and runs harness pose (10 s)",
+    "test_verdict_summaries.py::test_pose_summary_on_the_sim_frames_opens_with_the_verdicts":
+        _SIM + " and runs harness pose (12-20 s)",
+    "test_verdict_summaries.py::test_shape_summary_of_one_track_makes_no_verdict": "a harness shape run (5 s)",
+    "test_verdict_summaries.py::test_completeness_summary_of_one_track_makes_no_verdict": "a completeness run (6 s)",
+    "test_verdict_summaries.py::test_pooled_completeness_summary_opens_with_the_verdict":
+        "two completeness runs on the KITTI sample (2 s)",
+    "test_verdict_summaries.py::test_follow_summary_of_one_track_makes_no_verdict": "a harness follow run (2 s)",
+    "test_verdict_summaries.py::test_shape_verdicts_hand_checked_and_written_first": "track bootstraps (2 s)",
     "test_readme_commands.py::test_the_tables_command_runs_as_written_on_the_committed_results":
         "harness tables over every committed result (57 s)",
     "test_readme_commands.py::test_the_real_sample_commands_run_as_written": "the README's runs on the KITTI sample (13 s)",
@@ -162,6 +170,10 @@ SLOW_TESTS = {
     "test_faults_vpcnet.py::test_eval_and_train_take_the_folder_lock": "builds the module's data cache when first",
     "test_faults_vpcnet.py::test_full_disk_during_export_leaves_the_old_weights": "builds the module's data cache when first",
     "test_faults_vpcnet.py::test_full_disk_during_eval_keeps_whole_files_and_a_rerun_matches": "vpcnet eval runs (1 s)",
+    "test_registration_stability.py::test_the_saved_transforms_recompute_the_errors": _RUN + " on the sample (5 s)",
+    "test_registration_stability.py::test_the_stability_figures_are_counted_in_the_summary": _RUN + " on the sample",
+    "test_registration_stability.py::test_no_stability_leaves_the_cells_empty_and_an_older_folder_is_refused_by_a_"
+    "default_run": _RUN + " on the sample, three times (2 s)",
 }
 # The long tail, 0.5-1.5 s each, left out so that the quick loop stays under a minute on a loaded machine. The
 # quick loop keeps one registration run (test_pairs_errors_and_notes), the resume test, the executor's order

@@ -61,6 +61,8 @@ def test_the_first_frames_of_the_demo_give_the_committed_pairs(tmp_path):
     assert len(both) == len(mine)
     for c in ("n_points_a", "n_points_b"):
         assert (both[c] == both[f"{c}_committed"]).all(), c
+    # `make demo` prints line 3 of each summary.md as its headline: the verdict sentence
+    assert (out / "summary.md").read_text().splitlines()[2].startswith("**Verdict")
     if not _same_drive():
         pytest.skip("this CPU's sim_00 differs from the committed results' drive (ray casting and numpy kernels, "
                     "results/bench/raycast_cpus.md): point counts agree; per-pair errors are not comparable")
@@ -70,3 +72,15 @@ def test_the_first_frames_of_the_demo_give_the_committed_pairs(tmp_path):
         assert np.array_equal(np.isnan(a), np.isnan(b)), c
         ok = ~np.isnan(a)
         assert np.abs(a[ok] - b[ok]).max(initial=0.0) <= tol, c
+
+
+def test_make_demo_prints_the_verdict_of_each_registration_it_runs():
+    """Every `sed -n 3p DIR/summary.md` of the demo recipe names a folder a `harness registration` line of the
+    recipe writes (line 3 is the verdict, checked above), and both box sources are there."""
+    import re
+
+    recipe = (REPO / "Makefile").read_text().split("\ndemo:", 1)[1].split("\n\n", 1)[0]
+    outs = re.findall(r"harness registration .*--out (\S+)", recipe)
+    shown = re.findall(r"sed -n 3p (\S+)/summary.md", recipe)
+    assert shown and sorted(shown) == sorted(outs)
+    assert any("--box-source detected" in ln for ln in recipe.splitlines() if "harness registration" in ln)

@@ -24,7 +24,8 @@ from harness.box_sources import BoxSource
 from harness.cli import main
 from harness.completeness import CompletenessConfig, overlap_ratio, run_completeness
 from harness.run_context import RunContext
-from harness.registration import PAIR_COLUMNS, PROGRESS, STILL_COLUMNS, RegistrationConfig, run_registration
+from harness.registration import (PAIR_COLUMNS, PROGRESS, STABILITY_COLUMNS, STILL_COLUMNS, TRANSFORM_COLUMNS,
+                                  RegistrationConfig, run_registration, transform_columns)
 from harness.rotations import rotation_error_deg, translation_error
 
 from .conftest import VELO_TO_CAM_ROT, write_tracking_calib
@@ -113,7 +114,7 @@ def _run(drive, out, model, config=None, figures=False, **context):
 def test_pairs_errors_and_notes(drive, model, tmp_path):
     res = _run(drive, tmp_path / "r", model)
     pairs = pd.read_csv(tmp_path / "r" / "pairs.csv", keep_default_na=True)
-    assert list(pairs.columns) == PAIR_COLUMNS + STILL_COLUMNS
+    assert list(pairs.columns) == PAIR_COLUMNS + STABILITY_COLUMNS + STILL_COLUMNS + TRANSFORM_COLUMNS
     assert [tuple(r) for r in pairs[["track_id", "frame_a", "frame_b"]].to_numpy()] == [(1, 0, 1), (1, 1, 2), (1, 2, 3), (2, 0, 1)]
     n = pairs.set_index(["track_id", "frame_a"])
     assert n.loc[(1, 0), "n_points_a"] == n.loc[(1, 0), "n_points_b"] == 600
@@ -373,7 +374,8 @@ def test_scan_to_model_protocol_columns_and_an_independent_recomputation(drive, 
     cfg = RegistrationConfig(model="template", protocol="scan-to-model")
     res = _run(drive, tmp_path / "s2m", None, config=cfg)
     pairs = pd.read_csv(tmp_path / "s2m" / "pairs.csv")
-    assert list(pairs.columns) == PAIR_COLUMNS + S2M_COLUMNS + STILL_COLUMNS
+    assert list(pairs.columns) == PAIR_COLUMNS + S2M_COLUMNS + STABILITY_COLUMNS + STILL_COLUMNS + \
+        transform_columns("scan-to-model")
     cs = load_crops(drive)
     for r in pairs[pairs["rot_err_partial"].notna()].itertuples():
         a, b = cs.crops[(r.frame_a, r.track_id)], cs.crops[(r.frame_b, r.track_id)]

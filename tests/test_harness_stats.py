@@ -350,7 +350,9 @@ def test_reports_show_the_intervals(tmp_path):
                  interval_text(st["paired"]["rot_err"]["mean"]), f"{st['paired']['rot_err']['wilcoxon']['p_value']:.3g}"):
         assert f"| {cell} |" in md, cell
     ci = st["errors"]["partial"]["rot_err"]["mean"]
-    assert interval_text(ci) == f"{ci['estimate']:.3f} [{ci['lo']:.3f}, {ci['hi']:.3f}]"
+    assert ci["groups"] == 6  # below harness.verdict.MIN_TRACKS: the estimate only, and why
+    assert interval_text(ci) == f"{ci['estimate']:.3f} (too few tracks for an interval (6 < 8))"
+    assert interval_text({**ci, "groups": 8}) == f"{ci['estimate']:.3f} [{ci['lo']:.3f}, {ci['hi']:.3f}]"
     assert interval_text({**ci, "lo": None}) == f"{ci['estimate']:.3f}" and interval_text(None) == ""
     df = merge_interval_columns(pd.DataFrame({"x": [1.0, np.nan], "x CI lo": [0.5, np.nan], "x CI hi": [2.0, np.nan],
                                               "y": ["a", "b"]}))
@@ -366,8 +368,10 @@ def test_reports_show_the_intervals(tmp_path):
     text = (tmp_path / "summary.md").read_text()
     assert table.loc[0, "partial mean rot (deg) CI lo"] == ci["lo"]
     row = next(line for line in text.splitlines() if line.startswith("| gt | vpcnet | gt | 30 | 2 |"))
-    assert f"| {interval_text(ci)} |" in row  # no box errors in this summary: those two cells stay empty
-    assert "| gt | template-gt | 30 | 6 | 0.000 [0.000, 0.000] |  |" in text  # against itself: zero difference, no test
+    # no box errors in this summary: those two cells stay empty; 6 tracks: no interval in the table either
+    assert f"|  |  | {interval_text(ci)} | " in row and "not given below 8 tracks" in text
+    # against itself: zero difference, no test; over 6 tracks, no interval
+    assert "| gt | template-gt | 30 | 6 | 0.000 (too few tracks for an interval (6 < 8)) |  |" in text
 
 
 def test_table4_holds_the_track_intervals(tmp_path):
@@ -392,7 +396,9 @@ def test_table4_holds_the_track_intervals(tmp_path):
     assert list(t4["tracks"]) == [3, 3]
     md = (tmp_path / "tables" / "table4_registration.md").read_text()
     ci = bootstrap_ci([p[2] for p in reg], g)
-    assert f"| {ci.estimate:.4f} [{ci.lo:.4f}, {ci.hi:.4f}] |" in md and "CI lo" not in md.split("\n| run")[1]
+    # 3 tracks: the CSV keeps the interval, the Markdown gives the estimate and why it has no interval
+    assert f"| {ci.estimate:.4f} (too few tracks for an interval (3 < 8)) |" in md
+    assert "CI lo" not in md.split("\n| run")[1]
 
 
 def test_difference_of_medians_against_a_brute_force_bootstrap():
@@ -413,3 +419,18 @@ def test_difference_of_medians_against_a_brute_force_bootstrap():
     lo, hi = np.quantile(boot, [0.025, 0.975])
     assert (iv.lo, iv.hi) == pytest.approx((lo, hi))
     assert np.median(a - b) == 0.0 and iv.estimate < 0
+
+
+def test_default_draws_are_n_boot_and_steadier_than_2000():
+    """Every interval defaults to harness.stats.N_BOOT (10,000) draws; the spread of an interval's upper end
+    over seeds shrinks with the draws as 1/sqrt(n) would have it (here: below 0.7 of the 2,000-draw spread)."""
+    from harness.stats import N_BOOT, bootstrap_ci
+
+    rng = np.random.default_rng(3)
+    groups = np.repeat(np.arange(9), 20)
+    values = rng.gamma(0.6, 4.0, size=len(groups)) * (1 + (groups == 4) * 5)  # one heavy track
+    assert N_BOOT == 10_000
+    assert bootstrap_ci(values, groups) == bootstrap_ci(values, groups, n_boot=N_BOOT)
+    spread = {n: np.std([bootstrap_ci(values, groups, n_boot=n, seed=s).hi for s in range(12)])
+              for n in (2000, 10_000)}
+    assert spread[10_000] < 0.7 * spread[2000]

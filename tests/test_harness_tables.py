@@ -270,5 +270,6 @@ def test_each_completion_against_the_template_of_the_same_boxes():
     row = t.iloc[0]
     assert (row["template run"], row["box source"], row["pairs mode"], row["pairs"], row["tracks"]) == \
         ("s/template-detected", "detected", "adjacent", 4, 2)
-    assert row["E_R mean difference (deg) [95% CI]"] == "-0.500 [-0.500, -0.500]"
-    assert row["E_T mean difference (m) [95% CI]"] == "-0.100 [-0.100, -0.100]"
+    # 2 tracks, below harness.verdict.MIN_TRACKS: the exact difference, and no interval
+    assert row["E_R mean difference (deg) [95% CI]"] == "-0.500 (too few tracks for an interval (2 < 8))"
+    assert row["E_T mean difference (m) [95% CI]"] == "-0.100 (too few tracks for an interval (2 < 8))"

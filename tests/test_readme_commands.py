@@ -1,6 +1,7 @@
 """The README's commands work as written (issue "Nothing lost, nothing silent", section 3).
 
-Every command line of the README's code blocks that starts with one of the project's CLIs is
+Every command line of the code blocks of the README and of the docs its sections moved to (``DOCS``) that
+starts with one of the project's CLIs (after any ``NAME=value`` environment words) is
 (1) parsed by that CLI's own parser, after the README's placeholders (DIR, ROOT, S, [optional] parts,
 ``a | b`` alternatives) are filled in, so an option that the README shows and the CLI lacks fails here;
 (2) checked not to write into the committed ``results/`` (users' runs go to a folder of their own;
@@ -18,14 +19,17 @@ import pytest
 from .conftest import KITTI_SAMPLE, REPO
 
 README = REPO / "README.md"
+#: the README and the docs that hold the commands moved out of it (issue 32), in this order
+DOCS = (README, *(REPO / "docs" / f"{name}.md" for name in ("data", "simulator", "operations", "results", "training")))
 CLIS = ("kitti-io", "harness", "vpcnet")
+_ENV_WORD = re.compile(r"^[A-Z_][A-Z0-9_]*=\S*$")
 
 
-def readme_command_lines() -> list[str]:
-    """Command lines of the README's fenced code blocks that call one of the CLIs (continuations joined,
-    trailing ``# comments`` removed)."""
+def command_lines(path: Path = README) -> list[str]:
+    """Command lines of ``path``'s fenced code blocks that call one of the CLIs (continuations joined,
+    trailing ``# comments`` and leading ``NAME=value`` environment words removed)."""
     out, fenced, buf = [], False, ""
-    for line in README.read_text().splitlines():
+    for line in path.read_text().splitlines():
         if line.strip().startswith("```"):
             fenced = not fenced
             continue
@@ -40,9 +44,18 @@ def readme_command_lines() -> list[str]:
         if line.startswith("torchrun "):
             line = line[line.index(" -m vpcnet.cli ") + len(" -m vpcnet.cli "):]
             line = "vpcnet " + line
-        if line.split(" ")[0] in CLIS:
+        words = line.split(" ")
+        while words and _ENV_WORD.match(words[0]):  # "PYTHONPATH=scripts harness ...": the command after it
+            words = words[1:]
+        line = " ".join(words)
+        if words and words[0] in CLIS:
             out.append(line)
     return out
+
+
+def readme_command_lines() -> list[str]:
+    """The README's own command lines (:func:`command_lines` of README.md)."""
+    return command_lines(README)
 
 
 def _fill(line: str, tmp: Path) -> list[list[str]]:
@@ -75,15 +88,46 @@ def _parser(cli: str):
     return build_parser()
 
 
-LINES = readme_command_lines()
+#: (file, command line) of every document in DOCS
+COMMANDS = [(path.relative_to(REPO).as_posix(), line) for path in DOCS for line in command_lines(path)]
+LINES = [line for _, line in COMMANDS]
+IDS = [f"{name}: {line}" for name, line in COMMANDS]
+#: command lines checked before the README was cut to its commands (issue 32: 37 in the README); never fewer
+FEWEST_LINES = 37
 
 
 def test_the_readme_shows_commands_of_every_cli():
+    assert {line.split(" ")[0] for line in readme_command_lines()} == set(CLIS)
     assert {line.split(" ")[0] for line in LINES} == set(CLIS)
-    assert len(LINES) >= 20
+    assert len(LINES) >= FEWEST_LINES
 
 
-@pytest.mark.parametrize("line", LINES)
+def _subcommands(cli: str) -> list[str]:
+    import argparse
+
+    parser = _parser(cli)
+    (sub,) = [a for a in parser._actions if isinstance(a, argparse._SubParsersAction)]
+    return list(sub.choices)
+
+
+def test_the_readme_is_read_in_ten_minutes():
+    """Issue 32: at most 250 lines; the two commands (the demo first), the venv activation, the sequence
+    names, the KITTI root and the leak caveat in the first 60; every subcommand of every CLI in its table."""
+    text = README.read_text()
+    lines = text.splitlines()
+    assert len(lines) <= 250, len(lines)
+    head = "\n".join(lines[:60])
+    assert 0 <= head.index("make demo") < head.index("make test")
+    assert "source .venv/bin/activate" in head
+    for name in ("sim_00", "tracking_0000", "2011_09_26_drive_0005", "`object`", "--kitti-root", "KITTI_ROOT",
+                 "--box-source detected", "still baseline"):
+        assert name in head, name
+    for cli in CLIS:
+        for sub in _subcommands(cli):
+            assert f"| `{cli} {sub}` |" in text, f"{cli} {sub} is not in the README's table of commands"
+
+
+@pytest.mark.parametrize("line", LINES, ids=IDS)
 def test_every_readme_command_parses(line, tmp_path):
     for argv in _fill(line, tmp_path):
         parser = _parser(argv[0])
@@ -93,7 +137,7 @@ def test_every_readme_command_parses(line, tmp_path):
             pytest.fail(f"README command does not parse ({e.code}): {line}")
 
 
-@pytest.mark.parametrize("line", LINES)
+@pytest.mark.parametrize("line", LINES, ids=IDS)
 def test_no_readme_command_writes_into_the_committed_results(line, tmp_path):
     """Users' runs go to folders of their own: no README command writes into results/ or the shipped weights."""
     for argv in _fill(line, tmp_path):
@@ -123,7 +167,8 @@ def _real_sample_lines() -> list[str]:
 
 
 def test_the_real_sample_commands_run_as_written(kitti_sample, tmp_path, monkeypatch):
-    """Each README command on the real sample, in order, into a temporary folder: exit code 0."""
+    """Each command of the README and its docs on the real sample, in order, into a temporary folder: exit
+    code 0."""
     import numpy as np
     import pandas as pd
 
@@ -133,6 +178,7 @@ def test_the_real_sample_commands_run_as_written(kitti_sample, tmp_path, monkeyp
 
     monkeypatch.setenv("VPC_PROGRESS_SECONDS", "600")
     lines = _real_sample_lines()
+    assert len(lines) >= 10  # as many as before the README was cut (issue 32)
     assert any(line.startswith("kitti-io extract") for line in lines)
     assert any(line.startswith("harness registration") for line in lines)
     crops_dir = None
