@@ -61,7 +61,8 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
              "car in the box, no network), template_fit (the same car fitted to the crop's points in the box: "
              "yaw, shift, scale, heading), NAME@WEIGHTS (network NAME with a weights file of one's own), "
              "files:DIR (an outside method's completions of the crops of "
-             "harness export) or package.module:factory (a Python plugin; or an installed plugin's name)")
+             "harness export) or package.module:factory (a Python plugin; or an installed plugin's name); any of "
+             "them with +fit (e.g. pcn+fit: its completions fitted to the crop's points as template_fit is)")
     if models is None:
         p.add_argument("--model", default="vpcnet", help=f"completion model: {kinds} (default %(default)s)")
     else:
@@ -119,7 +120,7 @@ def _unknown_model(model: str, tail: str = "") -> DataError:
     from .completions import COMPLETION_MODELS
 
     return DataError(None, f"unknown --model '{model}'; choose one of {', '.join(COMPLETION_MODELS)}, NAME@WEIGHTS, "
-                           f"files:DIR or package.module:factory{tail}")
+                           f"files:DIR or package.module:factory, each optionally with +fit{tail}")
 
 
 def check_model(args) -> None:

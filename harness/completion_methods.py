@@ -23,6 +23,8 @@ the velodyne frame. Every ``--model`` goes through that one path:
 - ``template_fit``: :class:`FittedTemplateMethod`, the same car fitted to the crop's points inside the box
   (yaw, shift, scale, and the better of the two headings by a criterion that uses no label): what
   following the vehicle costs with no learning at all;
+- ``NAME+fit`` (any model above or below): :class:`FittedMethod`, that model's completions fitted to the crop's
+  points the same way (:func:`fit_to_points`): its shape, made to follow the vehicle by construction;
 - ``files:DIR``: :class:`FilesMethod`, completions an outside method wrote for the crops of ``harness export``;
 - ``package.module:factory``: a Python plugin, ``factory()`` returns a method (:func:`plugin_method`); an
   installed package can also register ``factory`` under the entry point group :data:`ENTRY_POINT_GROUP`,
@@ -40,7 +42,8 @@ import numpy as np
 from kitti_io.boxes import Box
 from kitti_io.errors import DataError
 
-__all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FittedTemplateMethod", "FilesMethod", "plugin_method",
+__all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FittedTemplateMethod", "FittedMethod", "fit_to_points",
+           "FIT_SUFFIX", "FilesMethod", "plugin_method",
            "ENTRY_POINT_GROUP", "FILES_PREFIX", "FILE_FRAMES", "is_plugin_spec", "entry_point_names",
            "crop_digest"]
 
@@ -135,28 +138,80 @@ class FittedTemplateMethod(TemplateMethod):
 
     def fit(self, points: np.ndarray, box: Box) -> tuple[np.ndarray, dict]:
         """(M, 3) the fitted template, velodyne frame, and ``{"scale", "theta", "t", "criterion"}``."""
-        from .pose_refine import align_completion, move_about
         from .template import place_template
 
-        p = np.asarray(points, dtype=np.float64)[:, :3]
-        placed = place_template(box, self.template)
-        if len(p) < self.params.min_align_points:
-            return placed, {"scale": 1.0, "theta": 0.0, "t": [0.0, 0.0, 0.0], "criterion": float("nan")}
-        centre = box.center
-        best = None
-        for s in self.scales:
-            body = (placed - centre) * s + centre
-            res = align_completion(p, body, centre, self.params)
-            if best is None or res["criterion"] < best[1]["criterion"]:
-                best = (body, res, s)
-        body, res, s = best
-        return move_about(body, centre, res["theta"], res["t"]), {"scale": s, "theta": res["theta"],
-                                                            "t": res["t"].tolist(), "criterion": res["criterion"]}
+        return fit_to_points(points, place_template(box, self.template), box, self.params, self.scales)
 
     def complete_crops(self, crops):
         from kitti_io.canonical import to_canonical
 
         return [to_canonical(self.fit(p, b)[0], b) for p, b in crops]
+
+
+def fit_to_points(points: np.ndarray, placed: np.ndarray, box: Box, params, scales) -> tuple[np.ndarray, dict]:
+    """A completion ``placed`` (M, 3), velodyne frame, fitted to the crop's ``points`` (N, >=3) inside ``box``.
+
+    For each scale of ``scales`` (about the box centre) the scaled completion is aligned to the points by
+    :func:`harness.pose_refine.align_completion` (``params``: yaw starts, each also turned by 180 deg; 4-DoF ICP;
+    the label-free criterion: capped partial-to-completion distance plus the share of completion points in
+    observed free space); the lowest criterion wins. Fewer than ``params.min_align_points`` points: ``placed``
+    as it is. Returns the fitted (M, 3) cloud and ``{"scale", "theta", "t", "criterion"}``.
+    """
+    from .pose_refine import align_completion, move_about
+
+    p = np.asarray(points, dtype=np.float64)[:, :3]
+    placed = np.asarray(placed, dtype=np.float64)
+    if len(p) < params.min_align_points:
+        return placed, {"scale": 1.0, "theta": 0.0, "t": [0.0, 0.0, 0.0], "criterion": float("nan")}
+    centre = box.center
+    best = None
+    for s in scales:
+        body = (placed - centre) * s + centre
+        res = align_completion(p, body, centre, params)
+        if best is None or res["criterion"] < best[1]["criterion"]:
+            best = (body, res, s)
+    body, res, s = best
+    return move_about(body, centre, res["theta"], res["t"]), {"scale": s, "theta": res["theta"],
+                                                        "t": res["t"].tolist(), "criterion": res["criterion"]}
+
+
+#: ``--model NAME+fit``: any completion model's output fitted to the crop's points (:class:`FittedMethod`)
+FIT_SUFFIX = "+fit"
+
+
+class FittedMethod:
+    """Any completion model's completions fitted to the crop's points inside the box (``--model NAME+fit``).
+
+    ``base`` (a :class:`harness.completions.Completer`) completes the crops in their boxes as usual; each
+    completion is then moved by :func:`fit_to_points` with :class:`FittedTemplateMethod`'s scales and
+    :class:`harness.pose_refine.RefineParams`: the same fit as ``template_fit``, applied to the network's own
+    shape. So the completion follows the points by construction (structural following, no training), with the
+    fit's label-free criterion choosing yaw, shift, scale and heading. Crops with fewer than
+    ``RefineParams.min_align_points`` points keep the base completion.
+    """
+
+    scales = FittedTemplateMethod.scales
+
+    def __init__(self, base):
+        from .pose_refine import RefineParams
+
+        self.base = base
+        self.params = RefineParams()
+        self.name = f"{base.name}{FIT_SUFFIX}"
+        blob = json.dumps({"base": base.fingerprint, "fit": "fit_to_points", "scales": self.scales,
+                           "params": repr(self.params)})
+        self.fingerprint = hashlib.sha256(blob.encode()).hexdigest()
+        self.info = {"name": self.name, "sha256": self.fingerprint, "path": base.info.get("path"),
+                     "scales": list(self.scales),
+                     "base": {k: v for k, v in base.info.items() if k != "model_config"}}
+
+    def complete_crops(self, crops):
+        from kitti_io.canonical import to_canonical
+
+        crops = list(crops)
+        placed = self.base.complete(crops)
+        return [to_canonical(fit_to_points(p, c, b, self.params, self.scales)[0], b)
+                for (p, b), c in zip(crops, placed)]
 
 
 # ------------------------------------------------------------------------------------------- files

@@ -24,9 +24,9 @@ from kitti_io.boxes import Box
 from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 
-from .completion_methods import (FILES_PREFIX, FilesMethod, FittedTemplateMethod, NetworkMethod, TemplateMethod,
-                                 entry_point_names,
-                                 is_plugin_spec, method_fingerprint, plugin_method)
+from .completion_methods import (FILES_PREFIX, FIT_SUFFIX, FilesMethod, FittedMethod, FittedTemplateMethod,
+                                 NetworkMethod, TemplateMethod, entry_point_names, is_plugin_spec, method_fingerprint,
+                                 plugin_method)
 
 __all__ = ["Completer", "model_fingerprint", "completion_key", "complete_cached", "make_completer",
            "completer_for", "completers_for", "check_config", "COMPLETION_MODELS", "is_known_model", "weights_spec"]
@@ -57,6 +57,8 @@ def weights_spec(model: str) -> tuple[str, str] | None:
 def is_known_model(model: str) -> bool:
     """True for a name of :data:`COMPLETION_MODELS`, ``NAME@WEIGHTS``, ``files:DIR``, ``package.module:factory``
     or an installed plugin's entry point name (whether it loads is checked when its completer is made)."""
+    if model.endswith(FIT_SUFFIX) and len(model) > len(FIT_SUFFIX):
+        return is_known_model(model[:-len(FIT_SUFFIX)])
     return model in COMPLETION_MODELS or weights_spec(model) is not None or model.startswith(FILES_PREFIX) \
         or is_plugin_spec(model) or model in entry_point_names()
 
@@ -136,7 +138,8 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
 
     Args:
         model_name: a network of :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn', ...), 'template',
-            ``NAME@WEIGHTS`` (network NAME with that weights file, :func:`weights_spec`), ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
+            ``NAME@WEIGHTS`` (network NAME with that weights file, :func:`weights_spec`), ``MODEL+fit`` (any of
+            these with its completions fitted to the crop's points, :class:`FittedMethod`), ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
             or an installed plugin's name (:mod:`harness.completion_methods`).
         weights: a :class:`Completer` (returned as it is); for a network, a model object (used as
             given), a weights path, or None (the shipped weights ``vpcnet/weights/<model>_<preset>.pt``).
@@ -150,6 +153,10 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     """
     if isinstance(weights, Completer):
         return weights
+    if model_name.endswith(FIT_SUFFIX) and len(model_name) > len(FIT_SUFFIX):
+        base = make_completer(model_name[:-len(FIT_SUFFIX)], weights, preset, batch, template_points, cache_dir)
+        method = FittedMethod(base)
+        return Completer(method, method.fingerprint, method.info, label=model_name)
     if model_name in TEMPLATES:
         method = (TemplateMethod if model_name == "template" else FittedTemplateMethod)(template_points, cache_dir)
         return Completer(method, method.fingerprint, method.info)

@@ -5,7 +5,7 @@
 #
 #   bash scripts/regenerate_results.sh            # everything (about 30-40 min on 2 cores)
 #   bash scripts/regenerate_results.sh shape      # only some parts: registration, downstream, outside,
-#                                                 # completeness, shape, pose, tables
+#                                                 # completeness, shape, pose, follow, tables
 #   bash scripts/regenerate_results.sh vpcnet-eval tables   # opt-in: Tables 1-2 and the test metrics in the
 #                                                 # shipped weights' JSON (vpcnet eval --update-weights-json)
 #   ONLY=sim bash scripts/regenerate_results.sh   # only the sim_00 runs of the parts (after a simulator
@@ -18,7 +18,7 @@ set -euo pipefail
 cd "$(dirname "$0")/.."
 BIN="${VPC_BIN:-.venv/bin}"  # another checkout may use this one's virtualenv, with PYTHONPATH set to it
 KITTI="${VPC_SHARED_DATA:-../shared/data}/kitti"
-PARTS=("${@:-registration downstream outside completeness shape pose tables}")
+PARTS=("${@:-registration downstream outside completeness shape pose follow tables}")
 PARTS=(${PARTS[*]})
 
 source scripts/require_clean_tree.sh
@@ -121,6 +121,14 @@ fi
 if want shape && sim; then
   fresh results/sim_00/shape
   $BIN/harness shape --seq sim_00 --quiet --out results/sim_00/shape
+fi
+# The follow score of issue 31 (harness follow): the shipped networks, both templates and the box-error-trained
+# candidates (results/training/candidates/*_be_4k, pcn_wide_4k) and pcn+fit on the real sample's crops with >= 100 points.
+if want follow && real; then
+  C=results/training/candidates
+  fresh results/tracking_0000/follow
+  $BIN/harness follow --seq tracking_0000 --kitti-root "$KITTI" --quiet --out results/tracking_0000/follow \
+    --model "vpcnet,pcn,topnet,template,template_fit,pcn+fit,pcn@$C/pcn_be_4k/weights.pt,pcn@$C/pcn_wide_4k/weights.pt,topnet@$C/topnet_be_4k/weights.pt"
 fi
 # vpcnet eval, only when asked (`bash scripts/regenerate_results.sh vpcnet-eval`): the source of Tables 1 and 2,
 # and the one step that rewrites the test metrics in the shipped weights' JSON (it depends on the weights only).

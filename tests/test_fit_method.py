@@ -1,0 +1,71 @@
+"""`--model NAME+fit` (harness.completion_methods.FittedMethod): a model's completions fitted to the crop's
+points inside the box. Checked on a crop whose truth is known: the template car itself, turned and shifted
+inside its box and seen from a sensor at the origin."""
+import numpy as np
+import pytest
+
+from harness.completions import is_known_model, make_completer
+from kitti_io.boxes import Box
+from kitti_io.canonical import from_canonical
+
+BOX = Box(x=12.0, y=3.0, z=-0.9, l=4.2, w=1.8, h=1.5, yaw=0.3)
+
+
+def _turned_crop(turn_deg: float, shift: float) -> np.ndarray:
+    """The placed template turned by ``turn_deg`` about the box's vertical axis and moved ``shift`` m along
+    the box's length, keeping the points on the side that faces the sensor at the origin."""
+    from harness.pose_refine import move_about
+    from harness.template import place_template
+
+    tm = make_completer("template")
+    placed = place_template(BOX, tm.method.template)
+    along = np.array([np.cos(BOX.yaw), np.sin(BOX.yaw), 0.0])
+    moved = move_about(placed, BOX.center, np.deg2rad(turn_deg), shift * along)
+    facing = (moved - BOX.center)[:, :2] @ (-BOX.center[:2] / np.linalg.norm(BOX.center[:2])) > 0.0
+    return moved[facing]
+
+
+def test_fit_names_are_known_only_over_known_models():
+    assert is_known_model("pcn+fit") and is_known_model("pcn@w.pt+fit") and is_known_model("template+fit")
+    assert not is_known_model("nope+fit") and not is_known_model("+fit")
+    assert make_completer("template+fit").name == "template+fit"
+    assert make_completer("template+fit").fingerprint != make_completer("template_fit").fingerprint
+
+
+def test_template_plus_fit_is_template_fit():
+    """The wrapper applied to the fixed template gives template_fit's completions exactly."""
+    crop = _turned_crop(6.0, 0.1)
+    a = make_completer("template+fit").complete([(crop, BOX)])[0]
+    b = make_completer("template_fit").complete([(crop, BOX)])[0]
+    np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("turn_deg, shift", [(8.0, 0.0), (-6.0, 0.15)])
+def test_the_fitted_completion_follows_the_points(turn_deg, shift):
+    """The template turned by a known yaw and shifted inside its box: the fit finds the turn to 1 deg and the
+    shift to 3 cm, and the fitted completion lies on the turned car (mean nearest distance under 2 cm)."""
+    from scipy.spatial import cKDTree
+
+    from harness.completion_methods import FittedMethod, fit_to_points
+    from harness.template import place_template
+
+    crop = _turned_crop(turn_deg, shift)
+    method = FittedMethod(make_completer("template"))
+    placed = place_template(BOX, method.base.method.template)
+    fitted, info = fit_to_points(crop, placed, BOX, method.params, method.scales)
+    assert info["scale"] == 1.0
+    assert np.rad2deg(info["theta"]) == pytest.approx(turn_deg, abs=1.0)
+    along = np.array([np.cos(BOX.yaw), np.sin(BOX.yaw)])
+    assert float(np.asarray(info["t"])[:2] @ along) == pytest.approx(shift, abs=0.03)
+    assert cKDTree(fitted).query(crop)[0].mean() < 0.02
+    out = method.complete_crops([(crop, BOX)])[0]  # canonical frame of the box
+    np.testing.assert_allclose(from_canonical(out, BOX), fitted, atol=1e-9)
+
+
+def test_too_few_points_keep_the_base_completion():
+    from harness.completion_methods import FittedMethod
+
+    method = FittedMethod(make_completer("template"))
+    few = _turned_crop(8.0, 0.0)[: method.params.min_align_points - 1]
+    base = make_completer("template").complete([(few, BOX)])[0]
+    np.testing.assert_allclose(from_canonical(method.complete_crops([(few, BOX)])[0], BOX), base, atol=1e-9)
