@@ -18,7 +18,9 @@ $(STAMP): pyproject.toml Makefile scripts/check_system.sh
 	$(PIP) install -q -e '.[test]'
 	touch $(STAMP)
 
+# ruff first (pyproject.toml [tool.ruff]: line length 120, import order, unused imports), then every test.
 test: setup
+	$(VENV)/bin/ruff check .
 	$(PY) -m pytest
 
 # Every bench script writes results/bench/<name>.md (machine, versions, command). Run on a quiet machine:

@@ -96,9 +96,10 @@ def load_average() -> str:
 def machine_note(threads: int, peak: Timing, peak_end: Timing | None = None) -> list[str]:
     lines = [f"- torch threads: {threads} (torch.set_num_threads); interop threads {torch.get_num_interop_threads()}; "
              f"{os.cpu_count()} logical CPUs",
-             f"- dense float32 matmul (torch.mm 2048^3, out=, {peak.repeats} repeats): median {peak.median:.0f} GFLOP/s, "
-             f"best {peak.minimum:.0f} GFLOP/s" + (f"; again at the end: median {peak_end.median:.0f}, best {peak_end.minimum:.0f}"
-                                                   if peak_end is not None else ""),
+             f"- dense float32 matmul (torch.mm 2048^3, out=, {peak.repeats} repeats): median {peak.median:.0f} "
+             f"GFLOP/s, best {peak.minimum:.0f} GFLOP/s"
+             + (f"; again at the end: median {peak_end.median:.0f}, best {peak_end.minimum:.0f}"
+                if peak_end is not None else ""),
              f"- load average (1, 5, 15 min) at the end: {load_average()} (above the thread count means other work "
              "shared the cores and inflated the times)"]
     return lines

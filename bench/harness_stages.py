@@ -54,7 +54,8 @@ def loglog_slope(x, y) -> float | None:
 def _kitti_root(arg: str | None) -> tuple[Path | None, str]:
     root = Path(arg or os.environ.get("KITTI_ROOT") or REPO.parent / "shared" / "data" / "kitti").expanduser()
     if not (root / "tracking" / "training" / "velodyne" / "0000").is_dir():
-        return None, f"tracking_0000 skipped: no KITTI tracking sequence 0000 under {root} (set --kitti-root or KITTI_ROOT)"
+        return None, (f"tracking_0000 skipped: no KITTI tracking sequence 0000 under {root} (set --kitti-root or "
+                      "KITTI_ROOT)")
     return root, ""
 
 
@@ -190,7 +191,8 @@ def main(argv=None) -> int:
         md += [f"## {seq}", ""]
         if ok:
             big = max(ok, key=lambda r: r["frames"])
-            md += [f"### Stages of the largest run ({big['frames']} frames, {big['pairs']} pairs)", "", *_stage_table(big), ""]
+            md += [f"### Stages of the largest run ({big['frames']} frames, {big['pairs']} pairs)", "",
+                   *_stage_table(big), ""]
         md += ["### Against the number of frames", "",
                "Exponent b: least-squares slope of log(time) on log(frames); b = 1 is linear growth, b = 2 "
                "quadratic. The pairs' and crops' own exponents say how the work itself grows.", "",

@@ -87,7 +87,8 @@ def open3d_fixed_iters(src, tgt, n_iter: int):
     o3d.utility.set_max_threads(1)
     try:
         res = reg.registration_icp(
-            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s)), o3d.geometry.PointCloud(o3d.utility.Vector3dVector(t)),
+            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(s)),
+            o3d.geometry.PointCloud(o3d.utility.Vector3dVector(t)),
             MAX_DIST, np.eye(4), reg.TransformationEstimationPointToPoint(False),
             reg.ICPConvergenceCriteria(relative_fitness=0.0, relative_rmse=0.0, max_iteration=int(n_iter)))
     finally:
@@ -132,7 +133,6 @@ def _kitti_pairs(seq: str, root, max_pairs: int | None):
     """[(key, partial_a, partial_b, box_a, box_b)] of a drive, and a description."""
     from harness.inputs import load_crops
     from kitti_io.sequences import open_sequence
-
     from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
     drive = open_sequence(seq, root, make_sim=ensure_sim_drive)
     cs = load_crops(drive, progress=False)
@@ -191,7 +191,8 @@ def load_pairs(args):
         print(reason, file=sys.stderr)
         p, d = _kitti_pairs("sim_00", None, args.max_pairs)
         return p, d, reason
-    reason += "; sim_00 is not in the simulation cache either (make it with `kitti-io simulate --seq sim_00`): synthetic pairs instead"
+    reason += ("; sim_00 is not in the simulation cache either (make it with `kitti-io simulate --seq sim_00`): "
+               "synthetic pairs instead")
     print(reason, file=sys.stderr)
     p, d = _synthetic_pairs(args.max_pairs or 40)
     return p, d, reason
@@ -213,7 +214,8 @@ def complete_pairs(pairs):
     out = []
     for (tid, fa, fb), pa, pb, ba, bb in pairs:
         out.append(((tid, fa, fb), done[index[(fa, tid)]], done[index[(fb, tid)]], ba, bb))
-    return out, f"{info['name']} (sha256 {info['sha256'][:12]}), {len(done[0])} points per completion, {len(crops)} crops"
+    return out, (f"{info['name']} (sha256 {info['sha256'][:12]}), {len(done[0])} points per completion, {len(crops)} "
+                 "crops")
 
 
 # ------------------------------------------------------------------------------------------ timing
@@ -259,7 +261,8 @@ def pair_table(res: dict, ref: str, n_points: np.ndarray) -> list[str]:
         ms = np.asarray(d["ms"])
         same = np.mean([rotation_error_deg(R, R0) < 0.1 and np.linalg.norm(t - t0) < 0.01
                         for R, t, R0, t0 in zip(d["R"], d["t"], res[ref]["R"], res[ref]["t"])])
-        rows.append(f"| {n} | {np.median(ms):.2f} | {ms.mean():.2f} | {np.percentile(ms, 90):.2f} | {ms.sum() / 1e3:.2f} "
+        rows.append(f"| {n} | {np.median(ms):.2f} | {ms.mean():.2f} | {np.percentile(ms, 90):.2f} | "
+                    f"{ms.sum() / 1e3:.2f} "
                     f"| {ref_ms / np.median(ms):.2f}x | {np.median(d['rot']):.3f} | {np.mean(d['rot']):.3f} "
                     f"| {np.median(d['trans']):.4f} | {np.mean(d['trans']):.4f} | {same:.2f} |")
     return rows
@@ -299,7 +302,8 @@ def harness_check(res_partial: dict, res_complete: dict | None, pairs, ref: str,
             path = cand / "pairs.csv"
             break
     if path is None:
-        return [f"No saved harness run (vpcnet, gt boxes, default ICP) under `{base.relative_to(REPO)}` to cross-check against."]
+        return [f"No saved harness run (vpcnet, gt boxes, default ICP) under `{base.relative_to(REPO)}` to cross-check "
+                "against."]
 
     saved = pd.read_csv(path).set_index(["track_id", "frame_a", "frame_b"])
     out = []
@@ -309,7 +313,8 @@ def harness_check(res_partial: dict, res_complete: dict | None, pairs, ref: str,
         diffs = []
         for (key, *_), rot, tr in zip(pairs, res[ref]["rot"], res[ref]["trans"]):
             if key in saved.index and np.isfinite(saved.loc[key, f"rot_err_{name}"]):
-                diffs.append(max(abs(rot - saved.loc[key, f"rot_err_{name}"]), abs(tr - saved.loc[key, f"trans_err_{name}"])))
+                diffs.append(max(abs(rot - saved.loc[key, f"rot_err_{name}"]),
+                                 abs(tr - saved.loc[key, f"trans_err_{name}"])))
         if diffs:
             out.append(f"- {name}: {len(diffs)} pairs found in `{path.relative_to(REPO)}`; largest |difference| of "
                        f"E_R (deg) or E_T (m) from the saved harness run: {max(diffs):.2e}")
@@ -398,7 +403,8 @@ def _slope_words(slopes: dict) -> str:
         if v > 1.3:
             return f"{v:.2f}, clearly faster than linear"
         if v > 1.05:
-            return f"{v:.2f}, somewhat faster than linear (an N log N KD-tree build and N queries of log N each give ~1.1)"
+            return (f"{v:.2f}, somewhat faster than linear (an N log N KD-tree build and N queries of log N each give "
+                    "~1.1)")
         if v >= 0.9:
             return f"{v:.2f}, about linear"
         return f"{v:.2f}, sub-linear (fixed per-call costs still dominate)"
@@ -424,8 +430,10 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="a spread of 30 pairs, 1 repeat, 4 scaling sizes")
     ap.add_argument("--threads", type=int, default=2, help="threads of the multi-threaded small_gicp rows (default 2)")
-    ap.add_argument("--repeats", type=int, default=None, help="runs per pair and method, median kept (default 3, quick 1)")
-    ap.add_argument("--max-pairs", type=int, default=None, help="at most this many pairs, spread over the run (quick 30)")
+    ap.add_argument("--repeats", type=int, default=None,
+                    help="runs per pair and method, median kept (default 3, quick 1)")
+    ap.add_argument("--max-pairs", type=int, default=None,
+                    help="at most this many pairs, spread over the run (quick 30)")
     ap.add_argument("--seq", default="tracking_0000")
     ap.add_argument("--kitti-root", default=None, help=f"default {SAMPLE}")
     ap.add_argument("--no-complete", action="store_true", help="partial crops only")
@@ -441,7 +449,8 @@ def main(argv=None) -> int:
     try:
         import small_gicp  # noqa: F401
     except ImportError:
-        print("small_gicp is not installed: pip install small_gicp==1.0.1 (or pip install -e '.[bench]')", file=sys.stderr)
+        print("small_gicp is not installed: pip install small_gicp==1.0.1 (or pip install -e '.[bench]')",
+              file=sys.stderr)
         return 2
 
     pairs, desc, reason = load_pairs(args)
@@ -462,7 +471,8 @@ def main(argv=None) -> int:
            "E_T = ||t_est - t_gt|| (m). 'Same estimate as Open3D': within 0.1 deg and 1 cm of the harness's ICP.", "",
            f"{os.cpu_count()} cores; load average at the start of the pair runs {os.getloadavg()[0]:.1f} (other work "
            f"inflates the numbers). {_versions()}.", "", *([busy, ""] if busy else []),
-           f"## Partial crops ({len(pairs)} pairs; points per crop median {int(np.median([len(p[1]) for p in pairs]))}, "
+           f"## Partial crops ({len(pairs)} pairs; points per crop median "
+           f"{int(np.median([len(p[1]) for p in pairs]))}, "
            f"max {int(n_pts.max())})", "", *pair_table(res_p, ref, n_pts), "",
            "Median ms per pair by size:", "", *size_bins_table(res_p, n_pts), ""]
     res_c = None
@@ -478,7 +488,8 @@ def main(argv=None) -> int:
                    "box pose: these errors partly inherit the ground truth, see README)", "",
                    *pair_table(res_c, ref, nc), ""]
     md += ["## Cross-check of the Open3D rows against the harness", "",
-           *harness_check(res_p, res_c, pairs, ref, "sim_00" if "cached simulated drive sim_00" in reason else args.seq), ""]
+           *harness_check(res_p, res_c, pairs, ref,
+                          "sim_00" if "cached simulated drive sim_00" in reason else args.seq), ""]
     if not args.no_scaling:
         print("scaling:", flush=True)
         smd, sres = scaling(sizes, scal_repeats, args.threads)

@@ -31,7 +31,8 @@ REPO = Path(__file__).resolve().parents[1]
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--kitti-root", default=os.environ.get("KITTI_ROOT", str(REPO.parent / "shared" / "data" / "kitti")))
+    ap.add_argument("--kitti-root",
+                    default=os.environ.get("KITTI_ROOT", str(REPO.parent / "shared" / "data" / "kitti")))
     ap.add_argument("--top", type=int, default=8)
     ap.add_argument("--out", default=str(REPO / "results" / "bench" / "icp_outliers.md"))
     args = ap.parse_args(argv)
@@ -56,27 +57,34 @@ def main(argv=None) -> int:
             if k.startswith("Open3D (harness)"):
                 fitness.append(info["fitness"])
     lines = ["# ICP: where Open3D and small_gicp part ways on the partial crops", "", f"Pairs: {desc}.", "",
-             "| method | E_R mean (deg) | E_R median (deg) | E_T mean (m) | E_T median (m) |", "|---|---:|---:|---:|---:|"]
+             "| method | E_R mean (deg) | E_R median (deg) | E_T mean (m) | E_T median (m) |",
+             "|---|---:|---:|---:|---:|"]
     for k, v in res.items():
         a = np.array(v)
-        lines.append(f"| {k} | {a[:, 0].mean():.3f} | {np.median(a[:, 0]):.3f} | {a[:, 1].mean():.3f} | {np.median(a[:, 1]):.3f} |")
+        lines.append(f"| {k} | {a[:, 0].mean():.3f} | {np.median(a[:, 0]):.3f} | {a[:, 1].mean():.3f} | "
+                     f"{np.median(a[:, 1]):.3f} |")
     o3d_err = np.array(res[next(iter(meths))])
     sg_err = np.array(res["small_gicp ICP, its stopping rule"])
     gap = o3d_err[:, 0] - sg_err[:, 0]
     top = np.argsort(-np.abs(gap))[: args.top]
     share = float(gap[top].sum() / gap.sum()) if gap.sum() else float("nan")
-    lines += ["", f"The {len(top)} pairs with the largest gap in E_R (Open3D harness vs small_gicp, its stopping rule):",
-              "", "| track, frames | points a / b | Open3D fitness | Open3D E_R (deg) / E_T (m) | small_gicp E_R (deg) / E_T (m) |",
+    lines += ["",
+              f"The {len(top)} pairs with the largest gap in E_R (Open3D harness vs small_gicp, its stopping rule):",
+              "",
+              "| track, frames | points a / b | Open3D fitness | Open3D E_R (deg) / E_T (m) | small_gicp E_R (deg) / "
+              "E_T (m) |",
               "|---|---:|---:|---:|---:|"]
     for i in top:
         (tid, fa, fb), pa, pb = pairs[i][0], pairs[i][1], pairs[i][2]
-        lines.append(f"| {tid}, {fa}-{fb} | {len(pa)} / {len(pb)} | {fitness[i]:.2f} | {o3d_err[i, 0]:.2f} / {o3d_err[i, 1]:.2f} "
+        lines.append(f"| {tid}, {fa}-{fb} | {len(pa)} / {len(pb)} | {fitness[i]:.2f} | {o3d_err[i, 0]:.2f} / "
+                     f"{o3d_err[i, 1]:.2f} "
                      f"| {sg_err[i, 0]:.2f} / {sg_err[i, 1]:.2f} |")
     low = np.array(fitness) < 0.2
     lines += ["", f"These {len(top)} pairs make {share:.0%} of the difference of the mean rotation errors. "
               f"{int(low.sum())} of {len(pairs)} pairs have an Open3D fitness under 0.2; on the others the mean E_R is "
               f"{o3d_err[~low, 0].mean():.3f} deg (Open3D) vs {sg_err[~low, 0].mean():.3f} deg (small_gicp).", ""]
-    write_report(args.out, lines, {k: v for k, v in vars(args).items()}, ["python", "bench/icp_outliers.py", *(argv or sys.argv[1:])])
+    write_report(args.out, lines, {k: v for k, v in vars(args).items()},
+                 ["python", "bench/icp_outliers.py", *(argv or sys.argv[1:])])
     return 0
 
 

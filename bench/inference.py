@@ -28,8 +28,17 @@ import torch
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from _common import (REPO, OpRecorder, crop_sizes, machine_note, matmul_gflops, model_flops,  # noqa: E402
-                     random_crop, replay_matmuls, timeit)
+from _common import (  # noqa: E402
+    REPO,
+    OpRecorder,
+    crop_sizes,
+    machine_note,
+    matmul_gflops,
+    model_flops,
+    random_crop,
+    replay_matmuls,
+    timeit,
+)
 from kitti_io.provenance import write_report  # noqa: E402
 from vpcnet.model import pad_batch  # noqa: E402
 from vpcnet.zoo import build_model, config_for  # noqa: E402
@@ -115,10 +124,12 @@ def parse_args(argv=None) -> argparse.Namespace:
 def table_heads(baseline: bool) -> tuple[list[str], list[str]]:
     """Header rows of the main table (with the before/after columns when ``baseline``) and of the table of
     the other aten ops."""
-    head = ["| preset | model | batch | points/crop | GFLOP/crop | matmul GFLOP/s | bound ms/crop | infer ms/crop (median / best) "
-            "| crops/s | ratio time/bound | ratio without FPS | matmuls alone ms/crop | FPS ms/crop | rest ms/crop |"
+    head = ["| preset | model | batch | points/crop | GFLOP/crop | matmul GFLOP/s | bound ms/crop | infer ms/crop "
+            "(median / best) | crops/s | ratio time/bound | ratio without FPS | matmuls alone ms/crop | FPS ms/crop | "
+            "rest ms/crop |"
             + (" before ms/crop | speed-up |" if baseline else ""),
-            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|" + ("---:|---:|" if baseline else "")]
+            "|---|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|"
+            + ("---:|---:|" if baseline else "")]
     ops_head = ["| preset | model | batch | matmul calls | other aten calls | M elements written by other ops "
                 "| largest other ops (M elements) |", "|---|---|---:|---:|---:|---:|---|"]
     return head, ops_head
@@ -139,9 +150,10 @@ def measure(model, preset: str, name: str, b: int, reps: int, threads: int, infe
     bound = flops["total"] / (row_peak.median * 1e9)
     rest = t.median - mm_alone - fps
     ratio = t.median / bound
-    row = (f"| {preset} | {name} | {b} | {np.mean(sizes):.0f} | {flops['total'] / b / 1e9:.3f} | {row_peak.median:.0f} | "
-           f"{bound / b * 1e3:.2f} | {t.median / b * 1e3:.2f} / {t.minimum / b * 1e3:.2f} | {b / t.median:.1f} | "
-           f"**{ratio:.2f}** | {(t.median - fps) / bound:.2f} | {mm_alone / b * 1e3:.2f} | {fps / b * 1e3:.2f} | {rest / b * 1e3:.2f} |")
+    row = (f"| {preset} | {name} | {b} | {np.mean(sizes):.0f} | {flops['total'] / b / 1e9:.3f} | {row_peak.median:.0f} "
+           f"| {bound / b * 1e3:.2f} | {t.median / b * 1e3:.2f} / {t.minimum / b * 1e3:.2f} | {b / t.median:.1f} | "
+           f"**{ratio:.2f}** | {(t.median - fps) / bound:.2f} | {mm_alone / b * 1e3:.2f} | {fps / b * 1e3:.2f} | "
+           f"{rest / b * 1e3:.2f} |")
     res = {"preset": preset, "model": name, "batch": b, "ratio": ratio, "fps": fps, "bound": bound,
            "time": t.median, "mm_alone": mm_alone}
     if infer_baseline is not None:
@@ -165,9 +177,9 @@ def report(args, peak, peak_end, weights: dict, rows: list[str], results: list[d
           "the encoder runs on the valid points only)", "",
           f"Bound = matmul FLOPs of the call (FlopCounterMode on `infer`; mm/addmm/bmm, 2 FLOPs per multiply-add) / "
           f"the matmul rate (torch.mm 2048^3, median of 5) measured right before the row, so that a busy spell "
-          f"inflates both sides of the ratio alike. Target: ratio time/bound <= {TARGET_RATIO}. 'matmuls alone' replays the "
-          "call's matmuls at their shapes and strides with nothing else; 'FPS' is the refiner's farthest point "
-          "sampling step (fpsample, one core, not matmul work); 'rest' = time - matmuls alone - FPS: max-pools, "
+          f"inflates both sides of the ratio alike. Target: ratio time/bound <= {TARGET_RATIO}. 'matmuls alone' "
+          "replays the call's matmuls at their shapes and strides with nothing else; 'FPS' is the refiner's farthest "
+          "point sampling step (fpsample, one core, not matmul work); 'rest' = time - matmuls alone - FPS: max-pools, "
           "bias / ReLU / tanh, gathers, Python and dispatch overhead.", "",
           *rows, ""]
     ok = [r for r in results if r["ratio"] <= TARGET_RATIO]
@@ -176,13 +188,16 @@ def report(args, peak, peak_end, weights: dict, rows: list[str], results: list[d
         if r["ratio"] > TARGET_RATIO:
             why = []
             if r["fps"] > 0.2 * r["time"]:
-                why.append(f"FPS is {r['fps'] / r['time']:.0%} of the time ({r['fps'] / r['bound']:.2f} bounds on its own)")
+                why.append(f"FPS is {r['fps'] / r['time']:.0%} of the time ({r['fps'] / r['bound']:.2f} bounds on its "
+                           "own)")
             if r["mm_alone"] > 1.2 * r["bound"]:
-                why.append(f"its matmuls alone take {r['mm_alone'] / r['bound']:.2f}x the 2048^3 rate's time (small or thin shapes)")
+                why.append(f"its matmuls alone take {r['mm_alone'] / r['bound']:.2f}x the 2048^3 rate's time (small or "
+                           "thin shapes)")
             rest = r["time"] - r["mm_alone"] - r["fps"]
             if rest > 0.2 * r["time"]:
                 why.append(f"non-matmul work and overhead are {rest / r['time']:.0%} of the time")
-            md.append(f"- {r['preset']} {r['model']} batch {r['batch']}: ratio {r['ratio']:.2f}; " + ("; ".join(why) or "noise?"))
+            md.append(f"- {r['preset']} {r['model']} batch {r['batch']}: ratio {r['ratio']:.2f}; "
+                      + ("; ".join(why) or "noise?"))
     md += ["", "## Work the matmul bound does not cover", "",
            "aten ops of one `infer` call other than matmuls (recorded with a TorchDispatchMode; views excluded), "
            "with the elements they write: each is a memory pass, and each call a dispatch.", "", *ops_rows]

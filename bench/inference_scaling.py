@@ -76,10 +76,12 @@ def main(argv=None) -> int:
         s_all, s_top = slope(x, y), slope(x[top], y[top]) if top.sum() >= 2 else float("nan")
         f_arr = np.array(fl, float)
         s_flops, s_flops_top = slope(x, f_arr), slope(x[top], f_arr[top]) if top.sum() >= 2 else float("nan")
-        rows += ["", f"- log-log slope of time: {s_all:.2f} over {sizes[0]}-{sizes[-1]} points, {s_top:.2f} over the top "
+        rows += ["",
+                 f"- log-log slope of time: {s_all:.2f} over {sizes[0]}-{sizes[-1]} points, {s_top:.2f} over the top "
                  f"decade ({int(x[top].min())}-{int(x.max())}); of FLOPs: {s_flops:.2f} and {s_flops_top:.2f}",
                  f"- least squares t = a + b N: a = {a * 1e3:.2f} ms, b = {b * 1e6:.2f} us per input point "
-                 f"(b N = a at N = {a / b:.0f} points)" if b > 0 else f"- least squares t = a + b N: a = {a * 1e3:.2f} ms, b <= 0 (noise)",
+                 f"(b N = a at N = {a / b:.0f} points)" if b > 0
+                 else f"- least squares t = a + b N: a = {a * 1e3:.2f} ms, b <= 0 (noise)",
                  f"- FLOPs independent of N: {base / 1e9:.3f} GFLOP (decoder, refiner, FC layers); per input point: "
                  f"{(fl[-1] - base) / sizes[-1] / 1e3:.0f} kFLOP (encoder)", ""]
         faster = s_top > 1.15

@@ -227,13 +227,17 @@ def emd_impls(threads: int) -> dict:
         return f
 
     out = {
-        "vpcnet.metrics.emd_exact: scipy linear_sum_assignment (project, reference)": ("exact", metrics.emd_exact, EXACT_EMD_MAX, 1),
+        "vpcnet.metrics.emd_exact: scipy linear_sum_assignment (project, reference)": ("exact", metrics.emd_exact,
+                                                                                       EXACT_EMD_MAX, 1),
         "vpcnet.metrics.emd_approx, defaults (leaf 512, passes 2)": ("emd_approx", metrics.emd_approx, None, 1),
-        "vpcnet.metrics.emd_approx, leaf 512, passes 4": ("emd_approx passes 4", lambda x, y: metrics.emd_approx(x, y, passes=4), None, 1),
+        "vpcnet.metrics.emd_approx, leaf 512, passes 4": ("emd_approx passes 4",
+                                                          lambda x, y: metrics.emd_approx(x, y, passes=4), None, 1),
         "geomloss Sinkhorn p=1, blur 0.005, scaling 0.9 (vpcnet.losses.emd_sinkhorn default), float32, 1 thread":
             ("Sinkhorn blur 0.005", sinkhorn(0.005), SINKHORN_MAX, 1),
-        f"geomloss Sinkhorn, blur 0.005, {threads} torch threads": (f"Sinkhorn blur 0.005, {threads} thr", sinkhorn(0.005), SINKHORN_MAX, threads),
-        "geomloss Sinkhorn p=1, blur 0.002, scaling 0.9, float32, 1 thread": ("Sinkhorn blur 0.002", sinkhorn(0.002), SINKHORN_MAX, 1),
+        f"geomloss Sinkhorn, blur 0.005, {threads} torch threads": (f"Sinkhorn blur 0.005, {threads} thr",
+                                                                    sinkhorn(0.005), SINKHORN_MAX, threads),
+        "geomloss Sinkhorn p=1, blur 0.002, scaling 0.9, float32, 1 thread": ("Sinkhorn blur 0.002", sinkhorn(0.002),
+                                                                              SINKHORN_MAX, 1),
     }
     if threads == 1:
         out = {k: v for k, v in out.items() if "torch threads" not in k}
@@ -263,7 +267,8 @@ def bench_emd(clouds: Clouds, sizes, threads, repeats, budget) -> tuple[list[str
                 spd = f"{ref_sec / sec:.2f}x" if ref_sec else "n/a"
                 rec.append({"n": n, "kind": kind, "short": short, "ms": sec * 1e3,
                             "rel": None if ref_val is None else (v - ref_val) / ref_val})
-                rows.append(f"| {n} | {kind} | {name} | {thr} | {sec * 1e3:.1f} | {runs} | {spd} | {v * 1e2:.4f} | {diff} |")
+                rows.append(f"| {n} | {kind} | {name} | {thr} | {sec * 1e3:.1f} | {runs} | {spd} | {v * 1e2:.4f} | "
+                            f"{diff} |")
                 print(rows[-1], flush=True)
     return rows, rec, skipped
 
@@ -289,8 +294,11 @@ def fps_impls() -> dict:
         return np.asarray(pc.farthest_point_down_sample(m, start_index=0).points)  # points, not indices
 
     return {
-        "vpcnet.fps.farthest_point_sampling: fpsample bucket_fps_kdline_sampling (project)": lambda p, m: fps.farthest_point_sampling(p, m),
-        "fpsample.fps_sampling (vanilla, C++)": lambda p, m: np.asarray(fpsample.fps_sampling(np.ascontiguousarray(p, dtype=np.float32), m, start_idx=0), dtype=np.int64),
+        "vpcnet.fps.farthest_point_sampling: fpsample bucket_fps_kdline_sampling (project)":
+            lambda p, m: fps.farthest_point_sampling(p, m),
+        "fpsample.fps_sampling (vanilla, C++)":
+            lambda p, m: np.asarray(fpsample.fps_sampling(np.ascontiguousarray(p, dtype=np.float32), m, start_idx=0),
+                                    dtype=np.int64),
         "Open3D farthest_point_down_sample": o3d_fps,
         "torch loop vpcnet.fps.fps_reference, float64 (reference)": lambda p, m: fps_ref(p, m, 0),
     }
@@ -338,14 +346,15 @@ def bench_fps(clouds: Clouds, cases, repeats, budget) -> tuple[list[str], list[d
 
     impls = fps_impls()
     set_threads(1)  # fpsample's and Open3D's FPS are single-threaded; the torch loop gets 1 thread too
-    rows = ["| N points | M picks | case | implementation | median ms | runs | speed-up vs project | coverage radius x10^3 "
-            "| radius / reference radius | exact FPS from its first pick |",
+    rows = ["| N points | M picks | case | implementation | median ms | runs | speed-up vs project | coverage radius "
+            "x10^3 | radius / reference radius | exact FPS from its first pick |",
             "|---:|---:|---|---|---:|---:|---:|---:|---:|---|"]
     rec = []
     for n, m, label in cases:
         if label.startswith("refiner"):
             rng = np.random.default_rng(n)
-            extra = clouds.get(0, n - m, 7) + rng.normal(scale=0.003, size=(n - m, 3))  # "input" points near the surface
+            # "input" points near the surface
+            extra = clouds.get(0, n - m, 7) + rng.normal(scale=0.003, size=(n - m, 3))
             pts = np.vstack([extra, clouds.get(1, m, 3)])
         else:
             pts = clouds.get(0, n, 5)
@@ -360,10 +369,12 @@ def bench_fps(clouds: Clouds, cases, repeats, budget) -> tuple[list[str], list[d
                 ref_r = r
             if proj_sec is None:
                 proj_sec = sec
-            results.append((name, sec, runs, r, _exactness(pts, idx, not name.startswith("Open3D")), len(np.unique(idx)) == m))
+            results.append((name, sec, runs, r, _exactness(pts, idx, not name.startswith("Open3D")),
+                            len(np.unique(idx)) == m))
         for name, sec, runs, r, exact, distinct in results:
             rec.append({"n": n, "m": m, "name": name, "ms": sec * 1e3})
-            rows.append(f"| {n} | {m} | {label} | {name} | {sec * 1e3:.2f} | {runs} | {proj_sec / sec:.2f}x | {r * 1e3:.3f} "
+            rows.append(f"| {n} | {m} | {label} | {name} | {sec * 1e3:.2f} | {runs} | {proj_sec / sec:.2f}x | "
+                        f"{r * 1e3:.3f} "
                         f"| {r / ref_r:.4f} | {exact}{'' if distinct else '; **repeated indices**'} |")
             print(rows[-1], flush=True)
     return rows, rec
@@ -403,7 +414,8 @@ def _findings(ch, emd, fps, threads) -> list[str]:
     nbig = max(r["n"] for r in emd)
     if nbig > (max(r["n"] for r in ex) if ex else 0):
         cell = [r for r in emd if r["n"] == nbig]
-        out.append(f"- EMD at N={nbig} (no exact value): " + "; ".join(f"{r['kind']}, {r['short']}: {r['ms']:.0f} ms" for r in cell) + ".")
+        out.append(f"- EMD at N={nbig} (no exact value): "
+                   + "; ".join(f"{r['kind']}, {r['short']}: {r['ms']:.0f} ms" for r in cell) + ".")
     nf = max(r["n"] for r in fps if r["m"] == r["n"] // 4)
     cell = [r for r in fps if r["n"] == nf and r["m"] == nf // 4]
     proj = cell[0]
@@ -418,9 +430,11 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--quick", action="store_true", help="sizes 256 and 1024, 3 repeats, 2 s per cell")
     ap.add_argument("--threads", type=int, default=2,
-                    help="threads of the multi-threaded rows (torch, cKDTree workers, Open3D); others use 1 (default 2)")
+                    help="threads of the multi-threaded rows (torch, cKDTree workers, Open3D); others use 1 "
+                         "(default 2)")
     ap.add_argument("--repeats", type=int, default=None, help="timed runs per cell, median kept (default 7, quick 3)")
-    ap.add_argument("--budget", type=float, default=None, help="seconds per cell before repeats are cut (default 15, quick 2)")
+    ap.add_argument("--budget", type=float, default=None,
+                    help="seconds per cell before repeats are cut (default 15, quick 2)")
     ap.add_argument("--kernels", default="chamfer,emd,fps", help="comma list of chamfer, emd, fps")
     ap.add_argument("--sizes", default=None, help="comma list of N (default 256,1024,4096,16384; quick 256,1024)")
     ap.add_argument("--out", default=str(REPO / "results/bench/kernels.md"))
@@ -444,7 +458,8 @@ def main(argv=None) -> int:
     if "chamfer" in kernels:
         rows, ch = bench_chamfer(clouds, sizes, args.threads, args.repeats, args.budget)
         md += ["## Chamfer (different cars, N points each)", "",
-               "Reference: the project's evaluation metric. 'rel. diff': |value - reference| / reference.", "", *rows, ""]
+               "Reference: the project's evaluation metric. 'rel. diff': |value - reference| / reference.", "",
+               *rows, ""]
     if "emd" in kernels:
         rows, emd, skipped = bench_emd(clouds, sizes, args.threads, args.repeats, args.budget)
         md += ["## EMD (mean distance under the optimal bijection)", "",

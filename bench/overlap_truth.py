@@ -67,7 +67,8 @@ def sim_setup(drive):
         raise DataError(manifest, "not a simulated drive: the truth needs the simulation's scene")
     sim = json.loads(manifest.read_text())
     if sim.get("version") != SIM_VERSION or not sim.get("complete"):
-        raise DataError(manifest, f"made by simulator version {sim.get('version')} (this one is {SIM_VERSION}) or unfinished")
+        raise DataError(manifest,
+                        f"made by simulator version {sim.get('version')} (this one is {SIM_VERSION}) or unfinished")
     street = make_street(int(sim["seed"]), int(sim["frames"]), RATE_HZ)
     veh = pd.read_csv(Path(drive.root) / "gt" / "vehicles.csv")
     return street, dict(zip(veh["track_id"].astype(int), veh["street_vehicle"].astype(int))), sim
@@ -296,7 +297,8 @@ def main(argv=None) -> int:
           "visible points, it matches the scene's visibility. The `gt` rows keep about +0.02 of their own: "
           "farthest point sampling puts fewer points than area would into narrow hidden crevices (wheel arches), "
           "so 1,024 FPS points over-represent the seen area a little.", "",
-          "## By range", "", _fmt(tabs["range (m)"]), "", "## By points per crop (the 1-10 bin is outside the target)", "",
+          "## By range", "", _fmt(tabs["range (m)"]), "",
+          "## By points per crop (the 1-10 bin is outside the target)", "",
           _fmt(tabs["points per crop"]), "",
           "## By the simulation's occlusion label (outside the target)", "",
           "The label comes from probe rays at each vehicle (kitti_io.sim.drive): 0 when under 10 % of them first hit "
@@ -305,7 +307,8 @@ def main(argv=None) -> int:
           f"Median true R_o {df['truth'].median():.3f}; ignoring other objects (self-occlusion and field of view "
           f"only) {df['truth_self'].median():.3f}; share inside the field of view {df['truth_fov'].median():.3f}.", "",
           f"Load average at the end: {load_average()}; wall time {time.time() - t0:.0f} s."]
-    write_report(out / "overlap_truth.md", md, {"seq": drive.name, "samples": args.samples, "frames": f"{frames[0]}-{frames[-1]}"},
+    write_report(out / "overlap_truth.md", md,
+                 {"seq": drive.name, "samples": args.samples, "frames": f"{frames[0]}-{frames[-1]}"},
                  [sys.argv[0], *(sys.argv[1:] if argv is None else argv)])
     return 0
 

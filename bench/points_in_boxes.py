@@ -51,7 +51,8 @@ def main(argv=None) -> int:
     md = ["# points_in_boxes: one frame, all boxes in one pass", "",
           f"Frame: {source}, {len(pts)} points, {len(boxes)} boxes, {int(mask.sum())} points inside boxes.", "",
           "| repeats | median ms | p10 ms | p90 ms | min ms |", "|---:|---:|---:|---:|---:|",
-          f"| {args.repeats} | {np.median(t):.2f} | {np.percentile(t, 10):.2f} | {np.percentile(t, 90):.2f} | {t.min():.2f} |",
+          f"| {args.repeats} | {np.median(t):.2f} | {np.percentile(t, 10):.2f} | {np.percentile(t, 90):.2f} | "
+          f"{t.min():.2f} |",
           "", "Target (issue 2): well under 50 ms per frame."]
     write_report(args.out, md, {"repeats": args.repeats}, [sys.argv[0], *(argv or sys.argv[1:])])
     return 0

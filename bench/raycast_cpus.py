@@ -122,7 +122,8 @@ def compare_frames(ref: Path, other: Path) -> dict:
     for pa, pb in zip(_bins(ref), _bins(other)):
         a = np.fromfile(pa, np.float32).reshape(-1, 4)
         b = np.fromfile(pb, np.float32).reshape(-1, 4)
-        row = {"frame": pa.stem, "points": len(a), "points_other": len(b), "bytes_equal": pa.read_bytes() == pb.read_bytes()}
+        row = {"frame": pa.stem, "points": len(a), "points_other": len(b),
+               "bytes_equal": pa.read_bytes() == pb.read_bytes()}
         if len(a) == len(b):
             row["max_point_diff_m"] = float(np.max(np.linalg.norm(a[:, :3].astype(np.float64) - b[:, :3], axis=1)))
         d, _ = cKDTree(b[:, :3]).query(a[:, :3])
@@ -190,7 +191,8 @@ def _cpu_name() -> str:
         for line in Path("/proc/cpuinfo").read_text().splitlines():
             if line.startswith("model name"):
                 flags = Path("/proc/cpuinfo").read_text()
-                isa = "AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags else "AVX" if " avx " in flags else "SSE"
+                isa = ("AVX-512" if "avx512f" in flags else "AVX2" if "avx2" in flags
+                       else "AVX" if " avx " in flags else "SSE")
                 return f"{line.split(':', 1)[1].strip()} ({isa})"
     except OSError:
         pass
@@ -235,7 +237,8 @@ def report(res: dict, argv: list[str]) -> str:
               "|---|---|---|---|---|"]
     for m, r in res["models"].items():
         c = r["cast"]
-        lines.append(f"| {m} | {c['rays']} | {c['hit_differs']} | {c['other_triangle']} | {c['max_range_diff_m']:.3g} m |")
+        lines.append(f"| {m} | {c['rays']} | {c['hit_differs']} | {c['other_triangle']} | "
+                     f"{c['max_range_diff_m']:.3g} m |")
     lines += ["", "## Whole frames: street, meshes, rays, noise and dropout made on that CPU", "",
               "| CPU model | frame | points (native / model) | files identical | largest point difference | "
               "NN distance p99 / max | points with NN > 1 cm |", "|---|---|---|---|---|---|---|"]
@@ -251,7 +254,8 @@ def report(res: dict, argv: list[str]) -> str:
                   f"The partial crops of sim_00's first {sv['frames']} frames moved by up to {sv['amp_m']:.3g} m per "
                   "coordinate (the largest point difference above), each adjacent pair registered before and after "
                   f"with the harness's ICP: {sv['changed']} of {sv['pairs']} pairs change by more than 1e-3 deg or "
-                  f"1e-4 m, {sv['flipped']} by more than 90 deg (largest {sv['rot_max']:.3g} deg, {sv['trans_max']:.3g} m; "
+                  f"1e-4 m, {sv['flipped']} by more than 90 deg (largest {sv['rot_max']:.3g} deg, "
+                  f"{sv['trans_max']:.3g} m; "
                   f"median {sv['rot_median']:.2g} deg, {sv['trans_median']:.2g} m). ICP on partial crops is chaotic "
                   "for some pairs, so per-pair numbers of a simulated drive reproduce on the same kind of CPU only; "
                   "tests/test_demo_reproduces.py compares them only when the drive's frames are the committed ones."]

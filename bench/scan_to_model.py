@@ -73,7 +73,6 @@ def load_pairs(seq: str, root, cache: Path) -> tuple[dict, str]:
     from harness.inputs import load_crops
     from harness.rotations import gt_motion
     from kitti_io.sequences import open_sequence
-
     from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
     drive = open_sequence(seq, root, make_sim=ensure_sim_drive)
     cs = load_crops(drive, progress=False)
@@ -151,7 +150,8 @@ def evaluate(pool, data, keys, models, named, ego_yaw) -> dict:
             for d in rows[0]:
                 out[(model, name, d)] = _stats(rows, d)
             out[(model, name, "seconds")] = time.perf_counter() - t0
-            print(f"{model} {name}: " + "; ".join(f"{d} {np.round(out[(model, name, d)], 3).tolist()}" for d in rows[0]),
+            print(f"{model} {name}: "
+                  + "; ".join(f"{d} {np.round(out[(model, name, d)], 3).tolist()}" for d in rows[0]),
                   flush=True)
     return out
 
@@ -176,7 +176,8 @@ def main(argv=None) -> int:
     ap.add_argument("--pairs", type=int, default=300, help="sim_00 pairs drawn with seed 0 (0: all)")
     ap.add_argument("--workers", type=int, default=2)
     ap.add_argument("--ego-yaw", type=float, default=1.5, help="simulated ego turn, +- degrees (uniform)")
-    ap.add_argument("--kitti-root", default=os.environ.get("KITTI_ROOT", str(REPO.parent / "shared" / "data" / "kitti")))
+    ap.add_argument("--kitti-root",
+                    default=os.environ.get("KITTI_ROOT", str(REPO.parent / "shared" / "data" / "kitti")))
     ap.add_argument("--cache", default=str(Path(os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache")
                                             / "vpc-harness" / "bench_scan_to_model"))
     ap.add_argument("--out", default=str(REPO / "results" / "bench" / "scan_to_model.md"))
@@ -211,7 +212,8 @@ def main(argv=None) -> int:
                        "nothing here fed back into the choice.", "",
                        *table(res_real, models, [named_first(named), chosen_name])]
     else:
-        kitti_lines = ["", "## tracking_0000: evaluation only", "", f"skipped: no KITTI tracking data under {args.kitti_root}"]
+        kitti_lines = ["", "## tracking_0000: evaluation only", "",
+                       f"skipped: no KITTI tracking data under {args.kitti_root}"]
 
     sim_n = f"{len(keys)} of the {len(sim['keys'])} registrable pairs (drawn with numpy default_rng(0))"
     lines = [
@@ -234,7 +236,8 @@ def main(argv=None) -> int:
         "",
         *table(res_turn, models, list(named)),
         "",
-        f"**Chosen: {chosen_name.strip()}**: `ScanToModelParams({', '.join(f'{k}={v!r}' for k, v in chosen.to_dict().items())})`.",
+        f"**Chosen: {chosen_name.strip()}**: "
+        f"`ScanToModelParams({', '.join(f'{k}={v!r}' for k, v in chosen.to_dict().items())})`.",
         "",
         "## sim_00 as simulated (no turn; every ground-truth rotation is the identity)",
         "",

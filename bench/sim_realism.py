@@ -319,7 +319,8 @@ def target_summary(rows: pd.DataFrame) -> pd.DataFrame:
         recs = g.to_dict("records")
         tested = [r for r in recs if r["met"] != "untested"]
         met = "untested" if not tested else "yes" if all(r["met"] == "yes" for r in tested) else "no"
-        far = [_how_far_text(r) for r in recs if r["met"] == "no"] + [_how_far_text(r) for r in recs if r["met"] == "untested"]
+        far = [_how_far_text(r) for r in recs if r["met"] == "no"] + [_how_far_text(r) for r in recs
+                                                                      if r["met"] == "untested"]
         out.append({"target": target, "measured": "; ".join(_measured_text(r) for r in recs),
                     "target value": recs[0]["criterion"], "met": met, "how far": "; ".join(far) or "-"})
     return pd.DataFrame(out, columns=["target", "measured", "target value", "met", "how far"])
@@ -459,22 +460,26 @@ def write_figures(out: Path, m: dict, sim_label: str) -> None:
 
     mids = np.array([(lo + hi) / 2 for lo, hi in zip(BINS[:-1], BINS[1:])])
     fig, ax = plt.subplots(figsize=(7, 4.5))
-    sides = ((m["real_crops"], m["real_bins"], "real KITTI", "o", "C0"), (m["sim_crops"], m["sim_bins"], sim_label, "x", "C1"))
+    sides = ((m["real_crops"], m["real_bins"], "real KITTI", "o", "C0"),
+             (m["sim_crops"], m["sim_bins"], sim_label, "x", "C1"))
     for d, b, name, mk, col in sides:
         ax.scatter(d["range"], d["points"].clip(lower=0.8), s=10, marker=mk, color=col, alpha=0.45,
                    label=f"{name} ({len(d)} crops)")
         ok = (m["real_bins"]["crops"] >= MIN_REAL_CROPS).to_numpy()
         med = b["median"].to_numpy(dtype=float)
-        ax.plot(mids, med, "-", color=col, lw=1.5, label=f"{name}: median per bin (hollow: < {MIN_REAL_CROPS} real crops)")
+        ax.plot(mids, med, "-", color=col, lw=1.5,
+                label=f"{name}: median per bin (hollow: < {MIN_REAL_CROPS} real crops)")
         ax.plot(mids[ok], med[ok], "s", color=col, ms=7)
         ax.plot(mids[~ok], med[~ok], "s", color=col, ms=7, mfc="white")
     for e in BINS:
         ax.axvline(e, color="0.85", lw=0.8, zorder=0)
-    ax.set_yscale("log"); ax.set_xlabel("range of the box centre (m)"); ax.set_ylabel("points in the crop (0 drawn at 0.8)")
+    ax.set_yscale("log"); ax.set_xlabel("range of the box centre (m)")
+    ax.set_ylabel("points in the crop (0 drawn at 0.8)")
     ax.set_title("Vehicle crops: points against range"); ax.legend(fontsize=7); fig.tight_layout()
     fig.savefig(out / "points_vs_range.png", dpi=110)
     plt.close(fig)
-    curves = {k: v["dyaw_deg"].to_numpy() for k, v in m["yaw"].items() if k not in ("real: tracking sequences", "real: all")}
+    curves = {k: v["dyaw_deg"].to_numpy() for k, v in m["yaw"].items()
+              if k not in ("real: tracking sequences", "real: all")}
     curves[sim_label] = curves.pop("simulated")
     fig, (a1, a2) = plt.subplots(1, 2, figsize=(10, 4))
     every = np.concatenate(list(curves.values()))
@@ -508,7 +513,8 @@ def report_lines(m: dict, real: list[tuple[str, Drive]], sims: list[Drive], clas
     """The Markdown body of ``realism.md`` (the target table first)."""
     cls = ", ".join(classes)
     counts = m["real_crops"].groupby("seq").size()
-    sources = "; ".join(f"{d.name} ({kind}: {len(d.frames)} scans, {int(counts.get(d.name, 0))} crops)" for kind, d in real)
+    sources = "; ".join(f"{d.name} ({kind}: {len(d.frames)} scans, {int(counts.get(d.name, 0))} crops)"
+                        for kind, d in real)
     sim_frames = sum(len(d.frames) for d in sims)
     bins = m["bins"].copy()
     bins.columns = [f"{a} {b}" for a, b in bins.columns]
@@ -522,14 +528,14 @@ def report_lines(m: dict, real: list[tuple[str, Drive]], sims: list[Drive], clas
             f"A bin (or share) is tested when it holds at least {MIN_REAL_CROPS} real crops. 'off the band by f': the "
             "ratio misses its band [1/x, x] by the factor f. Every measurement: targets.csv.", "",
             "## Points per crop by range (m)", "",
-            "rings: median rings hit per crop (empty crops count 0); per_ring: median points per ring over the non-empty "
-            "crops. Rings are estimated from each point's elevation angle (nearest nominal HDL-64E beam) for real and "
-            "simulated points alike.", "", bins.round(2).to_markdown(), "",
+            "rings: median rings hit per crop (empty crops count 0); per_ring: median points per ring over the "
+            "non-empty crops. Rings are estimated from each point's elevation angle (nearest nominal HDL-64E beam) for "
+            "real and simulated points alike.", "", bins.round(2).to_markdown(), "",
             "## Share of crops with few points", "", shares.round(3).to_markdown(), "",
             "## Relative yaw of adjacent frames (|yaw(f+1) - yaw(f)|, sensor frame, degrees)", "",
             "Box yaw of each track's label in frame f and f + 1 (real: the tracking labels and raw tracklets, every "
-            "labelled frame; simulated: the drives' tracklets); 'zeros': the share of exact zeros. In the sensor frame the "
-            "change includes the ego vehicle's own rotation between the two scans.", "",
+            "labelled frame; simulated: the drives' tracklets); 'zeros': the share of exact zeros. In the sensor frame "
+            "the change includes the ego vehicle's own rotation between the two scans.", "",
             _yaw_table(m).round(4).to_markdown(), "", "Two-sample Kolmogorov-Smirnov tests (scipy.stats.ks_2samp):", "",
             _ks_table(m).to_markdown(floatfmt=".3g"), "",
             "![points against range](points_vs_range.png)", "", "![relative yaw](relative_yaw.png)"]
@@ -549,12 +555,14 @@ def write_outputs(out: Path, m: dict, real, sims, classes, config: dict, argv) -
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
-    ap.add_argument("--sim", default="sim_00", help="simulated drives, pooled: sim_NN, comma-separated, ranges sim_NN..sim_MM")
+    ap.add_argument("--sim", default="sim_00",
+                    help="simulated drives, pooled: sim_NN, comma-separated, ranges sim_NN..sim_MM")
     ap.add_argument("--sim-root", default=None, help="KITTI root holding the simulated drives (default: the simulation "
                                                      "cache, where a missing drive is made)")
     ap.add_argument("--kitti-root", default=str(SAMPLE), help="KITTI root of the real samples (default: %(default)s)")
     ap.add_argument("--classes", default="Car", help="object classes, comma-separated (default Car)")
-    ap.add_argument("--out", default=str(REPO / "results/sim_realism"), help="output folder (default: results/sim_realism)")
+    ap.add_argument("--out", default=str(REPO / "results/sim_realism"),
+                    help="output folder (default: results/sim_realism)")
     args = ap.parse_args(argv)
     try:
         names = parse_sim_names(args.sim)
@@ -570,7 +578,8 @@ def main(argv=None) -> int:
         return 2
     config = {"sim": ",".join(names), "sim_root": args.sim_root or "cache", "kitti_root": args.kitti_root,
               "classes": ",".join(classes)}
-    write_outputs(Path(args.out), m, real, sims, classes, config, [sys.argv[0], *(sys.argv[1:] if argv is None else argv)])
+    write_outputs(Path(args.out), m, real, sims, classes, config,
+                  [sys.argv[0], *(sys.argv[1:] if argv is None else argv)])
     return 0
 
 

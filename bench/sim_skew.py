@@ -222,7 +222,8 @@ def check_same_drive(skewed: dict, unskewed: dict) -> None:
 
 def beyond(lo, hi) -> str:
     """'above 0' / 'below 0' when the interval [lo, hi] excludes 0, '' when it holds 0 or is missing."""
-    if lo is None or hi is None or (isinstance(lo, float) and math.isnan(lo)) or (isinstance(hi, float) and math.isnan(hi)):
+    if (lo is None or hi is None or (isinstance(lo, float) and math.isnan(lo))
+            or (isinstance(hi, float) and math.isnan(hi))):
         return ""
     return "above 0" if lo > 0 else "below 0" if hi < 0 else ""
 
@@ -261,7 +262,8 @@ def marginal_table(rows: list[dict], metric: str, boxes, versions=VERSIONS) -> l
                 r0 = look.get(("marginal", v, box, which, "partial", metric, "median"))
                 if r0 is None:
                     continue
-                cells = [interval_text(look[("marginal", v, box, which, i, metric, s)]) for i in INPUTS for s in STATISTICS]
+                cells = [interval_text(look[("marginal", v, box, which, i, metric, s)]) for i in INPUTS
+                         for s in STATISTICS]
                 lines.append(f"| {box} | {which} | {v} | {r0['pairs']} | {r0['registered']} | {r0['groups']} | "
                              + " | ".join(cells) + " |")
     return lines
@@ -309,8 +311,10 @@ def reading_lines(rows: list[dict]) -> list[str]:
         unit = "deg" if r["metric"] == "rot_err" else "m"
         lines.append(f"- {r['box_source']} boxes, {r['vehicles']} vehicles, {INPUT_LABELS[r['input']]} input, "
                      f"{METRIC_LABELS[r['metric']].split(' (')[0]}: the {r['statistic']} per-pair difference skewed - "
-                     f"unskewed is {interval_text(r, signed=True).strip('*')} {unit}, interval {beyond(r['lo'], r['hi'])}"
-                     f" ({'higher' if r['lo'] > 0 else 'lower'} with skew; {r['n']} pairs, {r['groups']} street vehicles"
+                     f"unskewed is {interval_text(r, signed=True).strip('*')} {unit}, "
+                     f"interval {beyond(r['lo'], r['hi'])}"
+                     f" ({'higher' if r['lo'] > 0 else 'lower'} with skew; {r['n']} pairs, "
+                     f"{r['groups']} street vehicles"
                      + (f", Wilcoxon p {r['wilcoxon_p']:.2g}" if r["wilcoxon_p"] is not None else "") + ").")
     lines.append(f"- The other {held} paired intervals hold 0.")
     return lines
@@ -467,14 +471,17 @@ def main(argv=None) -> int:
     ap.add_argument("--frames", default=DEFAULT_FRAMES, help="frames to register, A-B (default %(default)s)")
     ap.add_argument("--box-sources", default=DEFAULT_BOXES, help="box sources, comma list (default %(default)s)")
     ap.add_argument("--model", default="vpcnet", help="completion model of harness registration (default vpcnet)")
-    ap.add_argument("--sim-root", default=None, help="make both drives here (ROOT/skew, ROOT/noskew) instead of the cache")
-    ap.add_argument("--scans", type=int, default=None, help=f"scans of the drives --sim-root makes (default {SIM_DEFAULT_FRAMES})")
+    ap.add_argument("--sim-root", default=None,
+                    help="make both drives here (ROOT/skew, ROOT/noskew) instead of the cache")
+    ap.add_argument("--scans", type=int, default=None,
+                    help=f"scans of the drives --sim-root makes (default {SIM_DEFAULT_FRAMES})")
     ap.add_argument("--seed", type=int, default=None, help="seed of the drives --sim-root makes (default NN of sim_NN)")
     ap.add_argument("--skewed-root", default=None, help="KITTI root holding the skewed drive (with --unskewed-root)")
     ap.add_argument("--unskewed-root", default=None, help="KITTI root holding the drive made with --no-skew")
     ap.add_argument("--workers", type=int, default=1, help="ICP processes of each run (default 1)")
     ap.add_argument("--work", default=None, help="folder of the registration runs (default under ~/.cache/vpc-harness)")
-    ap.add_argument("--out", default=str(REPO / "results/sim_realism"), help="output folder (default results/sim_realism)")
+    ap.add_argument("--out", default=str(REPO / "results/sim_realism"),
+                    help="output folder (default results/sim_realism)")
     args = ap.parse_args(argv)
     try:
         ref = parse_sequence(args.seq)
@@ -498,7 +505,8 @@ def main(argv=None) -> int:
     config = {"seq": ref.name, "frames": args.frames, "box_sources": ",".join(boxes), "model": args.model,
               "skewed_root": str(roots[0]), "unskewed_root": str(roots[1]), "scans": m.get("frames"),
               "seed": m.get("seed"), "sim_version": m.get("version"), "work": str(work)}
-    write_report(out / "skew.md", report_lines(rows, meta), config, [sys.argv[0], *(sys.argv[1:] if argv is None else argv)])
+    write_report(out / "skew.md", report_lines(rows, meta), config,
+                 [sys.argv[0], *(sys.argv[1:] if argv is None else argv)])
     return 0
 
 

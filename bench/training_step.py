@@ -109,7 +109,8 @@ def main(argv=None) -> int:
             row_peak = matmul_gflops(args.threads, repeats=5)
             bound = net / (max(peak.median, row_peak.median) * 1e9)
             total = sum(med.values())
-            rows.append(f"| {preset} | {name} | {total:.3f} | {med['forward']:.3f} | {med['loss']:.3f} ({t_emd:.3f} / {t_cd:.3f}) | "
+            rows.append(f"| {preset} | {name} | {total:.3f} | {med['forward']:.3f} | {med['loss']:.3f} ({t_emd:.3f} / "
+                        f"{t_cd:.3f}) | "
                         f"{med['backward']:.3f} | {med['optimizer']:.4f} | {net / 1e9:.1f} | {bound:.3f} | "
                         f"{(med['forward'] + med['backward']) / bound:.1f} |")
             print(rows[-1], flush=True)
@@ -118,11 +119,12 @@ def main(argv=None) -> int:
           "- inputs: sizes log-uniform in 64-1024 points; ground truth random in the car box; Adam; loss weight 0.5; "
           "seeded random initialisation", "",
           "Medians over the timed steps (one warm-up step first). 'loss' is `completion_loss`: exact-assignment EMD "
-          "(scipy linear_sum_assignment, O(Nc^3), sequential) on the coarse cloud plus CD-L1 on the dense (and refined) "
-          "cloud; its EMD / CD split is timed apart on the same outputs. The forward includes the refiner's FPS "
-          "(fpsample, sequential). The bound covers only the matmul FLOPs of forward and backward (FlopCounterMode) at "
-          "the better of the matmul rate above and one measured after the configuration's steps; training-mode BN, max-pool backward, elementwise work, the loss and the "
-          "optimizer are outside it.", "", *rows]
+          "(scipy linear_sum_assignment, O(Nc^3), sequential) on the coarse cloud plus CD-L1 on the dense (and "
+          "refined) cloud; its EMD / CD split is timed apart on the same outputs. The forward includes the refiner's "
+          "FPS (fpsample, sequential). The bound covers only the matmul FLOPs of forward and backward "
+          "(FlopCounterMode) at the better of the matmul rate above and one measured after the configuration's steps; "
+          "training-mode BN, max-pool backward, elementwise work, the loss and the optimizer are outside it.", "",
+          *rows]
     write_report(args.out, md, vars(args), [sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     return 0
 

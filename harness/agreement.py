@@ -30,6 +30,7 @@ import pandas as pd
 __all__ = ["shape_scores", "downstream_runs", "agreement_table", "spearman_with_interval"]
 
 from .stats import N_BOOT  # noqa: E402  the one default of every interval
+
 LEVEL = 0.95
 MODEL_ORDER = ("still", "partial", "template", "vpcnet", "pcn", "topnet", "3depn", "stn", "stn_pfe", "truth")
 BASELINES = ("still", "partial")  # shown beside the models, never ranked

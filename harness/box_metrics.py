@@ -141,7 +141,8 @@ def summarize_box_errors(est: Sequence[Box], gt: Sequence[Box], groups, n_boot: 
     out["flipped_share"] = float((h360 > 90.0).mean()) if len(rows) else None
     cols = {c: np.array([r[c] for r in rows], dtype=np.float64) for c in ERROR_COLUMNS}
     for k in ("l", "w", "h"):
-        cols[f"size_err_{k}"] = np.array([abs(getattr(a, k) - getattr(b, k)) for a, b in zip(est, gt)], dtype=np.float64)
+        cols[f"size_err_{k}"] = np.array([abs(getattr(a, k) - getattr(b, k)) for a, b in zip(est, gt)],
+                                         dtype=np.float64)
     for c, v in cols.items():
         out[c] = describe(v, g, n_boot, level) if len(v) else None
     return out

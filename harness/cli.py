@@ -65,12 +65,13 @@ def _registration_parser(sub) -> None:
     p = sub.add_parser("registration", help="ICP between frames of a track on partial and completed crops")
     data_options(p)
     p.add_argument("--interval", type=int, default=1, help="frame gap of a pair, frames (default 1)")
-    p.add_argument("--icp-max-dist", action=FiniteFloat, default=0.05, help="max correspondence distance, m (default 0.05)")
+    p.add_argument("--icp-max-dist", action=FiniteFloat, default=0.05,
+                   help="max correspondence distance, m (default 0.05)")
     p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
     p.add_argument("--icp", default="open3d",
-                   help="ICP back-end: open3d (default, the published protocol), small_gicp, yaw (the yaw-only solver of "
-                        "the scan-to-model protocol, for partial and completed inputs alike) or global (the same solver "
-                        "from start yaws of up to +-15 deg, coarse to fine, the lowest truncated cost kept)")
+                   help="ICP back-end: open3d (default, the published protocol), small_gicp, yaw (the yaw-only solver "
+                        "of the scan-to-model protocol, for partial and completed inputs alike) or global (the same "
+                        "solver from start yaws of up to +-15 deg, coarse to fine, the lowest truncated cost kept)")
     p.add_argument("--icp-max-turn", action=FiniteFloat, default=GLOBAL_MAX_TURN_DEG,
                    help="global back-end and two-stage coarse stage: drop estimates that turn the vehicle by more than "
                         "this many degrees (default %(default)g)")
@@ -83,7 +84,8 @@ def _registration_parser(sub) -> None:
     p.add_argument("--protocol", default="completed",
                    help="completed (default, the paper's: completion onto completion), scan-to-model (each partial "
                         "crop onto the other frame's completion; the partial side carries no box) or two-stage (the "
-                        "completions for the coarse alignment with the global solver, the partial crops for the fine one)")
+                        "completions for the coarse alignment with the global solver, the partial crops for the fine "
+                        "one)")
     p.add_argument("--no-stability", dest="stability", action="store_false",
                    help="skip the stability rerun (each registered pair registered again with its frame_a points "
                         "moved by a seeded 1e-6 m, to mark the pairs whose error flips: pairs.csv rot_err_*_perturbed, "
@@ -137,8 +139,10 @@ def _shape_parser(sub) -> None:
 
     data_options(p, models=DEFAULT_MODELS)
     p.add_argument("--hidden-radius", action=FiniteFloat, default=0.05,
-                   help="aggregated points within this many car lengths of the frame's input count as seen (default 0.05)")
-    p.add_argument("--voxel", action=FiniteFloat, default=0.02, help="grid that thins the hidden set, car lengths (default 0.02)")
+                   help="aggregated points within this many car lengths of the frame's input count as seen (default "
+                        "0.05)")
+    p.add_argument("--voxel", action=FiniteFloat, default=0.02,
+                   help="grid that thins the hidden set, car lengths (default 0.02)")
     p.add_argument("--taus", default="0.02,0.05", help="recall thresholds, car lengths (default 0.02,0.05)")
     p.add_argument("--min-hidden", type=int, default=20, help="fewest hidden points for a hidden score (default 20)")
     p.add_argument("--no-mmd", action="store_true", help="skip MMD (default: MMD is computed)")
@@ -171,7 +175,8 @@ def _follow_parser(sub) -> None:
                    help="fewest points of a crop to be moved and scored (default %(default)s)")
     p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
     p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
-    p.add_argument("--cache", default=None, help="completion cache folder, shareable between runs (default: DIR/completions)")
+    p.add_argument("--cache", default=None,
+                   help="completion cache folder, shareable between runs (default: DIR/completions)")
     p.add_argument("--quiet", action="store_true", help="no progress bars")
     p.add_argument("--debug", action="store_true", help="show tracebacks")
 
@@ -340,8 +345,10 @@ def _print_summary(label: str, s: dict) -> None:
         return "n/a" if v is None else f"{v:.3f} {unit}"
 
     print(f"[{label}] {s['pairs']} pairs ({s['registered']} registered, {s['not_registered']} not): "
-          f"rotation partial {f(e['partial']['rot_err']['mean'], 'deg')} / complete {f(e['complete']['rot_err']['mean'], 'deg')}, "
-          f"translation partial {f(e['partial']['trans_err']['mean'], 'm')} / complete {f(e['complete']['trans_err']['mean'], 'm')} (means)")
+          f"rotation partial {f(e['partial']['rot_err']['mean'], 'deg')} / complete "
+          f"{f(e['complete']['rot_err']['mean'], 'deg')}, "
+          f"translation partial {f(e['partial']['trans_err']['mean'], 'm')} / complete "
+          f"{f(e['complete']['trans_err']['mean'], 'm')} (means)")
     if s.get("verdict"):
         print(f"[{label}] " + s["verdict"]["sentence"].replace("**", ""))
 
@@ -366,7 +373,8 @@ def cmd_completeness(args, argv) -> int:
     if len(names) > 1:
         multi = run_completeness_sequences(names, ctx, cfg, model=args.weights, frames=args.frames)
         for row in multi.summary["table"]:
-            stats = "n/a" if row["median R_o"] is None else f"median {row['median R_o']:.3f}, mean {row['mean R_o']:.3f}"
+            stats = ("n/a" if row["median R_o"] is None
+                     else f"median {row['median R_o']:.3f}, mean {row['mean R_o']:.3f}")
             print(f"{row['sequence']}: {row['measured']} crops measured ({row['empty']} empty): overlap ratio {stats}")
         print(f"-> {multi.out}/<seq>/completeness.csv, {multi.out}/summary.md")
         return 0
@@ -517,8 +525,8 @@ def _out_folder(args) -> tuple[Path, str]:
         return Path(args.out), "tables"
     if args.command == "robustness":
         return Path(args.out), "robustness"
-    from .sequence_list import parse_sequences
     from .run_folder import SEVERAL
+    from .sequence_list import parse_sequences
 
     if len(parse_sequences(args.seq)) > 1:
         return Path(args.out), args.command + SEVERAL

@@ -8,7 +8,7 @@ line naming its option (:class:`kitti_io.errors.DataError`); every float option 
 (:class:`kitti_io.errors.FiniteFloat`, refused as the command line is parsed). The values themselves are checked once, by
 the configuration they go into (:class:`harness.detection.DetectionParams`, the commands' ``*Config``):
 a :class:`kitti_io.errors.SettingError`, which :func:`kitti_io.errors.run_command` reports naming the option.
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 import argparse
@@ -84,9 +84,12 @@ def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
                    help="boxes the completions are made in: gt, noisy, estimated, or detected (crops and boxes from a "
                         "detector stand-in region, ground removal and DBSCAN, with class-mean sizes: no labelled box "
                         "reaches the crop or the completion) (default %(default)s)")
-    p.add_argument("--noise-xy", action=FiniteFloat, default=0.2, help="noisy boxes: sigma of x and y, metres (default %(default)g)")
-    p.add_argument("--noise-yaw", action=FiniteFloat, default=5.0, help="noisy boxes: sigma of yaw, degrees (default %(default)g)")
-    p.add_argument("--noise-seed", type=int, default=0, help="noisy boxes: base seed, drawn per crop (default %(default)s)")
+    p.add_argument("--noise-xy", action=FiniteFloat, default=0.2,
+                   help="noisy boxes: sigma of x and y, metres (default %(default)g)")
+    p.add_argument("--noise-yaw", action=FiniteFloat, default=5.0,
+                   help="noisy boxes: sigma of yaw, degrees (default %(default)g)")
+    p.add_argument("--noise-seed", type=int, default=0,
+                   help="noisy boxes: base seed, drawn per crop (default %(default)s)")
     p.add_argument("--heading-prior", action="store_true",
                    help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading; "
                         "detected boxes: towards the region's (the detector's) heading (default: off)")
@@ -94,12 +97,14 @@ def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
 
     dp = DetectionParams()
     p.add_argument("--detect-offset", action=FiniteFloat, default=dp.offset_m,
-                   help="detected: shift of the detector stand-in region from the labelled box, metres (default %(default)g)")
+                   help="detected: shift of the detector stand-in region from the labelled box, metres (default "
+                        "%(default)g)")
     p.add_argument("--detect-yaw", action=FiniteFloat, default=dp.yaw_offset_deg,
                    help="detected: the region turns by up to this many degrees (default %(default)g)")
     p.add_argument("--detect-margin", action=FiniteFloat, default=dp.margin_m,
                    help="detected: the region is enlarged by this on every side, metres (default %(default)g)")
-    p.add_argument("--detect-seed", type=int, default=dp.seed, help="detected: seed of the region offsets (default %(default)s)")
+    p.add_argument("--detect-seed", type=int, default=dp.seed,
+                   help="detected: seed of the region offsets (default %(default)s)")
 
 
 def box_source_of(args):

@@ -113,7 +113,8 @@ def run_compare(drive: Drive, ctx: RunContext | str | Path, config: Registration
             network = completer_for(config, model)
     with timer.stage("load"):
         crops, detected = _load_variant_crops(drive, frames, config, variants, ctx.progress)
-    require_pairs(crops, config.interval, drive)  # none (one frame, --interval past the range): one line, no variant run
+    # none (one frame, --interval past the range): one line, no variant run
+    require_pairs(crops, config.interval, drive)
     write_json(ctx.out / MANIFEST, {"variants": [v for v, _ in variants], "config": config.to_dict()})
     owned = make_executor(ctx.workers) if ctx.executor is None and ctx.workers > 1 else None
     if owned is not None:

@@ -187,7 +187,8 @@ def quantile_table(values: pd.Series) -> dict:
     if len(v) == 0:
         return {"count": 0}
     q = np.quantile(v, QUANTILES)
-    return {"count": int(len(v)), "mean": float(v.mean()), **{f"q{int(round(p * 100)):02d}": float(x) for p, x in zip(QUANTILES, q)},
+    return {"count": int(len(v)), "mean": float(v.mean()),
+            **{f"q{int(round(p * 100)):02d}": float(x) for p, x in zip(QUANTILES, q)},
             "share_below_0.5": float(np.mean(v < 0.5))}
 
 
@@ -359,7 +360,8 @@ def _markdown(drive: Drive, table: pd.DataFrame, summary: dict, config: Complete
           f"{summary['estimator_description']} "
           f"Completions: {config.model} ({completer.info.get('name')}, sha256 `{completer.fingerprint}`) in "
           f"{config.box_source.describe()}.", "",
-          f"{summary['crops']} crops, {summary['measured']} measured, {summary['empty']} empty (no points: no ratio).", "",
+          f"{summary['crops']} crops, {summary['measured']} measured, {summary['empty']} empty (no points: no ratio).",
+          "",
           _interval_text(summary["overlap_ratio_intervals"]), "",
           "## Quantiles", "", markdown_table(qt, 3), "",
           f"The `coverage` estimator on the same crops (column `coverage_ratio`; radius: {summary['coverage_radius']}, "

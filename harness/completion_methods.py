@@ -42,7 +42,8 @@ import numpy as np
 from kitti_io.boxes import Box
 from kitti_io.errors import DataError
 
-__all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FittedTemplateMethod", "FittedMethod", "fit_to_points",
+__all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FittedTemplateMethod", "FittedMethod",
+           "fit_to_points",
            "FIT_SUFFIX", "FilesMethod", "plugin_method",
            "ENTRY_POINT_GROUP", "FILES_PREFIX", "FILE_FRAMES", "is_plugin_spec", "entry_point_names",
            "crop_digest"]
@@ -305,9 +306,10 @@ class FilesMethod:
             for p, b in crops:
                 k = row_of.get(crop_digest(p))
                 if k is None:
-                    raise DataError(self.folder, f"a crop of {len(p)} points in box {np.round(b.as_array(), 3).tolist()} "
-                                                 f"is not in the export's {EXPORT_TABLE}: export and evaluate the same "
-                                                 "sequence, frames and classes")
+                    raise DataError(self.folder,
+                                    f"a crop of {len(p)} points in box {np.round(b.as_array(), 3).tolist()} "
+                                    f"is not in the export's {EXPORT_TABLE}: export and evaluate the same "
+                                    "sequence, frames and classes")
                 if np.abs(ref[k] - b.as_array()).max() > 1e-6:
                     raise DataError(self.folder, f"crop {self.table['id'].iloc[k]} was exported in another box than "
                                                  "this run completes it in: evaluate with the export's --box-source "
@@ -320,9 +322,10 @@ class FilesMethod:
             hit = near[n_ref[near] == len(p)]
             if len(hit) != 1:
                 why = "is not in" if len(hit) == 0 else "is not the only one of its box and size in"
-                raise DataError(self.folder, f"a crop of {len(p)} points in box {np.round(b.as_array(), 3).tolist()} {why} "
-                                             f"the export's {EXPORT_TABLE}: export and evaluate with the same sequence, "
-                                             "frames, classes and --box-source")
+                raise DataError(self.folder,
+                                f"a crop of {len(p)} points in box {np.round(b.as_array(), 3).tolist()} {why} "
+                                f"the export's {EXPORT_TABLE}: export and evaluate with the same "
+                                "sequence, frames, classes and --box-source")
             ids.append(str(self.table["id"].iloc[int(hit[0])]))
         return ids
 
@@ -392,7 +395,8 @@ def plugin_method(spec: str):
         try:
             factory = ep.load()
         except Exception as e:  # a user's package: any error it raises is reported as one line
-            raise DataError(None, f"--model {spec}: cannot load entry point {ep.value} ({type(e).__name__}: {e})") from None
+            raise DataError(None,
+                            f"--model {spec}: cannot load entry point {ep.value} ({type(e).__name__}: {e})") from None
     try:
         method = factory()
     except Exception as e:  # the plugin's own code

@@ -24,9 +24,19 @@ from kitti_io.boxes import Box
 from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 
-from .completion_methods import (FILES_PREFIX, FIT_SUFFIX, FilesMethod, FittedMethod, FittedTemplateMethod,
-                                 NetworkMethod, TemplateMethod, entry_point_names, is_plugin_spec, method_fingerprint,
-                                 plugin_method)
+from .completion_methods import (
+    FILES_PREFIX,
+    FIT_SUFFIX,
+    FilesMethod,
+    FittedMethod,
+    FittedTemplateMethod,
+    NetworkMethod,
+    TemplateMethod,
+    entry_point_names,
+    is_plugin_spec,
+    method_fingerprint,
+    plugin_method,
+)
 
 __all__ = ["Completer", "model_fingerprint", "completion_key", "complete_cached", "make_completer",
            "completer_for", "completers_for", "check_config", "COMPLETION_MODELS", "is_known_model", "weights_spec"]
@@ -150,7 +160,7 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     Raises:
         DataError: unknown model, missing or unreadable weights, weights of another model or preset; a
             files folder or plugin that cannot be used.
-    """
+    """  # noqa: E501
     if isinstance(weights, Completer):
         return weights
     if model_name.endswith(FIT_SUFFIX) and len(model_name) > len(FIT_SUFFIX):
@@ -235,7 +245,8 @@ def check_config(cfg, model_name: str, preset: str, path=None) -> None:
 
     def differs(p: str) -> list[str]:
         want = config_for(model_name, p)
-        return [f.name for f in dataclasses.fields(cfg) if f.name not in skip and getattr(cfg, f.name) != getattr(want, f.name)]
+        return [f.name for f in dataclasses.fields(cfg) if f.name not in skip
+                and getattr(cfg, f.name) != getattr(want, f.name)]
 
     diff = differs(preset)
     if diff:

@@ -30,7 +30,7 @@ its boxes sit almost where the labels are. This module is what a real pipeline c
    ``heading_prior`` (then it is resolved towards the region's yaw, the detector's heading).
 
 Nothing of the label reaches the crop or the box except through the region, whose error is stated.
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass

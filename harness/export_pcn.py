@@ -115,8 +115,9 @@ class ExportConfig:
     min_points: int = DEFAULT_MIN_POINTS
 
     def __post_init__(self) -> None:
-        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (``--min-points`` on the command line)."""
-        if isinstance(self.min_points, bool) or not isinstance(self.min_points, (int, np.integer)) or self.min_points < 1:
+        """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (``--min-points`` on the command line)."""  # noqa: E501
+        if (isinstance(self.min_points, bool) or not isinstance(self.min_points, (int, np.integer))
+                or self.min_points < 1):
             raise SettingError(f"{{}} must be an integer >= 1, got {self.min_points}", "min_points")
         if not self.classes:
             raise SettingError("{} must name at least one class", "classes")

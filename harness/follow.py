@@ -19,7 +19,7 @@ turn), ``summary.json`` / ``summary.md`` (mean ratio per model and family, share
 95% intervals resampling whole tracks, by range and points bins), ``follow.json`` (the settings; a re-run
 with other settings is refused), ``.rows/<model>.csv`` (finished models: a re-run continues),
 ``completions/`` (the cache).
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 from dataclasses import asdict, dataclass
@@ -184,7 +184,8 @@ def run_follow(drive: Drive, ctx: RunContext | str | Path, config: FollowConfig 
     write_csv(rows, ctx.out / "follow.csv")
     summary = summarize_follow(rows, ["input", *config.models])
     summary.update({"seq": drive.name, "crops": len(crops), "min_points": config.min_points,
-                    "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint} for m, c in completers.items()},
+                    "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint}
+                                for m, c in completers.items()},
                     "provenance": ctx.provenance(settings)})
     summary["verdicts"] = follow_verdicts(summary)  # the opening of summary.md
     write_json(ctx.out / "summary.json", summary)

@@ -18,7 +18,7 @@ and the summaries average them over crops and tracks.
 
 Everything is in the canonical frame of the box (x along the length, y up, z across; car length 1), the
 box centre at the origin; turns are about the vertical (canonical y) axis.
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 import numpy as np

@@ -42,7 +42,7 @@ Everything runs on one thread (``open3d.utility.set_max_threads(1)`` for the Ope
 ``num_threads=1`` for small_gicp): Open3D's multi-threaded reductions change the last bits of fitness /
 RMSE / the estimate from run to run, and a resumed run must reproduce an uninterrupted one exactly.
 Parallelism comes from running pairs in several processes (``harness registration --workers``).
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 import os

@@ -117,7 +117,8 @@ def require_pairs(crop_set: CropSet, interval: int, drive: Drive) -> None:
     else:
         hints = (["a smaller --interval"] if interval > 1 else []) + \
             (["a wider --frames range"] if frames != drive.frames else [])
-        why = (f"no track is in two frames {interval} apart" if interval > 1 else "no track is in two frames in a row") + \
+        why = (f"no track is in two frames {interval} apart" if interval > 1
+               else "no track is in two frames in a row") + \
             (f"; {' or '.join(hints)} may give pairs" if hints else "")
     raise DataError(drive.root, f"no pairs to register in {_frames_text(frames)} of {drive.name}, which hold {held}: "
                                 f"{why}")

@@ -30,8 +30,8 @@ from kitti_io.errors import DataError
 
 from .completions import TEMPLATES
 from .run_context import RunContext
-from .sequence_list import open_sequences
 from .run_folder import MULTI_MANIFEST, SEVERAL, check_run_folder, guarded, write_json, write_text
+from .sequence_list import open_sequences
 
 __all__ = ["MULTI_MANIFEST", "MultiResult", "run_registration_sequences", "combine_registration",
            "run_completeness_sequences", "combine_completeness", "run_each_sequence"]
@@ -48,7 +48,7 @@ def run_each_sequence(opened, ctx: RunContext, run_one) -> tuple[pd.DataFrame, d
     """Run ``run_one(drive, sub_ctx, frames)`` for every sequence of ``opened`` (:func:`harness.sequence_list.open_sequences`)
     into ``ctx.out/<seq>/`` (``ctx.sub``); returns the rows of all of them, concatenated in the order of
     ``opened``, and each one's summary by name (for the runs whose result has ``rows`` and ``summary``:
-    shape, pose)."""
+    shape, pose)."""  # noqa: E501
     parts, per_seq = [], {}
     for name, drive, fr, _, _ in opened:
         res = run_one(drive, ctx.sub(ctx.out / name), fr)
@@ -113,7 +113,8 @@ def combine_registration(tables: dict[str, pd.DataFrame]) -> dict:
 def _reg_row(label: str, s: dict) -> dict:
     from .report import error_columns
 
-    return {"sequence": label, "pairs": s["pairs"], "registered": s["registered"], "not registered": s["not_registered"],
+    return {"sequence": label, "pairs": s["pairs"], "registered": s["registered"],
+            "not registered": s["not_registered"],
             **error_columns(s)}
 
 
@@ -142,7 +143,7 @@ def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, c
 
     Raises:
         DataError: bad names, frames, weights or output folder (before any sequence runs), or bad data.
-    """
+    """  # noqa: E501
     from . import registration as reg
     from .completions import completer_for
     from .timing import write_timings
@@ -185,7 +186,7 @@ def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, c
 def _register_each(opened, ctx: RunContext, config, completer) -> tuple[dict[str, dict], list[str]]:
     """Run :func:`harness.registration.run_registration` for each opened sequence (:func:`harness.sequence_list.open_sequences`)
     that no earlier run finished with the same settings; returns the per-sequence timings and the names
-    skipped as finished."""
+    skipped as finished."""  # noqa: E501
     from . import registration as reg
 
     network = completer if config.model not in TEMPLATES else None
@@ -369,7 +370,7 @@ def run_completeness_sequences(names: list[str], ctx: RunContext | str | Path, c
 
 def _complete_each(opened, ctx: RunContext, config, completer) -> list[str]:
     """Run :func:`harness.completeness.run_completeness` for each opened sequence (:func:`harness.sequence_list.open_sequences`)
-    that no earlier run finished with the same settings; returns the names skipped as finished."""
+    that no earlier run finished with the same settings; returns the names skipped as finished."""  # noqa: E501
     from .completeness import completeness_settings, run_completeness
 
     network = completer if config.model not in TEMPLATES else None

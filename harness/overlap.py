@@ -285,7 +285,8 @@ def _disc(radius: float) -> np.ndarray:
     return (x * x + y * y) <= radius * radius + 1e-9
 
 
-def _cells(az: np.ndarray, el: np.ndarray, az_ref: float, phase: float, grid: ScanGrid) -> tuple[np.ndarray, np.ndarray]:
+def _cells(az: np.ndarray, el: np.ndarray, az_ref: float, phase: float,
+           grid: ScanGrid) -> tuple[np.ndarray, np.ndarray]:
     col = np.angle(np.exp(1j * (az - az_ref))) / grid.azimuth_step - phase
     return np.rint(col).astype(np.int64), np.rint(grid.ring_coordinate(el)).astype(np.int64)
 
@@ -379,5 +380,7 @@ def visible_overlap(partial: np.ndarray, completion: np.ndarray, origin=(0.0, 0.
     obs = vis & inside
     w = area_weights(c, params.weight_k) if params.weight_k > 0 else np.ones(len(c))
     w = w / w.sum()
-    return VisibleOverlap(float(min(1.0, w[obs].sum())), float(min(1.0, w[vis].sum())), float(min(1.0, w[inside].sum())),
-                          int(obs.sum()), len(c), s, info["return_spacing"], info["closing_radius"], info["dilation_radius"])
+    return VisibleOverlap(float(min(1.0, w[obs].sum())), float(min(1.0, w[vis].sum())),
+                          float(min(1.0, w[inside].sum())),
+                          int(obs.sum()), len(c), s, info["return_spacing"], info["closing_radius"],
+                          info["dilation_radius"])

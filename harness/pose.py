@@ -270,7 +270,8 @@ def _pose_summary(drive: Drive, ctx: RunContext, config: PoseConfig, inp: _PoseI
     summary = summarize_pose(rows, order)
     summary.update({"seq": drive.name, "crops": int(len(cs.crops)), "scored_crops": len(keys),
                     "skipped_small": int(len(cs.crops) - len(keys)), "min_points": config.min_points,
-                    "refined_crops": int(sum(1 for k in keys if len(cs.crops[k].points) >= config.refine.min_align_points)),
+                    "refined_crops": int(sum(1 for k in keys
+                                             if len(cs.crops[k].points) >= config.refine.min_align_points)),
                     "box_source": bs.settings(), "box_source_description": bs.describe(),
                     "refine": asdict(config.refine), "refine_description": config.refine.describe(),
                     "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint}
@@ -350,8 +351,8 @@ def run_pose_sequences(names: list[str], ctx: RunContext | str | Path, config: P
         frames: the ``--frames`` text or a list of frames, the same for every sequence (None: every frame).
     """
     from .multi import _prepare_multi_out, run_each_sequence
-    from .sequence_list import open_sequences
     from .pose_report import write_pose_report
+    from .sequence_list import open_sequences
 
     ctx = RunContext.of(ctx)
     config = config or PoseConfig()

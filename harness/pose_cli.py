@@ -25,8 +25,9 @@ def add_pose_parser(subparsers) -> argparse.ArgumentParser:
     from .pose import DEFAULT_MODELS, RefineParams
 
     d = RefineParams()
-    p = subparsers.add_parser("pose", help="vehicle pose: refine a box fitted to the partial points with the completion; "
-                                           "heading, centre and IoU errors against the labelled boxes")
+    p = subparsers.add_parser("pose",
+                              help="vehicle pose: refine a box fitted to the partial points with the completion; "
+                                   "heading, centre and IoU errors against the labelled boxes")
     data_options(p, models=DEFAULT_MODELS, box_source="estimated")
     p.add_argument("--iterations", type=int, default=d.iterations,
                    help=f"complete-align-update rounds (default {d.iterations})")
@@ -103,8 +104,8 @@ def _print_headline(res) -> None:
             return "n/a" if v is None else f"{v:.3f}"
 
         print(f"{m}: {e['crops']} crops: heading mod 180 median {est('heading_err_180', 'median')} deg, "
-              f"mod 360 mean {est('heading_err_360', 'mean')} deg, centre xy median {est('centre_err_xy', 'median')} m, "
-              f"BEV IoU mean {est('bev_iou', 'mean')}")
+              f"mod 360 mean {est('heading_err_360', 'mean')} deg, centre xy median {est('centre_err_xy', 'median')} "
+              f"m, BEV IoU mean {est('bev_iou', 'mean')}")
     for v in res.summary.get("verdicts", {}).values():
         print(v["sentence"].replace("**", ""))
     print(res.summary["verdict"]["sentence"])
@@ -113,8 +114,8 @@ def _print_headline(res) -> None:
 
 def cmd_pose(args, argv) -> int:
     """Run ``harness pose`` from parsed ``args``; print the headline; return the exit code (0)."""
-    from .sequence_list import parse_sequences
     from .run_context import context_from_args
+    from .sequence_list import parse_sequences
 
     cfg = _pose_config(args)
     names = parse_sequences(args.seq)

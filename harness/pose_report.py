@@ -116,11 +116,13 @@ def _verdict(paired: dict, order: list[str]) -> dict:
         if better and not worse:
             parts.append(f"Yes for {', '.join(better)}: a network's shape gives a better box than the template's "
                          "average car (BEV IoU mean difference interval above 0)"
-                         + (f"; {', '.join(m for m in nets if m not in better)} show no clear difference" if len(better) < len(nets) else "") + ".")
+                         + (f"; {', '.join(m for m in nets if m not in better)} show no clear difference"
+                            if len(better) < len(nets) else "") + ".")
         elif worse and not better:
             parts.append(f"No: {', '.join(worse)} give worse boxes than the template's average car (BEV IoU mean "
                          "difference interval below 0)"
-                         + (f"; {', '.join(m for m in nets if m not in worse)} show no clear difference" if len(worse) < len(nets) else "") + ".")
+                         + (f"; {', '.join(m for m in nets if m not in worse)} show no clear difference"
+                            if len(worse) < len(nets) else "") + ".")
         elif better and worse:
             parts.append(f"Mixed: {', '.join(better)} give better boxes than the template, {', '.join(worse)} worse "
                          "(BEV IoU mean difference intervals).")

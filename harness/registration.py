@@ -48,11 +48,30 @@ from .executor import InlineExecutor, as_executor, make_executor
 from .icp import BACKENDS, GLOBAL_MAX_TURN_DEG, METHODS, MIN_POINTS, NORMAL_NEIGHBORS, describe_icp
 from .inputs import load_crops, require_pairs, require_tracks
 from .pair_log import MANIFEST, PROGRESS, PairLog, prepare_registration_folder, registration_finished
-from .pair_task import (EXTRA_ESTIMATES, S2M_COLUMNS, STABILITY_COLUMNS, STABILITY_SETTINGS, TWO_STAGE_COLUMNS,
-                        _pair_task, register_pair)
-from .registration_stats import (INPUTS, LEVEL, METRICS, MIN_FITNESS, N_BOOT, ROT_THRESHOLDS_DEG,
-                                 STILL_COLUMNS, TRANS_THRESHOLDS_M, add_still_baseline, registration_statistics,
-                                 scan_to_model_statistics, still_statistics, summarize)
+from .pair_task import (
+    EXTRA_ESTIMATES,
+    S2M_COLUMNS,
+    STABILITY_COLUMNS,
+    STABILITY_SETTINGS,
+    TWO_STAGE_COLUMNS,
+    _pair_task,
+    register_pair,
+)
+from .registration_stats import (
+    INPUTS,
+    LEVEL,
+    METRICS,
+    MIN_FITNESS,
+    N_BOOT,
+    ROT_THRESHOLDS_DEG,
+    STILL_COLUMNS,
+    TRANS_THRESHOLDS_M,
+    add_still_baseline,
+    registration_statistics,
+    scan_to_model_statistics,
+    still_statistics,
+    summarize,
+)
 from .report import write_registration_report
 from .rotations import gt_motion
 from .run_context import RunContext
@@ -62,7 +81,8 @@ from .timing import write_timings
 __all__ = ["RegistrationConfig", "RegistrationResult", "PAIR_COLUMNS", "register_pair", "run_registration",
            "summarize", "pick_examples", "make_executor", "transform_from_list", "MANIFEST", "PROGRESS",
            "run_settings", "registration_finished", "read_pairs", "registration_statistics", "MIN_FITNESS",
-           "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "INPUTS", "METRICS", "STILL_COLUMNS", "PAIRING_LABELS",
+           "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "INPUTS", "METRICS", "STILL_COLUMNS",
+           "PAIRING_LABELS",
            "registration_protocol", "plan_pairs", "PairPlan", "TRANSFORM_COLUMNS", "STABILITY_COLUMNS",
            "transform_text", "transform_from_text", "transform_columns"]
 
@@ -476,7 +496,8 @@ def read_pairs(path: str | Path) -> pd.DataFrame:
     return pairs[PAIR_COLUMNS + (STABILITY_COLUMNS if all(c in pairs.columns for c in STABILITY_COLUMNS) else [])]
 
 
-def _complete(cs, need, config: RegistrationConfig, completer, cache: Path, progress) -> dict[tuple[int, int], np.ndarray]:
+def _complete(cs, need, config: RegistrationConfig, completer, cache: Path,
+              progress) -> dict[tuple[int, int], np.ndarray]:
     """The completions of the crops ``need`` (cached in ``cache``), each one ICP can register: a completion
     of fewer than :data:`harness.icp.MIN_POINTS` points, or any refusal of the completion method, voids the
     run (:mod:`harness.completion_checks`: one line naming the model and the crop; the run folder is left

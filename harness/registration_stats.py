@@ -26,6 +26,7 @@ MIN_FITNESS = 0.2
 ROT_THRESHOLDS_DEG = (1.0, 2.0, 5.0)  # success rates: E_R strictly below these
 TRANS_THRESHOLDS_M = (0.1, 0.2, 0.5)  # and E_T strictly below these
 from .stats import N_BOOT  # noqa: E402  the one default of every interval
+
 LEVEL = 0.95
 
 
@@ -85,9 +86,8 @@ def scan_to_model_statistics(pairs: pd.DataFrame) -> dict:
     ``partial_4dof``, ``ab``, ``ba`` -> {rot_err, trans_err} -> describe(); ``paired_vs_partial_4dof``: the
     differences complete - partial_4dof (mean, median intervals and Wilcoxon); ``best_is_ab``: share of pairs
     whose kept direction is ab."""
-    from .stats import describe, paired_difference_ci, wilcoxon_paired
-
     from .scan_to_model import ScanToModelParams
+    from .stats import describe, paired_difference_ci, wilcoxon_paired
 
     reg = pairs[pairs["rot_err_partial"].notna() & pairs["rot_err_complete"].notna()]
     g = reg["track_id"].to_numpy()

@@ -10,11 +10,18 @@ import pandas as pd
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.provenance import provenance_markdown
 
-from .report_baselines import (box_caveat, box_error_lines, interval_text, registration_verdict, scan_to_model_lines,
-                               still_lines)
+from .report_baselines import (
+    box_caveat,
+    box_error_lines,
+    interval_text,
+    registration_verdict,
+    scan_to_model_lines,
+    still_lines,
+)
 from .verdict import MIN_TRACKS
 
-__all__ = ["write_registration_report", "reason_counts", "box_caveat", "write_compare_report", "markdown_table", "error_columns",
+__all__ = ["write_registration_report", "reason_counts", "box_caveat", "write_compare_report", "markdown_table",
+           "error_columns",
            "interval_text", "merge_interval_columns", "statistics_section", "correspondence_columns",
            "correspondence_text", "correspondence_section", "not_registered_section", "warning_lines"]
 
@@ -348,8 +355,10 @@ def _table5(examples: pd.DataFrame) -> pd.DataFrame:
         "Example": examples["Example"], "track": examples["track_id"],
         "frames": [f"{a}->{b}" for a, b in zip(examples["frame_a"], examples["frame_b"])],
         "points a/b": [f"{a}/{b}" for a, b in zip(examples["n_points_a"], examples["n_points_b"])],
-        "Partial: rotation error": examples["rot_err_partial"], "Partial: translation error": examples["trans_err_partial"],
-        "Complete: rotation error": examples["rot_err_complete"], "Complete: translation error": examples["trans_err_complete"],
+        "Partial: rotation error": examples["rot_err_partial"],
+        "Partial: translation error": examples["trans_err_partial"],
+        "Complete: rotation error": examples["rot_err_complete"],
+        "Complete: translation error": examples["trans_err_complete"],
     })
 
 

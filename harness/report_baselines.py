@@ -88,7 +88,8 @@ def still_lines(st: dict | None) -> list[str]:
         return []
     r, t = st["rot_err"], st["trans_err"]
     return ["**Still baseline** (no registration: identity rotation, translation = shift of the partial crops' "
-            f"centroids): E_R mean {interval_text(r['still']['mean'])} deg, median {interval_text(r['still']['median'])}; "
+            f"centroids): E_R mean {interval_text(r['still']['mean'])} deg, median "
+            f"{interval_text(r['still']['median'])}; "
             f"E_T mean {interval_text(t['still']['mean'])} m. Complete minus still: E_R mean "
             f"{interval_text(r['complete_minus_still']['mean'])} deg, E_T mean "
             f"{interval_text(t['complete_minus_still']['mean'])} m; partial minus still: E_R mean "
@@ -112,7 +113,8 @@ def scan_to_model_lines(st: dict | None) -> list[str]:
     for label, key in (("partial, same solver", "partial_4dof"), ("partial a onto completion b", "ab"),
                        ("partial b onto completion a", "ba")):
         d = st[key]
-        rows.append(f"| {label} | {iv(d['rot_err']['mean'])} | {iv(d['rot_err']['median'])} | {iv(d['trans_err']['mean'])} |")
+        rows.append(f"| {label} | {iv(d['rot_err']['mean'])} | {iv(d['rot_err']['median'])} | "
+                    f"{iv(d['trans_err']['mean'])} |")
     ne = st.get("rotation_not_estimated")
     if ne:
         both = ne["estimated_in_both"]

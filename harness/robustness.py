@@ -89,7 +89,8 @@ class RobustnessConfig:
         if self.shapes < 1:
             raise SettingError(f"{{}} must be >= 1, got {self.shapes}", "shapes")
         if self.n_points is not None and self.n_points < 1:
-            raise SettingError(f"{{}} must be >= 1 (or none: every visible point), got {self.n_points}", "n_points=points")
+            raise SettingError(f"{{}} must be >= 1 (or none: every visible point), got {self.n_points}",
+                               "n_points=points")
         if len(self.elevation_deg) != 2:
             raise SettingError(f"{{}} takes two angles, lo and hi, got {len(self.elevation_deg)}",
                                "elevation_deg=elevation")
@@ -274,7 +275,8 @@ def table_markdown(table: pd.DataFrame, digits: int = 3) -> str:
         t = table[table["metric"] == metric].drop(columns=["metric"])
         if len(t) == 0:
             continue
-        parts += [f"**{label}**, mean over shapes; columns: visible ratio v", "", markdown_table(t.reset_index(drop=True), digits), ""]
+        parts += [f"**{label}**, mean over shapes; columns: visible ratio v", "",
+                  markdown_table(t.reset_index(drop=True), digits), ""]
     return "\n".join(parts)
 
 

@@ -63,7 +63,8 @@ def rotation_error_paper_form_deg(R_est, R_gt) -> float:
 
 def translation_error(t_est, t_gt) -> float:
     """``||t_est - t_gt||_2`` in metres; both (3,)."""
-    return float(np.linalg.norm(np.asarray(t_est, dtype=np.float64).reshape(3) - np.asarray(t_gt, dtype=np.float64).reshape(3)))
+    return float(np.linalg.norm(np.asarray(t_est, dtype=np.float64).reshape(3)
+                                - np.asarray(t_gt, dtype=np.float64).reshape(3)))
 
 
 def gt_motion(box_i: Box, box_j: Box) -> tuple[np.ndarray, np.ndarray]:

@@ -102,10 +102,12 @@ def _refusal(out: Path, kind: str) -> DataError | None:
     found = found_run(out)
     if found is None or found == kind:
         return None
-    if found == "" and kind == "tables" and all(p.is_file() and p.suffix in (".csv", ".md") for p in folder_entries(out)):
+    if found == "" and kind == "tables" and all(p.is_file() and p.suffix in (".csv", ".md")
+                                                for p in folder_entries(out)):
         return None  # the tables of a run cut short before its README
     if found == "":
-        return DataError(out, f"output folder is not empty and holds no earlier harness {kind} run; choose another --out")
+        return DataError(out,
+                         f"output folder is not empty and holds no earlier harness {kind} run; choose another --out")
     if found.startswith("?"):
         return DataError(out / MULTI_MANIFEST, "not a readable multi-sequence manifest; choose another --out")
     return DataError(out, f"output folder holds a harness {found} run, not harness {kind}; choose another --out")

@@ -294,7 +294,8 @@ def refine_from(src_points: np.ndarray, tgt_points: np.ndarray, T0: np.ndarray, 
     from scipy.spatial import cKDTree
 
     src, tgt = _check(src_points, "source"), _check(tgt_points, "target")
-    p = ScanToModelParams(start="centroid", icp_target="full", method=method, gates=tuple(gates), max_iter=int(max_iter))
+    p = ScanToModelParams(start="centroid", icp_target="full", method=method, gates=tuple(gates),
+                          max_iter=int(max_iter))
     threads = utility.get_max_threads()
     utility.set_max_threads(1)
     try:

@@ -53,8 +53,16 @@ from .box_sources import BoxSource, config_dict
 from .icp import MIN_POINTS
 from .run_context import RunContext
 from .run_folder import ROWS_DIR, SEVERAL, claim_run_folder, guarded, rows_stem, write_csv
-from .shape_metrics import (aggregate_track, f_score, fidelity_from_distances, hidden_but_seen, recall_from_distances,
-                            shares_within, surface_recall, voxel_thin)
+from .shape_metrics import (
+    aggregate_track,
+    f_score,
+    fidelity_from_distances,
+    hidden_but_seen,
+    recall_from_distances,
+    shares_within,
+    surface_recall,
+    voxel_thin,
+)
 
 __all__ = ["ShapeConfig", "ShapeResult", "run_shape", "run_shape_sequences", "DEFAULT_MODELS", "FLOOR_MODELS",
            "shape_columns", "MANIFEST"]
@@ -394,7 +402,8 @@ def run_shape(drive: Drive, ctx: RunContext | str | Path, config: ShapeConfig | 
     summary.update({"seq": drive.name, "crops": int(len(cs.crops)), "scored_crops": len(geo),
                     "skipped_small": int(sum(1 for c in cs.crops.values() if len(c.points) < config.min_points)),
                     "box_source": config.box_source.settings(), "box_source_description": config.box_source.describe(),
-                    "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint} for m, c in completers.items()},
+                    "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint}
+                                for m, c in completers.items()},
                     "mmd_references": None if mmd is None else mmd.describe,
                     "mmd_reference_set": None if mmd is None else mmd.record, "has_truth": bool(truths),
                     "provenance": prov})
@@ -496,7 +505,8 @@ def run_shape_sequences(names: list[str], ctx: RunContext | str | Path, config: 
     _prepare_multi_out(ctx.out, "shape", names)
     refs = _references(config) if config.mmd else None
     rows, per_seq = run_each_sequence(opened, ctx, lambda drive, sub, fr: run_shape(drive, sub, config, fr, refs))
-    order = ["input", *config.models, "other half", *(["truth"] if any(s["has_truth"] for s in per_seq.values()) else [])]
+    order = ["input", *config.models, "other half",
+             *(["truth"] if any(s["has_truth"] for s in per_seq.values()) else [])]
     summary = summarize_shape(rows, config, order)
     summary.update({"sequences": names, "seq": ",".join(names), "box_source": config.box_source.settings(),
                     "box_source_description": config.box_source.describe(),

@@ -219,7 +219,8 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
           f"completion. Crops whose H_t has fewer than {config.min_hidden} points get no hidden score (column "
           "'hidden scored'). Every model is placed in the same box, so these scores differ only by shape.", "",
           markdown_table(_headline(summary, taus, truth)), "",
-          f"- `input`: the raw crop itself, the floor a completion must beat (its recall at tau <= {config.hidden_radius:g} "
+          "- `input`: the raw crop itself, the floor a completion must beat (its recall at tau <= "
+          f"{config.hidden_radius:g} "
           "is 0 by construction: H_t lies farther than that from the input).",
           "- `other half`: the reference against itself: H_t made from every other frame of one half of the "
           "track, 'completed' by this frame's input plus the other half's points, thinned to 1,024 points like a "
@@ -237,10 +238,12 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
                    "treats crops as independent and is optimistic.", "", markdown_table(pt), ""]
     if truth and summary.get("rank_agreement"):
         ra = summary["rank_agreement"]
-        t = pd.DataFrame([{"aggregated ~ true": k, "models": len(v["models"]), "Spearman rho (models)": f"{v['rho_models']:.2f}",
+        t = pd.DataFrame([{"aggregated ~ true": k, "models": len(v["models"]),
+                           "Spearman rho (models)": f"{v['rho_models']:.2f}",
                            "95% CI": "" if v["rho_models_ci"] is None else
                            f"[{v['rho_models_ci'][0]:.2f}, {v['rho_models_ci'][1]:.2f}]",
-                           "rho per crop": f"{v['rho_crops']:.2f}", "crop rows": v["crop_rows"]} for k, v in ra.items()])
+                           "rho per crop": f"{v['rho_crops']:.2f}", "crop rows": v["crop_rows"]}
+                           for k, v in ra.items()])
         md += ["## Does the aggregated reference rank models as the truth does? (simulated drive)", "",
                "Spearman's rho between the models' mean aggregated-reference score and their mean score against the "
                "true shape (rho over models, interval from resampled tracks), and pooled over every crop and model "

@@ -18,7 +18,8 @@ from dataclasses import asdict, dataclass
 import numpy as np
 import pandas as pd
 
-__all__ = ["Interval", "bootstrap_ci", "paired_difference_ci", "difference_of_statistics_ci", "ratio_of_means_ci", "wilcoxon_paired", "success_rates", "describe",
+__all__ = ["Interval", "bootstrap_ci", "paired_difference_ci", "difference_of_statistics_ci", "ratio_of_means_ci",
+           "wilcoxon_paired", "success_rates", "describe",
            "STATISTICS", "N_BOOT", "track_groups", "paired_comparison"]
 
 STATISTICS = ("mean", "median", "share")
@@ -177,7 +178,8 @@ def difference_of_statistics_ci(a, b, groups, statistic: str = "median", n_boot:
     _check(statistic, n_boot, level)
     ok = np.isfinite(a) & np.isfinite(b)
     a, b = a[ok], b[ok]
-    codes, _ = pd.factorize(pd.Series(np.asarray(groups, dtype=object).ravel()[ok], dtype=object), use_na_sentinel=False)
+    codes, _ = pd.factorize(pd.Series(np.asarray(groups, dtype=object).ravel()[ok], dtype=object),
+                            use_na_sentinel=False)
     codes = np.asarray(codes, dtype=np.int64)
     n_groups = int(codes.max()) + 1 if len(codes) else 0
     if len(a) == 0:

@@ -51,8 +51,15 @@ from kitti_io.errors import DataError
 from .stats import N_BOOT
 from .tables_io import TableResult, _command, _read_csv, _read_json, _rel, _write
 from .tables_registration import _registration, find_registration_runs, registration_tables
-from .tables_shape import (_completeness, _follow, _shape, completeness_table, find_completeness_runs,
-                           find_shape_runs, shape_table)
+from .tables_shape import (
+    _completeness,
+    _follow,
+    _shape,
+    completeness_table,
+    find_completeness_runs,
+    find_shape_runs,
+    shape_table,
+)
 
 __all__ = ["TableResult", "TablesResult", "make_tables", "completion_tables", "robustness_tables",
            "registration_tables", "completeness_table", "model_flags", "find_registration_runs",
@@ -112,7 +119,8 @@ def completion_tables(per_shape: pd.DataFrame) -> tuple[pd.DataFrame, pd.DataFra
     return t1, t2
 
 
-def against_reference(per_shape: pd.DataFrame, reference: str = "pcn_cpu", metrics=("cd_l1", "cd_l2", "emd", "fidelity"),
+def against_reference(per_shape: pd.DataFrame, reference: str = "pcn_cpu",
+                      metrics=("cd_l1", "cd_l2", "emd", "fidelity"),
                       n_boot: int = N_BOOT) -> list[str]:
     """Markdown lines: each model's mean of each metric over all partials divided by ``reference``'s on the
     same partials, with 95% intervals from resampling whole test shapes (``seed``;
@@ -246,7 +254,8 @@ BUILDERS: list[tuple[str, Callable[[Path, Path], list[TableResult]], tuple[str, 
     ("Pose by box refinement", _pose, ("pose",)),
     ("Protocol agreement", _agreement, ("agreement",)),
 ]
-SOURCE_COMMANDS = {"table1": "vpcnet eval --update-weights-json", "table2": "vpcnet eval --update-weights-json", "table3": "harness robustness",
+SOURCE_COMMANDS = {"table1": "vpcnet eval --update-weights-json", "table2": "vpcnet eval --update-weights-json",
+                   "table3": "harness robustness",
                    "table4": "harness registration --seq SEQ --out results/SEQ/registration",
                    "table5": "harness registration --seq SEQ --out results/SEQ/registration",
                    "against_template": "harness registration --seq SEQ --out results/SEQ/registration",

@@ -48,7 +48,8 @@ def pose_tables(results: Path, out: Path) -> list[TableResult]:
     intro = ["Vehicle pose by box refinement (`harness pose`): the box fitted to the partial points (`partial`) "
              "refined with each model's completion. Errors against the labelled boxes; brackets: 95% intervals "
              "that resample whole tracks; `flipped`: share of crops whose heading is off by more than 90 deg."]
-    files = _write(df, out, "pose", "Pose by box refinement", intro, body=markdown_table(merge_interval_columns(df, 3), 3))
+    files = _write(df, out, "pose", "Pose by box refinement", intro,
+                   body=markdown_table(merge_interval_columns(df, 3), 3))
     return [TableResult("pose", "Pose by box refinement", df, files, sources)]
 
 

@@ -29,7 +29,6 @@ COMPLETENESS_STATS = [("count", "crops measured"), ("mean", "mean"), ("q00", "mi
 def completeness_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> pd.DataFrame:
     """Overlap-ratio quantiles per run (:func:`harness.completeness.quantile_table`) from (label, table, json)."""
     from .completeness import quantile_table
-
     from .stats import describe
 
     rows = []
@@ -97,13 +96,15 @@ def shape_table(runs: list[tuple[str, pd.DataFrame, dict]]) -> pd.DataFrame:
         order = list(dict.fromkeys(table["model"]))
         summary = summarize_shape(table, cfg, order)
         for m, e in summary["models"].items():
-            row = {"run": label, "model": m, "crops": e["crops"], "tracks": e["tracks"], "hidden scored": e["hidden_scored"]}
+            row = {"run": label, "model": m, "crops": e["crops"], "tracks": e["tracks"],
+                   "hidden scored": e["hidden_scored"]}
             for col, name, scale in ([(f"hidden_recall_{t:g}", f"hidden recall @{t:g}", 1.0) for t in cfg.taus]
                                      + [("hidden_mean_dist", "hidden mean dist x10^3", 1e3),
                                         ("fidelity_l1", "Fidelity L1 x10^3", 1e3), ("mmd_l1", "MMD L1 x10^3", 1e3),
                                         ("mmd_l2", "MMD L2 x10^4", 1e4),
                                         ("consistency_l1", "Consistency L1 x10^3", 1e3)]
-                                     + [(f"truth_hidden_recall_{t:g}", f"true hidden recall @{t:g}", 1.0) for t in cfg.taus]
+                                     + [(f"truth_hidden_recall_{t:g}", f"true hidden recall @{t:g}", 1.0)
+                                        for t in cfg.taus]
                                      + [("truth_cd_l1", "true CD-L1 x10^3", 1e3)]):
                 _interval_columns(row, name, e.get(col, {}).get("mean"), scale)
             rows.append(row)

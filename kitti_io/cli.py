@@ -74,7 +74,8 @@ def _print_info(res: dict) -> None:
         print(f"crops counted in frames {res['frames'][0]}-{res['frames'][1]}")
     print("tracks by class: " + ", ".join(f"{k} {v}" for k, v in res["tracks_by_class"].items()))
     if res["points_per_crop"]:
-        print(f"{'class':<12}{'crops':>7}" + "".join(f"{q:>8}" for q in ("min", "q10", "q25", "median", "q75", "q90", "max")))
+        print(f"{'class':<12}{'crops':>7}"
+              + "".join(f"{q:>8}" for q in ("min", "q10", "q25", "median", "q75", "q90", "max")))
         for c, q in res["points_per_crop"].items():
             vals = [q[k] for k in ("q00", "q10", "q25", "q50", "q75", "q90", "q100")]
             print(f"{c:<12}{q['crops']:>7}" + "".join(f"{v:>8.0f}" for v in vals))
@@ -100,7 +101,8 @@ def _simulate(args: argparse.Namespace) -> int:
         # The cache holds sim_NN as every other command makes it on first use; another version there
         # would make `harness ... --seq sim_NN` refuse the cached drive.
         raise DataError(None, f"the simulation cache holds {args.seq} with {SIM_DEFAULT_FRAMES} scans and seed "
-                              f"{ref.drive}, as every command makes it; give --out ROOT for other --scans, --seed or --no-skew")
+                              f"{ref.drive}, as every command makes it; give --out ROOT for other --scans, --seed or "
+                              "--no-skew")
     out = simulate_drive(args.out or sim_cache_root(), ref.drive, frames=scans, seed=seed,
                          replace_stale=args.out is None, skew=not args.no_skew)
     print(f"{args.seq}: {scans} scans, seed {seed}{', no skew' if args.no_skew else ''} -> {out}")

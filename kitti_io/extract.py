@@ -58,7 +58,8 @@ def check_frames(drive: Drive, frames: list[int], default: bool = False) -> list
     missing = [f for f in frames if f not in have]
     if not missing:
         return frames
-    listed = ", ".join(map(str, missing[:_LISTED])) + (f", ... ({len(missing)} in all)" if len(missing) > _LISTED else "")
+    listed = (", ".join(map(str, missing[:_LISTED]))
+              + (f", ... ({len(missing)} in all)" if len(missing) > _LISTED else ""))
     one = len(missing) == 1
     what = f"frame {listed}" if one else f"frames {listed}"
     if default:
@@ -275,7 +276,8 @@ def extract(drive: Drive, out: str | Path, frames: list[int] | None = None,
             with _writing(out / name):
                 atomic_to_csv(df, out / name)
         with _writing(out / MANIFEST):
-            atomic_write_json(out / MANIFEST, {**settings, "nonfinite_points": {str(f): n for f, n in nonfinite.items()}})
+            atomic_write_json(out / MANIFEST,
+                              {**settings, "nonfinite_points": {str(f): n for f, n in nonfinite.items()}})
     return ExtractResult(crops, pairs, out, nonfinite)
 
 

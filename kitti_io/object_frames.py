@@ -117,7 +117,8 @@ class ObjectFrames(Drive):
         every = scan_files(self._velo_dir, digits=ID_DIGITS)
         self._scan_paths = every if first is None else {f: p for f, p in every.items() if first <= f <= last}
         if not self._scan_paths:
-            have = f"its scans are ids {min(every)}-{max(every)} ({len(every)} scans)" if every else "it holds no NNNNNN.bin"
+            have = (f"its scans are ids {min(every)}-{max(every)} ({len(every)} scans)" if every
+                    else "it holds no NNNNNN.bin")
             raise DataError(self._velo_dir, f"{self.name}: no object scan in this range; {have}")
         self.calibs: dict[int, CameraCalib] = {}
         self._labels = {}

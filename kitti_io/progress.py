@@ -8,7 +8,7 @@ and at the end (nothing for work shorter than one interval), so the callers keep
 
 ``progress=None`` (auto, the CLIs' default): a bar on a terminal, log lines otherwise; ``False``:
 nothing; ``True``: a bar. The interval defaults to 30 s and can be set with ``VPC_PROGRESS_SECONDS``.
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 import os
@@ -19,7 +19,8 @@ from tqdm import tqdm
 __all__ = ["progress", "LogLineProgress", "DEFAULT_INTERVAL_S"]
 
 DEFAULT_INTERVAL_S = 30.0
-_LINE = "{desc}: {n_fmt}/{total_fmt} {unit} ({percentage:.0f}%), {rate_fmt}, elapsed {elapsed}, ETA {remaining}{postfix}"
+_LINE = ("{desc}: {n_fmt}/{total_fmt} {unit} ({percentage:.0f}%), {rate_fmt}, elapsed {elapsed}, ETA "
+         "{remaining}{postfix}")
 _LINE_NO_TOTAL = "{desc}: {n_fmt} {unit}, {rate_fmt}, elapsed {elapsed}{postfix}"
 
 

@@ -55,8 +55,9 @@ def read_tracking_labels(path: str | Path, calib: CameraCalib) -> dict[int, list
         except ValueError:
             raise DataError(path, f"line {lineno}: bad number") from None
         if (frame, track_id) in line_of:
-            raise DataError(path, f"frame {frame}: track {track_id} is labelled twice (lines {line_of[frame, track_id]} "
-                                  f"and {lineno}); a track has one box a frame")
+            raise DataError(path,
+                            f"frame {frame}: track {track_id} is labelled twice (lines {line_of[frame, track_id]} "
+                            f"and {lineno}); a track has one box a frame")
         line_of[frame, track_id] = lineno
         classes.setdefault(track_id, {}).setdefault(parts[2], []).append(frame)
         rows.append((frame, track_id, parts[2], trunc, occ, h, w, l, ry))

@@ -181,13 +181,14 @@ def main(argv: list[str] | None = None) -> int:
                                        "/ shipped"))
             rows.append(row)
     table = pd.DataFrame(rows)
-    prov = provenance({"weights": {lab: {"path": str(p), "sha256": info["sha256"]} for lab, (_, info, p) in models.items()},
+    prov = provenance({"weights": {lab: {"path": str(p), "sha256": info["sha256"]}
+                                   for lab, (_, info, p) in models.items()},
                        "splits": splits, "val_drives": args.val_drives, "per_track": args.per_track})
     scored = ("`val`, the procedural validation split (2 partials per shape); `drives`, crops of the validation "
-              f"drives (seeds 1,500,000+k, up to {args.per_track} per vehicle track) against each vehicle's true shape; "
-              "`test`, the procedural test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; "
-              "each file's ratio to the shipped weights of its network, with 95% intervals over shapes (a drive track "
-              "is one shape).")
+              f"drives (seeds 1,500,000+k, up to {args.per_track} per vehicle track) against each vehicle's true "
+              "shape; `test`, the procedural test split (reporting only). CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity "
+              "x10^3; each file's ratio to the shipped weights of its network, with 95% intervals over shapes (a drive "
+              "track is one shape).")
     if args.heading:
         md = ["# Other weights of a network against the shipped ones (issue 13)", "",
               f"{args.heading} Scored on the same partials: {scored}"]

@@ -15,13 +15,12 @@ DIR/table.md and DIR/table.json with the project's provenance.
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
 import numpy as np
-
 import pandas as pd
+
 from harness.stats import bootstrap_ci, difference_of_statistics_ci
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.errors import DataError
@@ -62,7 +61,8 @@ def compare(runs: dict[str, Path]) -> dict:
     for name, t in tables.items():
         t = t.loc[common]
         comp, part = t["rot_err_complete"].to_numpy(float), t["rot_err_partial"].to_numpy(float)
-        e = {s: {"complete": bootstrap_ci(comp, groups, s).to_dict(), "partial": bootstrap_ci(part, groups, s).to_dict(),
+        e = {s: {"complete": bootstrap_ci(comp, groups, s).to_dict(),
+                 "partial": bootstrap_ci(part, groups, s).to_dict(),
                  "still": bootstrap_ci(still, groups, s).to_dict(),
                  "minus_still": difference_of_statistics_ci(comp, still, groups, s).to_dict(),
                  "minus_partial": difference_of_statistics_ci(comp, part, groups, s).to_dict()}
@@ -80,8 +80,8 @@ def report(result: dict, runs: dict[str, Path]) -> list[str]:
     names = list(result["runs"])
     lines = [f"{result['pairs']} pairs of {result['tracks']} tracks registered by every run. Rotation errors in "
              "degrees; 95% intervals resample whole tracks; a paired difference marked **<0** has its whole "
-             "interval below 0 (the run beats that baseline). Differences are of the means (of the medians) over the same pairs; "
-             "each draw resamples whole tracks for both sides alike.", ""]
+             "interval below 0 (the run beats that baseline). Differences are of the means (of the medians) over the "
+             "same pairs; each draw resamples whole tracks for both sides alike.", ""]
     for s in ("mean", "median"):
         lines += [f"## {s.capitalize()} rotation error", "",
                   "| run | completed | partial (same solver) | still | run - still | run - partial | "

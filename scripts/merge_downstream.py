@@ -7,7 +7,7 @@ registration, B minus A per crop or pair, 95% intervals resampling whole tracks 
 Writes DIR/table.md and DIR/table.json, each with the project's provenance (command, commit, versions). The runs themselves are made by
 `harness pose` and `harness registration` (one model per registration run); this script only pairs them.
 Used to choose which refiner setting (`vpcnet export --merge`) each protocol gets, on a validation drive.
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 import argparse

@@ -54,7 +54,8 @@ def variants(steps: int) -> dict[str, dict]:
 def base_config(steps: int, threads: int, model: str):
     from vpcnet.train import TrainConfig
 
-    return TrainConfig(model=model, preset="cpu", steps=steps, val_every=max(1, steps // 8), ckpt_every=max(1, steps // 8),
+    return TrainConfig(model=model, preset="cpu", steps=steps, val_every=max(1, steps // 8),
+                       ckpt_every=max(1, steps // 8),
                        threads=threads)
 
 

@@ -15,7 +15,7 @@ made on the validation split; the test split is for reporting only.
 Several ``--weights`` (e.g. one VPC-Net trained with ``--refiner-input thin`` and one with ``fps``) are scored
 on the same partials; each row is then ``<name>: <setting>``, and every weights after the first also get their
 ratio to the first weights under the same setting (the effect of training, at equal inference).
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 import argparse

@@ -51,7 +51,8 @@ def _fmt(a) -> str:
 def write_tracking_calib(path: Path, R_rect: np.ndarray, Tr: np.ndarray) -> None:
     P = np.hstack([np.eye(3), np.zeros((3, 1))])
     lines = [f"P{i}: {_fmt(P)}" for i in range(4)]
-    lines += [f"R_rect {_fmt(R_rect)}", f"Tr_velo_cam {_fmt(Tr)}", f"Tr_imu_velo {_fmt(np.hstack([np.eye(3), np.zeros((3, 1))]))}"]
+    lines += [f"R_rect {_fmt(R_rect)}", f"Tr_velo_cam {_fmt(Tr)}",
+              f"Tr_imu_velo {_fmt(np.hstack([np.eye(3), np.zeros((3, 1))]))}"]
     path.parent.mkdir(parents=True, exist_ok=True)
     path.write_text("\n".join(lines) + "\n")
 
@@ -140,7 +141,8 @@ SLOW_TESTS = {
     "test_verdict_summaries.py::test_shape_verdicts_hand_checked_and_written_first": "track bootstraps (2 s)",
     "test_readme_commands.py::test_the_tables_command_runs_as_written_on_the_committed_results":
         "harness tables over every committed result (57 s)",
-    "test_readme_commands.py::test_the_real_sample_commands_run_as_written": "the README's runs on the KITTI sample (13 s)",
+    "test_readme_commands.py::test_the_real_sample_commands_run_as_written":
+        "the README's runs on the KITTI sample (13 s)",
     # kitti_io and its simulator
     "test_faults_sim.py::test_killed_run_resumes_to_the_same_bytes": _SIM + " (the module's reference, 21 s)",
     "test_faults_sim.py::test_disk_full_then_truncated_frames_are_redone": _SIM + " (10 s)",
@@ -151,7 +153,8 @@ SLOW_TESTS = {
     "test_sim_split.py::test_simulation_is_an_explicit_step": _SIM + " (4 s)",
     "test_sim_street.py::test_ego_turns_within_city_bounds": "five 300-frame streets (4-6 s)",
     "test_sim_street.py::test_routes_have_turns_bends_intersections_and_lane_changes": "eight routes (3-5 s)",
-    "test_sim_street.py::test_no_two_vehicles_and_no_vehicle_and_the_ego_ever_touch": "overlap tests at every frame (1-2 s)",
+    "test_sim_street.py::test_no_two_vehicles_and_no_vehicle_and_the_ego_ever_touch":
+        "overlap tests at every frame (1-2 s)",
     "test_sim_street.py::test_vehicles_rotate_relative_to_the_ego_between_frames": "seven 100-frame streets (1.4 s)",
     "test_sim_vehicles.py::test_closed_two_manifold_outward": "mesh checks of 48 vehicles (8 s)",
     "test_sim_vehicles.py::test_winding_numbers_inside_one_outside_zero": "winding numbers on dense grids (2 s)",
@@ -161,14 +164,17 @@ SLOW_TESTS = {
     # vpcnet: training, checkpoints, inference at every preset
     "test_faults_vpcnet.py::test_cut_off_checkpoint_resumes_from_the_previous_one": _TRAIN + " (12 s)",
     "test_faults_vpcnet.py::test_checkpoint_whose_tensors_do_not_fit_falls_back_too": _TRAIN + " (4 s)",
-    "test_faults_vpcnet.py::test_full_disk_while_checkpointing_keeps_the_last_one_and_a_rerun_continues": _TRAIN + " (8 s)",
-    "test_faults_vpcnet.py::test_eval_writes_runs_by_default_and_weights_json_only_when_asked": "vpcnet eval runs (3 s)",
+    "test_faults_vpcnet.py::test_full_disk_while_checkpointing_keeps_the_last_one_and_a_rerun_continues":
+        _TRAIN + " (8 s)",
+    "test_faults_vpcnet.py::test_eval_writes_runs_by_default_and_weights_json_only_when_asked":
+        "vpcnet eval runs (3 s)",
     "test_faults_vpcnet.py::test_no_loadable_checkpoint_is_one_line_naming_it": _TRAIN + " (2 s)",
     "test_faults_vpcnet.py::test_non_finite_weights_are_refused_by_the_one_loader": _TRAIN + " (2 s)",
     "test_vpcnet_baselines.py::test_a_few_steps_lower_the_loss": _TRAIN + " (2 s)",
     "test_vpcnet_infer.py::test_infer_equals_forward_at_each_preset_on_padded_batches": "every preset's network (9 s)",
     "test_faults_vpcnet.py::test_eval_and_train_take_the_folder_lock": "builds the module's data cache when first",
-    "test_faults_vpcnet.py::test_full_disk_during_export_leaves_the_old_weights": "builds the module's data cache when first",
+    "test_faults_vpcnet.py::test_full_disk_during_export_leaves_the_old_weights":
+        "builds the module's data cache when first",
     "test_faults_vpcnet.py::test_full_disk_during_eval_keeps_whole_files_and_a_rerun_matches": "vpcnet eval runs (1 s)",
     "test_registration_stability.py::test_the_saved_transforms_recompute_the_errors": _RUN + " on the sample (5 s)",
     "test_registration_stability.py::test_the_stability_figures_are_counted_in_the_summary": _RUN + " on the sample",

@@ -37,7 +37,8 @@ def test_interval_widens_when_tracks_disagree():
     va = np.where(g < 2, 3.0, 1.0)
     vb = np.full(len(g), 2.0)
     vc = np.where(g < 2, 1.0, 3.0) + 0.01
-    runs = [{"model": m, "values": v, "groups": g, "larger_is_better": False} for m, v in (("a", va), ("b", vb), ("c", vc))]
+    runs = [{"model": m, "values": v, "groups": g, "larger_is_better": False}
+            for m, v in (("a", va), ("b", vb), ("c", vc))]
     r = spearman_with_interval(quality, runs, n_boot=500)
     want = spearmanr([1, 2, 3], -np.array([va.mean(), vb.mean(), vc.mean()])).statistic
     assert r["rho"] == pytest.approx(want)

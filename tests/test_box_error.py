@@ -107,7 +107,8 @@ def test_named_draws_of_the_training_config():
     from vpcnet.train import TrainConfig
 
     assert TrainConfig().box_error_draw() is None
-    be, nf = TrainConfig(box_error="detected").box_error_draw(), TrainConfig(box_error="detected_noflip").box_error_draw()
+    be, nf = (TrainConfig(box_error="detected").box_error_draw(),
+              TrainConfig(box_error="detected_noflip").box_error_draw())
     assert be.table == nf.table and be.flip is None and nf.flip == 0.0
     dyaw, _, _ = draw_box_errors(np.random.default_rng(0), 5000, nf)
     assert np.abs(dyaw).max() <= np.pi / 2 + 1e-12  # no 180-deg turn, and the stretched turns clipped at 90 deg

@@ -8,7 +8,6 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from box_error_distribution import COLUMNS, measure, summary  # noqa: E402
-
 from kitti_io.errors import DataError  # noqa: E402
 
 

@@ -2,8 +2,7 @@
 import numpy as np
 import pytest
 
-from harness.box_metrics import (bev_iou, bev_iou_many, box_errors, centre_errors, heading_error_deg, iou_3d,
-                                 iou_3d_many)
+from harness.box_metrics import bev_iou, bev_iou_many, box_errors, centre_errors, heading_error_deg, iou_3d, iou_3d_many
 from kitti_io.boxes import Box
 
 

@@ -1,7 +1,6 @@
 import math
 
 import numpy as np
-import pytest
 
 from kitti_io.boxes import Box, points_in_boxes
 from kitti_io.canonical import from_canonical, to_canonical
@@ -59,7 +58,8 @@ def test_canonical_hand_worked():
 def test_canonical_round_trip_and_extent():
     rng = np.random.default_rng(1)
     for _ in range(5):
-        b = Box(*rng.uniform(-30, 30, 2), rng.uniform(-2, 0), *rng.uniform([3, 1.5, 1.3], [5.5, 2, 2.2]), rng.uniform(-np.pi, np.pi))
+        b = Box(*rng.uniform(-30, 30, 2), rng.uniform(-2, 0), *rng.uniform([3, 1.5, 1.3], [5.5, 2, 2.2]),
+                rng.uniform(-np.pi, np.pi))
         p = rng.normal(size=(100, 3)) * 3 + b.center
         np.testing.assert_allclose(from_canonical(to_canonical(p, b), b), p, atol=1e-9)
         q = to_canonical(b.corners(), b)

@@ -24,7 +24,8 @@ def test_extract_tiny(tiny_tracking, tmp_path, capsys):
     assert pd.read_csv(out / "pairs.csv").values.tolist() == [[7, 0, 1], [7, 1, 2]]
     # Van too, when asked.
     out2 = tmp_path / "out2"
-    main(["extract", "--seq", "tracking_0003", "--kitti-root", str(tiny_tracking), "--classes", "Car,Van", "--out", str(out2)])
+    main(["extract", "--seq", "tracking_0003", "--kitti-root", str(tiny_tracking), "--classes", "Car,Van", "--out",
+          str(out2)])
     assert sorted(pd.read_csv(out2 / "crops.csv")["type"]) == ["Car", "Car", "Car", "Van"]
 
 

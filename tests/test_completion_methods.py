@@ -140,7 +140,8 @@ def test_files_are_refused_with_one_line(tiny_tracking, tmp_path, capsys):
     table["x"] += 0.2  # completions made in other boxes (noisy ones, say)
     table.to_csv(moved / "crops.csv", index=False)
     assert run(moved, "o6") == (2, [f"error: {moved}: crop frame_0_car_7 was exported in another box than this "
-                                    "run completes it in: evaluate with the export's --box-source (and noise settings)"])
+                                    "run completes it in: evaluate with the export's --box-source "
+                                    "(and noise settings)"])
     for name in ("o1", "o2", "o3", "o4", "o5", "o6"):
         assert not (tmp_path / name / "pairs.csv").exists()
 
@@ -298,13 +299,15 @@ def test_files_and_the_plugin_agree_on_real_crops(kitti_sample, tmp_path, monkey
     mirror = importlib.import_module("mirror_completion")
     seq = ["--seq", "tracking_0000", "--kitti-root", str(kitti_sample), "--frames", "112-116"]
     assert main(["export", *seq, "--quiet", "--out", str(tmp_path / "x")]) == 0
-    assert mirror.complete_export(tmp_path / "x", tmp_path / "x" / "mirror") == len(pd.read_csv(tmp_path / "x" / "crops.csv"))
+    assert (mirror.complete_export(tmp_path / "x", tmp_path / "x" / "mirror")
+            == len(pd.read_csv(tmp_path / "x" / "crops.csv")))
     run = ["registration", *seq, "--quiet", "--no-figures"]
     assert main([*run, "--model", f"files:{tmp_path / 'x' / 'mirror'}", "--out", str(tmp_path / "files")]) == 0
     assert main([*run, "--model", "mirror_completion:factory", "--out", str(tmp_path / "plugin")]) == 0
     a, b = (pd.read_csv(tmp_path / n / "pairs.csv") for n in ("files", "plugin"))
     err = [c for c in a.columns if c.startswith(("rot_err", "trans_err"))]
-    assert len(a) > 5 and a[err].notna().all().all() and np.allclose(a[err].to_numpy(float), b[err].to_numpy(float), atol=1e-6, equal_nan=True)
+    assert (len(a) > 5 and a[err].notna().all().all()
+            and np.allclose(a[err].to_numpy(float), b[err].to_numpy(float), atol=1e-6, equal_nan=True))
     sys.modules.pop("mirror_completion", None)
 
 

@@ -14,7 +14,7 @@ pairs by more than 1e-3 deg or 1e-4 m, 3 of them by more than 90 deg (the same f
 the cache's frames 0-4 are the committed results' frames (their sha256 below, of the drive the results
 were made from); on another CPU the point counts are checked and the error comparison is skipped with
 that reason.
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 import numpy as np

@@ -5,8 +5,7 @@ import numpy as np
 import pytest
 
 from harness.box_sources import BoxSource, estimate_box, lshape_angle
-from harness.detection import (CLASS_MEAN_SIZES, DetectionParams, detect_object, detection_region,
-                               fit_ground_plane)
+from harness.detection import CLASS_MEAN_SIZES, DetectionParams, detect_object, detection_region, fit_ground_plane
 from kitti_io.boxes import Box, points_in_boxes
 
 PLANE = (0.02, -0.01, -1.7)  # z = a x + b y + c
@@ -69,7 +68,8 @@ def test_ground_plane_is_recovered_under_a_car():
     box = _car_box()
     scan = np.vstack([_ground(15.0, 3.0), _faces(box, ("rear", "right"))])
     # The ground under the car is not seen: a scanner looks at the car, not through it.
-    scan = scan[~points_in_boxes(np.column_stack([scan[:, :2], scan[:, 2] + 0.01]), [box])[0] | (scan[:, 2] > box.z + 0.02)]
+    scan = scan[~points_in_boxes(np.column_stack([scan[:, :2], scan[:, 2] + 0.01]), [box])[0]
+                | (scan[:, 2] > box.z + 0.02)]
     a, b, c = fit_ground_plane(scan, cell=0.5, inlier=0.15)
     # The cells the car covers hold its lowest face points (5 cm up), within the inlier band: they
     # pull the plane by far less than a millimetre.

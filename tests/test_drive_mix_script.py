@@ -7,7 +7,6 @@ import pytest
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
 from drive_mix import label_of, main  # noqa: E402
-
 from vpcnet.weights import load_model, shipped_path  # noqa: E402
 
 

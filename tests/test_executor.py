@@ -14,13 +14,13 @@ from concurrent.futures import ThreadPoolExecutor
 import numpy as np
 import pytest
 
-from kitti_io.boxes import Box, yaw_matrix
-from kitti_io.errors import DataError
-from kitti_io.sequences import open_sequence
 from harness.cli import main
 from harness.executor import Executor, InlineExecutor, as_executor, parse_scheduler
 from harness.registration import PROGRESS, RegistrationConfig, run_registration
 from harness.run_context import RunContext
+from kitti_io.boxes import Box, yaw_matrix
+from kitti_io.errors import DataError
+from kitti_io.sequences import open_sequence
 
 from .conftest import VELO_TO_CAM_ROT, write_tracking_calib
 

@@ -19,8 +19,16 @@ import pytest
 
 from harness.box_sources import BoxSource, estimate_box
 from harness.cli import main
-from harness.export_pcn import (CATEGORY_FILE, EXPORT_COLUMNS, MANIFEST, SUMMARY, ExportConfig, bbox_text,
-                                read_bbox, run_export)
+from harness.export_pcn import (
+    CATEGORY_FILE,
+    EXPORT_COLUMNS,
+    MANIFEST,
+    SUMMARY,
+    ExportConfig,
+    bbox_text,
+    read_bbox,
+    run_export,
+)
 from harness.inputs import load_crops
 from harness.run_context import RunContext
 from kitti_io.boxes import Box
@@ -344,7 +352,8 @@ def test_an_outside_method_s_normalised_output_comes_back_through_files_dir(driv
     keys = [k for k in sorted(cs.crops) if len(cs.crops[k].points)]
     boxes = [cs.completion_box(k, config.box_source) for k in keys]
     clouds = [to_canonical(cs.crops[k].points, b) for k, b in zip(keys, boxes)]
-    back = FilesMethod(tmp_path / "x" / "outside").complete_crops([(cs.crops[k].points, b) for k, b in zip(keys, boxes)])
+    back = FilesMethod(tmp_path / "x" / "outside").complete_crops([(cs.crops[k].points, b)
+                                                                   for k, b in zip(keys, boxes)])
     assert len(back) == len(clouds) == 7
     for q, c in zip(back, clouds):
         np.testing.assert_allclose(q, c, rtol=0, atol=1e-12)

@@ -21,12 +21,12 @@ import numpy as np
 import pytest
 
 import kitti_io.atomic
-from kitti_io.boxes import Box, yaw_matrix
-from kitti_io.errors import DataError
-from kitti_io.runlock import LOCK_NAME, run_lock
 from harness import registration as reg
 from harness.cli import build_parser, main
 from harness.run_folder import claim_run_folder, found_run, run_folder
+from kitti_io.boxes import Box, yaw_matrix
+from kitti_io.errors import DataError
+from kitti_io.runlock import LOCK_NAME, run_lock
 
 from .conftest import VELO_TO_CAM_ROT, write_tracking_calib
 
@@ -57,7 +57,8 @@ def root(tmp_path_factory) -> Path:
             pts = np.vstack([moving.center + local @ moving.rotation.T, still.center + small @ still.rotation.T,
                              [[30.0, 0.0, 0.0], [5.0, -20.0, 1.0]]])
             (tr / "velodyne" / seq).mkdir(parents=True, exist_ok=True)
-            np.hstack([pts, np.full((len(pts), 1), 0.3)]).astype(np.float32).tofile(tr / "velodyne" / seq / f"{f:06d}.bin")
+            np.hstack([pts, np.full((len(pts), 1), 0.3)]).astype(np.float32).tofile(
+                tr / "velodyne" / seq / f"{f:06d}.bin")
             labels += [_label(f, 1, moving), _label(f, 2, still)]
             moving = Box.from_center(STEP_R @ moving.center + STEP_T, 4.0, 1.8, 1.5, moving.yaw + np.radians(3.0))
         (tr / "label_02").mkdir(parents=True, exist_ok=True)
@@ -219,7 +220,8 @@ def test_a_second_run_on_a_locked_folder_is_refused_naming_the_holder(root, tmp_
         assert main(_args("registration", root, out)) == 2
         line = _one_error(capsys)
         assert line == (f"error: {out}: another harness completeness run (pid {os.getpid()} on "
-                        f"{socket.gethostname()}) is writing this folder; wait for it to finish or choose another --out")
+                        f"{socket.gethostname()}) is writing this folder; wait for it to finish or choose another "
+                        "--out")
         assert [p.name for p in out.iterdir()] == [LOCK_NAME]  # no work done
         with pytest.raises(DataError, match=f"pid {os.getpid()}"):
             reg.run_registration(None, out)  # the library call too, before it looks at its arguments

@@ -114,7 +114,8 @@ def test_nonfinite_points_of_a_pcn_set_are_counted_and_said(tmp_path, capsys):
     note = f"note: {d / 'cars'}: 5 points with NaN/inf coordinates dropped from 2 scans (frames 3, 5)"
     assert capsys.readouterr().err.strip() == note
     assert kitti_main(["info", "--seq", seq, "--frames", "5"]) == 0  # one PCD: the note names it
-    assert capsys.readouterr().err.strip() == f"note: {d / 'cars' / 'frame_5_car_0.pcd'}: 1 points with NaN/inf coordinates dropped"
+    assert capsys.readouterr().err.strip() == (f"note: {d / 'cars' / 'frame_5_car_0.pcd'}: 1 points with NaN/inf "
+                                               "coordinates dropped")
     # The harness said nothing (283 -> 233 points, no word): it says the same note as kitti-io.
     assert harness_main(["export", "--seq", seq, "--out", str(tmp_path / "e"), "--quiet"]) == 0
     assert note in capsys.readouterr().err.splitlines()
@@ -217,7 +218,8 @@ def test_scattered_object_ids_open_and_tracking_gaps_are_still_refused(scattered
     assert _one_error(capsys) == (f"error: {scattered_object / 'object/training/velodyne/000004.bin'}: --frames '4-9': "
                                   "no frame of object in 4-9 has a scan; scans present: 3, 10-11")
     # The harness reads every present id too (export needs no pairs).
-    assert harness_main(["export", "--seq", "object", "--kitti-root", root, "--out", str(tmp_path / "e"), "--quiet"]) == 0
+    assert harness_main(["export", "--seq", "object", "--kitti-root", root, "--out", str(tmp_path / "e"),
+                         "--quiet"]) == 0
     assert "3 crops exported" in capsys.readouterr().out
     # A tracking sequence keeps its gap check.
     (tiny_tracking / "tracking/training/velodyne/0003/000001.bin").unlink()
@@ -241,7 +243,8 @@ def test_non_finite_float_options_are_one_line_before_any_work(tiny_tracking, tm
 
 def test_pose_float_options_and_number_lists_are_finite(tiny_tracking, tmp_path, capsys):
     with pytest.raises(SystemExit) as e:
-        harness_main(["pose", "--seq", SEQ, "--kitti-root", str(tiny_tracking), "--cap", "nan", "--out", str(tmp_path / "p")])
+        harness_main(["pose", "--seq", SEQ, "--kitti-root", str(tiny_tracking), "--cap", "nan", "--out",
+                      str(tmp_path / "p")])
     assert e.value.code == 2 and _one_error(capsys) == "error: --cap must be a finite number, got 'nan'"
     out = tmp_path / "s"
     assert harness_main(["shape", "--seq", SEQ, "--kitti-root", str(tiny_tracking), "--model", "template",

@@ -249,7 +249,8 @@ def test_good_pcd_ply_npy_read_exactly(tmp_path):
     (tmp_path / "b.pcd").write_bytes(b"# comment\n" + head + body)
     np.testing.assert_array_equal(read_points(tmp_path / "b.pcd"), [[1.5, -2.25, 3.0], [4.0, 5.0, -6.5]])
     # ASCII PCD with a COUNT 2 field before x: columns are counted by COUNT.
-    asc = "FIELDS n x y z\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 2 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n9 9 1 2 nan\n"
+    asc = ("FIELDS n x y z\nSIZE 4 4 4 4\nTYPE F F F F\nCOUNT 2 1 1 1\nWIDTH 1\nHEIGHT 1\nPOINTS 1\nDATA ascii\n"
+           "9 9 1 2 nan\n")
     (tmp_path / "a.pcd").write_text(asc)
     got = read_points(tmp_path / "a.pcd")
     assert got[0, :2].tolist() == [1, 2] and np.isnan(got[0, 2])

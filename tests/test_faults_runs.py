@@ -23,10 +23,10 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from harness.cli import build_parser, main
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import DataError
 from kitti_io.runlock import LOCK_NAME
-from harness.cli import build_parser, main
 
 from .conftest import REPO, VELO_TO_CAM_ROT, write_tracking_calib
 
@@ -52,7 +52,8 @@ def root(tmp_path_factory) -> Path:
     for f in range(4):
         pts = np.vstack([moving.center + local @ moving.rotation.T, [[30.0, 0.0, 0.0], [5.0, -20.0, 1.0]]])
         (tr / "velodyne" / "0005").mkdir(parents=True, exist_ok=True)
-        np.hstack([pts, np.full((len(pts), 1), 0.3)]).astype(np.float32).tofile(tr / "velodyne" / "0005" / f"{f:06d}.bin")
+        np.hstack([pts, np.full((len(pts), 1), 0.3)]).astype(np.float32).tofile(
+            tr / "velodyne" / "0005" / f"{f:06d}.bin")
         labels.append(_label(f, 1, moving))
         moving = Box.from_center(STEP_R @ moving.center + STEP_T, 4.0, 1.8, 1.5, moving.yaw + np.radians(3.0))
     (tr / "label_02").mkdir(parents=True, exist_ok=True)
@@ -313,7 +314,8 @@ def test_a_read_only_cache_is_refused_before_any_work(tiny_tracking, tmp_path, m
     monkeypatch.setattr(os, "access", access)
     out = tmp_path / "o"
     try:
-        for cache, line in ((ro, f"error: {ro}: cannot write the completion cache folder (--cache) (Permission denied)"),
+        for cache, line in ((ro,
+                             f"error: {ro}: cannot write the completion cache folder (--cache) (Permission denied)"),
                             (ro / "sub", f"error: {ro / 'sub'}: cannot create the completion cache folder (--cache) "
                                          f"in {ro} (Permission denied)")):
             for command in ("registration", "completeness", "shape", "pose"):

@@ -172,7 +172,8 @@ def test_unfinished_drive_of_other_settings_is_replaced(reference, tmp_path, cap
     (out / "gt" / "40.npy").write_bytes(b"x")
     simulate_drive(tmp_path, DRIVE, frames=FRAMES, seed=SEED, progress=False)
     assert capsys.readouterr().err.strip().splitlines() == [
-        f"note: {out}: replacing an unfinished or outdated simulation (seed 6, 3 frames, simulator version {SIM_VERSION})"]
+        f"note: {out}: replacing an unfinished or outdated simulation (seed 6, 3 frames, simulator version "
+        f"{SIM_VERSION})"]
     _assert_same_files(tmp_path, reference)
 
 

@@ -5,15 +5,19 @@ import pytest
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from kitti_io.boxes import Box, yaw_matrix
-from kitti_io.canonical import to_canonical
 from harness.box_sources import BoxSource, estimate_box, min_area_rectangle, noisy_box
 from harness.completeness import overlap_ratio, point_spacing
 from harness.icp import register_icp
-from harness.rotations import (gt_motion, rotation_error_deg, rotation_error_paper_form_deg,
-                               rotation_error_trace_deg, translation_error)
+from harness.rotations import (
+    gt_motion,
+    rotation_error_deg,
+    rotation_error_paper_form_deg,
+    rotation_error_trace_deg,
+    translation_error,
+)
 from harness.template import TEMPLATE_VEHICLES, place_template, template_canonical
-
+from kitti_io.boxes import Box, yaw_matrix
+from kitti_io.canonical import to_canonical
 
 # ------------------------------------------------------------------------------------ rotation error
 
@@ -177,7 +181,8 @@ def test_estimated_box_from_a_full_car_and_the_heading_ambiguity(car):
 def test_estimated_box_is_flush_with_the_visible_sides():
     # Box centre (10, 5), l 4, w 2, yaw 0: spans x 8..12, y 4..6. The sensor (origin) sees the rear face x = 8
     # and the right side y = 4; only the rear half of that side (x 8..10) was scanned.
-    # Along x the points span 8..10 (2 m < l), sensor beyond x = 8 -> box 8..12, centre 10 (not 9, the mid of the points).
+    # Along x the points span 8..10 (2 m < l), sensor beyond x = 8 -> box 8..12, centre 10 (not 9, the mid of the
+    # points).
     # Along y they span 4..6 = w -> centred, 5.
     rng = np.random.default_rng(0)
     rear = np.column_stack([np.full(200, 8.0), rng.uniform(4, 6, 200), rng.uniform(-1.6, -0.2, 200)])

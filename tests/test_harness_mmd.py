@@ -4,8 +4,15 @@ import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from harness.mmd import (Grid, ReferenceIndex, candidate_table, chamfer_pair, mmd, mmd_brute_force,
-                         one_sided_lower_bounds)
+from harness.mmd import (
+    Grid,
+    ReferenceIndex,
+    candidate_table,
+    chamfer_pair,
+    mmd,
+    mmd_brute_force,
+    one_sided_lower_bounds,
+)
 from kitti_io.errors import DataError
 from vpcnet.metrics import chamfer
 

@@ -11,13 +11,13 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from kitti_io.errors import DataError
 from harness.cli import main
 from harness.multi import combine_registration, run_registration_sequences
-from harness.sequence_list import parse_sequences
 from harness.registration import PAIR_COLUMNS, PROGRESS, RegistrationConfig
 from harness.run_context import RunContext
+from harness.sequence_list import parse_sequences
 from harness.timing import STAGES, StageTimer, read_timings
+from kitti_io.errors import DataError
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
@@ -151,7 +151,8 @@ def test_pooled_summary_against_the_per_sequence_pairs(pooled_run, capsys):
     assert o["improvement_pct"]["rot_err_mean"] == pytest.approx(100 * (pm - cm) / pm)
     rows = s["table"]
     assert [r["sequence"] for r in rows] == ["tracking_0000", "tracking_0001", "all (pooled)"]
-    assert rows[-1]["pairs"] == 16 and rows[-1]["complete mean trans (m)"] == o["errors"]["complete"]["trans_err"]["mean"]
+    assert (rows[-1]["pairs"] == 16
+            and rows[-1]["complete mean trans (m)"] == o["errors"]["complete"]["trans_err"]["mean"])
     md = (out / "summary.md").read_text()
     assert "| all (pooled) | 16 |" in md and "| tracking_0001 | 14 |" in md and "## Stage timings" in md
     assert s["provenance"]["command"].startswith("harness registration --seq tracking_0000..0001")
@@ -201,7 +202,8 @@ def test_rerun_continues_and_skips_finished_sequences(pooled_run, two_seq_root, 
     assert res.skipped == ["tracking_0000"] and len(calls) == n1 - 3
     for seq in names:
         assert (out / seq / "pairs.csv").read_text() == (pooled_run / seq / "pairs.csv").read_text()
-    assert res.summary["overall"]["errors"] == json.loads((pooled_run / "summary.json").read_text())["overall"]["errors"]
+    assert (res.summary["overall"]["errors"]
+            == json.loads((pooled_run / "summary.json").read_text())["overall"]["errors"])
     assert res.timings["sequences"]["tracking_0000"] == {"skipped": "finished by an earlier run with the same settings"}
     # Everything finished: nothing is registered again.
     calls.clear()
@@ -354,6 +356,7 @@ def test_multi_bad_input_is_one_line_before_any_work(case, two_seq_root, tmp_pat
     assert len(err) == 1 and err[0].startswith("error: ")
     assert not (out / "tracking_0000").exists()  # nothing ran
     expect = {"missing_frame": "0001/000112.bin: frame 112 requested but its scan is missing",
-              "compare": "--compare takes one sequence", "foreign_out": "holds no earlier harness registration (several sequences) run",
+              "compare": "--compare takes one sequence",
+              "foreign_out": "holds no earlier harness registration (several sequences) run",
               "single_run_out": "holds a harness registration run, not harness registration (several sequences)"}[case]
     assert expect in err[0]

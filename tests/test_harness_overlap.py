@@ -3,7 +3,7 @@ sphere and a box, a ray-cast scene with an occluder, and the independence from t
 import numpy as np
 import pytest
 
-from harness.overlap import ScanGrid, VisibleParams, angular_footprint, spherical, solid_visibility, visible_overlap
+from harness.overlap import ScanGrid, VisibleParams, angular_footprint, solid_visibility, spherical, visible_overlap
 
 
 def _sphere(n, seed, radius=1.0, centre=(0.0, 0.0, 0.0)):
@@ -92,7 +92,8 @@ def test_visible_share_of_a_box_counts_the_faces_facing_the_sensor():
     assert solid_visibility(pts).mean() == pytest.approx(10.8 / 35.1, abs=0.035)
     # the depth test: a small box right behind a large one (as seen from the sensor) is hidden by it; of
     # the large box 1 x 2 x 2 only the -x face (4 of 16 m^2) is seen
-    front, back = _box_surface(4096, 3, (5.0, -1.0, -1.0), (6.0, 1.0, 1.0)), _box_surface(4096, 4, (7.0, -0.5, -0.5), (8.0, 0.5, 0.5))
+    front, back = (_box_surface(4096, 3, (5.0, -1.0, -1.0), (6.0, 1.0, 1.0)),
+                   _box_surface(4096, 4, (7.0, -0.5, -0.5), (8.0, 0.5, 0.5)))
     vis = solid_visibility(np.vstack([front, back]))
     assert vis[len(front):].mean() < 0.02 and vis[:len(front)].mean() == pytest.approx(0.25, abs=0.035)
 
@@ -123,7 +124,8 @@ def test_footprint_fills_dropout_but_keeps_a_large_occluded_gap():
     # no returns: nothing is inside; directions outside the rings never are
     assert not angular_footprint(np.zeros((0, 3)), query, grid=grid)[0].any()
     up = _beam_points(grid, [50], [63], 15.0) + [0.0, 0.0, 2.0]   # above the highest ring
-    assert not angular_footprint(_beam_points(grid, cells[:, 0], np.minimum(cells[:, 1] + 30, 63), 15.0), up, grid=grid)[0].any()
+    assert not angular_footprint(_beam_points(grid, cells[:, 0], np.minimum(cells[:, 1] + 30, 63), 15.0),
+                                 up, grid=grid)[0].any()
 
 
 # ----------------------------------------------------------------------------- ray-cast truth and scans
@@ -155,7 +157,8 @@ def _vehicle_scene(yaw, position, pole):
     return truth, returns, sample_surface(V, car.triangles, 1024, seed=1)
 
 
-@pytest.mark.parametrize("yaw, position, pole", [(0.4, (12.0, 1.0), (7.0, 0.2, 0.5)), (2.0, (15.0, -3.0), (8.0, -1.4, 0.6))])
+@pytest.mark.parametrize("yaw, position, pole",
+                         [(0.4, (12.0, 1.0), (7.0, 0.2, 0.5)), (2.0, (15.0, -3.0), (8.0, -1.4, 0.6))])
 def test_visible_overlap_matches_the_ray_cast_truth_behind_an_occluder(yaw, position, pole):
     """A car partly hidden by a pole: R_o of its exact shape is within 0.05 of the ray-cast truth (the
     median error per bin on sim_00 is about 0.03), and the pole's shadow is seen: without the pole both
@@ -173,10 +176,10 @@ def test_visible_overlap_matches_the_ray_cast_truth_behind_an_occluder(yaw, posi
 def test_ratio_does_not_depend_on_the_number_of_returns():
     """10, 30, 100 and 1,000 returns drawn at random from the same scan of a sphere (the same angular
     footprint) give nearly the same R_o, the truth (1 - r / d) / 2 = 0.450; the coverage estimator does not."""
+    import open3d as o3d
+
     from harness.completeness import overlap_ratio
     from kitti_io.sim.scanners import HDL64E, Scene
-
-    import open3d as o3d
 
     m = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=60)
     V = np.asarray(m.vertices) + [10.0, 0.0, -1.0]
@@ -231,8 +234,8 @@ def scanned_root(tmp_path_factory):
     its box with no points at all (frame 1)."""
     from kitti_io.boxes import yaw_matrix
     from kitti_io.sim.scanners import HDL64E, Scene
-
     from kitti_io.sim.vehicles import make_vehicle
+
     from .conftest import VELO_TO_CAM_ROT, write_tracking_calib
 
     root = tmp_path_factory.mktemp("overlap") / "kitti"

@@ -17,16 +17,24 @@ import pandas as pd
 import pytest
 import torch
 
-from kitti_io.boxes import Box, yaw_matrix
-from kitti_io.errors import DataError
-from kitti_io.sequences import open_sequence
 from harness.box_sources import BoxSource
 from harness.cli import main
 from harness.completeness import CompletenessConfig, overlap_ratio, run_completeness
-from harness.run_context import RunContext
-from harness.registration import (PAIR_COLUMNS, PROGRESS, STABILITY_COLUMNS, STILL_COLUMNS, TRANSFORM_COLUMNS,
-                                  RegistrationConfig, run_registration, transform_columns)
+from harness.registration import (
+    PAIR_COLUMNS,
+    PROGRESS,
+    STABILITY_COLUMNS,
+    STILL_COLUMNS,
+    TRANSFORM_COLUMNS,
+    RegistrationConfig,
+    run_registration,
+    transform_columns,
+)
 from harness.rotations import rotation_error_deg, translation_error
+from harness.run_context import RunContext
+from kitti_io.boxes import Box, yaw_matrix
+from kitti_io.errors import DataError
+from kitti_io.sequences import open_sequence
 
 from .conftest import VELO_TO_CAM_ROT, write_tracking_calib
 
@@ -115,14 +123,16 @@ def test_pairs_errors_and_notes(drive, model, tmp_path):
     res = _run(drive, tmp_path / "r", model)
     pairs = pd.read_csv(tmp_path / "r" / "pairs.csv", keep_default_na=True)
     assert list(pairs.columns) == PAIR_COLUMNS + STABILITY_COLUMNS + STILL_COLUMNS + TRANSFORM_COLUMNS
-    assert [tuple(r) for r in pairs[["track_id", "frame_a", "frame_b"]].to_numpy()] == [(1, 0, 1), (1, 1, 2), (1, 2, 3), (2, 0, 1)]
+    assert ([tuple(r) for r in pairs[["track_id", "frame_a", "frame_b"]].to_numpy()]
+            == [(1, 0, 1), (1, 1, 2), (1, 2, 3), (2, 0, 1)])
     n = pairs.set_index(["track_id", "frame_a"])
     assert n.loc[(1, 0), "n_points_a"] == n.loc[(1, 0), "n_points_b"] == 600
     assert n.loc[(1, 2), "n_points_b"] == 2 and n.loc[(2, 0), "n_points_a"] == 5 and n.loc[(2, 0), "n_points_b"] == 0
     for key, frame, count in (((1, 2), 3, 2), ((2, 0), 1, 0)):
         row = n.loc[key]
         assert row[[c for c in PAIR_COLUMNS if "err" in c or "fitness" in c or "rmse" in c]].isna().all()
-        assert row["note"].startswith("not registered: fewer than 3 points") and f"frame {frame} has {count}" in row["note"]
+        assert (row["note"].startswith("not registered: fewer than 3 points")
+                and f"frame {frame} has {count}" in row["note"])
     # The rigid motion is recovered exactly from the exactly moved points, partial and completed (the
     # completions are made in boxes that move with the car, so they move rigidly too).
     for key in ((1, 0), (1, 1)):

@@ -8,8 +8,13 @@ import pandas as pd
 import pytest
 
 from harness.registration import PAIR_COLUMNS, pick_examples, summarize
-from harness.report import (correspondence_columns, error_columns, interval_text, write_compare_report,
-                            write_registration_report)
+from harness.report import (
+    correspondence_columns,
+    error_columns,
+    interval_text,
+    write_compare_report,
+    write_registration_report,
+)
 from harness.stats import describe
 
 NAN = float("nan")
@@ -109,7 +114,8 @@ def _summary(pairs, seq="seq_x", model="vpcnet"):
 
     s = summarize(pairs)
     cfg = {"interval": 1, "icp_max_dist": 0.05, "icp_max_iter": 100}
-    return {**s, "seq": seq, "model": model, "box_source": {"name": "gt"}, "box_source_description": "the labelled boxes",
+    return {**s, "seq": seq, "model": model, "box_source": {"name": "gt"},
+            "box_source_description": "the labelled boxes",
             "weights": {"name": "w", "sha256": "0" * 64}, "provenance": provenance(cfg, ["harness", "registration"])}
 
 
@@ -254,7 +260,8 @@ def test_error_distributions_have_units_and_count_the_zeros(tmp_path):
     assert [a.get_xlabel() for a in ax[:2]] == ["rotation error (deg)", "translation error (m)"]
     assert [a.get_ylabel() for a in ax[2:4]] == ["error (deg)", "error (m)"]
     labels = [t.get_text() for t in ax[0].get_legend().get_texts()]
-    assert labels[0].endswith("; 4 exact zeros in the first bin)") and labels[1].endswith("; 1 exact zeros in the first bin)")
+    assert (labels[0].endswith("; 4 exact zeros in the first bin)")
+            and labels[1].endswith("; 1 exact zeros in the first bin)"))
     assert "exact zeros" not in "".join(t.get_text() for t in ax[1].get_legend().get_texts())
     plt.close(fig)
     assert plot_error_distributions(pairs, tmp_path / "e.png").read_bytes()[:4] == b"\x89PNG"
@@ -278,7 +285,8 @@ def test_robustness_legend_hides_no_point(tmp_path):
     fig.canvas.draw()
     renderer = fig.canvas.get_renderer()
     legends = fig.legends + [ax.get_legend() for ax in fig.axes if ax.get_legend() is not None]
-    assert len(legends) == 1 and [t.get_text() for t in legends[0].get_texts()] == ["pcn_cpu", "vpcnet_cpu", "topnet_cpu"]
+    assert (len(legends) == 1
+            and [t.get_text() for t in legends[0].get_texts()] == ["pcn_cpu", "vpcnet_cpu", "topnet_cpu"])
     box = legends[0].get_window_extent(renderer)
     n_points = 0
     for ax in fig.axes:

@@ -11,13 +11,12 @@ from scipy.spatial.distance import cdist
 
 from harness import robustness as rb
 from harness.cli import main
-from harness.robustness import (RobustnessConfig, robustness_table, run_robustness, view_direction,
-                                visible_partial)
+from harness.robustness import RobustnessConfig, robustness_table, run_robustness, view_direction, visible_partial
 from harness.run_context import RunContext
 from kitti_io.sim.sampling import sample_vehicle_canonical
 from kitti_io.sim.vehicles import make_vehicle
-from vpcnet.zoo import build_model, config_for
 from vpcnet.weights import save_weights
+from vpcnet.zoo import build_model, config_for
 
 RATIOS = (0.25, 0.40, 0.60, 0.80)
 SEEDS = (20_000_000, 20_000_001, 20_000_002)
@@ -106,7 +105,8 @@ def test_run_writes_table3_with_the_per_shape_means(shapes, tmp_path, monkeypatc
     seeds = np.array(SEEDS[:2])
     models = _models()
     cfg = RobustnessConfig(shapes=2)
-    res = run_robustness(models, RunContext(tmp_path / "rob", progress=False), cfg, gt=gt, seeds=seeds, body_types=["a", "b"])
+    res = run_robustness(models, RunContext(tmp_path / "rob", progress=False), cfg, gt=gt, seeds=seeds,
+                         body_types=["a", "b"])
     per, table = res.per_shape, res.table
     assert len(per) == 2 * 2 * 4
     assert list(table.columns) == ["metric", "model", "shapes", "0.25", "0.40", "0.60", "0.80"]
@@ -162,7 +162,8 @@ def test_robustness_table_rejects_foreign_tables():
 
 def test_cli_errors(tmp_path, capsys):
     assert main(["robustness", "--ratios", "0.2,1.2", "--out", str(tmp_path / "r")]) == 2
-    assert capsys.readouterr().err.strip().splitlines() == ["error: --ratios '0.2,1.2': each visible ratio must lie in (0, 1]"]
+    assert (capsys.readouterr().err.strip().splitlines()
+            == ["error: --ratios '0.2,1.2': each visible ratio must lie in (0, 1]"])
     assert main(["robustness", "--weights", str(tmp_path / "none.pt"), "--out", str(tmp_path / "r")]) == 2
     assert "weights file not found" in capsys.readouterr().err
     assert not (tmp_path / "r").exists()

@@ -17,8 +17,15 @@ from scipy.spatial.distance import cdist
 from harness.cli import main
 from harness.run_context import RunContext
 from harness.shape import ShapeConfig, run_shape
-from harness.shape_metrics import (aggregate_track, f_score, fidelity, hidden_but_seen, precision, surface_recall,
-                                   voxel_thin)
+from harness.shape_metrics import (
+    aggregate_track,
+    f_score,
+    fidelity,
+    hidden_but_seen,
+    precision,
+    surface_recall,
+    voxel_thin,
+)
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import DataError
 from kitti_io.sequences import open_sequence

@@ -6,10 +6,17 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from harness.stats import (Interval, bootstrap_ci, describe, paired_difference_ci, ratio_of_means_ci, success_rates,
-                           wilcoxon_paired)
-from harness.stats import _boot_stats, _draw_counts
-
+from harness.stats import (
+    Interval,
+    _boot_stats,
+    _draw_counts,
+    bootstrap_ci,
+    describe,
+    paired_difference_ci,
+    ratio_of_means_ci,
+    success_rates,
+    wilcoxon_paired,
+)
 
 # ------------------------------------------------------------------------------- hand-worked cases
 
@@ -216,7 +223,8 @@ def _pairs_table(seed: int = 0, tracks: int = 6, per_track: int = 5, unregistere
         for k in range(per_track):
             rp = float(rng.exponential(3.0))
             rows.append({"track_id": t, "frame_a": k, "frame_b": k + 1, "n_points_a": 50, "n_points_b": 50,
-                         "rot_err_partial": rp, "trans_err_partial": rp / 5, "rot_err_complete": rp * rng.uniform(0.2, 1.2),
+                         "rot_err_partial": rp, "trans_err_partial": rp / 5,
+                         "rot_err_complete": rp * rng.uniform(0.2, 1.2),
                          "trans_err_complete": float(rng.exponential(0.3)), "fitness_partial": float(rng.uniform()),
                          "note": ""})
     for k in range(unregistered):
@@ -285,7 +293,8 @@ def test_summarize_takes_group_labels_and_one_track_gives_no_interval():
     st = summarize(pairs, groups=np.arange(len(pairs)))["statistics"]
     reg = pairs[pairs["rot_err_partial"].notna()]
     assert st["tracks"] == len(reg) and st["groups"] == "given labels"
-    assert st["errors"]["partial"]["rot_err"]["mean"] == bootstrap_ci(reg["rot_err_partial"], np.arange(len(reg))).to_dict()
+    assert (st["errors"]["partial"]["rot_err"]["mean"]
+            == bootstrap_ci(reg["rot_err_partial"], np.arange(len(reg))).to_dict())
     with pytest.raises(ValueError, match="labels"):
         summarize(pairs, groups=[1, 2])
     one = summarize(_pairs_table(tracks=1, unregistered=0))["statistics"]
@@ -347,7 +356,8 @@ def test_reports_show_the_intervals(tmp_path):
                  interval_text(st["errors"]["complete"]["trans_err"]["median"]),
                  interval_text(st["fitness_filtered"]["errors"]["partial"]["rot_err"]["mean"]),
                  interval_text(st["success"]["complete"]["rot_err"]["<2"], 1, percent=True),
-                 interval_text(st["paired"]["rot_err"]["mean"]), f"{st['paired']['rot_err']['wilcoxon']['p_value']:.3g}"):
+                 interval_text(st["paired"]["rot_err"]["mean"]),
+                 f"{st['paired']['rot_err']['wilcoxon']['p_value']:.3g}"):
         assert f"| {cell} |" in md, cell
     ci = st["errors"]["partial"]["rot_err"]["mean"]
     assert ci["groups"] == 6  # below harness.verdict.MIN_TRACKS: the estimate only, and why

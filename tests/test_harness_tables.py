@@ -95,8 +95,8 @@ def _csv(results, name):
 def test_every_table_holds_the_numbers_of_its_runs(results):
     res = make_tables(results, log=None)
     assert set(res.tables) == {"table1", "table2", "table3", "table4", "table5", "against_template", "completeness"}
-    # No shape, follow or pose run in this fixture and a single registered model: those tables are skipped here (tested in
-    # test_harness_shape.py, test_follow.py, test_pose.py and test_agreement.py).
+    # No shape, follow or pose run in this fixture and a single registered model: those tables are skipped here
+    # (tested in test_harness_shape.py, test_follow.py, test_pose.py and test_agreement.py).
     assert set(res.skipped) == {"shape", "follow", "pose", "agreement"} and not res.errors
     rows = _eval_rows().to_dict(orient="records")
 
@@ -113,7 +113,8 @@ def test_every_table_holds_the_numbers_of_its_runs(results):
 
     t2 = _csv(results, "table2_ablation")
     assert list(t2["model"]) == ["pcn_cpu", "stn_pfe_cpu", "vpcnet_cpu"]  # fewest modules first
-    assert [list(t2[c].fillna("")) for c in ("STN", "PFE", "Refiner")] == [["", "x", "x"], ["", "x", "x"], ["", "", "x"]]
+    assert ([list(t2[c].fillna("")) for c in ("STN", "PFE", "Refiner")]
+            == [["", "x", "x"], ["", "x", "x"], ["", "", "x"]])
     assert t2.loc[0, "CD-L1 x10^3"] == pytest.approx(12.0) and t2.loc[1, "EMD x10^2"] == pytest.approx(4.5)
 
     t3 = _csv(results, "table3_robustness")

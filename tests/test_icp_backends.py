@@ -14,8 +14,8 @@ from scipy.spatial.transform import Rotation
 from harness.cli import main
 from harness.icp import NORMAL_NEIGHBORS, fitness_rmse, register_icp
 from harness.registration import PROGRESS, RegistrationConfig, run_registration
-from harness.run_context import RunContext
 from harness.rotations import rotation_error_deg, translation_error
+from harness.run_context import RunContext
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.crops import make_pairs
 from kitti_io.errors import DataError
@@ -274,7 +274,8 @@ def test_default_run_is_adjacent_open3d_and_resumes_a_manifest_from_before_the_s
     for k in ("icp", "icp_method", "pairs"):
         man.pop(k)
     (out / "registration.json").write_text(json.dumps(man))
-    again = run_registration(drive, RunContext(out, progress=False, figures=False), RegistrationConfig(model="template"))
+    again = run_registration(drive, RunContext(out, progress=False, figures=False),
+                             RegistrationConfig(model="template"))
     assert again.timings["pairs_registered_now"] == 0
     assert json.loads((out / "registration.json").read_text())["icp"] == "open3d"
     # Other settings into that folder are refused.

@@ -9,8 +9,13 @@ import sys
 import numpy as np
 
 from harness.mmd import ReferenceIndex
-from harness.references import (COMMITTED_REFERENCES, MMDReferences, procedural_references, reference_sentence,
-                                references_sha256)
+from harness.references import (
+    COMMITTED_REFERENCES,
+    MMDReferences,
+    procedural_references,
+    reference_sentence,
+    references_sha256,
+)
 from tests.test_harness_shape import SEQ, world  # noqa: F401  (the fixture: a one-car tracking drive)
 
 #: references_sha256 of test-split shapes 20,000,002-3 at 256 points, portable build (the first is one whose

@@ -123,7 +123,8 @@ def test_synthetic_ranges(tiny_object):
     assert (d.name, d.frames, [o.track_id for o in d.labels(8)]) == ("object:8", [8], [8001, 8002])
     # Object frames are independent: an id range is the ids of it that have a scan (issue 33).
     assert open_sequence("object:6-8", tiny_object).frames == [7, 8]
-    with pytest.raises(DataError, match=r"object:9-20: no object scan in this range; its scans are ids 7-8 \(2 scans\)"):
+    with pytest.raises(DataError,
+                       match=r"object:9-20: no object scan in this range; its scans are ids 7-8 \(2 scans\)"):
         open_sequence("object:9-20", tiny_object)
     with pytest.raises(DataError, match=r"object/training/velodyne: KITTI object benchmark not found \(expected "):
         open_sequence("object", tiny_object / "object")  # a root without object/
@@ -162,7 +163,8 @@ def test_missing_label_or_calibration_file(tiny_object):
 def test_sequence_names_and_their_errors():
     assert parse_sequence("object") == parse_sequence("object")
     assert (parse_sequence("object").kind, parse_sequence("object").object_ids) == ("object", None)
-    for name, (norm, ids) in {"object:0-99": ("object:0-99", (0, 99)), "object:000010-000020": ("object:10-20", (10, 20)),
+    for name, (norm, ids) in {"object:0-99": ("object:0-99", (0, 99)),
+                              "object:000010-000020": ("object:10-20", (10, 20)),
                               "object:5": ("object:5", (5, 5)), "object:5-5": ("object:5", (5, 5)),
                               "object:7480": ("object:7480", (7480, 7480))}.items():
         ref = parse_sequence(name)
@@ -214,7 +216,8 @@ def test_synthetic_extract_and_registration_refused(tiny_object, tmp_path, capsy
     assert crops[["frame", "track_id", "type", "num_points"]].values.tolist() == \
         [[7, 7000, "Car", 3], [8, 8001, "Car", 2], [8, 8002, "Van", 1]]
     assert crops["seq"].unique().tolist() == ["object:7-8"] and crops["timestamp"].isna().all()
-    assert sorted(p.name for p in (out / "crops").iterdir()) == ["000007_7000.pcd", "000008_8001.pcd", "000008_8002.pcd"]
+    assert (sorted(p.name for p in (out / "crops").iterdir())
+            == ["000007_7000.pcd", "000008_8001.pcd", "000008_8002.pcd"])
     assert pd.read_csv(out / "pairs.csv").columns.tolist() == ["track_id", "frame_a", "frame_b"]
     assert len(pd.read_csv(out / "pairs.csv")) == 0
     reg = tmp_path / "reg"
@@ -319,7 +322,8 @@ def test_real_extract(object_sample, tmp_path, capsys):
     # --frames picks ids of `object` too; the sample's ids have gaps, which are no missing scans: the frames
     # are independent, so the default is every id with a scan (issue 33).
     out2 = tmp_path / "y"
-    assert main(["extract", "--seq", "object", "--kitti-root", str(object_sample), "--frames", "0-5", "--out", str(out2)]) == 0
+    assert main(["extract", "--seq", "object", "--kitti-root", str(object_sample), "--frames", "0-5", "--out",
+                 str(out2)]) == 0
     assert pd.read_csv(out2 / "crops.csv")[["frame", "track_id", "num_points"]].values.tolist() == \
         [[1, 1001, 9], [2, 2001, 67], [3, 3000, 674], [4, 4000, 78], [4, 4001, 26]]
     capsys.readouterr()
@@ -330,7 +334,8 @@ def test_real_extract(object_sample, tmp_path, capsys):
 def test_real_completeness_and_shape_run_and_registration_is_refused(object_sample, tmp_path, capsys):
     from harness.cli import main
 
-    base = ["--seq", "object:1206", "--kitti-root", str(object_sample), "--model", "template", "--no-figures", "--quiet"]
+    base = ["--seq", "object:1206", "--kitti-root", str(object_sample), "--model", "template", "--no-figures",
+            "--quiet"]
     assert main(["completeness", *base, "--out", str(tmp_path / "c")]) == 0
     comp = pd.read_csv(tmp_path / "c" / "completeness.csv")
     assert sorted(comp["track_id"]) == [1206000, 1206001, 1206004, 1206006]  # the 4 Cars of frame 1206

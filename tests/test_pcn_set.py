@@ -26,7 +26,8 @@ from .conftest import VELO_TO_CAM_ROT, write_tracking_calib
 
 # PCN's corner order, box-local signs (x along l/2, y along w/2, z along h), re-typed from wentaoyuan/pcn
 # kitti_util/process_kitti_raw.py (trackletBox) independently of kitti_io/pcn_set.py.
-SIGNS = np.array([[-1, 1, 0], [-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 1], [-1, -1, 1], [1, -1, 1], [1, 1, 1]], float)
+SIGNS = np.array([[-1, 1, 0], [-1, -1, 0], [1, -1, 0], [1, 1, 0], [-1, 1, 1], [-1, -1, 1], [1, -1, 1], [1, 1, 1]],
+                 float)
 
 
 def corners(box: Box) -> np.ndarray:

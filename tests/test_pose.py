@@ -8,8 +8,15 @@ import pandas as pd
 import pytest
 
 from harness.box_sources import estimate_box
-from harness.pose import (PoseConfig, RefineParams, align_completion, free_space_share, pose_columns, refine_box,
-                          run_pose)
+from harness.pose import (
+    PoseConfig,
+    RefineParams,
+    align_completion,
+    free_space_share,
+    pose_columns,
+    refine_box,
+    run_pose,
+)
 from harness.run_context import RunContext
 from harness.template import place_template, template_canonical
 from kitti_io.boxes import Box, yaw_matrix
@@ -170,7 +177,8 @@ def test_run_pose_on_sim_00(sim_root, tmp_path, one_torch_thread):
     assert n == len(part)
     # Refined rows keep the sizes; crops with enough points were refined twice.
     tpl = rows[rows["model"] == "template"]
-    np.testing.assert_allclose(tpl[["box_l", "box_w", "box_h"]].to_numpy(), part[["box_l", "box_w", "box_h"]].to_numpy())
+    np.testing.assert_allclose(tpl[["box_l", "box_w", "box_h"]].to_numpy(),
+                               part[["box_l", "box_w", "box_h"]].to_numpy())
     assert set(tpl.loc[tpl["num_points"] >= cfg.refine.min_align_points, "iterations"]) == {2}
 
     summary = json.loads((out / "summary.json").read_text())

@@ -9,7 +9,7 @@ from kitti_io.boxes import points_in_boxes
 from kitti_io.calib import read_tracking_calib
 from kitti_io.crops import frame_crops, make_pairs
 from kitti_io.errors import DataError
-from kitti_io.raw import RawDrive, read_timestamps
+from kitti_io.raw import read_timestamps
 from kitti_io.sequences import city_drives, kitti_root, open_sequence, parse_sequence
 from kitti_io.tracking import TrackingSequence, read_tracking_labels
 from kitti_io.tracklets import Tracklet, TrackletPose, read_tracklets, write_tracklets

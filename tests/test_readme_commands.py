@@ -16,7 +16,7 @@ from pathlib import Path
 
 import pytest
 
-from .conftest import KITTI_SAMPLE, REPO
+from .conftest import REPO
 
 README = REPO / "README.md"
 #: the README and the docs that hold the commands moved out of it (issue 32), in this order
@@ -172,8 +172,8 @@ def test_the_real_sample_commands_run_as_written(kitti_sample, tmp_path, monkeyp
     import numpy as np
     import pandas as pd
 
-    from kitti_io.canonical import to_canonical
     from kitti_io.boxes import Box
+    from kitti_io.canonical import to_canonical
     from kitti_io.pointio import read_points, write_points
 
     monkeypatch.setenv("VPC_PROGRESS_SECONDS", "600")
@@ -207,7 +207,8 @@ def test_the_real_sample_commands_run_as_written(kitti_sample, tmp_path, monkeyp
         src, dst = (canon, tmp_path / "out.ply") if "--box" not in argv else (pcd, tmp_path / "out.pcd")
         argv[2:4] = [str(src), str(dst)]
         if "--box" in argv:
-            argv[argv.index("--box") + 1] = ",".join(f"{v:.9f}" for v in (row.cx, row.cy, row.cz, row.l, row.w, row.h, row.yaw))
+            argv[argv.index("--box") + 1] = ",".join(f"{v:.9f}"
+                                                     for v in (row.cx, row.cy, row.cz, row.l, row.w, row.h, row.yaw))
         assert vpc(argv[1:]) == 0, line
         assert len(read_points(dst)) == 1024
 

@@ -8,10 +8,22 @@ import pandas as pd
 import pytest
 
 from harness.cli import main
-from harness.pair_task import (STABILITY_COLUMNS, STABILITY_PERTURBATION_M, STABILITY_SETTINGS, UNSTABLE_DEG,
-                               perturbation, register_pair)
-from harness.registration import (PAIR_COLUMNS, TRANSFORM_COLUMNS, read_pairs, summarize, transform_from_text,
-                                  transform_text)
+from harness.pair_task import (
+    STABILITY_COLUMNS,
+    STABILITY_PERTURBATION_M,
+    STABILITY_SETTINGS,
+    UNSTABLE_DEG,
+    perturbation,
+    register_pair,
+)
+from harness.registration import (
+    PAIR_COLUMNS,
+    TRANSFORM_COLUMNS,
+    read_pairs,
+    summarize,
+    transform_from_text,
+    transform_text,
+)
 from harness.registration_robust import FLIP_DEG, stability_counts
 from harness.report import statistics_section
 from harness.rotations import rotation_error_deg, translation_error

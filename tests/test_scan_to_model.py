@@ -14,8 +14,14 @@ from scipy.spatial import ConvexHull
 
 from harness.icp import IcpResult, register_icp
 from harness.rotations import rotation_error_deg, translation_error
-from harness.scan_to_model import (NAIVE_PARAMS, ScanToModelParams, invert, register_pair_scan_to_model,
-                                   register_scan_to_model, visible_part)
+from harness.scan_to_model import (
+    NAIVE_PARAMS,
+    ScanToModelParams,
+    invert,
+    register_pair_scan_to_model,
+    register_scan_to_model,
+    visible_part,
+)
 
 # Car-like convex solid in its own frame (x forward, bottom at z = 0): a 4.4 x 1.8 m footprint, bonnet
 # at 0.9 m in front, roof 1.45 m high between x = -1.3 and 0.5, boot at 1.0 m at the back.

@@ -68,6 +68,7 @@ def test_a_vehicle_that_leaves_and_comes_back_gets_a_tracklet_per_run(tmp_path):
     """Labelled in frames 0-2 and 5-6 (out of range in 3-4, as on a curving route): two tracklets, each with
     its own id, ground truth and vehicles.csv row naming the same street vehicle."""
     import pandas as pd
+
     from kitti_io.sim import drive as sim
 
     street = make_street(5, 8, RATE_HZ)

@@ -6,9 +6,23 @@ import pytest
 
 from kitti_io.boxes import Box
 from kitti_io.sim import kitti_layout
-from kitti_io.sim.labels import (ALL_RULE, KITTI_RULE, LABEL_MODES, LabelRule, P_RECT_02, camera_center_velo,
-                                 camera_origin, camera_truncation, contiguous_runs, image_box, in_image,
-                                 occlusion_level, occlusions, surface_probes, truncation_level)
+from kitti_io.sim.labels import (
+    ALL_RULE,
+    KITTI_RULE,
+    LABEL_MODES,
+    P_RECT_02,
+    LabelRule,
+    camera_center_velo,
+    camera_origin,
+    camera_truncation,
+    contiguous_runs,
+    image_box,
+    in_image,
+    occlusion_level,
+    occlusions,
+    surface_probes,
+    truncation_level,
+)
 from kitti_io.sim.scene import Scene, box_mesh
 
 F, CU, CV = kitti_layout.FOCAL, kitti_layout.CU, kitti_layout.CV

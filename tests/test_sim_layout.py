@@ -27,7 +27,8 @@ def test_oxts_and_calibration_round_trip_through_pykitti(tmp_path):
     ddir = tmp_path / "raw" / date / f"{date}_drive_{drive}_sync"
     kl.write_calibration(ddir.parent)
     # A curving path with a little roll and pitch; world = east, north, up.
-    poses = np.stack([_pose(3.0 * i, 0.2 * i**2, 1.73 + 0.01 * i, 0.01 * np.sin(i), -0.02, 0.05 * i) for i in range(12)])
+    poses = np.stack([_pose(3.0 * i, 0.2 * i**2, 1.73 + 0.01 * i, 0.01 * np.sin(i), -0.02, 0.05 * i)
+                      for i in range(12)])
     times = 1000.0 + np.arange(12) / 10
     kl.write_oxts(ddir, poses, times)
     (ddir / "velodyne_points" / "data").mkdir(parents=True)

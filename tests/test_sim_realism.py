@@ -176,7 +176,8 @@ def test_target_rows_decide_bin_by_bin(sr):
     rows = sr.target_rows(real, sim, shares_r, shares_s, ks)
     med = rows[rows["target"] == "median points per crop"].set_index("scope")
     assert med["met"].tolist() == ["yes", "no", "untested"]
-    assert med.loc["10-20 m", "measured"] == pytest.approx(1.4) and med.loc["10-20 m", "off"] == pytest.approx(1.4 / 1.2)
+    assert (med.loc["10-20 m", "measured"] == pytest.approx(1.4)
+            and med.loc["10-20 m", "off"] == pytest.approx(1.4 / 1.2))
     sh = rows[rows["target"] == "share of crops with few points"].set_index("scope")
     assert sh["met"].tolist() == ["yes", "no"]                      # 1.4x within 1.5x; 2x not
     pr = rows[rows["target"] == "points per ring, 10-20 m"]

@@ -9,8 +9,16 @@ import numpy as np
 import pytest
 
 from kitti_io.sim.road import Motion, Path, Sway, curvature_limits, s_curve, speed_profile, wrap_angle
-from kitti_io.sim.street import (BUILDING_ID, CLUTTER_ID, EGO_LENGTH, EGO_WIDTH, KERB_ID, LATERAL_ACC, YAW_RATE,
-                                 make_street)
+from kitti_io.sim.street import (
+    BUILDING_ID,
+    CLUTTER_ID,
+    EGO_LENGTH,
+    EGO_WIDTH,
+    KERB_ID,
+    LATERAL_ACC,
+    YAW_RATE,
+    make_street,
+)
 
 RATE = 10.0
 SEEDS = (0, 1, 3, 4)  # 100-frame streets: straights, a bend, a left turn with a lane change, a right turn

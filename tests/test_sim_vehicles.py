@@ -192,7 +192,8 @@ def test_body_types_differ_in_shape():
         return np.mean([f(vehicle(s, t)) for s in SEEDS])
 
     fill = lambda m: signed_volume(m.vertices, m.triangles) / (m.length * m.width * m.height)  # noqa: E731
-    assert mean(lambda m: m.height, "van") > mean(lambda m: m.height, "suv") + 0.2 > mean(lambda m: m.height, "sedan") + 0.4
+    assert (mean(lambda m: m.height, "van") > mean(lambda m: m.height, "suv") + 0.2
+            > mean(lambda m: m.height, "sedan") + 0.4)
     assert mean(lambda m: m.height, "coupe") < mean(lambda m: m.height, "sedan")
     assert mean(fill, "pickup") < mean(fill, "sedan") - 0.03
     assert mean(lambda m: m.length, "hatchback") < mean(lambda m: m.length, "sedan") - 0.3
@@ -210,7 +211,8 @@ def test_wheels_on_the_ground_in_arches_body_clears(seed, body_type):
                         o3d.core.Tensor(m.triangles[~wheel].astype(np.uint32)))
     wv = m.vertices[np.unique(m.triangles[wheel])]
     xm = 0.5 * (wv[:, 0].min() + wv[:, 0].max())
-    groups = [wv[((wv[:, 0] > xm) == front) & ((wv[:, 1] > 0) == left)] for front in (True, False) for left in (True, False)]
+    groups = [wv[((wv[:, 0] > xm) == front) & ((wv[:, 1] > 0) == left)] for front in (True, False)
+              for left in (True, False)]
     for g in groups:
         assert len(g) > 100
         assert abs(g[:, 2].min()) < 0.003  # touches the ground plane z = 0

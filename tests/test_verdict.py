@@ -4,8 +4,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness.report_baselines import interval_text, registration_verdict
 from harness.registration_stats import registration_statistics, still_statistics
+from harness.report_baselines import interval_text, registration_verdict
 from harness.verdict import MIN_TRACKS, Against, verdict
 
 

@@ -10,13 +10,19 @@ import pandas as pd
 import pytest
 
 from harness.cli import main
-from harness.summary_verdicts import (FOLLOW_TARGET, NO_BASELINE, completeness_verdict, follow_verdicts,
-                                      pose_verdicts, shape_verdicts)
+from harness.summary_verdicts import (
+    FOLLOW_TARGET,
+    NO_BASELINE,
+    completeness_verdict,
+    follow_verdicts,
+    pose_verdicts,
+    shape_verdicts,
+)
 from harness.verdict import MIN_TRACKS
 
+from .test_harness_multi import two_seq_root  # noqa: F401  (two sequences of the KITTI sample, 3 frames each)
 from .test_harness_shape import SEQ as SHAPE_SEQ
 from .test_harness_shape import world  # noqa: F401  (the shape tests' module fixture: one track, three frames)
-from .test_harness_multi import two_seq_root  # noqa: F401  (two sequences of the KITTI sample, 3 frames each)
 from .test_pose import sim_root  # noqa: F401  (the pose tests' module fixture: sim_00, frames 0-1)
 
 
@@ -66,10 +72,9 @@ def _shape_rows(shifts: dict[str, float], tracks: int = 10) -> pd.DataFrame:
 def test_shape_verdicts_hand_checked_and_written_first(tmp_path):
     """Every crop of `good` is the template + 0.05 and `bad` the template - 0.02, so the paired differences are
     exactly those; the fitted template (a row here) is computed from the rows."""
-    from kitti_io.provenance import provenance
-
     from harness.shape import ShapeConfig
     from harness.shape_report import summarize_shape, write_shape_report
+    from kitti_io.provenance import provenance
 
     cfg = ShapeConfig()
     order = ["input", "good", "bad", "template", "template_fit"]
@@ -148,9 +153,8 @@ def test_pose_verdicts_hand_checked():
 
 
 def test_pose_better_box_verdict_obeys_the_minimum_of_tracks(tmp_path):
-    from kitti_io.provenance import provenance
-
     from harness.pose_report import summarize_pose, write_pose_report
+    from kitti_io.provenance import provenance
 
     order = ["partial", "template", "good"]
     rows = _pose_rows({"partial": 0.0, "template": 0.02, "good": 0.03}, MIN_TRACKS - 1)
@@ -168,10 +172,9 @@ def test_pose_better_box_verdict_obeys_the_minimum_of_tracks(tmp_path):
 
 def test_pose_summary_on_the_sim_frames_opens_with_the_verdicts(sim_root, tmp_path, one_torch_thread):  # noqa: F811
     """The pose test's input (sim_00, frames 0-1), one model: the verdict of pcn's boxes against the start box."""
-    from kitti_io.sequences import open_sequence
-
     from harness.pose import PoseConfig, RefineParams, run_pose
     from harness.run_context import RunContext
+    from kitti_io.sequences import open_sequence
 
     cfg = PoseConfig(models=("pcn",), refine=RefineParams(icp_iterations=10), truth=False)
     res = run_pose(open_sequence("sim_00", sim_root), RunContext(tmp_path / "pose", progress=False), cfg,
@@ -282,10 +285,10 @@ def test_follow_verdicts_hand_checked():
 
 
 def test_follow_summary_of_one_track_makes_no_verdict(tiny_tracking, tmp_path):
-    from .test_follow import PLUGIN
-
     import sys
     import textwrap
+
+    from .test_follow import PLUGIN
 
     (tmp_path / "half_method_v.py").write_text(textwrap.dedent(PLUGIN))
     sys.path.insert(0, str(tmp_path))

@@ -146,7 +146,8 @@ def test_topnet_loss_is_the_chamfer_distance():
         assert torch.allclose(got, fn(a, b).mean())
     # Hand-worked: one point each, 3-4-5 triangle: CD-L2 = 25 + 25, CD-L1 = 5 + 5.
     p, q = torch.tensor([[[0.0, 0.0, 0.0]]]), torch.tensor([[[3.0, 4.0, 0.0]]])
-    assert float(build_model(config_for("topnet", "cpu")).loss(CompletionOutput(None, p), q)["total"]) == pytest.approx(50.0)
+    assert (float(build_model(config_for("topnet", "cpu")).loss(CompletionOutput(None, p), q)["total"])
+            == pytest.approx(50.0))
 
 
 # ------------------------------------------------------------------------------ 3D-EPN distance fields
@@ -217,14 +218,15 @@ def test_epn_forward_shapes_and_loss_against_its_definition():
     gt = _clouds(7, sizes=(500, 500, 500))
     target = torch.from_numpy(np.log1p(np.stack([distance_field(g, cfg) for g in gt])))
     gt_t = torch.from_numpy(np.stack(gt))
-    assert float(model.loss(CompletionOutput(None, out.dense, field=target), gt_t)["total"]) == pytest.approx(0.0, abs=1e-7)
+    assert (float(model.loss(CompletionOutput(None, out.dense, field=target), gt_t)["total"])
+            == pytest.approx(0.0, abs=1e-7))
     shifted = CompletionOutput(None, out.dense, field=target + 0.25)
     assert float(model.loss(shifted, gt_t)["total"]) == pytest.approx(0.25, abs=1e-6)
 
 
 def test_baseline_weights_round_trip_and_refusal(tmp_path):
-    from kitti_io.errors import DataError
     from harness.completions import check_config
+    from kitti_io.errors import DataError
     from vpcnet.weights import load_model, save_weights
 
     for name in ("topnet", "3depn"):

@@ -20,7 +20,8 @@ def _free_port() -> int:
 def _worker(rank: int, world: int, port: int, out: str, cache: str) -> None:
     os.environ.update(MASTER_ADDR="127.0.0.1", MASTER_PORT=str(port), VPC_DATA_CACHE=cache)
     torch.distributed.init_process_group("gloo", rank=rank, world_size=world)
-    cfg = TrainConfig(model="pcn", preset="cpu", steps=3, val_every=3, ckpt_every=3, val_samples=2, data=TINY, threads=1)
+    cfg = TrainConfig(model="pcn", preset="cpu", steps=3, val_every=3, ckpt_every=3, val_samples=2, data=TINY,
+                      threads=1)
     train(cfg, out, progress=False)
     torch.distributed.destroy_process_group()
 
@@ -54,7 +55,8 @@ def test_ddp_steps_equal_one_process_averaging_both_ranks_gradients(tmp_path, mo
     mp.spawn(_worker, args=(2, _free_port(), str(out), cache), nprocs=2, join=True)
     trained = load_checkpoint(out / "checkpoint.pt")["model"]
 
-    cfg = TrainConfig(model="pcn", preset="cpu", steps=3, val_every=3, ckpt_every=3, val_samples=2, data=TINY, threads=1)
+    cfg = TrainConfig(model="pcn", preset="cpu", steps=3, val_every=3, ckpt_every=3, val_samples=2, data=TINY,
+                      threads=1)
     mcfg = cfg.model_config()
     torch.manual_seed(cfg.seed)
     model = build_model(mcfg)

@@ -11,7 +11,6 @@ import torch
 from vpcnet import losses, metrics
 from vpcnet.model import CompletionOutput
 
-
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
 
 

@@ -9,8 +9,8 @@ import pytest
 import torch
 
 from vpcnet.fps import coverage_radius, farthest_point_sampling, fps_reference
-from vpcnet.losses import completion_loss
 from vpcnet.layers import pad_batch
+from vpcnet.losses import completion_loss
 from vpcnet.model import MODEL_FLAGS, CompletionOutput, ModelConfig
 from vpcnet.zoo import build_model, config_for
 

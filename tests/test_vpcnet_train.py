@@ -62,7 +62,8 @@ def test_resumed_run_equals_uninterrupted(tmp_path):
 
 
 def test_other_config_refuses_to_resume(tmp_path):
-    cfg = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY, threads=1)
+    cfg = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY,
+                      threads=1)
     train(cfg, tmp_path, progress=False)
     with pytest.raises(ValueError, match="another configuration"):
         train(replace(cfg, model="vpcnet"), tmp_path, progress=False)
@@ -70,9 +71,10 @@ def test_other_config_refuses_to_resume(tmp_path):
 
 def test_export_and_load(tmp_path, capsys):
     from vpcnet.cli import main
-    from vpcnet.zoo import config_for
     from vpcnet.weights import load_model
-    cfg = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY, threads=1)
+    from vpcnet.zoo import config_for
+    cfg = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY,
+                      threads=1)
     train(cfg, tmp_path / "run", progress=False)
     assert main(["export", str(tmp_path / "run/checkpoint.pt"), str(tmp_path / "w.pt")]) == 0
     meta = json.loads((tmp_path / "w.json").read_text())
@@ -128,7 +130,8 @@ def test_export_with_another_refiner_merge(tmp_path, capsys):
     ref.config = dense.config
     torch.testing.assert_close(dense(x).output, ref(x).output, atol=0, rtol=0)
     assert dense(x).output.shape == ref(x).dense.shape
-    pcn = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY, threads=1)
+    pcn = TrainConfig(model="pcn", preset="cpu", steps=1, val_every=1, ckpt_every=1, val_samples=2, data=TINY,
+                      threads=1)
     train(pcn, tmp_path / "pcn", progress=False)
     capsys.readouterr()
     assert main(["export", str(tmp_path / "pcn/checkpoint.pt"), str(tmp_path / "p.pt"), "--merge", "fps"]) == 2
@@ -157,8 +160,8 @@ def test_export_recalibrates_batchnorm_under_the_trained_merge(tmp_path):
 
 
 def test_batchnorm_recalibration_averages_batch_statistics():
-    from vpcnet.zoo import build_model, config_for
     from vpcnet.train import recalibrate_batchnorm
+    from vpcnet.zoo import build_model, config_for
     split = load_split(TINY, "train")
     cfg = TrainConfig(model="vpcnet", preset="cpu", data=TINY)
     torch.manual_seed(0)

@@ -57,9 +57,9 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--refiner-input", default="thin",
                    help="what VPC-Net's refiner samples from: fps (FPS over input + dense points, the paper's "
                         "ShapeNet model; the shipped VPC-Net is trained with it: inferring with fps, fps-trained "
-                        "weights have 1.7-2.0%% lower validation CD-L1 than thin-trained ones at 4,000 and 8,000 steps, "
-                        "results/training/refiner_merge), thin (the same after the input replaces the dense points "
-                        "it covers; ahead of fps, each inferring with its own, in 1,000-step runs, "
+                        "weights have 1.7-2.0%% lower validation CD-L1 than thin-trained ones at 4,000 and 8,000 "
+                        "steps, results/training/refiner_merge), thin (the same after the input replaces the dense "
+                        "points it covers; ahead of fps, each inferring with its own, in 1,000-step runs, "
                         "results/training/recipe), swap (each dense point the input covers swapped for an input "
                         "point, no FPS over the merge) or dense (the dense points alone, the paper's KITTI setting) "
                         "(default %(default)s, which the documented seed and drive-mix runs used)")
@@ -190,7 +190,8 @@ def cmd_train(args) -> int:
         if device.type == "cuda" and not torch.cuda.is_available():
             raise RuntimeError
     except RuntimeError:
-        raise DataError(None, f"--device '{args.device}': not a usable device here (cpu, cuda, cuda:N or auto)") from None
+        raise DataError(None,
+                        f"--device '{args.device}': not a usable device here (cpu, cuda, cuda:N or auto)") from None
     init_distributed()
     try:
         ckpt = train(cfg, args.out, command=command_line(), device=device, max_seconds=args.max_seconds)

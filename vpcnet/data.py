@@ -22,7 +22,7 @@ Splits are cached on disk as ``.npz`` chunks under :func:`cache_root`, written a
 that an interrupted build continues: the shapes' chunks in a folder named by a hash of the
 :class:`DataConfig` without its drive fields (:meth:`DataConfig.shape_key`), the drives' chunks in one named by
 the hash of the whole config (:meth:`DataConfig.key`).
-"""
+"""  # noqa: E501
 from __future__ import annotations
 
 import hashlib
@@ -243,7 +243,8 @@ def _pack(shapes: list[ShapeSamples], first_shape: int) -> dict[str, np.ndarray]
         "body_types": np.array([s.body_type for s in shapes]),
         "points": np.concatenate(parts).astype(np.float32) if parts else np.zeros((0, 3), np.float32),
         "offsets": np.concatenate([[0], np.cumsum(sizes)]).astype(np.int64),
-        "shape_index": np.concatenate([np.full(len(s.partials), first_shape + k) for k, s in enumerate(shapes)]).astype(np.int64),
+        "shape_index": np.concatenate([np.full(len(s.partials), first_shape + k)
+                                       for k, s in enumerate(shapes)]).astype(np.int64),
         "kinds": np.array([k for s in shapes for k in s.kinds], dtype=np.int8),
         "ranges": np.array([r for s in shapes for r in s.ranges], dtype=np.float32),
     }
@@ -300,7 +301,8 @@ def load_split(cfg: DataConfig, split: str, root: str | Path | None = None, prog
         if not (f / "config.json").is_file() or (f / "config.json").read_text() != config:
             atomic_write_text(f / "config.json", config)
     n = cfg.size(split)
-    spans = [(k, min(k + CHUNK, n), folder / f"{split}_{k:07d}_{min(k + CHUNK, n):07d}.npz") for k in range(0, n, CHUNK)]
+    spans = [(k, min(k + CHUNK, n), folder / f"{split}_{k:07d}_{min(k + CHUNK, n):07d}.npz")
+             for k in range(0, n, CHUNK)]
     missing = [sp for sp in spans if not sp[2].is_file()]
     bar = progress_bar(total=n, initial=n - sum(hi - lo for lo, hi, _ in missing), desc=f"data {split}", unit="shape",
                        progress=progress)

@@ -72,7 +72,8 @@ def evaluate_model(model, name: str, split: SplitData, idx: np.ndarray, progress
         part = split.partial(i).astype(np.float64)
         rows.append({"model": name, "partial": int(i), "seed": int(split.seeds[split.shape_index[i]]),
                      "body_type": str(split.body_types[split.shape_index[i]]), "kind": KIND_NAMES[int(split.kinds[i])],
-                     "n_points": len(part), "range": float(split.ranges[i]), **completion_scores(out, gt, gt_sub, part)})
+                     "n_points": len(part), "range": float(split.ranges[i]),
+                     **completion_scores(out, gt, gt_sub, part)})
     return pd.DataFrame(rows)
 
 

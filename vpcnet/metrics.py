@@ -20,7 +20,8 @@ from scipy.optimize import linear_sum_assignment
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-__all__ = ["ChamferResult", "chamfer", "chamfer_from_distances", "chamfer_l1", "chamfer_l2", "emd", "emd_exact", "emd_approx",
+__all__ = ["ChamferResult", "chamfer", "chamfer_from_distances", "chamfer_l1", "chamfer_l2", "emd", "emd_exact",
+           "emd_approx",
            "emd_exact_max"]
 
 # Above this many points `emd` switches to `emd_approx`: exact assignment of 2048 points takes ~1 s and

@@ -42,6 +42,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+
 from kitti_io.atomic import atomic_open, atomic_write_bytes, atomic_write_json
 from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
@@ -334,7 +335,8 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
     start, elapsed, keep_previous = _resume(out, cfg, model, opt, rank, ema)
     net = model
     if world > 1:
-        net = torch.nn.parallel.DistributedDataParallel(model, device_ids=[device.index] if device.type == "cuda" else None)
+        net = torch.nn.parallel.DistributedDataParallel(model,
+                                                        device_ids=[device.index] if device.type == "cuda" else None)
     train_split = load_split(cfg.data, "train", progress=progress if rank == 0 else False)
     val_split = load_split(cfg.data, "val", progress=progress if rank == 0 else False)
     if rank == 0:
@@ -382,8 +384,10 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
                                                       cfg.val_samples, cfg.max_input)})
             if done % cfg.ckpt_every == 0 or done == cfg.steps or stopping:
                 save_checkpoint({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": done,
-                                 "seconds": elapsed + time.perf_counter() - t0, "train_config": json.dumps(cfg.to_dict()),
-                                 "model_config": json.dumps(mcfg.to_dict()), **ema_state(ema)}, ckpt_path, keep_previous)
+                                 "seconds": elapsed + time.perf_counter() - t0,
+                                 "train_config": json.dumps(cfg.to_dict()),
+                                 "model_config": json.dumps(mcfg.to_dict()), **ema_state(ema)}, ckpt_path,
+                                 keep_previous)
                 keep_previous = True
                 plot_learning_curve(out)
         if stopping:

@@ -51,7 +51,7 @@ from pathlib import Path
 
 import numpy as np
 
-from ..atomic import atomic_open, atomic_write_bytes, atomic_write_json, atomic_save_npy, file_record, verify_file
+from ..atomic import atomic_open, atomic_save_npy, atomic_write_bytes, atomic_write_json, file_record, verify_file
 from ..boxes import Box, points_in_boxes, yaw_matrix
 from ..canonical import to_canonical
 from ..errors import DataError
@@ -236,9 +236,10 @@ def _finished(out: Path, settings: dict, replace_stale: bool) -> bool:
     if old is None or not old.get("complete") or (replace_stale and old.get("version") != SIM_VERSION):
         return False
     if {k: old.get(k) for k in settings} != settings:
-        raise DataError(out / MANIFEST, f"holds a complete simulated drive with other settings (seed {old.get('seed')}, "
-                                        f"{old.get('frames')} frames, simulator version {old.get('version')}); "
-                                        f"delete {out} or choose another --out")
+        raise DataError(out / MANIFEST,
+                        f"holds a complete simulated drive with other settings (seed {old.get('seed')}, "
+                        f"{old.get('frames')} frames, simulator version {old.get('version')}); "
+                        f"delete {out} or choose another --out")
     return True
 
 
@@ -257,7 +258,8 @@ def _refuse_foreign(out: Path) -> None:
                    if not p.is_dir() and not (p.parent == out and own.fullmatch(p.name)))
     if files:
         raise DataError(out, f"holds files ({files[0]}, {len(files)} in all) but no {MANIFEST} or {PARTIAL}, so it "
-                             f"may not be a simulated drive and is left alone; delete it (rm -r {shlex.quote(str(out))}) "
+                             "may not be a simulated drive and is left alone; delete it (rm -r "
+                             f"{shlex.quote(str(out))}) "
                              f"to simulate here, or choose another --out")
 
 
@@ -534,7 +536,8 @@ def _write_ground_truth(gt: Path, street: Street, fleet: _Fleet, track_ids: list
     for new_id, tid in enumerate(track_ids):
         plan = street.vehicles[tid]
         mesh = fleet.get(plan)[0]
-        atomic_save_npy(gt / f"{new_id}.npy", sample_vehicle_canonical(mesh, GT_POINTS, seed=plan.seed).astype(np.float32))
+        atomic_save_npy(gt / f"{new_id}.npy",
+                        sample_vehicle_canonical(mesh, GT_POINTS, seed=plan.seed).astype(np.float32))
         atomic_write_bytes(gt / f"{new_id}.ply", _mesh_ply(to_canonical(mesh.vertices, mesh.box()), mesh.triangles))
         rows.append({"track_id": new_id, "street_vehicle": tid, "seed": plan.seed, "body_type": plan.body_type,
                      "type": _class_of(plan.body_type), "l": mesh.length, "w": mesh.width, "h": mesh.height,

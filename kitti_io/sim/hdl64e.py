@@ -239,7 +239,7 @@ class HDL64E:
         min_incidence_cos: returns with ``|cos(incidence)|`` below this are dropped (0: off).
         detection_range: R0 of the weak-echo model above, metres (0: off, every echo is detected).
         azimuth_start: azimuth where column 0's sector begins, radians.
-    """
+    """  # noqa: E501
 
     elevations_deg: tuple[float, ...] = HDL64E_ELEVATIONS_DEG
     n_columns: int = 2083

@@ -33,7 +33,6 @@ Modules: this one re-exports every name of ``__all__`` (the public import path);
 :class:`DepthImage`, :class:`View`, :func:`look_at`, :func:`random_views`).
 """
 from __future__ import annotations
-from __future__ import annotations
 
 from .depth_camera import DepthCamera, DepthImage, View, look_at, random_views
 from .hdl64e import HDL64E, HDL64E_ELEVATIONS_DEG, KITTI_VELODYNE_HEIGHT, LidarScan, azimuth_window, sensor_pose

@@ -33,9 +33,25 @@ import numpy as np
 from .hdl64e import KITTI_VELODYNE_HEIGHT, sensor_pose
 from .road import Motion, Path, Sway, curvature_limits, s_curve, speed_profile
 from .street_geometry import _static_parts
-from .street_parts import (BUILDING_ID, CLUTTER_ID, EGO_LENGTH, EGO_WIDTH, GROUND_ID, KERB_ID, LATERAL_ACC,
-                           STATIC_RANGE, STOP_BACK, SWAY_SEED, SWAY_YAW_RATE, VEHICLE_ID_BASE, YAW_RATE,
-                           CrossSection, Junction, StaticPart, VehiclePlan)
+from .street_parts import (
+    BUILDING_ID,
+    CLUTTER_ID,
+    EGO_LENGTH,
+    EGO_WIDTH,
+    GROUND_ID,
+    KERB_ID,
+    LATERAL_ACC,
+    STATIC_RANGE,
+    STOP_BACK,
+    SWAY_SEED,
+    SWAY_YAW_RATE,
+    VEHICLE_ID_BASE,
+    YAW_RATE,
+    CrossSection,
+    Junction,
+    StaticPart,
+    VehiclePlan,
+)
 from .traffic import ARM_LENGTH, NEAR_RANGE, PLAN_MARGIN, STUB_PARKING, _traffic, boxes_overlap
 
 __all__ = [
@@ -323,7 +339,8 @@ def _params(street: Street, kinds: list[str], s_map: np.ndarray, changes: dict, 
         "ego_max_lateral_acc": round(float(np.max(v * v * np.abs(kappa))), 3),
         "ego_sway": {"amplitude": [round(a, 4) for a in street.ego_sway.amplitude],
                      "wavelength": [round(w, 2) for w in street.ego_sway.wavelength]},
-        "ego_yaw_rate_rms_deg_s": round(float(np.degrees(np.sqrt(np.mean(yaw_rate ** 2)))), 3) if len(yaw_rate) else 0.0,
+        "ego_yaw_rate_rms_deg_s": (round(float(np.degrees(np.sqrt(np.mean(yaw_rate ** 2)))), 3) if len(yaw_rate)
+                                   else 0.0),
         "intersections": len(junction), "turns_left": sum(p["kind"] == "turn left" for p in pieces),
         "turns_right": sum(p["kind"] == "turn right" for p in pieces),
         "straight_across": sum(p["kind"] == "straight across" for p in pieces),

@@ -21,9 +21,17 @@ import numpy as np
 from ..boxes import Box
 from .road import Path
 from .scene import box_mesh
-from .street_parts import (BUILDING_ID, CLUTTER_ID, GROUND_ID, KERB_ID, STATIC_RANGE, CrossSection, Junction,
-                           StaticPart, _route_ranges)
-
+from .street_parts import (
+    BUILDING_ID,
+    CLUTTER_ID,
+    GROUND_ID,
+    KERB_ID,
+    STATIC_RANGE,
+    CrossSection,
+    Junction,
+    StaticPart,
+    _route_ranges,
+)
 
 # ------------------------------------------------------------------------------------------ meshes
 

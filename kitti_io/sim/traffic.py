@@ -23,8 +23,19 @@ import dataclasses
 import numpy as np
 
 from .road import Motion, Path, Sway, curvature_limits, s_curve, speed_profile, wrap_angle
-from .street_parts import (EGO_LENGTH, EGO_WIDTH, LATERAL_ACC, STOP_BACK, SWAY_SEED, SWAY_YAW_RATE, YAW_RATE,
-                           CrossSection, Junction, VehiclePlan, _route_ranges)
+from .street_parts import (
+    EGO_LENGTH,
+    EGO_WIDTH,
+    LATERAL_ACC,
+    STOP_BACK,
+    SWAY_SEED,
+    SWAY_YAW_RATE,
+    YAW_RATE,
+    CrossSection,
+    Junction,
+    VehiclePlan,
+    _route_ranges,
+)
 
 __all__ = ["PLAN_MARGIN", "NEAR_RANGE", "ARM_LENGTH", "STUB_PARKING", "boxes_overlap"]
 

@@ -39,7 +39,8 @@ def _pchip(xk: np.ndarray, yk: np.ndarray, x: np.ndarray) -> np.ndarray:
         with np.errstate(divide="ignore", invalid="ignore"):
             hm = (w1 + w2) / (w1 / delta[:-1] + w2 / delta[1:])
         m[1:-1] = np.where(same, hm, 0.0)
-        for end, (d0, d1, h0, h1) in ((0, (delta[0], delta[1], h[0], h[1])), (-1, (delta[-1], delta[-2], h[-1], h[-2]))):
+        for end, (d0, d1, h0, h1) in ((0, (delta[0], delta[1], h[0], h[1])),
+                                      (-1, (delta[-1], delta[-2], h[-1], h[-2]))):
             e = ((2 * h0 + h1) * d0 - h0 * d1) / (h0 + h1)
             if np.sign(e) != np.sign(d0):
                 e = 0.0

@@ -10,12 +10,21 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .mesh_primitives import (aabb_mesh, grid_mesh, manifold_arrays, outward, revolve_y, rounded_rect,
-                              superellipsoid, to_manifold)
+from .mesh_primitives import (
+    aabb_mesh,
+    grid_mesh,
+    manifold_arrays,
+    outward,
+    revolve_y,
+    rounded_rect,
+    superellipsoid,
+    to_manifold,
+)
 from .vehicle_layout import VehicleLayout
 from .vehicle_loft import BodyLoft
 from .vehicle_mesh import PART_BODY, PART_LIGHT
 from .vehicle_params import VehicleParams
+
 
 def _bumper_band(p: VehicleParams, lay: VehicleLayout, front: bool) -> tuple[float, float]:
     """Centre height and half-height of a bumper: a little below the middle of the visible end face

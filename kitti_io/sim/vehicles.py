@@ -73,11 +73,18 @@ import numpy as np
 from .mesh_primitives import LABEL_BITS, to_manifold
 from .vehicle_layout import VehicleLayout
 from .vehicle_loft import body_loft
-from .vehicle_mesh import (PART_BODY, PART_BUMPER, PART_LIGHT, PART_MIRROR, PART_NAMES, PART_WHEEL, PART_WINDOW,
-                           VehicleMesh)
+from .vehicle_mesh import (
+    PART_BODY,
+    PART_BUMPER,
+    PART_LIGHT,
+    PART_MIRROR,
+    PART_NAMES,
+    PART_WHEEL,
+    PART_WINDOW,
+    VehicleMesh,
+)
 from .vehicle_params import BODY_TYPE_WEIGHTS, BODY_TYPES, VehicleParams, vehicle_params
-from .vehicle_parts import (arch_cutter, bumper, cargo_box, label_lights, mirror, pickup_bed, wheel,
-                            wheel_layout)
+from .vehicle_parts import arch_cutter, bumper, cargo_box, label_lights, mirror, pickup_bed, wheel, wheel_layout
 
 __all__ = [
     "BODY_TYPES",
