@@ -38,9 +38,9 @@ SHAPE_SCORES = {"cd_l1_test": -1.0, "hidden_recall_0.02": 1.0, "truth_cd_l1": -1
 
 
 def _table(path: Path, need: list[str]) -> pd.DataFrame:
-    from .tables import _read_csv  # the one reader of results CSVs (DataError naming the file)
+    from .tables_io import read_csv  # the one reader of results CSVs (DataError naming the file)
 
-    return _read_csv(path, need)
+    return read_csv(path, need)
 
 
 def _json(path: Path) -> dict | None:

@@ -22,8 +22,8 @@ its boxes sit almost where the labels are. This module is what a real pipeline c
    (a sparse far car falls apart into several clusters), or, when none is, the one with most points
    inside it (the largest cluster when none has a point inside); the rest (other objects, walls, vegetation, DBSCAN noise) is dropped. The kept cluster is the partial crop that is registered and
    completed, so the partial-partial baseline uses it too.
-4. **Box**: :func:`harness.box_sources.estimate_box` on the cluster, its axis from the L-shape fit
-   (:func:`harness.box_sources.lshape_angle`: on procedural drives it misses the axis by more than 10 deg
+4. **Box**: :func:`harness.box_fit.estimate_box` on the cluster, its axis from the L-shape fit
+   (:func:`harness.box_fit.lshape_angle`: on procedural drives it misses the axis by more than 10 deg
    for 11% of the detected crops, the minimum-area rectangle for 36%), with the class-mean sizes
    (:data:`CLASS_MEAN_SIZES`, KITTI statistics, never the track's label) as prior; its bottom is put
    on the fitted ground plane below its centre. The heading keeps the 180-degree ambiguity unless
@@ -220,7 +220,7 @@ def detect_object(scan: np.ndarray, label: Box, obj_type: str, frame: int, track
     """
     if obj_type not in CLASS_MEAN_SIZES:
         raise ValueError(f"no class-mean size for class {obj_type!r}; known: {', '.join(CLASS_MEAN_SIZES)}")
-    from .box_sources import estimate_box
+    from .box_fit import estimate_box
 
     pts = np.asarray(scan)
     # The region's xy centre does not depend on its bottom, so the ground is fitted around it first.

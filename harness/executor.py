@@ -38,7 +38,7 @@ restores 1). Dask's nanny also starts its workers with ``OMP_NUM_THREADS`` / ``O
 
 Why Dask ``distributed`` and not Ray: it is a pip-only dependency (pure Python on top of tornado,
 cloudpickle and msgpack; no separate runtime or object store to install and run on every machine),
-it runs the very same top-level Python function (:func:`harness.pair_task._pair_task`) the local pool
+it runs the very same top-level Python function (:func:`harness.pair_task.pair_task`) the local pool
 runs, unchanged and with the same arguments, its ``as_completed`` / ``cancel`` mirror
 ``concurrent.futures`` so the resume log and the cancellation on Ctrl-C work as with the pool, a
 ``LocalCluster`` gives the tests (and one machine) real worker processes without any set-up, and its

@@ -344,14 +344,14 @@ def run_export_sequences(names: list[str], ctx: RunContext | str | Path, config:
         names: the sequences (:func:`harness.sequence_list.parse_sequences`), opened under ``ctx.kitti_root``.
         frames: ``--frames`` text (``'A-B'``), a frame list, or None; the same for every sequence.
     """
-    from .multi import _prepare_multi_out
+    from .multi import prepare_multi_out
     from .sequence_list import open_sequences
 
     ctx = RunContext.of(ctx)
     config = config or ExportConfig()
     opened = open_sequences(names, ctx.kitti_root, frames)
     if not _holds(ctx.out / MULTI_MANIFEST, {"kind": "export", "sequences": names}):
-        _prepare_multi_out(ctx.out, "export", names)
+        prepare_multi_out(ctx.out, "export", names)
     results = {name: run_export(drive, ctx.sub(ctx.out / name), config, fr) for name, drive, fr, _, _ in opened}
     keys = ("crops", "exported", "left_out", "tracks")
     summary = {"sequences": names, "per_sequence": {n: {k: r.summary[k] for k in keys} for n, r in results.items()},

@@ -11,7 +11,7 @@ import pandas as pd
 from kitti_io.atomic import atomic_open
 
 __all__ = ["plot_registration_examples", "plot_error_distributions", "plot_completeness", "save_figure",
-           "registration_examples_figure", "error_distributions_figure", "robustness_figure", "FLIP_DEG"]
+           "registration_examples_figure", "error_distributions_figure", "robustness_figure", "FLIP_DEG", "pyplot"]
 
 FLIP_DEG = 90.0  # a rotation error above this: ICP turned the car around
 
@@ -19,7 +19,7 @@ _TARGET = "#1f77b4"
 _SOURCE = "#d62728"
 
 
-def _pyplot():
+def pyplot():
     import matplotlib
 
     matplotlib.use("Agg", force=True)
@@ -30,7 +30,7 @@ def _pyplot():
 
 def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     """Write ``fig`` as a PNG to ``path`` atomically (never a cut-off file) and close it; returns the path."""
-    plt = _pyplot()
+    plt = pyplot()
     path = Path(path)
     try:
         with atomic_open(path, "wb") as f:
@@ -80,7 +80,7 @@ def registration_examples_figure(examples: list[dict]):
         the box centre). Target points in blue, the source moved by the estimate in red; a panel with a rotation
         error above :data:`FLIP_DEG` says "flipped" in its title.
     """
-    plt = _pyplot()
+    plt = pyplot()
     n = len(examples)
     fig, axes = plt.subplots(n, 4, figsize=(16, 3.2 * n), squeeze=False)
     for i, ex in enumerate(examples):
@@ -118,7 +118,7 @@ def error_distributions_figure(pairs: pd.DataFrame):
     """Histograms (log-spaced bins) and box plots of rotation (deg) and translation (m) errors, partial vs
     completed, over the registered pairs of a pairs table. A log axis has no zero: exact zeros are drawn at the
     lowest bin, and each legend entry says how many there are."""
-    plt = _pyplot()
+    plt = pyplot()
     reg = pairs[pairs["rot_err_partial"].notna()]
     fig, axes = plt.subplots(2, 2, figsize=(11, 7.5))
     for col, (m, unit) in enumerate((("rot_err", "deg"), ("trans_err", "m"))):
@@ -157,7 +157,7 @@ def robustness_figure(table: pd.DataFrame, metrics: dict[str, str]):
         table: :func:`harness.robustness.robustness_table` (columns metric, model, shapes, then one per ratio).
         metrics: metric -> axis label (e.g. ``{"cd_l1": "CD-L1 x10^3"}``).
     """
-    plt = _pyplot()
+    plt = pyplot()
     ratio_cols = [c for c in table.columns if c not in ("metric", "model", "shapes")]
     xs = [float(c) for c in ratio_cols]
     fig, axes = plt.subplots(1, len(metrics), figsize=(5 * len(metrics) + 2, 3.8), squeeze=False)
@@ -178,7 +178,7 @@ def robustness_figure(table: pd.DataFrame, metrics: dict[str, str]):
 
 def plot_completeness(table: pd.DataFrame, hist_path: str | Path, scatter_path: str | Path) -> tuple[Path, Path]:
     """The overlap-ratio histogram (as the paper's completeness figure) and R_o against points and range."""
-    plt = _pyplot()
+    plt = pyplot()
     r = table["overlap_ratio"].dropna().to_numpy(dtype=float)
     fig, ax = plt.subplots(figsize=(6, 4))
     ax.hist(r, bins=np.linspace(0, 1, 21), edgecolor="black", weights=np.full(len(r), 100.0 / max(len(r), 1)))

@@ -48,11 +48,12 @@ from __future__ import annotations
 import os
 import sys
 from contextlib import contextmanager, nullcontext
-from dataclasses import dataclass
 
 import numpy as np
 
 from kitti_io.crops import MIN_POINTS  # fewer points than this and a rigid motion is not determined
+
+from .icp_result import IcpResult
 
 __all__ = ["IcpResult", "register_icp", "fitness_rmse", "MIN_POINTS", "BACKENDS", "METHODS", "NORMAL_NEIGHBORS",
            "describe_icp"]
@@ -62,32 +63,6 @@ GLOBAL_YAWS_DEG = (0.0, -5.0, 5.0, -10.0, 10.0, -15.0, 15.0)  # the starts of th
 GLOBAL_MAX_TURN_DEG = 30.0  # the global back-end drops estimates that turn further (ScanToModelParams.max_turn_deg)
 METHODS = ("point_to_point", "point_to_plane")
 NORMAL_NEIGHBORS = 20  # k of the k-nearest-neighbour normal estimate on the target (point-to-plane only)
-
-
-@dataclass(frozen=True)
-class IcpResult:
-    """One ICP estimate, in sensor coordinates.
-
-    Attributes:
-        R: (3, 3) rotation, source frame -> target frame.
-        t: (3,) translation, metres: a source point p maps to ``R @ p + t``.
-        fitness: Open3D's fitness, the share of source points with a target point within the max
-            correspondence distance after the last iteration (0 when none).
-        inlier_rmse: RMSE of those correspondences' point distances, metres (0 when none).
-    """
-
-    R: np.ndarray
-    t: np.ndarray
-    fitness: float
-    inlier_rmse: float
-
-    @property
-    def matrix(self) -> np.ndarray:
-        """(4, 4) homogeneous transform."""
-        T = np.eye(4)
-        T[:3, :3] = self.R
-        T[:3, 3] = self.t
-        return T
 
 
 def describe_icp(backend: str = "open3d", method: str = "point_to_point") -> str:

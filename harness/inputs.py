@@ -79,13 +79,13 @@ def require_tracks(drive: Drive, command: str = "registration") -> None:
 
 def _frames_text(frames: list[int]) -> str:
     """'frames 3-9 (7 frames)', 'frame 4 (1 frame)'; 'frames 0-5, 1206 (7 frames)' where there are gaps."""
-    from kitti_io.extract import _runs
+    from kitti_io.extract import frame_runs
 
     if not frames:
         return "no frames"
     if len(frames) == 1:
         return f"frame {frames[0]} (1 frame)"
-    return f"frames {_runs(sorted(frames))} ({len(frames)} frames)"
+    return f"frames {frame_runs(sorted(frames))} ({len(frames)} frames)"
 
 
 def _tracks_text(types: dict[str, set[int]]) -> str:

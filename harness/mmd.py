@@ -82,9 +82,9 @@ from dataclasses import dataclass, field
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .mmd_bounds import Grid, _clouds, candidate_table, one_sided_lower_bounds
+from .mmd_bounds import Grid, candidate_table, clouds, one_sided_lower_bounds
 from .mmd_index import ReferenceIndex
-from .mmd_search import _one
+from .mmd_search import one
 
 __all__ = ["MMDResult", "Grid", "ReferenceIndex", "mmd", "mmd_brute_force", "chamfer_pair",
            "candidate_table", "one_sided_lower_bounds", "FORMS"]
@@ -165,7 +165,7 @@ def mmd_brute_force(completions, references, form: str = "l2", workers: int = 1,
     from vpcnet.metrics import chamfer
 
     _check_form(form)
-    comps, refs = _clouds(completions, "completions"), _clouds(references, "references")
+    comps, refs = clouds(completions, "completions"), clouds(references, "references")
 
     def row(x):
         return [getattr(chamfer(x, y), form) for y in refs]
@@ -203,7 +203,7 @@ def mmd(completions, index: ReferenceIndex, form: str = "l2", workers: int = 1,
         and of the search, table nodes and bytes.
     """
     _check_form(form)
-    comps = _clouds(completions, "completions")
+    comps = clouds(completions, "completions")
     t0 = time.perf_counter()
     before = index.table_seconds
     added = index.ensure_nodes(np.concatenate([index.grid.nearest(c)[0] for c in comps]))
@@ -211,9 +211,9 @@ def mmd(completions, index: ReferenceIndex, form: str = "l2", workers: int = 1,
     t1 = time.perf_counter()
     if workers > 1:
         with ThreadPoolExecutor(workers) as ex:
-            out = list(ex.map(lambda c: _one(index, c, form, forward_chunk), comps))
+            out = list(ex.map(lambda c: one(index, c, form, forward_chunk), comps))
     else:
-        out = [_one(index, c, form, forward_chunk) for c in comps]
+        out = [one(index, c, form, forward_chunk) for c in comps]
     t_search = time.perf_counter() - t1
     values = np.array([o[0] for o in out], dtype=np.float64)
     nearest = np.array([o[1] for o in out], dtype=np.int64)

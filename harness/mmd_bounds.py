@@ -3,7 +3,7 @@ candidate tables, the float32 kernels and the rounding margins that keep the bou
 
 Also the check of input clouds that every part of the MMD applies. Layout: float32 coordinates stored as
 three contiguous arrays (x, y, z), so that one gather per axis feeds the distance kernel; per-thread
-grow-only work buffers (:func:`_work`) hold the temporaries of the search.
+grow-only work buffers (:func:`work`) hold the temporaries of the search.
 """
 from __future__ import annotations
 
@@ -13,13 +13,14 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
-__all__ = ["Grid", "candidate_table", "one_sided_lower_bounds"]
+__all__ = ["Grid", "candidate_table", "one_sided_lower_bounds", "clouds", "EPS_REL", "SHRINK", "dist", "finish",
+           "round_up32", "as_soa", "work"]
 
-_SHRINK = 1.0 - 1e-6      # sums of bound terms are scaled by this before they are compared
-_EPS_REL = 1e-5           # eps = _EPS_REL * max(1, max |coordinate|), subtracted from every bound term
+SHRINK = 1.0 - 1e-6      # sums of bound terms are scaled by this before they are compared
+EPS_REL = 1e-5           # eps = EPS_REL * max(1, max |coordinate|), subtracted from every bound term
 
 
-def _clouds(a, name: str) -> list[np.ndarray]:
+def clouds(a, name: str) -> list[np.ndarray]:
     """A list of (N_i, 3) float64 C-contiguous finite non-empty clouds from an (n, N, 3) array or a list."""
     if isinstance(a, np.ndarray) and a.ndim == 3:
         items = list(a)
@@ -86,14 +87,14 @@ class Grid:
         return self.lo + self.h * np.stack([i, j, l], axis=1)
 
 
-def _round_up32(v) -> np.ndarray:
+def round_up32(v) -> np.ndarray:
     """float32 values >= the float64 ``v`` (v >= 0)."""
     return (np.asarray(v, dtype=np.float64) * (1.0 + 1e-6)).astype(np.float32)
 
 
 def _round_down32(v) -> np.ndarray:
     """float32 values <= the float64 ``v`` (v >= 0; +inf stays +inf)."""
-    return (np.asarray(v, dtype=np.float64) * _SHRINK).astype(np.float32)
+    return (np.asarray(v, dtype=np.float64) * SHRINK).astype(np.float32)
 
 
 def candidate_table(tree: cKDTree, nodes: np.ndarray, k: int, cap: float, workers: int = 1
@@ -145,13 +146,13 @@ class _Work:
 _local = threading.local()
 
 
-def _work() -> _Work:
+def work() -> _Work:
     if not hasattr(_local, "work"):
         _local.work = _Work()
     return _local.work
 
 
-def _dist(soa, flat: np.ndarray, q, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
+def dist(soa, flat: np.ndarray, q, out: np.ndarray, tmp: np.ndarray) -> np.ndarray:
     """out = float32 |soa[flat] - q|, q a tuple of 3 arrays broadcasting against ``flat``."""
     np.take(soa[0], flat, out=out, mode="clip")
     out -= q[0]
@@ -164,7 +165,7 @@ def _dist(soa, flat: np.ndarray, q, out: np.ndarray, tmp: np.ndarray) -> np.ndar
     return np.sqrt(out, out=out)
 
 
-def _finish(terms: np.ndarray, eps: float, square: bool) -> np.ndarray:
+def finish(terms: np.ndarray, eps: float, square: bool) -> np.ndarray:
     """In place: max(0, terms - eps), squared when ``square``."""
     terms -= np.float32(eps)
     np.maximum(terms, 0, out=terms)
@@ -173,7 +174,7 @@ def _finish(terms: np.ndarray, eps: float, square: bool) -> np.ndarray:
     return terms
 
 
-def _soa(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def as_soa(points: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     p = np.asarray(points, dtype=np.float32)
     return tuple(np.ascontiguousarray(p[:, a]) for a in range(3))
 
@@ -191,14 +192,14 @@ def one_sided_lower_bounds(points: np.ndarray, cloud: np.ndarray, grid: Grid, k:
     inv = inv.ravel()
     nodes = grid.coords(uniq)
     idx, L, D1 = candidate_table(cKDTree(cl), nodes, k, cap)
-    eps = _EPS_REL * max(1.0, float(np.abs(pts).max()), float(np.abs(cl).max()), float(np.abs(nodes).max()))
-    dl = _round_up32(delta)
-    q = _soa(pts)
-    soa = _soa(cl)
+    eps = EPS_REL * max(1.0, float(np.abs(pts).max()), float(np.abs(cl).max()), float(np.abs(nodes).max()))
+    dl = round_up32(delta)
+    q = as_soa(pts)
+    soa = as_soa(cl)
     m, tmp, t = (np.empty(len(pts), np.float32) for _ in range(3))
-    _dist(soa, idx[inv, 0], q, m, tmp)
+    dist(soa, idx[inv, 0], q, m, tmp)
     for j in range(1, k):
-        np.minimum(m, _dist(soa, idx[inv, j], q, t, tmp), out=m)
+        np.minimum(m, dist(soa, idx[inv, j], q, t, tmp), out=m)
     np.minimum(m, L[inv] - dl, out=m)
     cheap = D1[inv] - dl
-    return (_finish(m, eps, False).astype(np.float64), _finish(cheap, eps, False).astype(np.float64))
+    return (finish(m, eps, False).astype(np.float64), finish(cheap, eps, False).astype(np.float64))

@@ -8,12 +8,12 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .mmd_bounds import _EPS_REL, Grid, _clouds, _dist, _finish, _round_up32, _soa, candidate_table
+from .mmd_bounds import EPS_REL, Grid, as_soa, candidate_table, clouds, dist, finish, round_up32
 
-__all__ = ["ReferenceIndex"]
+__all__ = ["ReferenceIndex", "chunks"]
 
 
-def _chunks(n: int, size: int) -> list[tuple[int, int]]:
+def chunks(n: int, size: int) -> list[tuple[int, int]]:
     return [(a, min(n, a + size)) for a in range(0, n, max(1, size))]
 
 
@@ -48,7 +48,7 @@ class ReferenceIndex:
         reverse_spacing = spacing if reverse_spacing is None else reverse_spacing
         if not (spacing > 0 and reverse_spacing > 0 and cap > 0 and margin >= 0):
             raise ValueError("spacing and cap must be > 0 and margin >= 0")
-        self.refs = _clouds(references, "references")
+        self.refs = clouds(references, "references")
         self.k, self.cap, self.workers = int(k), float(cap), int(workers)
         self.R = len(self.refs)
         self.sizes = np.array([len(r) for r in self.refs], dtype=np.int64)
@@ -59,7 +59,7 @@ class ReferenceIndex:
         self.rev_grid = Grid.covering(allpts, reverse_spacing, margin)
         self.scale = max(1.0, float(np.abs(allpts).max()),
                          *(float(np.abs(g.coords([0, g.size - 1])).max()) for g in (self.grid, self.rev_grid)))
-        self.soa = _soa(allpts)                # forward candidates: table indices are in tree order
+        self.soa = as_soa(allpts)                # forward candidates: table indices are in tree order
         self.equal_sizes = bool((self.sizes == self.sizes[0]).all())
         # Reverse term: each reference's points in a fixed shuffled order (a chunk of positions covers
         # the shape evenly), padded to the largest P, cut into chunks stored (R, c) each: the points'
@@ -76,11 +76,11 @@ class ReferenceIndex:
             p = self.offsets[r] + np.random.default_rng(r).permutation(self.sizes[r])
             pad[r, :len(p)], valid[r, :len(p)] = p, True
         self.rev_chunks = []
-        for a, b in _chunks(maxP, reverse_chunk):
+        for a, b in chunks(maxP, reverse_chunk):
             sl = pad[:, a:b]
             self.rev_chunks.append({
                 "pos": np.ascontiguousarray(pos[sl]),
-                "delta": np.ascontiguousarray(_round_up32(delta[sl])),
+                "delta": np.ascontiguousarray(round_up32(delta[sl])),
                 "q": tuple(np.ascontiguousarray(np.asarray(allpts[sl][..., i], dtype=np.float32)) for i in range(3)),
                 "valid": None if self.equal_sizes else valid[:, a:b].astype(np.float32)})
         self.idx_dtype = np.int16 if self.sizes.max() <= np.iinfo(np.int16).max else np.int32
@@ -133,17 +133,17 @@ class ReferenceIndex:
         ids, delta = self.grid.nearest(pts)
         self.ensure_nodes(ids)
         rows = self._row_of_node[ids]
-        eps = _EPS_REL * max(self.scale, float(np.abs(pts).max()))
-        dl = _round_up32(delta)
-        q = tuple(c[None, :] for c in _soa(pts))
+        eps = EPS_REL * max(self.scale, float(np.abs(pts).max()))
+        dl = round_up32(delta)
+        q = tuple(c[None, :] for c in as_soa(pts))
         shape = (self.R, len(pts))
         off = self.offsets[:-1, None]
         m, t, tmp = (np.empty(shape, np.float32) for _ in range(3))
         for j in range(self.k):
             f = self._tab_idx[j][rows].T + off
-            _dist(self.soa, f, q, m if j == 0 else t, tmp)
+            dist(self.soa, f, q, m if j == 0 else t, tmp)
             if j:
                 np.minimum(m, t, out=m)
         np.minimum(m, self._tab_L[rows].T - dl[None, :], out=m)
         cheap = self._tab_D1[rows].T - dl[None, :]
-        return (_finish(m, eps, False).astype(np.float64), _finish(cheap, eps, False).astype(np.float64))
+        return (finish(m, eps, False).astype(np.float64), finish(cheap, eps, False).astype(np.float64))

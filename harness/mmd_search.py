@@ -8,8 +8,8 @@ import time
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .mmd_bounds import _EPS_REL, _SHRINK, _dist, _finish, _round_up32, _soa, _work, candidate_table
-from .mmd_index import ReferenceIndex, _chunks
+from .mmd_bounds import EPS_REL, SHRINK, as_soa, candidate_table, dist, finish, round_up32, work
+from .mmd_index import ReferenceIndex, chunks
 
 
 def _suffix(parts: np.ndarray) -> np.ndarray:
@@ -29,20 +29,20 @@ class _Search:
     """
 
     def __init__(self, ix: ReferenceIndex, x: np.ndarray, form: str, forward_chunk: int):
-        self.ix, self.x, self.w = ix, x, _work()
+        self.ix, self.x, self.w = ix, x, work()
         self.tm = dict.fromkeys(("forward_cheap_s", "forward_s", "reverse_table_s", "reverse_cheap_s",
                                  "reverse_s", "exact_s"), 0.0)
         self.sq = form == "l2"
         N, R = len(x), ix.R
         self.N = N
-        self.eps = _EPS_REL * max(ix.scale, float(np.abs(x).max()))
+        self.eps = EPS_REL * max(ix.scale, float(np.abs(x).max()))
         xs = x[np.random.default_rng(N).permutation(N)]   # chunks of a shuffled order cover the shape evenly
         ids, delta = ix.grid.nearest(xs)
         self.rows = ix._row_of_node[ids]
-        self.dl = _round_up32(delta)
-        self.xq = _soa(xs)
+        self.dl = round_up32(delta)
+        self.xq = as_soa(xs)
         self.x_tree = cKDTree(x)
-        self.fch = _chunks(N, forward_chunk)
+        self.fch = chunks(N, forward_chunk)
         self.done = np.zeros(R, dtype=bool)       # evaluated exactly (or abandoned)
         self.best, self.best_i = np.inf, -1
         self.counts = {"evaluated": 0, "abandoned": 0}
@@ -55,7 +55,7 @@ class _Search:
     def lower(self, A: np.ndarray) -> np.ndarray:
         f = (self.f_tight[A] + self.f_rest[A, self.fc]) / self.N
         r = (self.r_tight[A] + self.r_rest[A, self.rc]) / self.ix.sizes[A]
-        return (f + r if self.sq else (f + r) / 2) * _SHRINK
+        return (f + r if self.sq else (f + r) / 2) * SHRINK
 
     def evaluate(self, r: int) -> None:
         """Exact CD of reference r (the brute-force formula); abandoned once its exact forward term plus
@@ -67,7 +67,7 @@ class _Search:
         f = (d_f ** 2).mean() if sq else d_f.mean()
         rb = (self.r_tight[r] + self.r_rest[r, self.rc]) / ix.sizes[r]
         self.done[r] = True
-        if (f + rb if sq else (f + rb) / 2) * _SHRINK > self.best:
+        if (f + rb if sq else (f + rb) / 2) * SHRINK > self.best:
             self.counts["abandoned"] += 1
         else:
             d_r = self.x_tree.query(ix.refs[r], k=1)[0]
@@ -99,7 +99,7 @@ class _Search:
         for c, (a, b) in enumerate(self.fch):
             d = np.take(ix._tab_D1, rows[a:b], axis=0, out=w.get("rowsf", (b - a, R), np.float32), mode="clip")
             d -= dl[a:b, None]
-            cheap[:, c] = _finish(d, self.eps, self.sq).sum(axis=0, dtype=np.float64)
+            cheap[:, c] = finish(d, self.eps, self.sq).sum(axis=0, dtype=np.float64)
         self.f_rest = _suffix(cheap)
         self.tm["forward_cheap_s"] += time.perf_counter() - t0
         return A
@@ -118,7 +118,7 @@ class _Search:
         self.xi = w.get("xi", (k, nU), np.int64)          # read only at the entries in `need`
         self.xL, self.xD1 = w.get("xL", (nU,), np.float32), w.get("xD1", (nU,), np.float32)
         self.xi[:, need], self.xL[need], self.xD1[need] = cidx.T, cL, cD1
-        self.x_soa = _soa(self.x)
+        self.x_soa = as_soa(self.x)
         self.tm["reverse_table_s"] += time.perf_counter() - t0
 
     def reverse_cheap(self, A: np.ndarray) -> np.ndarray:
@@ -131,7 +131,7 @@ class _Search:
             g = np.take(ch["pos"], A, axis=0, out=w.get("g", shape, np.int64), mode="clip")
             d = np.take(self.xD1, g, out=w.get("m", shape, np.float32), mode="clip")
             d -= np.take(ch["delta"], A, axis=0, out=w.get("t", shape, np.float32), mode="clip")
-            _finish(d, self.eps, self.sq)
+            finish(d, self.eps, self.sq)
             if ch["valid"] is not None:
                 d *= ch["valid"][A]
             rcheap[A, c] = d.sum(axis=1, dtype=np.float64)
@@ -155,13 +155,13 @@ class _Search:
             fl = w.get("fl", shape, np.int64)
             for j in range(k):
                 np.take(xi[j], g, out=fl, mode="clip")
-                _dist(self.x_soa, fl, q, m if j == 0 else t, tmp)
+                dist(self.x_soa, fl, q, m if j == 0 else t, tmp)
                 if j:
                     np.minimum(m, t, out=m)
             np.take(xL, g, out=t, mode="clip")
             t -= np.take(ch["delta"], A, axis=0, out=tmp, mode="clip")
             np.minimum(m, t, out=m)
-            _finish(m, self.eps, self.sq)
+            finish(m, self.eps, self.sq)
             if ch["valid"] is not None:
                 m *= ch["valid"][A]
             self.r_tight[A] += m.sum(axis=1, dtype=np.float64)
@@ -189,13 +189,13 @@ class _Search:
             for j in range(k):
                 np.take(ix._tab_idx[j], rc, axis=0, out=rb, mode="clip")
                 np.add(rb.T[A], off, out=fl)
-                _dist(ix.soa, fl, q, m if j == 0 else t, tmp)
+                dist(ix.soa, fl, q, m if j == 0 else t, tmp)
                 if j:
                     np.minimum(m, t, out=m)
             rl = np.take(ix._tab_L, rc, axis=0, out=w.get("rowsf", (b - a, R), np.float32), mode="clip")
             np.subtract(rl.T[A], dl[None, a:b], out=t)
             np.minimum(m, t, out=m)
-            self.f_tight[A] += _finish(m, self.eps, self.sq).sum(axis=1, dtype=np.float64)
+            self.f_tight[A] += finish(m, self.eps, self.sq).sum(axis=1, dtype=np.float64)
             self.fc = c + 1
             A = self.keep(A)
         self.tm["forward_s"] += time.perf_counter() - t0
@@ -212,7 +212,7 @@ class _Search:
                     self.evaluate(int(A[i]))
 
 
-def _one(ix: ReferenceIndex, x: np.ndarray, form: str, forward_chunk: int) -> tuple[float, int, dict]:
+def one(ix: ReferenceIndex, x: np.ndarray, form: str, forward_chunk: int) -> tuple[float, int, dict]:
     """Exact MMD of one completion ``x`` (N, 3) float64 against the index (:mod:`harness.mmd` docstring):
     (value, nearest reference, seconds per stage and counts)."""
     t_start = time.perf_counter()

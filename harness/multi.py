@@ -34,9 +34,9 @@ from .run_folder import MULTI_MANIFEST, SEVERAL, check_run_folder, guarded, writ
 from .sequence_list import open_sequences
 
 __all__ = ["MULTI_MANIFEST", "MultiResult", "run_registration_sequences", "combine_registration",
-           "run_completeness_sequences", "combine_completeness", "run_each_sequence"]
+           "run_completeness_sequences", "combine_completeness", "run_each_sequence", "prepare_multi_out"]
 
-def _prepare_multi_out(out: Path, kind: str, names: list[str]) -> None:
+def prepare_multi_out(out: Path, kind: str, names: list[str]) -> None:
     """Claim ``out`` for a run of ``kind`` over several sequences (:func:`harness.run_folder.check_run_folder`,
     kind ``'<kind> (several sequences)'``) and write its manifest ``sequences.json``."""
     check_run_folder(out, kind + SEVERAL)
@@ -160,7 +160,7 @@ def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, c
 
     for _, drive, _, _, _ in opened:  # every sequence checked before any runs
         require_tracks(drive)
-    _prepare_multi_out(ctx.out, "registration", names)
+    prepare_multi_out(ctx.out, "registration", names)
     owned = reg.make_executor(ctx.workers) if ctx.executor is None and ctx.workers > 1 else None
     if owned is not None:
         ctx = dataclasses.replace(ctx, executor=owned)
@@ -356,7 +356,7 @@ def run_completeness_sequences(names: list[str], ctx: RunContext | str | Path, c
         raise DataError(None, "no sequences to run")
     completer = completer_for(config, model)
     opened = open_sequences(names, ctx.kitti_root, frames)
-    _prepare_multi_out(ctx.out, "completeness", names)
+    prepare_multi_out(ctx.out, "completeness", names)
     skipped = _complete_each(opened, ctx, config, completer)
     tables = {name: _read_completeness(ctx.out / name / "completeness.csv") for name in names}
     combined = combine_completeness(tables)

@@ -21,7 +21,7 @@ from .timing import peak_rss_mb
 
 __all__ = ["register_pair", "S2M_COLUMNS", "TWO_STAGE_COLUMNS", "FINE_GATES", "STABILITY_COLUMNS",
            "STABILITY_PERTURBATION_M", "UNSTABLE_DEG", "STABILITY_SEED", "STABILITY_SETTINGS", "perturbation",
-           "EXTRA_ESTIMATES"]
+           "EXTRA_ESTIMATES", "pair_task"]
 
 
 def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
@@ -195,9 +195,9 @@ class _Solver:
                             max_turn_deg=self.max_turn_deg)
 
 
-def _pair_task(key: tuple[int, int, int], pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp: str = "open3d",
-               icp_method: str = "point_to_point", protocol: str = "completed",
-               max_turn_deg: float = GLOBAL_MAX_TURN_DEG, stability: bool = True) -> tuple[tuple, dict, float]:
+def pair_task(key: tuple[int, int, int], pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp: str = "open3d",
+              icp_method: str = "point_to_point", protocol: str = "completed",
+              max_turn_deg: float = GLOBAL_MAX_TURN_DEG, stability: bool = True) -> tuple[tuple, dict, float]:
     """Worker entry point (top level, so that it pickles): (key, row, the process's peak RSS in MiB)."""
     row = register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol, max_turn_deg,
                         stability)

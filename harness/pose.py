@@ -172,7 +172,7 @@ def _refine_all(cs, keys, starts: dict, complete_many: Callable, params: RefineP
 
 
 def _truth_shapes(drive: Drive, track_ids, n_points: int) -> dict[int, np.ndarray]:
-    from .shape import _truth_shapes as truths
+    from .shape import truth_shapes as truths
 
     return truths(drive, track_ids, n_points)
 
@@ -350,14 +350,14 @@ def run_pose_sequences(names: list[str], ctx: RunContext | str | Path, config: P
         config: :class:`PoseConfig` (default settings when None).
         frames: the ``--frames`` text or a list of frames, the same for every sequence (None: every frame).
     """
-    from .multi import _prepare_multi_out, run_each_sequence
+    from .multi import prepare_multi_out, run_each_sequence
     from .pose_report import write_pose_report
     from .sequence_list import open_sequences
 
     ctx = RunContext.of(ctx)
     config = config or PoseConfig()
     opened = open_sequences(names, ctx.kitti_root, frames)
-    _prepare_multi_out(ctx.out, "pose", names)
+    prepare_multi_out(ctx.out, "pose", names)
     rows, per_seq = run_each_sequence(opened, ctx, lambda drive, sub, fr: run_pose(drive, sub, config, fr))
     rows, summary = _pooled_summary(names, per_seq, rows, config, ctx)
     write_pose_report(ctx.out, rows, summary)

@@ -54,7 +54,7 @@ from .pair_task import (
     STABILITY_COLUMNS,
     STABILITY_SETTINGS,
     TWO_STAGE_COLUMNS,
-    _pair_task,
+    pair_task,
     register_pair,
 )
 from .registration_stats import (
@@ -541,7 +541,7 @@ def _run_pairs(cs, pending, completions, config: RegistrationConfig, ctx: RunCon
             else:
                 ex = owned = make_executor(ctx.workers)
             try:
-                with closing(ex.map_unordered(_pair_task, (args_for(key) for key in pending))) as results:
+                with closing(ex.map_unordered(pair_task, (args_for(key) for key in pending))) as results:
                     for n, (key, res, mb) in enumerate(results, 1):
                         tid, fa, fb = key
                         row = {"track_id": tid, "frame_a": fa, "frame_b": fb,

@@ -64,7 +64,9 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
-from .icp import MIN_POINTS, IcpResult
+from kitti_io.crops import MIN_POINTS
+
+from .icp_result import IcpResult
 from .rotations import rotation_error_deg, rotation_error_paper_form_deg, translation_error
 
 __all__ = ["ScanToModelParams", "NAIVE_PARAMS", "register_scan_to_model", "refine_from", "register_pair_scan_to_model",

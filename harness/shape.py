@@ -65,7 +65,7 @@ from .shape_metrics import (
 )
 
 __all__ = ["ShapeConfig", "ShapeResult", "run_shape", "run_shape_sequences", "DEFAULT_MODELS", "FLOOR_MODELS",
-           "shape_columns", "MANIFEST"]
+           "shape_columns", "MANIFEST", "truth_shapes"]
 
 MANIFEST = "shape.json"
 #: the networks (shipped cpu weights) and the template, scored by default.
@@ -187,7 +187,7 @@ class _CropGeometry:
     truth_hidden: np.ndarray | None
 
 
-def _truth_shapes(drive: Drive, track_ids, n_points: int) -> dict[int, np.ndarray]:
+def truth_shapes(drive: Drive, track_ids, n_points: int) -> dict[int, np.ndarray]:
     """The true canonical shapes of a simulated drive (``gt/<track_id>.npy``), FPS-thinned; {} elsewhere."""
     from vpcnet.fps import farthest_point_sampling
 
@@ -390,7 +390,7 @@ def run_shape(drive: Drive, ctx: RunContext | str | Path, config: ShapeConfig | 
     cs = load_crops(drive, frames, config.classes, 1, ctx.progress, box_source=config.box_source)
     settings = _settings(drive, cs.frames, config, completers)
     done = _prepare_out(ctx.out, settings)
-    truths = _truth_shapes(drive, [tid for _, tid in cs.crops], config.truth_points)
+    truths = truth_shapes(drive, [tid for _, tid in cs.crops], config.truth_points)
     geo = _geometry(cs, config, truths, ctx.progress)
     mmd = (references if references is not None else _references(config)) if config.mmd and geo else None
     _score_models(cs, geo, truths, config, completers, mmd, done, ctx)
@@ -495,14 +495,14 @@ def run_shape_sequences(names: list[str], ctx: RunContext | str | Path, config: 
         config: the settings (None: ``ShapeConfig()``); one MMD reference index is built for all sequences.
         frames: ``--frames`` text (``'A-B'``), a frame list, or None; the same for every sequence.
     """
-    from .multi import _prepare_multi_out, run_each_sequence
+    from .multi import prepare_multi_out, run_each_sequence
     from .sequence_list import open_sequences
     from .shape_report import summarize_shape, write_shape_report
 
     ctx = RunContext.of(ctx)
     config = config or ShapeConfig()
     opened = open_sequences(names, ctx.kitti_root, frames)
-    _prepare_multi_out(ctx.out, "shape", names)
+    prepare_multi_out(ctx.out, "shape", names)
     refs = _references(config) if config.mmd else None
     rows, per_seq = run_each_sequence(opened, ctx, lambda drive, sub, fr: run_shape(drive, sub, config, fr, refs))
     order = ["input", *config.models, "other half",

@@ -276,9 +276,9 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
 
 
 def _figures(out: Path, rows: pd.DataFrame, summary: dict, taus) -> dict:
-    from .figures import _pyplot
+    from .figures import pyplot
 
-    plt = _pyplot()
+    plt = pyplot()
     tmid = f"{taus[0]:g}"  # the smallest threshold (0.02 by default), the hidden recall to read, as printed
     models = [m for m, e in summary["models"].items() if f"hidden_recall_{tmid}" in e]
     figs = {}

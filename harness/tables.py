@@ -49,15 +49,15 @@ from kitti_io.atomic import atomic_write_text
 from kitti_io.errors import DataError
 
 from .stats import N_BOOT
-from .tables_io import TableResult, _command, _read_csv, _read_json, _rel, _write
-from .tables_registration import _registration, find_registration_runs, registration_tables
+from .tables_io import TableResult, command, read_csv, read_json, rel, write
+from .tables_registration import find_registration_runs, registration, registration_tables
 from .tables_shape import (
-    _completeness,
-    _follow,
-    _shape,
+    completeness,
     completeness_table,
     find_completeness_runs,
     find_shape_runs,
+    follow,
+    shape,
     shape_table,
 )
 
@@ -156,9 +156,9 @@ def _eval_tables(results: Path, out: Path) -> list[TableResult]:
     src = results / "vpcnet_eval" / "per_shape.csv"
     if not src.is_file():
         raise FileNotFoundError(src)
-    per = _read_csv(src, ["model", "kind", *EVAL_METRICS])
-    prov = _read_json(results / "vpcnet_eval" / "provenance.json")
-    cmd = _command(prov)
+    per = read_csv(src, ["model", "kind", *EVAL_METRICS])
+    prov = read_json(results / "vpcnet_eval" / "provenance.json")
+    cmd = command(prov)
     t1, t2 = completion_tables(per)
     training = ((prov or {}).get("config") or {}).get("training") or {}
     if training:  # older evaluations did not record it
@@ -171,25 +171,25 @@ def _eval_tables(results: Path, out: Path) -> list[TableResult]:
              + (f" of {n_shapes} test shapes" if n_shapes is not None else "") +
              ", canonical frame (car length 1). CD-L1 and CD-L2 x10^3 against the complete cloud, EMD x10^2, "
              "Fidelity x10^3 (input to nearest output point); means. Recomputed from "
-             f"`{_rel(src, results)}`."]
+             f"`{rel(src, results)}`."]
     sources = [(src, cmd)]
     res = []
     t1_out = t1.rename(columns=EVAL_LABELS)
     res.append(TableResult("table1", "Table 1: completion on the test split", t1_out,
-                           _write(t1_out, out, "table1_completion", "Table 1: completion on the held-out test split",
-                                  intro + ["", "Rows: models, over all partials (kind `all`) and per kind of partial "
-                                           "(`lidar`: HDL-64E scans; `depth`: depth-camera views)."
-                                           + (" `training`: each network's own budget (steps x batch, recipe, "
-                                              "wall time on the machine that trained it, with whatever ran beside "
-                                              "it: not a speed comparison)." if "training" in t1.columns else "")],
-                                  body="\n".join([markdown_table(t1_out, 3), *against_reference(per)])), sources))
+                           write(t1_out, out, "table1_completion", "Table 1: completion on the held-out test split",
+                                 intro + ["", "Rows: models, over all partials (kind `all`) and per kind of partial "
+                                          "(`lidar`: HDL-64E scans; `depth`: depth-camera views)."
+                                          + (" `training`: each network's own budget (steps x batch, recipe, "
+                                             "wall time on the machine that trained it, with whatever ran beside "
+                                             "it: not a speed comparison)." if "training" in t1.columns else "")],
+                                 body="\n".join([markdown_table(t1_out, 3), *against_reference(per)])), sources))
     t2_out = t2.rename(columns={k: v for k, v in EVAL_LABELS.items() if k in t2.columns})
     res.append(TableResult("table2", "Table 2: ablation of the modules", t2_out,
-                           _write(t2_out, out, "table2_ablation", "Table 2: ablation (STN, PFE, refiner)",
-                                  intro + ["", "All partials; module flags from the model name of the weights "
-                                           "(PCN: none; VPC-Net: all three)."
-                                           + (" Rows of different `training` budgets are not an ablation at equal "
-                                              "training." if "training" in t2.columns else "")]), sources))
+                           write(t2_out, out, "table2_ablation", "Table 2: ablation (STN, PFE, refiner)",
+                                 intro + ["", "All partials; module flags from the model name of the weights "
+                                          "(PCN: none; VPC-Net: all three)."
+                                          + (" Rows of different `training` budgets are not an ablation at equal "
+                                             "training." if "training" in t2.columns else "")]), sources))
     return res
 
 
@@ -209,21 +209,21 @@ def _robustness(results: Path, out: Path) -> list[TableResult]:
     src = results / "robustness" / "per_shape.csv"
     if not src.is_file():
         raise FileNotFoundError(src)
-    per = _read_csv(src, ["model", "seed", "visible_ratio", "cd_l1", "cd_l2"])
+    per = read_csv(src, ["model", "seed", "visible_ratio", "cd_l1", "cd_l2"])
     try:
         t = robustness_tables(per)
     except ValueError as e:
         raise DataError(src, str(e)) from None
-    prov = _read_json(results / "robustness" / "provenance.json")
+    prov = read_json(results / "robustness" / "provenance.json")
     cfg = (prov or {}).get("config", {})
     n_text = cfg.get("n_points")
     intro = [f"{per['seed'].nunique()} test shapes, canonical frame (car length 1). Partials show the share v of the "
              "ground-truth surface (planar cut along a per-shape viewing direction"
              + (f", subsampled to {n_text} points" if n_text else "") + "); CD-L1 and CD-L2 x10^3 against the "
-             f"complete cloud, means. Recomputed from `{_rel(src, results)}`."]
-    files = _write(t, out, "table3_robustness", "Table 3: robustness to missing content (visible ratio)", intro,
-                   body=table_markdown(t))
-    return [TableResult("table3", "Table 3: robustness by visible ratio", t, files, [(src, _command(prov))])]
+             f"complete cloud, means. Recomputed from `{rel(src, results)}`."]
+    files = write(t, out, "table3_robustness", "Table 3: robustness to missing content (visible ratio)", intro,
+                  body=table_markdown(t))
+    return [TableResult("table3", "Table 3: robustness by visible ratio", t, files, [(src, command(prov))])]
 
 
 # ---------------------------------------------------------------------------------- pose, agreement
@@ -247,10 +247,10 @@ def _agreement(results: Path, out: Path) -> list[TableResult]:
 BUILDERS: list[tuple[str, Callable[[Path, Path], list[TableResult]], tuple[str, ...]]] = [
     ("Tables 1 and 2 (completion, ablation)", _eval_tables, ("table1", "table2")),
     ("Table 3 (robustness)", _robustness, ("table3",)),
-    ("Tables 4 and 5 (registration)", _registration, ("table4", "table5", "against_template")),
-    ("Completeness (overlap ratio)", _completeness, ("completeness",)),
-    ("Shape quality", _shape, ("shape",)),
-    ("Follow", _follow, ("follow",)),
+    ("Tables 4 and 5 (registration)", registration, ("table4", "table5", "against_template")),
+    ("Completeness (overlap ratio)", completeness, ("completeness",)),
+    ("Shape quality", shape, ("shape",)),
+    ("Follow", follow, ("follow",)),
     ("Pose by box refinement", _pose, ("pose",)),
     ("Protocol agreement", _agreement, ("agreement",)),
 ]
@@ -287,9 +287,9 @@ def make_tables(results: str | Path = "results", out: str | Path | None = None, 
         try:
             for t in build(results, out):
                 tables[t.key] = t
-                log(f"{t.title}: {', '.join(_rel(f, results) for f in t.files)}")
+                log(f"{t.title}: {', '.join(rel(f, results) for f in t.files)}")
         except FileNotFoundError as e:
-            reason = f"no {_rel(Path(str(e)), results)} (made by `{SOURCE_COMMANDS[keys[0]]}`)"
+            reason = f"no {rel(Path(str(e)), results)} (made by `{SOURCE_COMMANDS[keys[0]]}`)"
             for k in keys:
                 skipped[k] = reason
             log(f"skip {label}: {reason}")
@@ -308,7 +308,7 @@ def make_tables(results: str | Path = "results", out: str | Path | None = None, 
             if k in tables:
                 t = tables[k]
                 files = ", ".join(f"[{f.name}]({f.name})" for f in t.files)
-                src = "<br>".join(f"`{_rel(p, results)}`" for p, _ in t.sources)
+                src = "<br>".join(f"`{rel(p, results)}`" for p, _ in t.sources)
                 cmds = "<br>".join(f"`{c}`" if c else "(no provenance file)" for _, c in t.sources)
                 lines.append(f"| {t.title} | {files} | {src} | {cmds} |")
     lines.append("")

@@ -1,6 +1,7 @@
 """The downstream tables of ``harness tables``: pose by box refinement and protocol agreement.
 
-Apart from :mod:`harness.tables` only to keep that module small; they use its readers and writers.
+Apart from :mod:`harness.tables` only to keep that module small; they use the readers and writers of
+:mod:`harness.tables_io`.
 """
 from __future__ import annotations
 
@@ -10,7 +11,7 @@ import numpy as np
 import pandas as pd
 
 from .stats import N_BOOT
-from .tables import TableResult, _command, _read_csv, _read_json, _rel, _write
+from .tables_io import TableResult, command, read_csv, read_json, rel, write
 
 __all__ = ["pose_tables", "agreement_tables"]
 
@@ -24,14 +25,14 @@ def pose_tables(results: Path, out: Path) -> list[TableResult]:
 
     rows, sources = [], []
     for csv in found:
-        table = _read_csv(csv, ["seq", "track_id", "model", "heading_err_180", "heading_err_360", "centre_err_xy",
-                                "bev_iou"])
-        summary = _read_json(csv.parent / "summary.json") or {}
+        table = read_csv(csv, ["seq", "track_id", "model", "heading_err_180", "heading_err_360", "centre_err_xy",
+                               "bev_iou"])
+        summary = read_json(csv.parent / "summary.json") or {}
         bs = (summary.get("box_source") or {}).get("name", "")
         for model in dict.fromkeys(table["model"]):
             t = table[table["model"] == model]
             g = t["track_id"].to_numpy()
-            row = {"run": _rel(csv.parent, results), "seq": t["seq"].iloc[0], "start boxes": bs, "row": model,
+            row = {"run": rel(csv.parent, results), "seq": t["seq"].iloc[0], "start boxes": bs, "row": model,
                    "crops": int(len(t)), "tracks": int(len(set(g)))}
             for col, stat, name in (("heading_err_180", "median", "heading mod 180 median (deg)"),
                                     ("heading_err_360", "mean", "heading mod 360 mean (deg)"),
@@ -41,15 +42,15 @@ def pose_tables(results: Path, out: Path) -> list[TableResult]:
                 row[name], row[f"{name} CI lo"], row[f"{name} CI hi"] = d["estimate"], d["lo"], d["hi"]
             row["flipped"] = float((t["heading_err_360"] > 90).mean())
             rows.append(row)
-        sources.append((csv, _command(summary)))
+        sources.append((csv, command(summary)))
     df = pd.DataFrame(rows)
     from .report import markdown_table, merge_interval_columns
 
     intro = ["Vehicle pose by box refinement (`harness pose`): the box fitted to the partial points (`partial`) "
              "refined with each model's completion. Errors against the labelled boxes; brackets: 95% intervals "
              "that resample whole tracks; `flipped`: share of crops whose heading is off by more than 90 deg."]
-    files = _write(df, out, "pose", "Pose by box refinement", intro,
-                   body=markdown_table(merge_interval_columns(df, 3), 3))
+    files = write(df, out, "pose", "Pose by box refinement", intro,
+                  body=markdown_table(merge_interval_columns(df, 3), 3))
     return [TableResult("pose", "Pose by box refinement", df, files, sources)]
 
 
@@ -80,6 +81,6 @@ def agreement_tables(results: Path, out: Path) -> list[TableResult]:
              "simulated drives). Brackets: 95% intervals resampling whole tracks of the downstream runs (shape "
              "scores held fixed); parentheses: the number of models. `partial` is the partial-partial baseline of the "
              "same pairs and `still` no registration at all (identity rotation, centroid shift), neither ranked."]
-    files = _write(t, out, "agreement", "Which protocol agrees with shape quality", intro,
-                   body=markdown_table(show, 3))
+    files = write(t, out, "agreement", "Which protocol agrees with shape quality", intro,
+                  body=markdown_table(show, 3))
     return [TableResult("agreement", "Protocol agreement with shape quality", t, files, [])]

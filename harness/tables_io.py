@@ -12,7 +12,7 @@ import pandas as pd
 from kitti_io.atomic import atomic_to_csv, atomic_write_text
 from kitti_io.errors import DataError
 
-__all__ = ["TableResult"]
+__all__ = ["TableResult", "read_csv", "read_json", "command", "rel", "write"]
 
 
 @dataclass
@@ -26,7 +26,7 @@ class TableResult:
     sources: list[tuple[Path, str | None]] = field(default_factory=list)  # (file, command that made it)
 
 
-def _read_csv(path: Path, need: list[str]) -> pd.DataFrame:
+def read_csv(path: Path, need: list[str]) -> pd.DataFrame:
     try:
         df = pd.read_csv(path, keep_default_na=False, na_values=[""])
     except (OSError, ValueError, pd.errors.ParserError) as e:
@@ -37,7 +37,7 @@ def _read_csv(path: Path, need: list[str]) -> pd.DataFrame:
     return df
 
 
-def _read_json(path: Path) -> dict | None:
+def read_json(path: Path) -> dict | None:
     if not path.is_file():
         return None
     try:
@@ -46,7 +46,7 @@ def _read_json(path: Path) -> dict | None:
         raise DataError(path, "not a readable JSON file") from None
 
 
-def _command(prov: dict | None) -> str | None:
+def command(prov: dict | None) -> str | None:
     if not prov:
         return None
     if "command" in prov:
@@ -54,15 +54,15 @@ def _command(prov: dict | None) -> str | None:
     return (prov.get("provenance") or {}).get("command")
 
 
-def _rel(path: Path, root: Path) -> str:
+def rel(path: Path, root: Path) -> str:
     try:
         return str(Path(path).relative_to(root))
     except ValueError:
         return str(path)
 
 
-def _write(df: pd.DataFrame, out: Path, stem: str, title: str, intro: list[str], digits: int = 3,
-           body: str | None = None) -> list[Path]:
+def write(df: pd.DataFrame, out: Path, stem: str, title: str, intro: list[str], digits: int = 3,
+          body: str | None = None) -> list[Path]:
     from .report import markdown_table
 
     out.mkdir(parents=True, exist_ok=True)
@@ -86,7 +86,7 @@ def saved_runs(results: Path, find, kind: str, csv_name: str, need: list[str], s
         raise FileNotFoundError(results / "<seq>" / kind / csv_name)
     runs = []
     for label, folder in found:
-        table = _read_csv(folder / csv_name, need)
-        runs.append((label, folder, table, _read_json(folder / summary_name)))
-    return runs, [(folder / csv_name, _command(summary)) for _, folder, _, summary in runs]
+        table = read_csv(folder / csv_name, need)
+        runs.append((label, folder, table, read_json(folder / summary_name)))
+    return runs, [(folder / csv_name, command(summary)) for _, folder, _, summary in runs]
 

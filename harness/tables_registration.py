@@ -7,9 +7,9 @@ from pathlib import Path
 
 import pandas as pd
 
-from .tables_io import TableResult, _write, saved_runs
+from .tables_io import TableResult, saved_runs, write
 
-__all__ = ["find_registration_runs", "registration_tables", "REG_COLUMNS"]
+__all__ = ["find_registration_runs", "registration_tables", "REG_COLUMNS", "registration"]
 
 
 def find_registration_runs(results: Path) -> list[tuple[str, Path]]:
@@ -123,7 +123,7 @@ def against_template_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) ->
     return pd.DataFrame(rows)
 
 
-def _registration(results: Path, out: Path) -> list[TableResult]:
+def registration(results: Path, out: Path) -> list[TableResult]:
     saved, sources = saved_runs(results, find_registration_runs, "registration", "pairs.csv", REG_COLUMNS)
     runs = [(label, pairs, summary) for label, _, pairs, summary in saved]
     t4, t5 = registration_tables(runs)
@@ -146,8 +146,8 @@ def _registration(results: Path, out: Path) -> list[TableResult]:
               "no fitness).", "", caveat]
     from .report import markdown_table, merge_interval_columns
 
-    t4_files = _write(t4, out, "table4_registration", "Table 4: registration errors, partial against completed",
-                      intro4, digits=4, body=markdown_table(merge_interval_columns(t4, 4), 4))
+    t4_files = write(t4, out, "table4_registration", "Table 4: registration errors, partial against completed",
+                     intro4, digits=4, body=markdown_table(merge_interval_columns(t4, 4), 4))
 
     body = []
     for label in dict.fromkeys(t5["run"]):
@@ -155,11 +155,11 @@ def _registration(results: Path, out: Path) -> list[TableResult]:
         body += [f"## {label}", "", markdown_table(part.reset_index(drop=True), 4), ""]
     intro5 = ["Per run, registered pairs at evenly spaced ranks of the partial rotation error (easiest to hardest), "
               "as each run chose them; rotation error in degrees, translation error in metres."]
-    t5_files = _write(t5, out, "table5_registration_examples", "Table 5: registration examples", intro5,
-                      body="\n".join(body) if body else "(no registered pairs)")
-    from .tables_io import _read_json
+    t5_files = write(t5, out, "table5_registration_examples", "Table 5: registration examples", intro5,
+                     body="\n".join(body) if body else "(no registered pairs)")
+    from .tables_io import read_json
 
-    at = against_template_table([(label, pairs, _read_json(folder / "registration.json"))
+    at = against_template_table([(label, pairs, read_json(folder / "registration.json"))
                                  for label, folder, pairs, _ in saved])
     intro_at = ["Each completion's completed errors minus the template's, run by run, on the pairs both registered "
                 "(matched by track and frames) with the same sequence, box source, protocol, ICP and pairs mode "
@@ -167,8 +167,8 @@ def _registration(results: Path, out: Path) -> list[TableResult]:
                 "completion's shape did less damage than the fixed template car in the same boxes. In labelled "
                 "(`gt`) boxes both carry the ground-truth pose, so only the other box sources say what the shape "
                 "adds."]
-    at_files = _write(at, out, "against_template", "Each completion against the template in the same boxes",
-                      intro_at)
+    at_files = write(at, out, "against_template", "Each completion against the template in the same boxes",
+                     intro_at)
     return [TableResult("table4", "Table 4: average registration errors", t4, t4_files, sources),
             TableResult("table5", "Table 5: registration examples", t5, t5_files, sources),
             TableResult("against_template", "Each completion against the template", at, at_files, sources)]

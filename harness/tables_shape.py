@@ -7,10 +7,10 @@ from pathlib import Path
 
 import pandas as pd
 
-from .tables_io import TableResult, _read_json, _write, saved_runs
+from .tables_io import TableResult, read_json, saved_runs, write
 
 __all__ = ["find_completeness_runs", "completeness_table", "COMPLETENESS_STATS", "find_shape_runs", "shape_table",
-           "find_follow_runs", "follow_table"]
+           "find_follow_runs", "follow_table", "completeness", "shape", "follow"]
 
 
 # ------------------------------------------------------------------------------------ completeness
@@ -47,7 +47,7 @@ def completeness_table(runs: list[tuple[str, pd.DataFrame, dict | None]]) -> pd.
     return pd.DataFrame(rows)
 
 
-def _completeness(results: Path, out: Path) -> list[TableResult]:
+def completeness(results: Path, out: Path) -> list[TableResult]:
     saved, sources = saved_runs(results, find_completeness_runs, "completeness", "completeness.csv", ["overlap_ratio"],
                                 "completeness.json")
     t = completeness_table([(label, table, summary) for label, _, table, summary in saved])
@@ -61,8 +61,8 @@ def _completeness(results: Path, out: Path) -> list[TableResult]:
              "run's completeness_hist.png is that figure."]
     from .report import markdown_table, merge_interval_columns
 
-    files = _write(t, out, "completeness", "Completeness: overlap-ratio quantiles per sequence", intro,
-                   body=markdown_table(merge_interval_columns(t, 3), 3))
+    files = write(t, out, "completeness", "Completeness: overlap-ratio quantiles per sequence", intro,
+                  body=markdown_table(merge_interval_columns(t, 3), 3))
     return [TableResult("completeness", "Completeness (overlap ratio quantiles)", t, files, sources)]
 
 
@@ -111,13 +111,13 @@ def shape_table(runs: list[tuple[str, pd.DataFrame, dict]]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _shape(results: Path, out: Path) -> list[TableResult]:
+def shape(results: Path, out: Path) -> list[TableResult]:
     saved, sources = saved_runs(results, find_shape_runs, "shape", "shape.csv",
                                 ["model", "seq", "track_id", "hidden_recall_0.05"])
     runs = []
     for label, folder, table, _ in saved:
         table["note"] = table["note"].astype(object).fillna("").astype(str) if "note" in table else ""
-        runs.append((label, table, _read_json(folder / "shape.json") or {}))
+        runs.append((label, table, read_json(folder / "shape.json") or {}))
     t = shape_table(runs)
     intro = ["Shape quality on real and simulated crops without the box doing the work (`harness shape`): "
              "hidden-surface recall = share of the track-aggregated surface that this frame did not see but "
@@ -129,8 +129,8 @@ def _shape(results: Path, out: Path) -> list[TableResult]:
     from .report import markdown_table, merge_interval_columns
 
     md = markdown_table(merge_interval_columns(t.dropna(axis=1, how="all"), 3), 3)
-    files = _write(t, out, "shape", "Shape quality without ground truth (hidden-surface recall, PCN's KITTI metrics)",
-                   intro, body=md)
+    files = write(t, out, "shape", "Shape quality without ground truth (hidden-surface recall, PCN's KITTI metrics)",
+                  intro, body=md)
     return [TableResult("shape", "Shape quality (hidden-surface recall, Fidelity, MMD, Consistency)", t, files,
                         sources)]
 
@@ -161,7 +161,7 @@ def follow_table(runs: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
     return pd.DataFrame(rows)
 
 
-def _follow(results: Path, out: Path) -> list[TableResult]:
+def follow(results: Path, out: Path) -> list[TableResult]:
     saved, sources = saved_runs(results, find_follow_runs, "follow", "follow.csv",
                                 ["seq", "track_id", "model", "family", "ratio", "turned", "num_points", "range"])
     t = follow_table([(label, table) for label, _, table, _ in saved])
@@ -174,6 +174,6 @@ def _follow(results: Path, out: Path) -> list[TableResult]:
              "follow.csv."]
     from .report import markdown_table, merge_interval_columns
 
-    files = _write(t, out, "follow", "Follow: do completions move with their points?", intro,
-                   body=markdown_table(merge_interval_columns(t, 2), 2))
+    files = write(t, out, "follow", "Follow: do completions move with their points?", intro,
+                  body=markdown_table(merge_interval_columns(t, 2), 2))
     return [TableResult("follow", "Follow (completions that move with their points)", t, files, sources)]

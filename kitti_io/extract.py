@@ -38,7 +38,7 @@ _RANGE = re.compile(r"(\d*)-(\d*)|(\d+)")
 _LISTED = 5  # missing frames named in an error
 
 
-def _runs(frames: list[int], most: int = 4) -> str:
+def frame_runs(frames: list[int], most: int = 4) -> str:
     """[0, 1, 2, 5, 6] -> '0-2, 5-6' (the first ``most`` runs, then how many more)."""
     runs: list[list[int]] = []
     for f in frames:
@@ -67,7 +67,7 @@ def check_frames(drive: Drive, frames: list[int], default: bool = False) -> list
                  f"range {frames[0]}-{frames[-1]} (first to last scan)")
     else:
         what += " requested but " + ("its scan is missing" if one else "their scans are missing")
-    raise DataError(drive.scan_path(missing[0]), f"{what}; scans present: {_runs(drive.frames) or 'none'}; "
+    raise DataError(drive.scan_path(missing[0]), f"{what}; scans present: {frame_runs(drive.frames) or 'none'}; "
                                                  f"pass --frames A-B to stay clear of {'it' if one else 'them'}")
 
 
@@ -104,12 +104,12 @@ def parse_frames(text: str | None, drive: Drive) -> list[int]:
         lo = int(m.group(1)) if m.group(1) else have[0]
         hi = int(m.group(2)) if m.group(2) else have[-1]
         if hi < lo:
-            raise DataError(None, f"--frames '{text}': empty range {lo}-{hi} (scans: {_runs(have) or 'none'})")
+            raise DataError(None, f"--frames '{text}': empty range {lo}-{hi} (scans: {frame_runs(have) or 'none'})")
     if not drive.sequential:
         inside = [f for f in have if lo <= f <= hi]
         if not inside:
             raise DataError(drive.scan_path(lo), f"--frames '{text}': no frame of {drive.name} in {lo}-{hi} has a "
-                                                 f"scan; scans present: {_runs(have) or 'none'}")
+                                                 f"scan; scans present: {frame_runs(have) or 'none'}")
         return inside
     return check_frames(drive, list(range(lo, hi + 1)))
 
@@ -123,7 +123,7 @@ def nonfinite_note(drive: Drive, counts: dict[int, int]) -> str | None:
     if len(frames) == 1:
         return f"note: {drive.nonfinite_source(frames)}: {total} points with NaN/inf coordinates dropped"
     return (f"note: {drive.nonfinite_source(frames)}: {total} points with NaN/inf coordinates dropped "
-            f"from {len(frames)} scans (frames {_runs(frames)})")
+            f"from {len(frames)} scans (frames {frame_runs(frames)})")
 
 
 @contextlib.contextmanager
@@ -189,7 +189,7 @@ def _prepare_out(out: Path, settings: dict) -> dict[int, dict]:
     bad = [f for f, rec in done.items() if not _verified(out, rec)]
     if bad:
         print(f"note: {crops_dir}: crop files of {len(bad)} finished frames are missing or differ from the "
-              f"log; redoing frames {_runs(sorted(bad))}", file=sys.stderr)
+              f"log; redoing frames {frame_runs(sorted(bad))}", file=sys.stderr)
     done = {f: rec for f, rec in sorted(done.items()) if f not in bad}
     # Rewrite the log with only its verified, complete records, so that new records never follow a
     # cut-off line.

@@ -186,16 +186,16 @@ import os
 import time
 from pathlib import Path
 
-from harness.pair_task import _pair_task
+from harness.pair_task import pair_task
 
 
 def slow_pair_task(*args):
     """The pair task, after a marker file (this worker is busy) and a long sleep."""
     (Path(os.environ["SLOW_PAIRS_DIR"]) / str(os.getpid())).write_text("")
     time.sleep(300)
-    return _pair_task(*args)
+    return pair_task(*args)
 '''
-RUN_SLOW = ("import sys, slow_pairs, harness.registration as r; r._pair_task = slow_pairs.slow_pair_task; "
+RUN_SLOW = ("import sys, slow_pairs, harness.registration as r; r.pair_task = slow_pairs.slow_pair_task; "
             "from harness.cli import main; sys.exit(main(sys.argv[1:]))")
 
 

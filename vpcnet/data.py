@@ -28,13 +28,15 @@ from __future__ import annotations
 import hashlib
 import json
 import os
-from dataclasses import asdict, dataclass, field, fields, replace
+from dataclasses import asdict, dataclass, fields, replace
 from pathlib import Path
 
 import numpy as np
 
 from kitti_io.atomic import atomic_open, atomic_write_text
 from kitti_io.progress import progress as progress_bar
+
+from .shape_samples import ShapeSamples
 
 SPLIT_BASE = {"train": 0, "val": 10_000_000, "test": 20_000_000}
 CHUNK = 50  # shapes per cache file
@@ -94,18 +96,6 @@ def cache_root() -> Path:
     if os.environ.get("VPC_DATA_CACHE"):
         return Path(os.environ["VPC_DATA_CACHE"]).expanduser()
     return cache_home("VPC_DATA_CACHE", "the training data cache") / "vpc-harness" / "data"
-
-
-@dataclass
-class ShapeSamples:
-    """One shape's data. ``partials``: list of (N_i, 3) float32 canonical; ``kinds``: 0 depth, 1 lidar."""
-
-    seed: int
-    body_type: str
-    gt: np.ndarray
-    partials: list[np.ndarray] = field(default_factory=list)
-    kinds: list[int] = field(default_factory=list)
-    ranges: list[float] = field(default_factory=list)
 
 
 def _shape_mesh(cfg: DataConfig, seed: int):

@@ -28,7 +28,7 @@ def drive_seed(split: str, k: int) -> int:
 
 def drive_samples(root: str | Path, drive: int, gt_points: int, min_points: int, max_points: int,
                   seed_base: int = 0, classes: tuple[str, ...] = ("Car", "Van")) -> list:
-    """One :class:`vpcnet.data.ShapeSamples` per labelled vehicle track of a simulated drive.
+    """One :class:`vpcnet.shape_samples.ShapeSamples` per labelled vehicle track of a simulated drive.
 
     Args:
         root: the KITTI root holding the drive (``raw/<SIM_DATE>/<SIM_DATE>_drive_<drive>_sync``).
@@ -47,7 +47,7 @@ def drive_samples(root: str | Path, drive: int, gt_points: int, min_points: int,
     from kitti_io.sequences import SIM_DATE
     from kitti_io.sim.drive import drive_dir
 
-    from .data import ShapeSamples
+    from .shape_samples import ShapeSamples
 
     d = RawDrive(Path(root) / "raw", SIM_DATE, drive)
     gt_dir = drive_dir(root, drive) / "gt"

@@ -23,7 +23,8 @@ from .scene import RayHits, Scene, as_generator
 if TYPE_CHECKING:
     from .moving_scene import MovingScene
 
-__all__ = ["KITTI_VELODYNE_HEIGHT", "HDL64E_ELEVATIONS_DEG", "HDL64E", "LidarScan", "sensor_pose", "azimuth_window"]
+__all__ = ["KITTI_VELODYNE_HEIGHT", "HDL64E_ELEVATIONS_DEG", "HDL64E", "LidarScan", "sensor_pose", "azimuth_window",
+           "check_poses"]
 
 #: Height of the KITTI velodyne's optical centre above the road, metres (KITTI setup sheet).
 KITTI_VELODYNE_HEIGHT = 1.73
@@ -78,7 +79,7 @@ def _check_pose(pose) -> np.ndarray:
     return T
 
 
-def _check_poses(poses, n: int) -> np.ndarray:
+def check_poses(poses, n: int) -> np.ndarray:
     """(n, 4, 4) float64 rigid transforms, checked like :func:`_check_pose`."""
     T = np.asarray(poses, dtype=np.float64)
     if T.shape != (n, 4, 4) or not np.all(np.isfinite(T)):
@@ -178,7 +179,7 @@ class LidarScan:
         if self.times is None:
             raise ValueError("this scan has no firing times; map it with its pose (sensor_pose_at=None)")
         ut, inv = np.unique(self.times, return_inverse=True)
-        T = _check_poses(sensor_pose_at(ut), len(ut))[inv.reshape(-1)]
+        T = check_poses(sensor_pose_at(ut), len(ut))[inv.reshape(-1)]
         return np.einsum("nij,nj->ni", T[:, :3, :3], xyz) + T[:, :3, 3]
 
     def select(self, mask: np.ndarray) -> "LidarScan":
@@ -415,7 +416,7 @@ class HDL64E:
             times, ``pose`` the ``world_from_sensor`` at ``t``.
         """
         tc_all = self.firing_times(t, rate_hz)
-        T_mid = _check_poses(sensor_pose_at(np.array([float(t)])), 1)[0]
+        T_mid = check_poses(sensor_pose_at(np.array([float(t)])), 1)[0]
         if not skew:
             out = self.scan(scene.snapshot(float(t)), T_mid, rng, azimuth_range)
             return dataclasses.replace(out, times=np.full(len(out), float(t)))
@@ -423,7 +424,7 @@ class HDL64E:
         cols = self.columns_in(azimuth_range)
         n_r, k = self.n_rings, len(cols)
         tc = tc_all[cols]
-        P = _check_poses(sensor_pose_at(tc), k)  # (k, 4, 4), one pose per column
+        P = check_poses(sensor_pose_at(tc), k)  # (k, 4, 4), one pose per column
         dirs = self.directions[:, cols]  # (n_r, k, 3)
         d_sensor = dirs.reshape(-1, 3)
         d_world = np.einsum("kij,rkj->rki", P[:, :3, :3], dirs).reshape(-1, 3)

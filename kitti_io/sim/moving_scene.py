@@ -56,9 +56,9 @@ AZIMUTH_BINS = 2048
 
 def _eval_poses(pose: PoseFn, times: np.ndarray) -> np.ndarray:
     """(K, 4, 4) float64 of ``pose`` at (K,) times, checked to be finite rigid transforms."""
-    from .hdl64e import _check_poses  # the one check of pose functions (the sensor's and the movers')
+    from .hdl64e import check_poses  # the one check of pose functions (the sensor's and the movers')
 
-    return _check_poses(pose(np.asarray(times, dtype=np.float64)), len(times))
+    return check_poses(pose(np.asarray(times, dtype=np.float64)), len(times))
 
 
 @dataclass

@@ -32,7 +32,7 @@ import numpy as np
 
 from .hdl64e import KITTI_VELODYNE_HEIGHT, sensor_pose
 from .road import Motion, Path, Sway, curvature_limits, s_curve, speed_profile
-from .street_geometry import _static_parts
+from .street_geometry import static_parts
 from .street_parts import (
     BUILDING_ID,
     CLUTTER_ID,
@@ -52,7 +52,7 @@ from .street_parts import (
     StaticPart,
     VehiclePlan,
 )
-from .traffic import ARM_LENGTH, NEAR_RANGE, PLAN_MARGIN, STUB_PARKING, _traffic, boxes_overlap
+from .traffic import ARM_LENGTH, NEAR_RANGE, PLAN_MARGIN, STUB_PARKING, boxes_overlap, traffic
 
 __all__ = [
     # street_parts
@@ -296,9 +296,9 @@ def make_street(seed: int, frames: int, rate_hz: float = 10.0, body_types: tuple
     s_c = centre.project(ego_poses[:, :2])[0]
     window = (float(s_c.min() - STATIC_RANGE - 30.0), float(s_c.max() + STATIC_RANGE + 30.0))
     stubs = _stubs(xs, centre, junctions, ego_poses[:, :2])
-    static = _static_parts(rng, xs, centre, junctions, stubs, window, ego_poses[:, :2])
-    vehicles = _traffic(rng, body_types, xs, centre, junctions, stubs, window,
-                        (ego_path, ego_motion, lane, ego_poses), times, duration)
+    static = static_parts(rng, xs, centre, junctions, stubs, window, ego_poses[:, :2])
+    vehicles = traffic(rng, body_types, xs, centre, junctions, stubs, window,
+                       (ego_path, ego_motion, lane, ego_poses), times, duration)
     roads = [centre] + [p for ps in stubs.values() for p in ps]
     street = Street(static, vehicles, ego_path, ego_motion, xs, roads, junctions, ego_sway=ego_sway)
     street.params = _params(street, kinds, s_map, changes, stopped, times)

@@ -1,5 +1,5 @@
 """The static geometry of a street, swept along its roads: the ground, kerbs and pavements, building fronts,
-poles, trees and traffic lights, merged into one mesh per object id (:func:`_static_parts`).
+poles, trees and traffic lights, merged into one mesh per object id (:func:`static_parts`).
 
 World frame: east-north-up metres, the ground at z = 0, yaw counter-clockwise from +x (see
 :mod:`kitti_io.sim.road`). Every road shares the street's cross-section
@@ -30,7 +30,7 @@ from .street_parts import (
     CrossSection,
     Junction,
     StaticPart,
-    _route_ranges,
+    route_ranges,
 )
 
 # ------------------------------------------------------------------------------------------ meshes
@@ -214,14 +214,14 @@ def _corners(st: _Static, rng: np.random.Generator, jn: Junction) -> None:
             st.add(*_cylinder(p[0], p[1], xs.kerb_height, 0.1, h), CLUTTER_ID, 0.5)
 
 
-def _static_parts(rng: np.random.Generator, xs: CrossSection, centre: Path, junctions: list[Junction],
-                  stubs: dict[int, list[Path]], window: tuple[float, float], ego_xy: np.ndarray) -> list[StaticPart]:
+def static_parts(rng: np.random.Generator, xs: CrossSection, centre: Path, junctions: list[Junction],
+                 stubs: dict[int, list[Path]], window: tuple[float, float], ego_xy: np.ndarray) -> list[StaticPart]:
     """Ground, kerbs and pavements, buildings, poles and trees of the route (centreline arc lengths in
     ``window``) and the stubs, the junctions' corners; one merged mesh per object id."""
     roads = [centre] + [p for ps in stubs.values() for p in ps]
     st = _Static(xs, roads, ego_xy)
     lo, hi = window
-    ranges = [(max(a, lo), min(b, hi)) for a, b in _route_ranges(centre, junctions) if b > lo and a < hi]
+    ranges = [(max(a, lo), min(b, hi)) for a, b in route_ranges(centre, junctions) if b > lo and a < hi]
     _road_sides(st, rng, centre, ranges)
     for jn in junctions:
         if jn.primitive in stubs:

@@ -18,7 +18,7 @@ from .road import Motion, Path, Sway, wrap_angle
 
 __all__ = ["GROUND_ID", "KERB_ID", "BUILDING_ID", "CLUTTER_ID", "VEHICLE_ID_BASE", "EGO_LENGTH", "EGO_WIDTH",
            "LATERAL_ACC", "YAW_RATE", "STATIC_RANGE", "STOP_BACK", "SWAY_YAW_RATE", "SWAY_SEED", "StaticPart",
-           "CrossSection", "Junction", "VehiclePlan"]
+           "CrossSection", "Junction", "VehiclePlan", "route_ranges"]
 
 # Object ids in a scanned scene: 0 ground, 1 kerbs and pavements, 2 buildings, 3 poles and trees;
 # vehicles are VEHICLE_ID_BASE + track id.
@@ -156,7 +156,7 @@ class VehiclePlan:
 # ------------------------------------------------------------------------------------------- route
 
 
-def _route_ranges(centre: Path, junctions: list[Junction], margin: float = 0.0) -> list[tuple[float, float]]:
+def route_ranges(centre: Path, junctions: list[Junction], margin: float = 0.0) -> list[tuple[float, float]]:
     """Arc-length ranges of the route centreline outside the junction boxes (shrunk by ``margin``)."""
     out, a = [], 0.0
     for jn in junctions:

@@ -1,4 +1,4 @@
-"""The traffic of a street: parked and moving vehicles, their paths and timings (:func:`_traffic`), and
+"""The traffic of a street: parked and moving vehicles, their paths and timings (:func:`traffic`), and
 the overlap checks that keep them apart (:func:`boxes_overlap`, :class:`_Occupancy`).
 
 World frame: east-north-up metres, the ground at z = 0, yaw counter-clockwise from +x (see
@@ -34,10 +34,10 @@ from .street_parts import (
     CrossSection,
     Junction,
     VehiclePlan,
-    _route_ranges,
+    route_ranges,
 )
 
-__all__ = ["PLAN_MARGIN", "NEAR_RANGE", "ARM_LENGTH", "STUB_PARKING", "boxes_overlap"]
+__all__ = ["PLAN_MARGIN", "NEAR_RANGE", "ARM_LENGTH", "STUB_PARKING", "boxes_overlap", "traffic"]
 
 PLAN_MARGIN = 0.2  # metres added to every side of every box when keeping vehicles apart
 NEAR_RANGE = 130.0  # vehicles never this close to the ego during the drive are left out
@@ -352,16 +352,16 @@ def _park_in(rng: np.random.Generator, occ: _Occupancy, xs: CrossSection, drive:
             return
 
 
-def _traffic(rng: np.random.Generator, body_types, xs: CrossSection, centre: Path, junctions: list[Junction],
-             stubs: dict[int, list[Path]], window: tuple[float, float], ego: tuple, times: np.ndarray,
-             duration: float) -> list[VehiclePlan]:
+def traffic(rng: np.random.Generator, body_types, xs: CrossSection, centre: Path, junctions: list[Junction],
+            stubs: dict[int, list[Path]], window: tuple[float, float], ego: tuple, times: np.ndarray,
+            duration: float) -> list[VehiclePlan]:
     """Every vehicle of the street, in the order they were accepted: parked ones, the ego's lane, the
     route's other lanes, cars pulling out and parking in, then the junctions' cross traffic."""
     ego_path, ego_motion, ego_lane, ego_poses = ego
     occ = _Occupancy(times, ego_poses)
     rev, L, pending = centre.reversed(), centre.length, []
     lo, hi = window
-    route = [(max(a, lo), min(b, hi)) for a, b in _route_ranges(centre, junctions, 6.0) if b > lo and a < hi]
+    route = [(max(a, lo), min(b, hi)) for a, b in route_ranges(centre, junctions, 6.0) if b > lo and a < hi]
     rows = [(centre, route), (rev, [(L - b, L - a) for a, b in route[::-1]])]
     for jn in junctions:
         for stub in stubs.get(jn.primitive, []):
