@@ -35,6 +35,7 @@ from pathlib import Path
 import numpy as np
 
 from harness.timing import STAGES, read_timings
+from kitti_io.atomic import atomic_write_text
 from kitti_io.provenance import write_report
 
 REPO = Path(__file__).resolve().parents[1]
@@ -201,7 +202,7 @@ def main(argv=None) -> int:
               "kitti_root_used": None if root is None else str(root)}
     write_report(args.out, md, config, [sys.argv[0], *(argv if argv is not None else sys.argv[1:])])
     raw = Path(args.out).with_suffix(".json")
-    raw.write_text(json.dumps(results, indent=1, default=str))
+    atomic_write_text(raw, json.dumps(results, indent=1, default=str))
     print(f"-> wrote {args.out} (and the raw timings in {raw})")
     return 0
 

@@ -289,6 +289,8 @@ def harness_check(res_partial: dict, res_complete: dict | None, pairs, ref: str,
 
     import pandas as pd
 
+    from harness.box_sources import is_labelled
+
     base = REPO / "results" / seq / "registration"
     path = None
     for cand in (base / "gt", base):  # a --compare run keeps the gt-box run in gt/, a plain run at the top
@@ -296,7 +298,7 @@ def harness_check(res_partial: dict, res_complete: dict | None, pairs, ref: str,
             man = json.loads((cand / "registration.json").read_text())
         except (OSError, json.JSONDecodeError):
             continue
-        if ((cand / "pairs.csv").is_file() and man.get("box_source", {}).get("name") == "gt"
+        if ((cand / "pairs.csv").is_file() and is_labelled(man.get("box_source"))
                 and man.get("model") == "vpcnet" and man.get("icp_max_dist") == MAX_DIST
                 and man.get("icp_max_iter") == MAX_ITER and man.get("interval") == 1):
             path = cand / "pairs.csv"

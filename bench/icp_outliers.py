@@ -20,11 +20,9 @@ from pathlib import Path
 
 import numpy as np
 
+import icp as B  # bench/icp.py: the same pairs and the same method wrappers
 from harness.rotations import gt_motion, rotation_error_deg, translation_error
 from kitti_io.provenance import write_report
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-import icp as B  # noqa: E402  (bench/icp.py: the same pairs and the same method wrappers)
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -14,17 +14,14 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _common import REPO, load_average, model_flops  # noqa: E402
-from _infer_baseline import infer_baseline  # noqa: E402
-from inference import batch_inputs, load_bench_model  # noqa: E402
-from kitti_io.provenance import write_report  # noqa: E402
+from _common import REPO, load_average, model_flops
+from _infer_baseline import infer_baseline
+from inference import batch_inputs, load_bench_model
+from kitti_io.provenance import write_report
 
 
 def cpu_time(fn, repeats: int) -> float:

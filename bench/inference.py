@@ -21,14 +21,11 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _common import (  # noqa: E402
+from _common import (
     REPO,
     OpRecorder,
     crop_sizes,
@@ -39,9 +36,9 @@ from _common import (  # noqa: E402
     replay_matmuls,
     timeit,
 )
-from kitti_io.provenance import write_report  # noqa: E402
-from vpcnet.model import pad_batch  # noqa: E402
-from vpcnet.zoo import build_model, config_for  # noqa: E402
+from kitti_io.provenance import write_report
+from vpcnet.model import pad_batch
+from vpcnet.zoo import build_model, config_for
 
 TARGET_RATIO = 1.5
 

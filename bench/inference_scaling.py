@@ -14,17 +14,14 @@ from __future__ import annotations
 
 import argparse
 import sys
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _common import REPO, machine_note, matmul_gflops, model_flops, random_crop, timeit  # noqa: E402
-from inference import fps_time, load_bench_model  # noqa: E402
-from kitti_io.provenance import write_report  # noqa: E402
-from vpcnet.model import pad_batch  # noqa: E402
+from _common import REPO, machine_note, matmul_gflops, model_flops, random_crop, timeit
+from inference import fps_time, load_bench_model
+from kitti_io.provenance import write_report
+from vpcnet.model import pad_batch
 
 
 def slope(x, y) -> float:

@@ -42,10 +42,8 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from _common import load_note
 from kitti_io.provenance import write_report
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import load_note  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 EXACT_EMD_MAX = 4096      # dense assignment: 16384 points would need a 2 GiB cost matrix and O(N^3) time

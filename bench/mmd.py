@@ -31,11 +31,9 @@ from pathlib import Path
 import numpy as np
 from scipy.spatial import cKDTree
 
+from _common import load_average, load_note
 from harness.mmd import ReferenceIndex, chamfer_pair, mmd, mmd_brute_force
 from kitti_io.provenance import write_report
-
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-from _common import load_average, load_note  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -36,17 +36,15 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from kitti_io.atomic import atomic_open, atomic_savefig, atomic_to_csv
+from kitti_io.crops import frame_crops, parse_classes
+from kitti_io.drive import Drive
+from kitti_io.errors import DataError
+from kitti_io.provenance import write_report
+from kitti_io.sequences import open_sequence
+from kitti_io.sim.scanners import HDL64E_ELEVATIONS_DEG
+
 REPO = Path(__file__).resolve().parents[1]
-if str(REPO) not in sys.path:  # run as a script from anywhere
-    sys.path.insert(0, str(REPO))
-
-from kitti_io.crops import frame_crops, parse_classes  # noqa: E402
-from kitti_io.drive import Drive  # noqa: E402
-from kitti_io.errors import DataError  # noqa: E402
-from kitti_io.provenance import write_report  # noqa: E402
-from kitti_io.sequences import open_sequence  # noqa: E402
-from kitti_io.sim.scanners import HDL64E_ELEVATIONS_DEG  # noqa: E402
-
 SAMPLE = Path(os.environ.get("VPC_SHARED_DATA", REPO.parent / "shared" / "data")) / "kitti"
 BINS = (0, 10, 20, 30, 40, 60, 80)
 MIN_REAL_CROPS = 20          # a bin with fewer real crops is not tested
@@ -476,7 +474,7 @@ def write_figures(out: Path, m: dict, sim_label: str) -> None:
     ax.set_yscale("log"); ax.set_xlabel("range of the box centre (m)")
     ax.set_ylabel("points in the crop (0 drawn at 0.8)")
     ax.set_title("Vehicle crops: points against range"); ax.legend(fontsize=7); fig.tight_layout()
-    fig.savefig(out / "points_vs_range.png", dpi=110)
+    atomic_savefig(fig, out / "points_vs_range.png", dpi=110)
     plt.close(fig)
     curves = {k: v["dyaw_deg"].to_numpy() for k, v in m["yaw"].items()
               if k not in ("real: tracking sequences", "real: all")}
@@ -494,7 +492,7 @@ def write_figures(out: Path, m: dict, sim_label: str) -> None:
     a1.legend(fontsize=8); a1.set_title("relative yaw of adjacent frames (sensor frame)")
     a2.set_xscale("symlog", linthresh=0.01); a2.set_xlabel("|yaw change| (deg)"); a2.set_ylabel("share of pairs <= x")
     a2.set_title("empirical CDF (what the KS test compares)"); a2.legend(fontsize=8); fig.tight_layout()
-    fig.savefig(out / "relative_yaw.png", dpi=110)
+    atomic_savefig(fig, out / "relative_yaw.png", dpi=110)
     plt.close(fig)
 
 
@@ -547,8 +545,9 @@ def write_outputs(out: Path, m: dict, real, sims, classes, config: dict, argv) -
     flat = m["bins"].copy()
     flat.columns = [f"{a}_{b}" for a, b in flat.columns]
     flat.index.name = "range_bin_m"
-    flat.to_csv(out / "realism.csv")
-    m["targets"].to_csv(out / "targets.csv", index=False)
+    with atomic_open(out / "realism.csv", "w", newline="") as f:  # the range bin as its first column
+        flat.to_csv(f)
+    atomic_to_csv(m["targets"], out / "targets.csv")
     write_figures(out, m, ", ".join(d.name for d in sims) if len(sims) <= 3 else f"{len(sims)} simulated drives")
     write_report(out / "realism.md", report_lines(m, real, sims, classes), config, argv)
 

@@ -17,18 +17,15 @@ from __future__ import annotations
 import argparse
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parent))
-
-from _common import REPO, crop_sizes, machine_note, matmul_gflops, random_crop  # noqa: E402
-from kitti_io.provenance import write_report  # noqa: E402
-from vpcnet.losses import chamfer_l1, completion_loss, emd_assignment  # noqa: E402
-from vpcnet.model import pad_batch  # noqa: E402
-from vpcnet.zoo import build_model, config_for  # noqa: E402
+from _common import REPO, crop_sizes, machine_note, matmul_gflops, random_crop
+from kitti_io.provenance import write_report
+from vpcnet.losses import chamfer_l1, completion_loss, emd_assignment
+from vpcnet.model import pad_batch
+from vpcnet.zoo import build_model, config_for
 
 PARTS = ("forward", "loss", "backward", "optimizer")
 

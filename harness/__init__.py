@@ -12,7 +12,8 @@ Modules (library first; :mod:`harness.cli` is the thin ``harness`` command):
 - :mod:`harness.completeness`: the overlap ratio R_o = S_p / S_c of each crop (``run_completeness``).
 - :mod:`harness.rotations`: rotation / translation errors and the ground-truth motion from two boxes.
 - :mod:`harness.icp`: centred point-to-point ICP (Open3D) under the published protocol.
-- :mod:`harness.box_sources`: the boxes completions are made in (gt, noisy, estimated).
+- :mod:`harness.box_sources`: the boxes completions are made in, one class per source in a registry (gt, noisy,
+  estimated, detected).
 - :mod:`harness.template`: the fixed template car of the ``template`` baseline.
 - :mod:`harness.completions`: completion of crops, batched and cached on disk.
 - :mod:`harness.inputs`, :mod:`harness.report`, :mod:`harness.figures`: crops and pairs, Markdown, plots.

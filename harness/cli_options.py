@@ -6,7 +6,8 @@ sequence (``harness/cli.py`` and ``harness/pose_cli.py``); :func:`box_source_of`
 wrong (text that is no list of numbers, an unknown model name, ``--weights`` where none applies) with one
 line naming its option (:class:`kitti_io.errors.DataError`); every float option is a finite number
 (:class:`kitti_io.errors.FiniteFloat`, refused as the command line is parsed). The values themselves are checked once, by
-the configuration they go into (:class:`harness.detection.DetectionParams`, the commands' ``*Config``):
+the configuration they go into (:class:`harness.box_sources.BoxSource`, which knows its source names,
+:class:`harness.detection.DetectionParams`, the commands' ``*Config``):
 a :class:`kitti_io.errors.SettingError`, which :func:`kitti_io.errors.run_command` reports naming the option.
 """  # noqa: E501
 from __future__ import annotations
@@ -80,10 +81,10 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
 
 def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
     """--box-source and the options of the noisy, estimated and detected sources (:func:`data_options`)."""
+    from .box_sources import choices_text
+
     p.add_argument("--box-source", default=box_source,
-                   help="boxes the completions are made in: gt, noisy, estimated, or detected (crops and boxes from a "
-                        "detector stand-in region, ground removal and DBSCAN, with class-mean sizes: no labelled box "
-                        "reaches the crop or the completion) (default %(default)s)")
+                   help=f"boxes the completions are made in: {choices_text()} (default %(default)s)")
     p.add_argument("--noise-xy", action=FiniteFloat, default=0.2,
                    help="noisy boxes: sigma of x and y, metres (default %(default)g)")
     p.add_argument("--noise-yaw", action=FiniteFloat, default=5.0,
@@ -108,17 +109,22 @@ def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
 
 
 def box_source_of(args):
-    from .box_sources import BOX_SOURCES, BoxSource
+    """The :class:`harness.box_sources.BoxSource` of ``--box-source`` and its options.
 
-    if args.box_source not in BOX_SOURCES:
-        raise DataError(None, f"unknown --box-source '{args.box_source}'; choose one of {', '.join(BOX_SOURCES)}")
-    if args.noise_xy < 0 or args.noise_yaw < 0:
-        raise DataError(None, "--noise-xy and --noise-yaw must be >= 0")
+    Raises:
+        SettingError: an unknown ``--box-source``, negative ``--noise-xy`` / ``--noise-yaw`` (checked by
+            :class:`~harness.box_sources.BoxSource`), a bad ``--detect-*`` (:class:`harness.detection.DetectionParams`),
+            in that order.
+    """
+    import dataclasses
+
+    from .box_sources import BoxSource
     from .detection import DetectionParams
 
-    det = DetectionParams(margin_m=args.detect_margin, offset_m=args.detect_offset,  # SettingError: --detect-*
-                          yaw_offset_deg=args.detect_yaw, seed=args.detect_seed)
-    return BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior, det)
+    bs = BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior)
+    return dataclasses.replace(bs, detection=DetectionParams(
+        margin_m=args.detect_margin, offset_m=args.detect_offset, yaw_offset_deg=args.detect_yaw,
+        seed=args.detect_seed))
 
 
 def _unknown_model(model: str, tail: str = "") -> DataError:

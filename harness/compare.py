@@ -112,7 +112,7 @@ def run_compare(drive: Drive, ctx: RunContext | str | Path, config: Registration
         with timer.stage("complete"):
             network = completer_for(config, model)
     with timer.stage("load"):
-        crops, detected = _load_variant_crops(drive, frames, config, variants, ctx.progress)
+        crops, own = _load_variant_crops(drive, frames, config, variants, ctx.progress)
     # none (one frame, --interval past the range): one line, no variant run
     require_pairs(crops, config.interval, drive)
     write_json(ctx.out / MANIFEST, {"variants": [v for v, _ in variants], "config": config.to_dict()})
@@ -125,7 +125,7 @@ def run_compare(drive: Drive, ctx: RunContext | str | Path, config: Registration
             results[label] = run_registration(
                 drive, ctx.sub(ctx.out / label, cache_dir=ctx.cache), cfg,
                 model=network if cfg.model != "template" else None,
-                crops=detected if cfg.box_source.name == "detected" else crops)
+                crops=own.get(cfg.box_source, crops))
             timer.merge(results[label].timings)
     finally:
         if owned is not None:
@@ -144,12 +144,13 @@ def run_compare(drive: Drive, ctx: RunContext | str | Path, config: Registration
 
 
 def _load_variant_crops(drive: Drive, frames, config: RegistrationConfig, variants, progress):
-    """The crops of the labelled boxes and, when a variant uses the detected source, that source's own
-    crops (else None)."""
+    """The crops of the labelled boxes, and box source -> its own crops for each variant's source that cuts
+    crops of its own (``cuts_crops``: the detected source)."""
     crops = load_crops(drive, frames, config.classes, config.interval, progress, pairs=config.pairs)
-    detected = None
-    if any(cfg.box_source.name == "detected" for _, cfg in variants):
-        bs = next(cfg.box_source for _, cfg in variants if cfg.box_source.name == "detected")
-        detected = load_crops(drive, frames, config.classes, config.interval, progress, box_source=bs,
-                              pairs=config.pairs, notes=False)  # the NaN/inf note was said by the first read
-    return crops, detected
+    own = {}
+    for _, cfg in variants:
+        bs = cfg.box_source
+        if bs.cuts_crops and bs not in own:
+            own[bs] = load_crops(drive, frames, config.classes, config.interval, progress, box_source=bs,
+                                      pairs=config.pairs, notes=False)  # the NaN/inf note was said by the first read
+    return crops, own

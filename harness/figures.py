@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from kitti_io.atomic import atomic_open
+from kitti_io.atomic import atomic_savefig
 
 __all__ = ["plot_registration_examples", "plot_error_distributions", "plot_completeness", "save_figure",
            "registration_examples_figure", "error_distributions_figure", "robustness_figure", "FLIP_DEG", "pyplot"]
@@ -33,8 +33,7 @@ def save_figure(fig, path: str | Path, dpi: int = 110) -> Path:
     plt = pyplot()
     path = Path(path)
     try:
-        with atomic_open(path, "wb") as f:
-            fig.savefig(f, format="png", dpi=dpi)
+        atomic_savefig(fig, path, format="png", dpi=dpi)
     finally:
         plt.close(fig)
     return path

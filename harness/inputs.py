@@ -1,8 +1,10 @@
 """The crops and pairs a harness run works on, read through kitti_io.
 
-With the ``detected`` box source (:mod:`harness.detection`) a crop is not the set of points in its
-labelled box: it is the cleaned cluster a pipeline would have found in a detector's region, and the
-box its completion is made in is fitted to that cluster. Every other source keeps the labelled crops.
+With a box source that cuts crops of its own (``cuts_crops``: ``detected``, :mod:`harness.detection`) a crop is
+not the set of points in its labelled box: it is the cleaned cluster a pipeline would have found in a detector's
+region, and the box its completion is made in is fitted to that cluster. Every other source keeps the labelled
+crops. The source itself cuts the crops (:meth:`harness.box_sources.BoxSource.frame_crops`) and makes each box
+(:meth:`harness.box_sources.BoxSource.completion_box`).
 Either way ``Crop.box`` stays the labelled box: it gives the ground-truth motion and the errors.
 
 A drive of single annotated frames (the KITTI object benchmark, :class:`kitti_io.object_frames.ObjectFrames`)
@@ -16,10 +18,12 @@ from dataclasses import dataclass, field
 import pandas as pd
 
 from kitti_io.boxes import Box
-from kitti_io.crops import DEFAULT_CLASSES, Crop, frame_crops, make_pairs
+from kitti_io.crops import DEFAULT_CLASSES, Crop, make_pairs
 from kitti_io.drive import Drive
 from kitti_io.extract import parse_frames
 from kitti_io.progress import progress as progress_bar
+
+from .box_sources import BoxSource
 
 __all__ = ["CropSet", "load_crops", "parse_frames", "require_pairs", "require_tracks"]
 
@@ -29,14 +33,14 @@ class CropSet:
     """Every crop of the chosen frames and classes, and the pairs among them.
 
     Attributes:
-        crops: (frame, track_id) -> :class:`kitti_io.crops.Crop` (points (N, 4), velodyne frame; with the
-            ``detected`` source the cleaned cluster, else the points in the labelled box).
+        crops: (frame, track_id) -> :class:`kitti_io.crops.Crop` (points (N, 4), velodyne frame; with a
+            source that cuts its own crops, ``detected``, the cleaned cluster, else the points in the labelled box).
         table: one row per crop (``kitti_io.crops.CROP_COLUMNS``), sorted by frame, track_id.
         pairs: ``track_id, frame_a, frame_b`` (kitti_io.crops.make_pairs), sorted by track, frame_a.
         frames: the frames read.
         detections: (frame, track_id) -> :class:`harness.detection.Detection`, only when the crops were
-            cut with the ``detected`` source (empty otherwise).
-        box_source: the source the crops were cut for (None: labelled crops).
+            cut by a source of their own (``detected``; empty otherwise).
+        box_source: the source the crops were cut by (None: labelled crops).
     """
 
     crops: dict[tuple[int, int], Crop]
@@ -47,18 +51,13 @@ class CropSet:
     box_source: object = None
 
     def completion_box(self, key: tuple[int, int], box_source) -> Box:
-        """The box crop ``key`` = (frame, track_id) is completed in under ``box_source``.
+        """The box crop ``key`` = (frame, track_id) is completed in under ``box_source``
+        (:meth:`harness.box_sources.BoxSource.completion_box`).
 
         ``detected`` takes the box fitted at cutting time (the crops must have been cut with it);
         the other sources derive it from the crop (:meth:`harness.box_sources.BoxSource.box_for`).
         """
-        c = self.crops[key]
-        if box_source.name == "detected":
-            if key not in self.detections:
-                raise ValueError("the crops were not cut with the detected box source; "
-                                 "pass box_source to load_crops")
-            return self.detections[key].box
-        return box_source.box_for(c.points, c.box, c.frame, c.track_id)
+        return box_source.completion_box(self, key)
 
 
 def require_tracks(drive: Drive, command: str = "registration") -> None:
@@ -130,8 +129,9 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
     """Cut the crops of ``frames`` (default: every frame with a scan) and pair them.
 
     Args:
-        box_source: a :class:`harness.box_sources.BoxSource`; with ``detected`` the crops are the
-            clusters of :func:`harness.detection.detect_frame` (other sources, or None: labelled crops).
+        box_source: a :class:`harness.box_sources.BoxSource`, which cuts the crops
+            (:meth:`~harness.box_sources.BoxSource.frame_crops`): with ``detected`` the clusters of
+            :func:`harness.detection.detect_frame` (other sources, or None: labelled crops).
         pairs: 'adjacent' (frame_b = frame_a + interval) or 'first' (every crop of a track against the
             track's first crop, the published script's pairing; :func:`kitti_io.crops.make_pairs`).
         notes: say on stderr how many points with NaN/inf coordinates were dropped from the scans
@@ -145,21 +145,15 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
     """
     from kitti_io.crops import CROP_COLUMNS
 
-    detected = box_source is not None and box_source.name == "detected"
+    source = BoxSource() if box_source is None else box_source  # gt: the points in the labelled boxes
     frames = parse_frames(None, drive) if frames is None else list(frames)
     crops: dict[tuple[int, int], Crop] = {}
     detections: dict = {}
     for f in progress_bar(frames, desc=f"crops {drive.name}", unit="frame", progress=progress):
-        if detected:
-            from .detection import detect_frame
-
-            for c, d in detect_frame(drive, f, classes, box_source.detection,
-                                     box_source.heading_prior):
-                crops[(c.frame, c.track_id)] = c
+        for c, d in source.frame_crops(drive, f, classes):
+            crops[(c.frame, c.track_id)] = c
+            if d is not None:
                 detections[(c.frame, c.track_id)] = d
-        else:
-            for c in frame_crops(drive, f, classes):
-                crops[(c.frame, c.track_id)] = c
     if notes:
         from kitti_io.extract import nonfinite_note
 
@@ -171,7 +165,7 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
     table = pd.DataFrame([c.row() for c in crops.values()], columns=CROP_COLUMNS)
     table = table.sort_values(["frame", "track_id"]).reset_index(drop=True)
     pair_table = make_pairs(table, interval, mode=pairs)
-    return CropSet(crops, table, pair_table, frames, detections, box_source if detected else None)
+    return CropSet(crops, table, pair_table, frames, detections, source if source.cuts_crops else None)
 
 
 def _require_classes(drive: Drive, frames: list[int], classes: tuple[str, ...]) -> None:

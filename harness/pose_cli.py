@@ -61,8 +61,9 @@ def _pose_config(args):
     """The :class:`harness.pose.PoseConfig` of parsed ``args``.
 
     Raises:
-        DataError: an unknown ``--model`` or ``--box-source``, ``--weights``, ``--yaw-offsets`` that are no numbers.
+        DataError: an unknown ``--model``, ``--weights``, ``--yaw-offsets`` that are no numbers.
         SettingError: a bad value of a setting (:class:`harness.pose.PoseConfig`, :class:`harness.pose.RefineParams`,
+            :class:`harness.box_sources.BoxSource`: an unknown ``--box-source`` too,
             :class:`harness.detection.DetectionParams`), naming its option in :meth:`~SettingError.as_options`.
     """
     from kitti_io.crops import parse_classes

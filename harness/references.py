@@ -47,6 +47,7 @@ from pathlib import Path
 
 import numpy as np
 
+from kitti_io.atomic import atomic_save_npy
 from kitti_io.errors import DataError
 
 __all__ = ["REFERENCES_VERSION", "procedural_references", "procedural_reference", "folder_references",
@@ -108,7 +109,7 @@ def _baseline_child(n: int, points: int, seed_base: int, gt_points: int, out: st
     on = [t for t in targets if features.get(t)]
     if on:
         raise SystemExit(f"numpy still dispatches to {on} (NPY_DISABLE_CPU_FEATURES not honoured)")
-    np.save(out, _build_procedural(n, points, seed_base, gt_points), allow_pickle=False)
+    atomic_save_npy(out, _build_procedural(n, points, seed_base, gt_points))
 
 
 def _build_portable(n: int, points: int, seed_base: int, gt_points: int) -> np.ndarray:

@@ -354,7 +354,7 @@ def run_registration(drive: Drive, ctx: RunContext | str | Path, config: Registr
         cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, ctx.progress,
                                                         box_source=config.box_source, pairs=config.pairs)
     require_pairs(cs, config.interval, drive)
-    if (config.box_source.name == "detected") != (cs.box_source is not None):
+    if config.box_source.cuts_crops != (cs.box_source is not None):
         raise ValueError("crops were cut for another box source: the detected source needs its own crops")
     settings = run_settings(drive, cs.frames, config, completer)
     done = prepare_registration_folder(ctx.out, settings, PAIR_COLUMNS)

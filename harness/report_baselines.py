@@ -7,6 +7,7 @@ writer module stays under 600 lines; these functions only turn summary dicts int
 """
 from __future__ import annotations
 
+from .box_sources import is_labelled, source_class
 from .verdict import Against, enough_tracks, too_few_text, verdict
 
 __all__ = ["box_caveat", "still_lines", "scan_to_model_lines", "box_error_lines", "interval_text",
@@ -38,42 +39,23 @@ def interval_text(ci: dict | None, digits: int = 3, percent: bool = False, scale
 
 
 def box_caveat(box_source: dict, model: str) -> str:
-    """The paragraph that says how much of the completed result may come from the box."""
-    name = box_source["name"]
-    if name == "gt":
-        where = ("Completions were made in the **labelled boxes**, the same boxes the ground-truth motion is "
-                 "computed from, and mapped back with them.")
-    elif name == "noisy":
-        where = (f"Completions were made in **labelled boxes with pose noise** (sigma {box_source['sigma_xy']:g} m "
-                 f"in x and y, {box_source['sigma_yaw_deg']:g} deg in yaw, drawn per crop from seed "
-                 f"{box_source['seed']}; sizes and z unchanged). The completed clouds carry the noisy pose, while "
-                 "the ground truth still comes from the labelled boxes.")
-    elif name == "detected":
-        where = ("Completions were made in **boxes from the detection pipeline** (harness/detection.py): a "
-                 "detector stand-in region (the labelled box shifted by a stated, seeded offset) enlarged by a "
-                 "margin, ground removed, DBSCAN, the clusters mostly inside the region kept as the crop, a box "
-                 "fitted to them (L-shape heading, KITTI class-mean sizes, bottom on the fitted ground; heading "
-                 + ("resolved towards the region's heading" if box_source.get("heading_prior")
-                    else "ambiguity of 180 deg kept") + "). The partial crops are those clusters too. No labelled "
-                 "box reaches a crop or a completion except through the region, so the completed and template "
-                 "errors here measure shapes, not the label.")
-    else:
-        where = ("Completions were made in **boxes fitted to the partial points alone** (minimum-area rectangle of "
-                 "the xy footprint for the yaw, longer side as the length, labelled sizes as prior, box flush with "
-                 "the points on the sensor side, bottom at the lowest point; heading "
-                 + ("resolved towards the labelled heading, a use of the label" if box_source.get("heading_prior")
-                    else "ambiguity of 180 deg kept, not resolved") +
-                 "). The crops themselves are still cut out of the scan with the labelled boxes.")
+    """The paragraph that says how much of the completed result may come from the box.
+
+    ``box_source``: a run's recorded :meth:`harness.box_sources.BoxSource.settings`; where its completions were
+    made is its source's :meth:`harness.box_sources.Source.caveat`.
+    """
+    source = source_class(box_source["name"])
+    where = source.caveat(box_source)
     if model == "template":
         text = ("This is the **template baseline**: every completion is the same fixed car shape (no network) "
                 "stretched into its box, so whatever it gains over the partial crops comes from the box, not from "
                 "the crop. " + where)
-        if name == "gt":
+        if source.labelled:
             text += (" Two copies of one shape placed by the labelled boxes differ by exactly the labelled motion, "
                      "so ICP recovers the ground truth up to its own error: this is what the labelled box alone "
                      "gives.")
         return text
-    if name == "gt":
+    if source.labelled:
         return where + (" A completion therefore sits where its labelled box says, so registering completions partly "
                         "recovers the ground truth by construction: read the completed errors as an upper bound of "
                         "what completion buys. `--box-source noisy` and `--box-source estimated` take the labelled "
@@ -189,6 +171,6 @@ def registration_verdict(summary: dict, template: Against | None = None) -> dict
         "the template on these pairs (`--compare` registers `template` beside the network, or run `--model "
         "template` and `--model template_fit` with the same settings)",)
     subject = f"{model} completions" + ("" if protocol == "completed" else f" ({protocol} protocol)")
-    labelled = (summary.get("box_source") or {}).get("name") == "gt"
+    labelled = is_labelled(summary.get("box_source"))
     return verdict(subject, "E_R mean", value, against, st.get("tracks"), unit="deg", missing=missing,
                    caveat=LABEL_CAVEAT if labelled else None, qualifier="in labelled boxes" if labelled else None)

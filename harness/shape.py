@@ -456,7 +456,7 @@ def _canonical_completions(cs, geo, keys, boxes: dict, name: str, config: ShapeC
     bs = config.box_source
     if name == "input":
         lab = {k: geo[k].own for k in keys}
-        return lab, (lab if bs.name == "gt" else {k: to_canonical(cs.crops[k].points, boxes[k]) for k in keys})
+        return lab, (lab if bs.labelled else {k: to_canonical(cs.crops[k].points, boxes[k]) for k in keys})
     items = [(cs.crops[k].points[:, :3], boxes[k]) for k in keys]
     comps = complete_cached(completers[name], items, ctx.cache, json.dumps(bs.settings(), sort_keys=True),
                             chunk=max(config.batch, 1) * 2, progress=ctx.progress)

@@ -276,7 +276,7 @@ def write_shape_report(out: Path, rows: pd.DataFrame, summary: dict, config, fig
 
 
 def _figures(out: Path, rows: pd.DataFrame, summary: dict, taus) -> dict:
-    from .figures import pyplot
+    from .figures import pyplot, save_figure
 
     plt = pyplot()
     tmid = f"{taus[0]:g}"  # the smallest threshold (0.02 by default), the hidden recall to read, as printed
@@ -294,8 +294,7 @@ def _figures(out: Path, rows: pd.DataFrame, summary: dict, taus) -> dict:
         ax.set_ylim(0, 1)
         ax.set_title(f"{summary['seq']}: mean over crops, 95% CI over tracks")
         fig.tight_layout()
-        fig.savefig(out / "hidden_recall.png", dpi=120)
-        plt.close(fig)
+        save_figure(fig, out / "hidden_recall.png", dpi=120)
         figs["hidden recall by model"] = "hidden_recall.png"
         fig, ax = plt.subplots(figsize=(7, 3.6))
         edges = [3, 30, 100, 300, 1000, np.inf]
@@ -310,7 +309,6 @@ def _figures(out: Path, rows: pd.DataFrame, summary: dict, taus) -> dict:
         ax.set_ylim(0, 1)
         ax.legend(fontsize=7, ncol=2, loc="lower right")
         fig.tight_layout()
-        fig.savefig(out / "hidden_recall_vs_points.png", dpi=120)
-        plt.close(fig)
+        save_figure(fig, out / "hidden_recall_vs_points.png", dpi=120)
         figs["hidden recall against input points"] = "hidden_recall_vs_points.png"
     return figs

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import pandas as pd
 
+from .box_sources import is_labelled, source_of
 from .report_baselines import interval_text
 from .verdict import MIN_TRACKS, Against, enough_tracks, too_few_text, verdict
 
@@ -100,7 +101,7 @@ def shape_tau(taus) -> float:
 
 def shape_caveat(summary: dict) -> str:
     """What the box does to a shape verdict: the label's in labelled boxes, else its error is in every score."""
-    if (summary.get("box_source") or {}).get("name") == "gt":
+    if is_labelled(summary.get("box_source")):
         return SHAPE_LABEL_CAVEAT
     return (f"Completions were made in {summary.get('box_source_description') or 'boxes that are not the labels'} "
             "and are scored in the labelled box's frame, so each score holds the box's error as well as the shape's.")
@@ -114,7 +115,7 @@ def shape_verdicts(summary: dict, rows: pd.DataFrame | None = None) -> dict[str,
     tau = shape_tau(summary.get("taus") or (0.02,))
     col = f"hidden_recall_{tau:g}"
     models, paired = summary.get("models") or {}, summary.get("paired") or {}
-    labelled = (summary.get("box_source") or {}).get("name") == "gt"
+    labelled = is_labelled(summary.get("box_source"))
     caveat = shape_caveat(summary)
 
     def est(m):
@@ -153,15 +154,9 @@ _FLIPPED = "flipped (mod 360 > 90 deg)"
 
 
 def _pose_caveat(box_source: dict) -> str | None:
-    name = (box_source or {}).get("name")
-    if name == "gt":
-        return ("The start boxes are the labels: `partial` is the label itself, so this measures how far refinement "
-                "moves a perfect box, not what completion buys (`--box-source detected` is label-free).")
-    if name == "estimated":
-        return ("The start boxes take the labelled sizes" + (" and heading prior" if box_source.get("heading_prior")
-                                                             else "") + " and the crops are cut with the labelled "
-                "box, so they are not leak-free (docs/design.md section 7).")
-    return None
+    """What the recorded start boxes do to a pose verdict (:meth:`harness.box_sources.Source.pose_caveat`)."""
+    source = source_of(box_source)
+    return None if source is None else source.pose_caveat(box_source)
 
 
 def pose_verdicts(summary: dict, rows: pd.DataFrame | None = None) -> dict[str, dict]:
@@ -201,7 +196,7 @@ def pose_verdicts(summary: dict, rows: pd.DataFrame | None = None) -> dict[str, 
         missing = () if "template" in models else ("the template (add `template` to `--model`)",)
         out[m] = verdict(f"the {m} boxes", "BEV IoU mean", est(m), against, _tracks(against, _get(models, m, "tracks")),
                          lower_is_better=False, missing=missing, caveat=flips + (f" {caveat}" if caveat else ""),
-                         qualifier="in labelled start boxes" if box.get("name") == "gt" else None)
+                         qualifier="in labelled start boxes" if is_labelled(box) else None)
     return out
 
 
@@ -278,7 +273,7 @@ def completeness_verdict(intervals: dict | None, model: str, box_source: dict | 
                 "gain: the partial crop is R_o = 1 of itself by construction, and another model's R_o (`--model "
                 "template`) measures that model's surface, not a better one; what completion buys is `harness shape`, "
                 "`harness registration` and `harness pose`.")
-    if (box_source or {}).get("name") == "gt":
+    if is_labelled(box_source):
         sentence += (" The completions sit in the labelled boxes, so the completed surface's place and extent are "
                      "the label's.")
     return {"sentence": sentence, "outcome": NO_BASELINE if enough else "too few tracks",

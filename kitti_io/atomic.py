@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 
 __all__ = ["atomic_open", "atomic_write_text", "atomic_write_bytes", "atomic_write_json", "atomic_save_npy",
-           "atomic_to_csv", "file_record", "verify_file"]
+           "atomic_to_csv", "atomic_savefig", "file_record", "verify_file"]
 
 
 def _tmp(path: Path) -> Path:
@@ -79,6 +79,17 @@ def atomic_to_csv(df, path: str | Path) -> Path:
     path = Path(path)
     with atomic_open(path, "w", newline="") as f:
         df.to_csv(f, index=False)
+    return path
+
+
+def atomic_savefig(fig, path: str | Path, **kwargs) -> Path:
+    """A matplotlib Figure's ``savefig`` to ``path`` atomically (the figure is not closed); the format is the
+    suffix of ``path`` unless ``format`` is given, as ``savefig`` takes it from a file name, so the bytes are
+    those ``fig.savefig(path, **kwargs)`` writes."""
+    path = Path(path)
+    kwargs.setdefault("format", path.suffix[1:] or None)
+    with atomic_open(path, "wb") as f:
+        fig.savefig(f, **kwargs)
     return path
 
 

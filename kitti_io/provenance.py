@@ -11,6 +11,8 @@ from datetime import datetime, timezone
 from importlib import metadata
 from pathlib import Path
 
+from .atomic import atomic_write_text
+
 PACKAGES = ("numpy", "scipy", "torch", "open3d-cpu", "open3d", "pykitti", "pandas", "vpc-harness")
 
 
@@ -102,6 +104,6 @@ def write_report(path: str | Path, lines: list[str], config: dict, argv: list[st
     """Write a Markdown report (``lines`` plus the provenance block) to ``path``, print it, return it."""
     text = "\n".join(lines) + "\n" + provenance_markdown(provenance(config, argv))
     Path(path).parent.mkdir(parents=True, exist_ok=True)
-    Path(path).write_text(text)
+    atomic_write_text(path, text)
     print(text)
     return text

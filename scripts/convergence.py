@@ -5,7 +5,7 @@ split (issue 13, part 2): results/training/convergence/.
 
 Each RUN is a finished ``vpcnet train`` folder. Its final output (the refined one for VPC-Net) is scored on
 the procedural validation split after the precise-BN recalibration that export applies
-(``recipe_sweep.validation_scores``: 2 partials of each of the 64 validation shapes), never on the test
+(``harness.script_support.validation_scores``: 2 partials of each of the 64 validation shapes), never on the test
 split. Runs are grouped by model, recipe and batch and ordered by steps; the criterion: **training has
 flattened when doubling the steps improves the final validation CD-L1 by less than 2%**. The validation
 curves (dense output, every 250 steps) go into curves.png. Scores are kept in final.csv and a re-run scores
@@ -19,9 +19,9 @@ import json
 import sys
 from pathlib import Path
 
+from kitti_io.atomic import atomic_savefig, atomic_to_csv, atomic_write_text
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "scripts"))
 
 OUT = REPO / "results" / "training" / "convergence"
 FLAT = 0.02  # a doubling of the steps that improves CD-L1 by less than this share: flattened
@@ -32,8 +32,8 @@ def score_runs(runs: list[Path], out: Path, all_scored: bool = False):
     final.csv too, so that a run scored before can be compared after its folder is gone."""
     import pandas as pd
 
+    from harness.script_support import validation_scores
     from kitti_io.provenance import file_sha256
-    from recipe_sweep import validation_scores
     from vpcnet.schedules import recipe_of
     from vpcnet.train import TrainConfig, load_checkpoint
 
@@ -56,7 +56,7 @@ def score_runs(runs: list[Path], out: Path, all_scored: bool = False):
                      "refiner_input": cfg.refiner_input if cfg.model == "vpcnet" else "", "steps": cfg.steps,
                      **scores, "seconds": round(seconds, 1), "checkpoint_sha256": sha})
         out.mkdir(parents=True, exist_ok=True)
-        pd.DataFrame(rows).to_csv(path, index=False)
+        atomic_to_csv(pd.DataFrame(rows), path)
     keep = {file_sha256(r / "checkpoint.pt") for r in runs}
     return pd.DataFrame([r for r in rows if all_scored or r["checkpoint_sha256"] in keep])
 
@@ -96,7 +96,7 @@ def curves(runs: list[Path], path: Path) -> None:
     ax.grid(alpha=0.3)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(path, dpi=120)
+    atomic_savefig(fig, path, dpi=120)
     plt.close(fig)
 
 
@@ -133,8 +133,8 @@ def main(argv: list[str] | None = None) -> int:
           "on this machine's CPU, under whatever else ran beside it (not for comparing speed).", "",
           table[cols].to_markdown(index=False), "", "Validation curves (dense output): curves.png.", "",
           provenance_markdown(prov)]
-    (out / "convergence.md").write_text("\n".join(md) + "\n")
-    (out / "provenance.json").write_text(json.dumps(prov, indent=1) + "\n")
+    atomic_write_text(out / "convergence.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "provenance.json", json.dumps(prov, indent=1) + "\n")
     print(table[cols].to_string(index=False))
     return 0
 

@@ -29,10 +29,9 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
+from harness.script_support import METRICS, ratio_cells, write_table_report
 
-METRICS = ("cd_l1", "cd_l2", "emd", "fidelity")
+REPO = Path(__file__).resolve().parents[1]
 SPLITS = ("val", "drives", "test")
 
 
@@ -63,6 +62,7 @@ def registration_report(folder: Path, out: Path) -> int:
     import pandas as pd
 
     from harness.compare import compare_completed
+    from kitti_io.atomic import atomic_write_text
     from kitti_io.provenance import provenance, provenance_markdown
 
     def ci(d: dict, nd: int = 3) -> str:
@@ -95,8 +95,9 @@ def registration_report(folder: Path, out: Path) -> int:
           "errors minus the shipped network's on the same pairs, 95% intervals over tracks "
           "(harness.compare.compare_completed); `still` is no registration at all (identity rotation). Rotation "
           "errors in degrees.", "", pd.DataFrame(rows).to_markdown(index=False), "", provenance_markdown(prov)]
-    (out / "registration.md").write_text("\n".join(md) + "\n")
-    (out / "registration.json").write_text(json.dumps({"comparisons": detail, "provenance": prov}, indent=1) + "\n")
+    atomic_write_text(out / "registration.md", "\n".join(md) + "\n")
+    atomic_write_text(out / "registration.json",
+                      json.dumps({"comparisons": detail, "provenance": prov}, indent=1) + "\n")
     print(pd.DataFrame(rows).to_string(index=False))
     return 0
 
@@ -128,7 +129,6 @@ def main(argv: list[str] | None = None) -> int:
 
     from kitti_io.errors import DataError
     from kitti_io.provenance import provenance
-    from refiner_merge import ratio_cells, write_report
     from vpcnet.data import DataConfig, load_split
     from vpcnet.evaluate import evaluate_model, pick_drive_crops, pick_partials, weights_meta
     from vpcnet.weights import load_model, shipped_path
@@ -198,7 +198,7 @@ def main(argv: list[str] | None = None) -> int:
               f"seeds 1,000,000+k) at equal steps and batch, scored on the same partials: {scored} A row with "
               "`sim_drives` 0 and another `seed` is the shipped recipe and data retrained from another seed: its "
               "ratio is the spread retraining alone gives, against which a drive-mix ratio is read."]
-    write_report(Path(args.out), table, per, "per_partial.csv", md, prov)
+    write_table_report(Path(args.out), table, per, "per_partial.csv", md, prov)
     return 0
 
 

@@ -18,6 +18,7 @@ from pathlib import Path
 import pandas as pd
 
 from harness.stats import paired_comparison
+from kitti_io.atomic import atomic_write_text
 from kitti_io.provenance import provenance, provenance_markdown
 
 POSE_COLUMNS = {"heading_err_360": "heading mod 360 (deg)", "heading_err_180": "heading mod 180 (deg)",
@@ -68,8 +69,8 @@ def main(argv=None) -> int:
         lines += _rows(result[protocol], "pairs", protocol, REG_COLUMNS)
     prov = provenance({"a": args.a, "b": args.b, "pose": args.pose, "registration": args.registration})
     text = "\n".join(lines) + "\n" + provenance_markdown(prov)
-    (out / "table.md").write_text(text)
-    (out / "table.json").write_text(json.dumps({**prov, "result": result}, indent=1) + "\n")
+    atomic_write_text(out / "table.md", text)
+    atomic_write_text(out / "table.json", json.dumps({**prov, "result": result}, indent=1) + "\n")
     print(text)
     return 0
 

@@ -20,8 +20,6 @@ import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "scripts"))
 
 MERGES = {"truth": None, "truth + input, fps": "fps", "truth + input, thin": "thin", "truth + input, swap": "swap"}
 
@@ -63,8 +61,8 @@ def main(argv: list[str] | None = None) -> int:
     import pandas as pd
     import torch
 
+    from harness.script_support import METRICS, ratio_cells, write_table_report
     from kitti_io.provenance import provenance
-    from refiner_merge import METRICS, ratio_cells, write_report
     from vpcnet.data import DataConfig, load_split
     from vpcnet.evaluate import KIND_NAMES, completion_scores, pick_partials
 
@@ -101,7 +99,7 @@ def main(argv: list[str] | None = None) -> int:
           "keeping the measured points costs a perfect completion. CD-L1 and CD-L2 x10^3, EMD x10^2 (also by kind "
           "of partial), Fidelity x10^3; the EMD ratio to `truth` alone with a 95% interval over shapes. PCN's "
           "validation EMD is 3.05 (results/training/refiner_merge/table.md)."]
-    write_report(Path(args.out), table, per, "per_partial.csv", md, prov)
+    write_table_report(Path(args.out), table, per, "per_partial.csv", md, prov)
     return 0
 
 

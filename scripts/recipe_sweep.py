@@ -26,8 +26,10 @@ from pathlib import Path
 
 import numpy as np
 
+from harness.script_support import validation_scores
+from kitti_io.atomic import atomic_open, atomic_savefig, atomic_to_csv
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 OUT = REPO / "results" / "training" / "recipe"
 
@@ -91,12 +93,10 @@ def lr_range(cfg, out: Path, n: int, lo: float = 1e-6, hi: float = 1e-1) -> Path
         rows.append({"step": step + 1, "lr": lr, "loss": float(loss.detach())})
         if not np.isfinite(rows[-1]["loss"]) or rows[-1]["loss"] > 20 * rows[0]["loss"]:
             break
-    tmp = out.with_suffix(".tmp")
-    with open(tmp, "w", newline="") as f:
+    with atomic_open(out, "w", newline="") as f:
         w = csv.DictWriter(f, fieldnames=["step", "lr", "loss"])
         w.writeheader()
         w.writerows(rows)
-    tmp.replace(out)
     return out
 
 
@@ -119,7 +119,8 @@ def final_metrics(runs: Path, steps: int, bn_batches: int = 200) -> Path:
     """The final output of every finished run on the validation split, as `vpcnet eval` scores the test split:
     CD-L1, CD-L2 (x10^3), EMD (x10^2) and Fidelity (x10^3) of the refined output (the dense one for networks
     without a refiner) on 2 partials (LiDAR, depth) of each of the 64 validation shapes, after the precise-BN
-    recalibration that export applies (`bn_batches` training batches, seed 777). The validation curve of
+    recalibration that export applies (`bn_batches` training batches, seed 777;
+    :func:`harness.script_support.validation_scores`). The validation curve of
     `vpcnet train` scores only the dense output, before the refiner, so the refiner variants are compared
     here. RUNS/final.csv, one row per run, continued on a re-run."""
     import pandas as pd
@@ -135,30 +136,8 @@ def final_metrics(runs: Path, steps: int, bn_batches: int = 200) -> Path:
         if scores is None:
             continue
         rows.append({"variant": name, **scores})
-        pd.DataFrame(rows).to_csv(out, index=False)
+        atomic_to_csv(pd.DataFrame(rows), out)
     return out
-
-
-def validation_scores(ckpt: Path, name: str, bn_batches: int = 200) -> dict | None:
-    """Mean CD-L1, CD-L2, EMD, Fidelity and the partial count of a finished run's final output on its
-    validation split (as :func:`final_metrics` describes), or None while the run is unfinished."""
-    import torch
-
-    from vpcnet.data import load_split
-    from vpcnet.evaluate import evaluate_model, pick_partials
-    from vpcnet.train import TrainConfig, load_checkpoint, recalibrate_batchnorm
-    from vpcnet.weights import load_model
-
-    state = load_checkpoint(ckpt)
-    cfg = TrainConfig.from_dict(json.loads(state["train_config"]))
-    if int(state["step"]) < cfg.steps:
-        return None
-    torch.manual_seed(0)
-    model, _ = load_model(ckpt)
-    recalibrate_batchnorm(model, load_split(cfg.data, "train"), cfg, bn_batches, seed=777)
-    val = load_split(cfg.data, "val")
-    per = evaluate_model(model, name, val, pick_partials(val, 64, 2))
-    return {**{k: round(float(per[k].mean()), 4) for k in ("cd_l1", "cd_l2", "emd", "fidelity")}, "partials": len(per)}
 
 
 def report(runs: Path, steps: int, argv: list[str]) -> None:
@@ -179,7 +158,7 @@ def report(runs: Path, steps: int, argv: list[str]) -> None:
         sec = tr.set_index("step")["seconds"]
         va["seconds"] = [sec.get(s, np.nan) for s in va["step"]]
         va["samples"] = va["step"] * ov.get("batch", 8)
-        va.to_csv(OUT / f"val_{name}.csv", index=False)
+        atomic_to_csv(va, OUT / f"val_{name}.csv")
         last = va.iloc[-1]
         rows.append({"variant": name, "options": options_of(ov), "steps": int(last["step"]),
                      "samples": int(last["samples"]), "seconds": round(float(last["seconds"]), 1),
@@ -193,9 +172,9 @@ def report(runs: Path, steps: int, argv: list[str]) -> None:
     for a, x in zip(ax, ("step", "training samples", "training seconds (this sweep's load)")):
         a.set_xlabel(x); a.set_ylabel("val CD-L1 dense x10^3"); a.grid(alpha=0.3)
     ax[0].legend(fontsize=7)
-    fig.tight_layout(); fig.savefig(OUT / "curves.png", dpi=90); plt.close(fig)
+    fig.tight_layout(); atomic_savefig(fig, OUT / "curves.png", dpi=90); plt.close(fig)
     table = pd.DataFrame(rows)
-    table.to_csv(OUT / "table.csv", index=False)
+    atomic_to_csv(table, OUT / "table.csv")
     lines = ["# Short-budget recipe comparison (VPC-Net, cpu preset, procedural validation split)", "",
              f"Each variant changes one thing of the paper's recipe; {steps} steps of batch 8 unless stated "
              "(batch variants: equal training samples). Validation: CD-L1 (x10^3) of the dense output and EMD "
@@ -204,20 +183,20 @@ def report(runs: Path, steps: int, argv: list[str]) -> None:
         lines += [table.to_markdown(index=False), ""]
     if (runs / "final.csv").is_file():
         fin = pd.read_csv(runs / "final.csv")
-        fin.to_csv(OUT / "final.csv", index=False)
+        atomic_to_csv(fin, OUT / "final.csv")
         lines += ["Final output on the validation split (refined output; `vpcnet eval`'s metrics on 128 validation "
                   "partials after precise BN; CD x10^3, EMD x10^2, Fidelity x10^3):", "",
                   fin.to_markdown(index=False), ""]
     if (runs / "lr_range.csv").is_file():
         lr = pd.read_csv(runs / "lr_range.csv")
         lr["smooth"] = lr["loss"].ewm(alpha=0.05).mean()
-        lr.to_csv(OUT / "lr_range.csv", index=False)
+        atomic_to_csv(lr, OUT / "lr_range.csv")
         best = lr.loc[lr["smooth"].idxmin()]
         lines += [f"Range test: smoothed loss lowest at lr {best['lr']:.2e} (step {int(best['step'])} of "
                   f"{len(lr)}); the usual pick is a tenth of it.", ""]
         f2, a2 = plt.subplots(figsize=(6, 4))
         a2.semilogx(lr["lr"], lr["smooth"]); a2.set_xlabel("lr"); a2.set_ylabel("train loss (EWM 0.05)")
-        a2.grid(alpha=0.3); f2.tight_layout(); f2.savefig(OUT / "lr_range.png", dpi=90); plt.close(f2)
+        a2.grid(alpha=0.3); f2.tight_layout(); atomic_savefig(f2, OUT / "lr_range.png", dpi=90); plt.close(f2)
     write_report(OUT / "README.md", lines, {"steps": steps, "runs": str(runs)}, argv)
 
 

@@ -20,46 +20,17 @@ from __future__ import annotations
 
 import argparse
 import dataclasses
-import json
 import sys
 from pathlib import Path
 
+from harness.script_support import METRICS, ratio_cells, write_table_report
+
 REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
 
 SETTINGS = {"fps": {"refine_with_input": True, "merge": "fps"},
             "thin": {"refine_with_input": True, "merge": "thin"},
             "swap": {"refine_with_input": True, "merge": "swap"},
             "dense (no input)": {"refine_with_input": False}}
-METRICS = ("cd_l1", "cd_l2", "emd", "fidelity")
-
-
-def ratio_cells(mine, ref, metrics, suffix: str) -> dict:
-    """``"{m} {suffix}"`` -> "ratio [lo, hi]" of mean(mine[m]) / mean(ref[m]) over the partials both hold (frames
-    indexed by (seed, partial)), 95% intervals over shapes (:func:`harness.stats.ratio_of_means_ci`)."""
-    from harness.stats import ratio_of_means_ci
-
-    both = mine.join(ref, suffixes=("", "_ref"), how="inner")
-    cells = {}
-    for m in metrics:
-        iv = ratio_of_means_ci(both[m], both[f"{m}_ref"], both.index.get_level_values("seed"))
-        cells[f"{m} {suffix}"] = f"{iv.estimate:.3f} [{iv.lo:.3f}, {iv.hi:.3f}]"
-    return cells
-
-
-def write_report(out: Path, table, per, per_name: str, head: list[str], prov: dict) -> None:
-    """table.csv, ``per_name`` (the per-partial rows), table.md (``head``, the table, the provenance) and
-    provenance.json into ``out``, each written atomically; the table printed."""
-    from kitti_io.atomic import atomic_to_csv, atomic_write_text
-    from kitti_io.provenance import provenance_markdown
-
-    out.mkdir(parents=True, exist_ok=True)
-    atomic_to_csv(table, out / "table.csv")
-    atomic_to_csv(per, out / per_name)
-    md = [*head, "", table.to_markdown(index=False), "", provenance_markdown(prov)]
-    atomic_write_text(out / "table.md", "\n".join(md) + "\n")
-    atomic_write_text(out / "provenance.json", json.dumps(prov, indent=1) + "\n")
-    print(table.to_string(index=False))
 
 
 def file_label(path: str) -> str:
@@ -169,7 +140,7 @@ def main(argv: list[str] | None = None) -> int:
           f"{ref_info['name']}, on {len(idx)} partials of {min(args.shapes, len(split.gt))} {args.split} shapes. "
           "CD-L1 and CD-L2 x10^3, EMD x10^2, Fidelity x10^3; ratios to the reference with 95% intervals over "
           "shapes" + (f", and of each later weights to {names[0]} under the same setting." if many else ".")]
-    write_report(Path(args.out), table, per, "per_shape.csv", md, prov)
+    write_table_report(Path(args.out), table, per, "per_shape.csv", md, prov)
     return 0
 
 

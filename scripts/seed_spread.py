@@ -23,11 +23,9 @@ import itertools
 import sys
 from pathlib import Path
 
-REPO = Path(__file__).resolve().parents[1]
-sys.path.insert(0, str(REPO))
-sys.path.insert(0, str(REPO / "scripts"))
+from harness.script_support import METRICS, ratio_cells, write_table_report
 
-METRICS = ("cd_l1", "cd_l2", "emd", "fidelity")
+REPO = Path(__file__).resolve().parents[1]
 SPLITS = ("val", "test")
 
 
@@ -55,9 +53,7 @@ def spread_rows(per, metrics=METRICS) -> list[dict]:
 
 def pairing_rows(per, a: str, b: str, metrics=METRICS) -> list[dict]:
     """Every seed of model ``a`` against every seed of model ``b``, per split: mean(a) / mean(b) over the
-    partials both hold, with 95% intervals over shapes (``refiner_merge.ratio_cells``)."""
-    from refiner_merge import ratio_cells
-
+    partials both hold, with 95% intervals over shapes (``harness.script_support.ratio_cells``)."""
     rows = []
     for split, sub in per.groupby("split", sort=False):
         seeds_a = sorted(sub.loc[sub["model"] == a, "train_seed"].unique())
@@ -115,7 +111,6 @@ def main(argv: list[str] | None = None) -> int:
     from kitti_io.atomic import atomic_to_csv, atomic_write_text
     from kitti_io.errors import DataError
     from kitti_io.provenance import provenance, provenance_markdown
-    from refiner_merge import ratio_cells, write_report
     from vpcnet.data import DataConfig, load_split
     from vpcnet.evaluate import evaluate_model, pick_partials, weights_meta
     from vpcnet.weights import load_model, shipped_path
@@ -184,7 +179,7 @@ def main(argv: list[str] | None = None) -> int:
             "not what the seed gives; the seed's own spread is the second table.", "",
             "## Spread over seeds, (max - min) / mean of the seeds' means", "",
             spread.to_markdown(index=False), "", "## Each seed", ""]
-    write_report(Path(args.out), table, per, "per_partial.csv", head, prov)
+    write_table_report(Path(args.out), table, per, "per_partial.csv", head, prov)
     md = [f"# {pair[0]} / {pair[1]} at every pairing of their seeds", "",
           f"Ratio of means over the same partials with a 95% interval over shapes, for every seed of {pair[0]} "
           f"against every seed of {pair[1]}; the range over the pairings is what a claim that one beats the "

@@ -1,12 +1,9 @@
 """scripts/convergence.py: the doubling criterion on hand-made scores."""
-import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from convergence import FLAT, doubling_table, score_runs  # noqa: E402
+from convergence import FLAT, doubling_table, score_runs
 
 
 def test_doubling_gains_and_verdicts_by_hand():

@@ -1,13 +1,10 @@
 """scripts/drive_mix.py: how weights files are named and paired with the shipped weights of their network."""
 import shutil
-import sys
-from pathlib import Path
 
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from drive_mix import label_of, main  # noqa: E402
-from vpcnet.weights import load_model, shipped_path  # noqa: E402
+from drive_mix import label_of, main
+from vpcnet.weights import load_model, shipped_path
 
 
 def test_a_copy_is_named_by_its_file_and_the_shipped_file_as_shipped(tmp_path):

@@ -1,11 +1,8 @@
 """scripts/oracle_merge.py: the refiner merges applied to a known 'true shape'."""
-import sys
-from pathlib import Path
 
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from oracle_merge import MERGES, oracle_outputs  # noqa: E402
+from oracle_merge import MERGES, oracle_outputs
 
 
 def test_merges_of_a_grid_with_an_input_layer_above_its_left_half():

@@ -207,13 +207,12 @@ def _pose_args(argv):
 @pytest.mark.parametrize("extra, match", [
     (["--model", "bogus"], "unknown --model 'bogus'"),
     (["--yaw-offsets", "a,b"], "expected comma-separated numbers"),
-    (["--weights", "w.pt"], "does not apply"),
-    (["--box-source", "nonsense"], "unknown --box-source")])
+    (["--weights", "w.pt"], "does not apply")])
 def test_cmd_pose_refuses_bad_options(tmp_path, extra, match):
     from harness.pose_cli import cmd_pose
 
     args = _pose_args(["pose", "--seq", "sim_00", "--out", str(tmp_path / "o"), *extra])
-    assert args.box_source in ("estimated", "nonsense") and args.model in (None, "bogus")
+    assert args.box_source == "estimated" and args.model in (None, "bogus")
     with pytest.raises(DataError, match=match):
         cmd_pose(args, None)
     assert not (tmp_path / "o").exists()
@@ -225,6 +224,8 @@ def test_cmd_pose_refuses_bad_options(tmp_path, extra, match):
     (["--free-space-cell", "0"], "--free-space-cell must be > 0, got 0.0"),
     (["--min-align-points", "2"], "--min-align-points must be >= 3, got 2"),
     (["--batch", "0"], "--batch must be >= 1, got 0"),
+    (["--box-source", "nonsense"], "unknown --box-source 'nonsense'; choose one of gt, noisy, estimated, detected"),
+    (["--noise-xy", "-1"], "--noise-xy and --noise-yaw must be >= 0"),
     (["--box-source", "detected", "--detect-yaw", "-5"], "--detect-yaw must be >= 0, got -5.0")])
 def test_cmd_pose_leaves_the_values_to_the_configuration(tmp_path, extra, text):
     from harness.pose_cli import cmd_pose

@@ -1,12 +1,9 @@
 """scripts/refiner_merge.py: the table of several weights under each refiner input, on hand-made scores."""
-import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from refiner_merge import METRICS, SETTINGS, file_label, merge_table  # noqa: E402
+from refiner_merge import METRICS, SETTINGS, file_label, merge_table
 
 
 def _rows(model, values):

@@ -69,6 +69,7 @@ def test_the_cli_reports_a_setting_error_as_one_line_naming_the_option(tmp_path,
 
 
 def _configurations():
+    from harness.box_sources import BoxSource
     from harness.completeness import CompletenessConfig
     from harness.detection import DetectionParams
     from harness.overlap import VisibleParams
@@ -78,7 +79,7 @@ def _configurations():
 
     return {"CompletenessConfig": CompletenessConfig, "VisibleParams": VisibleParams, "ShapeConfig": ShapeConfig,
             "PoseConfig": PoseConfig, "RefineParams": RefineParams, "RobustnessConfig": RobustnessConfig,
-            "DetectionParams": DetectionParams}
+            "DetectionParams": DetectionParams, "BoxSource": BoxSource}
 
 
 @pytest.mark.parametrize("config, kwargs, field_text, option_text", [
@@ -115,6 +116,10 @@ def _configurations():
     ("DetectionParams", {"yaw_offset_deg": -5.0}, "yaw_offset_deg must be >= 0, got -5.0",
      "--detect-yaw must be >= 0, got -5.0"),
     ("DetectionParams", {"seed": -1}, "seed must be >= 0, got -1", "--detect-seed must be >= 0, got -1"),
+    ("BoxSource", {"name": "lidar"}, "unknown name 'lidar'; choose one of gt, noisy, estimated, detected",
+     "unknown --box-source 'lidar'; choose one of gt, noisy, estimated, detected"),
+    ("BoxSource", {"name": "noisy", "sigma_yaw_deg": -1.0}, "sigma_xy and sigma_yaw_deg must be >= 0",
+     "--noise-xy and --noise-yaw must be >= 0"),
 ])
 def test_every_configuration_names_the_field_in_the_library_and_the_option_on_the_command_line(
         config, kwargs, field_text, option_text):

@@ -1,14 +1,11 @@
 """scripts/seed_spread.py: the spread over training seeds and every pairing of two networks' seeds."""
 import shutil
-import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "scripts"))
-from seed_spread import main, over_seed_rows, pairing_rows, spread_rows  # noqa: E402
-from vpcnet.weights import shipped_path  # noqa: E402
+from seed_spread import main, over_seed_rows, pairing_rows, spread_rows
+from vpcnet.weights import shipped_path
 
 
 def _per():
