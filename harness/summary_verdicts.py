@@ -107,6 +107,18 @@ def shape_caveat(summary: dict) -> str:
             "and are scored in the labelled box's frame, so each score holds the box's error as well as the shape's.")
 
 
+def _template_baselines(models: dict, paired: dict, rows, m: str, col: str, est) -> list[Against]:
+    """The fixed and the fitted template as baselines of model ``m`` (where they are rows of the run): paired
+    differences of ``col`` from ``paired``, against ``template_fit`` from ``rows`` when the summary has none."""
+    out = []
+    if "template" in models and m != "template":
+        out.append(Against("the template", est("template"), _get(paired, "vs template", m, col, "difference_mean")))
+    if "template_fit" in models and m not in ("template_fit", "template"):
+        diff = _get(paired, "vs template_fit", m, col, "difference_mean") or _paired_with(rows, m, "template_fit", col)
+        out.append(Against("the fitted template", est("template_fit"), diff))
+    return out
+
+
 def shape_verdicts(summary: dict, rows: pd.DataFrame | None = None) -> dict[str, dict]:
     """Model -> its verdict on the mean hidden recall @0.02 (higher is better) against the input crop, the
     template and, when it is a row, the fitted template, as paired per-crop differences over tracks
@@ -126,13 +138,7 @@ def shape_verdicts(summary: dict, rows: pd.DataFrame | None = None) -> dict[str,
         against = []
         if "input" in models and m != "input":
             against.append(Against("the input crop", est("input"), _get(paired, "vs input", m, col, "difference_mean")))
-        if "template" in models and m != "template":
-            against.append(Against("the template", est("template"),
-                                   _get(paired, "vs template", m, col, "difference_mean")))
-        if "template_fit" in models and m not in ("template_fit", "template"):
-            diff = _get(paired, "vs template_fit", m, col, "difference_mean") or _paired_with(rows, m, "template_fit",
-                                                                                             col)
-            against.append(Against("the fitted template", est("template_fit"), diff))
+        against += _template_baselines(models, paired, rows, m, col, est)
         missing = () if "template" in models else ("the template (add `template` to `--model`)",)
         out[m] = verdict(f"the {m} completions", f"hidden recall @{tau:g} mean", est(m), against,
                          _tracks(against, _get(models, m, "tracks")), lower_is_better=False, missing=missing,
@@ -182,13 +188,7 @@ def pose_verdicts(summary: dict, rows: pd.DataFrame | None = None) -> dict[str, 
         if "partial" in models:
             against.append(Against("the unrefined start box `partial`", est("partial"),
                                    _get(paired, "vs partial", m, col, "difference_mean")))
-        if "template" in models and m != "template":
-            against.append(Against("the template", est("template"),
-                                   _get(paired, "vs template", m, col, "difference_mean")))
-        if "template_fit" in models and m not in ("template_fit", "template"):
-            diff = _get(paired, "vs template_fit", m, col, "difference_mean") or _paired_with(rows, m, "template_fit",
-                                                                                             col)
-            against.append(Against("the fitted template", est("template_fit"), diff))
+        against += _template_baselines(models, paired, rows, m, col, est)
         bases = [b for b in ("partial", "template", "template_fit") if b in models and b != m]
         flips = (f"Flipped (heading mod 360 off by more than 90 deg): {flipped(m)} of crops ("
                  + ", ".join(f"{b} {flipped(b)}" for b in bases) + ").")
