@@ -10,7 +10,7 @@ cache under a temporary folder, on:
 - the simulated drive ``sim_00`` (made in the simulation cache first if it is not there, outside the
   timing), the first 10, 25, 50 and 100 frames.
 
-It reads each run's ``timings.json`` (:func:`harness.timing.read_timings`: load / complete / icp /
+It reads each run's ``timings.json`` (:func:`harness.runs.timing.read_timings`: load / complete / icp /
 write, wall seconds and peak resident memory) and writes ``results/bench/harness_stages.md``: the
 stages of the largest run of each sequence, the stages against the number of frames, and the fitted
 exponent ``b`` of ``time ~ frames^b`` (least-squares slope in log-log), so that growth faster than
@@ -34,7 +34,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.timing import STAGES, read_timings
+from harness.runs.timing import STAGES, read_timings
 from kitti_io.atomic import atomic_write_text
 from kitti_io.provenance import write_report
 
@@ -180,7 +180,7 @@ def main(argv=None) -> int:
           + f"Each run is the whole `harness registration` command (shipped cpu-preset VPC-Net, labelled boxes, "
           f"figures on, `--workers {args.workers}`, torch's default threads) in its own process, with a fresh "
           "output folder and completion cache. Stage numbers come from the run's `timings.json` "
-          "(`harness.timing`): load = opening the sequence and cutting the crops, complete = reading the weights "
+          "(`harness.runs.timing`): load = opening the sequence and cutting the crops, complete = reading the weights "
           "and completing the crops, icp = registering the pairs, write = tables, figures and summaries. Peak RSS "
           "is the process's high-water mark (VmHWM). Load average at the end: "
           f"{os.getloadavg()[0]:.1f} on {os.cpu_count()} cores (other work on the machine inflates every time here).",

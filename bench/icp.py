@@ -1,15 +1,15 @@
 """ICP per pair: the harness's Open3D point-to-point ICP beside small_gicp's ICP and GICP (not a test).
 
-Part 1, real pairs. Every adjacent-frame pair of the same track (``harness.inputs.load_crops``, interval
+Part 1, real pairs. Every adjacent-frame pair of the same track (``harness.inputs.crops.load_crops``, interval
 1, class Car) of the KITTI tracking 0000 sample is registered by each method on the SAME inputs: the
 partial crops, and their completions (shipped VPC-Net, cpu preset, made in each crop's labelled box as
 the harness's default ``--box-source gt`` does). Errors against the motion of the labelled boxes, with
-the harness's definitions (``harness.rotations.gt_motion``, ``rotation_error_deg`` = geodesic angle
+the harness's definitions (``harness.metrics.rotations.gt_motion``, ``rotation_error_deg`` = geodesic angle
 from quaternions, ``translation_error``). Every method gets the harness protocol: each cloud moved to
 its own centroid, identity start, max correspondence distance 0.05 m, at most 100 iterations, the
 estimate expressed back in sensor coordinates. Methods:
 
-- ``open3d p2p``: ``harness.icp.register_icp`` itself (Open3D, 1 thread, stops at relative fitness /
+- ``open3d p2p``: ``harness.protocols.icp.register_icp`` itself (Open3D, 1 thread, stops at relative fitness /
   RMSE change < 1e-6);
 - ``small_gicp ICP`` / ``small_gicp GICP``: ``small_gicp.align(target, source, target_tree, ...)`` on
   ``small_gicp.PointCloud`` inputs with NO voxel downsampling (the numpy overload of ``align``
@@ -43,8 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.icp import MIN_POINTS, register_icp
-from harness.rotations import gt_motion, rotation_error_deg, translation_error
+from harness.metrics.rotations import gt_motion, rotation_error_deg, translation_error
+from harness.protocols.icp import MIN_POINTS, register_icp
 from kitti_io.provenance import write_report
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
@@ -72,7 +72,7 @@ def _back(T: np.ndarray, mu_s: np.ndarray, mu_t: np.ndarray) -> tuple[np.ndarray
 
 
 def open3d_p2p(src, tgt, max_iter: int = MAX_ITER):
-    """The harness's ICP (harness.icp.register_icp, 1 Open3D thread)."""
+    """The harness's ICP (harness.protocols.icp.register_icp, 1 Open3D thread)."""
     est = register_icp(src, tgt, MAX_DIST, max_iter)
     return est.R, est.t, {"fitness": est.fitness}
 
@@ -131,7 +131,7 @@ def methods(threads: int) -> dict:
 
 def _kitti_pairs(seq: str, root, max_pairs: int | None):
     """[(key, partial_a, partial_b, box_a, box_b)] of a drive, and a description."""
-    from harness.inputs import load_crops
+    from harness.inputs.crops import load_crops
     from kitti_io.sequences import open_sequence
     from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
     drive = open_sequence(seq, root, make_sim=ensure_sim_drive)
@@ -289,7 +289,7 @@ def harness_check(res_partial: dict, res_complete: dict | None, pairs, ref: str,
 
     import pandas as pd
 
-    from harness.box_sources import is_labelled
+    from harness.inputs.box_sources import is_labelled
 
     base = REPO / "results" / seq / "registration"
     path = None

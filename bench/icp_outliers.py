@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 
 import icp as B  # bench/icp.py: the same pairs and the same method wrappers
-from harness.rotations import gt_motion, rotation_error_deg, translation_error
+from harness.metrics.rotations import gt_motion, rotation_error_deg, translation_error
 from kitti_io.provenance import write_report
 
 REPO = Path(__file__).resolve().parents[1]

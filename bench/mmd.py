@@ -1,7 +1,7 @@
-"""Exact Minimal Matching Distance (harness.mmd) at the KITTI evaluation size, beside brute force (not a test).
+"""Exact Minimal Matching Distance (harness.metrics.mmd) at the KITTI evaluation size, beside brute force (not a test).
 
 Data (deterministic, canonical frame, car length 1):
-- references: the 200 complete shapes of the procedural test split (``harness.references.
+- references: the 200 complete shapes of the procedural test split (``harness.inputs.references.
   procedural_references``: seeds 20,000,000..20,000,199, 2,048 FPS points each) and, for each, 4 variants:
   every coordinate axis scaled by its own factor uniform in [0.94, 1.06] and Gaussian jitter of sigma
   0.002 on every point (rng seeded by (shape, variant)): 1,000 references of 2,048 points, variant v of
@@ -32,7 +32,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from _common import load_average, load_note
-from harness.mmd import ReferenceIndex, chamfer_pair, mmd, mmd_brute_force
+from harness.metrics.mmd import ReferenceIndex, chamfer_pair, mmd, mmd_brute_force
 from kitti_io.provenance import write_report
 
 REPO = Path(__file__).resolve().parents[1]
@@ -40,7 +40,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 def bench_references(n: int = 1000, base: int = 200) -> np.ndarray:
     """(n, 2048, 3) float32: ``base`` procedural test shapes and scaled/jittered variants (module docstring)."""
-    from harness.references import procedural_references
+    from harness.inputs.references import procedural_references
 
     shapes = procedural_references(base)
     out = [shapes]
@@ -57,7 +57,7 @@ def bench_references(n: int = 1000, base: int = 200) -> np.ndarray:
 
 def bench_completions(n: int = 2500, points: int = 1024, base: int = 500) -> np.ndarray:
     """(n, points, 3) float32: noisy variants of ``base`` validation-split cars (module docstring)."""
-    from harness.references import procedural_references
+    from harness.inputs.references import procedural_references
 
     shapes = procedural_references(base, seed_base=10_000_000)
     out = []
@@ -88,8 +88,8 @@ def _git() -> str:
 
     rev = run("rev-parse", "HEAD")
     dirty = bool(run("status", "--porcelain", "--untracked-files=no"))
-    mine = ["harness/mmd.py", "harness/mmd_bounds.py", "harness/mmd_index.py", "harness/mmd_search.py",
-            "harness/references.py", "bench/mmd.py"]
+    mine = ["harness/metrics/mmd.py", "harness/metrics/mmd_bounds.py", "harness/metrics/mmd_index.py",
+            "harness/metrics/mmd_search.py",             "harness/inputs/references.py", "bench/mmd.py"]
     untracked = [f for f in mine if not run("ls-files", f)]
     return (f"git rev-parse HEAD: {rev}; tracked files modified: {'yes' if dirty else 'no'}"
             + (f"; not yet committed: {', '.join(untracked)}" if untracked else ""))
@@ -148,7 +148,7 @@ def report(args, n_refs: int, t_refs: float, rows: list[tuple], checks: list[str
            load_end: str, busy: str) -> list[str]:
     """The Markdown lines of the report: machine and data, the timing table, the stages, the agreement."""
     w = args.workers
-    md = ["# Exact MMD (harness.mmd) against brute force", "",
+    md = ["# Exact MMD (harness.metrics.mmd) against brute force", "",
           f"{os.cpu_count()} cores; load average (1, 5, 15 min) at the start {load_start}, at the end {load_end} "
           "(other work shares this machine: a load above 2 means the cores were shared and the times are "
           "inflated). " + _versions() + ".",

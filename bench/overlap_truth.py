@@ -11,9 +11,9 @@ the sample lies within the scanner's vertical field of view (between the lowest 
 -24.8 to +2.0 deg) and its maximum range (120 m): the area a perfect HDL-64E of that field of view would
 observe, whatever its return probabilities (glass, dark paint and dropout lose returns, not area).
 
-The estimators (``harness.overlap.visible_overlap``, the default ``visible``, and the old ``coverage``,
-``harness.completeness.overlap_ratio``) are run on two surfaces placed in the labelled box: the
-completion of the shipped VPC-Net (``harness.completions``, cached as ``harness completeness`` caches it)
+The estimators (``harness.metrics.overlap.visible_overlap``, the default ``visible``, and the old ``coverage``,
+``harness.protocols.completeness.overlap_ratio``) are run on two surfaces placed in the labelled box: the
+completion of the shipped VPC-Net (``harness.completion.completer``, cached as ``harness completeness`` caches it)
 and the true shape (``gt/<track_id>.npy``, 16,384 canonical points, thinned to the completion's 1,024 by
 farthest point sampling): the second separates the estimator's own error from the completion's.
 
@@ -132,7 +132,7 @@ def load_crops_with_truth(drive, frames: list[int] | None, samples: int, cache: 
     import open3d as o3d
     from tqdm import tqdm
 
-    from harness.inputs import load_crops
+    from harness.inputs.crops import load_crops
     from kitti_io.canonical import from_canonical
     from kitti_io.sim.drive import RATE_HZ, frame_scene
     from kitti_io.sim.street import VEHICLE_ID_BASE
@@ -175,8 +175,8 @@ def load_crops_with_truth(drive, frames: list[int] | None, samples: int, cache: 
 
 def surfaces(drive, crops: dict, keys: list, cache: Path, progress: bool = True) -> dict[str, list[np.ndarray]]:
     """{"vpcnet": completions, "gt": true shapes (1,024 FPS points)} per crop of ``keys``, velodyne frame."""
-    from harness.box_sources import BoxSource
-    from harness.completions import complete_cached, make_completer
+    from harness.completion.completer import complete_cached, make_completer
+    from harness.inputs.box_sources import BoxSource
     from kitti_io.canonical import from_canonical
     from vpcnet.fps import farthest_point_sampling
 
@@ -197,8 +197,8 @@ def surfaces(drive, crops: dict, keys: list, cache: Path, progress: bool = True)
 
 def estimate(partial: np.ndarray, surface: np.ndarray, params=None) -> dict:
     """Both estimators on one crop: {visible, visible_vis, visible_fp, coverage}."""
-    from harness.completeness import overlap_ratio
-    from harness.overlap import visible_overlap
+    from harness.metrics.overlap import visible_overlap
+    from harness.protocols.completeness import overlap_ratio
 
     v = visible_overlap(partial, surface, params=params)
     return {"visible": v.ratio, "visible_vis": v.visible, "visible_fp": v.footprint,
@@ -230,7 +230,7 @@ def _fmt(t: pd.DataFrame) -> str:
 
 
 def main(argv=None) -> int:
-    from harness.overlap import ScanGrid, VisibleParams
+    from harness.metrics.overlap import ScanGrid, VisibleParams
     from kitti_io.provenance import write_report
     from kitti_io.sequences import open_sequence
 
@@ -243,7 +243,7 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(REPO / "results" / "overlap"))
     ap.add_argument("--quiet", action="store_true")
     args = ap.parse_args(argv)
-    from harness.inputs import parse_frames
+    from harness.inputs.crops import parse_frames
 
     t0 = time.time()
     from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
@@ -278,12 +278,13 @@ def main(argv=None) -> int:
           f"vehicle mesh's area that the sensor sees through the frame's whole scene, by ray casting "
           f"{args.samples} uniform mesh samples per crop (seen: the first hit is the vehicle within {HIT_TOL} m "
           "of the sample, inside the HDL-64E's vertical field of view -24.8..+2.0 deg and 120 m).", "",
-          "Estimators: `visible` (the new default, `harness.overlap.visible_overlap`) and `coverage` (the old "
-          "one, `harness.completeness.overlap_ratio`: the share of completion points within 2 x the completion's "
+          "Estimators: `visible` (the new default, `harness.metrics.overlap.visible_overlap`) and `coverage` (the old "
+          "one, `harness.protocols.completeness.overlap_ratio`: the share of completion points within 2 x the "
+          "completion's "
           "median spacing of an input point). Surfaces: `vpcnet` = the shipped VPC-Net's completion "
           f"({completer.info.get('name')}, sha256 `{completer.fingerprint[:16]}`) in the labelled box; `gt` = "
           "the true shape in the labelled box, 1,024 FPS points of gt/<track_id>.npy (estimator error alone).", "",
-          "`visible` parameters (harness.overlap.VisibleParams, chosen on sim_00): "
+          "`visible` parameters (harness.metrics.overlap.VisibleParams, chosen on sim_00): "
           + ", ".join(f"{k} {v:g}" for k, v in asdict(params).items())
           + f"; beam grid HDL-64E (azimuth step {np.degrees(grid.azimuth_step):.4f} deg, {grid.n_rings} rings).", "",
           "Errors are estimate - truth per crop; `|err|` is the median absolute error, `err` the median signed "
@@ -291,7 +292,8 @@ def main(argv=None) -> int:
           "for `visible` on the VPC-Net completions.", "",
           f"Worst bin of `visible`: {worst['vpcnet']:.3f} on VPC-Net completions, {worst['gt']:.3f} on the true "
           f"shapes ({'met' if worst['vpcnet'] <= TARGET else 'NOT met'} on VPC-Net).", "",
-          "How the parameters were chosen (on this drive only, never on real KITTI data; harness/overlap.py): each "
+          "How the parameters were chosen (on this drive only, never on real KITTI data; harness/metrics/overlap.py): "
+          "each "
           "part on the true shapes against per-point ray casting on the meshes, the visibility part where its "
           "visible share matches the meshes' self-visibility, the footprint part where, applied to the exactly "
           "visible points, it matches the scene's visibility. The `gt` rows keep about +0.02 of their own: "

@@ -144,11 +144,11 @@ def compare_frames(ref: Path, other: Path) -> dict:
 def sensitivity(amp: float, frames: int = 10, seed: int = 0) -> dict:
     """What a difference of that size does to registration: the partial crops of sim_00's first ``frames``
     frames moved by uniform noise in [-amp, amp] m per coordinate (then rounded to float32, as a scan is),
-    each adjacent pair registered before and after with the harness's ICP (harness.pair_task.register_pair);
+    each adjacent pair registered before and after with the harness's ICP (harness.protocols.pair_task.register_pair);
     the changes of the partial rotation and translation errors."""
-    from harness.inputs import load_crops
-    from harness.pair_task import register_pair
-    from harness.rotations import gt_motion
+    from harness.inputs.crops import load_crops
+    from harness.metrics.rotations import gt_motion
+    from harness.protocols.pair_task import register_pair
     from kitti_io.sequences import open_sequence
     from kitti_io.sim import ensure_sim_drive
 

@@ -1,9 +1,9 @@
 """Scan-to-model registration: choosing its parameters on simulated data (not a test).
 
 Registers each vehicle between adjacent frames with a raw partial crop as the source and the completion
-of the same vehicle in the other frame as the target (:mod:`harness.scan_to_model`), and compares the
+of the same vehicle in the other frame as the target (:mod:`harness.protocols.scan_to_model`), and compares the
 variants of the protocol, built up one step at a time, with the completed-to-completed protocol
-(:func:`harness.pair_task.register_pair`) and the partial-to-partial one. Writes
+(:func:`harness.protocols.pair_task.register_pair`) and the partial-to-partial one. Writes
 ``results/bench/scan_to_model.md``.
 
 - Choosing: on ``sim_00`` only (the simulated drive, made in the sim cache on first use). Its vehicles
@@ -19,7 +19,7 @@ variants of the protocol, built up one step at a time, with the completed-to-com
   reported in a separate section that played no part in the choice.
 
 Completions: shipped ``vpcnet`` cpu weights and the ``template``, made in the ``estimated`` boxes
-(:class:`harness.box_sources.BoxSource`), cached under ``--cache``.
+(:class:`harness.inputs.box_sources.BoxSource`), cached under ``--cache``.
 
     python bench/scan_to_model.py [--pairs 300] [--workers 2] [--ego-yaw 1.5] [--kitti-root ../shared/data/kitti]
 """
@@ -40,7 +40,7 @@ REPO = Path(__file__).resolve().parents[1]
 
 # The ladder of variants, each adding one step to the one before (names as in the table).
 def variants():
-    from harness.scan_to_model import NAIVE_PARAMS, ScanToModelParams
+    from harness.protocols.scan_to_model import NAIVE_PARAMS, ScanToModelParams
 
     v = {"naive: centred, p2p, 0.05 m (6-DOF)": NAIVE_PARAMS}
     p = ScanToModelParams(dof="6", start="visible", icp_target="visible", method="point_to_point", kernel="none",
@@ -67,11 +67,11 @@ def variants():
 
 def load_pairs(seq: str, root, cache: Path) -> tuple[dict, str]:
     """Crops, estimated-box completions (vpcnet, template) and gt motion of every registrable pair."""
-    from harness.box_sources import BoxSource
-    from harness.completions import complete_cached, make_completer
-    from harness.icp import MIN_POINTS
-    from harness.inputs import load_crops
-    from harness.rotations import gt_motion
+    from harness.completion.completer import complete_cached, make_completer
+    from harness.inputs.box_sources import BoxSource
+    from harness.inputs.crops import load_crops
+    from harness.metrics.rotations import gt_motion
+    from harness.protocols.icp import MIN_POINTS
     from kitti_io.sequences import open_sequence
     from kitti_io.sim import ensure_sim_drive  # a sim_NN name: made in the cache on first use
     drive = open_sequence(seq, root, make_sim=ensure_sim_drive)
@@ -116,8 +116,8 @@ def _yawm(deg: float) -> np.ndarray:
 
 def _job(args):
     """One pair, one model, one protocol ('c2c': completed-to-completed and partial-partial)."""
-    from harness.pair_task import register_pair
-    from harness.scan_to_model import register_pair_scan_to_model
+    from harness.protocols.pair_task import register_pair
+    from harness.protocols.scan_to_model import register_pair_scan_to_model
 
     key, model, params, ego_yaw = args
     tid, fa, fb = key
@@ -163,7 +163,8 @@ def table(res, models, names, refs=True) -> list[str]:
         if refs:
             for d in ("completed-completed", "partial-partial"):
                 m, a, t = res[(model, "reference", d)]
-                lines.append(f"| reference: {d} (harness.pair_task) | {model} | a -> b | {m:.2f} | {a:.2f} | {t:.3f} |")
+                lines.append(f"| reference: {d} (harness.protocols.pair_task) | {model} | a -> b | {m:.2f} | {a:.2f} "
+                             f"| {t:.3f} |")
         for name in names:
             for d in ("ab", "ba", "best"):
                 m, a, t = res[(model, name, d)]
@@ -182,7 +183,7 @@ def main(argv=None) -> int:
                                             / "vpc-harness" / "bench_scan_to_model"))
     ap.add_argument("--out", default=str(REPO / "results" / "bench" / "scan_to_model.md"))
     args = ap.parse_args(argv)
-    from harness.scan_to_model import NAIVE_PARAMS
+    from harness.protocols.scan_to_model import NAIVE_PARAMS
     from kitti_io.provenance import write_report
 
     t_start = time.perf_counter()
@@ -221,7 +222,8 @@ def main(argv=None) -> int:
         "",
         "The source is the raw partial crop of frame a (its velodyne coordinates), the target the completion of the "
         "same vehicle at frame b (estimated boxes, shipped cpu weights); one side carries no box. Protocol and every "
-        "parameter: `harness/scan_to_model.py` (`ScanToModelParams`). Directions: `ab` = partial a onto completion "
+        "parameter: `harness/protocols/scan_to_model.py` (`ScanToModelParams`). Directions: `ab` = partial a onto "
+        "completion "
         "b; `ba` = partial b onto completion a, inverted to a -> b; `best` = of the two, the one with the higher "
         "fitness against its model at the last gate, ties by the lower RMSE (no label used). E_R: geodesic "
         "rotation error; E_T: translation error of the a -> b motion in sensor coordinates.",

@@ -4,16 +4,16 @@ The simulator scans with skew by default: each column of the HDL-64E's 0.1 s swe
 from the ego's pose then, at the vehicles where they are then (``kitti_io/sim/drive.py`` ``_Sweeper``), as
 KITTI raw scans are (not motion-compensated). ``skew=False`` scans every ray at the frame's time. This bench
 makes both versions of one drive (the same street, vehicles, ego motion and noise seeds, so they differ by the
-skew alone), runs ``harness registration`` (:func:`harness.registration.run_registration`, the shipped
+skew alone), runs ``harness registration`` (:func:`harness.protocols.registration.run_registration`, the shipped
 cpu-preset network, Open3D point-to-point ICP, adjacent-frame pairs) on both with the same settings for each
 box source (``gt`` and the README's headline source ``detected`` by default), and reports:
 
 * per drive version, box source and vehicles (all, parked, moving): pairs, registered pairs, and the median
   and mean rotation error (deg) and translation error (m) of the partial and the completed input, each with
-  its 95% interval resampling whole tracks (:func:`harness.stats.describe` with the harness's draws and seed,
+  its 95% interval resampling whole tracks (:func:`harness.metrics.stats.describe` with the harness's draws and seed,
   grouped by ``track_id`` as the run's ``summary.json``, whose 'all' numbers these are);
 * the paired difference skewed - unskewed over the pairs present in both drives, with track-resampled
-  intervals of the mean and the median difference (:func:`harness.stats.paired_comparison`). Skew changes
+  intervals of the mean and the median difference (:func:`harness.metrics.stats.paired_comparison`). Skew changes
   which frames a vehicle is labelled in (a label needs >= 8 points of the frame's scan), so the two drives'
   tracklets, and their ids, differ: a pair is matched by its street vehicle (``gt/vehicles.csv``
   ``street_vehicle``) and frames, and the paired intervals resample street vehicles.
@@ -51,8 +51,8 @@ REPO = Path(__file__).resolve().parents[1]
 if str(REPO) not in sys.path:  # run as a script from anywhere
     sys.path.insert(0, str(REPO))
 
-from harness.registration_stats import LEVEL, N_BOOT  # noqa: E402
-from harness.stats import describe, paired_comparison  # noqa: E402
+from harness.metrics.registration_stats import LEVEL, N_BOOT  # noqa: E402
+from harness.metrics.stats import describe, paired_comparison  # noqa: E402
 from kitti_io.errors import DataError  # noqa: E402
 from kitti_io.provenance import write_report  # noqa: E402
 from kitti_io.sequences import SIM_DEFAULT_FRAMES, SIM_MANIFEST, parse_sequence, sim_cache_root, sim_drive_dir  # noqa: E402
@@ -143,7 +143,7 @@ def marginal_rows(pairs: pd.DataFrame, drive: str, box: str) -> list[dict]:
     """:data:`CSV_COLUMNS` rows (kind 'marginal') of one run's labelled pairs (:func:`label_pairs`).
 
     For each of :data:`SUBSETS`, input and metric, the median and mean over the registered pairs with the
-    harness's track-resampled 95% interval (:func:`harness.stats.describe`, :data:`N_BOOT` draws, seed 0,
+    harness's track-resampled 95% interval (:func:`harness.metrics.stats.describe`, :data:`N_BOOT` draws, seed 0,
     groups ``track_id`` as in the run's summary.json). ``pairs`` / ``registered``: the subset's counts;
     ``n`` / ``groups``: values and tracks used.
     """
@@ -171,7 +171,7 @@ def paired_rows(skewed: pd.DataFrame, unskewed: pd.DataFrame, box: str, seq: str
 
     For each of :data:`SUBSETS` (by the street vehicle's ``moving``, the same in both drives), input and
     metric: the mean and median of the per-pair differences over the pairs finite in both, with their
-    intervals resampling whole street vehicles (:func:`harness.stats.paired_comparison`), and the Wilcoxon
+    intervals resampling whole street vehicles (:func:`harness.metrics.stats.paired_comparison`), and the Wilcoxon
     p-value. ``pairs``: pairs present in both; ``registered``: registered in both; ``n``: differences used.
     """
     cols = [f"{m}_{inp}" for inp in INPUTS for m in METRICS]
@@ -418,9 +418,9 @@ def work_folder(args, roots: tuple[Path, Path], seq: str) -> Path:
 def run_version(root: Path, seq: str, frames: str, box: str, model: str, out: Path, workers: int) -> pd.DataFrame:
     """One ``harness registration`` run (library call, figures off) of ``seq`` under ``root`` into ``out``
     (continued when it is there); its pairs labelled with the drive's vehicles (:func:`label_pairs`)."""
-    from harness.box_sources import BoxSource
-    from harness.registration import RegistrationConfig, run_registration
-    from harness.run_context import RunContext
+    from harness.inputs.box_sources import BoxSource
+    from harness.protocols.registration import RegistrationConfig, run_registration
+    from harness.runs.run_context import RunContext
     from kitti_io.extract import parse_frames
     from kitti_io.sequences import open_sequence
 
@@ -456,7 +456,7 @@ def measure(args, ref, roots: tuple[Path, Path], boxes: list[str], work: Path) -
 
 
 def _boxes(text: str) -> list[str]:
-    from harness.box_sources import BOX_SOURCES
+    from harness.inputs.box_sources import BOX_SOURCES
 
     boxes = [b.strip() for b in text.split(",") if b.strip()]
     bad = [b for b in boxes if b not in BOX_SOURCES]

@@ -1,20 +1,19 @@
 """harness: what completion buys a downstream task, measured as in the VPC-Net paper.
 
-Modules (library first; :mod:`harness.cli` is the thin ``harness`` command):
+The package is in wings, each a subpackage, in the order the pipeline runs (crops -> boxes -> completion ->
+protocol -> metrics -> report); a wing imports only the wings below it (tests/test_import_contract.py):
 
-- :mod:`harness.registration`: adjacent-frame pairs registered on partial and on completed crops
-  (``run_registration``), pairs.csv / summary.json / summary.md / figures; resumable, parallel ICP.
-- :mod:`harness.compare`: the same with completions in gt, noisy, estimated and detected boxes, and the template.
-- :mod:`harness.multi`: several sequences in one run (``--seq a,b`` / ``sim_00..sim_03``), pooled summary.
-- :mod:`harness.executor`: the one interface the pair ICP runs through (local pool or Dask ``--scheduler``).
-- :mod:`harness.timing`: wall time and peak memory per stage (``timings.json``, ``read_timings``).
-- :mod:`harness.pair_task`: one pair's ICP on both inputs, the light entry point of the ICP workers.
-- :mod:`harness.completeness`: the overlap ratio R_o = S_p / S_c of each crop (``run_completeness``).
-- :mod:`harness.rotations`: rotation / translation errors and the ground-truth motion from two boxes.
-- :mod:`harness.icp`: centred point-to-point ICP (Open3D) under the published protocol.
-- :mod:`harness.box_sources`: the boxes completions are made in, one class per source in a registry (gt, noisy,
-  estimated, detected).
-- :mod:`harness.template`: the fixed template car of the ``template`` baseline.
-- :mod:`harness.completions`: completion of crops, batched and cached on disk.
-- :mod:`harness.inputs`, :mod:`harness.report`, :mod:`harness.figures`: crops and pairs, Markdown, plots.
+- :mod:`harness.cli`: the thin ``harness`` command (``options``: the checks of its values; ``pose``).
+- :mod:`harness.protocols`: the measurements: ``registration`` (with ``pair_task``, the ICP back-ends ``icp``
+  and ``scan_to_model``), ``compare``, ``multi`` (several sequences), ``pose``, ``shape``, ``completeness``,
+  ``robustness``, ``follow``, ``export_pcn``.
+- :mod:`harness.reports`: summaries, figures and the tables of ``harness tables``, from what the protocols wrote.
+- :mod:`harness.completion`: the completion methods, the batched and cached completer, the template car, the fit
+  of a completion to its points; :mod:`harness.inputs`: the crops, the box sources (gt, noisy, estimated,
+  detected), the detection pipeline, the MMD reference shapes.
+- :mod:`harness.runs`: run context, run folder, ICP executor, timings, pair log, sequence list.
+- :mod:`harness.metrics`: pure numbers: rotations, box and shape metrics, overlap, statistics, MMD, verdicts.
+
+The flat module paths of before (``harness.registration``, ``harness.stats``, ...) still import, as the same
+modules, for one release.
 """

@@ -1,36 +1,7 @@
-"""What every ICP back-end returns (:class:`IcpResult`: one estimate, in sensor coordinates): :mod:`harness.icp`
-and :mod:`harness.scan_to_model` both import it, and it is importable from :mod:`harness.icp` too.
-"""
-from __future__ import annotations
+"""The old import path of :mod:`harness.protocols.icp_result` (issue 32 step 8), kept for one release:
+importing it gives that module itself, private names and monkeypatching included. Import the new path."""
+import sys
 
-from dataclasses import dataclass
+from harness.protocols import icp_result as _module
 
-import numpy as np
-
-__all__ = ["IcpResult"]
-
-
-@dataclass(frozen=True)
-class IcpResult:
-    """One ICP estimate, in sensor coordinates.
-
-    Attributes:
-        R: (3, 3) rotation, source frame -> target frame.
-        t: (3,) translation, metres: a source point p maps to ``R @ p + t``.
-        fitness: Open3D's fitness, the share of source points with a target point within the max
-            correspondence distance after the last iteration (0 when none).
-        inlier_rmse: RMSE of those correspondences' point distances, metres (0 when none).
-    """
-
-    R: np.ndarray
-    t: np.ndarray
-    fitness: float
-    inlier_rmse: float
-
-    @property
-    def matrix(self) -> np.ndarray:
-        """(4, 4) homogeneous transform."""
-        T = np.eye(4)
-        T[:3, :3] = self.R
-        T[:3, 3] = self.t
-        return T
+sys.modules[__name__] = _module

@@ -1,7 +1,7 @@
 """A folder in PCN's KITTI car layout as a :class:`~kitti_io.drive.Drive` (``--seq pcn:DIR``).
 
 The layout (wentaoyuan/pcn ``kitti_util/process_kitti_raw.py`` writes it, and so does ``harness export``,
-:mod:`harness.export_pcn`, whose docstring gives the sources of every detail):
+:mod:`harness.protocols.export_pcn`, whose docstring gives the sources of every detail):
 
 - ``cars/<id>.pcd``: the points of one crop, xyz in the velodyne frame (read by
   :func:`kitti_io.pointio.read_points`);

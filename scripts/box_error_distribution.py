@@ -18,8 +18,8 @@ import sys
 import numpy as np
 import pandas as pd
 
-from harness.box_sources import BoxSource
-from harness.inputs import load_crops
+from harness.inputs.box_sources import BoxSource
+from harness.inputs.crops import load_crops
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.canonical import box_change
 from kitti_io.errors import DataError

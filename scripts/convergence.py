@@ -5,7 +5,7 @@ split (issue 13, part 2): results/training/convergence/.
 
 Each RUN is a finished ``vpcnet train`` folder. Its final output (the refined one for VPC-Net) is scored on
 the procedural validation split after the precise-BN recalibration that export applies
-(``harness.script_support.validation_scores``: 2 partials of each of the 64 validation shapes), never on the test
+(``harness.runs.script_support.validation_scores``: 2 partials of each of the 64 validation shapes), never on the test
 split. Runs are grouped by model, recipe and batch and ordered by steps; the criterion: **training has
 flattened when doubling the steps improves the final validation CD-L1 by less than 2%**. The validation
 curves (dense output, every 250 steps) go into curves.png. Scores are kept in final.csv and a re-run scores
@@ -32,7 +32,7 @@ def score_runs(runs: list[Path], out: Path, all_scored: bool = False):
     final.csv too, so that a run scored before can be compared after its folder is gone."""
     import pandas as pd
 
-    from harness.script_support import validation_scores
+    from harness.runs.script_support import validation_scores
     from kitti_io.provenance import file_sha256
     from vpcnet.schedules import recipe_of
     from vpcnet.train import TrainConfig, load_checkpoint

@@ -13,12 +13,12 @@ Each weights file is scored on
   * ``test``: the procedural test split as ``vpcnet eval`` scores it (reporting only: no choice is made on it).
 CD-L1, CD-L2 (x10^3), EMD (x10^2), Fidelity (x10^3) as :mod:`vpcnet.evaluate` computes them. Each file is
 compared with the shipped weights of its network (``vpcnet/weights/<model>_cpu.pt``, listed or not): the ratio
-of means with a 95% interval over shapes (a drive track is one shape; :func:`harness.stats.ratio_of_means_ci`).
+of means with a 95% interval over shapes (a drive track is one shape; :func:`harness.metrics.stats.ratio_of_means_ci`).
 
 ``--registration DIR``: DIR holds ``harness registration`` runs named ``<model>-<boxes>`` (shipped) and
 ``<model>_<anything>-<boxes>`` (other weights of that model, ``--model NAME@WEIGHTS``: trained with drives, or a
 seed replicate of the shipped recipe, whose difference is the spread retraining alone gives); each new run's completed
-errors against the shipped run's on the same pairs (:func:`harness.compare.compare_completed`: paired
+errors against the shipped run's on the same pairs (:func:`harness.metrics.registration_stats.compare_completed`: paired
 differences with intervals over tracks), beside the still baseline (no registration), into registration.md.
 """
 from __future__ import annotations
@@ -29,7 +29,7 @@ import sys
 from dataclasses import replace
 from pathlib import Path
 
-from harness.script_support import METRICS, ratio_cells, write_table_report
+from harness.runs.script_support import METRICS, ratio_cells, write_table_report
 
 REPO = Path(__file__).resolve().parents[1]
 SPLITS = ("val", "drives", "test")
@@ -61,7 +61,7 @@ def registration_report(folder: Path, out: Path) -> int:
     """registration.md / registration.json of ``--registration`` (module docstring)."""
     import pandas as pd
 
-    from harness.compare import compare_completed
+    from harness.protocols.compare import compare_completed
     from kitti_io.atomic import atomic_write_text
     from kitti_io.provenance import provenance, provenance_markdown
 
@@ -93,7 +93,8 @@ def registration_report(folder: Path, out: Path) -> int:
     md = ["# Downstream: registration with other weights of a network against the shipped ones", "",
           "Completed protocol (partial crop against completed crop of the adjacent frame), each new network's "
           "errors minus the shipped network's on the same pairs, 95% intervals over tracks "
-          "(harness.compare.compare_completed); `still` is no registration at all (identity rotation). Rotation "
+          "(harness.metrics.registration_stats.compare_completed); `still` is no registration at all (identity "
+          "rotation). Rotation "
           "errors in degrees.", "", pd.DataFrame(rows).to_markdown(index=False), "", provenance_markdown(prov)]
     atomic_write_text(out / "registration.md", "\n".join(md) + "\n")
     atomic_write_text(out / "registration.json",

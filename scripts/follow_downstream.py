@@ -8,7 +8,7 @@ Each DIR is a ``harness registration`` run (pairs.csv) of one drive, box source,
 runs must hold the same pairs. For every run: mean and median rotation error of its completed protocol, of
 its partial crops and of the still baseline, and the differences (run minus still, minus partial, minus every
 other run) of the means and of the medians on the same pairs, 95% intervals resampling whole tracks, both sides
-on the same draw (harness.stats.difference_of_statistics_ci; the difference of medians, not the median of the
+on the same draw (harness.metrics.stats.difference_of_statistics_ci; the difference of medians, not the median of the
 per-pair differences, which is 0 wherever most pairs fall back to the same estimate). Writes
 DIR/table.md and DIR/table.json with the project's provenance.
 """
@@ -21,7 +21,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from harness.stats import bootstrap_ci, difference_of_statistics_ci
+from harness.metrics.stats import bootstrap_ci, difference_of_statistics_ci
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.errors import DataError
 from kitti_io.provenance import provenance, provenance_markdown

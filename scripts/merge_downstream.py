@@ -1,5 +1,5 @@
 """Paired downstream comparison of two VPC-Net refiner settings on one drive: pose by box refinement and
-registration, B minus A per crop or pair, 95% intervals resampling whole tracks (harness.stats).
+registration, B minus A per crop or pair, 95% intervals resampling whole tracks (harness.metrics.stats).
 
     python scripts/merge_downstream.py --pose RUN/pose.csv --a vpcnet --b vpcnet@W.pt \
         --registration PROTOCOL=DIR_A,DIR_B ... --out DIR
@@ -17,7 +17,7 @@ from pathlib import Path
 
 import pandas as pd
 
-from harness.stats import paired_comparison
+from harness.metrics.stats import paired_comparison
 from kitti_io.atomic import atomic_write_text
 from kitti_io.provenance import provenance, provenance_markdown
 
@@ -31,7 +31,7 @@ def _fmt(d: dict) -> str:
 
 
 def _rows(table: dict, unit: str, protocol: str, names: dict) -> list[str]:
-    """One Markdown row per column of a :func:`harness.stats.paired_comparison` result."""
+    """One Markdown row per column of a :func:`harness.metrics.stats.paired_comparison` result."""
     return [f"| {protocol} ({v['difference_mean']['n']} {unit}) | {names[c]} | {_fmt(v['difference_mean'])} | "
             f"{v['wilcoxon']['p_value']:.2g} |" for c, v in table.items()]
 

@@ -29,7 +29,7 @@ MIRROR = np.array([1.0, 1.0, -1.0])  # canonical frame: x along the length, y up
 
 
 class Mirror:
-    """The protocol of harness.completion_methods: canonical clouds in, canonical completions out."""
+    """The protocol of harness.completion.methods: canonical clouds in, canonical completions out."""
 
     name = "mirror"
     fingerprint = "mirror-symmetry-v1"

@@ -61,7 +61,7 @@ def main(argv: list[str] | None = None) -> int:
     import pandas as pd
     import torch
 
-    from harness.script_support import METRICS, ratio_cells, write_table_report
+    from harness.runs.script_support import METRICS, ratio_cells, write_table_report
     from kitti_io.provenance import provenance
     from vpcnet.data import DataConfig, load_split
     from vpcnet.evaluate import KIND_NAMES, completion_scores, pick_partials

@@ -26,7 +26,7 @@ from pathlib import Path
 
 import numpy as np
 
-from harness.script_support import validation_scores
+from harness.runs.script_support import validation_scores
 from kitti_io.atomic import atomic_open, atomic_savefig, atomic_to_csv
 
 REPO = Path(__file__).resolve().parents[1]
@@ -120,7 +120,7 @@ def final_metrics(runs: Path, steps: int, bn_batches: int = 200) -> Path:
     CD-L1, CD-L2 (x10^3), EMD (x10^2) and Fidelity (x10^3) of the refined output (the dense one for networks
     without a refiner) on 2 partials (LiDAR, depth) of each of the 64 validation shapes, after the precise-BN
     recalibration that export applies (`bn_batches` training batches, seed 777;
-    :func:`harness.script_support.validation_scores`). The validation curve of
+    :func:`harness.runs.script_support.validation_scores`). The validation curve of
     `vpcnet train` scores only the dense output, before the refiner, so the refiner variants are compared
     here. RUNS/final.csv, one row per run, continued on a re-run."""
     import pandas as pd

@@ -9,7 +9,7 @@ dense points, the paper's ShapeNet model), ``merge="thin"`` (dense points that t
 first) or ``refine_with_input=False`` (dense points alone, the paper's KITTI setting). Each is applied to the
 same weights and scored on the same partials (2 per shape, LiDAR and depth) as ``vpcnet eval`` scores the
 test split: CD-L1, CD-L2 (x10^3), EMD (x10^2), Fidelity (x10^3), with the ratio of each setting's mean to
-the reference network's (95% intervals over shapes, :func:`harness.stats.ratio_of_means_ci`). The choice is
+the reference network's (95% intervals over shapes, :func:`harness.metrics.stats.ratio_of_means_ci`). The choice is
 made on the validation split; the test split is for reporting only.
 
 Several ``--weights`` (e.g. one VPC-Net trained with ``--refiner-input thin`` and one with ``fps``) are scored
@@ -23,7 +23,7 @@ import dataclasses
 import sys
 from pathlib import Path
 
-from harness.script_support import METRICS, ratio_cells, write_table_report
+from harness.runs.script_support import METRICS, ratio_cells, write_table_report
 
 REPO = Path(__file__).resolve().parents[1]
 

@@ -23,7 +23,7 @@ import itertools
 import sys
 from pathlib import Path
 
-from harness.script_support import METRICS, ratio_cells, write_table_report
+from harness.runs.script_support import METRICS, ratio_cells, write_table_report
 
 REPO = Path(__file__).resolve().parents[1]
 SPLITS = ("val", "test")
@@ -53,7 +53,7 @@ def spread_rows(per, metrics=METRICS) -> list[dict]:
 
 def pairing_rows(per, a: str, b: str, metrics=METRICS) -> list[dict]:
     """Every seed of model ``a`` against every seed of model ``b``, per split: mean(a) / mean(b) over the
-    partials both hold, with 95% intervals over shapes (``harness.script_support.ratio_cells``)."""
+    partials both hold, with 95% intervals over shapes (``harness.runs.script_support.ratio_cells``)."""
     rows = []
     for split, sub in per.groupby("split", sort=False):
         seeds_a = sorted(sub.loc[sub["model"] == a, "train_seed"].unique())

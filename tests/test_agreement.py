@@ -1,11 +1,11 @@
-"""Protocol agreement with shape quality (harness.agreement): rank correlations and their intervals."""
+"""Protocol agreement with shape quality (harness.reports.agreement): rank correlations and their intervals."""
 import json
 
 import numpy as np
 import pandas as pd
 import pytest
 
-from harness.agreement import agreement_table, downstream_runs, shape_scores, spearman_with_interval
+from harness.reports.agreement import agreement_table, downstream_runs, shape_scores, spearman_with_interval
 
 
 def _run(model, base, tracks=6, per=4, larger=False, metric="rotation error mean (deg)"):

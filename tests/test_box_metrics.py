@@ -1,8 +1,16 @@
-"""Box errors of ``harness pose`` (harness/box_metrics.py) against hand-worked cases."""
+"""Box errors of ``harness pose`` (harness/metrics/box_metrics.py) against hand-worked cases."""
 import numpy as np
 import pytest
 
-from harness.box_metrics import bev_iou, bev_iou_many, box_errors, centre_errors, heading_error_deg, iou_3d, iou_3d_many
+from harness.metrics.box_metrics import (
+    bev_iou,
+    bev_iou_many,
+    box_errors,
+    centre_errors,
+    heading_error_deg,
+    iou_3d,
+    iou_3d_many,
+)
 from kitti_io.boxes import Box
 
 
@@ -85,7 +93,7 @@ def test_box_errors_columns():
 
 
 def test_summarize_box_errors_by_hand():
-    from harness.box_metrics import summarize_box_errors
+    from harness.metrics.box_metrics import summarize_box_errors
 
     gt = [Box(10.0, 0.0, -1.7, 4.0, 1.6, 1.5, 0.2), Box(20.0, 5.0, -1.7, 4.0, 1.6, 1.5, -0.4),
           Box(5.0, -3.0, -1.7, 4.0, 1.6, 1.5, 1.0)]

@@ -1,5 +1,5 @@
 """The box sources as classes in a registry (issue 32 step 3): each source's settings, crops, boxes and texts come
-from its class; no code outside harness/box_sources.py compares a box source's name."""
+from its class; no code outside harness/inputs/box_sources.py compares a box source's name."""
 from __future__ import annotations
 
 import ast
@@ -11,9 +11,9 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from harness import box_sources
-from harness.box_sources import BOX_SOURCES, SOURCES, BoxSource, is_labelled, source_class, source_of
-from harness.detection import DetectionParams
+from harness.inputs import box_sources
+from harness.inputs.box_sources import BOX_SOURCES, SOURCES, BoxSource, is_labelled, source_class, source_of
+from harness.inputs.detection import DetectionParams
 from kitti_io.boxes import Box
 from kitti_io.errors import SettingError
 

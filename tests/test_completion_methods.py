@@ -2,7 +2,7 @@
 
 The reference for the outside methods is the template car: a plugin, or files, that give the template's
 canonical shape must register exactly as ``--model template`` does, since every method goes through the
-same canonical-frame adapter (harness.completions.Completer).
+same canonical-frame adapter (harness.completion.completer.Completer).
 """
 import json
 import sys
@@ -14,8 +14,8 @@ import pytest
 import torch
 
 from harness.cli import main
-from harness.completions import make_completer
-from harness.template import place_template, template_canonical
+from harness.completion.completer import make_completer
+from harness.completion.template import place_template, template_canonical
 from kitti_io.boxes import Box
 from kitti_io.canonical import from_canonical
 
@@ -33,7 +33,7 @@ def _args(root, out, *more):
 
 def _crops(root):
     """The crops ``harness registration`` completes (>= 3 points): (frame, track_id, points, box)."""
-    from harness.inputs import load_crops
+    from harness.inputs.crops import load_crops
     from kitti_io.sequences import open_sequence
 
     cs = load_crops(open_sequence("tracking_0003", root), None, ("Car",), 1, False)
@@ -49,7 +49,7 @@ def _digest(points) -> str:
 
 
 def test_the_crop_digest_is_of_the_float32_points_and_signless_zeros():
-    from harness.completion_methods import crop_digest
+    from harness.completion.methods import crop_digest
 
     p = np.array([[1.5, -0.0, 2.0e-9], [3.0, 0.25, -7.0]])
     assert crop_digest(p) == _digest(p) == crop_digest(np.abs(p) * np.sign(p + 1e-300))
@@ -148,7 +148,7 @@ def test_files_are_refused_with_one_line(tiny_tracking, tmp_path, capsys):
 
 PLUGIN = '''
 import numpy as np
-from harness.template import template_canonical
+from harness.completion.template import template_canonical
 
 
 class Stretched:
@@ -219,7 +219,7 @@ def test_a_plugin_registers_as_the_template(tiny_tracking, tmp_path, plugin):
 def test_an_installed_plugin_is_found_by_its_entry_point_name(tiny_tracking, tmp_path, plugin, monkeypatch):
     import importlib
 
-    import harness.completion_methods as cm
+    import harness.completion.methods as cm
 
     class EntryPoint:
         name, value = "stretched", f"{plugin}:factory"
@@ -228,9 +228,9 @@ def test_an_installed_plugin_is_found_by_its_entry_point_name(tiny_tracking, tmp
             return importlib.import_module(plugin).factory
 
     monkeypatch.setattr(cm, "entry_point_names", lambda: {"stretched": EntryPoint()})
-    import harness.completions
+    import harness.completion.completer
 
-    monkeypatch.setattr(harness.completions, "entry_point_names", cm.entry_point_names)
+    monkeypatch.setattr(harness.completion.completer, "entry_point_names", cm.entry_point_names)
     assert main(_args(tiny_tracking, tmp_path / "template", "--model", "template")) == 0
     assert main(_args(tiny_tracking, tmp_path / "ep", "--model", "stretched")) == 0
     assert (tmp_path / "ep" / "pairs.csv").read_bytes() == (tmp_path / "template" / "pairs.csv").read_bytes()
@@ -242,7 +242,7 @@ def test_an_installed_plugin_is_found_by_its_entry_point_name(tiny_tracking, tmp
     ("my_method:nothing", "error: --model my_method:nothing: my_method has no nothing"),
     ("my_method:broken", "error: --model my_method:broken: the factory raised RuntimeError: no weights here"),
     ("my_method:not_a_method", "error: --model my_method:not_a_method: the factory returned int, which has no name "
-                               "and complete(clouds, boxes) (harness.completion_methods.CompletionMethod)"),
+                               "and complete(clouds, boxes) (harness.completion.methods.CompletionMethod)"),
     ("my_method:raises", "error: --model my_method:raises: complete() raised ValueError: out of memory (on 2 crops)"),
     ("my_method:short", "error: --model my_method:short: complete() returned 1 completions for 2 crops"),
     ("my_method:flat", "error: --model my_method:flat: completion 0 has shape (10, 2); need (M, 3), M >= 1"),
@@ -313,8 +313,8 @@ def test_files_and_the_plugin_agree_on_real_crops(kitti_sample, tmp_path, monkey
 
 def test_files_and_plugins_work_in_the_multi_model_commands(tiny_tracking, tmp_path, plugin):
     """shape and pose keep each model's finished rows in a file named after it: a files:DIR path or a
-    plugin spec must not become folders (harness.run_folder.rows_stem)."""
-    from harness.run_folder import rows_stem
+    plugin spec must not become folders (harness.runs.run_folder.rows_stem)."""
+    from harness.runs.run_folder import rows_stem
 
     canon = _export_like(tmp_path / "canon", _crops(tiny_tracking))
     models = f"files:{canon},{plugin}:factory,template"

@@ -1,11 +1,17 @@
-"""The ``detected`` crops and boxes: region, ground plane, clustering, L-shape fit (harness.detection)."""
+"""The ``detected`` crops and boxes: region, ground plane, clustering, L-shape fit (harness.inputs.detection)."""
 from __future__ import annotations
 
 import numpy as np
 import pytest
 
-from harness.box_sources import BoxSource, estimate_box, lshape_angle
-from harness.detection import CLASS_MEAN_SIZES, DetectionParams, detect_object, detection_region, fit_ground_plane
+from harness.inputs.box_sources import BoxSource, estimate_box, lshape_angle
+from harness.inputs.detection import (
+    CLASS_MEAN_SIZES,
+    DetectionParams,
+    detect_object,
+    detection_region,
+    fit_ground_plane,
+)
 from kitti_io.boxes import Box, points_in_boxes
 
 PLANE = (0.02, -0.01, -1.7)  # z = a x + b y + c
@@ -171,7 +177,7 @@ def test_detected_box_source_settings_and_box_for():
 
 
 def test_load_crops_with_the_detected_source(tiny_tracking):
-    from harness.inputs import load_crops
+    from harness.inputs.crops import load_crops
     from kitti_io.sequences import open_sequence
 
     drive = open_sequence("tracking_0003", tiny_tracking)

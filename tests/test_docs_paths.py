@@ -147,11 +147,12 @@ def test_the_checks_find_what_is_missing(tmp_path):
     doc = tmp_path / "doc.md"
     doc.write_text("\n".join([
         "# Title", "",
-        "`harness/no_such_module.py`, `harness/registration.py:no_such_function`, `harness/icp.py:12`,",
+        "`harness/no_such_module.py`, `harness/protocols/registration.py:no_such_function`, "
+        "`harness/protocols/icp.py:12`,",
         "`kitti_io.sequences.no_such_name`, `vpcnet.no_such_module`, `no_such_file.py`,",
         "[x](no_such.md), [y](#title), [z](doc.md#no-such-heading),",
         "`results/<seq>/registration/`, `results/tracking_0000/registration/{gt,estimated}`, `results/**/x/`,",
-        "`vpcnet@results/DIR/weights.pt`, `harness/registration.py:run_registration`, `kitti_io.boxes.Box`,",
+        "`vpcnet@results/DIR/weights.pt`, `harness/protocols/registration.py:run_registration`, `kitti_io.boxes.Box`,",
         "`kitti_registration.py`, results/sim_0N/registration,",
     ]))
     misses = doc_misses(doc)

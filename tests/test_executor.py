@@ -1,4 +1,4 @@
-"""The executor of the pair work (harness/executor.py): inline, local pool and Dask give the same pairs.
+"""The executor of the pair work (harness/runs/executor.py): inline, local pool and Dask give the same pairs.
 
 Two handmade KITTI tracking sequences (0005, 0006; frames 0-4, identity rectification, standard axes as
 tests/conftest.py's ``tiny_tracking``) hold three cars each: points on the surface of a car-sized box,
@@ -15,9 +15,9 @@ import numpy as np
 import pytest
 
 from harness.cli import main
-from harness.executor import Executor, InlineExecutor, as_executor, parse_scheduler
-from harness.registration import PROGRESS, RegistrationConfig, run_registration
-from harness.run_context import RunContext
+from harness.protocols.registration import PROGRESS, RegistrationConfig, run_registration
+from harness.runs.executor import Executor, InlineExecutor, as_executor, parse_scheduler
+from harness.runs.run_context import RunContext
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import DataError
 from kitti_io.sequences import open_sequence
@@ -147,7 +147,7 @@ def test_results_do_not_depend_on_the_order_tasks_finish_in(root, tmp_path):
 @pytest.mark.parametrize("address", ["nonsense", "local:0", "local:x", "http://host:8786", "tcp://:8786",
                                      "tcp://host:99999", "unreachable"])
 def test_bad_scheduler_is_one_line_exit_2_before_any_work(address, root, tmp_path, capsys, monkeypatch):
-    import harness.executor as ex
+    import harness.runs.executor as ex
 
     monkeypatch.setattr(ex, "CONNECT_TIMEOUT_S", 0.5)
     if address == "unreachable":

@@ -1,6 +1,6 @@
 """``harness export`` (issue 14, section 1): the crops in PCN's KITTI layout, as PoinTr and GRNet read them.
 
-The readers are re-implemented here from their sources, independently of harness/export_pcn.py:
+The readers are re-implemented here from their sources, independently of harness/protocols/export_pcn.py:
 NormalizeObjectPose (yuxumin/PoinTr datasets/data_transforms.py, hzxie/GRNet utils/data_transforms.py,
 after wentaoyuan/pcn test_kitti.py), the category-file walk of their KITTI loaders (PoinTr
 datasets/KITTIDataset.py, GRNet utils/data_loaders.py KittiDataLoader) and PCN's tracklet reading
@@ -17,9 +17,10 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness.box_sources import BoxSource, estimate_box
 from harness.cli import main
-from harness.export_pcn import (
+from harness.inputs.box_sources import BoxSource, estimate_box
+from harness.inputs.crops import load_crops
+from harness.protocols.export_pcn import (
     CATEGORY_FILE,
     EXPORT_COLUMNS,
     MANIFEST,
@@ -29,8 +30,7 @@ from harness.export_pcn import (
     read_bbox,
     run_export,
 )
-from harness.inputs import load_crops
-from harness.run_context import RunContext
+from harness.runs.run_context import RunContext
 from kitti_io.boxes import Box
 from kitti_io.canonical import from_canonical, to_canonical
 from kitti_io.errors import DataError
@@ -339,8 +339,8 @@ def test_the_layout_and_the_canonical_frame_on_the_real_sample(kitti_sample, tmp
 def test_an_outside_method_s_normalised_output_comes_back_through_files_dir(drive, tmp_path):
     """The whole loop: export, an outside method's output in its normalised frame (here the normalised
     input itself, as NormalizeObjectPose makes it from the files) saved as <id>.npy beside the export,
-    read back by ``--model files:DIR`` (harness.completion_methods.FilesMethod) for the harness's crops."""
-    from harness.completion_methods import FilesMethod
+    read back by ``--model files:DIR`` (harness.completion.methods.FilesMethod) for the harness's crops."""
+    from harness.completion.methods import FilesMethod
 
     config = ExportConfig(box_source=BoxSource("estimated"))
     _export(drive, tmp_path / "x", config)

@@ -21,9 +21,9 @@ import numpy as np
 import pytest
 
 import kitti_io.atomic
-from harness import registration as reg
 from harness.cli import build_parser, main
-from harness.run_folder import claim_run_folder, found_run, run_folder
+from harness.protocols import registration as reg
+from harness.runs.run_folder import claim_run_folder, found_run, run_folder
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import DataError
 from kitti_io.runlock import LOCK_NAME, run_lock
@@ -138,11 +138,11 @@ def _fail_if_called(*_a, **_k):
 
 @pytest.mark.parametrize("where", ["under_a_file", "a_file"])
 def test_robustness_with_an_unwritable_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys, where):
-    import harness.robustness
+    import harness.protocols.robustness
     import vpcnet.data
 
-    monkeypatch.setattr(harness.robustness, "resolve_models", _fail_if_called)
-    monkeypatch.setattr(harness.robustness, "evaluate_robustness", _fail_if_called)
+    monkeypatch.setattr(harness.protocols.robustness, "resolve_models", _fail_if_called)
+    monkeypatch.setattr(harness.protocols.robustness, "evaluate_robustness", _fail_if_called)
     monkeypatch.setattr(vpcnet.data, "load_split", _fail_if_called)
     blocker = tmp_path / "blocker"
     blocker.write_text("a file")
@@ -158,9 +158,9 @@ def test_robustness_with_an_unwritable_out_is_refused_before_any_work(tmp_path, 
 
 @pytest.mark.skipif(os.geteuid() == 0, reason="root writes into read-only folders")
 def test_a_read_only_out_is_refused_before_any_work(tmp_path, monkeypatch, capsys):
-    import harness.robustness
+    import harness.protocols.robustness
 
-    monkeypatch.setattr(harness.robustness, "resolve_models", _fail_if_called)
+    monkeypatch.setattr(harness.protocols.robustness, "resolve_models", _fail_if_called)
     out = tmp_path / "ro"
     out.mkdir()
     out.chmod(0o555)
@@ -172,9 +172,9 @@ def test_a_read_only_out_is_refused_before_any_work(tmp_path, monkeypatch, capsy
 
 
 def test_tables_with_an_unwritable_out_is_refused_before_any_table(clean, tmp_path, monkeypatch, capsys):
-    import harness.tables
+    import harness.reports.tables
 
-    monkeypatch.setattr(harness.tables, "make_tables", _fail_if_called)
+    monkeypatch.setattr(harness.reports.tables, "make_tables", _fail_if_called)
     blocker = tmp_path / "blocker"
     blocker.write_text("")
     assert main(["tables", "--results", str(clean), "--out", str(blocker / "tables")]) == 2
@@ -262,16 +262,16 @@ def test_the_lock_goes_on_error_and_on_ctrl_c_and_a_rerun_continues(root, clean,
 
 
 def test_sub_runs_take_no_lock_of_their_own(root, tmp_path, monkeypatch):
-    import harness.run_folder
+    import harness.runs.run_folder
 
     taken = []
-    real = harness.run_folder.run_lock
+    real = harness.runs.run_folder.run_lock
 
     def spy(folder, what="run"):
         taken.append(Path(folder))
         return real(folder, what)
 
-    monkeypatch.setattr(harness.run_folder, "run_lock", spy)
+    monkeypatch.setattr(harness.runs.run_folder, "run_lock", spy)
     out = tmp_path / "o"
     assert main(_args("registration", root, out, seq="tracking_0005,tracking_0006")) == 0
     assert taken == [out]
@@ -401,9 +401,9 @@ def test_a_full_disk_in_the_pair_log_keeps_the_logged_pairs(root, clean, tmp_pat
 
     import builtins
 
-    import harness.pair_log
+    import harness.runs.pair_log
 
-    monkeypatch.setattr(harness.pair_log, "open", lambda *a, **k: Log(builtins.open(*a, **k)), raising=False)
+    monkeypatch.setattr(harness.runs.pair_log, "open", lambda *a, **k: Log(builtins.open(*a, **k)), raising=False)
     assert main(_args("registration", root, out)) == 2
     assert _one_error(capsys) == f"error: {out / reg.PROGRESS}: cannot write (No space left on device)"
     monkeypatch.undo()
@@ -435,9 +435,9 @@ def test_every_option_help_states_its_default():
 
 
 def test_model_help_and_the_registration_config_name_every_model():
-    from harness.completions import COMPLETION_MODELS
-    from harness.pose import DEFAULT_MODELS as POSE_MODELS
-    from harness.shape import DEFAULT_MODELS as SHAPE_MODELS
+    from harness.completion.completer import COMPLETION_MODELS
+    from harness.protocols.pose import DEFAULT_MODELS as POSE_MODELS
+    from harness.protocols.shape import DEFAULT_MODELS as SHAPE_MODELS
 
     subs = _subparsers(build_parser())
     for name in ("registration", "completeness", "shape", "pose"):

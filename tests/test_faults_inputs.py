@@ -17,7 +17,7 @@ import pytest
 
 from harness.cli import build_parser as harness_parser
 from harness.cli import main as harness_main
-from harness.inputs import load_crops, require_pairs
+from harness.inputs.crops import load_crops, require_pairs
 from kitti_io.cli import main as kitti_main
 from kitti_io.crops import parse_classes
 from kitti_io.errors import DataError, FiniteFloat

@@ -413,7 +413,7 @@ def test_missing_scan_inside_the_default_range(tiny_tracking, tmp_path, capsys):
     with pytest.raises(DataError, match="frame 1 requested"):
         extract(drive, tmp_path / "lib", frames=[0, 1, 2])
     # The harness gets its frames from the same parser.
-    from harness.inputs import load_crops
+    from harness.inputs.crops import load_crops
 
     with pytest.raises(DataError, match="frame 1 has no scan"):
         load_crops(drive, progress=False)

@@ -155,7 +155,7 @@ def test_a_plugin_whose_completions_have_2_points_is_one_line_and_leaves_the_fol
 
 
 def test_a_void_run_removes_only_what_it_added(tmp_path):
-    from harness.run_folder import VoidRun, run_folder
+    from harness.runs.run_folder import VoidRun, run_folder
 
     out = tmp_path / "o"
     (out / "keep").mkdir(parents=True)
@@ -186,7 +186,7 @@ import os
 import time
 from pathlib import Path
 
-from harness.pair_task import pair_task
+from harness.protocols.pair_task import pair_task
 
 
 def slow_pair_task(*args):
@@ -195,7 +195,7 @@ def slow_pair_task(*args):
     time.sleep(300)
     return pair_task(*args)
 '''
-RUN_SLOW = ("import sys, slow_pairs, harness.registration as r; r.pair_task = slow_pairs.slow_pair_task; "
+RUN_SLOW = ("import sys, slow_pairs, harness.protocols.registration as r; r.pair_task = slow_pairs.slow_pair_task; "
             "from harness.cli import main; sys.exit(main(sys.argv[1:]))")
 
 
@@ -267,7 +267,7 @@ def test_a_killed_run_with_workers_leaves_no_process_alive(root, tmp_path, sig):
 
 # ------------------------------------------------------------------ 3. the lock names its holder
 
-HOLD = ("import sys; from harness.run_folder import run_folder\n"
+HOLD = ("import sys; from harness.runs.run_folder import run_folder\n"
         "with run_folder(sys.argv[1], 'registration'):\n"
         "    print('held', flush=True); sys.stdin.readline()\n")
 
@@ -298,11 +298,11 @@ def test_a_refusal_names_the_command_that_holds_the_folder(tiny_tracking, tmp_pa
 
 
 def test_a_read_only_cache_is_refused_before_any_work(tiny_tracking, tmp_path, monkeypatch, capsys):
-    import harness.inputs
-    import harness.registration
+    import harness.inputs.crops
+    import harness.protocols.registration
 
-    monkeypatch.setattr(harness.registration, "load_crops", _fail_if_called)
-    monkeypatch.setattr(harness.inputs, "load_crops", _fail_if_called)
+    monkeypatch.setattr(harness.protocols.registration, "load_crops", _fail_if_called)
+    monkeypatch.setattr(harness.inputs.crops, "load_crops", _fail_if_called)
     ro = tmp_path / "ro"
     ro.mkdir()
     ro.chmod(0o555)
@@ -355,8 +355,8 @@ def test_tables_and_robustness_need_an_out_and_every_caller_gives_one(capsys):
 def test_completeness_writes_summary_md_and_older_runs_still_read(root, tmp_path):
     import shutil
 
-    from harness.run_folder import found_run
-    from harness.tables import make_tables
+    from harness.reports.tables import make_tables
+    from harness.runs.run_folder import found_run
 
     out = tmp_path / "c"
     assert main(_args("completeness", root, out)) == 0
@@ -417,7 +417,7 @@ def test_shape_and_pose_refuse_weights_naming_name_at_weights(tiny_tracking, tmp
 def test_the_shape_figure_shows_the_first_tau(tmp_path):
     import pandas as pd
 
-    from harness.shape_report import _figures
+    from harness.reports.shape_report import _figures
 
     rows = pd.DataFrame({"model": ["a", "a"], "num_points": [10, 50], "hidden_recall_0.02": [0.2, 0.4]})
     summary = {"seq": "s", "models": {"a": {"hidden_recall_0.02": {"mean": {"estimate": 0.3, "lo": 0.2, "hi": 0.4}}}}}
@@ -427,11 +427,11 @@ def test_the_shape_figure_shows_the_first_tau(tmp_path):
 
 
 def test_shape_and_pose_scoring_say_their_progress_when_piped(root, tmp_path, monkeypatch, capsys):
-    import harness.pose
-    import harness.shape
+    import harness.protocols.pose
+    import harness.protocols.shape
 
     monkeypatch.setenv("VPC_PROGRESS_SECONDS", "0.1")
-    slow_hidden, slow_step = harness.shape._hidden_scores, harness.pose.refine_step
+    slow_hidden, slow_step = harness.protocols.shape._hidden_scores, harness.protocols.pose.refine_step
 
     def hidden(*a, **k):
         time.sleep(0.15)
@@ -441,8 +441,8 @@ def test_shape_and_pose_scoring_say_their_progress_when_piped(root, tmp_path, mo
         time.sleep(0.15)
         return slow_step(*a, **k)
 
-    monkeypatch.setattr(harness.shape, "_hidden_scores", hidden)
-    monkeypatch.setattr(harness.pose, "refine_step", step)
+    monkeypatch.setattr(harness.protocols.shape, "_hidden_scores", hidden)
+    monkeypatch.setattr(harness.protocols.pose, "refine_step", step)
     for command, stage in (("shape", "score (template): "), ("pose", "refine boxes (template): ")):
         argv = [a for a in _args(command, root, tmp_path / command, *(["--no-mmd"] if command == "shape" else []))
                 if a != "--quiet"]

@@ -96,7 +96,7 @@ def test_non_finite_weights_are_refused_by_the_one_loader(tmp_path, capsys, valu
     with pytest.raises(DataError, match=f"tensor '{key}' holds 1 NaN or inf value"):
         load_model(path)
     # The harness loads through the same function.
-    from harness.completions import make_completer
+    from harness.completion.completer import make_completer
     with pytest.raises(DataError) as e:
         make_completer("pcn", path)
     assert e.value.path == str(path)
@@ -111,7 +111,7 @@ def test_non_finite_weights_are_refused_by_the_one_loader(tmp_path, capsys, valu
 
 
 def test_a_completion_that_is_not_finite_names_the_weights(tmp_path):
-    from harness.completions import make_completer
+    from harness.completion.completer import make_completer
     from kitti_io.boxes import Box
     from vpcnet.complete import complete_canonical
 
@@ -182,7 +182,7 @@ def test_non_finite_input_points_are_dropped_and_counted(tmp_path, cloud, capsys
 
 @pytest.mark.parametrize("n", [1, 2, 3])
 def test_complete_needs_the_harness_minimum_of_points(tmp_path, cloud, capsys, n):
-    from harness.icp import MIN_POINTS as ICP_MIN
+    from harness.protocols.icp import MIN_POINTS as ICP_MIN
     from vpcnet.complete import MIN_POINTS
 
     assert MIN_POINTS == ICP_MIN == 3

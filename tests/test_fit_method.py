@@ -1,10 +1,10 @@
-"""`--model NAME+fit` (harness.completion_methods.FittedMethod): a model's completions fitted to the crop's
+"""`--model NAME+fit` (harness.completion.methods.FittedMethod): a model's completions fitted to the crop's
 points inside the box. Checked on a crop whose truth is known: the template car itself, turned and shifted
 inside its box and seen from a sensor at the origin."""
 import numpy as np
 import pytest
 
-from harness.completions import is_known_model, make_completer
+from harness.completion.completer import is_known_model, make_completer
 from kitti_io.boxes import Box
 from kitti_io.canonical import from_canonical
 
@@ -14,8 +14,8 @@ BOX = Box(x=12.0, y=3.0, z=-0.9, l=4.2, w=1.8, h=1.5, yaw=0.3)
 def _turned_crop(turn_deg: float, shift: float) -> np.ndarray:
     """The placed template turned by ``turn_deg`` about the box's vertical axis and moved ``shift`` m along
     the box's length, keeping the points on the side that faces the sensor at the origin."""
-    from harness.pose_refine import move_about
-    from harness.template import place_template
+    from harness.completion.pose_refine import move_about
+    from harness.completion.template import place_template
 
     tm = make_completer("template")
     placed = place_template(BOX, tm.method.template)
@@ -46,8 +46,8 @@ def test_the_fitted_completion_follows_the_points(turn_deg, shift):
     shift to 3 cm, and the fitted completion lies on the turned car (mean nearest distance under 2 cm)."""
     from scipy.spatial import cKDTree
 
-    from harness.completion_methods import FittedMethod, fit_to_points
-    from harness.template import place_template
+    from harness.completion.methods import FittedMethod, fit_to_points
+    from harness.completion.template import place_template
 
     crop = _turned_crop(turn_deg, shift)
     method = FittedMethod(make_completer("template"))
@@ -63,7 +63,7 @@ def test_the_fitted_completion_follows_the_points(turn_deg, shift):
 
 
 def test_too_few_points_keep_the_base_completion():
-    from harness.completion_methods import FittedMethod
+    from harness.completion.methods import FittedMethod
 
     method = FittedMethod(make_completer("template"))
     few = _turned_crop(8.0, 0.0)[: method.params.min_align_points - 1]

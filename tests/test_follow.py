@@ -1,4 +1,4 @@
-"""The follow score (harness.follow_metrics, harness follow): estimator cases with known answers, and the
+"""The follow score (harness.metrics.follow_metrics, harness follow): estimator cases with known answers, and the
 run on a tiny drive where the input scores 1, the template 0 and a half-size plugin its exact ratios."""
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness.follow_metrics import MOTIONS, estimate_motion, follow_ratio, move, turned_with_points
+from harness.metrics.follow_metrics import MOTIONS, estimate_motion, follow_ratio, move, turned_with_points
 
 
 def _car(n=800, seed=0) -> np.ndarray:
@@ -106,7 +106,7 @@ def test_follow_refuses_files_completions_and_an_empty_range(tiny_tracking, tmp_
 
 def test_tables_recompute_the_follow_table(tiny_tracking, tmp_path, half_plugin):
     from harness.cli import main
-    from harness.tables import make_tables
+    from harness.reports.tables import make_tables
 
     out = tmp_path / "results" / "tracking_0003" / "follow"
     assert main(["follow", "--seq", "tracking_0003", "--kitti-root", str(tiny_tracking), "--min-points", "5",

@@ -4,9 +4,9 @@ import json
 import pytest
 
 from harness.cli import main
-from harness.compare import compare_variants, run_compare
-from harness.registration import RegistrationConfig
-from harness.run_context import RunContext
+from harness.protocols.compare import compare_variants, run_compare
+from harness.protocols.registration import RegistrationConfig
+from harness.runs.run_context import RunContext
 
 from .test_harness_registration import SEQ, drive, drive_root, model  # noqa: F401 (fixtures)
 

@@ -1,9 +1,9 @@
-"""Crops and pairs a harness run reads (harness.inputs): class names and absent classes."""
+"""Crops and pairs a harness run reads (harness.inputs.crops): class names and absent classes."""
 import pytest
 
 
 def test_class_names_match_case_insensitively_and_an_absent_class_is_an_error(tiny_tracking):
-    from harness.inputs import load_crops
+    from harness.inputs.crops import load_crops
     from kitti_io.crops import parse_classes
     from kitti_io.errors import DataError
     from kitti_io.sequences import open_sequence

@@ -5,17 +5,17 @@ import pytest
 from scipy.spatial.distance import cdist
 from scipy.spatial.transform import Rotation
 
-from harness.box_sources import BoxSource, estimate_box, min_area_rectangle, noisy_box
-from harness.completeness import overlap_ratio, point_spacing
-from harness.icp import register_icp
-from harness.rotations import (
+from harness.completion.template import TEMPLATE_VEHICLES, place_template, template_canonical
+from harness.inputs.box_sources import BoxSource, estimate_box, min_area_rectangle, noisy_box
+from harness.metrics.rotations import (
     gt_motion,
     rotation_error_deg,
     rotation_error_paper_form_deg,
     rotation_error_trace_deg,
     translation_error,
 )
-from harness.template import TEMPLATE_VEHICLES, place_template, template_canonical
+from harness.protocols.completeness import overlap_ratio, point_spacing
+from harness.protocols.icp import register_icp
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.canonical import to_canonical
 

@@ -1,10 +1,10 @@
-"""harness.mmd: the pruned exact MMD equals brute force (vpcnet.metrics.chamfer on every pair), its bounds
-never exceed the true nearest distances; harness.references: the procedural and folder reference sets."""
+"""harness.metrics.mmd: the pruned exact MMD equals brute force (vpcnet.metrics.chamfer on every pair), its bounds
+never exceed the true nearest distances; harness.inputs.references: the procedural and folder reference sets."""
 import numpy as np
 import pytest
 from scipy.spatial import cKDTree
 
-from harness.mmd import (
+from harness.metrics.mmd import (
     Grid,
     ReferenceIndex,
     candidate_table,
@@ -56,7 +56,7 @@ def test_equals_brute_force_random_and_shape_like(form):
 
 
 def test_equals_brute_force_procedural_cars():
-    from harness.references import procedural_reference
+    from harness.inputs.references import procedural_reference
 
     cars = [procedural_reference(20_000_000 + i, points=384) for i in range(5)]
     rng = np.random.default_rng(2)
@@ -162,7 +162,7 @@ def test_rejects_bad_input():
 
 
 def test_procedural_references_cached_and_as_the_data_split(tmp_path):
-    from harness.references import procedural_references
+    from harness.inputs.references import procedural_references
     from vpcnet.data import DataConfig, make_shape
     from vpcnet.fps import farthest_point_sampling
 
@@ -179,7 +179,7 @@ def test_procedural_references_cached_and_as_the_data_split(tmp_path):
 
 
 def test_folder_references(tmp_path):
-    from harness.references import folder_references
+    from harness.inputs.references import folder_references
     from kitti_io.pointio import write_points
 
     rng = np.random.default_rng(8)

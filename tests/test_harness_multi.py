@@ -1,4 +1,4 @@
-"""Several sequences in one harness run (harness.multi), the stage timings (harness.timing), --workers.
+"""Several sequences in one harness run (harness.protocols.multi), the stage timings (harness.runs.timing), --workers.
 
 The two-sequence KITTI root is made from the real sample (read through symlinks, nothing copied into
 the repository): ``tracking_0000`` is the sample itself; ``tracking_0001`` is its frames 130-132 renamed
@@ -12,11 +12,11 @@ import pandas as pd
 import pytest
 
 from harness.cli import main
-from harness.multi import combine_registration, run_registration_sequences
-from harness.registration import PAIR_COLUMNS, PROGRESS, RegistrationConfig
-from harness.run_context import RunContext
-from harness.sequence_list import parse_sequences
-from harness.timing import STAGES, StageTimer, read_timings
+from harness.protocols.multi import combine_registration, run_registration_sequences
+from harness.protocols.registration import PAIR_COLUMNS, PROGRESS, RegistrationConfig
+from harness.runs.run_context import RunContext
+from harness.runs.sequence_list import parse_sequences
+from harness.runs.timing import STAGES, StageTimer, read_timings
 from kitti_io.errors import DataError
 
 pytestmark = pytest.mark.usefixtures("one_torch_thread")
@@ -215,7 +215,7 @@ def test_rerun_continues_and_skips_finished_sequences(pooled_run, two_seq_root, 
 
 
 def test_workers_are_one_pool_and_give_identical_pairs(pooled_run, two_seq_root, tmp_path, monkeypatch):
-    import harness.registration as reg
+    import harness.protocols.registration as reg
 
     made = []
     real = reg.make_executor
@@ -323,8 +323,8 @@ def test_completeness_over_two_sequences_pooled(two_seq_root, tmp_path):
         tables[0]["overlap_ratio"].mean(), rel=1e-12)
     assert "| all (pooled) | 24 |" in (out / "summary.md").read_text()
     stamp = (out / "tracking_0001" / "completeness.csv").stat().st_mtime_ns
-    from harness.completeness import CompletenessConfig
-    from harness.multi import run_completeness_sequences
+    from harness.protocols.completeness import CompletenessConfig
+    from harness.protocols.multi import run_completeness_sequences
 
     again = run_completeness_sequences(parse_sequences(SEQS),
                                        RunContext(out, progress=False, figures=False, kitti_root=two_seq_root),

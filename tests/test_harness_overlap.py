@@ -1,9 +1,16 @@
-"""harness.overlap (the area overlap ratio R_o) against independent truths: analytic visible fractions of a
+"""harness.metrics.overlap (the area overlap ratio R_o) against independent truths: analytic visible fractions of a
 sphere and a box, a ray-cast scene with an occluder, and the independence from the number of returns."""
 import numpy as np
 import pytest
 
-from harness.overlap import ScanGrid, VisibleParams, angular_footprint, solid_visibility, spherical, visible_overlap
+from harness.metrics.overlap import (
+    ScanGrid,
+    VisibleParams,
+    angular_footprint,
+    solid_visibility,
+    spherical,
+    visible_overlap,
+)
 
 
 def _sphere(n, seed, radius=1.0, centre=(0.0, 0.0, 0.0)):
@@ -178,7 +185,7 @@ def test_ratio_does_not_depend_on_the_number_of_returns():
     footprint) give nearly the same R_o, the truth (1 - r / d) / 2 = 0.450; the coverage estimator does not."""
     import open3d as o3d
 
-    from harness.completeness import overlap_ratio
+    from harness.protocols.completeness import overlap_ratio
     from kitti_io.sim.scanners import HDL64E, Scene
 
     m = o3d.geometry.TriangleMesh.create_sphere(radius=1.0, resolution=60)
@@ -259,9 +266,9 @@ def test_completeness_uses_the_visible_estimator_and_keeps_coverage(scanned_root
 
     import pandas as pd
 
-    from harness.completeness import CompletenessConfig, overlap_ratio, run_completeness
-    from harness.run_context import RunContext
-    from harness.template import place_template, template_canonical
+    from harness.completion.template import place_template, template_canonical
+    from harness.protocols.completeness import CompletenessConfig, overlap_ratio, run_completeness
+    from harness.runs.run_context import RunContext
     from kitti_io.crops import frame_crops
     from kitti_io.sequences import open_sequence
 
@@ -282,7 +289,7 @@ def test_completeness_uses_the_visible_estimator_and_keeps_coverage(scanned_root
     assert s["provenance"]["config"]["estimator"] == "visible"
     md = (tmp_path / "c" / "summary.md").read_text()
     assert "`visible`" in md and "`coverage`" in md
-    if s.get("overlap_ratio_intervals"):  # harness.stats present: mean and median with track intervals
+    if s.get("overlap_ratio_intervals"):  # harness.metrics.stats present: mean and median with track intervals
         assert s["overlap_ratio_intervals"]["median"]["estimate"] == pytest.approx(row["overlap_ratio"])
     assert res.summary["measured"] == 1
 

@@ -17,10 +17,11 @@ import pandas as pd
 import pytest
 import torch
 
-from harness.box_sources import BoxSource
 from harness.cli import main
-from harness.completeness import CompletenessConfig, overlap_ratio, run_completeness
-from harness.registration import (
+from harness.inputs.box_sources import BoxSource
+from harness.metrics.rotations import rotation_error_deg, translation_error
+from harness.protocols.completeness import CompletenessConfig, overlap_ratio, run_completeness
+from harness.protocols.registration import (
     PAIR_COLUMNS,
     PROGRESS,
     STABILITY_COLUMNS,
@@ -30,8 +31,7 @@ from harness.registration import (
     run_registration,
     transform_columns,
 )
-from harness.rotations import rotation_error_deg, translation_error
-from harness.run_context import RunContext
+from harness.runs.run_context import RunContext
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import DataError
 from kitti_io.sequences import open_sequence
@@ -154,8 +154,8 @@ def test_pairs_errors_and_notes(drive, model, tmp_path):
         row = n.loc[key]
         assert row["rot_err_still"] == pytest.approx(3.0, abs=1e-9)
     a0 = drive.points(0)
-    from harness.inputs import load_crops
-    from harness.rotations import gt_motion
+    from harness.inputs.crops import load_crops
+    from harness.metrics.rotations import gt_motion
 
     cs = load_crops(drive)
     ca, cb = cs.crops[(0, 1)], cs.crops[(1, 1)]
@@ -314,7 +314,7 @@ def test_cli_accepts_the_weights_file_of_the_right_preset(drive_root, model, tmp
 def test_completeness_table_and_an_independent_recomputation(drive, tmp_path):
     from scipy.spatial.distance import cdist
 
-    from harness.template import place_template, template_canonical
+    from harness.completion.template import place_template, template_canonical
 
     res = run_completeness(drive, RunContext(tmp_path / "c", progress=False), CompletenessConfig(model="template"))
     t = pd.read_csv(tmp_path / "c" / "completeness.csv")
@@ -379,11 +379,11 @@ def test_cli_runs_the_shipped_baselines(name, drive_root, tmp_path):
 
 
 def test_scan_to_model_protocol_columns_and_an_independent_recomputation(drive, tmp_path):
-    from harness.inputs import load_crops
-    from harness.pair_task import S2M_COLUMNS
-    from harness.rotations import gt_motion
-    from harness.scan_to_model import ScanToModelParams, register_pair_scan_to_model, register_scan_to_model
-    from harness.template import place_template, template_canonical
+    from harness.completion.template import place_template, template_canonical
+    from harness.inputs.crops import load_crops
+    from harness.metrics.rotations import gt_motion
+    from harness.protocols.pair_task import S2M_COLUMNS
+    from harness.protocols.scan_to_model import ScanToModelParams, register_pair_scan_to_model, register_scan_to_model
 
     cfg = RegistrationConfig(model="template", protocol="scan-to-model")
     res = _run(drive, tmp_path / "s2m", None, config=cfg)

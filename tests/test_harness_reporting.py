@@ -7,15 +7,15 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness.registration import PAIR_COLUMNS, pick_examples, summarize
-from harness.report import (
+from harness.metrics.stats import describe
+from harness.protocols.registration import PAIR_COLUMNS, pick_examples, summarize
+from harness.reports.report import (
     correspondence_columns,
     error_columns,
     interval_text,
     write_compare_report,
     write_registration_report,
 )
-from harness.stats import describe
 
 NAN = float("nan")
 NOTE0 = "partial: no ICP correspondence within 0.05 m (estimate = centroid alignment)"
@@ -103,7 +103,7 @@ def test_a_table_without_fitness_cannot_tell_and_says_so():
     cols = error_columns(s)
     assert cols["partial no correspondence"] is None and cols["complete no correspondence"] is None
     assert cols["partial E_R exactly 0"] == 4  # the zeros are still known
-    from harness.report import statistics_section
+    from harness.reports.report import statistics_section
 
     md = "\n".join(statistics_section(s))
     assert "this pairs table has no ICP fitness" in md and "with correspondences |" not in md
@@ -167,7 +167,7 @@ def test_compare_report_counts_per_variant_and_groups_the_reasons(tmp_path):
 
 
 def test_table4_has_the_count_columns_and_the_rows_without_them(tmp_path):
-    from harness.tables import registration_tables
+    from harness.reports.tables import registration_tables
 
     pairs = _pairs()
     reg, keep, h = _by_hand(pairs)
@@ -182,9 +182,9 @@ def test_table4_has_the_count_columns_and_the_rows_without_them(tmp_path):
 
 
 def test_scan_to_model_rotation_not_estimated_by_hand():
-    from harness.pair_task import S2M_COLUMNS
-    from harness.registration_stats import scan_to_model_statistics
-    from harness.report import scan_to_model_lines
+    from harness.metrics.registration_stats import scan_to_model_statistics
+    from harness.protocols.pair_task import S2M_COLUMNS
+    from harness.reports.report import scan_to_model_lines
 
     rng = np.random.default_rng(0)
     n = 12
@@ -201,13 +201,13 @@ def test_scan_to_model_rotation_not_estimated_by_hand():
                        trans_err_complete=0.1, rot_err_partial_4dof=rot_4, trans_err_partial_4dof=0.3,
                        rot_err_s2m_ab=rot_c, trans_err_s2m_ab=0.1, rot_err_s2m_ba=rot_c, trans_err_s2m_ba=0.1,
                        direction_s2m_best=direction, note="")
-    ne = scan_to_model_statistics(rows)["rotation_not_estimated"]
+    ne = scan_to_model_statistics(rows, 100)["rotation_not_estimated"]
     both = ~fixed & (na >= 100)
     assert (ne["kept"], ne["partial_4dof"]) == (int(fixed.sum()), int((na < 100).sum())) == (6, 4)
     assert ne["zero_rotation"] == {"kept": 6, "partial_4dof": 4}
     assert ne["estimated_in_both"]["pairs"] == both.sum() == 6
     assert ne["estimated_in_both"]["kept"]["rot_err"]["mean"]["estimate"] == pytest.approx(rot_c[both].mean())
-    md = "\n".join(scan_to_model_lines(scan_to_model_statistics(rows)))
+    md = "\n".join(scan_to_model_lines(scan_to_model_statistics(rows, 100)))
     assert "| kept direction, rotation estimated |" in md and "6 pairs in the kept direction and 4 for" in md
 
 
@@ -229,7 +229,7 @@ def _example(title, er_p, fit_p=0.5):
 
 
 def test_registration_examples_have_units_and_say_flipped(tmp_path):
-    from harness.figures import plot_registration_examples, registration_examples_figure
+    from harness.reports.figures import plot_registration_examples, registration_examples_figure
 
     exs = [_example("Example 1", 0.0, fit_p=0.0), _example("Example 2", 179.997)]
     fig = registration_examples_figure(exs)
@@ -252,7 +252,7 @@ def test_registration_examples_have_units_and_say_flipped(tmp_path):
 def test_error_distributions_have_units_and_count_the_zeros(tmp_path):
     import matplotlib.pyplot as plt
 
-    from harness.figures import error_distributions_figure, plot_error_distributions
+    from harness.reports.figures import error_distributions_figure, plot_error_distributions
 
     pairs = _pairs()
     fig = error_distributions_figure(pairs)
@@ -270,8 +270,8 @@ def test_error_distributions_have_units_and_count_the_zeros(tmp_path):
 def test_robustness_legend_hides_no_point(tmp_path):
     import matplotlib.pyplot as plt
 
-    from harness.figures import robustness_figure
-    from harness.robustness import METRICS, plot_robustness
+    from harness.protocols.robustness import METRICS, plot_robustness
+    from harness.reports.figures import robustness_figure
 
     ratios = ["0.25", "0.40", "0.60", "0.80"]
     rows = []

@@ -9,10 +9,16 @@ import torch
 from scipy.spatial import cKDTree
 from scipy.spatial.distance import cdist
 
-from harness import robustness as rb
 from harness.cli import main
-from harness.robustness import RobustnessConfig, robustness_table, run_robustness, view_direction, visible_partial
-from harness.run_context import RunContext
+from harness.protocols import robustness as rb
+from harness.protocols.robustness import (
+    RobustnessConfig,
+    robustness_table,
+    run_robustness,
+    view_direction,
+    visible_partial,
+)
+from harness.runs.run_context import RunContext
 from kitti_io.sim.sampling import sample_vehicle_canonical
 from kitti_io.sim.vehicles import make_vehicle
 from vpcnet.weights import save_weights

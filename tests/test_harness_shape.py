@@ -15,9 +15,7 @@ import pytest
 from scipy.spatial.distance import cdist
 
 from harness.cli import main
-from harness.run_context import RunContext
-from harness.shape import ShapeConfig, run_shape
-from harness.shape_metrics import (
+from harness.metrics.shape_metrics import (
     aggregate_track,
     f_score,
     fidelity,
@@ -26,6 +24,8 @@ from harness.shape_metrics import (
     surface_recall,
     voxel_thin,
 )
+from harness.protocols.shape import ShapeConfig, run_shape
+from harness.runs.run_context import RunContext
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import DataError
 from kitti_io.sequences import open_sequence
@@ -158,7 +158,7 @@ def _hidden_reference(world, frame, cfg):
 
 
 def test_input_and_template_scores_equal_a_brute_force_recomputation(world, run):
-    from harness.template import place_template, template_canonical
+    from harness.completion.template import place_template, template_canonical
 
     res, cfg, _ = run
     template = template_canonical(cfg.template_points)
@@ -237,7 +237,7 @@ def test_cli_writes_every_output_and_refuses_bad_options(world, tmp_path, capsys
 def test_harness_tables_recomputes_the_shape_table_from_shape_csv(run, tmp_path):
     import shutil
 
-    from harness.tables import make_tables
+    from harness.reports.tables import make_tables
 
     res, _, _ = run
     results = tmp_path / "results"
@@ -253,9 +253,9 @@ def test_harness_tables_recomputes_the_shape_table_from_shape_csv(run, tmp_path)
 
 
 def test_mmd_column_is_the_chamfer_distance_to_the_nearest_reference(world, tmp_path):
-    from harness.mmd import ReferenceIndex
-    from harness.references import MMDReferences
-    from harness.template import place_template, template_canonical
+    from harness.completion.template import place_template, template_canonical
+    from harness.inputs.references import MMDReferences
+    from harness.metrics.mmd import ReferenceIndex
 
     rng = np.random.default_rng(3)
     refs = [world["truth"][rng.choice(len(world["truth"]), 600, replace=False)],
@@ -287,8 +287,8 @@ def test_vpcnet_is_paired_with_pcn_crop_by_crop():
     import numpy as np
     import pandas as pd
 
-    from harness.shape import ShapeConfig, shape_columns
-    from harness.shape_report import _paired_table, summarize_shape
+    from harness.protocols.shape import ShapeConfig, shape_columns
+    from harness.reports.shape_report import _paired_table, summarize_shape
 
     cfg = ShapeConfig()
     cols = shape_columns(cfg.taus)

@@ -1,4 +1,4 @@
-"""harness.stats: track-resampled bootstrap intervals and the paired Wilcoxon test, against hand-worked cases
+"""harness.metrics.stats: track-resampled bootstrap intervals and the paired Wilcoxon test, against hand-worked cases
 and independent computations (scipy, explicit resampling)."""
 import math
 
@@ -6,7 +6,7 @@ import numpy as np
 import pytest
 from scipy import stats as sps
 
-from harness.stats import (
+from harness.metrics.stats import (
     Interval,
     _boot_stats,
     _draw_counts,
@@ -215,7 +215,7 @@ def _pairs_table(seed: int = 0, tracks: int = 6, per_track: int = 5, unregistere
     ``unregistered`` extra rows without errors."""
     import pandas as pd
 
-    from harness.registration import PAIR_COLUMNS
+    from harness.protocols.registration import PAIR_COLUMNS
 
     rng = np.random.default_rng(seed)
     rows = []
@@ -234,7 +234,7 @@ def _pairs_table(seed: int = 0, tracks: int = 6, per_track: int = 5, unregistere
 
 
 def test_summarize_intervals_equal_the_stats_functions_on_the_same_columns():
-    from harness.registration import LEVEL, N_BOOT, summarize
+    from harness.protocols.registration import LEVEL, N_BOOT, summarize
 
     pairs = _pairs_table()
     reg = pairs[pairs["rot_err_partial"].notna()]
@@ -265,7 +265,7 @@ def test_summarize_intervals_equal_the_stats_functions_on_the_same_columns():
 
 
 def test_fitness_filter_drops_exactly_the_pairs_below_the_threshold():
-    from harness.registration import MIN_FITNESS, summarize
+    from harness.protocols.registration import MIN_FITNESS, summarize
 
     pairs = _pairs_table(seed=1)
     pairs.loc[0, "fitness_partial"] = MIN_FITNESS  # at the threshold: kept
@@ -286,7 +286,7 @@ def test_fitness_filter_drops_exactly_the_pairs_below_the_threshold():
 
 
 def test_summarize_takes_group_labels_and_one_track_gives_no_interval():
-    from harness.registration import summarize
+    from harness.protocols.registration import summarize
 
     pairs = _pairs_table(seed=2)
     # every pair its own group: the ordinary bootstrap over pairs
@@ -302,8 +302,8 @@ def test_summarize_takes_group_labels_and_one_track_gives_no_interval():
 
 
 def test_pooled_sequences_keep_equal_track_ids_apart():
-    from harness.multi import combine_registration
-    from harness.registration import LEVEL, N_BOOT
+    from harness.protocols.multi import combine_registration
+    from harness.protocols.registration import LEVEL, N_BOOT
 
     a, b = _pairs_table(seed=3, tracks=4), _pairs_table(seed=4, tracks=4)  # track ids 0..3 in both
     o = combine_registration({"seq_a": a, "seq_b": b})["overall"]["statistics"]
@@ -318,8 +318,8 @@ def test_pooled_sequences_keep_equal_track_ids_apart():
 
 
 def test_compare_completed_matches_pairs_by_key():
-    from harness.compare import compare_completed, compare_variants, template_partners
-    from harness.registration import RegistrationConfig
+    from harness.protocols.compare import compare_completed, compare_variants, template_partners
+    from harness.protocols.registration import RegistrationConfig
 
     net = _pairs_table(seed=5)
     tpl = net.copy()
@@ -343,9 +343,9 @@ def test_compare_completed_matches_pairs_by_key():
 def test_reports_show_the_intervals(tmp_path):
     import pandas as pd
 
-    from harness.compare import compare_completed
-    from harness.registration import summarize
-    from harness.report import interval_text, merge_interval_columns, statistics_section, write_compare_report
+    from harness.protocols.compare import compare_completed
+    from harness.protocols.registration import summarize
+    from harness.reports.report import interval_text, merge_interval_columns, statistics_section, write_compare_report
 
     pairs = _pairs_table(seed=6)
     s = summarize(pairs)
@@ -360,7 +360,7 @@ def test_reports_show_the_intervals(tmp_path):
                  f"{st['paired']['rot_err']['wilcoxon']['p_value']:.3g}"):
         assert f"| {cell} |" in md, cell
     ci = st["errors"]["partial"]["rot_err"]["mean"]
-    assert ci["groups"] == 6  # below harness.verdict.MIN_TRACKS: the estimate only, and why
+    assert ci["groups"] == 6  # below harness.metrics.verdict.MIN_TRACKS: the estimate only, and why
     assert interval_text(ci) == f"{ci['estimate']:.3f} (too few tracks for an interval (6 < 8))"
     assert interval_text({**ci, "groups": 8}) == f"{ci['estimate']:.3f} [{ci['lo']:.3f}, {ci['hi']:.3f}]"
     assert interval_text({**ci, "lo": None}) == f"{ci['estimate']:.3f}" and interval_text(None) == ""
@@ -387,7 +387,7 @@ def test_reports_show_the_intervals(tmp_path):
 def test_table4_holds_the_track_intervals(tmp_path):
     import pandas as pd
 
-    from harness.tables import make_tables
+    from harness.reports.tables import make_tables
 
     from .test_harness_tables import PAIRS_A, _pairs
 
@@ -412,7 +412,7 @@ def test_table4_holds_the_track_intervals(tmp_path):
 
 
 def test_difference_of_medians_against_a_brute_force_bootstrap():
-    from harness.stats import difference_of_statistics_ci, draw_group_counts
+    from harness.metrics.stats import difference_of_statistics_ci, draw_group_counts
 
     rng = np.random.default_rng(5)
     groups = np.repeat(np.arange(6), 5)
@@ -432,9 +432,9 @@ def test_difference_of_medians_against_a_brute_force_bootstrap():
 
 
 def test_default_draws_are_n_boot_and_steadier_than_2000():
-    """Every interval defaults to harness.stats.N_BOOT (10,000) draws; the spread of an interval's upper end
+    """Every interval defaults to harness.metrics.stats.N_BOOT (10,000) draws; the spread of an interval's upper end
     over seeds shrinks with the draws as 1/sqrt(n) would have it (here: below 0.7 of the 2,000-draw spread)."""
-    from harness.stats import N_BOOT, bootstrap_ci
+    from harness.metrics.stats import N_BOOT, bootstrap_ci
 
     rng = np.random.default_rng(3)
     groups = np.repeat(np.arange(9), 20)

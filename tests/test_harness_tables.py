@@ -6,8 +6,8 @@ import pandas as pd
 import pytest
 
 from harness.cli import main
-from harness.registration import PAIR_COLUMNS
-from harness.tables import against_reference, make_tables, model_flags
+from harness.protocols.registration import PAIR_COLUMNS
+from harness.reports.tables import against_reference, make_tables, model_flags
 
 NAN = float("nan")
 
@@ -206,7 +206,7 @@ def test_model_flags_from_weight_names():
 
 
 def test_table2_holds_only_the_vpcnet_family():
-    from harness.tables import completion_tables
+    from harness.reports.tables import completion_tables
 
     rows = pd.concat([_eval_rows(), _eval_rows().assign(model="topnet_cpu"), _eval_rows().assign(model="3depn_cpu")])
     t1, t2 = completion_tables(rows.reset_index(drop=True))
@@ -251,7 +251,7 @@ def test_ratios_to_pcn_pair_the_same_partials_and_resample_shapes(tmp_path):
 
 
 def test_each_completion_against_the_template_of_the_same_boxes():
-    from harness.tables_registration import against_template_table
+    from harness.reports.tables_registration import against_template_table
 
     def pairs(rot, trans):
         return pd.DataFrame({"track_id": [1, 1, 2, 2], "frame_a": [0, 1, 0, 1], "frame_b": [1, 2, 1, 2],
@@ -271,6 +271,6 @@ def test_each_completion_against_the_template_of_the_same_boxes():
     row = t.iloc[0]
     assert (row["template run"], row["box source"], row["pairs mode"], row["pairs"], row["tracks"]) == \
         ("s/template-detected", "detected", "adjacent", 4, 2)
-    # 2 tracks, below harness.verdict.MIN_TRACKS: the exact difference, and no interval
+    # 2 tracks, below harness.metrics.verdict.MIN_TRACKS: the exact difference, and no interval
     assert row["E_R mean difference (deg) [95% CI]"] == "-0.500 (too few tracks for an interval (2 < 8))"
     assert row["E_T mean difference (m) [95% CI]"] == "-0.100 (too few tracks for an interval (2 < 8))"

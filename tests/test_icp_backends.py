@@ -12,10 +12,10 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from harness.cli import main
-from harness.icp import NORMAL_NEIGHBORS, fitness_rmse, register_icp
-from harness.registration import PROGRESS, RegistrationConfig, run_registration
-from harness.rotations import rotation_error_deg, translation_error
-from harness.run_context import RunContext
+from harness.metrics.rotations import rotation_error_deg, translation_error
+from harness.protocols.icp import NORMAL_NEIGHBORS, fitness_rmse, register_icp
+from harness.protocols.registration import PROGRESS, RegistrationConfig, run_registration
+from harness.runs.run_context import RunContext
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.crops import make_pairs
 from kitti_io.errors import DataError
@@ -331,7 +331,7 @@ def test_global_backend_recovers_a_12_degree_turn_that_traps_the_published_proto
 
 
 def test_two_stage_protocol_takes_the_fine_motion_from_the_partial_crops():
-    from harness.pair_task import register_pair
+    from harness.protocols.pair_task import register_pair
 
     # Completions a and b each off their true pose by a different small turn (a box error), partials exact.
     full = blob(3000)

@@ -4,7 +4,10 @@ top-level and function-level imports alike (``if TYPE_CHECKING:`` blocks left ou
 - no cycle in the module graph;
 - the package layers harness -> vpcnet -> kitti_io: kitti_io imports neither, vpcnet does not import harness;
 - no module takes a private name (one leading underscore, not a dunder) of another project module, neither by
-  ``from X import _name`` nor as ``X._name`` (a package's ``__init__`` counts as a module of its own).
+  ``from X import _name`` nor as ``X._name`` (a package's ``__init__`` counts as a module of its own);
+- harness is in wings (:data:`WINGS`): every module of harness sits in one, and a wing imports only itself and the
+  wings of a lower layer (two wings on one layer import neither); the old flat module paths (``harness/stats.py``
+  and the like, :func:`_old_paths`) only alias a wing's module, and nothing in the packages imports them.
 
 tests/, bench/ and scripts/ are not parsed: tests may test private helpers.
 """
@@ -18,6 +21,8 @@ from pathlib import Path
 REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("kitti_io", "vpcnet", "harness")
 LAYER = {"kitti_io": 0, "vpcnet": 1, "harness": 2}  # a package may import only packages of a lower layer
+# harness's wings, in the pipeline's order: a wing may import only itself and wings of a lower layer
+WINGS = {"metrics": 0, "runs": 1, "inputs": 2, "completion": 2, "reports": 3, "protocols": 4, "cli": 5}
 
 
 def _private(name: str) -> bool:
@@ -265,3 +270,57 @@ def test_the_checks_catch_what_they_look_for():
     assert comps == [["p.a", "p.b", "p.c"]]
     assert _cycles(graph, comps[0]) == [["p.a", "p.b", "p.c", "p.a"]]
     assert _private("_read") and not _private("__all__") and not _private("read")
+
+
+def _wing(name: str) -> str | None:
+    parts = name.split(".")
+    return parts[1] if parts[0] == "harness" and len(parts) > 1 and parts[1] in WINGS else None
+
+
+def _old_paths() -> set[str]:
+    """The top-level harness modules that alias a wing's module for one release (issue 32 step 8)."""
+    return {n for n, f in _module_files().items() if n.count(".") == 1 and n.startswith("harness.")
+            and _wing(n) is None and "sys.modules[__name__] = " in f.read_text()}
+
+
+def test_every_harness_module_is_in_a_wing():
+    loose = sorted(n for n in _module_files() if n.startswith("harness.") and _wing(n) is None
+                   and n not in _old_paths())
+    assert not loose, f"harness modules in no wing of {sorted(WINGS)}: {loose}"
+    assert {_wing(n) for n in _module_files() if _wing(n)} == set(WINGS)
+
+
+def test_the_wings_import_down_their_layers_only():
+    graph = _graph()
+    upward = [f"{a} imports {b} ({_edge_text(graph, a, b)})" for a, targets in sorted(graph.items())
+              for b in sorted(targets) if _wing(a) and _wing(b) and _wing(a) != _wing(b)
+              and WINGS[_wing(b)] >= WINGS[_wing(a)]]
+    assert not upward, "imports against the wing order " + " < ".join(WINGS) + ":\n  " + "\n  ".join(upward)
+
+
+def test_nothing_imports_an_old_path_and_each_aliases_one_module():
+    graph = _graph()
+    old = _old_paths()
+    users = [f"{a} imports {b}" for a, targets in sorted(graph.items()) for b in targets if b in old]
+    assert not users, "the packages import old flat paths:\n  " + "\n  ".join(users)
+    for name in sorted(old):
+        targets = [t for t, _, _ in _parse(name).imports if t != "harness"]
+        assert len({t for t in targets if _wing(t) and t.count(".") == 2}) == 1, (name, targets)
+
+
+def test_an_old_path_is_the_wing_module_itself():
+    import importlib
+
+    for name in sorted(_old_paths()):
+        target = next(t for t, _, _ in _parse(name).imports if _wing(t) and t.count(".") == 2)
+        assert importlib.import_module(name) is importlib.import_module(target), name
+    import harness.inputs
+    import harness.inputs.crops
+
+    assert harness.inputs.load_crops is harness.inputs.crops.load_crops  # the old harness.inputs names
+
+
+def test_the_wing_checks_catch_an_upward_import():
+    assert _wing("harness.metrics.stats") == "metrics" and _wing("harness.stats") is None
+    assert _wing("vpcnet.model") is None and _wing("harness") is None
+    assert WINGS["metrics"] < WINGS["reports"] < WINGS["protocols"] < WINGS["cli"]

@@ -8,14 +8,14 @@ import sys
 
 import numpy as np
 
-from harness.mmd import ReferenceIndex
-from harness.references import (
+from harness.inputs.references import (
     COMMITTED_REFERENCES,
     MMDReferences,
     procedural_references,
     reference_sentence,
     references_sha256,
 )
+from harness.metrics.mmd import ReferenceIndex
 from tests.test_harness_shape import SEQ, world  # noqa: F401  (the fixture: a one-car tracking drive)
 
 #: references_sha256 of test-split shapes 20,000,002-3 at 256 points, portable build (the first is one whose
@@ -26,7 +26,7 @@ SMALL = {"n": 2, "points": 256, "seed_base": 20_000_002}
 SMALL_SHA256 = "b058230d7106128e65b273922987caded0dc471373c08920f3463ba31e5fb195"
 
 _SHA_IN_CHILD = ("import os, sys, torch; torch.set_num_threads(int(os.environ['TORCH_THREADS'])); "
-                 "from harness.references import procedural_references, references_sha256; "
+                 "from harness.inputs.references import procedural_references, references_sha256; "
                  "print(references_sha256(procedural_references(2, points=256, seed_base=20_000_002, portable=False)))")
 
 
@@ -68,7 +68,7 @@ def test_the_portable_build_is_stable_and_pinned():
 
 
 def test_the_baseline_build_is_the_same_with_one_or_two_threads_in_a_fresh_process():
-    from harness.references import _numpy_targets
+    from harness.inputs.references import _numpy_targets
 
     targets, _ = _numpy_targets()
     got = []
@@ -84,7 +84,7 @@ def test_the_baseline_build_is_the_same_with_one_or_two_threads_in_a_fresh_proce
 
 
 def test_the_default_set_is_the_one_shape_config_scores_against():
-    from harness.shape import ShapeConfig
+    from harness.protocols.shape import ShapeConfig
 
     cfg = ShapeConfig()
     assert (COMMITTED_REFERENCES["refs"], COMMITTED_REFERENCES["points"]) == (cfg.mmd_refs, cfg.mmd_points)
@@ -92,7 +92,7 @@ def test_the_default_set_is_the_one_shape_config_scores_against():
 
 
 def test_the_sentence_says_matches_or_differs(monkeypatch):
-    import harness.references as refs_mod
+    import harness.inputs.references as refs_mod
 
     want = COMMITTED_REFERENCES["sha256"]
     same = {"description": "the default set", "sha256": want, "committed_sha256": want}
@@ -115,8 +115,8 @@ def test_the_sentence_says_matches_or_differs(monkeypatch):
 
 
 def test_the_shape_summary_records_the_checksum_and_says_it_differs(world, tmp_path):  # noqa: F811
-    from harness.run_context import RunContext
-    from harness.shape import ShapeConfig, run_shape
+    from harness.protocols.shape import ShapeConfig, run_shape
+    from harness.runs.run_context import RunContext
     from kitti_io.sequences import open_sequence
 
     rng = np.random.default_rng(4)

@@ -184,7 +184,7 @@ def test_sequence_names_and_their_errors():
 
 
 def test_harness_sequence_lists_take_object_names():
-    from harness.sequence_list import parse_sequences
+    from harness.runs.sequence_list import parse_sequences
 
     assert parse_sequences("object:0-5,object:1206, object") == ["object:0-5", "object:1206", "object"]
     with pytest.raises(DataError, match=r"^--seq 'object:0..5': object-benchmark ids are a range A-B: object:A-B"):

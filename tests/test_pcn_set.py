@@ -15,7 +15,7 @@ import pandas as pd
 import pytest
 
 from harness.cli import main as harness_main
-from harness.sequence_list import parse_sequences
+from harness.runs.sequence_list import parse_sequences
 from kitti_io.boxes import Box
 from kitti_io.cli import main as kitti_main
 from kitti_io.crops import frame_crops

@@ -1,4 +1,5 @@
-"""``harness pose`` (harness/pose.py, harness/pose_refine.py): the alignment and the refinement where the
+"""``harness pose`` (harness/protocols/pose.py, harness/completion/pose_refine.py): the alignment and the refinement
+where the
 truth is known, the free-space test by hand, and a tiny whole run on the first frames of the simulated
 sequence sim_00."""
 import json
@@ -7,8 +8,9 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness.box_sources import estimate_box
-from harness.pose import (
+from harness.completion.template import place_template, template_canonical
+from harness.inputs.box_sources import estimate_box
+from harness.protocols.pose import (
     PoseConfig,
     RefineParams,
     align_completion,
@@ -17,8 +19,7 @@ from harness.pose import (
     refine_box,
     run_pose,
 )
-from harness.run_context import RunContext
-from harness.template import place_template, template_canonical
+from harness.runs.run_context import RunContext
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import DataError, SettingError
 
@@ -84,7 +85,7 @@ def test_align_recovers_a_known_motion_exactly():
 def test_refinement_recovers_a_flipped_shifted_box(car):
     """Start 180 deg and 0.3 m off; a complete_fn that puts the true shape in the given box brings the
     box back; a sphere does not (and does worse)."""
-    from harness.box_metrics import box_errors
+    from harness.metrics.box_metrics import box_errors
 
     shape, partial = car
     start = Box(TRUE_BOX.x + 0.3, TRUE_BOX.y, TRUE_BOX.z, TRUE_BOX.l, TRUE_BOX.w, TRUE_BOX.h, TRUE_BOX.yaw + np.pi)
@@ -197,7 +198,7 @@ def test_run_pose_on_sim_00(sim_root, tmp_path, one_torch_thread):
 def _pose_args(argv):
     import argparse
 
-    from harness.pose_cli import add_pose_parser
+    from harness.cli.pose import add_pose_parser
 
     p = argparse.ArgumentParser(prog="harness")
     add_pose_parser(p.add_subparsers(dest="command", required=True))
@@ -209,7 +210,7 @@ def _pose_args(argv):
     (["--yaw-offsets", "a,b"], "expected comma-separated numbers"),
     (["--weights", "w.pt"], "does not apply")])
 def test_cmd_pose_refuses_bad_options(tmp_path, extra, match):
-    from harness.pose_cli import cmd_pose
+    from harness.cli.pose import cmd_pose
 
     args = _pose_args(["pose", "--seq", "sim_00", "--out", str(tmp_path / "o"), *extra])
     assert args.box_source == "estimated" and args.model in (None, "bogus")
@@ -228,7 +229,7 @@ def test_cmd_pose_refuses_bad_options(tmp_path, extra, match):
     (["--noise-xy", "-1"], "--noise-xy and --noise-yaw must be >= 0"),
     (["--box-source", "detected", "--detect-yaw", "-5"], "--detect-yaw must be >= 0, got -5.0")])
 def test_cmd_pose_leaves_the_values_to_the_configuration(tmp_path, extra, text):
-    from harness.pose_cli import cmd_pose
+    from harness.cli.pose import cmd_pose
 
     args = _pose_args(["pose", "--seq", "sim_00", "--out", str(tmp_path / "o"), *extra])
     with pytest.raises(SettingError) as e:

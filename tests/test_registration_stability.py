@@ -8,7 +8,10 @@ import pandas as pd
 import pytest
 
 from harness.cli import main
-from harness.pair_task import (
+from harness.metrics.registration_robust import FLIP_DEG, stability_counts
+from harness.metrics.rotations import rotation_error_deg, translation_error
+from harness.metrics.stats import bootstrap_ci
+from harness.protocols.pair_task import (
     STABILITY_COLUMNS,
     STABILITY_PERTURBATION_M,
     STABILITY_SETTINGS,
@@ -16,7 +19,7 @@ from harness.pair_task import (
     perturbation,
     register_pair,
 )
-from harness.registration import (
+from harness.protocols.registration import (
     PAIR_COLUMNS,
     TRANSFORM_COLUMNS,
     read_pairs,
@@ -24,10 +27,7 @@ from harness.registration import (
     transform_from_text,
     transform_text,
 )
-from harness.registration_robust import FLIP_DEG, stability_counts
-from harness.report import statistics_section
-from harness.rotations import rotation_error_deg, translation_error
-from harness.stats import bootstrap_ci
+from harness.reports.report import statistics_section
 from kitti_io.boxes import yaw_matrix
 from kitti_io.errors import DataError
 
@@ -65,7 +65,7 @@ def test_the_perturbation_is_deterministic_and_of_the_stated_size():
 
 
 def test_the_rerun_is_the_same_solver_on_the_source_moved_by_the_perturbation(monkeypatch):
-    import harness.pair_task as pt
+    import harness.protocols.pair_task as pt
 
     calls = []
     real = pt.register_icp
@@ -199,8 +199,8 @@ def test_no_stability_leaves_the_cells_empty_and_an_older_folder_is_refused_by_a
     man = json.loads((out / "registration.json").read_text())
     man.pop("stability")
     (out / "registration.json").write_text(json.dumps(man))
-    from harness.registration import RegistrationConfig, run_registration
-    from harness.run_context import RunContext
+    from harness.protocols.registration import RegistrationConfig, run_registration
+    from harness.runs.run_context import RunContext
     from kitti_io.sequences import open_sequence
 
     drive = open_sequence("tracking_0000", kitti_sample)

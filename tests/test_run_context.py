@@ -6,9 +6,9 @@ import pandas as pd
 import pytest
 
 from harness.cli import main
-from harness.registration import RegistrationConfig, plan_pairs
-from harness.run_context import RunContext
-from harness.timing import StageTimer
+from harness.protocols.registration import RegistrationConfig, plan_pairs
+from harness.runs.run_context import RunContext
+from harness.runs.timing import StageTimer
 from kitti_io.errors import DataError, SettingError
 
 
@@ -69,13 +69,13 @@ def test_the_cli_reports_a_setting_error_as_one_line_naming_the_option(tmp_path,
 
 
 def _configurations():
-    from harness.box_sources import BoxSource
-    from harness.completeness import CompletenessConfig
-    from harness.detection import DetectionParams
-    from harness.overlap import VisibleParams
-    from harness.pose import PoseConfig, RefineParams
-    from harness.robustness import RobustnessConfig
-    from harness.shape import ShapeConfig
+    from harness.inputs.box_sources import BoxSource
+    from harness.inputs.detection import DetectionParams
+    from harness.metrics.overlap import VisibleParams
+    from harness.protocols.completeness import CompletenessConfig
+    from harness.protocols.pose import PoseConfig, RefineParams
+    from harness.protocols.robustness import RobustnessConfig
+    from harness.protocols.shape import ShapeConfig
 
     return {"CompletenessConfig": CompletenessConfig, "VisibleParams": VisibleParams, "ShapeConfig": ShapeConfig,
             "PoseConfig": PoseConfig, "RefineParams": RefineParams, "RobustnessConfig": RobustnessConfig,

@@ -1,4 +1,4 @@
-"""Scan-to-model registration (harness/scan_to_model.py) against independent analytic truth.
+"""Scan-to-model registration (harness/protocols/scan_to_model.py) against independent analytic truth.
 
 The model is a convex, front-back asymmetric car-like solid (a hull of 12 vertices: long bonnet, short
 boot), so its visible part from a viewpoint is exactly the set of faces whose outward normal faces it
@@ -12,9 +12,9 @@ import numpy as np
 import pytest
 from scipy.spatial import ConvexHull
 
-from harness.icp import IcpResult, register_icp
-from harness.rotations import rotation_error_deg, translation_error
-from harness.scan_to_model import (
+from harness.metrics.rotations import rotation_error_deg, translation_error
+from harness.protocols.icp import IcpResult, register_icp
+from harness.protocols.scan_to_model import (
     NAIVE_PARAMS,
     ScanToModelParams,
     invert,

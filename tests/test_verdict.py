@@ -1,12 +1,12 @@
-"""The verdict sentence atop every summary (harness.verdict), checked on hand-worked intervals and on a
+"""The verdict sentence atop every summary (harness.metrics.verdict), checked on hand-worked intervals and on a
 synthetic pairs table whose differences are known exactly."""
 import numpy as np
 import pandas as pd
 import pytest
 
-from harness.registration_stats import registration_statistics, still_statistics
-from harness.report_baselines import interval_text, registration_verdict
-from harness.verdict import MIN_TRACKS, Against, verdict
+from harness.metrics.registration_stats import registration_statistics, still_statistics
+from harness.metrics.verdict import MIN_TRACKS, Against, verdict
+from harness.reports.report_baselines import interval_text, registration_verdict
 
 
 def iv(est, lo, hi, groups=9):

@@ -1,4 +1,5 @@
-"""The verdict that opens the summaries of harness shape, pose, completeness and follow (harness.summary_verdicts):
+"""The verdict that opens the summaries of harness shape, pose, completeness and follow
+(harness.reports.summary_verdicts):
 on the smallest inputs those commands' own tests use (too few tracks: the estimates, no interval, no verdict) and
 on synthetic tables over enough tracks whose outcome is known by hand."""
 from __future__ import annotations
@@ -10,7 +11,8 @@ import pandas as pd
 import pytest
 
 from harness.cli import main
-from harness.summary_verdicts import (
+from harness.metrics.verdict import MIN_TRACKS
+from harness.reports.summary_verdicts import (
     FOLLOW_TARGET,
     NO_BASELINE,
     completeness_verdict,
@@ -18,7 +20,6 @@ from harness.summary_verdicts import (
     pose_verdicts,
     shape_verdicts,
 )
-from harness.verdict import MIN_TRACKS
 
 from .test_harness_multi import two_seq_root  # noqa: F401  (two sequences of the KITTI sample, 3 frames each)
 from .test_harness_shape import SEQ as SHAPE_SEQ
@@ -51,7 +52,7 @@ def iv(est, lo, hi, groups):
 
 
 def _shape_rows(shifts: dict[str, float], tracks: int = 10) -> pd.DataFrame:
-    from harness.shape import ShapeConfig, shape_columns
+    from harness.protocols.shape import ShapeConfig, shape_columns
 
     cols = shape_columns(ShapeConfig().taus)
     rng = np.random.default_rng(0)
@@ -72,8 +73,8 @@ def _shape_rows(shifts: dict[str, float], tracks: int = 10) -> pd.DataFrame:
 def test_shape_verdicts_hand_checked_and_written_first(tmp_path):
     """Every crop of `good` is the template + 0.05 and `bad` the template - 0.02, so the paired differences are
     exactly those; the fitted template (a row here) is computed from the rows."""
-    from harness.shape import ShapeConfig
-    from harness.shape_report import summarize_shape, write_shape_report
+    from harness.protocols.shape import ShapeConfig
+    from harness.reports.shape_report import summarize_shape, write_shape_report
     from kitti_io.provenance import provenance
 
     cfg = ShapeConfig()
@@ -116,7 +117,7 @@ def test_shape_summary_of_one_track_makes_no_verdict(world, tmp_path, one_torch_
 
 
 def _pose_rows(shifts: dict[str, float], tracks: int, flipped: dict[str, int] | None = None) -> pd.DataFrame:
-    from harness.pose import pose_columns
+    from harness.protocols.pose import pose_columns
 
     rng = np.random.default_rng(1)
     rows = []
@@ -135,7 +136,7 @@ def _pose_rows(shifts: dict[str, float], tracks: int, flipped: dict[str, int] | 
 
 def test_pose_verdicts_hand_checked():
     """`good` boxes have a BEV IoU 0.03 above the start box and 0.01 above the template on every crop."""
-    from harness.pose_report import summarize_pose
+    from harness.reports.pose_report import summarize_pose
 
     order = ["partial", "template", "good", "template_fit"]
     rows = _pose_rows({"partial": 0.0, "template": 0.02, "good": 0.03, "template_fit": 0.05}, 10,
@@ -153,7 +154,7 @@ def test_pose_verdicts_hand_checked():
 
 
 def test_pose_better_box_verdict_obeys_the_minimum_of_tracks(tmp_path):
-    from harness.pose_report import summarize_pose, write_pose_report
+    from harness.reports.pose_report import summarize_pose, write_pose_report
     from kitti_io.provenance import provenance
 
     order = ["partial", "template", "good"]
@@ -172,8 +173,8 @@ def test_pose_better_box_verdict_obeys_the_minimum_of_tracks(tmp_path):
 
 def test_pose_summary_on_the_sim_frames_opens_with_the_verdicts(sim_root, tmp_path, one_torch_thread):  # noqa: F811
     """The pose test's input (sim_00, frames 0-1), one model: the verdict of pcn's boxes against the start box."""
-    from harness.pose import PoseConfig, RefineParams, run_pose
-    from harness.run_context import RunContext
+    from harness.protocols.pose import PoseConfig, RefineParams, run_pose
+    from harness.runs.run_context import RunContext
     from kitti_io.sequences import open_sequence
 
     cfg = PoseConfig(models=("pcn",), refine=RefineParams(icp_iterations=10), truth=False)
@@ -220,7 +221,7 @@ def test_completeness_summary_of_one_track_makes_no_verdict(tiny_tracking, tmp_p
 
 
 def test_completeness_intervals_keep_the_tracks_of_different_sequences_apart():
-    from harness.summary_verdicts import completeness_intervals
+    from harness.reports.summary_verdicts import completeness_intervals
 
     a = pd.DataFrame({"track_id": [1, 1, 2], "overlap_ratio": [0.2, 0.4, np.nan]})
     b = pd.DataFrame({"track_id": [1, 3], "overlap_ratio": [0.3, 0.5]})
@@ -251,8 +252,8 @@ def test_pooled_completeness_summary_opens_with_the_verdict(two_seq_root, tmp_pa
 
 
 def _follow_rows(ratios: dict[str, dict[str, float]], tracks: int = 10) -> pd.DataFrame:
-    from harness.follow import COLUMNS
-    from harness.follow_metrics import MOTIONS
+    from harness.metrics.follow_metrics import MOTIONS
+    from harness.protocols.follow import COLUMNS
 
     rows = []
     for track in range(tracks):
@@ -268,7 +269,7 @@ def _follow_rows(ratios: dict[str, dict[str, float]], tracks: int = 10) -> pd.Da
 def test_follow_verdicts_hand_checked():
     """`follower` moves with the points in every family and turns; `half` follows shifts by half only (the follow
     tests' plugin); `close` is at 0.9 on the dot in one family, with no spread: the target is met."""
-    from harness.follow import summarize_follow
+    from harness.reports.follow_report import summarize_follow
 
     full = {"yaw": 1.0, "shift": 1.0, "scale": 1.0, "turn": 1.0}
     ratios = {"input": full, "template": {"yaw": 0, "shift": 0, "scale": 0, "turn": 0}, "follower": full,

@@ -225,7 +225,7 @@ def test_epn_forward_shapes_and_loss_against_its_definition():
 
 
 def test_baseline_weights_round_trip_and_refusal(tmp_path):
-    from harness.completions import check_config
+    from harness.completion.completer import check_config
     from kitti_io.errors import DataError
     from vpcnet.weights import load_model, save_weights
 

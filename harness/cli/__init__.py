@@ -27,13 +27,13 @@
 ``--seq`` takes one name or several: a comma list (``city_00,sim_00``) and ranges ``FIRST..LAST`` over
 city_NN, tracking_NNNN and sim_NN (``sim_00..sim_03``, ``city_00..05``, ``tracking_0000..0003``); with more
 than one, each runs into ``DIR/<seq>/`` and ``DIR/summary.md`` / ``summary.json`` pool them
-(:mod:`harness.multi`). ``--frames`` applies to every sequence. Registration writes ``DIR/timings.json``
-(wall time and peak memory per stage, :mod:`harness.timing`). ``--scheduler`` runs the ICP of the pairs on a
-Dask cluster instead of the local pool of ``--workers`` (:mod:`harness.executor`); the results are the same.
+(:mod:`harness.protocols.multi`). ``--frames`` applies to every sequence. Registration writes ``DIR/timings.json``
+(wall time and peak memory per stage, :mod:`harness.runs.timing`). ``--scheduler`` runs the ICP of the pairs on a
+Dask cluster instead of the local pool of ``--workers`` (:mod:`harness.runs.executor`); the results are the same.
 
 Bad input prints one line (``error: <file>: <problem>``) and exits with code 2; ``--debug`` shows the
 traceback instead. An interrupted run keeps its finished pairs; the same command continues it. Every
-command checks its ``--out`` before any work (:mod:`harness.run_folder`): a file, a path under a file, a
+command checks its ``--out`` before any work (:mod:`harness.runs.run_folder`): a file, a path under a file, a
 folder that cannot be written, one that holds another command's run, or one another process is
 writing (its ``.lock``) is refused with one line; a failed write (a full disk) names its file.
 """
@@ -43,10 +43,9 @@ import argparse
 import sys
 from pathlib import Path
 
+from harness.cli.options import PRESET_HELP, box_source_of, check_model, data_options, floats, model_list
+from harness.runs.run_context import context_from_args
 from kitti_io.errors import DataError, FiniteFloat, run_command, sigterm_as_interrupt
-
-from .cli_options import PRESET_HELP, box_source_of, check_model, data_options, floats, model_list
-from .run_context import context_from_args
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -60,7 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _registration_parser(sub) -> None:
     """The options of ``harness registration``."""
-    from .icp import GLOBAL_MAX_TURN_DEG, NORMAL_NEIGHBORS
+    from harness.protocols.icp import GLOBAL_MAX_TURN_DEG, NORMAL_NEIGHBORS
 
     p = sub.add_parser("registration", help="ICP between frames of a track on partial and completed crops")
     data_options(p)
@@ -115,7 +114,7 @@ def _completeness_parser(sub) -> None:
                    help="coverage: radius in metres (default: relative, see --radius-factor)")
     p.add_argument("--radius-factor", action=FiniteFloat, default=2.0,
                    help="coverage: radius as a multiple of the completion's median point spacing (default 2)")
-    from .overlap import VisibleParams
+    from harness.metrics.overlap import VisibleParams
 
     vp = VisibleParams()
     p.add_argument("--depth-factor", action=FiniteFloat, default=vp.depth_factor,
@@ -135,7 +134,7 @@ def _shape_parser(sub) -> None:
     """The options of ``harness shape``."""
     p = sub.add_parser("shape", help="shape scores of every model on real crops: hidden-surface recall, Fidelity, MMD, "
                                      "Consistency (and against the truth on simulated drives)")
-    from .shape import DEFAULT_MODELS
+    from harness.protocols.shape import DEFAULT_MODELS
 
     data_options(p, models=DEFAULT_MODELS)
     p.add_argument("--hidden-radius", action=FiniteFloat, default=0.05,
@@ -157,7 +156,7 @@ def _shape_parser(sub) -> None:
 
 def _follow_parser(sub) -> None:
     """The options of ``harness follow`` (labelled boxes only: the points move inside them)."""
-    from .follow import DEFAULT_MODELS, FollowConfig
+    from harness.protocols.follow import DEFAULT_MODELS, FollowConfig
 
     p = sub.add_parser("follow", help="follow score: move each crop's points inside its box (yaw, shift, scale, "
                                       "180-deg turn), complete again, and measure how far the completion moves")
@@ -182,10 +181,9 @@ def _follow_parser(sub) -> None:
 
 
 def cmd_follow(args, argv) -> int:
+    from harness.protocols.follow import DEFAULT_MODELS, FollowConfig, run_follow
+    from harness.runs.sequence_list import open_one, parse_sequences
     from kitti_io.crops import parse_classes
-
-    from .follow import DEFAULT_MODELS, FollowConfig, run_follow
-    from .sequence_list import open_one, parse_sequences
 
     models = model_list(args, DEFAULT_MODELS, "harness follow")
     cfg = FollowConfig(models=models, preset=args.preset, classes=parse_classes(args.classes),
@@ -204,8 +202,8 @@ def cmd_follow(args, argv) -> int:
 
 
 def _pose_parser(sub) -> None:
-    """The options of ``harness pose`` (:mod:`harness.pose_cli`)."""
-    from .pose_cli import add_pose_parser
+    """The options of ``harness pose`` (:mod:`harness.cli.pose`)."""
+    from harness.cli.pose import add_pose_parser
 
     add_pose_parser(sub)
 
@@ -243,8 +241,8 @@ def _tables_parser(sub) -> None:
     p.add_argument("--debug", action="store_true", help="show tracebacks")
 
 def _export_parser(sub) -> None:
-    """The options of ``harness export`` (:mod:`harness.export_pcn`)."""
-    from .export_pcn import DEFAULT_MIN_POINTS
+    """The options of ``harness export`` (:mod:`harness.protocols.export_pcn`)."""
+    from harness.protocols.export_pcn import DEFAULT_MIN_POINTS
 
     p = sub.add_parser("export", help="write the crops in PCN's KITTI layout (cars/, bboxes/, tracklets/, KITTI.json) "
                                       "for other completion methods (PoinTr, GRNet)")
@@ -256,8 +254,8 @@ def _export_parser(sub) -> None:
 
 def cmd_registration(args, argv) -> int:
     """``harness registration``: check the options, build the configuration and the run context, run."""
-    from .sequence_list import parse_sequences
-    from .timing import StageTimer
+    from harness.runs.sequence_list import parse_sequences
+    from harness.runs.timing import StageTimer
 
     timer = StageTimer()
     with timer.stage("complete"):  # imports the completion code (and torch)
@@ -270,7 +268,7 @@ def cmd_registration(args, argv) -> int:
                               "run --compare per sequence")
     executor = None
     if args.scheduler is not None:
-        from .executor import make_executor, parse_scheduler
+        from harness.runs.executor import make_executor, parse_scheduler
 
         parse_scheduler(args.scheduler)  # a malformed address fails before anything connects or starts
         if args.workers != 1:
@@ -286,11 +284,10 @@ def cmd_registration(args, argv) -> int:
 
 
 def _registration_config(args):
-    """The :class:`harness.registration.RegistrationConfig` of the options (a bad one raises
+    """The :class:`harness.protocols.registration.RegistrationConfig` of the options (a bad one raises
     :class:`kitti_io.errors.SettingError`, reported naming its option)."""
+    from harness.protocols.registration import RegistrationConfig
     from kitti_io.crops import parse_classes
-
-    from .registration import RegistrationConfig
 
     if args.icp == "small_gicp":
         from importlib.util import find_spec
@@ -308,9 +305,9 @@ def _registration_config(args):
 def _registration(args, names, cfg, ctx) -> int:
     """The runs of ``harness registration`` once its options are checked: several sequences, the
     ``--compare`` variants or one run."""
-    from .multi import run_registration_sequences
-    from .registration import run_registration
-    from .sequence_list import open_one
+    from harness.protocols.multi import run_registration_sequences
+    from harness.protocols.registration import run_registration
+    from harness.runs.sequence_list import open_one
 
     label = args.box_source if args.model != "template" else "template"
     if len(names) > 1:
@@ -325,7 +322,7 @@ def _registration(args, names, cfg, ctx) -> int:
     with ctx.timer.stage("load"):
         drive, frames = open_one(names[0], args.kitti_root, args.frames)
     if args.compare:
-        from .compare import run_compare
+        from harness.protocols.compare import run_compare
 
         results = run_compare(drive, ctx, cfg, model=args.weights, frames=frames)
         for variant, r in results.items():
@@ -354,11 +351,10 @@ def _print_summary(label: str, s: dict) -> None:
 
 
 def cmd_completeness(args, argv) -> int:
+    from harness.protocols.completeness import CompletenessConfig, run_completeness
+    from harness.protocols.multi import run_completeness_sequences
+    from harness.runs.sequence_list import open_one, parse_sequences
     from kitti_io.crops import parse_classes
-
-    from .completeness import CompletenessConfig, run_completeness
-    from .multi import run_completeness_sequences
-    from .sequence_list import open_one, parse_sequences
 
     check_model(args)
     names = parse_sequences(args.seq)
@@ -388,10 +384,9 @@ def cmd_completeness(args, argv) -> int:
 
 
 def cmd_shape(args, argv) -> int:
+    from harness.protocols.shape import DEFAULT_MODELS, ShapeConfig, run_shape, run_shape_sequences
+    from harness.runs.sequence_list import open_one, parse_sequences
     from kitti_io.crops import parse_classes
-
-    from .sequence_list import open_one, parse_sequences
-    from .shape import DEFAULT_MODELS, ShapeConfig, run_shape, run_shape_sequences
 
     models = model_list(args, DEFAULT_MODELS, "harness shape (it scores the shipped weights of each --model)")
     taus = floats(args.taus, "--taus")
@@ -408,7 +403,7 @@ def cmd_shape(args, argv) -> int:
     else:
         drive, frames = open_one(names[0], args.kitti_root, args.frames)
         res = run_shape(drive, ctx, cfg, frames=frames)
-    from .report_baselines import interval_text
+    from harness.reports.report_baselines import interval_text
 
     tau = cfg.taus[0]  # the smallest threshold (0.02 by default): the hidden recall to read (README)
     t = f"hidden_recall_{tau:g}"
@@ -422,7 +417,8 @@ def cmd_shape(args, argv) -> int:
 
 
 def cmd_robustness(args, argv) -> int:
-    from .robustness import RobustnessConfig, run_robustness, table_markdown
+    from harness.protocols.robustness import RobustnessConfig, run_robustness
+    from harness.reports.robustness_table import table_markdown
 
     # the configuration checks its settings (a bad one: kitti_io.errors.SettingError, naming the option)
     cfg = RobustnessConfig(ratios=floats(args.ratios, "--ratios"), shapes=args.shapes,
@@ -454,7 +450,7 @@ def _robustness_model(text: str):
     Raises:
         DataError: a template (no network to score), weights of another network than NAME.
     """
-    from .completions import COMPLETION_MODELS, TEMPLATES, weights_spec
+    from harness.completion.completer import COMPLETION_MODELS, TEMPLATES, weights_spec
 
     if text in TEMPLATES:
         raise DataError(None, f"--weights '{text}': the template has no network to score; give networks "
@@ -479,7 +475,7 @@ def _robustness_model(text: str):
 
 
 def cmd_tables(args, argv) -> int:
-    from .tables import make_tables
+    from harness.reports.tables import make_tables
 
     res = make_tables(args.results, _out_folder(args)[0], argv=argv)
     print(f"{len(res.tables)} tables made, {len(res.skipped)} skipped -> {res.readme}")
@@ -490,10 +486,9 @@ def cmd_tables(args, argv) -> int:
 
 def cmd_export(args, argv) -> int:
     """``harness export``: the crops in PCN's KITTI layout; several sequences each into ``DIR/<seq>/``."""
+    from harness.protocols.export_pcn import ExportConfig, run_export, run_export_sequences
+    from harness.runs.sequence_list import open_one, parse_sequences
     from kitti_io.crops import parse_classes
-
-    from .export_pcn import ExportConfig, run_export, run_export_sequences
-    from .sequence_list import open_one, parse_sequences
 
     names = parse_sequences(args.seq)
     # the configuration checks its settings (a bad one: kitti_io.errors.SettingError, naming the option)
@@ -512,21 +507,21 @@ def cmd_export(args, argv) -> int:
 
 
 def _cmd_pose(args, argv) -> int:
-    from .pose_cli import cmd_pose
+    from harness.cli.pose import cmd_pose
 
     return cmd_pose(args, argv)
 
 
 def _out_folder(args) -> tuple[Path, str]:
-    """The ``--out`` of a command and the kind of run it holds (:func:`harness.run_folder.run_folder`)."""
+    """The ``--out`` of a command and the kind of run it holds (:func:`harness.runs.run_folder.run_folder`)."""
     if args.command == "tables":
         if not Path(args.results).is_dir():  # before the guard makes --out
             raise DataError(args.results, "results folder not found")
         return Path(args.out), "tables"
     if args.command == "robustness":
         return Path(args.out), "robustness"
-    from .run_folder import SEVERAL
-    from .sequence_list import parse_sequences
+    from harness.runs.run_folder import SEVERAL
+    from harness.runs.sequence_list import parse_sequences
 
     if len(parse_sequences(args.seq)) > 1:
         return Path(args.out), args.command + SEVERAL
@@ -534,7 +529,7 @@ def _out_folder(args) -> tuple[Path, str]:
 
 
 def _guarded(command, args, argv) -> int:
-    from .run_folder import check_cache_folder, run_folder
+    from harness.runs.run_folder import check_cache_folder, run_folder
 
     with run_folder(*_out_folder(args)):  # before any work; the lock is held until the command ends
         check_cache_folder(getattr(args, "cache", None))  # a --cache that cannot be written: before any work too

@@ -1,10 +1,10 @@
 """The crops and pairs a harness run works on, read through kitti_io.
 
-With a box source that cuts crops of its own (``cuts_crops``: ``detected``, :mod:`harness.detection`) a crop is
+With a box source that cuts crops of its own (``cuts_crops``: ``detected``, :mod:`harness.inputs.detection`) a crop is
 not the set of points in its labelled box: it is the cleaned cluster a pipeline would have found in a detector's
 region, and the box its completion is made in is fitted to that cluster. Every other source keeps the labelled
-crops. The source itself cuts the crops (:meth:`harness.box_sources.BoxSource.frame_crops`) and makes each box
-(:meth:`harness.box_sources.BoxSource.completion_box`).
+crops. The source itself cuts the crops (:meth:`harness.inputs.box_sources.BoxSource.frame_crops`) and makes each box
+(:meth:`harness.inputs.box_sources.BoxSource.completion_box`).
 Either way ``Crop.box`` stays the labelled box: it gives the ground-truth motion and the errors.
 
 A drive of single annotated frames (the KITTI object benchmark, :class:`kitti_io.object_frames.ObjectFrames`)
@@ -17,13 +17,12 @@ from dataclasses import dataclass, field
 
 import pandas as pd
 
+from harness.inputs.box_sources import BoxSource
 from kitti_io.boxes import Box
 from kitti_io.crops import DEFAULT_CLASSES, Crop, make_pairs
 from kitti_io.drive import Drive
 from kitti_io.extract import parse_frames
 from kitti_io.progress import progress as progress_bar
-
-from .box_sources import BoxSource
 
 __all__ = ["CropSet", "load_crops", "parse_frames", "require_pairs", "require_tracks"]
 
@@ -38,7 +37,7 @@ class CropSet:
         table: one row per crop (``kitti_io.crops.CROP_COLUMNS``), sorted by frame, track_id.
         pairs: ``track_id, frame_a, frame_b`` (kitti_io.crops.make_pairs), sorted by track, frame_a.
         frames: the frames read.
-        detections: (frame, track_id) -> :class:`harness.detection.Detection`, only when the crops were
+        detections: (frame, track_id) -> :class:`harness.inputs.detection.Detection`, only when the crops were
             cut by a source of their own (``detected``; empty otherwise).
         box_source: the source the crops were cut by (None: labelled crops).
     """
@@ -52,10 +51,10 @@ class CropSet:
 
     def completion_box(self, key: tuple[int, int], box_source) -> Box:
         """The box crop ``key`` = (frame, track_id) is completed in under ``box_source``
-        (:meth:`harness.box_sources.BoxSource.completion_box`).
+        (:meth:`harness.inputs.box_sources.BoxSource.completion_box`).
 
         ``detected`` takes the box fitted at cutting time (the crops must have been cut with it);
-        the other sources derive it from the crop (:meth:`harness.box_sources.BoxSource.box_for`).
+        the other sources derive it from the crop (:meth:`harness.inputs.box_sources.BoxSource.box_for`).
         """
         return box_source.completion_box(self, key)
 
@@ -129,9 +128,9 @@ def load_crops(drive: Drive, frames: list[int] | None = None, classes: tuple[str
     """Cut the crops of ``frames`` (default: every frame with a scan) and pair them.
 
     Args:
-        box_source: a :class:`harness.box_sources.BoxSource`, which cuts the crops
-            (:meth:`~harness.box_sources.BoxSource.frame_crops`): with ``detected`` the clusters of
-            :func:`harness.detection.detect_frame` (other sources, or None: labelled crops).
+        box_source: a :class:`harness.inputs.box_sources.BoxSource`, which cuts the crops
+            (:meth:`~harness.inputs.box_sources.BoxSource.frame_crops`): with ``detected`` the clusters of
+            :func:`harness.inputs.detection.detect_frame` (other sources, or None: labelled crops).
         pairs: 'adjacent' (frame_b = frame_a + interval) or 'first' (every crop of a track against the
             track's first crop, the published script's pairing; :func:`kitti_io.crops.make_pairs`).
         notes: say on stderr how many points with NaN/inf coordinates were dropped from the scans
