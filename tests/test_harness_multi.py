@@ -216,6 +216,7 @@ def test_rerun_continues_and_skips_finished_sequences(pooled_run, two_seq_root, 
 
 def test_workers_are_one_pool_and_give_identical_pairs(pooled_run, two_seq_root, tmp_path, monkeypatch):
     import harness.protocols.registration as reg
+    import harness.runs.sequence_runs as driver
 
     made = []
     real = reg.make_executor
@@ -224,7 +225,8 @@ def test_workers_are_one_pool_and_give_identical_pairs(pooled_run, two_seq_root,
         made.append(workers)
         return real(workers)
 
-    monkeypatch.setattr(reg, "make_executor", counting)
+    monkeypatch.setattr(reg, "make_executor", counting)  # a sequence's own run would make one here
+    monkeypatch.setattr(driver, "make_executor", counting)  # the multi-sequence driver's one pool
     out = tmp_path / "w2"
     assert _cli(two_seq_root, out, "--workers", "2") == 0
     assert made == [2]  # one pool for both sequences

@@ -139,7 +139,7 @@ class ExportConfig:
 class ExportResult:
     """``table``: crops.csv (:data:`EXPORT_COLUMNS`); ``summary``: export.json (with its provenance);
     ``written``: the files this run wrote, relative to ``out`` ([] for a re-run that found everything
-    in place); ``rows`` is ``table`` (for :func:`harness.protocols.multi.run_each_sequence`)."""
+    in place); ``rows`` is ``table``."""
 
     table: object
     summary: dict
@@ -350,15 +350,17 @@ def run_export_sequences(names: list[str], ctx: RunContext | str | Path, config:
         names: the sequences (:func:`harness.runs.sequence_list.parse_sequences`), opened under ``ctx.kitti_root``.
         frames: ``--frames`` text (``'A-B'``), a frame list, or None; the same for every sequence.
     """
-    from harness.protocols.multi import prepare_multi_out
-    from harness.runs.sequence_list import open_sequences
+    from harness.runs.sequence_runs import prepare_multi_out, run_sequences
 
     ctx = RunContext.of(ctx)
     config = config or ExportConfig()
-    opened = open_sequences(names, ctx.kitti_root, frames)
-    if not _holds(ctx.out / MULTI_MANIFEST, {"kind": "export", "sequences": names}):
-        prepare_multi_out(ctx.out, "export", names)
-    results = {name: run_export(drive, ctx.sub(ctx.out / name), config, fr) for name, drive, fr, _, _ in opened}
+
+    def claim(out: Path, names: list[str]) -> None:  # a finished export's folder is taken again as it is
+        if not _holds(out / MULTI_MANIFEST, {"kind": "export", "sequences": names}):
+            prepare_multi_out(out, "export", names)
+
+    results = run_sequences("export", names, ctx, frames, lambda s, sub: run_export(s.drive, sub, config, s.frames),
+                            claim=claim).results
     keys = ("crops", "exported", "left_out", "tracks")
     summary = {"sequences": names, "per_sequence": {n: {k: r.summary[k] for k in keys} for n, r in results.items()},
                **{k: int(sum(r.summary[k] for r in results.values())) for k in keys},

@@ -19,7 +19,6 @@ results do not depend on N or on the executor (ICP runs single-threaded per pair
 """
 from __future__ import annotations
 
-import dataclasses
 import json
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -28,33 +27,12 @@ import pandas as pd
 
 from harness.completion.completer import TEMPLATES
 from harness.runs.run_context import RunContext
-from harness.runs.run_folder import MULTI_MANIFEST, SEVERAL, check_run_folder, guarded, write_json, write_text
-from harness.runs.sequence_list import open_sequences
+from harness.runs.run_folder import MULTI_MANIFEST, SEVERAL, guarded, write_json, write_text
+from harness.runs.sequence_runs import OpenedSequence, prepare_multi_out, run_sequences
 from kitti_io.errors import DataError
 
 __all__ = ["MULTI_MANIFEST", "MultiResult", "run_registration_sequences", "combine_registration",
-           "run_completeness_sequences", "combine_completeness", "run_each_sequence", "prepare_multi_out"]
-
-def prepare_multi_out(out: Path, kind: str, names: list[str]) -> None:
-    """Claim ``out`` for a run of ``kind`` over several sequences (:func:`harness.runs.run_folder.check_run_folder`,
-    kind ``'<kind> (several sequences)'``) and write its manifest ``sequences.json``."""
-    check_run_folder(out, kind + SEVERAL)
-    out.mkdir(parents=True, exist_ok=True)
-    write_json(out / MULTI_MANIFEST, {"kind": kind, "sequences": names})
-
-
-def run_each_sequence(opened, ctx: RunContext, run_one) -> tuple[pd.DataFrame, dict[str, dict]]:
-    """Run ``run_one(drive, sub_ctx, frames)`` for every sequence of ``opened`` (:func:`harness.runs.sequence_list.open_sequences`)
-    into ``ctx.out/<seq>/`` (``ctx.sub``); returns the rows of all of them, concatenated in the order of
-    ``opened``, and each one's summary by name (for the runs whose result has ``rows`` and ``summary``:
-    shape, pose)."""  # noqa: E501
-    parts, per_seq = [], {}
-    for name, drive, fr, _, _ in opened:
-        res = run_one(drive, ctx.sub(ctx.out / name), fr)
-        parts.append(res.rows)
-        per_seq[name] = res.summary
-    return pd.concat(parts, ignore_index=True), per_seq
-
+           "run_completeness_sequences", "combine_completeness", "prepare_multi_out"]
 
 @dataclass
 class MultiResult:
@@ -144,6 +122,7 @@ def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, c
         DataError: bad names, frames, weights or output folder (before any sequence runs), or bad data.
     """  # noqa: E501
     from harness.completion.completer import completer_for
+    from harness.inputs.crops import require_tracks
     from harness.protocols import registration as reg
     from harness.runs.timing import write_timings
 
@@ -154,21 +133,26 @@ def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, c
         raise DataError(None, "no sequences to run")
     with timer.stage("complete"):
         completer = completer_for(config, model)
-    opened = open_sequences(names, ctx.kitti_root, frames)
-    from harness.inputs.crops import require_tracks
+    network = completer if config.model not in TEMPLATES else None
+    per_timings: dict[str, dict] = {}
 
-    for _, drive, _, _, _ in opened:  # every sequence checked before any runs
-        require_tracks(drive)
-    prepare_multi_out(ctx.out, "registration", names)
-    owned = reg.make_executor(ctx.workers) if ctx.executor is None and ctx.workers > 1 else None
-    if owned is not None:
-        ctx = dataclasses.replace(ctx, executor=owned)
-    try:
-        per_timings, skipped = _register_each(opened, ctx, config, completer)
-    finally:
-        if owned is not None:
-            with timer.stage("icp"):  # the workers' exit belongs to ICP
-                owned.close()
+    def finished(s: OpenedSequence, folder: Path) -> bool:
+        return reg.registration_finished(folder, reg.run_settings(s.drive, s.frames, config, completer))
+
+    def on_skip(s: OpenedSequence) -> None:
+        per_timings[s.name] = {"skipped": "finished by an earlier run with the same settings"}
+        timer.add("load", s.open_s, s.open_mb, before=False)
+
+    def run_one(s: OpenedSequence, sub: RunContext):
+        sub.timer.add("load", s.open_s, s.open_mb)
+        res = reg.run_registration(s.drive, sub, config, model=network, frames=s.frames)
+        per_timings[s.name] = res.timings
+        timer.merge(res.timings)
+        return res
+
+    runs = run_sequences("registration", names, ctx, frames, run_one, check=require_tracks, finished=finished,
+                         on_skip=on_skip, shared_executor=True)
+    ctx, skipped = runs.ctx, runs.skipped
     with timer.stage("write"):
         tables = {name: reg.read_pairs(ctx.out / name / "pairs.csv") for name in names}
         combined = combine_registration(tables)
@@ -180,30 +164,6 @@ def run_registration_sequences(names: list[str], ctx: RunContext | str | Path, c
                "executor": ctx.describe_executor(), "pairs": combined["overall"]["pairs"]}
     write_timings(ctx.out, timings)
     return MultiResult(names, tables, summary, skipped, ctx.out, timings)
-
-
-def _register_each(opened, ctx: RunContext, config, completer) -> tuple[dict[str, dict], list[str]]:
-    """Run :func:`harness.protocols.registration.run_registration` for each opened sequence (:func:`harness.runs.sequence_list.open_sequences`)
-    that no earlier run finished with the same settings; returns the per-sequence timings and the names
-    skipped as finished."""  # noqa: E501
-    from harness.protocols import registration as reg
-
-    network = completer if config.model not in TEMPLATES else None
-    per_timings: dict[str, dict] = {}
-    skipped: list[str] = []
-    for name, drive, fr, open_s, open_mb in opened:
-        seq_out = ctx.out / name
-        if reg.registration_finished(seq_out, reg.run_settings(drive, fr, config, completer)):
-            skipped.append(name)
-            per_timings[name] = {"skipped": "finished by an earlier run with the same settings"}
-            ctx.timer.add("load", open_s, open_mb, before=False)
-            continue
-        sub = ctx.sub(seq_out)
-        sub.timer.add("load", open_s, open_mb)
-        res = reg.run_registration(drive, sub, config, model=network, frames=fr)
-        per_timings[name] = res.timings
-        ctx.timer.merge(res.timings)
-    return per_timings, skipped
 
 
 def _registration_summary(names, frames, skipped, combined: dict, config, completer, ctx: RunContext) -> dict:
@@ -351,7 +311,7 @@ def run_completeness_sequences(names: list[str], ctx: RunContext | str | Path, c
         DataError: bad names, frames, weights or output folder (before any sequence runs), or bad data.
     """
     from harness.completion.completer import completer_for
-    from harness.protocols.completeness import CompletenessConfig
+    from harness.protocols.completeness import CompletenessConfig, completeness_settings, run_completeness
     from harness.reports.summary_verdicts import completeness_intervals, completeness_verdict
 
     ctx = RunContext.of(ctx)
@@ -359,9 +319,15 @@ def run_completeness_sequences(names: list[str], ctx: RunContext | str | Path, c
     if not names:
         raise DataError(None, "no sequences to run")
     completer = completer_for(config, model)
-    opened = open_sequences(names, ctx.kitti_root, frames)
-    prepare_multi_out(ctx.out, "completeness", names)
-    skipped = _complete_each(opened, ctx, config, completer)
+    network = completer if config.model not in TEMPLATES else None
+
+    def finished(s: OpenedSequence, folder: Path) -> bool:
+        return _completeness_finished(folder, completeness_settings(s.drive, s.frames, config, completer))
+
+    def run_one(s: OpenedSequence, sub: RunContext):
+        return run_completeness(s.drive, sub, config, model=network, frames=s.frames)
+
+    skipped = run_sequences("completeness", names, ctx, frames, run_one, finished=finished).skipped
     tables = {name: _read_completeness(ctx.out / name / "completeness.csv") for name in names}
     combined = combine_completeness(tables)
     summary = _completeness_summary(names, frames, skipped, combined, config, completer, ctx)
@@ -370,22 +336,6 @@ def run_completeness_sequences(names: list[str], ctx: RunContext | str | Path, c
     write_json(ctx.out / "summary.json", summary)
     _write_completeness_md(ctx.out, summary, config, completer)
     return MultiResult(names, tables, summary, skipped, ctx.out)
-
-
-def _complete_each(opened, ctx: RunContext, config, completer) -> list[str]:
-    """Run :func:`harness.protocols.completeness.run_completeness` for each opened sequence (:func:`harness.runs.sequence_list.open_sequences`)
-    that no earlier run finished with the same settings; returns the names skipped as finished."""  # noqa: E501
-    from harness.protocols.completeness import completeness_settings, run_completeness
-
-    network = completer if config.model not in TEMPLATES else None
-    skipped = []
-    for name, drive, fr, _, _ in opened:
-        seq_out = ctx.out / name
-        if _completeness_finished(seq_out, completeness_settings(drive, fr, config, completer)):
-            skipped.append(name)
-            continue
-        run_completeness(drive, ctx.sub(seq_out), config, model=network, frames=fr)
-    return skipped
 
 
 def _read_completeness(path: Path) -> pd.DataFrame:

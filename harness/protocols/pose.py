@@ -349,15 +349,14 @@ def run_pose_sequences(names: list[str], ctx: RunContext | str | Path, config: P
         config: :class:`PoseConfig` (default settings when None).
         frames: the ``--frames`` text or a list of frames, the same for every sequence (None: every frame).
     """
-    from harness.protocols.multi import prepare_multi_out, run_each_sequence
     from harness.reports.pose_report import write_pose_report
-    from harness.runs.sequence_list import open_sequences
+    from harness.runs.sequence_runs import run_sequences
 
     ctx = RunContext.of(ctx)
     config = config or PoseConfig()
-    opened = open_sequences(names, ctx.kitti_root, frames)
-    prepare_multi_out(ctx.out, "pose", names)
-    rows, per_seq = run_each_sequence(opened, ctx, lambda drive, sub, fr: run_pose(drive, sub, config, fr))
+    runs = run_sequences("pose", names, ctx, frames, lambda s, sub: run_pose(s.drive, sub, config, s.frames))
+    rows = pd.concat([r.rows for r in runs.results.values()], ignore_index=True)
+    per_seq = {name: r.summary for name, r in runs.results.items()}
     rows, summary = _pooled_summary(names, per_seq, rows, config, ctx)
     write_pose_report(ctx.out, rows, summary)
     return PoseResult(rows, summary, ctx.out)

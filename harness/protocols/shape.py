@@ -494,16 +494,21 @@ def run_shape_sequences(names: list[str], ctx: RunContext | str | Path, config: 
         config: the settings (None: ``ShapeConfig()``); one MMD reference index is built for all sequences.
         frames: ``--frames`` text (``'A-B'``), a frame list, or None; the same for every sequence.
     """
-    from harness.protocols.multi import prepare_multi_out, run_each_sequence
     from harness.reports.shape_report import summarize_shape, write_shape_report
-    from harness.runs.sequence_list import open_sequences
+    from harness.runs.sequence_runs import run_sequences
 
     ctx = RunContext.of(ctx)
     config = config or ShapeConfig()
-    opened = open_sequences(names, ctx.kitti_root, frames)
-    prepare_multi_out(ctx.out, "shape", names)
-    refs = _references(config) if config.mmd else None
-    rows, per_seq = run_each_sequence(opened, ctx, lambda drive, sub, fr: run_shape(drive, sub, config, fr, refs))
+    made: dict = {}  # one MMD reference index for every sequence, built once the folder is claimed
+
+    def start() -> None:
+        made["refs"] = _references(config) if config.mmd else None
+
+    runs = run_sequences("shape", names, ctx, frames,
+                         lambda s, sub: run_shape(s.drive, sub, config, s.frames, made["refs"]), start=start)
+    refs = made["refs"]
+    rows = pd.concat([r.rows for r in runs.results.values()], ignore_index=True)
+    per_seq = {name: r.summary for name, r in runs.results.items()}
     order = ["input", *config.models, "other half",
              *(["truth"] if any(s["has_truth"] for s in per_seq.values()) else [])]
     summary = summarize_shape(rows, config, order)
