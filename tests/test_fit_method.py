@@ -69,3 +69,28 @@ def test_too_few_points_keep_the_base_completion():
     few = _turned_crop(8.0, 0.0)[: method.params.min_align_points - 1]
     base = make_completer("template").complete([(few, BOX)])[0]
     np.testing.assert_allclose(from_canonical(method.complete_crops([(few, BOX)])[0], BOX), base, atol=1e-9)
+
+
+def test_align_keeps_the_completions_heading_and_fit_may_turn_it():
+    """``+align`` searches the same yaw starts as ``+fit`` without their 180-deg turns: its fitted yaw stays
+    within the largest start offset plus what ICP turns, whatever the points; and on a crop turned by a known
+    8 deg it finds the turn as ``+fit`` does."""
+    from harness.completion.methods import ALIGN_SUFFIX, FittedMethod, fit_to_points
+    from harness.completion.template import place_template
+
+    assert is_known_model("pcn+align") and is_known_model("pcn@w.pt+align") and not is_known_model("+align")
+    a = make_completer("template" + ALIGN_SUFFIX)
+    f = make_completer("template+fit")
+    assert a.name == "template+align" and a.fingerprint != f.fingerprint
+    keep = FittedMethod(make_completer("template"), keep_heading=True)
+    assert list(keep.params.starts_deg()) == [-10.0, -5.0, 0.0, 5.0, 10.0]
+    assert list(FittedMethod(make_completer("template")).params.starts_deg())[5:] == [170.0, 175.0, 180.0,
+                                                                                      185.0, 190.0]
+    placed = place_template(BOX, keep.base.method.template)
+    crop = _turned_crop(8.0, 0.0)
+    _, info = fit_to_points(crop, placed, BOX, keep.params, keep.scales)
+    assert np.rad2deg(info["theta"]) == pytest.approx(8.0, abs=1.0)
+    # the car turned round inside its box: +align may not turn the completion round with it
+    turned = _turned_crop(180.0, 0.0)
+    _, info = fit_to_points(turned, placed, BOX, keep.params, keep.scales)
+    assert abs(np.rad2deg(np.arctan2(np.sin(info["theta"]), np.cos(info["theta"])))) < 60.0

@@ -63,7 +63,8 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
              "yaw, shift, scale, heading), NAME@WEIGHTS (network NAME with a weights file of one's own), "
              "files:DIR (an outside method's completions of the crops of "
              "harness export) or package.module:factory (a Python plugin; or an installed plugin's name); any of "
-             "them with +fit (e.g. pcn+fit: its completions fitted to the crop's points as template_fit is)")
+             "them with +fit (e.g. pcn+fit: its completions fitted to the crop's points as template_fit is) or "
+             "+align (the same fit keeping the completion's own heading: for networks trained with box error)")
     if models is None:
         p.add_argument("--model", default="vpcnet", help=f"completion model: {kinds} (default %(default)s)")
     else:
@@ -132,7 +133,7 @@ def _unknown_model(model: str, tail: str = "") -> DataError:
     from harness.completion.completer import COMPLETION_MODELS
 
     return DataError(None, f"unknown --model '{model}'; choose one of {', '.join(COMPLETION_MODELS)}, NAME@WEIGHTS, "
-                           f"files:DIR or package.module:factory, each optionally with +fit{tail}")
+                           f"files:DIR or package.module:factory, each optionally with +fit or +align{tail}")
 
 
 def check_model(args) -> None:

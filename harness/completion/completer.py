@@ -22,7 +22,7 @@ import numpy as np
 
 from harness.completion.methods import (
     FILES_PREFIX,
-    FIT_SUFFIX,
+    FIT_SUFFIXES,
     FilesMethod,
     FittedMethod,
     FittedTemplateMethod,
@@ -38,7 +38,8 @@ from kitti_io.errors import DataError
 from kitti_io.progress import progress as progress_bar
 
 __all__ = ["Completer", "model_fingerprint", "completion_key", "complete_cached", "make_completer",
-           "completer_for", "completers_for", "check_config", "COMPLETION_MODELS", "is_known_model", "weights_spec"]
+           "completer_for", "completers_for", "check_config", "COMPLETION_MODELS", "is_known_model", "weights_spec",
+           "fit_suffix"]
 
 
 def _completion_models() -> tuple[str, ...]:
@@ -63,11 +64,18 @@ def weights_spec(model: str) -> tuple[str, str] | None:
     return None
 
 
+def fit_suffix(model: str) -> str | None:
+    """The fit suffix ``model`` ends with (``+fit``, ``+align``: :data:`harness.completion.methods.FIT_SUFFIXES`)
+    after a model name of its own; None when it has none."""
+    return next((s for s in FIT_SUFFIXES if model.endswith(s) and len(model) > len(s)), None)
+
+
 def is_known_model(model: str) -> bool:
     """True for a name of :data:`COMPLETION_MODELS`, ``NAME@WEIGHTS``, ``files:DIR``, ``package.module:factory``
     or an installed plugin's entry point name (whether it loads is checked when its completer is made)."""
-    if model.endswith(FIT_SUFFIX) and len(model) > len(FIT_SUFFIX):
-        return is_known_model(model[:-len(FIT_SUFFIX)])
+    suffix = fit_suffix(model)
+    if suffix:
+        return is_known_model(model[:-len(suffix)])
     return model in COMPLETION_MODELS or weights_spec(model) is not None or model.startswith(FILES_PREFIX) \
         or is_plugin_spec(model) or model in entry_point_names()
 
@@ -162,9 +170,10 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     """  # noqa: E501
     if isinstance(weights, Completer):
         return weights
-    if model_name.endswith(FIT_SUFFIX) and len(model_name) > len(FIT_SUFFIX):
-        base = make_completer(model_name[:-len(FIT_SUFFIX)], weights, preset, batch, template_points, cache_dir)
-        method = FittedMethod(base)
+    suffix = fit_suffix(model_name)
+    if suffix:
+        base = make_completer(model_name[:-len(suffix)], weights, preset, batch, template_points, cache_dir)
+        method = FittedMethod(base, keep_heading=FIT_SUFFIXES[suffix])
         return Completer(method, method.fingerprint, method.info, label=model_name)
     if model_name in TEMPLATES:
         method = (TemplateMethod if model_name == "template" else FittedTemplateMethod)(template_points, cache_dir)

@@ -44,7 +44,7 @@ from kitti_io.errors import DataError
 
 __all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FittedTemplateMethod", "FittedMethod",
            "fit_to_points",
-           "FIT_SUFFIX", "FilesMethod", "plugin_method",
+           "FIT_SUFFIX", "ALIGN_SUFFIX", "FIT_SUFFIXES", "FilesMethod", "plugin_method",
            "ENTRY_POINT_GROUP", "FILES_PREFIX", "FILE_FRAMES", "is_plugin_spec", "entry_point_names",
            "crop_digest"]
 
@@ -180,6 +180,10 @@ def fit_to_points(points: np.ndarray, placed: np.ndarray, box: Box, params, scal
 
 #: ``--model NAME+fit``: any completion model's output fitted to the crop's points (:class:`FittedMethod`)
 FIT_SUFFIX = "+fit"
+#: ``--model NAME+align``: the same fit with the completion's own heading kept (no 180-deg alternative)
+ALIGN_SUFFIX = "+align"
+#: each suffix and whether its fit keeps the completion's heading
+FIT_SUFFIXES = {FIT_SUFFIX: False, ALIGN_SUFFIX: True}
 
 
 class FittedMethod:
@@ -191,16 +195,24 @@ class FittedMethod:
     shape. So the completion follows the points by construction (structural following, no training), with the
     fit's label-free criterion choosing yaw, shift, scale and heading. Crops with fewer than
     ``RefineParams.min_align_points`` points keep the base completion.
+
+    ``keep_heading`` (``--model NAME+align``): the yaw starts without their 180-deg turns, so the completion keeps
+    the heading its model gave it and the fit only turns it by small angles, shifts and scales it: for a model
+    that turns its completion with the points by itself (a box-error-trained network), whose heading the fit's
+    criterion would otherwise decide again.
     """
 
     scales = FittedTemplateMethod.scales
 
-    def __init__(self, base):
+    def __init__(self, base, keep_heading: bool = False):
+        import dataclasses
+
         from harness.completion.pose_refine import RefineParams
 
         self.base = base
-        self.params = RefineParams()
-        self.name = f"{base.name}{FIT_SUFFIX}"
+        self.params = dataclasses.replace(RefineParams(), flip=False) if keep_heading else RefineParams()
+        self.keep_heading = keep_heading
+        self.name = f"{base.name}{ALIGN_SUFFIX if keep_heading else FIT_SUFFIX}"
         blob = json.dumps({"base": base.fingerprint, "fit": "fit_to_points", "scales": self.scales,
                            "params": repr(self.params)})
         self.fingerprint = hashlib.sha256(blob.encode()).hexdigest()
