@@ -43,7 +43,7 @@ import argparse
 import sys
 from pathlib import Path
 
-from harness.cli.options import PRESET_HELP, box_source_of, check_model, data_options, floats, model_list
+from harness.cli.options import PRESET_HELP, box_source_of, check_model, data_options, field_default, floats, model_list
 from harness.runs.run_context import context_from_args
 from kitti_io.errors import DataError, FiniteFloat, run_command, sigterm_as_interrupt
 
@@ -59,28 +59,31 @@ def build_parser() -> argparse.ArgumentParser:
 
 def _registration_parser(sub) -> None:
     """The options of ``harness registration``."""
-    from harness.protocols.icp import GLOBAL_MAX_TURN_DEG, NORMAL_NEIGHBORS
+    from harness.protocols.icp import NORMAL_NEIGHBORS
+    from harness.protocols.registration import RegistrationConfig as C
 
     p = sub.add_parser("registration", help="ICP between frames of a track on partial and completed crops")
     data_options(p)
-    p.add_argument("--interval", type=int, default=1, help="frame gap of a pair, frames (default 1)")
-    p.add_argument("--icp-max-dist", action=FiniteFloat, default=0.05,
-                   help="max correspondence distance, m (default 0.05)")
-    p.add_argument("--icp-max-iter", type=int, default=100, help="max ICP iterations (default 100)")
-    p.add_argument("--icp", default="open3d",
+    p.add_argument("--interval", type=int, default=field_default(C, "interval"),
+                   help="frame gap of a pair, frames (default %(default)s)")
+    p.add_argument("--icp-max-dist", action=FiniteFloat, default=field_default(C, "icp_max_dist"),
+                   help="max correspondence distance, m (default %(default)s)")
+    p.add_argument("--icp-max-iter", type=int, default=field_default(C, "icp_max_iter"),
+                   help="max ICP iterations (default %(default)s)")
+    p.add_argument("--icp", default=field_default(C, "icp"),
                    help="ICP back-end: open3d (default, the published protocol), small_gicp, yaw (the yaw-only solver "
                         "of the scan-to-model protocol, for partial and completed inputs alike) or global (the same "
                         "solver from start yaws of up to +-15 deg, coarse to fine, the lowest truncated cost kept)")
-    p.add_argument("--icp-max-turn", action=FiniteFloat, default=GLOBAL_MAX_TURN_DEG,
+    p.add_argument("--icp-max-turn", action=FiniteFloat, default=field_default(C, "icp_max_turn"),
                    help="global back-end and two-stage coarse stage: drop estimates that turn the vehicle by more than "
                         "this many degrees (default %(default)g)")
-    p.add_argument("--icp-method", default="point-to-point",
+    p.add_argument("--icp-method", default=field_default(C, "icp_method").replace("_", "-"),
                    help="point-to-point (default, the published protocol) or point-to-plane (target normals from "
                         f"{NORMAL_NEIGHBORS} nearest neighbours)")
-    p.add_argument("--pairs", default="adjacent",
+    p.add_argument("--pairs", default=field_default(C, "pairs"),
                    help="adjacent (default, the paper's protocol: frame f onto f + interval) or first (the published "
                         "script's pairing: each track's first crop with every later one; no --interval)")
-    p.add_argument("--protocol", default="completed",
+    p.add_argument("--protocol", default=field_default(C, "protocol"),
                    help="completed (default, the paper's: completion onto completion), scan-to-model (each partial "
                         "crop onto the other frame's completion; the partial side carries no box) or two-stage (the "
                         "completions for the coarse alignment with the global solver, the partial crops for the fine "
@@ -96,7 +99,8 @@ def _registration_parser(sub) -> None:
                    help="run the ICP of the pairs on a dask cluster instead of the local pool: a scheduler address "
                         "(tcp://HOST:8786, workers started with `dask worker tcp://HOST:8786`) or local:N (a "
                         "LocalCluster of N worker processes here); results are identical (default: none, --workers)")
-    p.add_argument("--examples", type=int, default=10, help="rows of the Table-5 style example table (default 10)")
+    p.add_argument("--examples", type=int, default=field_default(C, "n_examples"),
+                   help="rows of the Table-5 style example table (default %(default)s)")
     p.add_argument("--compare", action="store_true",
                    help="run the model and the template in every box source (gt, noisy, estimated, detected), each "
                         "into DIR/<variant>/, side by side in DIR/summary.md (default: off)")
@@ -104,16 +108,18 @@ def _registration_parser(sub) -> None:
 
 def _completeness_parser(sub) -> None:
     """The options of ``harness completeness``."""
+    from harness.protocols.completeness import CompletenessConfig as C
+
     p = sub.add_parser("completeness", help="overlap ratio R_o = S_p / S_c of every crop")
     data_options(p)
-    p.add_argument("--estimator", default="visible",
+    p.add_argument("--estimator", default=field_default(C, "estimator"),
                    help="visible (default: area share of the completion visible from the sensor and inside the "
                         "returns' angular footprint) or coverage (share of completion points near an input point; "
                         "grows with the number of input points)")
     p.add_argument("--radius", action=FiniteFloat, default=None,
                    help="coverage: radius in metres (default: relative, see --radius-factor)")
-    p.add_argument("--radius-factor", action=FiniteFloat, default=2.0,
-                   help="coverage: radius as a multiple of the completion's median point spacing (default 2)")
+    p.add_argument("--radius-factor", action=FiniteFloat, default=field_default(C, "radius_factor"),
+                   help="coverage: radius as a multiple of the completion's median point spacing (default %(default)g)")
     from harness.metrics.overlap import VisibleParams
 
     vp = VisibleParams()
@@ -135,22 +141,25 @@ def _shape_parser(sub) -> None:
     p = sub.add_parser("shape", help="shape scores of every model on real crops: hidden-surface recall, Fidelity, MMD, "
                                      "Consistency (and against the truth on simulated drives)")
     from harness.protocols.shape import DEFAULT_MODELS
+    from harness.protocols.shape import ShapeConfig as C
 
     data_options(p, models=DEFAULT_MODELS)
-    p.add_argument("--hidden-radius", action=FiniteFloat, default=0.05,
+    p.add_argument("--hidden-radius", action=FiniteFloat, default=field_default(C, "hidden_radius"),
                    help="aggregated points within this many car lengths of the frame's input count as seen (default "
-                        "0.05)")
-    p.add_argument("--voxel", action=FiniteFloat, default=0.02,
-                   help="grid that thins the hidden set, car lengths (default 0.02)")
-    p.add_argument("--taus", default="0.02,0.05", help="recall thresholds, car lengths (default 0.02,0.05)")
-    p.add_argument("--min-hidden", type=int, default=20, help="fewest hidden points for a hidden score (default 20)")
+                        "%(default)s)")
+    p.add_argument("--voxel", action=FiniteFloat, default=field_default(C, "voxel"),
+                   help="grid that thins the hidden set, car lengths (default %(default)s)")
+    p.add_argument("--taus", default=",".join(f"{t:g}" for t in field_default(C, "taus")),
+                   help="recall thresholds, car lengths (default %(default)s)")
+    p.add_argument("--min-hidden", type=int, default=field_default(C, "min_hidden"),
+                   help="fewest hidden points for a hidden score (default %(default)s)")
     p.add_argument("--no-mmd", action="store_true", help="skip MMD (default: MMD is computed)")
-    p.add_argument("--mmd-refs", type=int, default=200,
-                   help="procedural test-split shapes in the MMD reference set (default 200)")
+    p.add_argument("--mmd-refs", type=int, default=field_default(C, "mmd_refs"),
+                   help="procedural test-split shapes in the MMD reference set (default %(default)s)")
     p.add_argument("--mmd-folder", default=None,
                    help="a folder of reference cars for MMD, e.g. ShapeNet cars (default: none, the --mmd-refs "
                         "procedural shapes)")
-    p.add_argument("--mmd-forms", default="l1,l2",
+    p.add_argument("--mmd-forms", default=",".join(field_default(C, "mmd_forms")),
                    help="Chamfer forms of MMD: l1 (PCN), l2 (PoinTr), or both (default l1,l2)")
 
 
@@ -169,10 +178,11 @@ def _follow_parser(sub) -> None:
                    help="comma list of completion models: networks, NAME@WEIGHTS, template, template_fit, "
                         "package.module:factory (not files:DIR, whose completions cannot be made for moved crops) "
                         f"(default {','.join(DEFAULT_MODELS)}); the input itself is always scored")
-    p.add_argument("--preset", default="cpu", help=PRESET_HELP + "NAME@WEIGHTS")
-    p.add_argument("--min-points", type=int, default=FollowConfig.min_points,
+    p.add_argument("--preset", default=field_default(FollowConfig, "preset"), help=PRESET_HELP + "NAME@WEIGHTS")
+    p.add_argument("--min-points", type=int, default=field_default(FollowConfig, "min_points"),
                    help="fewest points of a crop to be moved and scored (default %(default)s)")
-    p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
+    p.add_argument("--batch", type=int, default=field_default(FollowConfig, "batch"),
+                   help="crops per network forward pass (default %(default)s)")
     p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
     p.add_argument("--cache", default=None,
                    help="completion cache folder, shareable between runs (default: DIR/completions)")
@@ -215,13 +225,18 @@ def _robustness_parser(sub) -> None:
                    help="comma list of the networks to score, each a network name (its shipped cpu weights, as "
                         "--model of the other commands), NAME@WEIGHTS (network NAME with a weights file of one's own) "
                         "or a weights file (default: every shipped network, cpu preset)")
-    p.add_argument("--shapes", type=int, default=50, help="test shapes, the first of the test split (default 50)")
-    p.add_argument("--points", type=int, default=1024,
-                   help="input points after the cut, subsampled (default 1024; 0: keep every visible point)")
-    p.add_argument("--ratios", default="0.25,0.4,0.6,0.8", help="visible ratios (default 0.25,0.4,0.6,0.8)")
-    p.add_argument("--elevation", default="0,30",
-                   help="range of the viewing direction's elevation above the horizon, degrees (default 0,30)")
-    p.add_argument("--batch", type=int, default=32, help="partials per network forward pass (default 32)")
+    from harness.protocols.robustness import RobustnessConfig as C
+
+    p.add_argument("--shapes", type=int, default=field_default(C, "shapes"),
+                   help="test shapes, the first of the test split (default %(default)s)")
+    p.add_argument("--points", type=int, default=field_default(C, "n_points"),
+                   help="input points after the cut, subsampled (default %(default)s; 0: keep every visible point)")
+    p.add_argument("--ratios", default=",".join(f"{r:g}" for r in field_default(C, "ratios")),
+                   help="visible ratios (default %(default)s)")
+    p.add_argument("--elevation", default=",".join(f"{e:g}" for e in field_default(C, "elevation_deg")),
+                   help="range of the viewing direction's elevation above the horizon, degrees (default %(default)s)")
+    p.add_argument("--batch", type=int, default=field_default(C, "batch"),
+                   help="partials per network forward pass (default %(default)s)")
     p.add_argument("--threads", type=int, default=0, help="torch threads (default 0: torch's default)")
     p.add_argument("--out", required=True,
                    help="output folder, locked while the run works: a folder of one's own, e.g. runs/robustness "

@@ -13,11 +13,19 @@ a :class:`kitti_io.errors.SettingError`, which :func:`kitti_io.errors.run_comman
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import math
 
 from kitti_io.errors import DataError, FiniteFloat
 
-__all__ = ["data_options", "box_source_of", "check_model", "floats", "model_list"]
+__all__ = ["data_options", "box_source_of", "check_model", "floats", "model_list", "field_default"]
+
+
+def field_default(config_cls, name: str):
+    """The default of the field ``name`` of the dataclass ``config_cls``: the one place an option's default is
+    stated is its configuration, and the command line takes it from there."""
+    f = {f.name: f for f in dataclasses.fields(config_cls)}[name]
+    return f.default if f.default is not dataclasses.MISSING else f.default_factory()
 
 
 def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = None, box_source: str = "gt",
@@ -41,7 +49,11 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
         _model_options(p, models)
     _box_options(p, box_source)
     if completion:
-        p.add_argument("--batch", type=int, default=32, help="crops per network forward pass (default %(default)s)")
+        from harness.protocols.registration import RegistrationConfig
+
+        # every command's configuration has the same batch, model and preset defaults (tests/test_cli_defaults.py)
+        p.add_argument("--batch", type=int, default=field_default(RegistrationConfig, "batch"),
+                       help="crops per network forward pass (default %(default)s)")
     p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
     if completion:
         p.add_argument("--cache", default=None,
@@ -58,6 +70,8 @@ PRESET_HELP = ("the preset the weights must have, checked against them: cpu or p
 
 def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -> None:
     """--model, --weights, --preset (:func:`data_options`)."""
+    from harness.protocols.registration import RegistrationConfig
+
     kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), template (a fixed "
              "car in the box, no network), template_fit (the same car fitted to the crop's points in the box: "
              "yaw, shift, scale, heading), NAME@WEIGHTS (network NAME with a weights file of one's own), "
@@ -66,7 +80,8 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
              "them with +fit (e.g. pcn+fit: its completions fitted to the crop's points as template_fit is) or "
              "+align (the same fit keeping the completion's own heading: for networks trained with box error)")
     if models is None:
-        p.add_argument("--model", default="vpcnet", help=f"completion model: {kinds} (default %(default)s)")
+        p.add_argument("--model", default=field_default(RegistrationConfig, "model"),
+                       help=f"completion model: {kinds} (default %(default)s)")
     else:
         p.add_argument("--model", default=None,
                        help=f"completion models, a comma list of {kinds} "
@@ -76,7 +91,7 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
                    if models is None else
                    "not taken: use NAME@WEIGHTS in --model to give a network weights of one's own; given, it is "
                    "refused (default none: each --model name uses its shipped weights)")
-    p.add_argument("--preset", default="cpu",
+    p.add_argument("--preset", default=field_default(RegistrationConfig, "preset"),
                    help=PRESET_HELP + ("--weights (or --model NAME@WEIGHTS)" if models is None else "NAME@WEIGHTS"))
 
 
@@ -86,11 +101,13 @@ def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
 
     p.add_argument("--box-source", default=box_source,
                    help=f"boxes the completions are made in: {choices_text()} (default %(default)s)")
-    p.add_argument("--noise-xy", action=FiniteFloat, default=0.2,
+    from harness.inputs.box_sources import BoxSource
+
+    p.add_argument("--noise-xy", action=FiniteFloat, default=field_default(BoxSource, "sigma_xy"),
                    help="noisy boxes: sigma of x and y, metres (default %(default)g)")
-    p.add_argument("--noise-yaw", action=FiniteFloat, default=5.0,
+    p.add_argument("--noise-yaw", action=FiniteFloat, default=field_default(BoxSource, "sigma_yaw_deg"),
                    help="noisy boxes: sigma of yaw, degrees (default %(default)g)")
-    p.add_argument("--noise-seed", type=int, default=0,
+    p.add_argument("--noise-seed", type=int, default=field_default(BoxSource, "seed"),
                    help="noisy boxes: base seed, drawn per crop (default %(default)s)")
     p.add_argument("--heading-prior", action="store_true",
                    help="estimated boxes: resolve the 180-degree heading ambiguity towards the labelled heading; "

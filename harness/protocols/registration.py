@@ -36,7 +36,6 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
-from harness.completion.completer import TEMPLATES, complete_cached, completer_for
 from harness.inputs.box_sources import BoxSource, config_dict
 from harness.inputs.crops import load_crops, require_pairs, require_tracks
 from harness.metrics.box_metrics import summarize_box_errors
@@ -350,6 +349,8 @@ def run_registration(drive: Drive, ctx: RunContext | str | Path, config: Registr
     config = config or RegistrationConfig()
     timer = ctx.timer
     with timer.stage("complete"):  # reading the weights first: bad weights fail before any frame is read
+        from harness.completion.completer import completer_for  # deferred: the network code, torch
+
         completer = completer_for(config, model, ctx.cache)
     with timer.stage("load"):
         cs = crops if crops is not None else load_crops(drive, frames, config.classes, config.interval, ctx.progress,
@@ -474,6 +475,8 @@ def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, co
                 "completer": completer.name, "completer_sha256": completer.fingerprint, **config.to_dict()}
     for k in ("n_examples", "n_figure_examples", "batch"):
         settings.pop(k)  # presentation and speed only
+    from harness.completion.completer import TEMPLATES
+
     if config.model not in TEMPLATES:
         settings.pop("template_points")
     if not config.uses_max_turn():
@@ -514,6 +517,8 @@ def _complete(cs, need, config: RegistrationConfig, completer, cache: Path,
         items.append((c.points[:, :3], cs.completion_box(key, bs)))
     tag = json.dumps(bs.settings(), sort_keys=True)
     checked = checked_completer(completer, items, need, MIN_POINTS, "registration (ICP)")
+    from harness.completion.completer import complete_cached
+
     done = complete_cached(checked, items, cache, tag, chunk=max(config.batch, 1) * 2, progress=progress)
     checked.check_all(need, done)
     return dict(zip(need, done))
