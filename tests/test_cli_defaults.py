@@ -55,3 +55,25 @@ def test_box_and_robustness_defaults_are_the_configurations():
     assert tuple(float(v) for v in r.ratios.split(",")) == tuple(want.ratios)
     assert tuple(float(v) for v in r.elevation.split(",")) == tuple(want.elevation_deg)
     assert {f.name for f in dataclasses.fields(RobustnessConfig)} >= {"shapes", "n_points", "batch", "ratios"}
+
+
+def test_every_configuration_takes_the_completion_defaults_from_one_place():
+    """The completion settings the configurations share default to :data:`harness.completion.spec.COMPLETION`,
+    as the shipped weights are (cpu preset) and as the command line says."""
+    from harness.completion.spec import COMPLETION
+    from harness.protocols.completeness import CompletenessConfig
+    from harness.protocols.follow import FollowConfig
+    from harness.protocols.pose import PoseConfig
+    from harness.protocols.registration import RegistrationConfig
+    from harness.protocols.robustness import RobustnessConfig
+    from harness.protocols.shape import ShapeConfig
+
+    assert (COMPLETION.model, COMPLETION.preset, COMPLETION.batch, COMPLETION.template_points) == (
+        "vpcnet", "cpu", 32, 1024)
+    for cls in (RegistrationConfig, CompletenessConfig, ShapeConfig, PoseConfig, FollowConfig, RobustnessConfig):
+        cfg = cls()
+        for name in ("model", "preset", "batch", "template_points"):
+            if hasattr(cfg, name):
+                assert getattr(cfg, name) == getattr(COMPLETION, name), (cls.__name__, name)
+    args = build_parser().parse_args(["registration", "--seq", "sim_00", "--out", "o"])
+    assert (args.model, args.preset, args.batch) == (COMPLETION.model, COMPLETION.preset, COMPLETION.batch)

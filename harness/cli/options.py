@@ -49,10 +49,9 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
         _model_options(p, models)
     _box_options(p, box_source)
     if completion:
-        from harness.protocols.registration import RegistrationConfig
+        from harness.completion.spec import CompletionSpec
 
-        # every command's configuration has the same batch, model and preset defaults (tests/test_cli_defaults.py)
-        p.add_argument("--batch", type=int, default=field_default(RegistrationConfig, "batch"),
+        p.add_argument("--batch", type=int, default=field_default(CompletionSpec, "batch"),
                        help="crops per network forward pass (default %(default)s)")
     p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
     if completion:
@@ -70,7 +69,7 @@ PRESET_HELP = ("the preset the weights must have, checked against them: cpu or p
 
 def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -> None:
     """--model, --weights, --preset (:func:`data_options`)."""
-    from harness.protocols.registration import RegistrationConfig
+    from harness.completion.spec import CompletionSpec
 
     kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), template (a fixed "
              "car in the box, no network), template_fit (the same car fitted to the crop's points in the box: "
@@ -80,7 +79,7 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
              "them with +fit (e.g. pcn+fit: its completions fitted to the crop's points as template_fit is) or "
              "+align (the same fit keeping the completion's own heading: for networks trained with box error)")
     if models is None:
-        p.add_argument("--model", default=field_default(RegistrationConfig, "model"),
+        p.add_argument("--model", default=field_default(CompletionSpec, "model"),
                        help=f"completion model: {kinds} (default %(default)s)")
     else:
         p.add_argument("--model", default=None,
@@ -91,7 +90,7 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
                    if models is None else
                    "not taken: use NAME@WEIGHTS in --model to give a network weights of one's own; given, it is "
                    "refused (default none: each --model name uses its shipped weights)")
-    p.add_argument("--preset", default=field_default(RegistrationConfig, "preset"),
+    p.add_argument("--preset", default=field_default(CompletionSpec, "preset"),
                    help=PRESET_HELP + ("--weights (or --model NAME@WEIGHTS)" if models is None else "NAME@WEIGHTS"))
 
 

@@ -41,6 +41,7 @@ from kitti_io.errors import SettingError
 
 _VP = VisibleParams()
 
+from harness.completion.spec import COMPLETION
 from harness.metrics.stats import quantile_table
 
 __all__ = ["OverlapResult", "overlap_ratio", "point_spacing", "CompletenessConfig", "CompletenessResult",
@@ -131,14 +132,14 @@ class CompletenessConfig:
             ``visible`` estimator's parameters (:class:`harness.metrics.overlap.VisibleParams`, chosen on sim_00).
     """
 
-    model: str = "vpcnet"
-    preset: str = "cpu"
+    model: str = COMPLETION.model
+    preset: str = COMPLETION.preset
     box_source: BoxSource = field(default_factory=BoxSource)
     classes: tuple[str, ...] = DEFAULT_CLASSES
     radius: float | None = None
     radius_factor: float = DEFAULT_RADIUS_FACTOR
-    batch: int = 32
-    template_points: int = 1024
+    batch: int = COMPLETION.batch
+    template_points: int = COMPLETION.template_points
     estimator: str = "visible"
     depth_factor: float = _VP.depth_factor
     normal_k: int = _VP.normal_k

@@ -28,6 +28,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from harness.completion.spec import COMPLETION
 from harness.metrics.follow_metrics import MOTIONS, follow_ratio, move, turned_with_points
 from harness.reports.follow_report import (  # noqa: F401  TURN_MIN_POINTS, the bins: the old names here
     POINT_BINS,
@@ -65,12 +66,12 @@ class FollowConfig:
     """
 
     models: tuple[str, ...] = DEFAULT_MODELS
-    preset: str = "cpu"
+    preset: str = COMPLETION.preset
     classes: tuple[str, ...] = DEFAULT_CLASSES
     min_points: int = 100
     max_points: int = 1024
-    batch: int = 32
-    template_points: int = 1024
+    batch: int = COMPLETION.batch
+    template_points: int = COMPLETION.template_points
 
     def __post_init__(self) -> None:
         from harness.completion.methods import FILES_PREFIX

@@ -31,6 +31,7 @@ import numpy as np
 import pandas as pd
 
 from harness.completion.pose_refine import RefineParams, align_completion, free_space_share, refine_box, refine_step
+from harness.completion.spec import COMPLETION
 from harness.inputs.box_sources import BoxSource
 from harness.metrics.box_metrics import box_errors
 from harness.protocols.icp import MIN_POINTS
@@ -71,15 +72,15 @@ class PoseConfig:
     """
 
     models: tuple[str, ...] = DEFAULT_MODELS
-    preset: str = "cpu"
+    preset: str = COMPLETION.preset
     box_source: BoxSource = field(default_factory=lambda: BoxSource("estimated"))
     classes: tuple[str, ...] = DEFAULT_CLASSES
     min_points: int = MIN_POINTS
     refine: RefineParams = field(default_factory=RefineParams)
     truth: bool = True
     truth_points: int = 1024
-    batch: int = 32
-    template_points: int = 1024
+    batch: int = COMPLETION.batch
+    template_points: int = COMPLETION.template_points
 
     def __post_init__(self) -> None:
         """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (``models`` is ``--model`` on

@@ -36,6 +36,7 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from harness.completion.spec import COMPLETION
 from harness.inputs.box_sources import BoxSource, config_dict
 from harness.inputs.crops import load_crops, require_pairs, require_tracks
 from harness.metrics.box_metrics import summarize_box_errors
@@ -171,8 +172,8 @@ class RegistrationConfig:
             About 15% more CPU time on a default run, 65% with ``scan-to-model`` (tracking_0000, template).
     """
 
-    model: str = "vpcnet"
-    preset: str = "cpu"
+    model: str = COMPLETION.model
+    preset: str = COMPLETION.preset
     box_source: BoxSource = field(default_factory=BoxSource)
     classes: tuple[str, ...] = DEFAULT_CLASSES
     interval: int = 1
@@ -181,8 +182,8 @@ class RegistrationConfig:
     min_points: int = MIN_POINTS
     n_examples: int = 10
     n_figure_examples: int = 4
-    template_points: int = 1024
-    batch: int = 32
+    template_points: int = COMPLETION.template_points
+    batch: int = COMPLETION.batch
     icp: str = "open3d"
     icp_method: str = "point_to_point"
     pairs: str = "adjacent"

@@ -42,6 +42,7 @@ from typing import Sequence
 import numpy as np
 import pandas as pd
 
+from harness.completion.spec import COMPLETION
 from harness.reports.robustness_table import METRICS, ratio_label, robustness_table, table_markdown
 from harness.runs.run_context import RunContext
 from harness.runs.run_folder import guarded, write_csv, write_json, write_text
@@ -75,7 +76,7 @@ class RobustnessConfig:
     shapes: int = 50
     n_points: int | None = 1024
     elevation_deg: tuple[float, float] = (0.0, 30.0)
-    batch: int = 32
+    batch: int = COMPLETION.batch
 
     def __post_init__(self) -> None:
         """Raises :class:`kitti_io.errors.SettingError` naming the bad setting as ``harness robustness``

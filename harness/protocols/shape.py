@@ -43,6 +43,7 @@ import numpy as np
 import pandas as pd
 from scipy.spatial import cKDTree
 
+from harness.completion.spec import COMPLETION
 from harness.inputs.box_sources import BoxSource, config_dict
 from harness.metrics.shape_metrics import (
     aggregate_track,
@@ -100,7 +101,7 @@ class ShapeConfig:
     """
 
     models: tuple[str, ...] = DEFAULT_MODELS
-    preset: str = "cpu"
+    preset: str = COMPLETION.preset
     box_source: BoxSource = field(default_factory=BoxSource)
     classes: tuple[str, ...] = DEFAULT_CLASSES
     hidden_radius: float = 0.05
@@ -114,8 +115,8 @@ class ShapeConfig:
     mmd_folder: str | None = None
     mmd_forms: tuple[str, ...] = ("l1", "l2")
     truth_points: int = 4096
-    batch: int = 32
-    template_points: int = 1024
+    batch: int = COMPLETION.batch
+    template_points: int = COMPLETION.template_points
 
     def __post_init__(self) -> None:
         """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (``models`` is ``--model`` on
