@@ -367,6 +367,13 @@ def test_reports_show_the_intervals(tmp_path):
     df = merge_interval_columns(pd.DataFrame({"x": [1.0, np.nan], "x CI lo": [0.5, np.nan], "x CI hi": [2.0, np.nan],
                                               "y": ["a", "b"]}))
     assert list(df.columns) == ["x [95% CI]", "y"] and list(df["x [95% CI]"]) == ["1.000 [0.500, 2.000]", ""]
+    # a column whose own crops come from fewer tracks than its row's ("X tracks"): its own count decides
+    df = merge_interval_columns(pd.DataFrame({"tracks": [9, 9], "x": [1.0, 2.0], "x CI lo": [0.5, 1.5],
+                                              "x CI hi": [2.0, 2.5], "x tracks": [7, 9], "z": [3.0, 3.0],
+                                              "z CI lo": [2.0, 2.0], "z CI hi": [4.0, 4.0]}))
+    assert list(df.columns) == ["tracks", "x [95% CI]", "z [95% CI]"]
+    assert list(df["x [95% CI]"]) == ["1.000 (too few tracks for an interval (7 < 8))", "2.000 [1.500, 2.500]"]
+    assert list(df["z [95% CI]"]) == ["3.000 [2.000, 4.000]"] * 2
 
     summary = {**s, "seq": "seq_x", "model": "vpcnet", "box_source": {"name": "gt"}}
     tpl = {**summary, "model": "template"}

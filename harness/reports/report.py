@@ -104,19 +104,24 @@ def merge_interval_columns(df: pd.DataFrame, digits: int = 3, tracks: str = "tra
     """``df`` with every column ``X`` that has ``"X CI lo"`` / ``"X CI hi"`` beside it replaced by the text
     ``"v [lo, hi]"`` in a column ``"X [95% CI]"`` (for Markdown; the CSV keeps the numbers). Where ``df`` has
     a column ``tracks``, a row over fewer than :data:`harness.metrics.verdict.MIN_TRACKS` tracks shows the estimate
-    and why there is no interval (:func:`interval_text`)."""
+    and why there is no interval (:func:`interval_text`); a column ``"X tracks"`` beside ``X`` gives that column's
+    own track counts instead (a subset of the row's crops: fewer tracks than the row) and is not shown."""
     def num(x):
         return None if x is None or pd.isna(x) else float(x)
 
-    groups = [None if pd.isna(n) else int(n) for n in df[tracks]] if tracks in df.columns else [None] * len(df)
+    def counts(col: str) -> list:
+        return [None if pd.isna(n) else int(n) for n in df[col]] if col in df.columns else [None] * len(df)
+
+    groups = counts(tracks)
     out = {}
     for c in df.columns:
-        if c.endswith(" CI lo") or c.endswith(" CI hi"):
+        if c.endswith(" CI lo") or c.endswith(" CI hi") or (c.endswith(" tracks") and c[:-7] in df.columns):
             continue
         if f"{c} CI lo" in df.columns and f"{c} CI hi" in df.columns:
+            own = counts(f"{c} tracks") if f"{c} tracks" in df.columns else groups
             out[f"{c} [95% CI]"] = [interval_text({"estimate": num(v), "lo": num(lo), "hi": num(hi), "groups": n},
                                                   digits)
-                                    for v, lo, hi, n in zip(df[c], df[f"{c} CI lo"], df[f"{c} CI hi"], groups)]
+                                    for v, lo, hi, n in zip(df[c], df[f"{c} CI lo"], df[f"{c} CI hi"], own)]
         else:
             out[c] = df[c]
     return pd.DataFrame(out, index=df.index)

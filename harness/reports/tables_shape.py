@@ -158,6 +158,7 @@ def follow_table(runs: list[tuple[str, pd.DataFrame]]) -> pd.DataFrame:
                                      + [("turned", "turned %", 100.0),
                                         ("turned_big", f"turned % (>= {summary['turn_min_points']} pts)", 100.0)]):
                 _interval_columns(row, name, e[key], scale)
+                row[f"{name} tracks"] = (e[key] or {}).get("groups")  # its own crops' tracks (merge_interval_columns)
             rows.append(row)
     return pd.DataFrame(rows)
 
