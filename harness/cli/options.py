@@ -16,6 +16,7 @@ import argparse
 import dataclasses
 import math
 
+from harness.completion.spec import CompletionSpec
 from kitti_io.errors import DataError, FiniteFloat
 
 __all__ = ["data_options", "box_source_of", "check_model", "floats", "model_list", "field_default"]
@@ -49,8 +50,6 @@ def data_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None = No
         _model_options(p, models)
     _box_options(p, box_source)
     if completion:
-        from harness.completion.spec import CompletionSpec
-
         p.add_argument("--batch", type=int, default=field_default(CompletionSpec, "batch"),
                        help="crops per network forward pass (default %(default)s)")
     p.add_argument("--out", required=True, help="output folder (one run per folder; locked while the run works)")
@@ -69,8 +68,6 @@ PRESET_HELP = ("the preset the weights must have, checked against them: cpu or p
 
 def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -> None:
     """--model, --weights, --preset (:func:`data_options`)."""
-    from harness.completion.spec import CompletionSpec
-
     kinds = ("vpcnet, pcn, stn, stn_pfe, topnet, 3depn (shipped cpu weights), template (a fixed "
              "car in the box, no network), template_fit (the same car fitted to the crop's points in the box: "
              "yaw, shift, scale, heading), NAME@WEIGHTS (network NAME with a weights file of one's own), "

@@ -356,8 +356,7 @@ def run_pose_sequences(names: list[str], ctx: RunContext | str | Path, config: P
     ctx = RunContext.of(ctx)
     config = config or PoseConfig()
     runs = run_sequences("pose", names, ctx, frames, lambda s, sub: run_pose(s.drive, sub, config, s.frames))
-    rows = pd.concat([r.rows for r in runs.results.values()], ignore_index=True)
-    per_seq = {name: r.summary for name, r in runs.results.items()}
+    rows, per_seq = runs.rows_and_summaries()
     rows, summary = _pooled_summary(names, per_seq, rows, config, ctx)
     write_pose_report(ctx.out, rows, summary)
     return PoseResult(rows, summary, ctx.out)

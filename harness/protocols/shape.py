@@ -508,8 +508,7 @@ def run_shape_sequences(names: list[str], ctx: RunContext | str | Path, config: 
     runs = run_sequences("shape", names, ctx, frames,
                          lambda s, sub: run_shape(s.drive, sub, config, s.frames, made["refs"]), start=start)
     refs = made["refs"]
-    rows = pd.concat([r.rows for r in runs.results.values()], ignore_index=True)
-    per_seq = {name: r.summary for name, r in runs.results.items()}
+    rows, per_seq = runs.rows_and_summaries()
     order = ["input", *config.models, "other half",
              *(["truth"] if any(s["has_truth"] for s in per_seq.values()) else [])]
     summary = summarize_shape(rows, config, order)

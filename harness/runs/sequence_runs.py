@@ -56,6 +56,14 @@ class SequenceRuns:
     opened: list[OpenedSequence]
     ctx: RunContext
 
+    def rows_and_summaries(self):
+        """For results with ``rows`` and ``summary`` (shape, pose): every sequence's rows concatenated in order, and
+        each one's summary by name."""
+        import pandas as pd
+
+        return (pd.concat([r.rows for r in self.results.values()], ignore_index=True),
+                {name: r.summary for name, r in self.results.items()})
+
 
 def run_sequences(kind: str, names: list[str], ctx: RunContext, frames,
                   run_one: Callable[[OpenedSequence, RunContext], object], *,
