@@ -215,6 +215,27 @@ SLOW_TESTS.update({t: _TAIL for t in (
     "test_vpcnet_model.py::test_a_few_training_steps_lower_the_loss",
     "test_vpcnet_model.py::test_fps_matches_reference",
 )})
+# 2026-12-25 (issue 32: the quick loop under 60 s on the quiet machine; it took 81 s): the tests of a second or
+# more in a quiet `pytest -m "not slow" --durations=0`, and the simulator's street tests of 0.8-0.9 s. The import
+# contract, the slow-list check and the two-stage protocol's test stay in the quick loop (1.1-1.3 s each).
+SLOW_TESTS.update({
+    "test_mmd_references_checksum.py::test_the_baseline_build_is_the_same_with_one_or_two_threads_in_a_fresh_process":
+        "builds the MMD references in a fresh process, twice (5.7 s)",
+    "test_mmd_references_checksum.py::test_the_portable_build_is_stable_and_pinned":
+        "builds the MMD references (3.5 s)",
+    "test_mmd_references_checksum.py::test_the_shape_summary_records_the_checksum_and_says_it_differs":
+        "a harness shape run (1.5 s)",
+    "test_readme_commands.py::test_the_readme_python_example_runs_as_written": "the README's Python example (2.6 s)",
+    "test_harness_mmd.py::test_procedural_references_cached_and_as_the_data_split":
+        "builds the procedural references (2.4 s)",
+    "test_pcn_set.py::test_round_trip_of_a_drive_with_overlapping_boxes": "exports and registers a drive twice (1.4 s)",
+    "test_sim_street.py::test_relative_yaw_against_the_real_tracking_labels":
+        "simulated streets against the real labels (1.3 s)",
+    "test_sim_street.py::test_parked_share_like_a_city_drive": "four streets, frame by frame (0.9 s)",
+    "test_sim_street.py::test_sway_draw_gives_the_asked_yaw_rate": "a 50 km sway draw (0.9 s)",
+    "test_sim_street.py::test_same_seed_same_street_other_seed_another":
+        "two streets of one seed and one of another (0.8 s)",
+})
 
 
 def pytest_collection_modifyitems(config, items):
