@@ -11,7 +11,8 @@ protocol -> metrics -> report); a wing imports only the wings below it (tests/te
 - :mod:`harness.completion`: the completion methods, the batched and cached completer, the template car, the fit
   of a completion to its points; :mod:`harness.inputs`: the crops, the box sources (gt, noisy, estimated,
   detected), the detection pipeline, the MMD reference shapes.
-- :mod:`harness.runs`: run context, run folder, ICP executor, timings, pair log, sequence list.
+- :mod:`harness.runs`: run context, run folder, ICP executor, timings, pair log, sequence list;
+  :mod:`harness.geometry`: the one yaw-constrained ICP (``yaw_icp``) the registration and every fit use.
 - :mod:`harness.metrics`: pure numbers: rotations, box and shape metrics, overlap, statistics, MMD, verdicts.
 
 The flat module paths of before (``harness.registration``, ``harness.stats``, ...) still import, as the same

@@ -22,7 +22,7 @@ REPO = Path(__file__).resolve().parents[1]
 PACKAGES = ("kitti_io", "vpcnet", "harness")
 LAYER = {"kitti_io": 0, "vpcnet": 1, "harness": 2}  # a package may import only packages of a lower layer
 # harness's wings, in the pipeline's order: a wing may import only itself and wings of a lower layer
-WINGS = {"metrics": 0, "runs": 1, "inputs": 2, "completion": 2, "reports": 3, "protocols": 4, "cli": 5}
+WINGS = {"metrics": 0, "runs": 1, "geometry": 1, "inputs": 2, "completion": 2, "reports": 3, "protocols": 4, "cli": 5}
 
 
 def _private(name: str) -> bool:

@@ -129,12 +129,13 @@ class FittedTemplateMethod(TemplateMethod):
     scales = (0.9, 0.95, 1.0, 1.05, 1.1)
 
     def __init__(self, n_points: int = 1024, cache_dir: str | Path | None = None):
-        from harness.completion.pose_refine import RefineParams
+        from harness.completion.pose_refine import ALIGN_SOLVER, RefineParams
 
         super().__init__(n_points, cache_dir)
         self.params = RefineParams()
         self.name = "template_fit"
-        blob = json.dumps({"template": self.fingerprint, "scales": self.scales, "params": repr(self.params)})
+        blob = json.dumps({"template": self.fingerprint, "scales": self.scales, "params": repr(self.params),
+                           "solver": ALIGN_SOLVER})
         self.fingerprint = hashlib.sha256(blob.encode()).hexdigest()
         self.info = {**self.info, "name": "template_fit", "sha256": self.fingerprint, "scales": list(self.scales)}
 
@@ -207,14 +208,14 @@ class FittedMethod:
     def __init__(self, base, keep_heading: bool = False):
         import dataclasses
 
-        from harness.completion.pose_refine import RefineParams
+        from harness.completion.pose_refine import ALIGN_SOLVER, RefineParams
 
         self.base = base
         self.params = dataclasses.replace(RefineParams(), flip=False) if keep_heading else RefineParams()
         self.keep_heading = keep_heading
         self.name = f"{base.name}{ALIGN_SUFFIX if keep_heading else FIT_SUFFIX}"
         blob = json.dumps({"base": base.fingerprint, "fit": "fit_to_points", "scales": self.scales,
-                           "params": repr(self.params)})
+                           "params": repr(self.params), "solver": ALIGN_SOLVER})
         self.fingerprint = hashlib.sha256(blob.encode()).hexdigest()
         self.info = {"name": self.name, "sha256": self.fingerprint, "path": base.info.get("path"),
                      "scales": list(self.scales),

@@ -8,9 +8,11 @@ A box first estimated from the partial points alone is refined with a completion
 2. align the completion to the partial points (:func:`align_completion`): from each of a few starting
    yaw offsets about the box's vertical axis (``yaw_offsets_deg``, each also turned by 180 deg when
    ``flip``), a 4-DoF point-to-point ICP (rotation about z, translation in x and y, and in z when
-   ``z_dof``) that moves the completion onto the partial points: each partial point is matched to its
-   nearest completion point, matches longer than ``max_corr`` metres are ignored, and the closed-form
-   4-DoF least-squares motion is solved again, ``icp_iterations`` times at most;
+   ``z_dof``) that moves the completion onto the partial points: the project's one yaw-constrained ICP,
+   :func:`harness.geometry.yaw_icp.yaw_icp`, registers the partial points onto the completion from every start
+   at once (each partial point matched to its nearest completion point, matches longer than ``max_corr``
+   metres ignored, the Gauss-Newton step solved again, ``icp_iterations`` times at most, a start stopping when
+   its step is below ``tol``), and the inverse of its estimate moves the completion;
 3. score every start's result by a criterion that uses no label:
    ``mean_i min(d_i, cap) + free_space_weight * s_free``, where ``d_i`` is the distance from partial
    point i to the moved completion (the one-sided fit) and ``s_free`` is the share of moved completion
@@ -33,10 +35,17 @@ from typing import Callable
 import numpy as np
 from scipy.spatial import cKDTree
 
+from harness.geometry.yaw_icp import yaw_icp
 from kitti_io.boxes import Box, yaw_matrix
 from kitti_io.errors import SettingError
 
-__all__ = ["RefineParams", "align_completion", "move_about", "free_space_share", "refine_step", "refine_box"]
+__all__ = ["ALIGN_SOLVER", "RefineParams", "align_completion", "move_about", "free_space_share", "refine_step",
+           "refine_box"]
+
+
+#: The solver behind :func:`align_completion`, in every fitted method's fingerprint, so that a completion cache made
+#: by another solver is not reused: ``yaw_icp`` since 2026-12-25 (before it, a closed-form point-to-point step).
+ALIGN_SOLVER = "harness.geometry.yaw_icp"
 
 
 @dataclass(frozen=True)
@@ -203,46 +212,24 @@ def align_completion(points: np.ndarray, completion: np.ndarray, pivot: np.ndarr
     p = _subset(p_all, params.max_points)
     comp = np.asarray(completion, dtype=np.float64)[:, :3]
     pivot = np.asarray(pivot, dtype=np.float64).reshape(3)
-    tree = cKDTree(comp)
+    # The partial points are registered onto the completion (one tree of the completion, every start at once):
+    # start k takes the points back into the completion's frame by -theta_k about the pivot.
     starts = np.radians(params.starts_deg())
-    K, N = len(starts), len(p)
-    theta = starts.copy()
-    t = np.zeros((K, 3))
-    active = np.ones(K, dtype=bool)
-    b = p - pivot  # (N, 3) targets relative to the pivot
-    for _ in range(params.icp_iterations):
-        ks = np.flatnonzero(active)
-        if len(ks) == 0:
-            break
-        c, s = np.cos(theta[ks]), np.sin(theta[ks])
-        # Partial points taken back into the completion's frame: R^T (p - pivot - t) + pivot.
-        d = b[None, :, :] - t[ks, None, :]
-        q = np.empty_like(d)
-        q[..., 0] = c[:, None] * d[..., 0] + s[:, None] * d[..., 1]
-        q[..., 1] = -s[:, None] * d[..., 0] + c[:, None] * d[..., 1]
-        q[..., 2] = d[..., 2]
-        dist, idx = tree.query((q + pivot).reshape(-1, 3), k=1)
-        a = comp[idx].reshape(len(ks), N, 3) - pivot  # matched completion points, relative to the pivot
-        w = (dist.reshape(len(ks), N) <= params.max_corr).astype(np.float64)
-        sw = w.sum(axis=1)
-        ok = sw >= 3
-        sw = np.maximum(sw, 1.0)
-        ma = (w[..., None] * a).sum(axis=1) / sw[:, None]
-        mb = (w[..., None] * b[None]).sum(axis=1) / sw[:, None]
-        A, B = a - ma[:, None, :], b[None] - mb[:, None, :]
-        scos = (w * (A[..., 0] * B[..., 0] + A[..., 1] * B[..., 1])).sum(axis=1)
-        ssin = (w * (A[..., 0] * B[..., 1] - A[..., 1] * B[..., 0])).sum(axis=1)
-        th = np.arctan2(ssin, scos)
-        ct, st = np.cos(th), np.sin(th)
-        tn = np.zeros((len(ks), 3))
-        tn[:, 0] = mb[:, 0] - (ct * ma[:, 0] - st * ma[:, 1])
-        tn[:, 1] = mb[:, 1] - (st * ma[:, 0] + ct * ma[:, 1])
-        if params.z_dof:
-            tn[:, 2] = mb[:, 2] - ma[:, 2]
-        step = np.maximum(np.abs(_wrap(th - theta[ks])), np.linalg.norm(tn - t[ks], axis=1))
-        upd = ks[ok]
-        theta[upd], t[upd] = th[ok], tn[ok]
-        active[ks[~ok | (step < params.tol)]] = False
+    K = len(starts)
+    T0 = np.tile(np.eye(4), (K, 1, 1))
+    for k, th in enumerate(starts):
+        R0 = yaw_matrix(-th)
+        T0[k, :3, :3] = R0
+        T0[k, :3, 3] = pivot - R0 @ pivot
+    T = yaw_icp(p, comp, T0, params.max_corr, params.icp_iterations, z=params.z_dof, tol=params.tol,
+                tree=cKDTree(comp))
+    # The completion's motion is the inverse, x -> R(theta) (x - t_T): theta = -yaw of T and
+    # t = R(theta) pivot - pivot - R(theta) t_T.
+    theta = -np.arctan2(T[:, 1, 0], T[:, 0, 0])
+    t = np.empty((K, 3))
+    for k in range(K):
+        Rk = yaw_matrix(theta[k])
+        t[k] = Rk @ pivot - pivot - Rk @ T[k, :3, 3]
     fs = _FreeSpace(p_all, params.free_space_cell_deg)
     fit = np.empty(K)
     free = np.empty(K)

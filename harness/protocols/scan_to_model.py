@@ -26,18 +26,18 @@ The protocol (:func:`register_scan_to_model`, every number a field of :class:`Sc
    stage starting from the previous one's estimate, at most ``max_iter`` iterations per stage. With
    ``dof='4'`` (the default) the motion is yaw-only (x, y, z and a rotation about the vertical axis:
    adjacent frames of a ground vehicle and an upright sensor; the labelled motion is yaw-only too), solved
-   by the module's Gauss-Newton / IRLS ICP :func:`_icp_yaw`; with ``dof='6'`` it is a full rigid motion,
-   Open3D ``registration_icp`` (its relative fitness / RMSE thresholds 1e-6). A source with fewer than
-   ``min_points_rotation`` points gets the translation only (the start's rotation is kept). The target is
-   the visible part (``icp_target='visible'``) or the whole model (``'full'``); with
+   by the project's one Gauss-Newton / IRLS yaw ICP, :func:`harness.geometry.yaw_icp.yaw_icp`; with ``dof='6'`` it
+   is a full rigid motion, Open3D ``registration_icp`` (its relative fitness / RMSE thresholds 1e-6). A source
+   with fewer than ``min_points_rotation`` points gets the translation only (the start's rotation is kept). The target
+   is the visible part (``icp_target='visible'``) or the whole model (``'full'``); with
    ``refine_view`` the visible part is recomputed before every stage after the first from the source
    sensor's estimated position in the target frame (``t`` of the current estimate, where the source's
    origin lands), as HPR from that point. ``method='point_to_plane'`` uses
    ``TransformationEstimationPointToPlane`` on the target's normals (Open3D ``estimate_normals`` with
    ``KDTreeSearchParamKNN(normal_knn)`` on the whole model, then restricted to the target), with the
    robust kernel ``kernel`` ('none', 'tukey', 'huber'; its scale ``kernel_scale`` times the stage's
-   gate; with ``dof='4'`` the same residuals and IRLS weights in :func:`_icp_yaw`); ``'point_to_point'``
-   uses ``TransformationEstimationPointToPoint`` (no kernel).
+   gate; with ``dof='4'`` the same residuals and IRLS weights in :func:`harness.geometry.yaw_icp.yaw_icp`);
+   ``'point_to_point'`` uses ``TransformationEstimationPointToPoint`` (no kernel).
    Point-to-plane falls back to point-to-point when the source has fewer than ``min_points_plane``
    points (its normal equations need well-spread constraints).
 4. **Choice among hypotheses.** Each hypothesis's final estimate is scored against the *whole* model at
@@ -64,6 +64,7 @@ from dataclasses import asdict, dataclass
 
 import numpy as np
 
+from harness.geometry.yaw_icp import yaw_icp, yaw_rotation
 from harness.metrics.rotations import rotation_error_deg, rotation_error_paper_form_deg, translation_error
 from harness.protocols.icp_result import IcpResult
 from kitti_io.crops import MIN_POINTS
@@ -86,7 +87,8 @@ class ScanToModelParams:
 
     Attributes:
         dof: '6': full rigid motion, Open3D ``registration_icp``; '4': yaw-only motion (x, y, z and a
-            rotation about the vertical axis), the module's own Gauss-Newton ICP (:func:`_icp_yaw`).
+            rotation about the vertical axis), the yaw ICP
+            :func:`harness.geometry.yaw_icp.yaw_icp`.
         start: 'visible': the start translation aligns the partial's centroid with the centroid of the
             model's visible part; 'centroid': with the whole model's centroid (the naive version).
         hpr_radius_factor: HPR radius = this times the largest distance of a model point from the
@@ -190,12 +192,6 @@ def visible_part(points: np.ndarray, viewpoint=(0.0, 0.0, 0.0), radius_factor: f
     return idx if len(idx) >= MIN_POINTS else every
 
 
-def _yaw(deg: float) -> np.ndarray:
-    a = np.radians(deg)
-    c, s = np.cos(a), np.sin(a)
-    return np.array([[c, -s, 0.0], [s, c, 0.0], [0.0, 0.0, 1.0]])
-
-
 def invert(R: np.ndarray, t: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """The inverse rigid motion: ``(R.T, -R.T @ t)``."""
     R = np.asarray(R, dtype=np.float64)
@@ -278,7 +274,7 @@ def _start_centre(model: np.ndarray, p: ScanToModelParams, vis0: np.ndarray | No
 def _start(c_s: np.ndarray, c_v: np.ndarray, yaw: float) -> np.ndarray:
     """(4, 4) the start of the hypothesis ``yaw`` (step 2): a turn by ``yaw`` about the source centroid
     ``c_s`` that puts it on ``c_v``."""
-    R0 = _yaw(yaw)
+    R0 = yaw_rotation(yaw)
     T = np.eye(4)
     T[:3, :3] = R0
     T[:3, 3] = c_v - R0 @ c_s
@@ -380,7 +376,8 @@ def _estimator(p: ScanToModelParams, n_src: int, gate: float):
 def _icp_stages(src: np.ndarray, src_cloud, model: np.ndarray, normals: np.ndarray | None, vis0: np.ndarray,
                 T: np.ndarray, p: ScanToModelParams, crit) -> np.ndarray:
     """Step 3: ICP of ``src`` (N, 3) onto the model (M, 3) from the (4, 4) start ``T``, one stage per gate
-    (coarse to fine), yaw-only (:func:`_icp_yaw`) or Open3D ``registration_icp``; ``vis0``: indices of the
+    (coarse to fine), yaw-only (:func:`harness.geometry.yaw_icp.yaw_icp`) or Open3D ``registration_icp``; ``vis0``:
+    indices of the
     part visible from the target's origin. Returns the (4, 4) estimate."""
     from open3d.pipelines import registration as reg
 
@@ -394,83 +391,11 @@ def _icp_stages(src: np.ndarray, src_cloud, model: np.ndarray, normals: np.ndarr
         if p.dof == "4" or len(src) < p.min_points_rotation:
             plane = p.method == "point_to_plane" and len(src) >= p.min_points_plane
             kern = p.kernel if plane else "none"
-            T = _icp_yaw(src, model[idx], normals[idx] if plane else None, T, float(gate), p.max_iter,
-                         kern, float(p.kernel_scale) * float(gate), yaw=len(src) >= p.min_points_rotation)
+            T = yaw_icp(src, model[idx], T, float(gate), p.max_iter, tgt_normals=normals[idx] if plane else None,
+                        kernel=kern, k=float(p.kernel_scale) * float(gate), yaw=len(src) >= p.min_points_rotation)
         else:
             res = reg.registration_icp(src_cloud, tgt, float(gate), T, _estimator(p, len(src), gate), crit)
             T = np.asarray(res.transformation, dtype=np.float64).copy()
-    return T
-
-
-def _robust_weights(r: np.ndarray, kernel: str, k: float) -> np.ndarray:
-    """IRLS weights of residuals ``r`` (metres): Tukey ``(1 - (r/k)^2)^2`` inside k, Huber ``min(1, k/|r|)``."""
-    a = np.abs(r)
-    if kernel == "tukey":
-        return np.where(a < k, (1.0 - (a / k) ** 2) ** 2, 0.0)
-    if kernel == "huber":
-        return np.where(a <= k, 1.0, k / np.maximum(a, 1e-300))
-    return np.ones_like(a)
-
-
-def _icp_yaw(src: np.ndarray, tgt: np.ndarray, tgt_normals: np.ndarray | None, T0: np.ndarray, gate: float,
-             max_iter: int, kernel: str, k: float, yaw: bool = True) -> np.ndarray:
-    """Yaw-only ICP (x, y, z, rotation about the vertical axis), Gauss-Newton / IRLS, from ``T0``.
-
-    Each iteration: nearest target point of every moved source point (scipy ``cKDTree``), pairs within
-    ``gate`` kept; residuals point-to-plane ``n . (p - q)`` when ``tgt_normals`` is given, else the
-    point-to-point vector ``p - q``; robust weights of ``kernel`` with parameter ``k`` (the vector norm
-    for point-to-point); the increment ``(dt, dyaw)`` about the moved source's centroid solved by
-    least squares (``numpy.linalg.lstsq`` with ``rcond=1e-6``, minimum norm: no motion along directions
-    the data leave free), the whole increment scaled down so that its translation is at most ``gate``.
-    Stops after ``max_iter`` iterations, when fewer than 3 pairs remain, or when the increment is below
-    1e-9 m and 1e-9 rad. With ``yaw=False`` only the translation is estimated (the rotation of ``T0``
-    is kept). Returns the (4, 4) estimate.
-    """
-    from scipy.spatial import cKDTree
-
-    tree = cKDTree(tgt)
-    R = T0[:3, :3].copy()
-    t = T0[:3, 3].copy()
-    for _ in range(int(max_iter)):
-        moved = src @ R.T + t
-        d, j = tree.query(moved, k=1, distance_upper_bound=gate)
-        ok = np.isfinite(d)
-        if ok.sum() < 3:
-            break
-        p, q = moved[ok], tgt[j[ok]]
-        c = p.mean(axis=0)
-        v = p - c
-        if tgt_normals is not None:
-            n = tgt_normals[j[ok]]
-            r = np.einsum("ij,ij->i", n, p - q)
-            J = np.column_stack([n, n[:, 1] * v[:, 0] - n[:, 0] * v[:, 1]])
-            w = _robust_weights(r, kernel, k)
-        else:
-            e = p - q
-            r = e.reshape(-1)
-            m = len(p)
-            J = np.zeros((3 * m, 4))
-            J[0::3, 0] = J[1::3, 1] = J[2::3, 2] = 1.0
-            J[0::3, 3] = -v[:, 1]
-            J[1::3, 3] = v[:, 0]
-            w = np.repeat(_robust_weights(np.linalg.norm(e, axis=1), kernel, k), 3)
-        sw = np.sqrt(w)
-        if not (sw > 0).any():
-            break
-        cols = 4 if yaw else 3
-        delta = np.zeros(4)
-        delta[:cols] = np.linalg.lstsq(J[:, :cols] * sw[:, None], -r * sw, rcond=1e-6)[0]
-        step = np.linalg.norm(delta[:3])
-        if step > gate:  # no pair lies farther than the gate: a longer step is an ill-posed direction
-            delta *= gate / step
-        dR = _yaw(np.degrees(delta[3]))
-        R = dR @ R
-        t = dR @ (t - c) + c + delta[:3]
-        if np.abs(delta[:3]).max() < 1e-9 and abs(delta[3]) < 1e-9:
-            break
-    T = np.eye(4)
-    T[:3, :3] = R
-    T[:3, 3] = t
     return T
 
 
