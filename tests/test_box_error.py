@@ -124,3 +124,10 @@ def test_the_wide_draw_adds_a_uniform_turn(tmp_path):
                                                                               yaw_spread_deg=15.0))
     assert np.abs(dyaw).max() <= np.radians(15.0) and np.abs(dyaw).max() > np.radians(14.9)
     assert abs(np.mean(np.abs(dyaw)) - np.radians(7.5)) < np.radians(0.2)  # uniform in +-15 deg
+
+
+def test_the_named_wide_draws_spread_the_turn_by_15_and_30_deg():
+    assert TrainConfig(box_error="detected_wide").box_error_draw().yaw_spread_deg == 15.0
+    w30 = TrainConfig(box_error="detected_wide30").box_error_draw()
+    assert w30.yaw_spread_deg == 30.0 and w30.flip is None and w30.table == TrainConfig(
+        box_error="detected").box_error_draw().table

@@ -23,7 +23,8 @@ simulated validation drives, where the truth is known (``box_errors/detected_sim
 * ``detected_wide`` adds to every turn a uniform one in +-``yaw_spread_deg`` = 15 deg: the measured turns are
   mostly tiny (median 2.2 deg), and a network trained on them alone hardly follows a turn of 5-10 deg
   (PCN trained with ``detected``: follow ratio 0.01 for yaw against 0.76 and 0.85 for shifts on the real
-  sample, results/tracking_0000/follow);
+  sample, results/tracking_0000/follow); ``detected_wide30`` adds one in +-30 deg (PCN with ``detected_wide``
+  followed half of a turn: does a wider prior let it follow more?);
 * with probability ``clean`` the sample keeps its perfect box.
 """
 from __future__ import annotations
@@ -37,11 +38,11 @@ import numpy as np
 from kitti_io.canonical import apply_box_change
 
 TABLES_DIR = Path(__file__).parent / "box_errors"
-BOX_ERRORS = ("none", "detected", "detected_noflip", "detected_wide")  # TrainConfig.box_error
-TABLE_OF = {"detected": "detected_sim.csv", "detected_noflip": "detected_sim.csv", "detected_wide": "detected_sim.csv"}
+BOX_ERRORS = ("none", "detected", "detected_noflip", "detected_wide", "detected_wide30")  # TrainConfig.box_error
+TABLE_OF = {name: "detected_sim.csv" for name in BOX_ERRORS[1:]}
 #: the draw's settings per name beyond its table (``detected_noflip``: the same errors, never turned by 180 deg)
 DRAW_OF = {"detected": {}, "detected_noflip": {"flip": 0.0, "max_turn_deg": 90.0},
-           "detected_wide": {"yaw_spread_deg": 15.0}}
+           "detected_wide": {"yaw_spread_deg": 15.0}, "detected_wide30": {"yaw_spread_deg": 30.0}}
 
 
 @dataclass(frozen=True)
