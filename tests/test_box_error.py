@@ -127,6 +127,8 @@ def test_the_wide_draw_adds_a_uniform_turn(tmp_path):
 
 
 def test_the_named_wide_draws_spread_the_turn_by_15_and_30_deg():
+    from vpcnet.train import TrainConfig
+
     assert TrainConfig(box_error="detected_wide").box_error_draw().yaw_spread_deg == 15.0
     w30 = TrainConfig(box_error="detected_wide30").box_error_draw()
     assert w30.yaw_spread_deg == 30.0 and w30.flip is None and w30.table == TrainConfig(
