@@ -94,3 +94,45 @@ def test_align_keeps_the_completions_heading_and_fit_may_turn_it():
     turned = _turned_crop(180.0, 0.0)
     _, info = fit_to_points(turned, placed, BOX, keep.params, keep.scales)
     assert abs(np.rad2deg(np.arctan2(np.sin(info["theta"]), np.cos(info["theta"])))) < 60.0
+
+
+def test_refit_box_hand_worked():
+    from harness.completion.methods import refit_box
+
+    b = Box(x=10.0, y=2.0, z=-1.6, l=4.0, w=2.0, h=1.5, yaw=3.1)
+    r = refit_box(b, {"scale": 1.1, "theta": 0.1, "t": [0.2, -0.1, 0.0]})
+    # centre (10, 2, -0.85) + t; sizes x1.1 about it (h 1.65: bottom -0.85 - 0.825); yaw 3.2 wrapped to 3.2 - 2 pi
+    np.testing.assert_allclose([r.x, r.y, r.z, r.l, r.w, r.h, r.yaw],
+                               [10.2, 1.9, -1.675, 4.4, 2.2, 1.65, 3.2 - 2 * np.pi], atol=1e-12)
+    same = refit_box(b, {"scale": 1.0, "theta": 0.0, "t": [0.0, 0.0, 0.0]})
+    np.testing.assert_allclose(same.as_array(), b.as_array(), atol=1e-12)
+
+
+def test_template_plus_rebox_is_template_fit():
+    """The template stretched into the re-fitted box is the fitted template itself (two routes to one cloud)."""
+    assert is_known_model("pcn+rebox") and is_known_model("pcn@w.pt+rebox") and not is_known_model("nope+rebox")
+    crop = _turned_crop(-7.0, 0.12)
+    a = make_completer("template+rebox").complete([(crop, BOX)])[0]
+    b = make_completer("template_fit").complete([(crop, BOX)])[0]
+    np.testing.assert_allclose(a, b, atol=1e-9)
+    assert make_completer("template+rebox").fingerprint not in (make_completer("template_fit").fingerprint,
+                                                                make_completer("template+fit").fingerprint)
+
+
+def test_a_network_completes_in_the_refitted_box(monkeypatch):
+    """A network + rebox: the network is handed the crop in the box turned and shifted by the fit (the truth's
+    turn to 1 deg, its shift to 3 cm), and its completion comes back in the given box's canonical frame."""
+    from harness.completion.methods import ReboxMethod
+
+    crop = _turned_crop(8.0, 0.1)
+    base = make_completer("template")
+    seen = []
+    real = base.complete
+    monkeypatch.setattr(base, "complete", lambda crops: seen.extend(crops) or real(crops))
+    method = ReboxMethod(base)
+    out = method.complete_crops([(crop, BOX)])[0]
+    (_, box2), = seen
+    assert np.rad2deg(box2.yaw - BOX.yaw) == pytest.approx(8.0, abs=1.0)
+    along = np.array([np.cos(BOX.yaw), np.sin(BOX.yaw)])
+    assert float((box2.center - BOX.center)[:2] @ along) == pytest.approx(0.1, abs=0.03)
+    np.testing.assert_allclose(from_canonical(out, BOX), real([(crop, box2)])[0], atol=1e-9)

@@ -74,7 +74,8 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
              "files:DIR (an outside method's completions of the crops of "
              "harness export) or package.module:factory (a Python plugin; or an installed plugin's name); any of "
              "them with +fit (e.g. pcn+fit: its completions fitted to the crop's points as template_fit is) or "
-             "+align (the same fit keeping the completion's own heading: for networks trained with box error)")
+             "+align (the same fit keeping the completion's own heading: for networks trained with box error) or "
+             "+rebox (the completion made in the box re-fitted to the crop's points by template_fit's fit)")
     if models is None:
         p.add_argument("--model", default=field_default(CompletionSpec, "model"),
                        help=f"completion model: {kinds} (default %(default)s)")
@@ -146,7 +147,7 @@ def _unknown_model(model: str, tail: str = "") -> DataError:
     from harness.completion.completer import COMPLETION_MODELS
 
     return DataError(None, f"unknown --model '{model}'; choose one of {', '.join(COMPLETION_MODELS)}, NAME@WEIGHTS, "
-                           f"files:DIR or package.module:factory, each optionally with +fit or +align{tail}")
+                           f"files:DIR or package.module:factory, each optionally with +fit, +align or +rebox{tail}")
 
 
 def check_model(args) -> None:

@@ -25,6 +25,9 @@ the velodyne frame. Every ``--model`` goes through that one path:
   following the vehicle costs with no learning at all;
 - ``NAME+fit`` (any model above or below): :class:`FittedMethod`, that model's completions fitted to the crop's
   points the same way (:func:`fit_to_points`): its shape, made to follow the vehicle by construction;
+- ``NAME+rebox``: :class:`ReboxMethod`, the crop's box first re-fitted to its points by ``template_fit``'s fit
+  (turned, shifted and scaled as the fitted template was), then NAME's completion made in that box: the network
+  sees its points where a perfect box would put them (canonicalise by a label-free fit, complete, map back);
 - ``files:DIR``: :class:`FilesMethod`, completions an outside method wrote for the crops of ``harness export``;
 - ``package.module:factory``: a Python plugin, ``factory()`` returns a method (:func:`plugin_method`); an
   installed package can also register ``factory`` under the entry point group :data:`ENTRY_POINT_GROUP`,
@@ -44,7 +47,8 @@ from kitti_io.errors import DataError
 
 __all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FittedTemplateMethod", "FittedMethod",
            "fit_to_points",
-           "FIT_SUFFIX", "ALIGN_SUFFIX", "FIT_SUFFIXES", "FilesMethod", "plugin_method",
+           "FIT_SUFFIX", "ALIGN_SUFFIX", "FIT_SUFFIXES", "REBOX_SUFFIX", "MODEL_SUFFIXES", "ReboxMethod", "refit_box",
+           "FilesMethod", "plugin_method",
            "ENTRY_POINT_GROUP", "FILES_PREFIX", "FILE_FRAMES", "is_plugin_spec", "entry_point_names",
            "crop_digest"]
 
@@ -228,6 +232,58 @@ class FittedMethod:
         placed = self.base.complete(crops)
         return [to_canonical(fit_to_points(p, c, b, self.params, self.scales)[0], b)
                 for (p, b), c in zip(crops, placed)]
+
+
+#: ``--model NAME+rebox``: NAME's completion made in the box re-fitted to the crop's points (:class:`ReboxMethod`)
+REBOX_SUFFIX = "+rebox"
+#: every suffix a model name may end with, each making a method of the model before it
+MODEL_SUFFIXES = (*FIT_SUFFIXES, REBOX_SUFFIX)
+
+
+def refit_box(box: Box, fit: dict) -> Box:
+    """``box`` moved and scaled as :func:`fit_to_points` moved and scaled the completion placed in it: turned by
+    ``fit["theta"]`` (radians) about its centre, the centre shifted by ``fit["t"]`` (3,), every size times
+    ``fit["scale"]`` about the centre (so the bottom moves by half the change of height)."""
+    s = float(fit["scale"])
+    c = box.center + np.asarray(fit["t"], dtype=np.float64)
+    h = box.h * s
+    yaw = (box.yaw + float(fit["theta"]) + np.pi) % (2.0 * np.pi) - np.pi
+    return Box(float(c[0]), float(c[1]), float(c[2] - h / 2.0), box.l * s, box.w * s, h, float(yaw))
+
+
+class ReboxMethod:
+    """Any completion model's completion made in the crop's box re-fitted to its points (``--model NAME+rebox``).
+
+    The fixed template is fitted to the crop's points inside the given box exactly as ``template_fit`` fits it
+    (:meth:`FittedTemplateMethod.fit`: yaw starts each also turned by 180 deg, the yaw ICP, scales 0.9-1.1, the
+    label-free criterion); the box is moved and scaled by the same motion (:func:`refit_box`) and ``base`` (a
+    :class:`harness.completion.completer.Completer`) completes the crop in that box. So a network trained in
+    perfect boxes meets its points where a perfect box would put them, and its completion sits where the fitted
+    template sat: it follows the vehicle as far as the template's fit does, with the network's shape. Crops with
+    fewer than ``RefineParams.min_align_points`` points keep their box.
+    """
+
+    def __init__(self, base, template_points: int = 1024, cache_dir: str | Path | None = None):
+        self.base = base
+        self.fitter = FittedTemplateMethod(template_points, cache_dir)
+        self.name = f"{base.name}{REBOX_SUFFIX}"
+        blob = json.dumps({"base": base.fingerprint, "rebox": self.fitter.fingerprint})
+        self.fingerprint = hashlib.sha256(blob.encode()).hexdigest()
+        self.info = {"name": self.name, "sha256": self.fingerprint, "path": base.info.get("path"),
+                     "fit": self.fitter.info["sha256"],
+                     "base": {k: v for k, v in base.info.items() if k != "model_config"}}
+
+    def boxes(self, crops) -> list[Box]:
+        """The re-fitted box of each crop (K pairs (points (N_i, >=3) velodyne frame, box))."""
+        return [refit_box(b, self.fitter.fit(p, b)[1]) for p, b in crops]
+
+    def complete_crops(self, crops):
+        from kitti_io.canonical import to_canonical
+
+        crops = list(crops)
+        boxes = self.boxes(crops)
+        placed = self.base.complete([(p, b2) for (p, _), b2 in zip(crops, boxes)])
+        return [to_canonical(c, b) for c, (_, b) in zip(placed, crops)]
 
 
 # ------------------------------------------------------------------------------------------- files
