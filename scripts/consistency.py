@@ -26,6 +26,7 @@ from harness.inputs.box_sources import BoxSource
 from harness.inputs.crops import load_crops
 from harness.metrics.rotations import gt_motion
 from harness.metrics.stats import bootstrap_ci, difference_of_statistics_ci
+from harness.metrics.verdict import MIN_TRACKS
 from harness.protocols.consistency import GATES, pair_consistency
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.crops import MIN_POINTS
@@ -84,11 +85,12 @@ def summarize(rows: pd.DataFrame) -> dict:
     return out
 
 
-def _fmt(d: dict, signed: bool = False, digits: int = 2) -> str:
+def _fmt(d: dict, signed: bool = False, digits: int = 2, tracks: int = MIN_TRACKS) -> str:
+    """The estimate and its interval; below :data:`MIN_TRACKS` tracks the estimate alone (no interval is given)."""
     if d.get("estimate") is None:
         return "n/a"
     f = f"{{:{'+' if signed else ''}.{digits}f}}"
-    if d.get("lo") is None:
+    if d.get("lo") is None or tracks < MIN_TRACKS:
         return f.format(d["estimate"])
     mark = " **<0**" if signed and d["hi"] < 0 else ""
     return f"{f.format(d['estimate'])} [{f.format(d['lo'])}, {f.format(d['hi'])}]{mark}"
@@ -99,15 +101,16 @@ def report(summary: dict, title: str) -> list[str]:
              "Every pair of crops of a track: the two clouds under the labelled motion. Bias: the rotation (deg) and "
              "translation (m) errors of the two-stage protocol's fine ICP (yaw-only, point-to-point, gates "
              f"{', '.join(f'{g:g}' for g in GATES)} m) started at the labelled motion; CD: CD-L1 (m) of the two "
-             "clouds under it. 95% intervals resample whole tracks; **<0**: the whole interval of the paired "
-             "difference below 0.", "",
+             f"clouds under it. 95% intervals resample whole tracks (none over fewer than {MIN_TRACKS} tracks); "
+             "**<0**: the whole interval of the paired difference below 0.", "",
              "| model | pairs | bias mean (deg) | bias median (deg) | bias mean - partial | bias median - partial | "
              "bias mean (m) | CD mean (m) |", "|---|---|---|---|---|---|---|---|"]
     for m, e in summary.items():
-        dm = e.get("bias_deg_minus_partial")
-        lines.append(f"| {m} | {e['pairs']} | {_fmt(e['bias_deg']['mean'])} | {_fmt(e['bias_deg']['median'])} | "
-                     f"{_fmt(dm['mean'], True) if dm else ''} | {_fmt(dm['median'], True) if dm else ''} | "
-                     f"{_fmt(e['bias_m']['mean'], digits=3)} | {_fmt(e['cd_truth']['mean'], digits=3)} |")
+        dm, n = e.get("bias_deg_minus_partial"), e["tracks"]
+        cells = [_fmt(e["bias_deg"]["mean"], tracks=n), _fmt(e["bias_deg"]["median"], tracks=n),
+                 _fmt(dm["mean"], True, tracks=n) if dm else "", _fmt(dm["median"], True, tracks=n) if dm else "",
+                 _fmt(e["bias_m"]["mean"], digits=3, tracks=n), _fmt(e["cd_truth"]["mean"], digits=3, tracks=n)]
+        lines.append(f"| {m} | {e['pairs']} ({n} tracks) | " + " | ".join(cells) + " |")
     return lines
 
 
