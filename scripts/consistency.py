@@ -4,8 +4,8 @@ registration, beside the partial crops' (harness.protocols.consistency).
     python scripts/consistency.py --seq sim_01 --box-source detected --interval 10 --models pcn,template_fit \
         --cache CACHE --out DIR
 
-For every pair of crops of a track (``--interval`` frames apart, the pairs `harness registration` makes) and every
-model: CD-L1 of the two completions under the labelled motion, and the rotation / translation error of the
+For every pair of crops of a track that `harness registration` registers (``--interval`` frames apart, both crops
+with at least 3 points) and every model: CD-L1 of the two completions under the labelled motion, and the rotation / translation error of the
 two-stage protocol's fine ICP started at the labelled motion (the bias); the same for the partial crops. Writes
 DIR/pairs.csv (one row per model and pair) and DIR/summary.md / summary.json (mean and median bias per model, 95%
 intervals over tracks, the paired difference against the partial crops) with the project's provenance. With
@@ -28,6 +28,7 @@ from harness.metrics.rotations import gt_motion
 from harness.metrics.stats import bootstrap_ci, difference_of_statistics_ci
 from harness.metrics.verdict import MIN_TRACKS
 from harness.protocols.consistency import GATES, pair_consistency
+from harness.protocols.registration import plan_pairs
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.crops import MIN_POINTS
 from kitti_io.extract import parse_frames
@@ -42,8 +43,8 @@ def score(seq: str, root, frames, box_source: str, interval: int, models: list[s
     bs = BoxSource(box_source)
     cs = load_crops(drive, parse_frames(frames, drive), box_source=bs, interval=interval, progress=False,
                     notes=False)
-    keys = sorted({(int(r.frame_a), int(r.track_id)) for r in cs.pairs.itertuples()}
-                  | {(int(r.frame_b), int(r.track_id)) for r in cs.pairs.itertuples()})
+    plan = plan_pairs(cs, MIN_POINTS)  # the pairs `harness registration` registers: both crops with enough points
+    keys = plan.need
     clouds = {"partial": {k: cs.crops[k].points[:, :3] for k in keys}}
     tag = json.dumps(bs.settings(), sort_keys=True)
     for m in models:
@@ -51,11 +52,11 @@ def score(seq: str, root, frames, box_source: str, interval: int, models: list[s
         done = complete_cached(make_completer(m), items, cache, tag, chunk=64, progress=False)
         clouds[m] = dict(zip(keys, done))
     rows = []
-    for r in cs.pairs.itertuples():
-        a, b = (int(r.frame_a), int(r.track_id)), (int(r.frame_b), int(r.track_id))
+    for tid, fa, fb in plan.todo:
+        a, b = (fa, tid), (fb, tid)
         R_gt, t_gt = gt_motion(cs.crops[a].box, cs.crops[b].box)
         for m, c in clouds.items():
-            row = {"seq": seq, "model": m, "track_id": int(r.track_id), "frame_a": a[0], "frame_b": b[0]}
+            row = {"seq": seq, "model": m, "track_id": tid, "frame_a": fa, "frame_b": fb}
             if min(len(c[a]), len(c[b])) < MIN_POINTS:
                 rows.append({**row, "cd_truth": np.nan, "bias_deg": np.nan, "bias_m": np.nan})
                 continue
