@@ -5,8 +5,9 @@ registration, beside the partial crops' (harness.protocols.consistency).
         --cache CACHE --out DIR
 
 For every pair of crops of a track that `harness registration` registers (``--interval`` frames apart, both crops
-with at least 3 points) and every model: CD-L1 of the two completions under the labelled motion, and the rotation / translation error of the
-two-stage protocol's fine ICP started at the labelled motion (the bias); the same for the partial crops. Writes
+with at least 3 points) and every model: CD-L1 of the two completions under the labelled motion, and the rotation /
+translation error of the two-stage protocol's fine ICP started at the labelled motion (the bias); the same for the
+partial crops. Writes
 DIR/pairs.csv (one row per model and pair) and DIR/summary.md / summary.json (mean and median bias per model, 95%
 intervals over tracks, the paired difference against the partial crops) with the project's provenance. With
 ``--cache`` the completions of a registration run with the same box source and cache are reused.
