@@ -15,7 +15,6 @@ intervals over tracks, the paired difference against the partial crops) with the
 from __future__ import annotations
 
 import argparse
-import json
 import sys
 from pathlib import Path
 
@@ -47,7 +46,7 @@ def score(seq: str, root, frames, box_source: str, interval: int, models: list[s
     plan = plan_pairs(cs, MIN_POINTS)  # the pairs `harness registration` registers: both crops with enough points
     keys = plan.need
     clouds = {"partial": {k: cs.crops[k].points[:, :3] for k in keys}}
-    tag = json.dumps(bs.settings(), sort_keys=True)
+    tag = bs.cache_tag()
     for m in models:
         items = [(cs.crops[k].points[:, :3], cs.completion_box(k, bs)) for k in keys]
         done = complete_cached(make_completer(m), items, cache, tag, chunk=64, progress=False)

@@ -57,6 +57,19 @@ def write_tracking_calib(path: Path, R_rect: np.ndarray, Tr: np.ndarray) -> None
     path.write_text("\n".join(lines) + "\n")
 
 
+def box_car_points(seed: int, n: int, half_length: float = 2.0) -> np.ndarray:
+    """(n, 3) points on the faces of a car-sized box (length 2 * half_length, width 1.8, height 1.5 m, bottom at 0)
+    with a lower bonnet (x > 1.2 m: heights x 0.7), so that front and back differ and yaw and shifts are determined."""
+    rng = np.random.default_rng(seed)
+    p = rng.uniform([-half_length, -0.9, 0.0], [half_length, 0.9, 1.5], size=(n, 3))
+    face = rng.integers(0, 3, n)
+    p[face == 0, 0] = np.where(rng.uniform(size=(face == 0).sum()) < 0.5, -half_length, half_length)
+    p[face == 1, 1] = np.where(rng.uniform(size=(face == 1).sum()) < 0.5, -0.9, 0.9)
+    p[face == 2, 2] = 1.5
+    p[p[:, 0] > 1.2, 2] *= 0.7
+    return p
+
+
 @pytest.fixture
 def tiny_tracking(tmp_path) -> Path:
     """A KITTI root with tracking sequence 0003: frames 0-2, identity rectification, standard axes.

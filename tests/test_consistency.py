@@ -9,17 +9,12 @@ import pytest
 from harness.geometry.yaw_icp import yaw_rotation
 from harness.protocols.consistency import chamfer_l1, pair_consistency
 
+from .conftest import box_car_points
+
 
 def _car(seed: int = 0, n: int = 800) -> np.ndarray:
     """Points on a 4.2 x 1.8 x 1.5 m box with a lower front, at 12 m from the sensor."""
-    rng = np.random.default_rng(seed)
-    p = rng.uniform([-2.1, -0.9, 0.0], [2.1, 0.9, 1.5], size=(n, 3))
-    face = rng.integers(0, 3, n)
-    p[face == 0, 0] = np.where(rng.uniform(size=(face == 0).sum()) < 0.5, -2.1, 2.1)
-    p[face == 1, 1] = np.where(rng.uniform(size=(face == 1).sum()) < 0.5, -0.9, 0.9)
-    p[face == 2, 2] = 1.5
-    p[p[:, 0] > 1.2, 2] *= 0.7
-    return p + np.array([12.0, 3.0, -1.7])
+    return box_car_points(seed, n, half_length=2.1) + np.array([12.0, 3.0, -1.7])
 
 
 def test_chamfer_hand_worked():

@@ -7,18 +7,12 @@ import pytest
 from harness.completion.pose_refine import RefineParams, align_completion, move_about
 from harness.geometry.yaw_icp import robust_weights, yaw_icp, yaw_rotation
 
+from .conftest import box_car_points
+
 
 def _cloud(seed: int, n: int = 600) -> np.ndarray:
-    """A non-symmetric box-like cloud (4 x 1.8 x 1.5 m) with a bump, so that yaw and shifts are determined."""
-    rng = np.random.default_rng(seed)
-    p = rng.uniform([-2.0, -0.9, 0.0], [2.0, 0.9, 1.5], size=(n, 3))
-    face = rng.integers(0, 3, n)
-    p[face == 0, 0] = np.where(rng.uniform(size=(face == 0).sum()) < 0.5, -2.0, 2.0)
-    p[face == 1, 1] = np.where(rng.uniform(size=(face == 1).sum()) < 0.5, -0.9, 0.9)
-    p[face == 2, 2] = 1.5
-    bump = p[:, 0] > 1.2
-    p[bump, 2] *= 0.7  # a lower bonnet: front and back differ
-    return p
+    """A non-symmetric box-like cloud (4 x 1.8 x 1.5 m) with a lower bonnet, so that yaw and shifts are determined."""
+    return box_car_points(seed, n)
 
 
 def _motion(yaw_deg: float, t) -> np.ndarray:

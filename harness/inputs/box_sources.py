@@ -38,6 +38,7 @@ and methods and never compares a source's name; code that reads a recorded summa
 """
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field, fields
 from typing import ClassVar
 
@@ -336,6 +337,11 @@ class BoxSource:
     def settings(self) -> dict:
         """Only the settings that apply to this source (for manifests and summaries)."""
         return self.source.settings()
+
+    def cache_tag(self) -> str:
+        """The part of every completion cache key that names the source: its settings as sorted JSON, the same in
+        every command, so that runs of one source with one cache share their completions."""
+        return json.dumps(self.settings(), sort_keys=True)
 
     def describe(self) -> str:
         """One sentence for the summary."""

@@ -265,7 +265,7 @@ def _complete(cs, config: CompletenessConfig, completer, ctx: RunContext) -> dic
     # folder left as it was, harness.completion.checks)
     least, need = (4, "the visible estimator") if config.estimator == "visible" else (2, "the coverage estimator")
     checked = checked_completer(completer, items, keys, least, need)
-    done = complete_cached(checked, items, ctx.cache, json.dumps(bs.settings(), sort_keys=True),
+    done = complete_cached(checked, items, ctx.cache, bs.cache_tag(),
                            progress=ctx.progress)
     checked.check_all(keys, done)
     return dict(zip(keys, done))

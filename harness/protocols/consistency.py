@@ -6,9 +6,9 @@ motion is applied. Here each pair of crops of a track (frames a, b) is scored wi
 ``T_gt`` (:func:`harness.metrics.rotations.gt_motion`; the labels serve as the truth of the measurement, as in
 every error of the harness, never as an input of a method):
 
-- ``cd_truth``: the symmetric Chamfer distance CD-L1 (metres; the mean of the two one-sided mean nearest-neighbour
-  distances, scipy ``cKDTree``) between ``T_gt`` applied to cloud a and cloud b: 0 when the two clouds are one
-  shape placed where the car is in both frames;
+- ``cd_truth``: the symmetric Chamfer distance CD-L1 (metres; :func:`vpcnet.metrics.chamfer_l1`, the mean of the
+  two one-sided mean nearest-neighbour distances) between ``T_gt`` applied to cloud a and cloud b: 0 when the two
+  clouds are one shape placed where the car is in both frames;
 - ``bias_deg`` / ``bias_m``: the rotation (deg) and translation (m) errors of the yaw-only ICP that the fine stage
   of the two-stage protocol runs (:func:`harness.protocols.scan_to_model.refine_from`, gates ``GATES``,
   point-to-point), started **at the truth**: how far the two clouds pull a solver away from the right answer when
@@ -21,20 +21,14 @@ see different sides, so their best overlap is not at the truth either.
 from __future__ import annotations
 
 import numpy as np
-from scipy.spatial import cKDTree
 
 from harness.metrics.rotations import rotation_error_deg, translation_error
+from vpcnet.metrics import chamfer_l1
 
 __all__ = ["GATES", "pair_consistency", "chamfer_l1"]
 
 #: the correspondence gates (metres) of the ICP from the truth: the two-stage protocol's fine schedule
 GATES = (0.5, 0.2, 0.1, 0.05)
-
-
-def chamfer_l1(a: np.ndarray, b: np.ndarray) -> float:
-    """Symmetric CD-L1 between (N, 3) and (M, 3) clouds: ``(mean_i min_j |a_i - b_j| + mean_j min_i |b_j - a_i|) / 2``
-    in the clouds' units."""
-    return 0.5 * (float(cKDTree(b).query(a, k=1)[0].mean()) + float(cKDTree(a).query(b, k=1)[0].mean()))
 
 
 def pair_consistency(cloud_a: np.ndarray, cloud_b: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray,

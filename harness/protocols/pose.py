@@ -238,7 +238,7 @@ def _complete_many(name: str, inp: _PoseInputs, config: PoseConfig, ctx: RunCont
         return complete_many
     from harness.completion.completer import complete_cached
 
-    comp, tag = inp.completers[name], json.dumps(config.box_source.settings(), sort_keys=True)
+    comp, tag = inp.completers[name], config.box_source.cache_tag()
 
     def complete_many(ks, items):
         return complete_cached(comp, items, ctx.cache, tag, chunk=max(config.batch, 1) * 2, progress=ctx.progress)

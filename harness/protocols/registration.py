@@ -28,7 +28,6 @@ Several sequences in one run (one folder each, a pooled summary, one process poo
 """
 from __future__ import annotations
 
-import json
 from contextlib import closing
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -516,7 +515,7 @@ def _complete(cs, need, config: RegistrationConfig, completer, cache: Path,
     for key in need:
         c = cs.crops[key]
         items.append((c.points[:, :3], cs.completion_box(key, bs)))
-    tag = json.dumps(bs.settings(), sort_keys=True)
+    tag = bs.cache_tag()
     checked = checked_completer(completer, items, need, MIN_POINTS, "registration (ICP)")
     from harness.completion.completer import complete_cached
 

@@ -35,7 +35,6 @@ continues), ``completions/``, figures. Several sequences: :func:`run_shape_seque
 """
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -458,7 +457,7 @@ def _canonical_completions(cs, geo, keys, boxes: dict, name: str, config: ShapeC
         lab = {k: geo[k].own for k in keys}
         return lab, (lab if bs.labelled else {k: to_canonical(cs.crops[k].points, boxes[k]) for k in keys})
     items = [(cs.crops[k].points[:, :3], boxes[k]) for k in keys]
-    comps = complete_cached(completers[name], items, ctx.cache, json.dumps(bs.settings(), sort_keys=True),
+    comps = complete_cached(completers[name], items, ctx.cache, bs.cache_tag(),
                             chunk=max(config.batch, 1) * 2, progress=ctx.progress)
     lab = {k: to_canonical(c, cs.crops[k].box) for k, c in zip(keys, comps)}
     return lab, {k: to_canonical(c, boxes[k]) for k, c in zip(keys, comps)}
