@@ -104,6 +104,21 @@ def build_parser() -> argparse.ArgumentParser:
                         "(default: as trained; the shipped VPC-Net is trained with and infers with fps, chosen "
                         "on the validation split)")
 
+    p = add("train-box", "train the box corrector of --model NAME+canon (vpcnet.box_net), or resume a run")
+    p.add_argument("--steps", type=int, default=6000, help="optimiser steps, >= 1 (default %(default)s)")
+    p.add_argument("--batch", type=int, default=16, help="partials per step, >= 1 (default %(default)s)")
+    p.add_argument("--seed", type=int, default=0, help="seed of initialisation and batches, >= 0 (default %(default)s)")
+    p.add_argument("--box-error", default="detected_wide", choices=BOX_ERRORS[1:],
+                   help="the draw of box error the corrector learns to undo (vpcnet/box_error.py; default "
+                        "%(default)s: the detected source's errors on simulated validation drives plus a uniform turn "
+                        "of up to 15 deg, so that it sees the 5-10 deg turns of the follow score)")
+    p.add_argument("--threads", type=int, default=0, help="torch threads, >= 0 (default %(default)s: torch's default)")
+    p.add_argument("--out", required=True, help="run folder: checkpoint and logs (a re-run continues)")
+
+    p = add("export-box", "box corrector checkpoint -> weights file (fp16) with a JSON of provenance beside it")
+    p.add_argument("checkpoint", help="training checkpoint (RUN/checkpoint.pt)")
+    p.add_argument("out", help="weights file to write (.pt); the JSON goes beside it with the same stem")
+
     p = add("eval", "test-split metrics of completion networks (the paper's Tables 1 and 2)")
     p.add_argument("--weights", default=None,
                    help="comma-separated weights files (default: every shipped network in vpcnet/weights/)")
@@ -205,6 +220,32 @@ def cmd_train(args) -> int:
     return 0
 
 
+def cmd_train_box(args) -> int:
+    from kitti_io.provenance import command_line
+
+    from .box_net import BoxTrainConfig, train_box_net
+
+    _check_ints(args, {"steps": 1, "batch": 1, "seed": 0, "threads": 0})
+    if Path(args.out).exists() and not Path(args.out).is_dir():
+        raise DataError(args.out, "--out exists and is not a folder")
+    cfg = BoxTrainConfig(steps=args.steps, batch=args.batch, seed=args.seed, box_error=args.box_error,
+                         threads=args.threads)
+    try:
+        ckpt = train_box_net(cfg, args.out, command=command_line())
+    except ValueError as e:
+        raise DataError(args.out, str(e)) from None
+    print(f"checkpoint: {ckpt}")
+    return 0
+
+
+def cmd_export_box(args) -> int:
+    from .box_net import export_box_net
+
+    out = export_box_net(args.checkpoint, args.out)
+    print(f"{out} ({out.stat().st_size / 1e6:.2f} MB)")
+    return 0
+
+
 def cmd_export(args) -> int:
     from .export import export_weights
 
@@ -266,7 +307,8 @@ def cmd_complete(args) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     args = build_parser().parse_args(argv)
-    command = {"train": cmd_train, "export": cmd_export, "eval": cmd_eval, "complete": cmd_complete}[args.command]
+    command = {"train": cmd_train, "export": cmd_export, "train-box": cmd_train_box, "export-box": cmd_export_box,
+               "eval": cmd_eval, "complete": cmd_complete}[args.command]
     return run_command(lambda: command(args), args,
                        "interrupted; the last checkpoint is kept, re-run the same command to continue")
 
