@@ -66,6 +66,19 @@ def box_change(label: Box, box: Box) -> tuple[float, float, np.ndarray]:
     return dyaw, float(label.l / box.l), to_canonical(label.center[None], box)[0]
 
 
+def box_with_change(box: Box, dyaw: float, scale: float, shift: np.ndarray) -> Box:
+    """The inverse of :func:`box_change`: the box a vehicle sits at the origin of when, in the canonical frame of
+    ``box``, it sits moved by ``(dyaw, scale, shift)``; so ``box_change(box_with_change(box, *c), box) == c``.
+
+    Yaw ``box.yaw + dyaw`` wrapped to [-pi, pi), every size times ``scale``, centre at ``shift`` (3,) (canonical
+    frame of ``box``, box lengths) and the bottom half the new height below it.
+    """
+    c = from_canonical(np.asarray(shift, dtype=np.float64).reshape(1, 3), box)[0]
+    h = box.h * float(scale)
+    yaw = float(np.mod(box.yaw + float(dyaw) + np.pi, 2 * np.pi) - np.pi)
+    return Box(float(c[0]), float(c[1]), float(c[2] - h / 2.0), box.l * float(scale), box.w * float(scale), h, yaw)
+
+
 def apply_box_change(q: np.ndarray, dyaw: float, scale: float, shift: np.ndarray) -> np.ndarray:
     """Canonical-frame points moved as :func:`box_change` says: ``scale * R q + shift``, R the turn by
     ``dyaw`` about the canonical y axis.

@@ -23,7 +23,7 @@ from kitti_io.errors import DataError
 from kitti_io.pointio import read_points, write_points
 from vpcnet.cli import main
 from vpcnet.data import DataConfig
-from vpcnet.train import PREV_CHECKPOINT, TrainConfig, _truncate_log, load_checkpoint, train
+from vpcnet.train import PREV_CHECKPOINT, TrainConfig, load_checkpoint, train, truncate_log
 from vpcnet.weights import WEIGHTS_DIR, load_model, shipped_path
 
 TINY = DataConfig(n_train=4, n_val=2, n_test=2, gt_points=2048, depth_views=2, lidar_views=2)
@@ -343,13 +343,13 @@ def test_weights_whose_config_and_tensors_disagree_are_one_line(tmp_path):
 def test_cut_off_log_rows_are_dropped_on_resume(tmp_path):
     path = tmp_path / "train_log.csv"
     path.write_text("step,lr,total\n1,0.1,5.0\n2,0.1,4.0\n3,0.1,3.0\n1")  # the row of step 12, cut off in its step
-    _truncate_log(path, 2)
+    truncate_log(path, 2)
     assert path.read_text() == "step,lr,total\n1,0.1,5.0\n2,0.1,4.0\n"
     path.write_text("step,lr,total\n1,0.1,5.0\n2,0.1")  # cut off in a later field
-    _truncate_log(path, 9)
+    truncate_log(path, 9)
     assert path.read_text() == "step,lr,total\n1,0.1,5.0\n"
     path.write_text("step,lr,to")  # the header of the first row, cut off: written anew by the next row
-    _truncate_log(path, 0)
+    truncate_log(path, 0)
     assert not path.exists()
 
 

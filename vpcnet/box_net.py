@@ -225,7 +225,7 @@ def validate_box_net(model: BoxNet, val: SplitData, cfg: BoxTrainConfig) -> dict
 
 
 def _load_run(path: Path, cfg: BoxTrainConfig, model: BoxNet, opt) -> tuple[int, float]:
-    from .train import _first_line, load_checkpoint
+    from .train import first_line, load_checkpoint
     from .weights import check_finite, load_state
 
     try:
@@ -233,7 +233,7 @@ def _load_run(path: Path, cfg: BoxTrainConfig, model: BoxNet, opt) -> tuple[int,
         saved = BoxTrainConfig.from_dict(json.loads(state["train_config"]))
         tensors, step, seconds = dict(state["model"]), int(state["step"]), float(state.get("seconds", 0.0))
     except Exception as e:  # torch raises several types for cut-off or foreign files
-        raise DataError(path, f"does not load ({_first_line(e)})") from None
+        raise DataError(path, f"does not load ({first_line(e)})") from None
     if saved.to_dict() != cfg.to_dict():
         raise ValueError(f"{path}: holds a run with another configuration; use another --out")
     check_finite(tensors, path)
@@ -252,7 +252,7 @@ def train_box_net(cfg: BoxTrainConfig, out: str | Path, progress: bool | None = 
     """
     from kitti_io.provenance import provenance
 
-    from .train import _append_csv, _truncate_log, save_checkpoint
+    from .train import append_csv, save_checkpoint, truncate_log
 
     out = Path(out)
     try:
@@ -270,8 +270,8 @@ def train_box_net(cfg: BoxTrainConfig, out: str | Path, progress: bool | None = 
         train_split = load_split(cfg.data, "train", progress=progress)
         val_split = load_split(cfg.data, "val", progress=progress)
         atomic_write_json(out / "run.json", {**provenance(cfg.to_dict()), **({"command": command} if command else {})})
-        _truncate_log(out / "train_log.csv", start)
-        _truncate_log(out / "val_log.csv", start)
+        truncate_log(out / "train_log.csv", start)
+        truncate_log(out / "val_log.csv", start)
         draw = cfg.draw()
         model.train()
         t0 = time.perf_counter()
@@ -294,10 +294,10 @@ def train_box_net(cfg: BoxTrainConfig, out: str | Path, progress: bool | None = 
             done = step + 1
             row = {"step": done, "lr": lr, "seconds": round(elapsed + time.perf_counter() - t0, 3),
                    **{k: float(v.detach()) for k, v in losses.items()}}
-            _append_csv(out / "train_log.csv", fields, row)
+            append_csv(out / "train_log.csv", fields, row)
             bar.set_postfix({k: f"{row[k]:.4f}" for k in ("total", "flip", "turn", "shift")})
             if done % cfg.val_every == 0 or done == cfg.steps:
-                _append_csv(out / "val_log.csv", val_fields, {"step": done, **validate_box_net(model, val_split, cfg)})
+                append_csv(out / "val_log.csv", val_fields, {"step": done, **validate_box_net(model, val_split, cfg)})
             if done % cfg.ckpt_every == 0 or done == cfg.steps or done == stop_at:
                 save_checkpoint({"model": model.state_dict(), "optimizer": opt.state_dict(), "step": done,
                                  "seconds": elapsed + time.perf_counter() - t0,

@@ -180,7 +180,7 @@ def load_checkpoint(path: str | Path) -> dict:
     return torch.load(path, map_location="cpu", weights_only=True)
 
 
-def _first_line(e: Exception) -> str:
+def first_line(e: Exception) -> str:
     text = (str(e).strip().splitlines() or [""])[0]
     return f"{type(e).__name__}: {text[:120]}" if text else type(e).__name__
 
@@ -213,7 +213,7 @@ def _load_into(path: Path, cfg: TrainConfig, model, opt, ema=None) -> tuple[int,
         saved = TrainConfig.from_dict(json.loads(state["train_config"]))
         tensors, step, seconds = dict(state["model"]), int(state["step"]), float(state.get("seconds", 0.0))
     except Exception as e:  # torch raises several types for cut-off or foreign files
-        raise DataError(path, f"does not load ({_first_line(e)})") from None
+        raise DataError(path, f"does not load ({first_line(e)})") from None
     if saved.to_dict() != cfg.to_dict():
         raise ValueError(f"{path}: holds a run with another configuration; use another --out")
     check_finite(tensors, path)
@@ -221,7 +221,7 @@ def _load_into(path: Path, cfg: TrainConfig, model, opt, ema=None) -> tuple[int,
     try:
         opt.load_state_dict(state["optimizer"])
     except Exception as e:
-        raise DataError(path, f"optimizer state does not load ({_first_line(e)})") from None
+        raise DataError(path, f"optimizer state does not load ({first_line(e)})") from None
     if ema is not None:
         if "ema_model" not in state:
             raise DataError(path, "has no ema_model although its configuration has ema > 0")
@@ -344,8 +344,8 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
                                              "model_config": mcfg.to_dict(), "world_size": world,
                                              **_box_error_record(cfg)})
     log_fields = ["step", "lr", "alpha", "total", "emd_coarse", "cd_dense", "cd_refined", "field_l1", "seconds"]
-    _truncate_log(out / "train_log.csv", start) if rank == 0 else None
-    _truncate_log(out / "val_log.csv", start) if rank == 0 else None
+    truncate_log(out / "train_log.csv", start) if rank == 0 else None
+    truncate_log(out / "val_log.csv", start) if rank == 0 else None
     # 3D-EPN's target is a distance field, computed from more ground-truth points than it outputs.
     n_target = getattr(mcfg, "num_target", mcfg.num_output)
     model.train()
@@ -376,10 +376,10 @@ def _train(cfg: TrainConfig, out: Path, progress, command, stop_at, max_seconds,
         if rank == 0:
             row = {"step": done, "lr": lr, "alpha": alpha, "seconds": round(elapsed + time.perf_counter() - t0, 3),
                    **{k: float(v.detach()) for k, v in losses.items()}}
-            _append_csv(out / "train_log.csv", log_fields, row)
+            append_csv(out / "train_log.csv", log_fields, row)
             bar.set_postfix({k: f"{row[k]:.4f}" for k in ("total", "emd_coarse", "cd_dense", "field_l1") if k in row})
             if done % cfg.val_every == 0 or done == cfg.steps:
-                _append_csv(out / "val_log.csv", ["step", "val_emd_coarse", "val_cd_dense"],
+                append_csv(out / "val_log.csv", ["step", "val_emd_coarse", "val_cd_dense"],
                             {"step": done, **validate(ema.module if ema is not None else model, val_split, mcfg,
                                                       cfg.val_samples, cfg.max_input)})
             if done % cfg.ckpt_every == 0 or done == cfg.steps or stopping:
@@ -407,7 +407,7 @@ def _box_error_record(cfg: TrainConfig) -> dict:
     return {"box_error_draw": {**asdict(draw), "table_sha256": file_sha256(draw.table)}}
 
 
-def _append_csv(path: Path, fields: list[str], row: dict) -> None:
+def append_csv(path: Path, fields: list[str], row: dict) -> None:
     new = not path.is_file()
     with open(path, "a", newline="") as f:
         w = csv.DictWriter(f, fieldnames=fields, extrasaction="ignore")
@@ -416,7 +416,7 @@ def _append_csv(path: Path, fields: list[str], row: dict) -> None:
         w.writerow(row)
 
 
-def _truncate_log(path: Path, step: int) -> None:
+def truncate_log(path: Path, step: int) -> None:
     """Drop log rows past the checkpoint's step (written after the last checkpoint of a killed run) and a
     row cut off by a kill or a full disk (fewer fields than the header); rewritten atomically, or removed
     when no row is left (so that a cut-off header is written anew)."""

@@ -75,7 +75,8 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
              "harness export) or package.module:factory (a Python plugin; or an installed plugin's name); any of "
              "them with +fit (e.g. pcn+fit: its completions fitted to the crop's points as template_fit is) or "
              "+align (the same fit keeping the completion's own heading: for networks trained with box error) or "
-             "+rebox (the completion made in the box re-fitted to the crop's points by template_fit's fit)")
+             "+rebox (the completion made in the box re-fitted to the crop's points by template_fit's fit) or "
+             "+canon (made in the box corrected by the shipped learned box corrector, vpcnet.box_net)")
     if models is None:
         p.add_argument("--model", default=field_default(CompletionSpec, "model"),
                        help=f"completion model: {kinds} (default %(default)s)")
@@ -147,7 +148,8 @@ def _unknown_model(model: str, tail: str = "") -> DataError:
     from harness.completion.completer import COMPLETION_MODELS
 
     return DataError(None, f"unknown --model '{model}'; choose one of {', '.join(COMPLETION_MODELS)}, NAME@WEIGHTS, "
-                           f"files:DIR or package.module:factory, each optionally with +fit, +align or +rebox{tail}")
+                           "files:DIR or package.module:factory, each optionally with +fit, +align, +rebox or "
+                           f"+canon{tail}")
 
 
 def check_model(args) -> None:

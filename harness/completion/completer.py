@@ -21,10 +21,12 @@ from typing import Sequence
 import numpy as np
 
 from harness.completion.methods import (
+    CANON_SUFFIX,
     FILES_PREFIX,
     FIT_SUFFIXES,
     MODEL_SUFFIXES,
     REBOX_SUFFIX,
+    CanonMethod,
     FilesMethod,
     FittedMethod,
     FittedTemplateMethod,
@@ -68,7 +70,7 @@ def weights_spec(model: str) -> tuple[str, str] | None:
 
 
 def fit_suffix(model: str) -> str | None:
-    """The suffix ``model`` ends with (``+fit``, ``+align``, ``+rebox``:
+    """The suffix ``model`` ends with (``+fit``, ``+align``, ``+rebox``, ``+canon``:
     :data:`harness.completion.methods.MODEL_SUFFIXES`) after a model name of its own; None when it has none."""
     return next((s for s in MODEL_SUFFIXES if model.endswith(s) and len(model) > len(s)), None)
 
@@ -160,7 +162,7 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
         model_name: a network of :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn', ...), 'template',
             ``NAME@WEIGHTS`` (network NAME with that weights file, :func:`weights_spec`), ``MODEL+fit`` (any of
             these with its completions fitted to the crop's points, :class:`FittedMethod`; ``+align`` the same
-            keeping its heading; ``MODEL+rebox`` completing in the box re-fitted to the points, :class:`ReboxMethod`), ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
+            keeping its heading; ``MODEL+rebox`` completing in the box re-fitted to the points, :class:`ReboxMethod`; ``MODEL+canon`` in the box corrected by the learned box corrector, :class:`CanonMethod`), ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
             or an installed plugin's name (:mod:`harness.completion.methods`).
         weights: a :class:`Completer` (returned as it is); for a network, a model object (used as
             given), a weights path, or None (the shipped weights ``vpcnet/weights/<model>_<preset>.pt``).
@@ -177,8 +179,12 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
     suffix = fit_suffix(model_name)
     if suffix:
         base = make_completer(model_name[:-len(suffix)], weights, preset, batch, template_points, cache_dir)
-        method = ReboxMethod(base, template_points, cache_dir) if suffix == REBOX_SUFFIX else \
-            FittedMethod(base, keep_heading=FIT_SUFFIXES[suffix])
+        if suffix == REBOX_SUFFIX:
+            method = ReboxMethod(base, template_points, cache_dir)
+        elif suffix == CANON_SUFFIX:
+            method = CanonMethod(base)
+        else:
+            method = FittedMethod(base, keep_heading=FIT_SUFFIXES[suffix])
         return Completer(method, method.fingerprint, method.info, label=model_name)
     if model_name in TEMPLATES:
         method = (TemplateMethod if model_name == "template" else FittedTemplateMethod)(template_points, cache_dir)

@@ -28,6 +28,8 @@ the velodyne frame. Every ``--model`` goes through that one path:
 - ``NAME+rebox``: :class:`ReboxMethod`, the crop's box first re-fitted to its points by ``template_fit``'s fit
   (turned, shifted and scaled as the fitted template was), then NAME's completion made in that box: the network
   sees its points where a perfect box would put them (canonicalise by a label-free fit, complete, map back);
+- ``NAME+canon``: :class:`CanonMethod`, the same with the box corrected by a learned box corrector
+  (:mod:`vpcnet.box_net`, trained to say how the points sit in a wrong box) instead of the template's fit;
 - ``files:DIR``: :class:`FilesMethod`, completions an outside method wrote for the crops of ``harness export``;
 - ``package.module:factory``: a Python plugin, ``factory()`` returns a method (:func:`plugin_method`); an
   installed package can also register ``factory`` under the entry point group :data:`ENTRY_POINT_GROUP`,
@@ -48,6 +50,7 @@ from kitti_io.errors import DataError
 __all__ = ["CompletionMethod", "NetworkMethod", "TemplateMethod", "FittedTemplateMethod", "FittedMethod",
            "fit_to_points",
            "FIT_SUFFIX", "ALIGN_SUFFIX", "FIT_SUFFIXES", "REBOX_SUFFIX", "MODEL_SUFFIXES", "ReboxMethod", "refit_box",
+           "CANON_SUFFIX", "CanonMethod",
            "FilesMethod", "plugin_method",
            "ENTRY_POINT_GROUP", "FILES_PREFIX", "FILE_FRAMES", "is_plugin_spec", "entry_point_names",
            "crop_digest"]
@@ -236,8 +239,10 @@ class FittedMethod:
 
 #: ``--model NAME+rebox``: NAME's completion made in the box re-fitted to the crop's points (:class:`ReboxMethod`)
 REBOX_SUFFIX = "+rebox"
+#: ``--model NAME+canon``: NAME's completion made in the box the learned corrector gives (:class:`CanonMethod`)
+CANON_SUFFIX = "+canon"
 #: every suffix a model name may end with, each making a method of the model before it
-MODEL_SUFFIXES = (*FIT_SUFFIXES, REBOX_SUFFIX)
+MODEL_SUFFIXES = (*FIT_SUFFIXES, REBOX_SUFFIX, CANON_SUFFIX)
 
 
 def refit_box(box: Box, fit: dict) -> Box:
@@ -251,7 +256,21 @@ def refit_box(box: Box, fit: dict) -> Box:
     return Box(float(c[0]), float(c[1]), float(c[2] - h / 2.0), box.l * s, box.w * s, h, float(yaw))
 
 
-class ReboxMethod:
+class _BoxedMethod:
+    """A method that first estimates each crop's box from its points (``boxes(crops)``) and lets ``base`` complete
+    the crop in that box; the completion comes back in the given box's canonical frame. ``harness pose`` takes
+    such a method's boxes as its pose estimate."""
+
+    def complete_crops(self, crops):
+        from kitti_io.canonical import to_canonical
+
+        crops = list(crops)
+        boxes = self.boxes(crops)
+        placed = self.base.complete([(p, b2) for (p, _), b2 in zip(crops, boxes)])
+        return [to_canonical(c, b) for c, (_, b) in zip(placed, crops)]
+
+
+class ReboxMethod(_BoxedMethod):
     """Any completion model's completion made in the crop's box re-fitted to its points (``--model NAME+rebox``).
 
     The fixed template is fitted to the crop's points inside the given box exactly as ``template_fit`` fits it
@@ -277,13 +296,42 @@ class ReboxMethod:
         """The re-fitted box of each crop (K pairs (points (N_i, >=3) velodyne frame, box))."""
         return [refit_box(b, self.fitter.fit(p, b)[1]) for p, b in crops]
 
-    def complete_crops(self, crops):
-        from kitti_io.canonical import to_canonical
+
+class CanonMethod(_BoxedMethod):
+    """Any completion model's completion made in the crop's box corrected by a learned box corrector
+    (``--model NAME+canon``; :mod:`vpcnet.box_net`).
+
+    The corrector reads the crop's points in the canonical frame of the given box and says how the vehicle sits
+    in it (a turn, possibly round, a shift and a length ratio); the box is moved by that change
+    (:func:`kitti_io.canonical.box_with_change`) and ``base`` completes the crop there, where a perfect box would
+    put its points. Like ``+rebox`` it follows the vehicle by construction and keeps the base network's shape;
+    unlike it the box comes from a network trained on the box-error draw, not from a fit of the template car.
+    Crops with fewer than ``RefineParams.min_align_points`` points keep their box (as ``+rebox``'s do).
+    ``weights``: a corrector's weights file (default: the shipped ``vpcnet/weights/boxnet_cpu.pt``).
+    """
+
+    def __init__(self, base, weights: str | Path | None = None):
+        from harness.completion.pose_refine import RefineParams
+        from vpcnet.box_net import load_box_net
+
+        self.base = base
+        self.net, net_info = load_box_net(weights)
+        self.min_points = RefineParams().min_align_points
+        self.name = f"{base.name}{CANON_SUFFIX}"
+        blob = json.dumps({"base": base.fingerprint, "canon": net_info["sha256"], "min_points": self.min_points})
+        self.fingerprint = hashlib.sha256(blob.encode()).hexdigest()
+        self.info = {"name": self.name, "sha256": self.fingerprint, "path": base.info.get("path"),
+                     "box_net": net_info, "base": {k: v for k, v in base.info.items() if k != "model_config"}}
+
+    def boxes(self, crops) -> list[Box]:
+        """The corrected box of each crop (K pairs (points (N_i, >=3) velodyne frame, box))."""
+        from kitti_io.canonical import box_with_change, to_canonical
+        from vpcnet.box_net import predict_box_changes
 
         crops = list(crops)
-        boxes = self.boxes(crops)
-        placed = self.base.complete([(p, b2) for (p, _), b2 in zip(crops, boxes)])
-        return [to_canonical(c, b) for c, (_, b) in zip(placed, crops)]
+        dyaw, scale, shift, _ = predict_box_changes(self.net, [to_canonical(p, b) for p, b in crops])
+        return [b if len(p) < self.min_points else box_with_change(b, a, s, t)
+                for (p, b), a, s, t in zip(crops, dyaw, scale, shift)]
 
 
 # ------------------------------------------------------------------------------------------- files

@@ -18,7 +18,9 @@ the labelled box, the iterations and the criterion), ``summary.json`` / ``summar
 
 Rows: ``partial`` (the starting box, no refinement), ``template`` (refined with the template car), each
 network, and on simulated drives ``truth`` (refined with the vehicle's true shape placed in the box: the
-best any completion could do with this procedure).
+best any completion could do with this procedure). A model that estimates each crop's box itself before it
+completes (``NAME+rebox``, ``NAME+canon``: a method with ``boxes(crops)``) is not refined: its own box is its pose
+(a completion that already follows its points leaves the refinement nothing to correct).
 """
 from __future__ import annotations
 
@@ -248,8 +250,12 @@ def _complete_many(name: str, inp: _PoseInputs, config: PoseConfig, ctx: RunCont
 
 def _model_rows(name: str, inp: _PoseInputs, starts: dict, config: PoseConfig, ctx: RunContext) -> pd.DataFrame:
     """The rows of one row model (``partial``: the start boxes; else refined), written to ``.rows/<model>.csv``."""
+    own = getattr(getattr(inp.completers.get(name), "method", None), "boxes", None)
     if name == "partial":
         res = {k: (starts[k], {"iterations": 0, "note": ""}) for k in inp.keys}
+    elif own is not None:  # +rebox, +canon: the method estimates the box itself, and that is its pose
+        boxes = own([(inp.cs.crops[k].points[:, :3], starts[k]) for k in inp.keys])
+        res = {k: (b, {"iterations": 0, "note": "the method's own box"}) for k, b in zip(inp.keys, boxes)}
     else:
         res = _refine_all(inp.cs, inp.keys, starts, _complete_many(name, inp, config, ctx), config.refine, name,
                           ctx.progress)
