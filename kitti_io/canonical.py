@@ -91,3 +91,10 @@ def apply_box_change(q: np.ndarray, dyaw: float, scale: float, shift: np.ndarray
     """
     q = np.asarray(q, dtype=np.float64)[:, :3]
     return scale * q @ yaw_matrix_canonical(dyaw).T + np.asarray(shift, dtype=np.float64)
+
+
+def undo_box_change(q: np.ndarray, dyaw: float, scale: float, shift: np.ndarray) -> np.ndarray:
+    """The inverse of :func:`apply_box_change`: ``R(-dyaw) (q - shift) / scale`` ((N, 3) float64 in and out), the
+    points as they would sit in the box the change was measured from."""
+    q = np.asarray(q, dtype=np.float64)[:, :3]
+    return (q - np.asarray(shift, dtype=np.float64)) @ yaw_matrix_canonical(dyaw) / scale

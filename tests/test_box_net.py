@@ -9,7 +9,14 @@ import torch
 
 from harness.completion.completer import is_known_model, make_completer
 from kitti_io.boxes import Box
-from kitti_io.canonical import apply_box_change, box_change, box_with_change, from_canonical, to_canonical
+from kitti_io.canonical import (
+    apply_box_change,
+    box_change,
+    box_with_change,
+    from_canonical,
+    to_canonical,
+    undo_box_change,
+)
 from vpcnet.box_net import (
     BoxNet,
     BoxNetConfig,
@@ -48,6 +55,8 @@ def test_box_with_change_inverts_box_change():
         back = box_change(box_with_change(box, *change), box)
         assert back[0] == pytest.approx(change[0], abs=1e-9) and back[1] == pytest.approx(change[1], rel=1e-12)
         np.testing.assert_allclose(back[2], change[2], atol=1e-12)
+        q = rng.normal(0, 0.3, (20, 3))
+        np.testing.assert_allclose(undo_box_change(apply_box_change(q, *change), *change), q, atol=1e-12)
 
 
 def test_targets_decode_and_loss():
