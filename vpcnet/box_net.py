@@ -326,10 +326,16 @@ def export_box_net(checkpoint: str | Path, path: str | Path, name: str = "boxnet
         torch.save({"model": tensors, "model_config": json.dumps(cfg.net.to_dict()), "name": name}, f)
     import csv
 
-    val = checkpoint.parent / "val_log.csv"
+    from kitti_io.provenance import command_line, file_sha256
+
+    val, run = checkpoint.parent / "val_log.csv", checkpoint.parent / "run.json"
     last = list(csv.DictReader(open(val)))[-1] if val.is_file() else {}
-    atomic_write_json(path.with_suffix(".json"), {"name": name, "steps": int(state["step"]),
-                                                  "train_config": cfg.to_dict(), "validation": last})
+    trained = json.loads(run.read_text()) if run.is_file() else {}
+    atomic_write_json(path.with_suffix(".json"), {
+        "name": name, "steps": int(state["step"]), "train_seconds": round(float(state.get("seconds", 0.0)), 1),
+        "train_command": trained.get("command"), "train_git_commit": trained.get("git_commit"),
+        "export_command": command_line(), "checkpoint_sha256": file_sha256(checkpoint), "sha256": file_sha256(path),
+        "train_config": cfg.to_dict(), "validation": last})
     return path
 
 
