@@ -1,12 +1,12 @@
 """What a learned box corrector costs in perfect boxes and buys in wrong ones: CD-L1 of networks with and without
-``+canon`` on the procedural validation split (vpcnet.box_net, issue 31).
+``+canon`` on a procedural split (vpcnet.box_net, issue 31).
 
     python scripts/canon_cd.py --weights pcn=vpcnet/weights/pcn_cpu.pt \
         --weights pcn_be=results/training/candidates/pcn_be_4k/weights.pt --canon pcn --box-net W \
         --ratio pcn+canon=pcn --ratio pcn_be=pcn --out DIR
 
-The partials and truths are those of ``vpcnet train``'s validation (:func:`vpcnet.train.sample_batch` on the
-validation split, evenly spaced partials, generator 12345), ``--samples`` of them. ``perfect``: in their perfect
+The partials and truths are drawn as ``vpcnet train``'s validation draws them (:func:`vpcnet.train.sample_batch`
+on the ``--split``, evenly spaced partials, generator 12345), ``--samples`` of them. ``perfect``: in their perfect
 boxes; ``moved``: partial and truth moved alike by one draw of box error per partial (``--box-error``, generator
 ``--seed``), the same draw for every row, so CD is taken against the truth where the points are. A row
 ``NAME+canon`` (``--canon NAME``) completes each partial where the corrector puts it (the partial moved back by
@@ -39,9 +39,9 @@ from vpcnet.weights import load_model
 CANON = "+canon"
 
 
-def val_partials(n: int, n_out: int = 2048, max_input: int = 1024):
-    """``n`` validation partials (K arrays (N_i, 3)), their truths (K, n_out, 3) and shape indices (K,)."""
-    val = load_split(DataConfig(), "val", progress=False)
+def val_partials(n: int, n_out: int = 2048, max_input: int = 1024, split: str = "val"):
+    """``n`` partials of ``split`` (K arrays (N_i, 3)), their truths (K, n_out, 3) and shape indices (K,)."""
+    val = load_split(DataConfig(), split, progress=False)
     idx = np.linspace(0, len(val) - 1, min(n, len(val))).astype(int)
     rng = np.random.default_rng(12345)
     parts, gts = [], []
@@ -66,7 +66,9 @@ def main(argv=None) -> int:
     ap.add_argument("--canon", action="append", default=[], help="LABEL of --weights to run also with +canon")
     ap.add_argument("--box-net", default=None, help="the corrector's weights (default: the shipped one)")
     ap.add_argument("--ratio", action="append", default=[], help="A=B: the ratio of A's mean CD-L1 to B's (repeat)")
-    ap.add_argument("--samples", type=int, default=512, help="validation partials (default %(default)s)")
+    ap.add_argument("--samples", type=int, default=512, help="partials (default %(default)s)")
+    ap.add_argument("--split", default="val", choices=("val", "test"),
+                    help="the procedural split (default %(default)s; test: reporting only, the issue's target)")
     ap.add_argument("--box-error", default="detected", choices=BOX_ERRORS[1:],
                     help="the draw of the moved condition (default %(default)s)")
     ap.add_argument("--seed", type=int, default=777, help="seed of the moved condition's draw (default %(default)s)")
@@ -78,7 +80,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     box_net, box_info = load_box_net(args.box_net)
-    parts, gts, shapes = val_partials(args.samples)
+    parts, gts, shapes = val_partials(args.samples, split=args.split)
     draw = BoxErrorDraw(str(TABLES_DIR / TABLE_OF[args.box_error]), **DRAW_OF[args.box_error])
     err = draw_box_errors(np.random.default_rng(args.seed), len(parts), draw)
     conditions = {"perfect": (parts, gts), "moved": ([p.astype(np.float64) for p in apply_box_errors(parts, *err)],
@@ -117,12 +119,12 @@ def main(argv=None) -> int:
             ratios.append({"ratio": f"{a} / {b}", "boxes": cond, "estimate": ci.estimate, "lo": ci.lo,
                            "hi": ci.hi})
     config = {"weights": {k: {"path": v, "sha256": file_sha256(v)} for k, v in weights.items()},
-              "box_net": box_info, "canon": args.canon, "samples": len(parts), "box_error": args.box_error,
-              "seed": args.seed}
+              "box_net": box_info, "canon": args.canon, "samples": len(parts), "split": args.split,
+              "box_error": args.box_error, "seed": args.seed}
     prov = provenance(config)
     atomic_write_json(out / "table.json", {"table": table, "ratios": ratios, "corrector": corrector, **prov})
-    md = ["# CD-L1 with and without the learned box corrector (+canon), validation split", "",
-          f"{len(parts)} validation partials of {len(set(shapes))} shapes; `perfect`: in their perfect boxes; "
+    md = [f"# CD-L1 with and without the learned box corrector (+canon), {args.split} split", "",
+          f"{len(parts)} {args.split} partials of {len(set(shapes))} shapes; `perfect`: in their perfect boxes; "
           f"`moved`: partial and truth moved alike by one `{args.box_error}` draw of box error per partial. CD-L1 "
           "x10^3 against the truth where the points are; 95% intervals over shapes.", "",
           "| row | boxes | partials | CD-L1 |", "|---|---|---|---|"]
