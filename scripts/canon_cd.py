@@ -39,9 +39,9 @@ from vpcnet.weights import load_model
 CANON = "+canon"
 
 
-def val_partials(n: int, n_out: int = 2048, max_input: int = 1024, split: str = "val"):
+def val_partials(n: int, n_out: int = 2048, max_input: int = 1024, split: str = "val", data: DataConfig | None = None):
     """``n`` partials of ``split`` (K arrays (N_i, 3)), their truths (K, n_out, 3) and shape indices (K,)."""
-    val = load_split(DataConfig(), split, progress=False)
+    val = load_split(data or DataConfig(), split, progress=False)
     idx = np.linspace(0, len(val) - 1, min(n, len(val))).astype(int)
     rng = np.random.default_rng(12345)
     parts, gts = [], []
