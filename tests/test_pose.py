@@ -236,3 +236,19 @@ def test_cmd_pose_leaves_the_values_to_the_configuration(tmp_path, extra, text):
         cmd_pose(args, None)
     assert e.value.as_options() == text  # what run_command prints after "error: "
     assert not (tmp_path / "o").exists()
+
+
+def test_summary_gives_the_flipped_share_by_point_count():
+    """Hand-made rows: in the 20-99 bin one crop of three is turned round (heading mod 360 > 90 deg)."""
+    from harness.metrics.box_metrics import ERROR_COLUMNS
+    from harness.reports.pose_report import summarize_pose
+
+    n = [5, 30, 40, 60, 200, 700]
+    h360 = [170.0, 2.0, 178.0, 3.0, 1.0, 91.0]
+    rows = pd.DataFrame({"seq": "s", "frame": range(6), "track_id": [1, 1, 2, 2, 3, 3], "model": "partial",
+                         "num_points": n, "iterations": 0,
+                         **{c: 0.5 for c in ERROR_COLUMNS}})
+    rows["heading_err_360"] = h360
+    bins = summarize_pose(rows, ["partial"])["models"]["partial"]["by_points"]
+    assert [bins[k]["flipped"] for k in ("3-19", "20-99", "100-499", ">=500")] == [1.0, pytest.approx(1 / 3), 0.0, 1.0]
+    assert [bins[k]["crops"] for k in ("3-19", "20-99", "100-499", ">=500")] == [1, 3, 1, 1]

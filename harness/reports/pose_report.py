@@ -31,7 +31,8 @@ _LABELS = {"heading_err_360": "heading mod 360 (deg)", "heading_err_180": "headi
 
 def summarize_pose(rows: pd.DataFrame, order: list[str]) -> dict:
     """Per row model: mean and median of every error with 95% track-resampled intervals, success shares
-    (:data:`SUCCESS`) with intervals, medians by point count; paired differences (model minus base, per
+    (:data:`SUCCESS`) with intervals, medians and the flipped share (heading mod 360 off by more than 90 deg) by
+    point count; paired differences (model minus base, per
     crop) of every model against ``partial`` and ``template``, means and medians with intervals and the
     Wilcoxon test; and the verdict on whether a better shape gives a better box.
 
@@ -60,7 +61,8 @@ def summarize_pose(rows: pd.DataFrame, order: list[str]) -> dict:
         for lo, hi in POINT_BINS:
             b = sub[(sub["num_points"] >= lo) & (sub["num_points"] < hi)]
             bins[f"{lo}-{hi - 1}" if hi < 10 ** 9 else f">={lo}"] = {
-                "crops": int(len(b)), **{col: (float(b[col].median()) if len(b) else None) for col in ERROR_COLUMNS}}
+                "crops": int(len(b)), **{col: (float(b[col].median()) if len(b) else None) for col in ERROR_COLUMNS},
+                "flipped": float((b["heading_err_360"] > 90.0).mean()) if len(b) else None}
         entry["by_points"] = bins
         models[m] = entry
     paired: dict = {}
@@ -182,7 +184,8 @@ def _by_points(summary: dict) -> pd.DataFrame:
         for b, e in summary["models"][m]["by_points"].items():
             rows.append({"row": m, "points": b, "crops": e["crops"],
                          "heading mod 180 median (deg)": e["heading_err_180"],
-                         "centre xy median (m)": e["centre_err_xy"], "BEV IoU median": e["bev_iou"]})
+                         "centre xy median (m)": e["centre_err_xy"], "BEV IoU median": e["bev_iou"],
+                         "flipped share": e.get("flipped")})
     return pd.DataFrame(rows)
 
 
@@ -210,7 +213,7 @@ def write_pose_report(out: Path, rows: pd.DataFrame, summary: dict) -> None:
         if len(t):
             lines += [f"## Paired differences vs `{base}` (row minus {base}, per crop; negative errors and positive "
                       "IoUs are gains)", "", markdown_table(t), ""]
-    lines += ["## Medians by crop point count", "", markdown_table(_by_points(summary), 3), "",
+    lines += ["## Medians and flipped share by crop point count", "", markdown_table(_by_points(summary), 3), "",
               "## Settings", "",
               f"- Start boxes: {summary.get('box_source_description', '')}.",
               f"- Refinement: {summary.get('refine_description', '')}.",
