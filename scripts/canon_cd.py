@@ -52,9 +52,9 @@ def val_partials(n: int, n_out: int = 2048, max_input: int = 1024, split: str = 
     return parts, np.concatenate(gts), val.shape_index[idx]
 
 
-def canon_complete(model, box_net, clouds):
+def canon_complete(model, box_net, clouds, mirror: bool = False):
     """Each cloud completed where the corrector puts it, mapped back; and the predicted changes."""
-    dyaw, scale, shift, _ = predict_box_changes(box_net, clouds)
+    dyaw, scale, shift, _ = predict_box_changes(box_net, clouds, mirror=mirror)
     moved = [undo_box_change(c, a, s, t) for c, a, s, t in zip(clouds, dyaw, scale, shift)]
     done = complete_canonical(model, moved)
     return [apply_box_change(c, a, s, t) for c, a, s, t in zip(done, dyaw, scale, shift)], (dyaw, scale, shift)
@@ -72,6 +72,9 @@ def main(argv=None) -> int:
     ap.add_argument("--box-error", default="detected", choices=BOX_ERRORS[1:],
                     help="the draw of the moved condition (default %(default)s)")
     ap.add_argument("--seed", type=int, default=777, help="seed of the moved condition's draw (default %(default)s)")
+    ap.add_argument("--mirror", action="store_true",
+                    help="merge each corrector answer with that of the partial's left-right mirror (an experiment; "
+                         "+canon does not)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     weights = dict(w.split("=", 1) for w in args.weights)
@@ -91,7 +94,7 @@ def main(argv=None) -> int:
         for cond, (clouds, truth) in conditions.items():
             runs = {label: complete_canonical(model, clouds)}
             if label in args.canon:
-                runs[label + CANON], pred = canon_complete(model, box_net, clouds)
+                runs[label + CANON], pred = canon_complete(model, box_net, clouds, args.mirror)
                 target = box_targets(*err) if cond == "moved" else box_targets(np.zeros(len(clouds)),
                                                                               np.ones(len(clouds)),
                                                                               np.zeros((len(clouds), 3)))
@@ -120,7 +123,7 @@ def main(argv=None) -> int:
                            "hi": ci.hi})
     config = {"weights": {k: {"path": v, "sha256": file_sha256(v)} for k, v in weights.items()},
               "box_net": box_info, "canon": args.canon, "samples": len(parts), "split": args.split,
-              "box_error": args.box_error, "seed": args.seed}
+              "box_error": args.box_error, "seed": args.seed, "mirror": args.mirror}
     prov = provenance(config)
     atomic_write_json(out / "table.json", {"table": table, "ratios": ratios, "corrector": corrector, **prov})
     md = [f"# CD-L1 with and without the learned box corrector (+canon), {args.split} split", "",

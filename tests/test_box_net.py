@@ -163,3 +163,18 @@ def test_cli_refuses_bad_input(tmp_path, capsys):
     (tmp_path / "junk.pt").write_bytes(b"not torch")
     assert main(["export-box", str(tmp_path / "junk.pt"), str(tmp_path / "w.pt")]) == 2
     assert "not a box corrector checkpoint" in capsys.readouterr().err
+
+
+def test_mirror_average_undoes_the_mirror_of_a_change():
+    """The mirror of a car in change (dyaw, s, t) sits in (-dyaw, s, (tx, ty, -tz)): merging an answer with its
+    mirror's exact counterpart gives the answer back; merging it with itself keeps only its symmetric part."""
+    from vpcnet.box_net import mirror_average
+
+    out = torch.tensor([[1.5, 0.3, 0.10, 0.02, 0.05, 0.07], [-2.0, 1.55, -0.2, 0.0, 0.1, -0.1]], dtype=torch.float64)
+    mirrored = out * torch.tensor([1.0, -1.0, 1.0, 1.0, -1.0, 1.0], dtype=torch.float64)
+    torch.testing.assert_close(mirror_average(out, mirrored), out)
+    same = mirror_average(out, out)
+    torch.testing.assert_close(same[:, 4], torch.zeros(2, dtype=torch.float64))  # no cross shift is left
+    # turns 0.3 and -0.3 average to 0; 1.55 and -1.55 (both near 90 deg) to +-90 deg, not to 0
+    assert float(same[0, 1]) == pytest.approx(0.0, abs=1e-12)
+    assert abs(float(same[1, 1])) == pytest.approx(np.pi / 2, abs=1e-9)

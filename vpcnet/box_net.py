@@ -45,7 +45,7 @@ from .data import DataConfig, SplitData, load_split
 from .layers import PointMLP, masked_max, pad_batch, widths
 
 __all__ = ["BoxNetConfig", "BoxNet", "BoxTrainConfig", "box_targets", "box_loss", "train_box_net",
-           "export_box_net", "load_box_net", "predict_box_changes", "SHIPPED_BOX_NET"]
+           "export_box_net", "load_box_net", "predict_box_changes", "mirror_average", "SHIPPED_BOX_NET"]
 
 SHIPPED_BOX_NET = Path(__file__).resolve().parent / "weights" / "boxnet_cpu.pt"
 
@@ -366,12 +366,27 @@ def load_box_net(path: str | Path | None = None) -> tuple[BoxNet, dict]:
 
 
 @torch.no_grad()
+def mirror_average(out: torch.Tensor, out_mirrored: torch.Tensor) -> torch.Tensor:
+    """Raw outputs (B, 6) of the clouds and of their left-right mirrors (z -> -z) merged into one answer.
+
+    A car is left-right symmetric, so its mirror sits in the mirrored change: the turn negated, the cross shift
+    negated, the rest the same. The merge averages the turn-round logits, the log length ratios and the shifts (the
+    mirror's cross shift negated) and takes the mean direction of the doubled turns (``t`` and the mirror's ``-t``),
+    so that two answers near +-90 deg do not average to 0.
+    """
+    m = out_mirrored
+    merged = (out + m * torch.tensor([1.0, -1.0, 1.0, 1.0, -1.0, 1.0], dtype=out.dtype)) / 2
+    merged[:, 1] = 0.5 * torch.atan2(torch.sin(2 * out[:, 1]) - torch.sin(2 * m[:, 1]),
+                                     torch.cos(2 * out[:, 1]) + torch.cos(2 * m[:, 1]))
+    return merged
+
+
 def predict_box_changes(model: BoxNet, clouds: list[np.ndarray], max_input: int = 512, batch: int = 64,
-                        seed: int = 0) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+                        seed: int = 0, mirror: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The box change each canonical cloud (N_i, 3) sits in: ``(dyaw (K,), scale (K,), shift (K, 3), p_flip (K,))``
     (:func:`decode`). Clouds above ``max_input`` points are subsampled by a generator seeded by ``seed`` and the
     cloud's own bytes, so a crop's answer does not depend on the others in the call. An empty cloud gets no
-    change."""
+    change. ``mirror``: each answer merged with that of the cloud's left-right mirror (:func:`mirror_average`)."""
     import zlib
 
     K = len(clouds)
@@ -387,7 +402,10 @@ def predict_box_changes(model: BoxNet, clouds: list[np.ndarray], max_input: int 
                 c = c[np.sort(rng.choice(len(c), max_input, replace=False))]
             sub.append(c)
         pts, mask = pad_batch(sub)
-        d, s, t, pf = decode(model(pts, mask))
+        out = model(pts, mask)
+        if mirror:
+            out = mirror_average(out, model(pts * torch.tensor([1.0, 1.0, -1.0]), mask))
+        d, s, t, pf = decode(out)
         dyaw[ids], scale[ids], shift[ids], p[ids] = d, s, t, pf
     return dyaw, scale, shift, p
 
