@@ -224,24 +224,6 @@ def validate_box_net(model: BoxNet, val: SplitData, cfg: BoxTrainConfig) -> dict
     return out
 
 
-def _load_run(path: Path, cfg: BoxTrainConfig, model: BoxNet, opt) -> tuple[int, float]:
-    from .train import first_line, load_checkpoint
-    from .weights import check_finite, load_state
-
-    try:
-        state = load_checkpoint(path)
-        saved = BoxTrainConfig.from_dict(json.loads(state["train_config"]))
-        tensors, step, seconds = dict(state["model"]), int(state["step"]), float(state.get("seconds", 0.0))
-    except Exception as e:  # torch raises several types for cut-off or foreign files
-        raise DataError(path, f"does not load ({first_line(e)})") from None
-    if saved.to_dict() != cfg.to_dict():
-        raise ValueError(f"{path}: holds a run with another configuration; use another --out")
-    check_finite(tensors, path)
-    load_state(model, tensors, path)
-    opt.load_state_dict(state["optimizer"])
-    return step, seconds
-
-
 def train_box_net(cfg: BoxTrainConfig, out: str | Path, progress: bool | None = None, command: str | None = None,
                   stop_at: int | None = None) -> Path:
     """Train (or resume) a box corrector in ``out``; returns the checkpoint path.
@@ -252,7 +234,7 @@ def train_box_net(cfg: BoxTrainConfig, out: str | Path, progress: bool | None = 
     """
     from kitti_io.provenance import provenance
 
-    from .train import append_csv, save_checkpoint, truncate_log
+    from .train import append_csv, load_run_checkpoint, save_checkpoint, truncate_log
 
     out = Path(out)
     try:
@@ -266,7 +248,7 @@ def train_box_net(cfg: BoxTrainConfig, out: str | Path, progress: bool | None = 
         model = BoxNet(cfg.net)
         opt = torch.optim.Adam(model.parameters(), lr=cfg.lr)
         ckpt = out / "checkpoint.pt"
-        start, elapsed = _load_run(ckpt, cfg, model, opt) if ckpt.is_file() else (0, 0.0)
+        start, elapsed = load_run_checkpoint(ckpt, cfg, model, opt) if ckpt.is_file() else (0, 0.0)
         train_split = load_split(cfg.data, "train", progress=progress)
         val_split = load_split(cfg.data, "val", progress=progress)
         atomic_write_json(out / "run.json", {**provenance(cfg.to_dict()), **({"command": command} if command else {})})

@@ -201,8 +201,10 @@ def ema_state(ema) -> dict:
     return {"ema_model": ema.module.state_dict(), "ema_count": int(ema.n_averaged)}
 
 
-def _load_into(path: Path, cfg: TrainConfig, model, opt, ema=None) -> tuple[int, float]:
-    """Load the checkpoint at ``path`` into ``model`` and ``opt``; returns (step, seconds so far).
+def load_run_checkpoint(path: Path, cfg, model, opt, ema=None) -> tuple[int, float]:
+    """Load the checkpoint at ``path`` into ``model`` and ``opt``; returns (step, seconds so far). ``cfg`` is the
+    run's configuration (a :class:`TrainConfig`, or any dataclass with ``to_dict`` / ``from_dict``, e.g. the box
+    corrector's :class:`vpcnet.box_net.BoxTrainConfig`); the checkpoint's must equal it.
 
     Raises:
         ValueError: a checkpoint of a run with another configuration.
@@ -210,7 +212,7 @@ def _load_into(path: Path, cfg: TrainConfig, model, opt, ema=None) -> tuple[int,
     """
     try:
         state = load_checkpoint(path)
-        saved = TrainConfig.from_dict(json.loads(state["train_config"]))
+        saved = type(cfg).from_dict(json.loads(state["train_config"]))
         tensors, step, seconds = dict(state["model"]), int(state["step"]), float(state.get("seconds", 0.0))
     except Exception as e:  # torch raises several types for cut-off or foreign files
         raise DataError(path, f"does not load ({first_line(e)})") from None
@@ -249,7 +251,7 @@ def _resume(out: Path, cfg: TrainConfig, model, opt, rank: int, ema=None) -> tup
                 failed.append("missing")
             continue
         try:
-            step, seconds = _load_into(path, cfg, model, opt, ema)
+            step, seconds = load_run_checkpoint(path, cfg, model, opt, ema)
         except DataError as e:
             failed.append(e.reason)
             continue
