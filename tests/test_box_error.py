@@ -133,3 +133,25 @@ def test_the_named_wide_draws_spread_the_turn_by_15_and_30_deg():
     w30 = TrainConfig(box_error="detected_wide30").box_error_draw()
     assert w30.yaw_spread_deg == 30.0 and w30.flip is None and w30.table == TrainConfig(
         box_error="detected").box_error_draw().table
+
+
+def test_the_swap_draw_turns_a_share_of_the_samples_anywhere_and_leaves_the_others_as_the_wide_draw(tmp_path):
+    from vpcnet.train import TrainConfig
+
+    path = _table(tmp_path, [[0.0, 1.0, 0.0, 0.0, 0.0]])  # one measured crop: no error at all
+    swap = BoxErrorDraw(path, flip=0.0, clean=0.0, yaw_spread_deg=15.0, any_turn=0.25)
+    dyaw, _, _ = draw_box_errors(np.random.default_rng(4), 40000, swap)
+    far = np.abs(dyaw) > np.radians(15.0)
+    # a uniform turn in +-90 deg lands beyond +-15 deg with probability 5/6: 0.25 * 5/6 of the samples
+    assert abs(far.mean() - 0.25 * 5 / 6) < 0.01
+    assert np.abs(dyaw).max() <= np.pi / 2
+    hist, _ = np.histogram(np.abs(dyaw[far]), bins=5, range=(np.radians(15.0), np.pi / 2))
+    assert hist.min() > 0.8 * hist.mean()  # uniform beyond the spread
+    # the other draws keep their random streams: no extra draw from rng unless any_turn is set
+    a, _, _ = draw_box_errors(np.random.default_rng(5), 100, BoxErrorDraw(path, yaw_spread_deg=15.0))
+    b, _, _ = draw_box_errors(np.random.default_rng(5), 100, BoxErrorDraw(path, yaw_spread_deg=15.0, any_turn=0.0))
+    assert np.array_equal(a, b)
+    named = TrainConfig(box_error="detected_swap").box_error_draw()
+    assert named.any_turn == 0.25 and named.yaw_spread_deg == 15.0 and named.flip is None
+    with pytest.raises(ValueError):
+        BoxErrorDraw(path, any_turn=1.5)

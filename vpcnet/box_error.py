@@ -25,6 +25,12 @@ simulated validation drives, where the truth is known (``box_errors/detected_sim
   (PCN trained with ``detected``: follow ratio 0.01 for yaw against 0.76 and 0.85 for shifts on the real
   sample, results/tracking_0000/follow); ``detected_wide30`` adds one in +-30 deg (PCN with ``detected_wide``
   followed half of a turn: does a wider prior let it follow more?);
+* ``detected_swap`` is ``detected_wide`` with, on a share ``any_turn`` = 0.25 of the samples, the turn replaced by
+  one drawn uniformly in +-90 deg (the turn round still drawn apart): the ``detected`` source swaps the box's
+  axes on 12-13% of the crops of sim_01 and tracking_0000 (turns of 45-90 deg mod 180, most of them crops under
+  100 points, 2.5-4.8% of those with 100-499), the table holds such turns on 5% of its crops, and a corrector
+  trained on ``detected_wide`` undoes none of them (a 90 deg turn of a whole validation partial: median residual
+  57-65 deg, session 10);
 * with probability ``clean`` the sample keeps its perfect box.
 """
 from __future__ import annotations
@@ -38,11 +44,13 @@ import numpy as np
 from kitti_io.canonical import apply_box_change
 
 TABLES_DIR = Path(__file__).parent / "box_errors"
-BOX_ERRORS = ("none", "detected", "detected_noflip", "detected_wide", "detected_wide30")  # TrainConfig.box_error
+#: TrainConfig.box_error / BoxTrainConfig.box_error
+BOX_ERRORS = ("none", "detected", "detected_noflip", "detected_wide", "detected_wide30", "detected_swap")
 TABLE_OF = {name: "detected_sim.csv" for name in BOX_ERRORS[1:]}
 #: the draw's settings per name beyond its table (``detected_noflip``: the same errors, never turned by 180 deg)
 DRAW_OF = {"detected": {}, "detected_noflip": {"flip": 0.0, "max_turn_deg": 90.0},
-           "detected_wide": {"yaw_spread_deg": 15.0}, "detected_wide30": {"yaw_spread_deg": 30.0}}
+           "detected_wide": {"yaw_spread_deg": 15.0}, "detected_wide30": {"yaw_spread_deg": 30.0},
+           "detected_swap": {"yaw_spread_deg": 15.0, "any_turn": 0.25}}
 
 
 @dataclass(frozen=True)
@@ -55,11 +63,12 @@ class BoxErrorDraw:
     clean: float = 0.1
     max_turn_deg: float | None = None
     yaw_spread_deg: float = 0.0
+    any_turn: float = 0.0
 
     def __post_init__(self) -> None:
         if not self.tail >= 1.0:
             raise ValueError(f"tail must be >= 1, got {self.tail}")
-        for k in ("flip", "clean"):
+        for k in ("flip", "clean", "any_turn"):
             v = getattr(self, k)
             if v is not None and not 0.0 <= v <= 1.0:
                 raise ValueError(f"{k} must be in [0, 1], got {v}")
@@ -99,6 +108,9 @@ def draw_box_errors(rng: np.random.Generator, n: int, draw: BoxErrorDraw = BoxEr
         turn = turn + np.radians(draw.yaw_spread_deg) * rng.uniform(-1.0, 1.0, n)
     if draw.max_turn_deg is not None:
         turn = np.clip(turn, -np.radians(draw.max_turn_deg), np.radians(draw.max_turn_deg))
+    if draw.any_turn:  # drawn only when asked, so that the other draws keep their random streams
+        anyt = rng.random(n) < draw.any_turn
+        turn = np.where(anyt, rng.uniform(-np.pi / 2, np.pi / 2, n), turn)
     dyaw = turn + np.where(flip, np.pi, 0.0)
     shift = t["shift"][rows] * f[:, None] * np.stack([fb, np.ones(n), lr], axis=1)
     scale = np.exp(t["log_scale"][rows] * f)

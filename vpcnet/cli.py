@@ -67,8 +67,9 @@ def build_parser() -> argparse.ArgumentParser:
                    help="box-error training: none (perfect boxes), detected (partial and truth moved alike by the "
                         "errors of the detected box source measured on simulated validation drives, wider tail, "
                         "180-deg turns; vpcnet/box_error.py), detected_noflip (the same without the 180-deg turns), "
-                        "detected_wide (the same plus a uniform turn of up to 15 deg either way) or detected_wide30 "
-                        "(up to 30 deg) "
+                        "detected_wide (the same plus a uniform turn of up to 15 deg either way), detected_wide30 "
+                        "(up to 30 deg) or detected_swap (detected_wide with a quarter of the turns drawn anywhere in "
+                        "+-90 deg: the box's axes swapped) "
                         "(default %(default)s)")
     p.add_argument("--shapes", type=int, default=None,
                    help="procedural training shapes, >= 1 (default: DataConfig's 1600)")
