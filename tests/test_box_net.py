@@ -147,6 +147,9 @@ def test_resumed_run_equals_uninterrupted_and_exports(tmp_path):
     path = export_box_net(tmp_path / "straight/checkpoint.pt", tmp_path / "w.pt")
     net, info = load_box_net(path)
     assert info["name"] == "boxnet_cpu" and json.loads(path.with_suffix(".json").read_text())["steps"] == 4
+    assert info["mirror"] is False
+    flagged = export_box_net(tmp_path / "straight/checkpoint.pt", tmp_path / "wm.pt", mirror=True)
+    assert load_box_net(flagged)[1]["mirror"] is True and json.loads(flagged.with_suffix(".json").read_text())["mirror"]
     full = BoxNet(SMALL)
     full.load_state_dict(a["model"])
     full.eval()
@@ -178,3 +181,41 @@ def test_mirror_average_undoes_the_mirror_of_a_change():
     # turns 0.3 and -0.3 average to 0; 1.55 and -1.55 (both near 90 deg) to +-90 deg, not to 0
     assert float(same[0, 1]) == pytest.approx(0.0, abs=1e-12)
     assert abs(float(same[1, 1])) == pytest.approx(np.pi / 2, abs=1e-9)
+
+
+def test_a_corrector_of_ones_own_by_name_and_the_mirror_flag_its_file_carries(tmp_path):
+    """``NAME+canon@WEIGHTS`` uses that file; a file saying ``mirror`` merges each answer with the mirrored crop's,
+    which for a corrector that says the same for every input keeps only the change's symmetric part: no turn
+    (below 90 deg) and no cross shift."""
+    import hashlib
+
+    from harness.completion.methods import CanonMethod
+    from kitti_io.errors import DataError
+
+    change = (0.2, 1.1, np.array([0.05, 0.02, 0.04]))
+    _stub(tmp_path / "plain.pt", change)
+    state = torch.load(tmp_path / "plain.pt", weights_only=True)
+    torch.save({**state, "mirror": True}, tmp_path / "mirror.pt")
+    rng = np.random.default_rng(3)
+    crop = from_canonical(rng.uniform([-0.5, 0.0, -0.2], [0.5, 0.35, 0.2], (300, 3)), LABEL)
+    base = make_completer("template")
+    plain = make_completer(f"template+canon@{tmp_path / 'plain.pt'}")
+    mirrored = make_completer(f"template+canon@{tmp_path / 'mirror.pt'}")
+    (b_plain,) = plain.method.boxes([(crop, LABEL)])
+    (b_mirror,) = mirrored.method.boxes([(crop, LABEL)])
+    np.testing.assert_allclose(b_plain.as_array(), box_with_change(LABEL, *change).as_array(), atol=2e-5)
+    np.testing.assert_allclose(b_mirror.as_array(),
+                               box_with_change(LABEL, 0.0, 1.1, np.array([0.05, 0.02, 0.0])).as_array(), atol=2e-5)
+    # the fingerprint of a file without the flag is the one it had before the flag existed
+    key = {"base": base.fingerprint, "canon": load_box_net(tmp_path / "plain.pt")[1]["sha256"], "min_points": 10}
+    assert plain.fingerprint == hashlib.sha256(json.dumps(key).encode()).hexdigest()
+    assert mirrored.fingerprint != plain.fingerprint
+    assert CanonMethod(base, tmp_path / "plain.pt").fingerprint == plain.fingerprint
+    assert plain.label == f"template+canon@{tmp_path / 'plain.pt'}"
+    assert is_known_model("pcn+canon@w.pt") and is_known_model("pcn@a.pt+canon@w.pt+align")
+    assert not is_known_model("nope+canon@w.pt")
+    with pytest.raises(DataError, match="box corrector weights file not found"):
+        make_completer(f"template+canon@{tmp_path / 'none.pt'}")
+    torch.save({**state, "mirror": "yes"}, tmp_path / "bad.pt")
+    with pytest.raises(DataError, match="not a box corrector weights file"):
+        load_box_net(tmp_path / "bad.pt")

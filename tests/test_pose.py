@@ -252,3 +252,8 @@ def test_summary_gives_the_flipped_share_by_point_count():
     bins = summarize_pose(rows, ["partial"])["models"]["partial"]["by_points"]
     assert [bins[k]["flipped"] for k in ("3-19", "20-99", "100-499", ">=500")] == [1.0, pytest.approx(1 / 3), 0.0, 1.0]
     assert [bins[k]["crops"] for k in ("3-19", "20-99", "100-499", ">=500")] == [1, 3, 1, 1]
+    rows["heading_err_180"] = [10.0, 46.0, 2.0, 89.0, 44.9, 0.0]  # axes swapped: beyond 45 deg mod 180
+    summary = summarize_pose(rows, ["partial"])["models"]["partial"]
+    bins = summary["by_points"]
+    assert [bins[k]["swapped"] for k in ("3-19", "20-99", "100-499", ">=500")] == [0.0, pytest.approx(2 / 3), 0.0, 0.0]
+    assert summary["success"]["axes swapped (mod 180 > 45 deg)"]["estimate"] == pytest.approx(2 / 6)

@@ -290,9 +290,10 @@ def train_box_net(cfg: BoxTrainConfig, out: str | Path, progress: bool | None = 
     return ckpt
 
 
-def export_box_net(checkpoint: str | Path, path: str | Path, name: str = "boxnet_cpu") -> Path:
+def export_box_net(checkpoint: str | Path, path: str | Path, name: str = "boxnet_cpu", mirror: bool = False) -> Path:
     """The weights file of a trained corrector (fp16 floats) and a JSON of the same stem (its training
-    configuration, steps and last validation row)."""
+    configuration, steps and last validation row). ``mirror``: the file says that its answers are to be merged
+    with those of the crop's left-right mirror (:func:`mirror_average`; ``+canon`` reads it, :func:`load_box_net`)."""
     from .train import load_checkpoint
 
     checkpoint = Path(checkpoint)
@@ -305,7 +306,8 @@ def export_box_net(checkpoint: str | Path, path: str | Path, name: str = "boxnet
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
     with atomic_open(path, "wb") as f:
-        torch.save({"model": tensors, "model_config": json.dumps(cfg.net.to_dict()), "name": name}, f)
+        torch.save({"model": tensors, "model_config": json.dumps(cfg.net.to_dict()), "name": name,
+                    "mirror": bool(mirror)}, f)
     import csv
 
     from kitti_io.provenance import command_line, file_sha256
@@ -317,12 +319,14 @@ def export_box_net(checkpoint: str | Path, path: str | Path, name: str = "boxnet
         "name": name, "steps": int(state["step"]), "train_seconds": round(float(state.get("seconds", 0.0)), 1),
         "train_command": trained.get("command"), "train_git_commit": trained.get("git_commit"),
         "export_command": command_line(), "checkpoint_sha256": file_sha256(checkpoint), "sha256": file_sha256(path),
-        "train_config": cfg.to_dict(), "validation": last})
+        "mirror": bool(mirror), "train_config": cfg.to_dict(), "validation": last})
     return path
 
 
 def load_box_net(path: str | Path | None = None) -> tuple[BoxNet, dict]:
-    """A box corrector in eval mode (default: the shipped one) and its info (path, sha256, name).
+    """A box corrector in eval mode (default: the shipped one) and its info (path, sha256, name, mirror: whether
+    its answers are meant to be merged with the mirrored crop's, :func:`predict_box_changes`; False for files
+    exported before the flag existed).
 
     Raises:
         DataError: a missing or unreadable file, NaN or inf tensors, tensors that do not fit its configuration.
@@ -338,13 +342,17 @@ def load_box_net(path: str | Path | None = None) -> tuple[BoxNet, dict]:
         state = torch.load(path, map_location="cpu", weights_only=True)
         cfg = BoxNetConfig.from_dict(json.loads(state["model_config"]))
         tensors = dict(state["model"])
+        mirror = state.get("mirror", False)
+        if not isinstance(mirror, bool):
+            raise TypeError("mirror")
     except Exception as e:
         raise DataError(path, f"not a box corrector weights file ({e.__class__.__name__})") from None
     check_finite(tensors, path)
     model = BoxNet(cfg)
     load_state(model, tensors, path)
     model.eval()
-    return model, {"path": str(path), "sha256": file_sha256(path), "name": state.get("name") or path.stem}
+    return model, {"path": str(path), "sha256": file_sha256(path), "name": state.get("name") or path.stem,
+                   "mirror": mirror}
 
 
 @torch.no_grad()

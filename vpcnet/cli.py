@@ -119,6 +119,9 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("export-box", "box corrector checkpoint -> weights file (fp16) with a JSON of provenance beside it")
     p.add_argument("checkpoint", help="training checkpoint (RUN/checkpoint.pt)")
     p.add_argument("out", help="weights file to write (.pt); the JSON goes beside it with the same stem")
+    p.add_argument("--mirror", action="store_true",
+                   help="the file says that +canon merges each answer with that of the crop's left-right mirror "
+                        "(vpcnet.box_net.mirror_average; default: not)")
 
     p = add("eval", "test-split metrics of completion networks (the paper's Tables 1 and 2)")
     p.add_argument("--weights", default=None,
@@ -242,7 +245,7 @@ def cmd_train_box(args) -> int:
 def cmd_export_box(args) -> int:
     from .box_net import export_box_net
 
-    out = export_box_net(args.checkpoint, args.out)
+    out = export_box_net(args.checkpoint, args.out, mirror=args.mirror)
     print(f"{out} ({out.stat().st_size / 1e6:.2f} MB)")
     return 0
 

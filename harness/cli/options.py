@@ -76,7 +76,8 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
              "them with +fit (e.g. pcn+fit: its completions fitted to the crop's points as template_fit is) or "
              "+align (the same fit keeping the completion's own heading: for networks trained with box error) or "
              "+rebox (the completion made in the box re-fitted to the crop's points by template_fit's fit) or "
-             "+canon (made in the box corrected by the shipped learned box corrector, vpcnet.box_net)")
+             "+canon (made in the box corrected by the shipped learned box corrector, vpcnet.box_net; "
+             "+canon@WEIGHTS: a corrector's weights file of one's own)")
     if models is None:
         p.add_argument("--model", default=field_default(CompletionSpec, "model"),
                        help=f"completion model: {kinds} (default %(default)s)")

@@ -44,7 +44,7 @@ from kitti_io.progress import progress as progress_bar
 
 __all__ = ["Completer", "model_fingerprint", "completion_key", "complete_cached", "make_completer",
            "completer_for", "completers_for", "check_config", "COMPLETION_MODELS", "is_known_model", "weights_spec",
-           "fit_suffix"]
+           "fit_suffix", "canon_spec"]
 
 
 def _completion_models() -> tuple[str, ...]:
@@ -69,6 +69,15 @@ def weights_spec(model: str) -> tuple[str, str] | None:
     return None
 
 
+def canon_spec(model: str) -> tuple[str, str] | None:
+    """``MODEL+canon@WEIGHTS`` (``+canon`` with a box corrector's weights file of one's own) -> (MODEL, WEIGHTS);
+    None for any other model string."""
+    base, sep, path = model.rpartition(CANON_SUFFIX + "@")
+    if sep and base and path:
+        return base, path
+    return None
+
+
 def fit_suffix(model: str) -> str | None:
     """The suffix ``model`` ends with (``+fit``, ``+align``, ``+rebox``, ``+canon``:
     :data:`harness.completion.methods.MODEL_SUFFIXES`) after a model name of its own; None when it has none."""
@@ -81,6 +90,9 @@ def is_known_model(model: str) -> bool:
     suffix = fit_suffix(model)
     if suffix:
         return is_known_model(model[:-len(suffix)])
+    canon = canon_spec(model)
+    if canon:
+        return is_known_model(canon[0])
     return model in COMPLETION_MODELS or weights_spec(model) is not None or model.startswith(FILES_PREFIX) \
         or is_plugin_spec(model) or model in entry_point_names()
 
@@ -162,7 +174,7 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
         model_name: a network of :mod:`vpcnet.zoo` ('vpcnet', 'pcn', 'topnet', '3depn', ...), 'template',
             ``NAME@WEIGHTS`` (network NAME with that weights file, :func:`weights_spec`), ``MODEL+fit`` (any of
             these with its completions fitted to the crop's points, :class:`FittedMethod`; ``+align`` the same
-            keeping its heading; ``MODEL+rebox`` completing in the box re-fitted to the points, :class:`ReboxMethod`; ``MODEL+canon`` in the box corrected by the learned box corrector, :class:`CanonMethod`), ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
+            keeping its heading; ``MODEL+rebox`` completing in the box re-fitted to the points, :class:`ReboxMethod`; ``MODEL+canon`` in the box corrected by the learned box corrector, :class:`CanonMethod`; ``MODEL+canon@WEIGHTS`` the same with a corrector's weights file of one's own, :func:`canon_spec`), ``files:DIR`` (an outside method's completions of exported crops), ``package.module:factory``
             or an installed plugin's name (:mod:`harness.completion.methods`).
         weights: a :class:`Completer` (returned as it is); for a network, a model object (used as
             given), a weights path, or None (the shipped weights ``vpcnet/weights/<model>_<preset>.pt``).
@@ -185,6 +197,11 @@ def make_completer(model_name: str, weights=None, preset: str = "cpu", batch: in
             method = CanonMethod(base)
         else:
             method = FittedMethod(base, keep_heading=FIT_SUFFIXES[suffix])
+        return Completer(method, method.fingerprint, method.info, label=model_name)
+    canon = canon_spec(model_name)
+    if canon:
+        base = make_completer(canon[0], weights, preset, batch, template_points, cache_dir)
+        method = CanonMethod(base, canon[1])
         return Completer(method, method.fingerprint, method.info, label=model_name)
     if model_name in TEMPLATES:
         method = (TemplateMethod if model_name == "template" else FittedTemplateMethod)(template_points, cache_dir)

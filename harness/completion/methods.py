@@ -307,7 +307,9 @@ class CanonMethod(_BoxedMethod):
     put its points. Like ``+rebox`` it follows the vehicle by construction and keeps the base network's shape;
     unlike it the box comes from a network trained on the box-error draw, not from a fit of the template car.
     Crops with fewer than ``RefineParams.min_align_points`` points keep their box (as ``+rebox``'s do).
-    ``weights``: a corrector's weights file (default: the shipped ``vpcnet/weights/boxnet_cpu.pt``).
+    ``weights``: a corrector's weights file (default: the shipped ``vpcnet/weights/boxnet_cpu.pt``; ``--model
+    NAME+canon@WEIGHTS``). A file exported with ``--mirror`` has each answer merged with that of the crop's
+    left-right mirror (:func:`vpcnet.box_net.mirror_average`).
     """
 
     def __init__(self, base, weights: str | Path | None = None):
@@ -317,8 +319,12 @@ class CanonMethod(_BoxedMethod):
         self.base = base
         self.net, net_info = load_box_net(weights)
         self.min_points = RefineParams().min_align_points
+        self.mirror = bool(net_info["mirror"])
         self.name = f"{base.name}{CANON_SUFFIX}"
-        blob = json.dumps({"base": base.fingerprint, "canon": net_info["sha256"], "min_points": self.min_points})
+        key = {"base": base.fingerprint, "canon": net_info["sha256"], "min_points": self.min_points}
+        if self.mirror:  # only then, so that the completions of files without the flag keep their fingerprints
+            key["mirror"] = True
+        blob = json.dumps(key)
         self.fingerprint = hashlib.sha256(blob.encode()).hexdigest()
         self.info = {"name": self.name, "sha256": self.fingerprint, "path": base.info.get("path"),
                      "box_net": net_info, "base": {k: v for k, v in base.info.items() if k != "model_config"}}
@@ -329,7 +335,8 @@ class CanonMethod(_BoxedMethod):
         from vpcnet.box_net import predict_box_changes
 
         crops = list(crops)
-        dyaw, scale, shift, _ = predict_box_changes(self.net, [to_canonical(p, b) for p, b in crops])
+        dyaw, scale, shift, _ = predict_box_changes(self.net, [to_canonical(p, b) for p, b in crops],
+                                                    mirror=self.mirror)
         return [b if len(p) < self.min_points else box_with_change(b, a, s, t)
                 for (p, b), a, s, t in zip(crops, dyaw, scale, shift)]
 

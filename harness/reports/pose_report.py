@@ -19,6 +19,7 @@ HIGHER_BETTER = {"bev_iou", "iou_3d"}
 SUCCESS = (("heading mod 180 < 5 deg", "heading_err_180", 5.0, "<"),
            ("heading mod 360 < 5 deg", "heading_err_360", 5.0, "<"),
            ("flipped (mod 360 > 90 deg)", "heading_err_360", 90.0, ">"),
+           ("axes swapped (mod 180 > 45 deg)", "heading_err_180", 45.0, ">"),
            ("centre xy < 0.2 m", "centre_err_xy", 0.2, "<"),
            ("BEV IoU > 0.7", "bev_iou", 0.7, ">"),
            ("3D IoU > 0.5", "iou_3d", 0.5, ">"))
@@ -31,10 +32,10 @@ _LABELS = {"heading_err_360": "heading mod 360 (deg)", "heading_err_180": "headi
 
 def summarize_pose(rows: pd.DataFrame, order: list[str]) -> dict:
     """Per row model: mean and median of every error with 95% track-resampled intervals, success shares
-    (:data:`SUCCESS`) with intervals, medians and the flipped share (heading mod 360 off by more than 90 deg) by
-    point count; paired differences (model minus base, per
-    crop) of every model against ``partial`` and ``template``, means and medians with intervals and the
-    Wilcoxon test; and the verdict on whether a better shape gives a better box.
+    (:data:`SUCCESS`) with intervals, medians, the flipped share (heading mod 360 off by more than 90 deg) and the
+    share with the axes swapped (heading mod 180 off by more than 45 deg) by point count; paired differences
+    (model minus base, per crop) of every model against ``partial`` and ``template``, means and medians with
+    intervals and the Wilcoxon test; and the verdict on whether a better shape gives a better box.
 
     Args:
         rows: pose.csv (:func:`harness.protocols.pose.pose_columns`).
@@ -62,7 +63,8 @@ def summarize_pose(rows: pd.DataFrame, order: list[str]) -> dict:
             b = sub[(sub["num_points"] >= lo) & (sub["num_points"] < hi)]
             bins[f"{lo}-{hi - 1}" if hi < 10 ** 9 else f">={lo}"] = {
                 "crops": int(len(b)), **{col: (float(b[col].median()) if len(b) else None) for col in ERROR_COLUMNS},
-                "flipped": float((b["heading_err_360"] > 90.0).mean()) if len(b) else None}
+                "flipped": float((b["heading_err_360"] > 90.0).mean()) if len(b) else None,
+                "swapped": float((b["heading_err_180"] > 45.0).mean()) if len(b) else None}
         entry["by_points"] = bins
         models[m] = entry
     paired: dict = {}
@@ -185,7 +187,7 @@ def _by_points(summary: dict) -> pd.DataFrame:
             rows.append({"row": m, "points": b, "crops": e["crops"],
                          "heading mod 180 median (deg)": e["heading_err_180"],
                          "centre xy median (m)": e["centre_err_xy"], "BEV IoU median": e["bev_iou"],
-                         "flipped share": e.get("flipped")})
+                         "flipped share": e.get("flipped"), "axes swapped share": e.get("swapped")})
     return pd.DataFrame(rows)
 
 
@@ -213,7 +215,8 @@ def write_pose_report(out: Path, rows: pd.DataFrame, summary: dict) -> None:
         if len(t):
             lines += [f"## Paired differences vs `{base}` (row minus {base}, per crop; negative errors and positive "
                       "IoUs are gains)", "", markdown_table(t), ""]
-    lines += ["## Medians and flipped share by crop point count", "", markdown_table(_by_points(summary), 3), "",
+    lines += ["## Medians, flipped and axes-swapped shares by crop point count", "",
+              markdown_table(_by_points(summary), 3), "",
               "## Settings", "",
               f"- Start boxes: {summary.get('box_source_description', '')}.",
               f"- Refinement: {summary.get('refine_description', '')}.",
