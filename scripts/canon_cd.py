@@ -73,8 +73,8 @@ def main(argv=None) -> int:
                     help="the draw of the moved condition (default %(default)s)")
     ap.add_argument("--seed", type=int, default=777, help="seed of the moved condition's draw (default %(default)s)")
     ap.add_argument("--mirror", action="store_true",
-                    help="merge each corrector answer with that of the partial's left-right mirror (an experiment; "
-                         "+canon does not)")
+                    help="merge each corrector answer with that of the partial's left-right mirror (default: as the "
+                         "corrector's file says, which +canon follows; export-box --mirror)")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     weights = dict(w.split("=", 1) for w in args.weights)
@@ -83,6 +83,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     box_net, box_info = load_box_net(args.box_net)
+    args.mirror = args.mirror or box_info["mirror"]
     parts, gts, shapes = val_partials(args.samples, split=args.split)
     draw = BoxErrorDraw(str(TABLES_DIR / TABLE_OF[args.box_error]), **DRAW_OF[args.box_error])
     err = draw_box_errors(np.random.default_rng(args.seed), len(parts), draw)
