@@ -9,7 +9,7 @@ import pandas as pd
 import pytest
 
 from harness.completion.template import place_template, template_canonical
-from harness.inputs.box_sources import estimate_box
+from harness.inputs.box_sources import BoxSource, estimate_box
 from harness.protocols.pose import (
     PoseConfig,
     RefineParams,
@@ -257,3 +257,45 @@ def test_summary_gives_the_flipped_share_by_point_count():
     bins = summary["by_points"]
     assert [bins[k]["swapped"] for k in ("3-19", "20-99", "100-499", ">=500")] == [0.0, pytest.approx(2 / 3), 0.0, 0.0]
     assert summary["success"]["axes swapped (mod 180 > 45 deg)"]["estimate"] == pytest.approx(2 / 6)
+
+
+def test_the_track_heading_vote_turns_the_rows_boxes_its_tracks_say(sim_root, tmp_path, one_torch_thread,
+                                                                     monkeypatch):
+    """The same run with and without --track-heading: every row's boxes are the plain run's, turned round exactly
+    where track_heading_turns of the plain boxes says (an independent call on the plain rows), noted per row. The
+    detected boxes of frame 1 are turned round first, so that its crops face against their tracks."""
+    import dataclasses
+
+    from harness.inputs.box_sources import DetectedSource
+    from harness.inputs.track_heading import track_heading_turns
+    from kitti_io.sequences import open_sequence
+
+    given = DetectedSource.completion_box
+
+    def turned_in_frame_1(self, crop_set, key):
+        b = given(self, crop_set, key)
+        return dataclasses.replace(b, yaw=b.yaw + np.pi) if key[0] == 1 else b
+
+    monkeypatch.setattr(DetectedSource, "completion_box", turned_in_frame_1)
+
+    drive = open_sequence("sim_00", sim_root)
+    base = dict(models=("template",), refine=RefineParams(icp_iterations=5, iterations=1), truth=False,
+                box_source=BoxSource("detected"))
+    plain = run_pose(drive, RunContext(tmp_path / "plain", progress=False), PoseConfig(**base), frames=[0, 1, 2]).rows
+    voted = run_pose(drive, RunContext(tmp_path / "voted", progress=False), PoseConfig(**base, track_heading=2),
+                     frames=[0, 1, 2]).rows
+    assert "track_heading" not in json.loads((tmp_path / "plain/pose.json").read_text())
+    assert json.loads((tmp_path / "voted/pose.json").read_text())["track_heading"] == 2
+    n_turned = 0
+    for m in ("partial", "template"):
+        a, b = plain[plain.model == m].reset_index(drop=True), voted[voted.model == m].reset_index(drop=True)
+        turn = track_heading_turns(a.frame, a.track_id, a.box_yaw, a.num_points, 2)
+        d = np.degrees(b.box_yaw - a.box_yaw)
+        np.testing.assert_allclose(np.abs((d + 180) % 360 - 180), np.where(turn, 180.0, 0.0), atol=1e-6)
+        np.testing.assert_allclose(b.heading_err_360, np.where(turn, 180.0 - a.heading_err_360, a.heading_err_360),
+                                   atol=1e-6)
+        assert (b.note.fillna("").str.contains("turned round by its track") == turn).all()
+        n_turned += int(turn.sum())
+    assert n_turned > 0
+    with pytest.raises(SettingError):
+        PoseConfig(track_heading=-1)

@@ -15,7 +15,8 @@
                        [--voxel 0.02] [--taus 0.02,0.05] [--min-hidden 20] [--no-mmd | --mmd-refs 200 |
                        --mmd-folder DIR] [--mmd-forms l1,l2] --out DIR
   harness pose         --seq S [data and box options, default --box-source estimated] [--model vpcnet,pcn,...,template]
-                       --out DIR   (refine each box fitted to the partial points with the completion)
+                       [--track-heading N] --out DIR   (refine each box fitted to the partial points with the
+                       completion; N: then turn boxes round where their track says so)
   harness follow       --seq S [--model vpcnet,...,template,template_fit] [--min-points 100] --out DIR
                        (move each crop's points inside its box, complete again: does the completion follow?)
   harness robustness   [--weights vpcnet,pcn@A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]

@@ -3,7 +3,8 @@
   harness pose --seq S [data options] [--box-source estimated|detected|...] [--model template,vpcnet,...]
                [--iterations 2] [--yaw-offsets -10,-5,0,5,10] [--no-flip] [--icp-iterations 20]
                [--max-corr 0.5] [--cap 0.5] [--z-dof] [--free-space-weight 1] [--free-space-cell 0.5]
-               [--free-space-margin 0.2] [--max-points 512] [--min-align-points 10] [--no-truth] --out DIR
+               [--free-space-margin 0.2] [--max-points 512] [--min-align-points 10] [--no-truth]
+               [--track-heading N] --out DIR
 
 ``harness/cli/__init__.py`` wires it in: ``add_pose_parser(sub)`` in ``build_parser`` and
 ``"pose": cmd_pose`` in ``main``. Bad input raises :class:`kitti_io.errors.DataError`, a bad setting the
@@ -53,6 +54,10 @@ def add_pose_parser(subparsers) -> argparse.ArgumentParser:
     p.add_argument("--min-align-points", type=int, default=d.min_align_points,
                    help=f"crops with fewer points keep the start box (default {d.min_align_points})")
     p.add_argument("--no-truth", action="store_true", help="simulated drives: leave out the true-shape row")
+    p.add_argument("--track-heading", type=int, default=0,
+                   help="then turn each row's box round where the other crops of its track at most this many frames "
+                        "away say so, weighted by point count (a tracker's orientation correction, "
+                        "harness.inputs.track_heading; no label read); default %(default)s: off")
     return p
 
 
@@ -78,7 +83,8 @@ def _pose_config(args):
                           free_space_cell_deg=args.free_space_cell, free_space_margin=args.free_space_margin,
                           max_points=args.max_points, min_align_points=args.min_align_points)
     return PoseConfig(models=models, preset=args.preset, box_source=box_source_of(args),
-                      classes=parse_classes(args.classes), refine=params, truth=not args.no_truth, batch=args.batch)
+                      classes=parse_classes(args.classes), refine=params, truth=not args.no_truth, batch=args.batch,
+                      track_heading=args.track_heading)
 
 
 def _run(names: list[str], ctx, cfg, frames):

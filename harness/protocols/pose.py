@@ -21,6 +21,10 @@ network, and on simulated drives ``truth`` (refined with the vehicle's true shap
 best any completion could do with this procedure). A model that estimates each crop's box itself before it
 completes (``NAME+rebox``, ``NAME+canon``: a method with ``boxes(crops)``) is not refined: its own box is its pose
 (a completion that already follows its points leaves the refinement nothing to correct).
+
+With ``track_heading`` (``--track-heading N``) every row's boxes are afterwards turned round where their track says
+so (:mod:`harness.inputs.track_heading`): the crops of a track within N frames vote by point count on which way
+the vehicle faces; the row's note says which were turned.
 """
 from __future__ import annotations
 
@@ -71,6 +75,9 @@ class PoseConfig:
         truth_points: the true shape is thinned (FPS) to this many points.
         batch: crops per network forward pass.
         template_points: points of the template car.
+        track_heading: when >= 1, every row's boxes are then turned round where the other crops of their track
+            within this many frames say so (:mod:`harness.inputs.track_heading`, a tracker's orientation
+            correction; no label is read); 0: off.
     """
 
     models: tuple[str, ...] = DEFAULT_MODELS
@@ -83,6 +90,7 @@ class PoseConfig:
     truth_points: int = 1024
     batch: int = COMPLETION.batch
     template_points: int = COMPLETION.template_points
+    track_heading: int = 0
 
     def __post_init__(self) -> None:
         """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (``models`` is ``--model`` on
@@ -99,12 +107,16 @@ class PoseConfig:
             v = getattr(self, name)
             if v < 1:
                 raise SettingError(f"{{}} must be >= 1, got {v}", name)
+        if self.track_heading < 0:
+            raise SettingError(f"{{}} must be >= 0, got {self.track_heading}", "track_heading")
 
     def to_dict(self) -> dict:
         d = asdict(self)
         d["box_source"] = self.box_source.settings()
         d["classes"] = list(self.classes)
         d["models"] = list(self.models)
+        if not self.track_heading:  # off: the manifests of runs made before the setting existed still match
+            d.pop("track_heading")
         return json.loads(json.dumps(d))  # tuples -> lists, as the manifest reads back
 
 
@@ -259,6 +271,16 @@ def _model_rows(name: str, inp: _PoseInputs, starts: dict, config: PoseConfig, c
     else:
         res = _refine_all(inp.cs, inp.keys, starts, _complete_many(name, inp, config, ctx), config.refine, name,
                           ctx.progress)
+    if config.track_heading:
+        from harness.inputs.track_heading import vote_track_headings
+
+        boxes, turned = vote_track_headings(inp.keys, [res[k][0] for k in inp.keys],
+                                            [len(inp.cs.crops[k].points) for k in inp.keys], config.track_heading)
+        for k, b, t in zip(inp.keys, boxes, turned):
+            if t:
+                diag = res[k][1]
+                res[k] = (b, {**diag, "note": "; ".join(x for x in (diag.get("note", ""), "turned round by its track")
+                                                        if x)})
     rows = [_row(inp.cs, k, name, res[k][0], starts[k], res[k][1]) for k in inp.keys]
     df = pd.DataFrame(rows, columns=pose_columns())
     write_csv(df, ctx.out / ROWS_DIR / f"{rows_stem(name)}.csv")
@@ -282,7 +304,8 @@ def _pose_summary(drive: Drive, ctx: RunContext, config: PoseConfig, inp: _PoseI
                     "refine": asdict(config.refine), "refine_description": config.refine.describe(),
                     "weights": {m: {"name": c.info.get("name"), "sha256": c.fingerprint}
                                 for m, c in inp.completers.items()},
-                    "has_truth": bool(inp.truths), "provenance": ctx.provenance(run_config)})
+                    "has_truth": bool(inp.truths), "track_heading": config.track_heading,
+                    "provenance": ctx.provenance(run_config)})
     return json.loads(json.dumps(summary, default=float))
 
 
