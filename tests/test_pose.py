@@ -261,13 +261,13 @@ def test_summary_gives_the_flipped_share_by_point_count():
 
 def test_the_track_heading_vote_turns_the_rows_boxes_its_tracks_say(sim_root, tmp_path, one_torch_thread,
                                                                      monkeypatch):
-    """The same run with and without --track-heading: every row's boxes are the plain run's, turned round exactly
-    where track_heading_turns of the plain boxes says (an independent call on the plain rows), noted per row. The
-    detected boxes of frame 1 are turned round first, so that its crops face against their tracks."""
+    """The same run with and without --track-heading: every row's boxes are the plain run's, turned by exactly the
+    quarter turns track_heading_quarters of the plain boxes gives (an independent call on the plain rows), noted per
+    row. The detected boxes of frame 1 are turned round first, so that its crops face against their tracks."""
     import dataclasses
 
     from harness.inputs.box_sources import DetectedSource
-    from harness.inputs.track_heading import track_heading_turns
+    from harness.inputs.track_heading import track_heading_quarters
     from kitti_io.sequences import open_sequence
 
     given = DetectedSource.completion_box
@@ -277,7 +277,6 @@ def test_the_track_heading_vote_turns_the_rows_boxes_its_tracks_say(sim_root, tm
         return dataclasses.replace(b, yaw=b.yaw + np.pi) if key[0] == 1 else b
 
     monkeypatch.setattr(DetectedSource, "completion_box", turned_in_frame_1)
-
     drive = open_sequence("sim_00", sim_root)
     base = dict(models=("template",), refine=RefineParams(icp_iterations=5, iterations=1), truth=False,
                 box_source=BoxSource("detected"))
@@ -289,13 +288,14 @@ def test_the_track_heading_vote_turns_the_rows_boxes_its_tracks_say(sim_root, tm
     n_turned = 0
     for m in ("partial", "template"):
         a, b = plain[plain.model == m].reset_index(drop=True), voted[voted.model == m].reset_index(drop=True)
-        turn = track_heading_turns(a.frame, a.track_id, a.box_yaw, a.num_points, 2)
-        d = np.degrees(b.box_yaw - a.box_yaw)
-        np.testing.assert_allclose(np.abs((d + 180) % 360 - 180), np.where(turn, 180.0, 0.0), atol=1e-6)
-        np.testing.assert_allclose(b.heading_err_360, np.where(turn, 180.0 - a.heading_err_360, a.heading_err_360),
-                                   atol=1e-6)
-        assert (b.note.fillna("").str.contains("turned round by its track") == turn).all()
-        n_turned += int(turn.sum())
+        q = track_heading_quarters(a.frame, a.track_id, a.box_yaw, a.num_points, 2)
+        d = np.degrees(b.box_yaw - a.box_yaw) - 90.0 * q
+        np.testing.assert_allclose(np.abs((d + 180) % 360 - 180), 0.0, atol=1e-6)
+        flipped = q == 2
+        np.testing.assert_allclose(b.heading_err_360[flipped], 180.0 - a.heading_err_360[flipped], atol=1e-6)
+        np.testing.assert_allclose(b.bev_iou[q == 0], a.bev_iou[q == 0], atol=1e-12)
+        assert (b.note.fillna("").str.contains("by its track") == (q > 0)).all()
+        n_turned += int((q > 0).sum())
     assert n_turned > 0
     with pytest.raises(SettingError):
         PoseConfig(track_heading=-1)

@@ -16,7 +16,7 @@
                        --mmd-folder DIR] [--mmd-forms l1,l2] --out DIR
   harness pose         --seq S [data and box options, default --box-source estimated] [--model vpcnet,pcn,...,template]
                        [--track-heading N] --out DIR   (refine each box fitted to the partial points with the
-                       completion; N: then turn boxes round where their track says so)
+                       completion; N: then turn boxes where their track says so)
   harness follow       --seq S [--model vpcnet,...,template,template_fit] [--min-points 100] --out DIR
                        (move each crop's points inside its box, complete again: does the completion follow?)
   harness robustness   [--weights vpcnet,pcn@A.pt,B.pt] [--shapes 50] [--points 1024] [--ratios 0.25,0.4,0.6,0.8]

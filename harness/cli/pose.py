@@ -55,8 +55,8 @@ def add_pose_parser(subparsers) -> argparse.ArgumentParser:
                    help=f"crops with fewer points keep the start box (default {d.min_align_points})")
     p.add_argument("--no-truth", action="store_true", help="simulated drives: leave out the true-shape row")
     p.add_argument("--track-heading", type=int, default=0,
-                   help="then turn each row's box round where the other crops of its track at most this many frames "
-                        "away say so, weighted by point count (a tracker's orientation correction, "
+                   help="then turn each row's box (by 90, 180 or 270 deg) where the other crops of its track at most "
+                        "this many frames away say so, weighted by point count (a tracker's orientation correction, "
                         "harness.inputs.track_heading; no label read); default %(default)s: off")
     return p
 

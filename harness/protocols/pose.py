@@ -22,9 +22,9 @@ best any completion could do with this procedure). A model that estimates each c
 completes (``NAME+rebox``, ``NAME+canon``: a method with ``boxes(crops)``) is not refined: its own box is its pose
 (a completion that already follows its points leaves the refinement nothing to correct).
 
-With ``track_heading`` (``--track-heading N``) every row's boxes are afterwards turned round where their track says
-so (:mod:`harness.inputs.track_heading`): the crops of a track within N frames vote by point count on which way
-the vehicle faces; the row's note says which were turned.
+With ``track_heading`` (``--track-heading N``) every row's boxes are afterwards turned where their track says so
+(:mod:`harness.inputs.track_heading`): the crops of a track within N frames vote by point count on which way the
+vehicle faces (a turn round, or a quarter turn for swapped axes); the row's note says which were turned.
 """
 from __future__ import annotations
 
@@ -75,8 +75,8 @@ class PoseConfig:
         truth_points: the true shape is thinned (FPS) to this many points.
         batch: crops per network forward pass.
         template_points: points of the template car.
-        track_heading: when >= 1, every row's boxes are then turned round where the other crops of their track
-            within this many frames say so (:mod:`harness.inputs.track_heading`, a tracker's orientation
+        track_heading: when >= 1, every row's boxes are then turned (by 90, 180 or 270 deg) where the other crops
+            of their track within this many frames say so (:mod:`harness.inputs.track_heading`, a tracker's orientation
             correction; no label is read); 0: off.
     """
 
@@ -274,13 +274,12 @@ def _model_rows(name: str, inp: _PoseInputs, starts: dict, config: PoseConfig, c
     if config.track_heading:
         from harness.inputs.track_heading import vote_track_headings
 
-        boxes, turned = vote_track_headings(inp.keys, [res[k][0] for k in inp.keys],
-                                            [len(inp.cs.crops[k].points) for k in inp.keys], config.track_heading)
-        for k, b, t in zip(inp.keys, boxes, turned):
-            if t:
-                diag = res[k][1]
-                res[k] = (b, {**diag, "note": "; ".join(x for x in (diag.get("note", ""), "turned round by its track")
-                                                        if x)})
+        boxes, quarters = vote_track_headings(inp.keys, [res[k][0] for k in inp.keys],
+                                              [len(inp.cs.crops[k].points) for k in inp.keys], config.track_heading)
+        for k, b, q in zip(inp.keys, boxes, quarters):
+            if q:
+                diag, said = res[k][1], f"turned by {90 * int(q)} deg by its track"
+                res[k] = (b, {**diag, "note": "; ".join(x for x in (diag.get("note", ""), said) if x)})
     rows = [_row(inp.cs, k, name, res[k][0], starts[k], res[k][1]) for k in inp.keys]
     df = pd.DataFrame(rows, columns=pose_columns())
     write_csv(df, ctx.out / ROWS_DIR / f"{rows_stem(name)}.csv")

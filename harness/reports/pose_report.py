@@ -220,9 +220,10 @@ def write_pose_report(out: Path, rows: pd.DataFrame, summary: dict) -> None:
               "## Settings", "",
               f"- Start boxes: {summary.get('box_source_description', '')}.",
               f"- Refinement: {summary.get('refine_description', '')}.",
-              *([f"- Track heading vote: every row's boxes then turned round where the other crops of their track "
-                 f"within {summary['track_heading']} frames say so, each voting with its point count up to 500 "
-                 "(harness.inputs.track_heading; no label read)."] if summary.get("track_heading") else []),
+              *([f"- Track heading vote: every row's boxes then turned (by 90, 180 or 270 deg) where the other "
+                 f"crops of their track within {summary['track_heading']} frames say so, each voting with its point "
+                 "count up to 500 (harness.inputs.track_heading; no label read)."]
+                if summary.get("track_heading") else []),
               "- The criterion uses no label. Parameters were chosen on sim_00 only.",
               "- Heading mod 360 counts a car facing backwards as 180 deg off; heading mod 180 removes that "
               "ambiguity. Centre xy: bottom-centre distance in the ground plane; centre 3D: distance of the "
