@@ -83,7 +83,7 @@ def main(argv=None) -> int:
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     box_net, box_info = load_box_net(args.box_net)
-    args.mirror = args.mirror or box_info["mirror"]
+    mirror = args.mirror or box_info["mirror"]
     parts, gts, shapes = val_partials(args.samples, split=args.split)
     draw = BoxErrorDraw(str(TABLES_DIR / TABLE_OF[args.box_error]), **DRAW_OF[args.box_error])
     err = draw_box_errors(np.random.default_rng(args.seed), len(parts), draw)
@@ -95,7 +95,7 @@ def main(argv=None) -> int:
         for cond, (clouds, truth) in conditions.items():
             runs = {label: complete_canonical(model, clouds)}
             if label in args.canon:
-                runs[label + CANON], pred = canon_complete(model, box_net, clouds, args.mirror)
+                runs[label + CANON], pred = canon_complete(model, box_net, clouds, mirror)
                 target = box_targets(*err) if cond == "moved" else box_targets(np.zeros(len(clouds)),
                                                                               np.ones(len(clouds)),
                                                                               np.zeros((len(clouds), 3)))
@@ -124,7 +124,7 @@ def main(argv=None) -> int:
                            "hi": ci.hi})
     config = {"weights": {k: {"path": v, "sha256": file_sha256(v)} for k, v in weights.items()},
               "box_net": box_info, "canon": args.canon, "samples": len(parts), "split": args.split,
-              "box_error": args.box_error, "seed": args.seed, "mirror": args.mirror}
+              "box_error": args.box_error, "seed": args.seed, "mirror": mirror}
     prov = provenance(config)
     atomic_write_json(out / "table.json", {"table": table, "ratios": ratios, "corrector": corrector, **prov})
     md = [f"# CD-L1 with and without the learned box corrector (+canon), {args.split} split", "",

@@ -40,6 +40,43 @@ def object_sample() -> Path:
     return KITTI_SAMPLE
 
 
+@pytest.fixture
+def constant_corrector():
+    """``write(path, change, name="stub")``: save a box corrector (``vpcnet.box_net``, small layers) that says
+    ``change`` = (dyaw, scale, shift (3,)) for any input: zero weights, the answer in the last layer's bias, the
+    turn-round logit +-30 (surely turned round or not, as ``change``'s turn says)."""
+    import json
+
+    import torch
+
+    from vpcnet.box_net import BoxNet, BoxNetConfig, box_targets
+
+    small = BoxNetConfig(mlp1=(8, 16), mlp2=(16, 32), fc=(16,))
+
+    def write(path, change, name: str = "stub") -> None:
+        net = BoxNet(small)
+        t = box_targets(np.array([change[0]]), np.array([change[1]]), np.array([change[2]]))[0].clone()
+        t[0] = 30.0 if t[0] > 0.5 else -30.0
+        with torch.no_grad():
+            net.out.bias.copy_(t)
+        torch.save({"model": net.state_dict(), "model_config": json.dumps(small.to_dict()), "name": name}, path)
+
+    return write
+
+
+@pytest.fixture
+def tiny_canon_partials(tmp_path_factory, monkeypatch):
+    """``scripts/canon_cd.py``'s procedural partials (used by its tests and by ``scripts/corrector_turns.py``) drawn
+    from a tiny split, in a data cache of the session's."""
+    import canon_cd
+    from vpcnet.data import DataConfig
+
+    tiny = DataConfig(n_train=4, n_val=2, n_test=2, gt_points=2048, depth_views=2, lidar_views=2)
+    monkeypatch.setenv("VPC_DATA_CACHE", str(tmp_path_factory.getbasetemp() / "data_cache"))
+    real = canon_cd.val_partials
+    monkeypatch.setattr(canon_cd, "val_partials", lambda n, split="val": real(n, split=split, data=tiny))
+
+
 # Standard KITTI axes: camera x = -velodyne y, camera y = -velodyne z, camera z = velodyne x.
 VELO_TO_CAM_ROT = np.array([[0.0, -1.0, 0.0], [0.0, 0.0, -1.0], [1.0, 0.0, 0.0]])
 

@@ -81,17 +81,7 @@ def test_targets_decode_and_loss():
     assert float(box_loss(off, t)["shift"]) == pytest.approx(0.1, abs=1e-6)
 
 
-def _stub(path, change) -> None:
-    """A corrector that says ``change`` = (dyaw, scale, shift) for any input: zero weights, the answer in the bias."""
-    net = BoxNet(SMALL)
-    t = box_targets(np.array([change[0]]), np.array([change[1]]), np.array([change[2]]))[0].clone()
-    t[0] = 30.0 if t[0] > 0.5 else -30.0
-    with torch.no_grad():
-        net.out.bias.copy_(t)
-    torch.save({"model": net.state_dict(), "model_config": json.dumps(SMALL.to_dict()), "name": "stub"}, path)
-
-
-def test_canon_moves_a_wrong_box_back_onto_the_label(tmp_path):
+def test_canon_moves_a_wrong_box_back_onto_the_label(tmp_path, constant_corrector):
     """The points of a car in its labelled box, seen in a wrong box; a corrector that knows the wrong box's change
     gives back the label, and the base network completes in it (its completion mapped to the wrong box's frame)."""
     from harness.completion.methods import CanonMethod
@@ -99,7 +89,7 @@ def test_canon_moves_a_wrong_box_back_onto_the_label(tmp_path):
     k = 4.6 / LABEL.l  # the change scales the box as a whole (the draw's length ratio), so the wrong box is LABEL x k
     wrong = Box(x=12.3, y=-2.8, z=-1.75, l=4.6, w=LABEL.w * k, h=LABEL.h * k, yaw=0.4 + np.pi - 0.12)
     change = box_change(LABEL, wrong)
-    _stub(tmp_path / "stub.pt", change)
+    constant_corrector(tmp_path / "stub.pt", change)
     rng = np.random.default_rng(0)
     crop = from_canonical(rng.uniform([-0.5, 0.0, -0.2], [0.5, 0.35, 0.2], (400, 3)), LABEL)
     base = make_completer("template")
@@ -183,7 +173,7 @@ def test_mirror_average_undoes_the_mirror_of_a_change():
     assert abs(float(same[1, 1])) == pytest.approx(np.pi / 2, abs=1e-9)
 
 
-def test_a_corrector_of_ones_own_by_name_and_the_mirror_flag_its_file_carries(tmp_path):
+def test_a_corrector_of_ones_own_by_name_and_the_mirror_flag_its_file_carries(tmp_path, constant_corrector):
     """``NAME+canon@WEIGHTS`` uses that file; a file saying ``mirror`` merges each answer with the mirrored crop's,
     which for a corrector that says the same for every input keeps only the change's symmetric part: no turn
     (below 90 deg) and no cross shift."""
@@ -193,7 +183,7 @@ def test_a_corrector_of_ones_own_by_name_and_the_mirror_flag_its_file_carries(tm
     from kitti_io.errors import DataError
 
     change = (0.2, 1.1, np.array([0.05, 0.02, 0.04]))
-    _stub(tmp_path / "plain.pt", change)
+    constant_corrector(tmp_path / "plain.pt", change)
     state = torch.load(tmp_path / "plain.pt", weights_only=True)
     torch.save({**state, "mirror": True}, tmp_path / "mirror.pt")
     rng = np.random.default_rng(3)

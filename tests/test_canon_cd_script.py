@@ -5,30 +5,15 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
 import canon_cd
-from vpcnet.box_net import BoxNet, BoxNetConfig
-from vpcnet.data import DataConfig
 from vpcnet.weights import shipped_path
 
-TINY = DataConfig(n_train=4, n_val=2, n_test=2, gt_points=2048, depth_views=2, lidar_views=2)
-SMALL = BoxNetConfig(mlp1=(8, 16), mlp2=(16, 32), fc=(16,))
+pytestmark = pytest.mark.usefixtures("tiny_canon_partials")
 
 
-@pytest.fixture(autouse=True)
-def data_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("VPC_DATA_CACHE", str(tmp_path_factory.getbasetemp() / "data_cache"))
-    real = canon_cd.val_partials
-    monkeypatch.setattr(canon_cd, "val_partials", lambda n, split="val": real(n, split=split, data=TINY))
-
-
-def test_an_identity_corrector_changes_nothing(tmp_path):
-    net = BoxNet(SMALL)
-    with torch.no_grad():
-        net.out.bias[0] = -30.0  # surely not turned round; every other output 0: the box is right
-    state = {"model": net.state_dict(), "model_config": json.dumps(SMALL.to_dict()), "name": "id"}
-    torch.save(state, tmp_path / "id.pt")
+def test_an_identity_corrector_changes_nothing(tmp_path, constant_corrector):
+    constant_corrector(tmp_path / "id.pt", (0.0, 1.0, np.zeros(3)), "id")  # the box is right, surely not turned
     assert canon_cd.main(["--weights", f"pcn={shipped_path('pcn', 'cpu')}", "--canon", "pcn", "--box-net",
                           str(tmp_path / "id.pt"), "--ratio", "pcn+canon=pcn", "--samples", "6",
                           "--out", str(tmp_path / "out")]) == 0

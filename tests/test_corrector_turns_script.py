@@ -5,36 +5,15 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-import torch
 
-import canon_cd
 import corrector_turns
-from vpcnet.box_net import BoxNet, BoxNetConfig, box_targets
-from vpcnet.data import DataConfig
 
-TINY = DataConfig(n_train=4, n_val=2, n_test=2, gt_points=2048, depth_views=2, lidar_views=2)
-SMALL = BoxNetConfig(mlp1=(8, 16), mlp2=(16, 32), fc=(16,))
+pytestmark = pytest.mark.usefixtures("tiny_canon_partials")
 
 
-@pytest.fixture(autouse=True)
-def data_cache(tmp_path_factory, monkeypatch):
-    monkeypatch.setenv("VPC_DATA_CACHE", str(tmp_path_factory.getbasetemp() / "data_cache"))
-    real = canon_cd.val_partials
-    monkeypatch.setattr(canon_cd, "val_partials", lambda n, split="val": real(n, split=split, data=TINY))
-
-
-def _constant(path, turn_deg: float) -> None:
-    net = BoxNet(SMALL)
-    t = box_targets(np.array([np.radians(turn_deg)]), np.ones(1), np.zeros((1, 3)))[0].clone()
-    t[0] = -30.0  # surely not turned round
-    with torch.no_grad():
-        net.out.bias.copy_(t)
-    torch.save({"model": net.state_dict(), "model_config": json.dumps(SMALL.to_dict()), "name": "c"}, path)
-
-
-def test_known_answers(tmp_path):
-    _constant(tmp_path / "zero.pt", 0.0)
-    _constant(tmp_path / "thirty.pt", 30.0)
+def test_known_answers(tmp_path, constant_corrector):
+    constant_corrector(tmp_path / "zero.pt", (0.0, 1.0, np.zeros(3)))
+    constant_corrector(tmp_path / "thirty.pt", (np.radians(30.0), 1.0, np.zeros(3)))
     assert corrector_turns.main(["--box-net", f"zero={tmp_path / 'zero.pt'}", "--box-net",
                                  f"thirty={tmp_path / 'thirty.pt'}", "--turns", "0,30,100,200", "--samples", "4",
                                  "--out", str(tmp_path / "out")]) == 0

@@ -193,6 +193,7 @@ def _by_points(summary: dict) -> pd.DataFrame:
 
 def write_pose_report(out: Path, rows: pd.DataFrame, summary: dict) -> None:
     """``out/summary.json`` and ``out/summary.md`` (headline first)."""
+    from harness.inputs.track_heading import FULL_POINTS
     from harness.reports.summary_verdicts import pose_verdict_lines, pose_verdicts
 
     out = Path(out)
@@ -222,7 +223,7 @@ def write_pose_report(out: Path, rows: pd.DataFrame, summary: dict) -> None:
               f"- Refinement: {summary.get('refine_description', '')}.",
               *([f"- Track heading vote: every row's boxes then turned (by 90, 180 or 270 deg) where the other "
                  f"crops of their track within {summary['track_heading']} frames say so, each voting with its point "
-                 "count up to 500 (harness.inputs.track_heading; no label read)."]
+                 f"count up to {FULL_POINTS} (harness.inputs.track_heading; no label read)."]
                 if summary.get("track_heading") else []),
               "- The criterion uses no label. Parameters were chosen on sim_00 only.",
               "- Heading mod 360 counts a car facing backwards as 180 deg off; heading mod 180 removes that "
