@@ -234,6 +234,9 @@ SLOW_TESTS = {
     "test_canon_cd_script.py::test_an_identity_corrector_changes_nothing": "completes 24 partials (2 s)",
     "test_corrector_turns_script.py::test_known_answers": "builds a split, 32 corrector answers (1 s)",
     "test_pose.py::test_the_track_heading_vote_turns_the_rows_boxes_its_tracks_say": "two pose runs (2 s)",
+    "test_tracked_source.py::test_tracked_boxes_are_the_detected_boxes_corrected_then_voted_along_their_tracks":
+        "simulates 4 frames (10 s)",
+    "test_tracked_source.py::test_a_registration_run_completes_in_the_tracked_boxes": "two registration runs (2 s)",
 }
 # The long tail, 0.5-1.5 s each, left out so that the quick loop stays under a minute on a loaded machine. The
 # quick loop keeps one registration run (test_pairs_errors_and_notes), the resume test, the executor's order

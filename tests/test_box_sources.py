@@ -21,14 +21,15 @@ REPO = Path(__file__).resolve().parents[1]
 
 
 def test_the_registry_holds_one_class_per_source_in_the_cli_order():
-    assert BOX_SOURCES == ("gt", "noisy", "estimated", "detected") == tuple(SOURCES)
+    assert BOX_SOURCES == ("gt", "noisy", "estimated", "detected", "tracked") == tuple(SOURCES)
     bs = box_sources
-    assert [SOURCES[n] for n in BOX_SOURCES] == [bs.GtSource, bs.NoisySource, bs.EstimatedSource, bs.DetectedSource]
+    assert [SOURCES[n] for n in BOX_SOURCES] == [bs.GtSource, bs.NoisySource, bs.EstimatedSource, bs.DetectedSource,
+                                                 bs.TrackedSource]
     for name, cls in SOURCES.items():
         assert issubclass(cls, box_sources.Source) and cls.name == name and source_class(name) is cls
         assert isinstance(BoxSource(name).source, cls)
     assert [n for n, c in SOURCES.items() if c.labelled] == ["gt"]
-    assert [n for n, c in SOURCES.items() if c.cuts_crops] == ["detected"]
+    assert [n for n, c in SOURCES.items() if c.cuts_crops] == ["detected", "tracked"]
     with pytest.raises(SettingError, match="unknown name 'lidar'"):
         source_class("lidar")
     with pytest.raises(ValueError, match="registered already"):
@@ -58,8 +59,9 @@ def test_each_source_makes_its_box_and_describes_itself():
     noisy = BoxSource("noisy", 0.2, 5.0, 1).box_for(pts, label, 3, 7)
     assert noisy == box_sources.noisy_box(label, 0.2, 5.0, np.random.default_rng([1, 3, 7]))
     assert BoxSource("estimated").box_for(pts, label, 3, 7) == box_sources.estimate_box(pts, label)
-    with pytest.raises(ValueError, match="CropSet.completion_box"):
-        BoxSource("detected").box_for(pts, label, 3, 7)
+    for name in ("detected", "tracked"):
+        with pytest.raises(ValueError, match="CropSet.completion_box"):
+            BoxSource(name).box_for(pts, label, 3, 7)
     for name in BOX_SOURCES:
         bs = BoxSource(name)
         assert bs.describe() and SOURCES[name].caveat(bs.settings()).startswith("Completions were made in")
@@ -76,7 +78,9 @@ def test_recorded_settings_are_read_through_the_registry():
 
 def test_the_cli_lists_the_registry():
     text = box_sources.choices_text()
-    assert text.startswith("gt, noisy, estimated, or detected (crops and boxes from a detector")
+    assert text.startswith("gt, noisy, estimated, detected (crops and boxes from a detector")
+    assert text.endswith(", or tracked (the detected crops, each box corrected by the learned box corrector and "
+                         "turned where its track's vote says: a detector, a box refiner and a tracker, no label read)")
 
 
 def _name_comparisons(tree: ast.AST) -> list[int]:

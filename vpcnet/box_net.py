@@ -45,7 +45,8 @@ from .data import DataConfig, SplitData, load_split
 from .layers import PointMLP, masked_max, pad_batch, widths
 
 __all__ = ["BoxNetConfig", "BoxNet", "BoxTrainConfig", "box_targets", "box_loss", "train_box_net",
-           "export_box_net", "load_box_net", "predict_box_changes", "mirror_average", "SHIPPED_BOX_NET"]
+           "export_box_net", "load_box_net", "predict_box_changes", "correct_boxes", "mirror_average",
+           "SHIPPED_BOX_NET"]
 
 SHIPPED_BOX_NET = Path(__file__).resolve().parent / "weights" / "boxnet_cpu.pt"
 
@@ -399,3 +400,16 @@ def predict_box_changes(model: BoxNet, clouds: list[np.ndarray], max_input: int 
         dyaw[ids], scale[ids], shift[ids], p[ids] = d, s, t, pf
     return dyaw, scale, shift, p
 
+
+
+def correct_boxes(model: BoxNet, crops, mirror: bool = False, min_points: int = 0) -> list:
+    """Each crop's box moved to where the corrector says its vehicle sits: K pairs (points (N_i, >=3) velodyne
+    frame, :class:`kitti_io.boxes.Box`) in, K boxes out (:func:`kitti_io.canonical.box_with_change` of the
+    :func:`predict_box_changes` answer for the points in the box's canonical frame). Crops with fewer than
+    ``min_points`` points keep their box; ``mirror`` as in :func:`predict_box_changes`."""
+    from kitti_io.canonical import box_with_change, to_canonical
+
+    crops = list(crops)
+    dyaw, scale, shift, _ = predict_box_changes(model, [to_canonical(p, b) for p, b in crops], mirror=mirror)
+    return [b if len(p) < min_points else box_with_change(b, a, s, t)
+            for (p, b), a, s, t in zip(crops, dyaw, scale, shift)]

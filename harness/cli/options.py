@@ -95,7 +95,7 @@ def _model_options(p: argparse.ArgumentParser, models: tuple[str, ...] | None) -
 
 
 def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
-    """--box-source and the options of the noisy, estimated and detected sources (:func:`data_options`)."""
+    """--box-source and the options of the noisy, estimated, detected and tracked sources (:func:`data_options`)."""
     from harness.inputs.box_sources import choices_text
 
     p.add_argument("--box-source", default=box_source,
@@ -123,6 +123,12 @@ def _box_options(p: argparse.ArgumentParser, box_source: str) -> None:
                    help="detected: the region is enlarged by this on every side, metres (default %(default)g)")
     p.add_argument("--detect-seed", type=int, default=dp.seed,
                    help="detected: seed of the region offsets (default %(default)s)")
+    p.add_argument("--box-corrector", default=field_default(BoxSource, "corrector"), metavar="WEIGHTS",
+                   help="tracked: the box corrector's weights file (vpcnet export-box; default: the shipped "
+                        "vpcnet/weights/boxnet_cpu.pt)")
+    p.add_argument("--track-window", type=int, default=field_default(BoxSource, "track_window"), metavar="N",
+                   help="tracked: the crops of a track at most N frames away vote on which way each box faces "
+                        "(default %(default)s, chosen on the validation drive sim_01)")
 
 
 def box_source_of(args):
@@ -130,7 +136,7 @@ def box_source_of(args):
 
     Raises:
         SettingError: an unknown ``--box-source``, negative ``--noise-xy`` / ``--noise-yaw`` (checked by
-            :class:`~harness.inputs.box_sources.BoxSource`), a bad ``--detect-*``
+            :class:`~harness.inputs.box_sources.BoxSource`), ``--track-window`` under 1, a bad ``--detect-*``
             (:class:`harness.inputs.detection.DetectionParams`),
             in that order.
     """
@@ -139,7 +145,8 @@ def box_source_of(args):
     from harness.inputs.box_sources import BoxSource
     from harness.inputs.detection import DetectionParams
 
-    bs = BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior)
+    bs = BoxSource(args.box_source, args.noise_xy, args.noise_yaw, args.noise_seed, args.heading_prior,
+                   corrector=args.box_corrector, track_window=args.track_window)
     return dataclasses.replace(bs, detection=DetectionParams(
         margin_m=args.detect_margin, offset_m=args.detect_offset, yaw_offset_deg=args.detect_yaw,
         seed=args.detect_seed))

@@ -331,14 +331,9 @@ class CanonMethod(_BoxedMethod):
 
     def boxes(self, crops) -> list[Box]:
         """The corrected box of each crop (K pairs (points (N_i, >=3) velodyne frame, box))."""
-        from kitti_io.canonical import box_with_change, to_canonical
-        from vpcnet.box_net import predict_box_changes
+        from vpcnet.box_net import correct_boxes
 
-        crops = list(crops)
-        dyaw, scale, shift, _ = predict_box_changes(self.net, [to_canonical(p, b) for p, b in crops],
-                                                    mirror=self.mirror)
-        return [b if len(p) < self.min_points else box_with_change(b, a, s, t)
-                for (p, b), a, s, t in zip(crops, dyaw, scale, shift)]
+        return correct_boxes(self.net, crops, mirror=self.mirror, min_points=self.min_points)
 
 
 # ------------------------------------------------------------------------------------------- files

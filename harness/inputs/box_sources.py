@@ -22,6 +22,13 @@ much of the gain that is:
   the crops (:meth:`harness.inputs.crops.CropSet.completion_box`), not from :meth:`BoxSource.box_for`. The
   headline numbers of the downstream tables use this source; ``gt``, ``noisy`` and ``estimated`` are
   the labelled variants.
+- ``tracked``: the ``detected`` crops, each box then corrected by the learned box corrector
+  (:func:`vpcnet.box_net.correct_boxes`; the shipped ``vpcnet/weights/boxnet_cpu.pt`` or one's own file) and
+  turned by a quarter or half turn where the other crops of its track within ``track_window`` frames vote so
+  (:mod:`harness.inputs.track_heading`): what a detector, a box refiner and a tracker's orientation correction
+  give, with no label read. Its boxes are made for the whole crop set at once (the vote needs the track), so
+  every model completes in the same boxes: ``pcn+align`` here is ``pcn+canon+align`` with the track's vote, and
+  the templates complete in the same corrected boxes, so the comparison stays like for like.
 
 Each source is a class (:class:`GtSource`, :class:`NoisySource`, :class:`EstimatedSource`,
 :class:`DetectedSource`, subclasses of :class:`Source`) in the registry :data:`SOURCES` (name -> class,
@@ -38,8 +45,10 @@ and methods and never compares a source's name; code that reads a recorded summa
 """
 from __future__ import annotations
 
+import functools
 import json
 from dataclasses import dataclass, field, fields
+from pathlib import Path
 from typing import ClassVar
 
 import numpy as np
@@ -50,8 +59,8 @@ from kitti_io.boxes import Box
 from kitti_io.errors import SettingError
 
 __all__ = ["BOX_SOURCES", "SOURCES", "BoxSource", "Source", "GtSource", "NoisySource", "EstimatedSource",
-           "DetectedSource", "register", "source_class", "source_of", "is_labelled", "choices_text", "noisy_box",
-           "config_dict", "min_area_rectangle", "lshape_angle", "estimate_box"]
+           "DetectedSource", "TrackedSource", "register", "source_class", "source_of", "is_labelled", "choices_text",
+           "noisy_box", "config_dict", "min_area_rectangle", "lshape_angle", "estimate_box"]
 
 #: name -> class of every box source, in the order the command line and ``--compare`` list them.
 SOURCES: dict[str, type[Source]] = {}
@@ -83,6 +92,8 @@ class Source:
     cuts_crops: ClassVar[bool] = False
     #: what ``--box-source``'s help says of it after its name ('' for nothing).
     cli_help: ClassVar[str] = ""
+    #: ``harness registration --compare`` runs it (:func:`harness.protocols.compare.compare_variants`).
+    in_compare: ClassVar[bool] = True
 
     @classmethod
     def of(cls, box_source: BoxSource) -> Source:
@@ -256,6 +267,107 @@ class DetectedSource(Source):
                 "errors here measure shapes, not the label.")
 
 
+@functools.lru_cache(maxsize=8)
+def _corrector_identity(path: str, mtime_ns: int, size: int) -> dict:
+    """``{"name", "sha256"}`` of a box corrector's weights file (cached by path, time and size: settings are asked
+    for often and the file's hash is what keys the completion cache)."""
+    from kitti_io.provenance import file_sha256
+
+    return {"name": Path(path).stem, "sha256": file_sha256(path)}
+
+
+@register
+@dataclass(frozen=True)
+class TrackedSource(DetectedSource):
+    """``tracked``: the ``detected`` crops; each box corrected by a learned box corrector, then oriented by its
+    track's vote (module docstring)."""
+
+    name: ClassVar[str] = "tracked"
+    cli_help: ClassVar[str] = ("the detected crops, each box corrected by the learned box corrector and turned "
+                               "where its track's vote says: a detector, a box refiner and a tracker, no label read")
+    #: not a step of ``--compare``'s ladder (gt, noisy, estimated, detected: each one less of the label); this
+    #: source is the detected one after two label-free corrections, run on its own.
+    in_compare: ClassVar[bool] = False
+    corrector: str
+    track_window: int
+
+    @property
+    def corrector_path(self) -> Path:
+        """The corrector's weights file: ``corrector``, or the shipped one where it is ''."""
+        from vpcnet.box_net import SHIPPED_BOX_NET
+
+        return Path(self.corrector) if self.corrector else SHIPPED_BOX_NET
+
+    def corrector_identity(self) -> dict:
+        """``{"name", "sha256"}`` of the corrector's file.
+
+        Raises:
+            kitti_io.errors.DataError: the file is missing.
+        """
+        from kitti_io.errors import DataError
+
+        p = self.corrector_path
+        if not p.is_file():
+            raise DataError(p, "box corrector weights file not found (--box-corrector)")
+        st = p.stat()
+        return _corrector_identity(str(p), st.st_mtime_ns, st.st_size)
+
+    def settings(self) -> dict:
+        from harness.completion.pose_refine import RefineParams
+
+        return {**super().settings(), "corrector": self.corrector_identity(),
+                "min_points": RefineParams().min_align_points, "track_window": self.track_window}
+
+    def describe(self) -> str:
+        from harness.completion.pose_refine import RefineParams
+
+        c = self.corrector_identity()
+        return (super().describe() + f"; each box then corrected by the box corrector {c['name']} "
+                f"(sha256 {c['sha256'][:12]}; crops under {RefineParams().min_align_points} points keep theirs) and "
+                f"turned where the other crops of its track within {self.track_window} frames vote so (each weighted "
+                "by its point count; no label read)")
+
+    def completion_box(self, crop_set, key: tuple[int, int]) -> Box:
+        """The crop's corrected and voted box; the boxes of the whole set are made on the first call
+        (:meth:`track_boxes`) and kept in ``crop_set.source_boxes``."""
+        if key not in crop_set.detections:
+            raise ValueError("the crops were not cut with the tracked box source; pass box_source to load_crops")
+        tag = json.dumps(self.settings(), sort_keys=True)
+        if tag not in crop_set.source_boxes:
+            crop_set.source_boxes[tag] = self.track_boxes(crop_set)
+        return crop_set.source_boxes[tag][key]
+
+    def track_boxes(self, crop_set) -> dict:
+        """(frame, track_id) -> the box of every crop of ``crop_set``: its detected box corrected
+        (:func:`vpcnet.box_net.correct_boxes`, crops under ``RefineParams.min_align_points`` points keep theirs),
+        then turned by the vote of its track (:func:`harness.inputs.track_heading.vote_track_headings`)."""
+        from harness.completion.pose_refine import RefineParams
+        from harness.inputs.track_heading import vote_track_headings
+        from vpcnet.box_net import correct_boxes, load_box_net
+
+        keys = sorted(crop_set.detections)
+        net, info = load_box_net(self.corrector_path)
+        crops = [(crop_set.crops[k].points[:, :3], crop_set.detections[k].box) for k in keys]
+        corrected = correct_boxes(net, crops, mirror=info["mirror"], min_points=RefineParams().min_align_points)
+        voted, _ = vote_track_headings(keys, corrected, [len(p) for p, _ in crops], self.track_window)
+        return dict(zip(keys, voted))
+
+    @staticmethod
+    def caveat(recorded: dict) -> str:
+        c = recorded.get("corrector") or {}
+        return (DetectedSource.caveat(recorded) + f" Each detected box was then **corrected by the learned box "
+                f"corrector** {c.get('name', '?')} (sha256 {str(c.get('sha256', '?'))[:12]}; crops under "
+                f"{recorded.get('min_points', '?')} points keep theirs) and **turned where its track's vote said "
+                f"so** (the other crops of the track within {recorded.get('track_window', '?')} frames, weighted by "
+                "point count; harness.inputs.track_heading). Neither step reads a label, and every model, the "
+                "templates too, completes in these same boxes.")
+
+    @staticmethod
+    def pose_caveat(recorded: dict) -> str | None:
+        return ("The start boxes are already the corrector's, voted along their tracks: `partial` is that box, and a "
+                "`+canon` model corrects it a second time.")
+
+
 #: the names of :data:`SOURCES`, in its order.
 BOX_SOURCES = tuple(SOURCES)
 
@@ -295,14 +407,17 @@ class BoxSource:
     """Settings of the box a completion is made in; each question goes to the class of ``name`` (:attr:`source`).
 
     Attributes:
-        name: a name of :data:`SOURCES`: 'gt', 'noisy', 'estimated' or 'detected'.
+        name: a name of :data:`SOURCES`: 'gt', 'noisy', 'estimated', 'detected' or 'tracked'.
         sigma_xy: noisy: standard deviation of the x and y offsets, metres.
         sigma_yaw_deg: noisy: standard deviation of the yaw offset, degrees.
         seed: noisy: base seed; crop (frame, track_id) draws from ``default_rng([seed, frame, track_id])``.
         heading_prior: estimated: resolve the 180-degree heading ambiguity of the fitted box towards the
             labelled heading; detected: towards the region's (the detector's) heading (off by default:
             the ambiguity is kept, see :func:`estimate_box`).
-        detection: detected: the pipeline's settings (:class:`harness.inputs.detection.DetectionParams`).
+        detection: detected and tracked: the pipeline's settings (:class:`harness.inputs.detection.DetectionParams`).
+        corrector: tracked: the box corrector's weights file ('' for the shipped ``vpcnet/weights/boxnet_cpu.pt``).
+        track_window: tracked: the crops of a track at most this many frames away vote on each box's heading
+            (>= 1; 20 was chosen on the validation drive sim_01 by rule (5) of docs/results.md).
     """
 
     name: str = "gt"
@@ -311,13 +426,17 @@ class BoxSource:
     seed: int = 0
     heading_prior: bool = False
     detection: DetectionParams = field(default_factory=DetectionParams)
+    corrector: str = ""
+    track_window: int = 20
 
     def __post_init__(self) -> None:
         """Raises :class:`kitti_io.errors.SettingError` naming the bad setting (as ``--box-source``,
-        ``--noise-xy`` and ``--noise-yaw`` on the command line)."""
+        ``--noise-xy``, ``--noise-yaw`` and ``--track-window`` on the command line)."""
         source_class(self.name)
         if self.sigma_xy < 0 or self.sigma_yaw_deg < 0:
             raise SettingError("{} and {} must be >= 0", "sigma_xy=noise_xy", "sigma_yaw_deg=noise_yaw")
+        if not self.track_window >= 1:
+            raise SettingError(f"{{}} must be >= 1, got {self.track_window}", "track_window")
 
     @property
     def source(self) -> Source:

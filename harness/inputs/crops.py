@@ -40,6 +40,8 @@ class CropSet:
         detections: (frame, track_id) -> :class:`harness.inputs.detection.Detection`, only when the crops were
             cut by a source of their own (``detected``; empty otherwise).
         box_source: the source the crops were cut by (None: labelled crops).
+        source_boxes: the boxes a source makes for the whole set at once (``tracked``, whose boxes need their
+            tracks): its settings as sorted JSON -> (frame, track_id) -> box; filled on first use.
     """
 
     crops: dict[tuple[int, int], Crop]
@@ -48,6 +50,7 @@ class CropSet:
     frames: list[int]
     detections: dict = field(default_factory=dict)
     box_source: object = None
+    source_boxes: dict = field(default_factory=dict)
 
     def completion_box(self, key: tuple[int, int], box_source) -> Box:
         """The box crop ``key`` = (frame, track_id) is completed in under ``box_source``

@@ -23,7 +23,7 @@ import dataclasses
 from pathlib import Path
 
 from harness.completion.completer import completer_for
-from harness.inputs.box_sources import BOX_SOURCES
+from harness.inputs.box_sources import SOURCES
 from harness.inputs.crops import load_crops, require_pairs
 from harness.metrics.registration_stats import compare_completed
 from harness.protocols.registration import RegistrationConfig, RegistrationResult, run_registration
@@ -43,7 +43,7 @@ def compare_variants(config: RegistrationConfig) -> list[tuple[str, Registration
     models = [config.model] + (["template"] if config.model != "template" else [])
     out = []
     for model in models:
-        for name in BOX_SOURCES:
+        for name in [n for n, cls in SOURCES.items() if cls.in_compare]:
             label = name if model == config.model and model != "template" else f"template-{name}"
             out.append((label, dataclasses.replace(config, model=model, box_source=dataclasses.replace(bs, name=name))))
     return out
