@@ -9,8 +9,11 @@ runs must hold the same pairs. For every run: mean and median rotation error of 
 its partial crops and of the still baseline, and the differences (run minus still, minus partial, minus every
 other run) of the means and of the medians on the same pairs, 95% intervals resampling whole tracks, both sides
 on the same draw (harness.metrics.stats.difference_of_statistics_ci; the difference of medians, not the median of the
-per-pair differences, which is 0 wherever most pairs fall back to the same estimate). Writes
-DIR/table.md and DIR/table.json with the project's provenance.
+per-pair differences, which is 0 wherever most pairs fall back to the same estimate). Then the same means by
+the point count of the pair's sparser crop (:data:`POINT_BINS`), since sparse pairs and dense ones fail for
+different reasons: each bin's mean of every run, of the partial crops and of the still baseline, and each run's
+mean minus the partial crops' (intervals over the tracks with pairs in the bin). Writes DIR/table.md and
+DIR/table.json with the project's provenance.
 """
 from __future__ import annotations
 
@@ -27,6 +30,9 @@ from kitti_io.errors import DataError
 from kitti_io.provenance import provenance, provenance_markdown
 
 KEY = ["track_id", "frame_a", "frame_b"]
+#: (label, lowest, highest + 1) of the sparser crop's point count: the bins of ``harness pose``'s table but its
+#: last two merged (few pairs have both crops at 500 points or more)
+POINT_BINS = (("3-19", 3, 20), ("20-99", 20, 100), (">=100", 100, None))
 
 
 def _fmt(d: dict) -> str:
@@ -73,6 +79,30 @@ def compare(runs: dict[str, Path]) -> dict:
                 for s in ("mean", "median"):
                     e[s][f"minus_{other}"] = difference_of_statistics_ci(comp, oc, groups, s).to_dict()
         out["runs"][name] = e
+    out["by_points"] = by_points(tables, common, groups, still)
+    return out
+
+
+def by_points(tables: dict[str, pd.DataFrame], common: list, groups: np.ndarray, still: np.ndarray) -> dict:
+    """Bin label -> {"pairs", "tracks", "still", "partial", "runs": {name: {"complete", "minus_partial"}}} of the
+    pairs ``common`` whose sparser crop falls in each of :data:`POINT_BINS` (means, intervals over tracks)."""
+    first = tables[next(iter(tables))].loc[common]
+    sparse = np.minimum(first["n_points_a"].to_numpy(), first["n_points_b"].to_numpy())
+    part = first["rot_err_partial"].to_numpy(float)
+    out = {}
+    for label, lo, hi in POINT_BINS:
+        m = (sparse >= lo) & (sparse < hi if hi is not None else True)
+        if not m.any():
+            out[label] = {"pairs": 0, "tracks": 0}
+            continue
+        g = groups[m]
+        b = {"pairs": int(m.sum()), "tracks": int(len(set(g))), "still": bootstrap_ci(still[m], g, "mean").to_dict(),
+             "partial": bootstrap_ci(part[m], g, "mean").to_dict(), "runs": {}}
+        for name, t in tables.items():
+            comp = t.loc[common]["rot_err_complete"].to_numpy(float)[m]
+            b["runs"][name] = {"complete": bootstrap_ci(comp, g, "mean").to_dict(),
+                               "minus_partial": difference_of_statistics_ci(comp, part[m], g, "mean").to_dict()}
+        out[label] = b
     return out
 
 
@@ -92,6 +122,22 @@ def report(result: dict, runs: dict[str, Path]) -> list[str]:
             lines.append(f"| {n} | {_fmt(e['complete'])} | {_fmt(e['partial'])} | {_fmt(e['still'])} | "
                          f"{_fmt_diff(e['minus_still'])} | {_fmt_diff(e['minus_partial'])} | "
                          + " | ".join("" if o == n else _fmt_diff(e[f"minus_{o}"]) for o in names) + " |")
+        lines.append("")
+    bins = result.get("by_points", {})
+    if bins:
+        labels = list(bins)
+        lines += ["## Mean rotation error by the sparser crop's points", "",
+                  "Pairs binned by the point count of the sparser of their two crops; each run's cell: its mean, then "
+                  "its mean minus the partial crops' on the same pairs.", "",
+                  "| | " + " | ".join(f"{k} ({bins[k]['pairs']} pairs, {bins[k]['tracks']} tracks)" for k in labels)
+                  + " |", "|---|" + "---|" * len(labels)]
+        for base in ("still", "partial"):
+            lines.append(f"| {base} | " + " | ".join(_fmt(bins[k][base]) if bins[k]["pairs"] else "" for k in labels)
+                         + " |")
+        for n in names:
+            lines.append(f"| {n} | " + " | ".join(
+                f"{_fmt(bins[k]['runs'][n]['complete'])} ({_fmt_diff(bins[k]['runs'][n]['minus_partial'])})"
+                if bins[k]["pairs"] else "" for k in labels) + " |")
         lines.append("")
     lines += ["Runs:", ""] + [f"- {n}: `{p}`" for n, p in runs.items()]
     return lines

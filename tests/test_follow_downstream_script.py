@@ -1,0 +1,51 @@
+"""scripts/follow_downstream.py on two made-up runs whose pairs, errors and point counts are known: the shared pairs,
+the means and the differences, overall and by the sparser crop's points, recomputed by hand."""
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+
+import follow_downstream
+
+
+def write_run(folder, rows):
+    folder.mkdir(parents=True)
+    pd.DataFrame(rows, columns=["track_id", "frame_a", "frame_b", "n_points_a", "n_points_b", "rot_err_partial",
+                                "rot_err_complete", "rot_err_still"]).to_csv(folder / "pairs.csv", index=False)
+
+
+def test_means_and_point_bins_against_a_hand_count(tmp_path):
+    rng = np.random.default_rng(3)
+    rows = []
+    for track in range(9):
+        for f in range(4):
+            na, nb = int(rng.integers(3, 400)), int(rng.integers(3, 400))
+            rows.append([track, f, f + 10, na, nb, *rng.uniform(0, 20, 3).round(3)])
+    a = [list(r) for r in rows]
+    b = [r[:6] + [r[6] + 1.0, r[7]] for r in rows]  # run b: every completed error 1 deg worse
+    b[0][6] = np.nan  # one pair run b did not register: left out of every statistic
+    write_run(tmp_path / "a", a)
+    write_run(tmp_path / "b", b)
+    assert follow_downstream.main(["--run", f"a={tmp_path / 'a'}", "--run", f"b={tmp_path / 'b'}",
+                                   "--out", str(tmp_path / "out")]) == 0
+    got = json.loads((tmp_path / "out/table.json").read_text())
+    kept = pd.DataFrame(a[1:], columns=["t", "fa", "fb", "na", "nb", "p", "c", "s"])
+    assert got["pairs"] == len(a) - 1 and got["tracks"] == 9
+    ra = got["runs"]["a"]["mean"]
+    assert ra["complete"]["estimate"] == pytest.approx(kept.c.mean())
+    assert ra["minus_partial"]["estimate"] == pytest.approx(kept.c.mean() - kept.p.mean())
+    assert ra["minus_b"]["estimate"] == pytest.approx(-1.0)
+    assert got["runs"]["b"]["median"]["minus_a"]["estimate"] == pytest.approx(1.0)
+    sparse = np.minimum(kept.na, kept.nb)
+    for label, lo, hi in (("3-19", 3, 20), ("20-99", 20, 100), (">=100", 100, 10 ** 9)):
+        m = (sparse >= lo) & (sparse < hi)
+        binned = got["by_points"][label]
+        assert binned["pairs"] == int(m.sum()) > 0 and binned["tracks"] == kept.t[m].nunique()
+        assert binned["still"]["estimate"] == pytest.approx(kept.s[m].mean())
+        assert binned["partial"]["estimate"] == pytest.approx(kept.p[m].mean())
+        assert binned["runs"]["b"]["complete"]["estimate"] == pytest.approx(kept.c[m].mean() + 1.0)
+        assert binned["runs"]["a"]["minus_partial"]["estimate"] == pytest.approx(kept.c[m].mean() - kept.p[m].mean())
+    text = (tmp_path / "out/table.md").read_text()
+    assert "## Mean rotation error by the sparser crop's points" in text
+    assert f"| 3-19 ({got['by_points']['3-19']['pairs']} pairs" in text
