@@ -421,7 +421,8 @@ def test_the_cli_writes_what_the_library_writes_and_reruns(root, drive, tmp_path
 
 
 @pytest.mark.parametrize("extra, message", [
-    (["--box-source", "lidar"], "error: unknown --box-source 'lidar'; choose one of gt, noisy, estimated, detected"),
+    (["--box-source", "lidar"],
+     "error: unknown --box-source 'lidar'; choose one of gt, noisy, estimated, detected, tracked"),
     (["--frames", "2-9"], "frames 4, 5, 6, 7, 8, ... (6 in all) requested but their scans are missing; "
                           "scans present: 0-3"),
     (["--frames", "20-30"], "requested but their scans are missing"),

@@ -288,7 +288,7 @@ def test_cli_bad_input_is_one_line_and_exit_2(case, drive_root, model, tmp_path,
     if case == "missing_weights":
         assert "nope.pt" in err[0]
     if case == "bad_box_source":  # a configuration's setting: SettingError, printed with the option's spelling
-        assert "unknown --box-source 'lidar'; choose one of gt, noisy, estimated, detected" in err[0]
+        assert "unknown --box-source 'lidar'; choose one of gt, noisy, estimated, detected, tracked" in err[0]
     from kitti_io.errors import SettingError
 
     with pytest.raises(SettingError if case == "bad_box_source" else DataError):

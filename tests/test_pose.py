@@ -225,7 +225,8 @@ def test_cmd_pose_refuses_bad_options(tmp_path, extra, match):
     (["--free-space-cell", "0"], "--free-space-cell must be > 0, got 0.0"),
     (["--min-align-points", "2"], "--min-align-points must be >= 3, got 2"),
     (["--batch", "0"], "--batch must be >= 1, got 0"),
-    (["--box-source", "nonsense"], "unknown --box-source 'nonsense'; choose one of gt, noisy, estimated, detected"),
+    (["--box-source", "nonsense"],
+     "unknown --box-source 'nonsense'; choose one of gt, noisy, estimated, detected, tracked"),
     (["--noise-xy", "-1"], "--noise-xy and --noise-yaw must be >= 0"),
     (["--box-source", "detected", "--detect-yaw", "-5"], "--detect-yaw must be >= 0, got -5.0")])
 def test_cmd_pose_leaves_the_values_to_the_configuration(tmp_path, extra, text):

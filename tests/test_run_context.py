@@ -116,8 +116,8 @@ def _configurations():
     ("DetectionParams", {"yaw_offset_deg": -5.0}, "yaw_offset_deg must be >= 0, got -5.0",
      "--detect-yaw must be >= 0, got -5.0"),
     ("DetectionParams", {"seed": -1}, "seed must be >= 0, got -1", "--detect-seed must be >= 0, got -1"),
-    ("BoxSource", {"name": "lidar"}, "unknown name 'lidar'; choose one of gt, noisy, estimated, detected",
-     "unknown --box-source 'lidar'; choose one of gt, noisy, estimated, detected"),
+    ("BoxSource", {"name": "lidar"}, "unknown name 'lidar'; choose one of gt, noisy, estimated, detected, tracked",
+     "unknown --box-source 'lidar'; choose one of gt, noisy, estimated, detected, tracked"),
     ("BoxSource", {"name": "noisy", "sigma_yaw_deg": -1.0}, "sigma_xy and sigma_yaw_deg must be >= 0",
      "--noise-xy and --noise-yaw must be >= 0"),
 ])

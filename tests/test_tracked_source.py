@@ -104,6 +104,13 @@ def test_the_settings_name_the_corrector_by_its_hash_and_are_checked(stub, tmp_p
         BoxSource("tracked", corrector=str(tmp_path / "missing.pt")).settings()
 
 
+def test_the_corrector_skips_the_crops_the_pose_refinement_skips():
+    from harness.completion.pose_refine import RefineParams
+    from vpcnet.box_net import MIN_CORRECT_POINTS
+
+    assert MIN_CORRECT_POINTS == RefineParams().min_align_points == 10
+
+
 def test_compare_leaves_the_tracked_source_out():
     from harness.protocols.compare import compare_variants
     from harness.protocols.registration import RegistrationConfig

@@ -46,9 +46,12 @@ from .layers import PointMLP, masked_max, pad_batch, widths
 
 __all__ = ["BoxNetConfig", "BoxNet", "BoxTrainConfig", "box_targets", "box_loss", "train_box_net",
            "export_box_net", "load_box_net", "predict_box_changes", "correct_boxes", "mirror_average",
-           "SHIPPED_BOX_NET"]
+           "SHIPPED_BOX_NET", "MIN_CORRECT_POINTS"]
 
 SHIPPED_BOX_NET = Path(__file__).resolve().parent / "weights" / "boxnet_cpu.pt"
+#: crops with fewer points keep their box in :func:`correct_boxes` as used by ``+canon`` and ``--box-source tracked``
+#: (the same 10 as the pose refinement's ``RefineParams.min_align_points``, a test keeps them equal)
+MIN_CORRECT_POINTS = 10
 
 
 @dataclass(frozen=True)

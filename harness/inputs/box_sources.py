@@ -313,17 +313,17 @@ class TrackedSource(DetectedSource):
         return _corrector_identity(str(p), st.st_mtime_ns, st.st_size)
 
     def settings(self) -> dict:
-        from harness.completion.pose_refine import RefineParams
+        from vpcnet.box_net import MIN_CORRECT_POINTS
 
         return {**super().settings(), "corrector": self.corrector_identity(),
-                "min_points": RefineParams().min_align_points, "track_window": self.track_window}
+                "min_points": MIN_CORRECT_POINTS, "track_window": self.track_window}
 
     def describe(self) -> str:
-        from harness.completion.pose_refine import RefineParams
+        from vpcnet.box_net import MIN_CORRECT_POINTS
 
         c = self.corrector_identity()
         return (super().describe() + f"; each box then corrected by the box corrector {c['name']} "
-                f"(sha256 {c['sha256'][:12]}; crops under {RefineParams().min_align_points} points keep theirs) and "
+                f"(sha256 {c['sha256'][:12]}; crops under {MIN_CORRECT_POINTS} points keep theirs) and "
                 f"turned where the other crops of its track within {self.track_window} frames vote so (each weighted "
                 "by its point count; no label read)")
 
@@ -339,16 +339,15 @@ class TrackedSource(DetectedSource):
 
     def track_boxes(self, crop_set) -> dict:
         """(frame, track_id) -> the box of every crop of ``crop_set``: its detected box corrected
-        (:func:`vpcnet.box_net.correct_boxes`, crops under ``RefineParams.min_align_points`` points keep theirs),
-        then turned by the vote of its track (:func:`harness.inputs.track_heading.vote_track_headings`)."""
-        from harness.completion.pose_refine import RefineParams
+        (:func:`vpcnet.box_net.correct_boxes`, crops under ``MIN_CORRECT_POINTS`` points keep theirs), then turned
+        by the vote of its track (:func:`harness.inputs.track_heading.vote_track_headings`)."""
         from harness.inputs.track_heading import vote_track_headings
-        from vpcnet.box_net import correct_boxes, load_box_net
+        from vpcnet.box_net import MIN_CORRECT_POINTS, correct_boxes, load_box_net
 
         keys = sorted(crop_set.detections)
         net, info = load_box_net(self.corrector_path)
         crops = [(crop_set.crops[k].points[:, :3], crop_set.detections[k].box) for k in keys]
-        corrected = correct_boxes(net, crops, mirror=info["mirror"], min_points=RefineParams().min_align_points)
+        corrected = correct_boxes(net, crops, mirror=info["mirror"], min_points=MIN_CORRECT_POINTS)
         voted, _ = vote_track_headings(keys, corrected, [len(p) for p, _ in crops], self.track_window)
         return dict(zip(keys, voted))
 
