@@ -78,6 +78,9 @@ def compare(runs: dict[str, Path]) -> dict:
                 oc = u.loc[common]["rot_err_complete"].to_numpy(float)
                 for s in ("mean", "median"):
                     e[s][f"minus_{other}"] = difference_of_statistics_ci(comp, oc, groups, s).to_dict()
+        if "rot_err_coarse" in t:  # two-stage: the coarse stage fell back to the still estimate (no turn found)
+            e["coarse_is_still"] = float(np.mean(np.isclose(t["rot_err_coarse"].to_numpy(float), still, rtol=0,
+                                                             atol=1e-9)))
         out["runs"][name] = e
     out["by_points"] = by_points(tables, common, groups, still)
     return out
@@ -123,6 +126,10 @@ def report(result: dict, runs: dict[str, Path]) -> list[str]:
                          f"{_fmt_diff(e['minus_still'])} | {_fmt_diff(e['minus_partial'])} | "
                          + " | ".join("" if o == n else _fmt_diff(e[f"minus_{o}"]) for o in names) + " |")
         lines.append("")
+    fell = {n: e["coarse_is_still"] for n, e in result["runs"].items() if "coarse_is_still" in e}
+    if fell:
+        lines += ["Share of pairs whose coarse stage kept the still baseline's estimate (every turn it found was "
+                  "beyond its bound): " + ", ".join(f"{n} {100 * v:.1f}%" for n, v in fell.items()) + ".", ""]
     bins = result.get("by_points", {})
     if bins:
         labels = list(bins)

@@ -27,6 +27,9 @@ def test_means_and_point_bins_against_a_hand_count(tmp_path):
     b[0][6] = np.nan  # one pair run b did not register: left out of every statistic
     write_run(tmp_path / "a", a)
     write_run(tmp_path / "b", b)
+    two = pd.read_csv(tmp_path / "b/pairs.csv")  # run b two-stage: its coarse stage kept the still on pairs 1-3
+    two["rot_err_coarse"] = np.where(np.arange(len(two)) < 4, two.rot_err_still, two.rot_err_still + 0.5)
+    two.to_csv(tmp_path / "b/pairs.csv", index=False)
     assert follow_downstream.main(["--run", f"a={tmp_path / 'a'}", "--run", f"b={tmp_path / 'b'}",
                                    "--out", str(tmp_path / "out")]) == 0
     got = json.loads((tmp_path / "out/table.json").read_text())
@@ -37,6 +40,8 @@ def test_means_and_point_bins_against_a_hand_count(tmp_path):
     assert ra["minus_partial"]["estimate"] == pytest.approx(kept.c.mean() - kept.p.mean())
     assert ra["minus_b"]["estimate"] == pytest.approx(-1.0)
     assert got["runs"]["b"]["median"]["minus_a"]["estimate"] == pytest.approx(1.0)
+    assert got["runs"]["b"]["coarse_is_still"] == pytest.approx(3 / (len(a) - 1)) and "coarse_is_still" not in \
+        got["runs"]["a"]
     sparse = np.minimum(kept.na, kept.nb)
     for label, lo, hi in (("3-19", 3, 20), ("20-99", 20, 100), (">=100", 100, 10 ** 9)):
         m = (sparse >= lo) & (sparse < hi)
@@ -49,3 +54,4 @@ def test_means_and_point_bins_against_a_hand_count(tmp_path):
     text = (tmp_path / "out/table.md").read_text()
     assert "## Mean rotation error by the sparser crop's points" in text
     assert f"| 3-19 ({got['by_points']['3-19']['pairs']} pairs" in text
+    assert f"still baseline's estimate (every turn it found was beyond its bound): b {300 / (len(a) - 1):.1f}%." in text
