@@ -82,14 +82,16 @@ def compare(runs: dict[str, Path]) -> dict:
             e["coarse_is_still"] = float(np.mean(np.isclose(t["rot_err_coarse"].to_numpy(float), still, rtol=0,
                                                              atol=1e-9)))
         out["runs"][name] = e
-    out["by_points"] = by_points(tables, common, groups, still)
+    completed = {name: t.loc[common]["rot_err_complete"].to_numpy(float) for name, t in tables.items()}
+    out["by_points"] = by_points(first, completed, groups, still)
     return out
 
 
-def by_points(tables: dict[str, pd.DataFrame], common: list, groups: np.ndarray, still: np.ndarray) -> dict:
+def by_points(first: pd.DataFrame, completed: dict[str, np.ndarray], groups: np.ndarray, still: np.ndarray) -> dict:
     """Bin label -> {"pairs", "tracks", "still", "partial", "runs": {name: {"complete", "minus_partial"}}} of the
-    pairs ``common`` whose sparser crop falls in each of :data:`POINT_BINS` (means, intervals over tracks)."""
-    first = tables[next(iter(tables))].loc[common]
+    shared pairs (``first``: one run's rows of them, for the point counts and the partial crops' errors;
+    ``completed``: each run's completed errors on them) whose sparser crop falls in each of :data:`POINT_BINS`
+    (means, intervals over tracks)."""
     sparse = np.minimum(first["n_points_a"].to_numpy(), first["n_points_b"].to_numpy())
     part = first["rot_err_partial"].to_numpy(float)
     out = {}
@@ -101,8 +103,8 @@ def by_points(tables: dict[str, pd.DataFrame], common: list, groups: np.ndarray,
         g = groups[m]
         b = {"pairs": int(m.sum()), "tracks": int(len(set(g))), "still": bootstrap_ci(still[m], g, "mean").to_dict(),
              "partial": bootstrap_ci(part[m], g, "mean").to_dict(), "runs": {}}
-        for name, t in tables.items():
-            comp = t.loc[common]["rot_err_complete"].to_numpy(float)[m]
+        for name, errors in completed.items():
+            comp = errors[m]
             b["runs"][name] = {"complete": bootstrap_ci(comp, g, "mean").to_dict(),
                                "minus_partial": difference_of_statistics_ci(comp, part[m], g, "mean").to_dict()}
         out[label] = b
