@@ -237,6 +237,8 @@ SLOW_TESTS = {
     "test_tracked_source.py::test_tracked_boxes_are_the_detected_boxes_corrected_then_voted_along_their_tracks":
         "simulates 4 frames (10 s)",
     "test_tracked_source.py::test_a_registration_run_completes_in_the_tracked_boxes": "two registration runs (2 s)",
+    "test_still_below.py::test_a_gated_run_is_the_ungated_run_with_the_sparse_pairs_at_the_still_baseline":
+        "simulates 4 frames, two two-stage registration runs (16 s)",
 }
 # The long tail, 0.5-1.5 s each, left out so that the quick loop stays under a minute on a loaded machine. The
 # quick loop keeps one registration run (test_pairs_errors_and_notes), the resume test, the executor's order

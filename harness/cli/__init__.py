@@ -78,6 +78,10 @@ def _registration_parser(sub) -> None:
     p.add_argument("--icp-max-turn", action=FiniteFloat, default=field_default(C, "icp_max_turn"),
                    help="global back-end and two-stage coarse stage: drop estimates that turn the vehicle by more than "
                         "this many degrees (default %(default)g)")
+    p.add_argument("--still-below", type=int, default=field_default(C, "still_below"), metavar="N",
+                   help="give every pair whose sparser crop has fewer than N points the still estimate (identity "
+                        "rotation, the partial crops' centroid shift) for partial and completed inputs alike, no ICP "
+                        "(default %(default)s: off)")
     p.add_argument("--icp-method", default=field_default(C, "icp_method").replace("_", "-"),
                    help="point-to-point (default, the published protocol) or point-to-plane (target normals from "
                         f"{NORMAL_NEIGHBORS} nearest neighbours)")
@@ -315,7 +319,8 @@ def _registration_config(args):
                               icp_max_dist=args.icp_max_dist, icp_max_iter=args.icp_max_iter,
                               n_examples=args.examples, batch=args.batch, icp=args.icp,
                               icp_method=args.icp_method.replace("-", "_"), pairs=args.pairs, protocol=args.protocol,
-                              icp_max_turn=args.icp_max_turn, stability=args.stability)
+                              icp_max_turn=args.icp_max_turn, stability=args.stability,
+                              still_below=args.still_below)
 
 
 def _registration(args, names, cfg, ctx) -> int:

@@ -12,7 +12,7 @@ import pandas as pd
 from harness.metrics.rotations import gt_motion
 
 __all__ = ["pick_examples", "compare_completed", "PAIR_KEY", "summarize", "registration_statistics",
-           "add_still_baseline", "still_statistics",
+           "add_still_baseline", "still_statistics", "gate_to_still",
            "scan_to_model_statistics", "correspondence_counts", "note_counts", "s2m_source_points", "STILL_COLUMNS",
            "MIN_FITNESS", "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "INPUTS", "METRICS"]
 
@@ -56,6 +56,20 @@ def add_still_baseline(pairs: pd.DataFrame, cs) -> pd.DataFrame:
         rot.append(rotation_error_deg(np.eye(3), R_gt))
         trans.append(translation_error(shift, t_gt))
     out["rot_err_still"], out["trans_err_still"] = rot, trans
+    return out
+
+
+def gate_to_still(pairs: pd.DataFrame, still_below: int, inputs=INPUTS) -> pd.DataFrame:
+    """``pairs`` (with :data:`STILL_COLUMNS`) as a run with ``--still-below still_below`` would have scored it: on
+    every registered pair whose sparser crop has fewer than ``still_below`` points, each input's ``rot_err_*`` and
+    ``trans_err_*`` become the still baseline's (what :func:`harness.protocols.pair_task.still_row` gives those
+    pairs); every other cell unchanged. 0: the table as it is."""
+    out = pairs.copy()
+    n = np.minimum(out["n_points_a"].to_numpy(dtype=float), out["n_points_b"].to_numpy(dtype=float))
+    gated = (n < still_below) & out["rot_err_partial"].notna().to_numpy()
+    for inp in inputs:
+        for m in METRICS:
+            out.loc[gated, f"{m}_{inp}"] = out.loc[gated, f"{m}_still"]
     return out
 
 

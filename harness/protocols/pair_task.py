@@ -28,7 +28,7 @@ from harness.runs.timing import peak_rss_mb
 
 __all__ = ["register_pair", "S2M_COLUMNS", "TWO_STAGE_COLUMNS", "FINE_GATES", "STABILITY_COLUMNS",
            "STABILITY_PERTURBATION_M", "UNSTABLE_DEG", "STABILITY_SEED", "STABILITY_SETTINGS", "perturbation",
-           "EXTRA_ESTIMATES", "pair_task"]
+           "EXTRA_ESTIMATES", "pair_task", "still_row", "still_note"]
 
 
 def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
@@ -76,7 +76,7 @@ def _perturbed(points: np.ndarray) -> np.ndarray:
 def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.ndarray, complete_b: np.ndarray,
                   R_gt: np.ndarray, t_gt: np.ndarray, max_dist: float = 0.05, max_iter: int = 100,
                   icp: str = "open3d", icp_method: str = "point_to_point", protocol: str = "completed",
-                  max_turn_deg: float = GLOBAL_MAX_TURN_DEG, stability: bool = True) -> dict:
+                  max_turn_deg: float = GLOBAL_MAX_TURN_DEG, stability: bool = True, still_below: int = 0) -> dict:
     """Register one pair on both inputs and measure both against the ground truth.
 
     Args:
@@ -97,6 +97,9 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
         stability: also run each input's registration again with the frame_a clouds (``partial_a`` and
             ``complete_a``, velodyne frame of frame_a) moved by :func:`perturbation` and add
             :data:`STABILITY_COLUMNS` (False: those keys are left out).
+        still_below: when the sparser partial crop has fewer points than this, nothing is registered: every
+            estimate of the row (both inputs, and the protocol's own) is the still estimate (:func:`still_row`).
+            0: off.
 
     Returns:
         dict with, for ``x`` in partial / complete: ``rot_err_x`` (deg), ``trans_err_x`` (m),
@@ -111,6 +114,8 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
     """
     if protocol not in ("completed", "scan-to-model", "two-stage"):
         raise ValueError(f"unknown protocol {protocol!r}")
+    if min(len(partial_a), len(partial_b)) < still_below:
+        return still_row(partial_a, partial_b, R_gt, t_gt, protocol, stability, still_below)
     solve = _Solver(partial_b, complete_b, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol, max_turn_deg)
     row: dict = {}
     notes = []
@@ -149,6 +154,48 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
             row[f"rot_err_{name}_perturbed"] = rotation_error_deg(est.R, R_gt)
         for name in ("partial", "complete"):
             row[f"unstable_{name}"] = int(abs(row[f"rot_err_{name}"] - row[f"rot_err_{name}_perturbed"]) > UNSTABLE_DEG)
+    return row
+
+
+def still_note(still_below: int) -> str:
+    """The ``note`` of a pair the ``still_below`` gate gave the still estimate."""
+    return f"still estimate: a crop has fewer than {still_below} points (--still-below)"
+
+
+def still_row(partial_a: np.ndarray, partial_b: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, protocol: str,
+              stability: bool, still_below: int) -> dict:
+    """The row of :func:`register_pair` for a pair too sparse to register: every estimate is the still one.
+
+    The still estimate is the identity rotation and the shift of the partial crops' centroids (``partial_b``'s
+    mean minus ``partial_a``'s, (N, >=3) each in its own frame's velodyne coordinates), the motion the still
+    baseline (:func:`harness.metrics.registration_stats.add_still_baseline`) assumes; so the row's errors are the
+    still baseline's. Both inputs, the two-stage coarse stage and the scan-to-model estimates (direction
+    ``"still"``) take it; fitness and inlier RMSE are empty (no ICP ran). With ``stability`` the perturbed rerun
+    is the same estimate of the moved clouds: its rotation error is the same, ``unstable_*`` 0.
+    """
+    R = np.eye(3)
+    t = (np.asarray(partial_b, dtype=np.float64)[:, :3].mean(axis=0)
+         - np.asarray(partial_a, dtype=np.float64)[:, :3].mean(axis=0))
+    errs = {"rot_err": rotation_error_deg(R, R_gt), "trans_err": translation_error(t, t_gt)}
+    est = _transform_list(R, t)
+    row: dict = {}
+    for name in ("partial", "complete"):
+        row.update({f"{k}_{name}": v for k, v in errs.items()})
+        row[f"rot_err_paper_form_{name}"] = rotation_error_paper_form_deg(R, R_gt)
+        row[f"fitness_{name}"] = row[f"inlier_rmse_{name}"] = float("nan")
+        row[f"est_{name}"] = est
+    if protocol == "two-stage":
+        row.update({f"{k}_coarse": v for k, v in errs.items()}, fitness_coarse=float("nan"), est_coarse=est)
+    if protocol == "scan-to-model":
+        for name in ("partial_4dof", "s2m_ab", "s2m_ba"):
+            row.update({f"{k}_{name}": v for k, v in errs.items()})
+            row[f"est_{name}"] = est
+        row["direction_s2m_best"] = "still"
+    row["note"] = still_note(still_below)
+    if stability:
+        for name in ("partial", "complete"):
+            row[f"rot_err_{name}_perturbed"] = row[f"rot_err_{name}"]
+            row[f"unstable_{name}"] = 0
     return row
 
 
@@ -192,8 +239,9 @@ class _Solver:
 
 def pair_task(key: tuple[int, int, int], pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp: str = "open3d",
               icp_method: str = "point_to_point", protocol: str = "completed",
-              max_turn_deg: float = GLOBAL_MAX_TURN_DEG, stability: bool = True) -> tuple[tuple, dict, float]:
+              max_turn_deg: float = GLOBAL_MAX_TURN_DEG, stability: bool = True,
+              still_below: int = 0) -> tuple[tuple, dict, float]:
     """Worker entry point (top level, so that it pickles): (key, row, the process's peak RSS in MiB)."""
     row = register_pair(pa, pb, ca, cb, R_gt, t_gt, max_dist, max_iter, icp, icp_method, protocol, max_turn_deg,
-                        stability)
+                        stability, still_below)
     return key, row, peak_rss_mb()

@@ -169,6 +169,9 @@ class RegistrationConfig:
             micrometre (:func:`harness.protocols.pair_task.perturbation`) and record ``rot_err_*_perturbed`` and
             ``unstable_*`` (:data:`STABILITY_COLUMNS`); ``False`` (``--no-stability``) leaves those cells empty.
             About 15% more CPU time on a default run, 65% with ``scan-to-model`` (tracking_0000, template).
+        still_below: a pair whose sparser crop has fewer points than this is given the still estimate
+            (identity rotation, the shift of the partial crops' centroids) for every input alike, no ICP
+            (``--still-below``; :func:`harness.protocols.pair_task.still_row`); 0 (the default): off.
     """
 
     model: str = COMPLETION.model
@@ -189,6 +192,7 @@ class RegistrationConfig:
     protocol: str = "completed"
     icp_max_turn: float = GLOBAL_MAX_TURN_DEG
     stability: bool = True
+    still_below: int = 0
 
     def __post_init__(self) -> None:
         choices = {"protocol": PROTOCOLS, "icp": BACKENDS, "icp_method": METHODS, "pairs": PAIR_MODES}
@@ -211,6 +215,8 @@ class RegistrationConfig:
             raise SettingError(f"{{}} must be >= 1, got {self.batch}", "batch")
         if self.n_examples < 0:
             raise SettingError(f"{{}} must be >= 0, got {self.n_examples}", "n_examples=examples")
+        if self.still_below < 0:
+            raise SettingError(f"{{}} must be >= 0 (0: off), got {self.still_below}", "still_below")
         if not 0 < self.icp_max_turn <= 180:
             raise SettingError(f"{{}} must be in (0, 180] degrees, got {self.icp_max_turn}", "icp_max_turn")
 
@@ -424,6 +430,15 @@ def _summary(drive: Drive, pairs: pd.DataFrame, cs, plan: PairPlan, config: Regi
     summary["box_errors"] = summarize_box_errors([cs.completion_box(k, config.box_source) for k in need],
                                                  [cs.crops[k].box for k in need], [k[1] for k in need])
     summary["still"] = still_statistics(pairs)
+    if config.still_below:
+        from harness.protocols.pair_task import still_note
+
+        gated = int((pairs["note"] == still_note(config.still_below)).sum())
+        summary["still_below"] = {
+            "points": config.still_below, "pairs": gated,
+            "description": f"{gated} pairs whose sparser crop has fewer than {config.still_below} points took the "
+                           "still estimate (identity rotation, the partial crops' centroid shift) on every input, "
+                           "no ICP (--still-below)"}
     if config.protocol == "scan-to-model":
         from harness.protocols.scan_to_model import ScanToModelParams
 
@@ -481,6 +496,8 @@ def run_settings(drive: Drive, frames: list[int], config: RegistrationConfig, co
         settings.pop("template_points")
     if not config.uses_max_turn():
         settings.pop("icp_max_turn")  # runs made before it existed keep their settings
+    if not config.still_below:
+        settings.pop("still_below")  # likewise: an ungated run's settings are those of a run before the gate
     # The stability rerun's perturbation, threshold and seed (harness.protocols.pair_task), or False when it is off; a
     # manifest from before it existed is read as False (harness.runs.pair_log), so its folder is not continued by a run
     # that measures it.
@@ -535,7 +552,7 @@ def _run_pairs(cs, pending, completions, config: RegistrationConfig, ctx: RunCon
         R_gt, t_gt = gt_motion(a.box, b.box)
         return (key, a.points[:, :3], b.points[:, :3], completions[(fa, tid)], completions[(fb, tid)], R_gt, t_gt,
                 config.icp_max_dist, config.icp_max_iter, config.icp, config.icp_method, config.protocol,
-                config.icp_max_turn, config.stability)
+                config.icp_max_turn, config.stability, config.still_below)
 
     peak: float | None = None
     bar = progress_bar(total=len(pending), desc="register pairs", unit="pair", progress=ctx.progress)
