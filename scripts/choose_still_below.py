@@ -21,6 +21,7 @@ import pandas as pd
 
 from harness.metrics.registration_stats import INPUTS, N_BOOT, gate_to_still
 from harness.metrics.stats import bootstrap_ci
+from harness.protocols.pair_task import STILL_NOTE_PREFIX
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.errors import DataError
 from kitti_io.provenance import provenance, provenance_markdown
@@ -53,7 +54,7 @@ def read_ungated(path: Path) -> pd.DataFrame:
     need = ["track_id", "n_points_a", "n_points_b", "rot_err_partial", "rot_err_complete", "rot_err_still", "note"]
     if any(c not in pairs for c in need):
         raise DataError(path, "not a registration run's pairs table with the still baseline's columns")
-    if pairs["note"].fillna("").astype(str).str.contains("still estimate: ").any():
+    if pairs["note"].fillna("").astype(str).str.startswith(STILL_NOTE_PREFIX).any():
         raise DataError(path, "a gated run (--still-below): choose from an ungated one")
     return pairs
 

@@ -25,6 +25,7 @@ import numpy as np
 import pandas as pd
 
 from harness.metrics.stats import bootstrap_ci, difference_of_statistics_ci
+from harness.protocols.pair_task import STILL_NOTE_PREFIX
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.errors import DataError
 from kitti_io.provenance import provenance, provenance_markdown
@@ -78,9 +79,14 @@ def compare(runs: dict[str, Path]) -> dict:
                 oc = u.loc[common]["rot_err_complete"].to_numpy(float)
                 for s in ("mean", "median"):
                     e[s][f"minus_{other}"] = difference_of_statistics_ci(comp, oc, groups, s).to_dict()
-        if "rot_err_coarse" in t:  # two-stage: the coarse stage fell back to the still estimate (no turn found)
-            e["coarse_is_still"] = float(np.mean(np.isclose(t["rot_err_coarse"].to_numpy(float), still, rtol=0,
-                                                             atol=1e-9)))
+        notes = t["note"] if "note" in t.columns else pd.Series("", index=t.index)
+        gated = notes.fillna("").astype(str).str.startswith(STILL_NOTE_PREFIX).to_numpy()
+        if gated.any():  # --still-below: no ICP ran for these pairs, every estimate is the still one
+            e["gated"] = float(np.mean(gated))
+        if "rot_err_coarse" in t and not gated.all():
+            # two-stage: the coarse stage fell back to the still estimate (no turn found), among the pairs it ran on
+            kept = np.isclose(t["rot_err_coarse"].to_numpy(float), still, rtol=0, atol=1e-9)
+            e["coarse_is_still"] = float(np.mean(kept[~gated]))
         out["runs"][name] = e
     completed = {name: t.loc[common]["rot_err_complete"].to_numpy(float) for name, t in tables.items()}
     out["by_points"] = by_points(first, completed, groups, still)
@@ -129,9 +135,14 @@ def report(result: dict, runs: dict[str, Path]) -> list[str]:
                          + " | ".join("" if o == n else _fmt_diff(e[f"minus_{o}"]) for o in names) + " |")
         lines.append("")
     fell = {n: e["coarse_is_still"] for n, e in result["runs"].items() if "coarse_is_still" in e}
+    gated = {n: e["gated"] for n, e in result["runs"].items() if "gated" in e}
+    if gated:
+        lines += ["Share of pairs the `--still-below` gate gave the still estimate (no ICP, every input): "
+                  + ", ".join(f"{n} {100 * v:.1f}%" for n, v in gated.items()) + ".", ""]
     if fell:
         lines += ["Share of pairs whose coarse stage kept the still baseline's estimate (every turn it found was "
-                  "beyond its bound): " + ", ".join(f"{n} {100 * v:.1f}%" for n, v in fell.items()) + ".", ""]
+                  "beyond its bound)" + (", of the pairs not gated" if gated else "") + ": "
+                  + ", ".join(f"{n} {100 * v:.1f}%" for n, v in fell.items()) + ".", ""]
     bins = result.get("by_points", {})
     if bins:
         labels = list(bins)

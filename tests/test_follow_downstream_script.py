@@ -55,3 +55,23 @@ def test_means_and_point_bins_against_a_hand_count(tmp_path):
     assert "## Mean rotation error by the sparser crop's points" in text
     assert f"| 3-19 ({got['by_points']['3-19']['pairs']} pairs" in text
     assert f"still baseline's estimate (every turn it found was beyond its bound): b {300 / (len(a) - 1):.1f}%." in text
+
+
+def test_gated_pairs_are_counted_apart_from_the_coarse_fall_back(tmp_path):
+    """Pairs the --still-below gate caught hold the still estimate in every column; they are reported as gated and
+    left out of the share whose coarse stage fell back, which is over the pairs the coarse stage ran on."""
+    from harness.protocols.pair_task import still_note
+
+    rows = [[t, f, f + 10, 40, 60, 2.0 + f, 1.0 + f, 3.0 + t] for t in range(3) for f in range(4)]
+    write_run(tmp_path / "a", rows)
+    two = pd.read_csv(tmp_path / "a/pairs.csv")
+    gated = np.arange(len(two)) < 3  # three gated pairs: coarse = still, like the pair after them
+    two["rot_err_coarse"] = np.where(np.arange(len(two)) < 4, two.rot_err_still, two.rot_err_still + 0.5)
+    two["note"] = np.where(gated, still_note(50), "")
+    two.to_csv(tmp_path / "a/pairs.csv", index=False)
+    assert follow_downstream.main(["--run", f"a={tmp_path / 'a'}", "--out", str(tmp_path / "out")]) == 0
+    got = json.loads((tmp_path / "out/table.json").read_text())["runs"]["a"]
+    assert got["gated"] == pytest.approx(3 / 12) and got["coarse_is_still"] == pytest.approx(1 / 9)
+    text = (tmp_path / "out/table.md").read_text()
+    assert "gave the still estimate (no ICP, every input): a 25.0%." in text
+    assert "beyond its bound), of the pairs not gated: a 11.1%." in text

@@ -28,7 +28,7 @@ from harness.runs.timing import peak_rss_mb
 
 __all__ = ["register_pair", "S2M_COLUMNS", "TWO_STAGE_COLUMNS", "FINE_GATES", "STABILITY_COLUMNS",
            "STABILITY_PERTURBATION_M", "UNSTABLE_DEG", "STABILITY_SEED", "STABILITY_SETTINGS", "perturbation",
-           "EXTRA_ESTIMATES", "pair_task", "still_row", "still_note"]
+           "EXTRA_ESTIMATES", "pair_task", "still_row", "still_note", "STILL_NOTE_PREFIX"]
 
 
 def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
@@ -157,9 +157,13 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
     return row
 
 
+#: how the ``note`` of a pair the ``still_below`` gate gave the still estimate begins (:func:`still_note`)
+STILL_NOTE_PREFIX = "still estimate: "
+
+
 def still_note(still_below: int) -> str:
     """The ``note`` of a pair the ``still_below`` gate gave the still estimate."""
-    return f"still estimate: a crop has fewer than {still_below} points (--still-below)"
+    return f"{STILL_NOTE_PREFIX}a crop has fewer than {still_below} points (--still-below)"
 
 
 def still_row(partial_a: np.ndarray, partial_b: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, protocol: str,
