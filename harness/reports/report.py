@@ -405,7 +405,7 @@ def write_registration_report(out: Path, summary: dict, examples: pd.DataFrame, 
           *([f"Protocol: **{summary['protocol']['description']}**. The `complete` rows below are this "
              "protocol's estimates.", ""] if (summary.get("protocol") or {}).get("name", "completed") != "completed"
             else []),
-          *([f"Sparse pairs: **{summary['still_below']['description']}**", ""] if summary.get("still_below") else []),
+          *([f"Sparse pairs: **{summary['still_below']['description']}**.", ""] if summary.get("still_below") else []),
           f"Completions: **{summary['model']}** ({w['name']}, sha256 `{w['sha256']}`), made in "
           f"{summary['box_source_description']}.", "",
           f"Pairs: **{summary['pairs']}**, registered {summary['registered']}, not registered "
