@@ -18,6 +18,7 @@ DIR/table.json with the project's provenance.
 from __future__ import annotations
 
 import argparse
+import json
 import sys
 from pathlib import Path
 
@@ -52,17 +53,40 @@ def _fmt_diff(d: dict) -> str:
         f"{d['estimate']:+.2f}"
 
 
-def compare(runs: dict[str, Path]) -> dict:
-    """The statistics of each run on the pairs all runs registered (module docstring)."""
-    tables = {}
-    for name, folder in runs.items():
+def _seq(folder: Path, i: int) -> str:
+    """The sequence a registration run folder holds (its summary.json ``seq``); without one, ``#i``, its place in
+    the run's list of folders (so the i-th folders of all runs are taken for the same drive)."""
+    try:
+        return str(json.loads((folder / "summary.json").read_text())["seq"])
+    except (OSError, ValueError, KeyError):
+        return f"#{i}"
+
+
+def read_run(folders) -> pd.DataFrame:
+    """The registered pairs of one run, pooled over its ``folders`` (one per drive), indexed by ``seq`` and
+    :data:`KEY`."""
+    parts = []
+    for i, folder in enumerate(folders):
         p = pd.read_csv(Path(folder) / "pairs.csv")
-        tables[name] = p[np.isfinite(p["rot_err_complete"])].set_index(KEY)
+        p.insert(0, "seq", _seq(Path(folder), i))
+        parts.append(p[np.isfinite(p["rot_err_complete"])])
+    return pd.concat(parts, ignore_index=True).set_index(["seq", *KEY])
+
+
+def compare(runs: dict) -> dict:
+    """The statistics of each run on the pairs all runs registered (module docstring). ``runs``: name -> a run
+    folder, or a list of folders of several drives pooled (the same drives for every run); the pairs of a track
+    are resampled together, tracks of different drives apart."""
+    tables = {name: read_run(f if isinstance(f, (list, tuple)) else [f]) for name, f in runs.items()}
     common = sorted(set.intersection(*(set(t.index) for t in tables.values())))
     if not common:
         raise DataError(None, "the runs share no registered pair")
-    groups = np.array([k[0] for k in common])
+    seqs = sorted({k[0] for k in common})
+    # one drive: the track ids themselves (the labels every table before pooling was drawn with)
+    groups = np.array([k[1] for k in common]) if len(seqs) == 1 else np.array([f"{k[0]}/{k[1]}" for k in common])
     out = {"pairs": len(common), "tracks": int(len(set(groups))), "runs": {}}
+    if len(seqs) > 1:
+        out["seqs"] = seqs
     first = tables[next(iter(tables))].loc[common]
     still = first["rot_err_still"].to_numpy(float)
     for name, t in tables.items():
@@ -119,8 +143,9 @@ def by_points(first: pd.DataFrame, completed: dict[str, np.ndarray], groups: np.
 
 def report(result: dict, runs: dict[str, Path]) -> list[str]:
     names = list(result["runs"])
-    lines = [f"{result['pairs']} pairs of {result['tracks']} tracks registered by every run. Rotation errors in "
-             "degrees; 95% intervals resample whole tracks; a paired difference marked **<0** has its whole "
+    pooled = f" (drives pooled: {', '.join(result['seqs'])})" if result.get("seqs") else ""
+    lines = [f"{result['pairs']} pairs of {result['tracks']} tracks{pooled} registered by every run. Rotation errors "
+             "in degrees; 95% intervals resample whole tracks; a paired difference marked **<0** has its whole "
              "interval below 0 (the run beats that baseline). Differences are of the means (of the medians) over the "
              "same pairs; each draw resamples whole tracks for both sides alike.", ""]
     for s in ("mean", "median"):
@@ -159,24 +184,27 @@ def report(result: dict, runs: dict[str, Path]) -> list[str]:
                 f"{_fmt(bins[k]['runs'][n]['complete'])} ({_fmt_diff(bins[k]['runs'][n]['minus_partial'])})"
                 if bins[k]["pairs"] else "" for k in labels) + " |")
         lines.append("")
-    lines += ["Runs:", ""] + [f"- {n}: `{p}`" for n, p in runs.items()]
+    lines += ["Runs:", ""] + [f"- {n}: `{p}`" if isinstance(p, Path) else f"- {n}: " + ", ".join(f"`{f}`" for f in p)
+                              for n, p in runs.items()]
     return lines
 
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--run", action="append", required=True, help="NAME=DIR of a harness registration run")
+    ap.add_argument("--run", action="append", required=True,
+                    help="NAME=DIR of a harness registration run, or NAME=DIR1,DIR2,... to pool drives")
     ap.add_argument("--title", default="Downstream registration against the baselines")
     ap.add_argument("--out", required=True)
     args = ap.parse_args(argv)
     runs = {}
     for spec in args.run:
         name, _, folder = spec.partition("=")
-        if not folder or not (Path(folder) / "pairs.csv").is_file():
+        folders = [Path(f) for f in folder.split(",")] if folder else []
+        if not folders or not all((f / "pairs.csv").is_file() for f in folders):
             raise SystemExit(f"error: {spec}: give NAME=DIR of a registration run with a pairs.csv")
-        runs[name] = Path(folder)
+        runs[name] = folders[0] if len(folders) == 1 else folders
     result = compare(runs)
-    prov = provenance({"runs": {k: str(v) for k, v in runs.items()}})
+    prov = provenance({"runs": {k: str(v) if isinstance(v, Path) else [str(f) for f in v] for k, v in runs.items()}})
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     atomic_write_json(out / "table.json", {**result, "provenance": prov})

@@ -75,3 +75,23 @@ def test_gated_pairs_are_counted_apart_from_the_coarse_fall_back(tmp_path):
     text = (tmp_path / "out/table.md").read_text()
     assert "gave the still estimate (no ICP, every input): a 25.0%." in text
     assert "beyond its bound), of the pairs not gated: a 11.1%." in text
+
+
+def test_drives_pool_with_their_tracks_kept_apart(tmp_path):
+    """Two drives whose track ids coincide: pooled, every pair counts once and the tracks of the two drives are
+    different tracks (4, not 2); the means are those of all pairs together."""
+    rows_a = [[t, f, f + 10, 200, 200, 1.0 + f, 2.0 + t, 5.0] for t in range(2) for f in range(3)]
+    rows_b = [[t, f, f + 10, 200, 200, 3.0, 1.0 * f, 4.0 + t] for t in range(2) for f in range(3)]
+    folders = []
+    for name, rows in (("x", rows_a), ("y", rows_b)):
+        write_run(tmp_path / name, rows)
+        (tmp_path / name / "summary.json").write_text(json.dumps({"seq": f"sim_{name}"}))
+        folders.append(tmp_path / name)
+    spec = ",".join(str(f) for f in folders)
+    assert follow_downstream.main(["--run", f"m={spec}", "--run", f"n={spec}", "--out", str(tmp_path / "out")]) == 0
+    got = json.loads((tmp_path / "out/table.json").read_text())
+    assert got["pairs"] == 12 and got["tracks"] == 4 and got["seqs"] == ["sim_x", "sim_y"]
+    both = pd.DataFrame(rows_a + rows_b, columns=["t", "fa", "fb", "na", "nb", "p", "c", "s"])
+    assert got["runs"]["m"]["mean"]["complete"]["estimate"] == pytest.approx(both.c.mean())
+    assert got["runs"]["m"]["mean"]["minus_still"]["estimate"] == pytest.approx(both.c.mean() - both.s.mean())
+    assert "12 pairs of 4 tracks (drives pooled: sim_x, sim_y)" in (tmp_path / "out/table.md").read_text()
