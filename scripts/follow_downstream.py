@@ -25,8 +25,8 @@ from pathlib import Path
 import numpy as np
 import pandas as pd
 
+from harness.metrics.registration_stats import STILL_NOTE_PREFIX
 from harness.metrics.stats import bootstrap_ci, difference_of_statistics_ci
-from harness.protocols.pair_task import STILL_NOTE_PREFIX
 from kitti_io.atomic import atomic_write_json, atomic_write_text
 from kitti_io.errors import DataError
 from kitti_io.provenance import provenance, provenance_markdown

@@ -40,6 +40,16 @@ def object_sample() -> Path:
     return KITTI_SAMPLE
 
 
+@pytest.fixture(scope="session")
+def sim00_4_frames(tmp_path_factory) -> Path:
+    """The first 4 frames of sim_00 (seed 0), simulated once into a temporary KITTI root."""
+    from kitti_io.cli import main
+
+    root = tmp_path_factory.mktemp("sim00_4")
+    assert main(["simulate", "--seq", "sim_00", "--out", str(root), "--scans", "4", "--seed", "0"]) == 0
+    return root
+
+
 @pytest.fixture
 def constant_corrector():
     """``write(path, change, name="stub")``: save a box corrector (``vpcnet.box_net``, small layers) that says

@@ -60,7 +60,7 @@ def test_means_and_point_bins_against_a_hand_count(tmp_path):
 def test_gated_pairs_are_counted_apart_from_the_coarse_fall_back(tmp_path):
     """Pairs the --still-below gate caught hold the still estimate in every column; they are reported as gated and
     left out of the share whose coarse stage fell back, which is over the pairs the coarse stage ran on."""
-    from harness.protocols.pair_task import still_note
+    from harness.metrics.registration_stats import still_note
 
     rows = [[t, f, f + 10, 40, 60, 2.0 + f, 1.0 + f, 3.0 + t] for t in range(3) for f in range(4)]
     write_run(tmp_path / "a", rows)

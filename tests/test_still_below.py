@@ -11,8 +11,8 @@ import numpy as np
 import pandas as pd
 import pytest
 
-from harness.metrics.registration_stats import gate_to_still
-from harness.protocols.pair_task import register_pair, still_note
+from harness.metrics.registration_stats import gate_to_still, still_note
+from harness.protocols.pair_task import register_pair
 from harness.protocols.registration import RegistrationConfig
 from kitti_io.errors import SettingError
 
@@ -69,22 +69,12 @@ def test_the_setting_is_checked_and_left_out_of_an_ungated_runs_settings():
     assert RegistrationConfig(still_below=12).to_dict()["still_below"] == 12
 
 
-@pytest.fixture(scope="module")
-def sim_root(tmp_path_factory):
-    """The first 4 frames of sim_00 (seed 0) in a temporary KITTI root."""
-    from kitti_io.cli import main
-
-    root = tmp_path_factory.mktemp("sim")
-    assert main(["simulate", "--seq", "sim_00", "--out", str(root), "--scans", "4", "--seed", "0"]) == 0
-    return root
-
-
-def test_a_gated_run_is_the_ungated_run_with_the_sparse_pairs_at_the_still_baseline(sim_root, tmp_path, capsys):
+def test_a_gated_run_is_the_ungated_run_with_the_sparse_pairs_at_the_still_baseline(sim00_4_frames, tmp_path, capsys):
     """End to end: the gated pairs hold the still baseline's errors (computed by the run from the crops, not by
     the gate), the others the ungated run's; rule (7)'s script reads the same means from the ungated run."""
     from harness.cli import main
 
-    common = ["registration", "--seq", "sim_00", "--kitti-root", str(sim_root), "--model", "template", "--frames",
+    common = ["registration", "--seq", "sim_00", "--kitti-root", str(sim00_4_frames), "--model", "template", "--frames",
               "0-3", "--protocol", "two-stage", "--icp", "global", "--no-figures", "--quiet"]
     assert main([*common, "--out", str(tmp_path / "plain")]) == 0
     plain = pd.read_csv(tmp_path / "plain" / "pairs.csv")

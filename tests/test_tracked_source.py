@@ -20,16 +20,6 @@ FRAMES = [0, 1, 2, 3]
 CHANGE = (0.1, 1.05, np.array([0.04, 0.0, -0.02]))  # dyaw (rad), length ratio, shift (canonical, box lengths)
 
 
-@pytest.fixture(scope="module")
-def sim_root(tmp_path_factory):
-    """The first 4 frames of sim_00 (seed 0) in a temporary KITTI root."""
-    from kitti_io.cli import main
-
-    root = tmp_path_factory.mktemp("sim")
-    assert main(["simulate", "--seq", "sim_00", "--out", str(root), "--scans", str(len(FRAMES)), "--seed", "0"]) == 0
-    return root
-
-
 @pytest.fixture
 def stub(tmp_path, constant_corrector):
     path = tmp_path / "stub.pt"
@@ -53,11 +43,11 @@ def wrapped_deg(a) -> np.ndarray:
     return np.abs((np.degrees(np.asarray(a)) + 180.0) % 360.0 - 180.0)
 
 
-def test_tracked_boxes_are_the_detected_boxes_corrected_then_voted_along_their_tracks(sim_root, stub,
+def test_tracked_boxes_are_the_detected_boxes_corrected_then_voted_along_their_tracks(sim00_4_frames, stub,
                                                                                        one_torch_thread):
     from kitti_io.sequences import open_sequence
 
-    drive = open_sequence("sim_00", sim_root)
+    drive = open_sequence("sim_00", sim00_4_frames)
     detected = load_crops(drive, FRAMES, box_source=BoxSource("detected"), progress=False)
     bs = BoxSource("tracked", corrector=str(stub), track_window=2)
     cs = load_crops(drive, FRAMES, box_source=bs, progress=False)
@@ -120,13 +110,13 @@ def test_compare_leaves_the_tracked_source_out():
                       "template-detected"]
 
 
-def test_a_registration_run_completes_in_the_tracked_boxes(sim_root, stub, tmp_path, one_torch_thread, capsys):
+def test_a_registration_run_completes_in_the_tracked_boxes(sim00_4_frames, stub, tmp_path, one_torch_thread, capsys):
     """The command line end to end: the run's summary records the source and its corrector, and a bad window is a
     one-line error with exit code 2."""
     from harness.cli import main
 
     out = tmp_path / "run"
-    common = ["registration", "--seq", "sim_00", "--kitti-root", str(sim_root), "--model", "template", "--frames",
+    common = ["registration", "--seq", "sim_00", "--kitti-root", str(sim00_4_frames), "--model", "template", "--frames",
               "0-3", "--box-source", "tracked", "--box-corrector", str(stub), "--no-figures", "--quiet"]
     assert main([*common, "--track-window", "3", "--out", str(out)]) == 0
     summary = json.loads((out / "summary.json").read_text())

@@ -12,7 +12,8 @@ import pandas as pd
 from harness.metrics.rotations import gt_motion
 
 __all__ = ["pick_examples", "compare_completed", "PAIR_KEY", "summarize", "registration_statistics",
-           "add_still_baseline", "still_statistics", "gate_to_still",
+           "add_still_baseline", "still_statistics", "gate_to_still", "still_below_statistics",
+           "STILL_NOTE_PREFIX", "still_note",
            "scan_to_model_statistics", "correspondence_counts", "note_counts", "s2m_source_points", "STILL_COLUMNS",
            "MIN_FITNESS", "ROT_THRESHOLDS_DEG", "TRANS_THRESHOLDS_M", "N_BOOT", "LEVEL", "INPUTS", "METRICS"]
 
@@ -71,6 +72,26 @@ def gate_to_still(pairs: pd.DataFrame, still_below: int, inputs=INPUTS) -> pd.Da
         for m in METRICS:
             out.loc[gated, f"{m}_{inp}"] = out.loc[gated, f"{m}_still"]
     return out
+
+
+#: how the ``note`` of a pair the ``--still-below`` gate gave the still estimate begins (:func:`still_note`;
+#: :func:`harness.protocols.pair_task.still_row` writes it)
+STILL_NOTE_PREFIX = "still estimate: "
+
+
+def still_note(still_below: int) -> str:
+    """The ``note`` of a pair the ``still_below`` gate gave the still estimate."""
+    return f"{STILL_NOTE_PREFIX}a crop has fewer than {still_below} points (--still-below)"
+
+
+def still_below_statistics(pairs: pd.DataFrame, still_below: int) -> dict:
+    """``summary.json`` ``still_below`` of a run made with ``--still-below still_below``: the gate, the pairs it gave
+    the still estimate (their note, :func:`still_note`) and a sentence saying so."""
+    gated = int((pairs["note"] == still_note(still_below)).sum())
+    return {"points": still_below, "pairs": gated,
+            "description": f"{gated} pairs whose sparser crop has fewer than {still_below} points took the still "
+                           "estimate (identity rotation, the partial crops' centroid shift) on every input, no ICP "
+                           "(--still-below)"}
 
 
 def still_statistics(pairs: pd.DataFrame, groups=None) -> dict:

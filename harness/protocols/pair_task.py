@@ -22,13 +22,14 @@ from harness.metrics.registration_robust import (  # the stability rerun's setti
     STABILITY_SETTINGS,
     UNSTABLE_DEG,
 )
+from harness.metrics.registration_stats import still_note
 from harness.metrics.rotations import rotation_error_deg, rotation_error_paper_form_deg, translation_error
 from harness.protocols.icp import GLOBAL_MAX_TURN_DEG, register_icp
 from harness.runs.timing import peak_rss_mb
 
 __all__ = ["register_pair", "S2M_COLUMNS", "TWO_STAGE_COLUMNS", "FINE_GATES", "STABILITY_COLUMNS",
            "STABILITY_PERTURBATION_M", "UNSTABLE_DEG", "STABILITY_SEED", "STABILITY_SETTINGS", "perturbation",
-           "EXTRA_ESTIMATES", "pair_task", "still_row", "still_note", "STILL_NOTE_PREFIX"]
+           "EXTRA_ESTIMATES", "pair_task", "still_row"]
 
 
 def _transform_list(R: np.ndarray, t: np.ndarray) -> list[float]:
@@ -155,15 +156,6 @@ def register_pair(partial_a: np.ndarray, partial_b: np.ndarray, complete_a: np.n
         for name in ("partial", "complete"):
             row[f"unstable_{name}"] = int(abs(row[f"rot_err_{name}"] - row[f"rot_err_{name}_perturbed"]) > UNSTABLE_DEG)
     return row
-
-
-#: how the ``note`` of a pair the ``still_below`` gate gave the still estimate begins (:func:`still_note`)
-STILL_NOTE_PREFIX = "still estimate: "
-
-
-def still_note(still_below: int) -> str:
-    """The ``note`` of a pair the ``still_below`` gate gave the still estimate."""
-    return f"{STILL_NOTE_PREFIX}a crop has fewer than {still_below} points (--still-below)"
 
 
 def still_row(partial_a: np.ndarray, partial_b: np.ndarray, R_gt: np.ndarray, t_gt: np.ndarray, protocol: str,

@@ -52,6 +52,7 @@ from harness.metrics.registration_stats import (
     pick_examples,
     registration_statistics,
     scan_to_model_statistics,
+    still_below_statistics,
     still_statistics,
     summarize,
 )
@@ -66,6 +67,7 @@ from harness.protocols.pair_task import (
     pair_task,
     register_pair,
 )
+from harness.protocols.pair_transforms import transform_from_list, transform_from_text, transform_text
 from harness.reports.report import write_registration_report
 from harness.runs.executor import InlineExecutor, as_executor, make_executor
 from harness.runs.pair_log import MANIFEST, PROGRESS, PairLog, prepare_registration_folder, registration_finished
@@ -250,35 +252,6 @@ class RegistrationResult:
 # ------------------------------------------------------------------------------------------ one pair
 
 
-def transform_from_list(v) -> tuple[np.ndarray, np.ndarray]:
-    """Inverse of the 12-number (R row-major, t) form stored in the progress file: (R (3, 3), t (3,))."""
-    a = np.asarray(v, dtype=np.float64)
-    return a[:9].reshape(3, 3), a[9:12]
-
-
-def transform_text(R, t) -> str:
-    """The 4x4 homogeneous matrix of ``R`` (3, 3) and ``t`` (3,) as a ``pairs.csv`` transform cell: 16 numbers,
-    row-major (the last row ``0.0 0.0 0.0 1.0``), each ``repr(float)``, joined by single spaces
-    (:data:`PAIR_COLUMNS`; :func:`transform_from_text` reads it back exactly)."""
-    T = np.eye(4)
-    T[:3, :3] = np.asarray(R, dtype=np.float64).reshape(3, 3)
-    T[:3, 3] = np.asarray(t, dtype=np.float64).reshape(3)
-    return " ".join(repr(float(v)) for v in T.ravel())
-
-
-def transform_from_text(text: str) -> np.ndarray:
-    """The (4, 4) float64 matrix of a ``pairs.csv`` transform cell (:func:`transform_text`): it maps frame_a's
-    velodyne coordinates onto frame_b's (``T @ [p, 1]``).
-
-    Raises:
-        ValueError: not 16 numbers separated by spaces (an empty cell, a pair not registered, included).
-    """
-    parts = str(text).split() if isinstance(text, str) else []
-    if len(parts) != 16:
-        raise ValueError(f"a transform cell holds 16 numbers separated by spaces, got {text!r}")
-    return np.array([float(v) for v in parts], dtype=np.float64).reshape(4, 4)
-
-
 def transform_columns(protocol: str) -> list[str]:
     """The transform columns of a ``pairs.csv`` of ``protocol``: :data:`TRANSFORM_COLUMNS`, then ``T_<name>`` of
     the protocol's extra estimates (:data:`harness.protocols.pair_task.EXTRA_ESTIMATES`)."""
@@ -431,14 +404,7 @@ def _summary(drive: Drive, pairs: pd.DataFrame, cs, plan: PairPlan, config: Regi
                                                  [cs.crops[k].box for k in need], [k[1] for k in need])
     summary["still"] = still_statistics(pairs)
     if config.still_below:
-        from harness.protocols.pair_task import still_note
-
-        gated = int((pairs["note"] == still_note(config.still_below)).sum())
-        summary["still_below"] = {
-            "points": config.still_below, "pairs": gated,
-            "description": f"{gated} pairs whose sparser crop has fewer than {config.still_below} points took the "
-                           "still estimate (identity rotation, the partial crops' centroid shift) on every input, "
-                           "no ICP (--still-below)"}
+        summary["still_below"] = still_below_statistics(pairs, config.still_below)
     if config.protocol == "scan-to-model":
         from harness.protocols.scan_to_model import ScanToModelParams
 
